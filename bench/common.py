@@ -1,0 +1,30 @@
+"""Helpers shared by the benchmarks: each figure is printed as one JSON line."""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import sys
+import time
+from collections.abc import Callable
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+def emit(bench: str, metric: str, value: float, unit: str, **extra: object) -> None:
+    """Print one measurement as a JSON line."""
+    record = {"bench": bench, "metric": metric, "value": round(float(value), 6), "unit": unit}
+    record.update(extra)
+    record["host"] = {"cpus": os.cpu_count(), "python": platform.python_version()}
+    print(json.dumps(record, sort_keys=True), flush=True)
+
+
+def best_of(fn: Callable[[], object], repeats: int = 3) -> float:
+    """Fastest wall time of ``repeats`` calls of ``fn``, in seconds."""
+    best = float("inf")
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - start)
+    return best

@@ -1,0 +1,169 @@
+"""The `factory` command line.
+
+Exit codes: 0 success; 1 the input was refused (a bad spec, a missing file); 2 a command that is not
+implemented yet, or a usage error.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import click
+
+from factory import __version__
+from factory.presets import preset_names, resolve_job
+from factory.spec import JobSpec, SpecError, json_schema, load_spec
+
+EXIT_REFUSED = 1
+EXIT_NOT_IMPLEMENTED = 2
+
+# Pipeline stages in order, with the issue that delivers each. `factory run` reports the ones that are
+# not there yet instead of pretending to run them.
+PIPELINE_STAGES: tuple[tuple[str, int | None], ...] = (
+    ("validate job spec", None),
+    ("objects: mesh preparation and catalog", 3),
+    ("stable poses, antipodal grasps, collision, robust Ferrari-Canny", 3),
+    ("camera sampling, depth rendering, grasp images", 4),
+    ("shard plan, Ray scheduling, shards and manifests", 5),
+    ("merge, label statistics, audit", 6),
+)
+IMPLEMENTED_STAGES = {"validate job spec"}
+
+
+def _load(job: str | None) -> tuple[Path, JobSpec]:
+    """Resolve and validate a job argument, or exit with code 1 and the reason on stderr."""
+    try:
+        path = resolve_job(job)
+        return path, load_spec(path)
+    except (SpecError, FileNotFoundError) as exc:
+        click.echo(f"error: {exc}", err=True)
+        sys.exit(EXIT_REFUSED)
+
+
+def _summary(path: Path, spec: JobSpec) -> str:
+    o, g, c = spec.objects, spec.grasps, spec.camera
+    return "\n".join(
+        [
+            f"job        {spec.name} ({path})",
+            f"config     sha256 {spec.config_hash()[:16]}…  seed {spec.seed}",
+            f"objects    {o.count} from {o.source}, smallest extent scaled to {o.target_scale_m * 100:g} cm",
+            f"grasps     up to {g.target_num_grasps} per {g.per.replace('_', ' ')}, sampling µ {g.friction_coef}",
+            f"quality    robust Ferrari-Canny, {spec.quality.num_quality_samples} samples, "
+            f"positive when ε > {spec.quality.label_threshold}",
+            f"images     {c.images_per_stable_pose} per stable pose, {c.width_px}×{c.height_px} px, "
+            f"{spec.patch.final_px}×{spec.patch.final_px} grasp images",
+            f"storage    {spec.storage.format} → {spec.output_uri()}",
+        ]
+    )
+
+
+def _not_implemented(command: str, issue: int | None) -> None:
+    where = f"issue #{issue}" if issue else "no issue filed yet"
+    click.echo(f"factory {command}: not implemented yet ({where})", err=True)
+    sys.exit(EXIT_NOT_IMPLEMENTED)
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="factory")
+def cli() -> None:
+    """The grasp dataset factory: Dex-Net 2.0-style grasp datasets, locally or on a Ray cluster."""
+
+
+@cli.command()
+@click.argument("jobs", nargs=-1, required=True)
+@click.option("--quiet", "-q", is_flag=True, help="Print nothing on success.")
+@click.option("--resolved", is_flag=True, help="Also print the fully resolved spec as JSON.")
+def validate(jobs: tuple[str, ...], quiet: bool, resolved: bool) -> None:
+    """Check job specs (files or built-in names). Exits 1 if any is invalid; writes nothing."""
+    failed = False
+    for job in jobs:
+        try:
+            path = resolve_job(job)
+            spec = load_spec(path)
+        except (SpecError, FileNotFoundError) as exc:
+            click.echo(f"error: {exc}", err=True)
+            failed = True
+            continue
+        if not quiet:
+            click.echo(f"valid: {path}\n{_summary(path, spec)}")
+            if resolved:
+                click.echo(json.dumps(spec.model_dump(mode="json"), indent=2))
+    sys.exit(EXIT_REFUSED if failed else 0)
+
+
+@cli.command()
+@click.option("--indent", default=2, show_default=True, help="JSON indentation.")
+def schema(indent: int) -> None:
+    """Print the JSON Schema of a job spec."""
+    click.echo(json.dumps(json_schema(), indent=indent))
+
+
+@cli.command()
+def jobs() -> None:
+    """List the built-in job specs."""
+    for name in preset_names():
+        click.echo(name)
+
+
+@cli.command()
+@click.argument("job", required=False)
+@click.option("--out", "out", help="Output URI (default: the spec's storage.uri).")
+@click.option("--address", help="Ray cluster to join: auto, ray://host:10001 or host:port.")
+def run(job: str | None, out: str | None, address: str | None) -> None:
+    """Run a generation job (default: the built-in smoke job).
+
+    Until every pipeline stage exists, this runs the stages that do and says which do not.
+    """
+    path, spec = _load(job)
+    click.echo(_summary(path, spec))
+    click.echo("\nstages:")
+    missing = []
+    for stage, issue in PIPELINE_STAGES:
+        if stage in IMPLEMENTED_STAGES:
+            click.echo(f"  done              {stage}")
+        else:
+            click.echo(f"  NOT IMPLEMENTED   {stage} (issue #{issue})")
+            missing.append(stage)
+    if missing:
+        click.echo(
+            f"\nsummary: spec valid; {len(missing)} of {len(PIPELINE_STAGES)} stages are not implemented yet, "
+            "so no datapoints were generated and nothing was written."
+        )
+
+
+_PENDING: dict[str, tuple[int | None, str]] = {
+    "status": (5, "Show a job's progress from its ledger."),
+    "resume": (5, "Re-run only the missing, failed or corrupt shards of a job."),
+    "merge": (6, "Merge committed shards into one versioned dataset."),
+    "stats": (6, "Label statistics of a dataset."),
+    "audit": (6, "Verify a dataset against its manifests and checksums."),
+    "diff": (6, "Differences between two datasets."),
+    "export": (6, "Export a dataset in the gqcnn tensor layout."),
+    "objects": (3, "Prepare an object set: meshes, catalog.json and a contact sheet."),
+    "preview": (4, "Render one object's stable poses and grasp images to a PNG."),
+    "train": (None, "Train a GQ-CNN on a dataset."),
+}
+
+
+def _pending_command(name: str, issue: int | None, help_text: str) -> click.Command:
+    @click.command(
+        name=name,
+        help=f"{help_text} (not implemented yet)",
+        context_settings={"ignore_unknown_options": True},
+    )
+    @click.argument("args", nargs=-1, type=click.UNPROCESSED)
+    def command(args: tuple[str, ...]) -> None:
+        _not_implemented(name, issue)
+
+    return command
+
+
+for _name, (_issue, _help) in _PENDING.items():
+    cli.add_command(_pending_command(_name, _issue, _help))
+
+
+def main() -> None:
+    """Console-script entry point."""
+    cli(prog_name="factory")

@@ -1,0 +1,557 @@
+"""Job specs: the declarative, validated description of one dataset-generation job.
+
+A job spec is a YAML file read with a safe loader into :class:`JobSpec`. Every default is the
+Dex-Net 2.0 value of ``../shared/reference/dexnet2-facts.md``; each field's description names its
+source. Where sources conflict, the seed overview (``seed-dexnet2-overview.txt``) wins where it gives
+a number, otherwise the 2017 release (``DN-rel``). Units are SI (metres, newtons, radians, kilograms)
+unless a field name says otherwise (``_deg``, ``_px``).
+
+Unknown keys, wrong types and out-of-range values are refused: :func:`load_spec` raises
+:class:`SpecError`, whose message names the file, each field path, the value and what is allowed.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import yaml
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from factory.hashing import canonical_json, sha256_hex
+
+
+class _Section(BaseModel):
+    """Base of every spec section: unknown keys are errors, values are immutable once validated."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+
+
+def _ordered(value: tuple[float, float]) -> tuple[float, float]:
+    if value[0] > value[1]:
+        raise ValueError(f"range is reversed: low {value[0]} is greater than high {value[1]}")
+    return value
+
+
+def _interval(ge: float | None = None, le: float | None = None) -> Any:
+    """A closed interval ``[low, high]`` written as a two-element list, each end within [ge, le]."""
+    end = Annotated[float, Field(ge=ge, le=le, allow_inf_nan=False)]
+    return Annotated[tuple[end, end], AfterValidator(_ordered)]
+
+
+Probability = Annotated[float, Field(ge=0.0, le=1.0)]
+PositiveLength = Annotated[float, Field(gt=0.0, le=10.0, allow_inf_nan=False)]
+NonNegativeLength = Annotated[float, Field(ge=0.0, le=10.0, allow_inf_nan=False)]
+Sigma = Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)]
+Friction = Annotated[float, Field(ge=0.0, le=10.0, allow_inf_nan=False)]
+ConeFaces = Annotated[int, Field(ge=3, le=64)]
+
+OBJECT_FAMILIES = (
+    "box",
+    "cylinder",
+    "ellipsoid",
+    "torus",
+    "cone",
+    "mug",
+    "bracket",
+    "assembly",
+    "blob",
+)
+ObjectFamily = Literal["box", "cylinder", "ellipsoid", "torus", "cone", "mug", "bracket", "assembly", "blob"]
+
+
+class ObjectsSpec(_Section):
+    """Where the objects come from and how each mesh is prepared."""
+
+    source: Literal["procedural", "directory", "pybullet_random_urdfs"] = Field(
+        "procedural",
+        description="procedural: the seeded built-in catalog; directory: user meshes under `path`; "
+        "pybullet_random_urdfs: the 1,000 random_urdfs of pybullet_data (optional extra).",
+    )
+    count: int = Field(
+        1500,
+        ge=1,
+        le=1_000_000,
+        description="Number of objects (Dex-Net 2.0: 1,500). For directory and pybullet sources, the first "
+        "`count` objects in sorted order.",
+    )
+    path: str | None = Field(None, description="Directory of meshes (OBJ/STL/PLY/OFF/GLB/URDF); source=directory only.")
+    families: tuple[ObjectFamily, ...] | None = Field(
+        None, min_length=1, description="Procedural families to draw from; null means all of them."
+    )
+    target_scale_m: float = Field(
+        0.04,
+        gt=0.0,
+        le=1.0,
+        description="Size the scaling mode sets, in metres. DN-rel api_defaults obj_target_scale 0.040 "
+        "(the RSS paper's 'fit within a 5 cm gripper width' conflicts; the release value is taken).",
+    )
+    scaling_mode: Literal["min", "max", "none"] = Field(
+        "min",
+        description="Which bounding-box dimension is scaled to target_scale_m (DN-rel obj_scaling_mode 'min'); "
+        "none keeps the mesh's own scale.",
+    )
+    mass_kg: float = Field(1.0, gt=0.0, le=1000.0, description="Object mass (DN-rel default_mass 1.0 kg).")
+    max_faces: int = Field(
+        200_000,
+        ge=4,
+        description="Meshes with more faces are quarantined (our choice, to bound per-object time and memory).",
+    )
+
+
+class StablePosesSpec(_Section):
+    """Which quasi-static resting poses of each object are used."""
+
+    min_probability: float = Field(
+        0.01,
+        ge=0.0,
+        lt=1.0,
+        description="Keep poses with probability above this (DN api_defaults stp_min_prob 0.01; the generator's "
+        "stable_pose_min_p 0.0 only saw poses the database had already pruned at 0.01).",
+    )
+    merge_angle_deg: float = Field(
+        2.0,
+        ge=0.0,
+        le=45.0,
+        description="Poses whose table normals (in the object frame) are within this angle differ only by a "
+        "rotation about the table normal and are merged, their probabilities summed (our choice: round "
+        "objects otherwise give hundreds of tiny poses).",
+    )
+    max_per_object: int = Field(
+        20,
+        ge=1,
+        le=1000,
+        description="Keep at most this many poses, most probable first (our choice; with p > 0.01 at most 99 "
+        "poses exist, and Dex-Net did not cap).",
+    )
+
+
+class GripperSpec(_Section):
+    """The parallel-jaw gripper: kinematics and collision geometry.
+
+    Collision geometry is two finger boxes and a palm box in the grasp frame (x = approach, y = jaw
+    axis). The defaults reproduce the bounding box of the YuMi collision mesh, about
+    ±4.52 × ±3.75 × ±9.04 cm (DN data/grippers/yumi_metal_spline).
+    """
+
+    name: str = Field("yumi_metal_spline", min_length=1, description="Gripper name recorded with every grasp.")
+    min_width_m: NonNegativeLength = Field(0.0, description="Minimum opening (yumi_metal_spline min_width 0.0 m).")
+    max_width_m: PositiveLength = Field(0.05, description="Maximum opening (yumi_metal_spline max_width 0.05 m).")
+    finger_radius_m: PositiveLength = Field(
+        0.01, description="Soft-finger contact radius (yumi_metal_spline finger_radius 0.01 m)."
+    )
+    force_limit_n: float = Field(20.0, gt=0.0, description="Grip force limit (yumi_metal_spline force_limit 20 N).")
+    finger_extents_m: tuple[PositiveLength, PositiveLength, PositiveLength] = Field(
+        (0.0202, 0.02, 0.05),
+        description="Finger box size along (jaw axis, thickness, approach), metres. With max_width 0.05 the "
+        "outer jaw span is 0.0904 m, the YuMi box's ±4.52 cm (our reconstruction of the mesh).",
+    )
+    palm_extents_m: tuple[PositiveLength, PositiveLength, PositiveLength] = Field(
+        (0.0904, 0.075, 0.1308),
+        description="Palm box size along (jaw axis, thickness, approach), behind the fingers, metres. "
+        "Fingers plus palm span 0.1808 m of approach, the YuMi box's ±9.04 cm.",
+    )
+
+    @model_validator(mode="after")
+    def _widths(self) -> GripperSpec:
+        if self.min_width_m >= self.max_width_m:
+            raise ValueError(f"min_width_m ({self.min_width_m}) must be smaller than max_width_m ({self.max_width_m})")
+        return self
+
+
+class GraspSamplingSpec(_Section):
+    """The antipodal grasp sampler (DN grasp_sampler.py AntipodalGraspSampler)."""
+
+    target_num_grasps: int = Field(
+        100,
+        ge=1,
+        le=10_000,
+        description="Grasps kept (RSS: up to 100 per object; DN-rel target_num_grasps 100).",
+    )
+    per: Literal["object", "stable_pose"] = Field(
+        "object",
+        description="object: target_num_grasps per object, as the paper (gives its 6.7 M); stable_pose: per "
+        "stable pose, as the seed overview words it (about five times as many datapoints).",
+    )
+    num_candidates: int = Field(
+        500, ge=1, le=1_000_000, description="Candidates drawn per sampling round (seed overview: O(500))."
+    )
+    friction_coef: Friction = Field(
+        0.6,
+        description="Friction coefficient of the sampling cone. The seed overview and the RSS supplement say "
+        "0.6; the DN-rel default 0.75 conflicts, the seed overview wins.",
+    )
+    friction_step: Friction = Field(
+        0.2,
+        description="Raise the sampling friction by this when a round finds too few grasps (SUP Algorithm 1's "
+        "δµ = 0.2; our choice of schedule, the release raised none).",
+    )
+    max_friction_coef: Friction = Field(1.0, description="Upper bound for the raised sampling friction (SUP: 1.0).")
+    num_cone_faces: ConeFaces = Field(8, description="Friction-cone faces (DN-rel num_cone_faces 8).")
+    max_sampling_iters: int = Field(
+        10, ge=1, le=100, description="Sampling rounds (DN-rel max_grasp_sampling_iters 10)."
+    )
+    grasp_dist_thresh_m: NonNegativeLength = Field(
+        0.0025, description="De-duplication distance (DN-rel grasp_dist_thresh 0.0025)."
+    )
+    grasp_dist_alpha: float = Field(
+        0.05,
+        ge=0.0,
+        le=1.0,
+        description="Weight of the axis-angle term in the grasp distance ‖c1 − c2‖ + α·(2/π)·arccos|a1·a2| "
+        "(DN grasp.py ParallelJawPtGrasp3D.distance, α = 0.05).",
+    )
+    min_contact_dist_m: NonNegativeLength = Field(0.0, description="Minimum contact separation (DN-rel 0.0).")
+
+    @model_validator(mode="after")
+    def _friction(self) -> GraspSamplingSpec:
+        if self.friction_coef > self.max_friction_coef:
+            raise ValueError(
+                f"friction_coef ({self.friction_coef}) must not exceed max_friction_coef ({self.max_friction_coef})"
+            )
+        return self
+
+
+class CollisionSpec(_Section):
+    """Table alignment and approach collision checking (DN generate_gqcnn_dataset.yaml)."""
+
+    max_approach_table_angle_deg: float = Field(
+        5.0, gt=0.0, le=90.0, description="Drop grasps whose approach is further off the table normal (5°)."
+    )
+    max_approach_offset_deg: float = Field(
+        10.0, ge=0.0, le=90.0, description="Largest approach-angle offset tried (max_approach_offset 10°)."
+    )
+    num_approach_offset_samples: int = Field(
+        5, ge=1, le=101, description="Offsets tried, evenly spaced over ±max (num_approach_offset_samples 5)."
+    )
+    approach_angle_samples: int = Field(
+        64, ge=4, le=4096, description="Angles searched to align the approach with the table (grasp.py: 64)."
+    )
+    table_offset_m: NonNegativeLength = Field(
+        0.005,
+        description="The table sits this far below the support plane (collision_checking table_offset 0.005).",
+    )
+    approach_dist_m: NonNegativeLength = Field(0.1, description="Length of the checked approach path (0.1 m).")
+    delta_approach_m: PositiveLength = Field(0.005, description="Step along the approach path (0.005 m: 21 poses).")
+
+
+class QualitySpec(_Section):
+    """Robust Ferrari–Canny labels (DN-rel api_defaults robust_ferrari_canny, the release column)."""
+
+    friction_coef: Friction = Field(0.5, description="Mean friction coefficient of the quality metric (0.5).")
+    num_cone_faces: ConeFaces = Field(8, description="Friction-cone faces of the metric (8).")
+    soft_fingers: bool = Field(True, description="Add soft-finger torsion wrenches (soft_fingers 1).")
+    torque_scaling: float = Field(1000.0, gt=0.0, description="Torque scaling of the robust metric (1000.0).")
+    ferrari_canny_torque_scaling: float = Field(
+        100.0, gt=0.0, description="Torque scaling of the stored deterministic `ferrari_canny` (DN-rel: 100)."
+    )
+    wrench_norm_thresh: float = Field(
+        0.001, gt=0.0, description="Origin farther than this from the wrench hull: quality 0 (0.001)."
+    )
+    wrench_regularizer: float = Field(1e-10, ge=0.0, description="QP regulariser (1e-10).")
+    num_quality_samples: int = Field(25, ge=1, le=10_000, description="Monte-Carlo samples per grasp (25).")
+    sigma_grasp_trans_m: Sigma = Field(0.001, description="Gripper centre std, metres (0.001).")
+    sigma_grasp_rot_rad: Sigma = Field(0.001, description="Gripper axis rotation std, radians (0.001).")
+    sigma_obj_trans_m: Sigma = Field(0.005, description="Object translation std, metres (0.005).")
+    sigma_obj_rot_rad: Sigma = Field(0.01, description="Object rotation std, radians (0.01).")
+    sigma_obj_com_m: Sigma = Field(0.01, description="Centre-of-mass offset std, metres (0.01).")
+    friction_variance: float = Field(
+        0.1,
+        ge=0.0,
+        le=10.0,
+        description="Friction VARIANCE (the release yaml's sigma_friction_coef is passed as a covariance: "
+        "0.1 gives std ≈ 0.316).",
+    )
+    friction_clip: Literal["nonnegative", "unit"] = Field(
+        "nonnegative",
+        description="nonnegative: clip sampled friction at 0 (release code); unit: truncate to [0, 1] "
+        "(RSS supplement). The release is taken.",
+    )
+    label_threshold: float = Field(
+        0.002, ge=0.0, description="δ: a grasp is positive when collision-free and robust ε > δ (RSS: 0.002)."
+    )
+
+
+TWO_PI = 2.0 * math.pi
+
+
+class CameraSpec(_Section):
+    """Virtual camera sampled per rendered image (DN UniformPlanarWorksurfaceImageRandomVariable)."""
+
+    images_per_stable_pose: int = Field(
+        50,
+        ge=1,
+        le=100_000,
+        description="Rendered images per stable pose: 50 in DN-rel (gives 6.7 M); DN HEAD's 5 gives ~1 M.",
+    )
+    radius_m: _interval(ge=0.01, le=100.0) = Field((0.65, 0.75), description="Camera distance U[0.65, 0.75] m.")
+    azimuth_rad: _interval(ge=-TWO_PI, le=TWO_PI) = Field((0.0, TWO_PI), description="Azimuth U[0, 2π).")
+    polar_rad: _interval(ge=0.0, le=math.pi / 2) = Field(
+        (0.057, 0.17),
+        description="Polar tilt from the table normal, U[0.057, 0.17] rad (seed overview). DN's yaml had "
+        "U[0.1°, 5°] and the RSS supplement [0.05π, 0.1π]: both expressible here.",
+    )
+    roll_rad: _interval(ge=-math.pi, le=math.pi) = Field(
+        (-math.radians(0.2), math.radians(0.2)), description="Camera roll U[−0.2°, 0.2°]."
+    )
+    object_offset_m: _interval(ge=-10.0, le=10.0) = Field(
+        (-0.1, 0.1), description="Planar object offset, x and y each U[−0.1, 0.1] m."
+    )
+    focal_px: _interval(ge=1.0, le=100_000.0) = Field(
+        (520.0, 530.0), description="Focal length fx = fy ~ U[520, 530] px, drawn per image."
+    )
+    width_px: int = Field(600, ge=8, le=8192, description="Image width (600).")
+    height_px: int = Field(600, ge=8, le=8192, description="Image height (600).")
+    cx_px: float = Field(299.5, description="Principal point x before the shift (299.5).")
+    cy_px: float = Field(299.5, description="Principal point y before the shift (299.5).")
+    z_near_m: PositiveLength = Field(0.05, description="Near clipping plane (meshrender z_near 0.05 m).")
+    z_far_m: float = Field(100.0, gt=0.0, le=10_000.0, description="Far clipping plane (meshrender z_far 100 m).")
+
+    @model_validator(mode="after")
+    def _clipping(self) -> CameraSpec:
+        if self.z_near_m >= self.z_far_m:
+            raise ValueError(f"z_near_m ({self.z_near_m}) must be smaller than z_far_m ({self.z_far_m})")
+        if self.radius_m[0] <= self.z_near_m:
+            raise ValueError(f"radius_m starts at {self.radius_m[0]}, inside z_near_m ({self.z_near_m})")
+        return self
+
+
+class RenderSpec(_Section):
+    """Depth renderer."""
+
+    backend: Literal["auto", "osmesa", "egl", "embree"] = Field(
+        "auto",
+        description="auto: EGL where a GPU driver exists, else OSMesa, else Embree ray casting; or name one. "
+        "PYOPENGL_PLATFORM overrides auto.",
+    )
+
+
+class PatchSpec(_Section):
+    """The grasp-aligned image cut around each projected grasp (DN generate_gqcnn_dataset.yaml gqcnn)."""
+
+    crop_px: int = Field(96, ge=2, le=4096, description="Crop size before resizing (crop_width 96).")
+    final_px: int = Field(32, ge=2, le=1024, description="Final grasp-image size (final_width 32).")
+
+    @model_validator(mode="after")
+    def _sizes(self) -> PatchSpec:
+        if self.final_px > self.crop_px:
+            raise ValueError(f"final_px ({self.final_px}) must not exceed crop_px ({self.crop_px})")
+        return self
+
+
+class NoiseSpec(_Section):
+    """Depth noise as Dex-Net applies it at training time (gqcnn trainer _distort)."""
+
+    at_generation: bool = Field(
+        False,
+        description="Also corrupt the stored images. Dex-Net stored clean renders and added noise in training.",
+    )
+    gamma_shape: float = Field(1000.0, gt=0.0, description="Multiplicative Gamma shape (gamma_shape 1000).")
+    gamma_scale: float = Field(0.001, gt=0.0, description="Multiplicative Gamma scale (1/gamma_shape): mean 1.")
+    gp_rate: Probability = Field(0.5, description="Probability an image gets correlated noise (0.5).")
+    gp_sigma_m: Sigma = Field(0.005, description="Correlated-noise std, metres (0.005).")
+    gp_scaling_factor: int = Field(4, ge=1, le=64, description="Noise grid is final_px / this, upsampled (4.0).")
+    gp_kind: Literal["grid", "kernel"] = Field(
+        "grid",
+        description="grid: the trainer's bicubic-upsampled 8×8 grid; kernel: the paper's Gaussian process with "
+        "bandwidth gp_bandwidth_px.",
+    )
+    gp_bandwidth_px: float = Field(math.sqrt(2.0), gt=0.0, description="GP kernel bandwidth ℓ (SUP: √2 px).")
+    symmetrize: bool = Field(True, description="Random 180° rotation and flips (symmetrize 1).")
+
+
+class StorageSpec(_Section):
+    """Shard storage."""
+
+    format: Literal["zarr", "hdf5"] = Field("zarr", description="Shard format: Zarr v3 groups or HDF5 files.")
+    uri: str = Field(
+        "out/{name}",
+        min_length=1,
+        description="Output location: a local path or an fsspec URL; '{name}' becomes the job name. "
+        "`factory run --out` overrides it.",
+    )
+    compression: Literal["zstd", "gzip", "none"] = Field("zstd", description="Chunk compression.")
+    compression_level: int = Field(3, ge=0, le=22, description="Compression level (zstd 1–22, gzip 0–9).")
+    datapoints_per_chunk: int = Field(
+        1000, ge=1, le=1_000_000, description="Datapoints per chunk (tensors.datapoints_per_file 1000)."
+    )
+
+    @model_validator(mode="after")
+    def _level(self) -> StorageSpec:
+        if self.compression == "gzip" and self.compression_level > 9:
+            raise ValueError(f"compression_level {self.compression_level} is out of gzip's range 0–9")
+        return self
+
+
+class SchedulerSpec(_Section):
+    """Where and how tasks run. None of these fields changes the generated arrays."""
+
+    address: str | None = Field(
+        None,
+        pattern=r"^(auto|ray://[^\s/:]+:\d{1,5}|[^\s/:]+:\d{1,5})$",
+        description="null: start a local Ray in-process; 'auto', 'ray://host:10001' or 'host:port' joins a cluster.",
+    )
+    num_cpus: int | None = Field(None, ge=1, le=100_000, description="CPUs of the local Ray; null uses all.")
+    cpus_per_task: float = Field(1.0, gt=0.0, le=1024.0, description="CPUs reserved by each task.")
+    memory_per_task_mb: int = Field(1500, ge=64, description="Memory reserved by each task (scheduling only).")
+    max_retries: int = Field(3, ge=0, le=100, description="Retries after worker or node death (Ray default 3).")
+    shard_timeout_s: float = Field(1800.0, gt=0.0, description="A shard running longer is cancelled and retried.")
+    max_in_flight: int | None = Field(None, ge=1, description="Tasks submitted at once; null: 2 × cluster CPUs.")
+    worker_max_calls: int = Field(50, ge=1, description="Recycle a worker process after this many tasks.")
+
+
+class JobSpec(_Section):
+    """One dataset-generation job."""
+
+    name: str = Field(
+        ...,
+        pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$",
+        description="Job name: letters, digits, '.', '_' and '-', at most 64 characters.",
+    )
+    seed: int = Field(..., ge=0, le=2**63 - 1, description="Job seed; every random draw derives from it.")
+    description: str = Field("", max_length=10_000, description="Free text recorded with the dataset.")
+    objects: ObjectsSpec = ObjectsSpec()
+    stable_poses: StablePosesSpec = StablePosesSpec()
+    gripper: GripperSpec = GripperSpec()
+    grasps: GraspSamplingSpec = GraspSamplingSpec()
+    collision: CollisionSpec = CollisionSpec()
+    quality: QualitySpec = QualitySpec()
+    camera: CameraSpec = CameraSpec()
+    render: RenderSpec = RenderSpec()
+    patch: PatchSpec = PatchSpec()
+    noise: NoiseSpec = NoiseSpec()
+    storage: StorageSpec = StorageSpec()
+    scheduler: SchedulerSpec = SchedulerSpec()
+
+    @model_validator(mode="after")
+    def _cross_section(self) -> JobSpec:
+        o = self.objects
+        if o.source == "directory" and not o.path:
+            raise ValueError("objects.path is required when objects.source is 'directory'")
+        if o.source != "directory" and o.path:
+            raise ValueError(f"objects.path is only used with objects.source 'directory' (source is '{o.source}')")
+        if o.families is not None and o.source != "procedural":
+            raise ValueError("objects.families applies only to objects.source 'procedural'")
+        if self.patch.crop_px > min(self.camera.width_px, self.camera.height_px):
+            raise ValueError(
+                f"patch.crop_px ({self.patch.crop_px}) is larger than the image "
+                f"({self.camera.width_px} × {self.camera.height_px} px)"
+            )
+        if self.patch.final_px % self.noise.gp_scaling_factor:
+            raise ValueError(
+                f"patch.final_px ({self.patch.final_px}) must be a multiple of noise.gp_scaling_factor "
+                f"({self.noise.gp_scaling_factor})"
+            )
+        return self
+
+    # -- derived values -------------------------------------------------------------------------
+
+    def output_uri(self) -> str:
+        """The storage URI with '{name}' filled in."""
+        return self.storage.uri.replace("{name}", self.name)
+
+    def data_config(self) -> dict[str, Any]:
+        """The part of the config that determines the generated arrays: everything but where the job
+        runs (scheduler), where it writes (storage.uri) and the free-text description."""
+        data = self.model_dump(mode="json")
+        del data["scheduler"], data["description"]
+        del data["storage"]["uri"]
+        return data
+
+    def config_hash(self) -> str:
+        """sha256 of the canonical JSON of :meth:`data_config`: equal hashes mean identical arrays."""
+        return sha256_hex(canonical_json(self.data_config()))
+
+
+class SpecError(ValueError):
+    """A job spec that cannot be used. ``problems`` holds one line per fault; ``str()`` names the source."""
+
+    def __init__(self, source: str, problems: list[str]):
+        self.source = source
+        self.problems = problems
+        lines = "\n".join(f"  - {p}" for p in problems)
+        super().__init__(f"invalid job spec {source}: {len(problems)} problem(s)\n{lines}")
+
+
+class _UniqueKeySafeLoader(yaml.SafeLoader):
+    """yaml.SafeLoader that refuses duplicate mapping keys instead of silently keeping the last one."""
+
+
+def _construct_mapping(loader: _UniqueKeySafeLoader, node: yaml.MappingNode, deep: bool = False) -> dict:
+    seen: set[Any] = set()
+    for key_node, _ in node.value:
+        key = loader.construct_object(key_node, deep=deep)
+        if key in seen:
+            raise yaml.constructor.ConstructorError(None, None, f"duplicate key {key!r}", key_node.start_mark)
+        seen.add(key)
+    return loader.construct_mapping(node, deep=deep)
+
+
+_UniqueKeySafeLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_mapping)
+
+
+def _field_path(loc: tuple[Any, ...]) -> str:
+    return ".".join(str(p) for p in loc) or "(top level)"
+
+
+def _allowed_keys(model: type[BaseModel], loc: tuple[Any, ...]) -> list[str]:
+    """The keys a section accepts, following ``loc`` (the path of the offending key) down the models."""
+    for part in loc[:-1]:
+        field = model.model_fields.get(str(part))
+        annotation = field.annotation if field else None
+        if not (isinstance(annotation, type) and issubclass(annotation, BaseModel)):
+            return []
+        model = annotation
+    return sorted(model.model_fields)
+
+
+def describe_errors(exc: ValidationError) -> list[str]:
+    """One readable line per pydantic error: field path, offending value, what is allowed."""
+    problems = []
+    for err in exc.errors(include_url=False):
+        loc = tuple(err["loc"])
+        path = _field_path(loc)
+        value = err.get("input")
+        if err["type"] == "extra_forbidden":
+            allowed = ", ".join(_allowed_keys(JobSpec, loc))
+            problems.append(f"{path}: unknown key (value {value!r}); allowed keys here: {allowed}")
+            continue
+        msg = err["msg"].removeprefix("Value error, ")
+        if err["type"] == "missing":
+            problems.append(f"{path}: required field is missing")
+        elif isinstance(value, dict) and err["type"] == "value_error":
+            # Model-level check: the message names the fields involved.
+            problems.append(f"{path}: {msg}")
+        else:
+            problems.append(f"{path}: {msg} (got {value!r})")
+    return problems
+
+
+def parse_spec(data: Any, source: str = "<spec>") -> JobSpec:
+    """Validate an already-parsed mapping into a :class:`JobSpec`; raise :class:`SpecError`."""
+    if not isinstance(data, dict):
+        raise SpecError(source, [f"(top level): expected a mapping of sections, got {type(data).__name__}"])
+    try:
+        return JobSpec.model_validate(data)
+    except ValidationError as exc:
+        raise SpecError(source, describe_errors(exc)) from None
+
+
+def load_spec(path: str | Path) -> JobSpec:
+    """Read and validate a YAML job spec with a safe loader; raise :class:`SpecError` on any fault."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise SpecError(str(path), [f"cannot read the file: {exc.strerror or exc}"]) from None
+    try:
+        data = yaml.load(text, Loader=_UniqueKeySafeLoader)  # noqa: S506 - a SafeLoader subclass
+    except yaml.YAMLError as exc:
+        raise SpecError(str(path), [f"not valid YAML: {exc}"]) from None
+    return parse_spec(data, str(path))
+
+
+def json_schema() -> dict[str, Any]:
+    """The JSON Schema of a job spec."""
+    return JobSpec.model_json_schema()

@@ -1,0 +1,37 @@
+# The full Dex-Net 2.0 scale: 1,500 objects, 50 images per stable pose, about 6.7 M datapoints.
+# Every value below is the default; they are written out so the file reads as the paper's setup.
+name: dexnet2
+seed: 20170712
+description: Dex-Net 2.0 at full scale on the 1,500-object procedural set.
+objects:
+  source: procedural
+  count: 1500
+  target_scale_m: 0.04
+  scaling_mode: min
+  mass_kg: 1.0
+stable_poses:
+  min_probability: 0.01
+grasps:
+  target_num_grasps: 100
+  per: object
+  num_candidates: 500
+  friction_coef: 0.6
+quality:
+  friction_coef: 0.5
+  num_quality_samples: 25
+  label_threshold: 0.002
+camera:
+  images_per_stable_pose: 50
+  radius_m: [0.65, 0.75]
+  polar_rad: [0.057, 0.17]
+  focal_px: [520, 530]
+  width_px: 600
+  height_px: 600
+patch:
+  crop_px: 96
+  final_px: 32
+storage:
+  format: zarr
+  compression: zstd
+  datapoints_per_chunk: 1000
+  uri: out/{name}

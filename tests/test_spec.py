@@ -1,0 +1,239 @@
+"""Job specs: presets, Dex-Net defaults, refusal of bad specs, config hashes."""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+from pathlib import Path
+
+import pytest
+import yaml
+from click.testing import CliRunner
+
+from factory.cli import cli
+from factory.spec import JobSpec, SpecError, load_spec, parse_spec
+
+MINIMAL = {"name": "t", "seed": 0}
+
+
+def _with(path: str, value) -> dict:
+    """MINIMAL with the dotted ``path`` set to ``value`` (sections created as needed)."""
+    data = copy.deepcopy(MINIMAL)
+    *parents, leaf = path.split(".")
+    node = data
+    for p in parents:
+        node = node.setdefault(p, {})
+    node[leaf] = value
+    return data
+
+
+def _write(tmp_path: Path, data) -> Path:
+    path = tmp_path / "job.yaml"
+    path.write_text(yaml.safe_dump(data) if not isinstance(data, str) else data)
+    return path
+
+
+@pytest.mark.parametrize("name", ["smoke", "dexnet2-small", "dexnet2"])
+def test_presets_validate(jobs_dir: Path, name: str) -> None:
+    result = CliRunner().invoke(cli, ["validate", str(jobs_dir / f"{name}.yaml")])
+    assert result.exit_code == 0, result.output
+    assert load_spec(jobs_dir / f"{name}.yaml").name == name
+
+
+def test_preset_scales(jobs_dir: Path) -> None:
+    full = load_spec(jobs_dir / "dexnet2.yaml")
+    small = load_spec(jobs_dir / "dexnet2-small.yaml")
+    assert (full.objects.count, full.camera.images_per_stable_pose) == (1500, 50)
+    assert (small.objects.count, small.camera.images_per_stable_pose) == (150, 50)
+
+
+def test_defaults_are_dexnet2_values() -> None:
+    """Values typed in from dexnet2-facts.md (and the seed overview where it gives a number)."""
+    s = parse_spec(MINIMAL)
+    assert s.objects.count == 1500
+    assert (s.objects.target_scale_m, s.objects.scaling_mode, s.objects.mass_kg) == (0.04, "min", 1.0)
+    assert s.stable_poses.min_probability == 0.01
+    assert (s.gripper.max_width_m, s.gripper.finger_radius_m, s.gripper.force_limit_n) == (0.05, 0.01, 20.0)
+    # the YuMi collision box, about ±4.52 × ±3.75 × ±9.04 cm
+    fj, ft, fa = s.gripper.finger_extents_m
+    pj, pt, pa = s.gripper.palm_extents_m
+    assert s.gripper.max_width_m + 2 * fj == pytest.approx(0.0904)
+    assert max(ft, pt) == pytest.approx(0.075) and pj == pytest.approx(0.0904)
+    assert fa + pa == pytest.approx(0.1808)
+    assert s.grasps.target_num_grasps == 100 and s.grasps.per == "object"
+    assert s.grasps.friction_coef == 0.6  # seed overview / SUP, over the release's 0.75
+    assert (s.grasps.num_cone_faces, s.grasps.grasp_dist_thresh_m, s.grasps.num_candidates) == (
+        8,
+        0.0025,
+        500,
+    )
+    c = s.collision
+    assert (c.max_approach_table_angle_deg, c.max_approach_offset_deg, c.num_approach_offset_samples) == (
+        5,
+        10,
+        5,
+    )
+    assert (c.table_offset_m, c.approach_dist_m, c.delta_approach_m) == (0.005, 0.1, 0.005)
+    q = s.quality
+    assert (q.friction_coef, q.num_cone_faces, q.soft_fingers, q.torque_scaling) == (0.5, 8, True, 1000.0)
+    assert (q.num_quality_samples, q.label_threshold, q.friction_variance) == (25, 0.002, 0.1)
+    assert (q.sigma_grasp_trans_m, q.sigma_grasp_rot_rad) == (0.001, 0.001)
+    assert (q.sigma_obj_trans_m, q.sigma_obj_rot_rad, q.sigma_obj_com_m) == (0.005, 0.01, 0.01)
+    cam = s.camera
+    assert cam.images_per_stable_pose == 50
+    assert cam.radius_m == (0.65, 0.75) and cam.polar_rad == (0.057, 0.17)  # seed overview wins
+    assert cam.azimuth_rad == (0.0, pytest.approx(2 * math.pi))
+    assert cam.roll_rad == (pytest.approx(-0.2 * math.pi / 180), pytest.approx(0.2 * math.pi / 180))
+    assert cam.object_offset_m == (-0.1, 0.1) and cam.focal_px == (520, 530)
+    assert (cam.width_px, cam.height_px, cam.cx_px, cam.cy_px) == (600, 600, 299.5, 299.5)
+    assert (s.patch.crop_px, s.patch.final_px) == (96, 32)
+    n = s.noise
+    assert (n.at_generation, n.gamma_shape, n.gamma_scale, n.gp_rate, n.gp_sigma_m, n.gp_scaling_factor) == (
+        False,
+        1000.0,
+        0.001,
+        0.5,
+        0.005,
+        4,
+    )
+    assert (s.storage.format, s.storage.compression, s.storage.datapoints_per_chunk) == ("zarr", "zstd", 1000)
+    assert s.scheduler.address is None and s.scheduler.max_retries == 3
+
+
+# (kind of fault, spec data, field path the message must name)
+BAD_SPECS = [
+    ("negative object count", _with("objects.count", -5), "objects.count"),
+    (
+        "zero images per stable pose",
+        _with("camera.images_per_stable_pose", 0),
+        "camera.images_per_stable_pose",
+    ),
+    ("tilt range reversed", _with("camera.polar_rad", [0.17, 0.057]), "camera.polar_rad"),
+    ("radius range one-sided", _with("camera.radius_m", [0.65]), "camera.radius_m"),
+    ("unknown top-level key", _with("colour", "blue"), "colour"),
+    ("unknown nested key", _with("camera.fov", 60), "camera.fov"),
+    ("negative sampling friction", _with("grasps.friction_coef", -0.1), "grasps.friction_coef"),
+    ("negative quality friction", _with("quality.friction_coef", -1), "quality.friction_coef"),
+    ("chunk size 0", _with("storage.datapoints_per_chunk", 0), "storage.datapoints_per_chunk"),
+    ("unknown storage format", _with("storage.format", "parquet"), "storage.format"),
+    (
+        "string where a number goes",
+        _with("quality.num_quality_samples", "many"),
+        "quality.num_quality_samples",
+    ),
+    ("float where an int goes", _with("grasps.target_num_grasps", 2.5), "grasps.target_num_grasps"),
+    ("missing seed", {"name": "t"}, "seed"),
+    ("negative seed", _with("seed", -1), "seed"),
+    ("bad job name", _with("name", "my job/1"), "name"),
+    ("min width above max width", _with("gripper.min_width_m", 0.06), "min_width_m"),
+    ("crop larger than the image", _with("patch.crop_px", 700), "patch.crop_px"),
+    ("final patch above crop", _with("patch.final_px", 128), "final_px"),
+    (
+        "gzip level out of range",
+        {**MINIMAL, "storage": {"compression": "gzip", "compression_level": 15}},
+        "compression_level",
+    ),
+    ("directory source without a path", _with("objects.source", "directory"), "objects.path"),
+    ("unknown object family", _with("objects.families", ["box", "teapot"]), "objects.families"),
+    ("near plane beyond far plane", {**MINIMAL, "camera": {"z_near_m": 5.0, "z_far_m": 1.0}}, "z_near_m"),
+    ("NaN sigma", _with("quality.sigma_obj_trans_m", float("nan")), "quality.sigma_obj_trans_m"),
+    ("probability above 1", _with("noise.gp_rate", 1.5), "noise.gp_rate"),
+    ("bad Ray address", _with("scheduler.address", "http://head"), "scheduler.address"),
+    ("unknown render backend", _with("render.backend", "vulkan"), "render.backend"),
+    ("section given as a list", _with("camera", [1, 2]), "camera"),
+]
+
+
+def test_enough_kinds_of_bad_spec() -> None:
+    assert len({kind for kind, _, _ in BAD_SPECS}) >= 15
+
+
+@pytest.mark.parametrize(("kind", "data", "field"), BAD_SPECS, ids=[k for k, _, _ in BAD_SPECS])
+def test_bad_spec_refused_naming_the_field(tmp_path: Path, kind: str, data: dict, field: str) -> None:
+    path = _write(tmp_path, data)
+    before = sorted(tmp_path.iterdir())
+    result = CliRunner().invoke(cli, ["validate", str(path)])
+    assert result.exit_code == 1, result.output
+    assert field in result.output, result.output
+    assert str(path) in result.output
+    assert sorted(tmp_path.iterdir()) == before  # nothing written
+
+
+def test_error_names_value_and_allowed_range() -> None:
+    with pytest.raises(SpecError) as info:
+        parse_spec(_with("objects.count", -5))
+    (line,) = info.value.problems
+    assert "objects.count" in line and "-5" in line and "greater than or equal to 1" in line
+
+
+def test_unknown_key_lists_allowed_keys() -> None:
+    with pytest.raises(SpecError) as info:
+        parse_spec(_with("storage.formt", "zarr"))
+    (line,) = info.value.problems
+    assert "storage.formt" in line and "format" in line and "datapoints_per_chunk" in line
+
+
+def test_every_problem_reported_at_once() -> None:
+    data = _with("objects.count", 0)
+    data["storage"] = {"format": "csv", "datapoints_per_chunk": 0}
+    with pytest.raises(SpecError) as info:
+        parse_spec(data)
+    assert len(info.value.problems) == 3
+
+
+@pytest.mark.parametrize(
+    ("text", "reason"),
+    [
+        ("name: a\nseed: 1\nseed: 2\n", "duplicate key"),
+        ("- name\n- seed\n", "expected a mapping"),
+        ("name: a\nseed: !!python/object/apply:os.system ['true']\n", "not valid YAML"),
+        ("name: [unclosed\n", "not valid YAML"),
+    ],
+)
+def test_unsafe_or_malformed_yaml_refused(tmp_path: Path, text: str, reason: str) -> None:
+    with pytest.raises(SpecError, match=reason):
+        load_spec(_write(tmp_path, text))
+
+
+def test_missing_file_refused(tmp_path: Path) -> None:
+    result = CliRunner().invoke(cli, ["validate", str(tmp_path / "nope.yaml")])
+    assert result.exit_code == 1 and "nope.yaml" in result.output
+
+
+def test_run_with_bad_spec_writes_nothing(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    result = CliRunner().invoke(cli, ["run", str(_write(tmp_path, _with("objects.count", 0))), "--out", str(out)])
+    assert result.exit_code == 1
+    assert not out.exists()
+
+
+def test_config_hash_ignores_key_order_scheduler_and_uri() -> None:
+    a = parse_spec({"seed": 3, "name": "t", "camera": {"width_px": 640, "height_px": 480}})
+    b = parse_spec({"name": "t", "camera": {"height_px": 480, "width_px": 640}, "seed": 3})
+    assert a.config_hash() == b.config_hash()
+    c = parse_spec({**MINIMAL, "scheduler": {"num_cpus": 7}, "storage": {"uri": "/elsewhere"}})
+    assert c.config_hash() == parse_spec(MINIMAL).config_hash()
+
+
+@pytest.mark.parametrize(
+    "change",
+    [_with("seed", 1), _with("camera.images_per_stable_pose", 5), _with("storage.datapoints_per_chunk", 10)],
+)
+def test_config_hash_changes_with_data_fields(change: dict) -> None:
+    assert parse_spec(change).config_hash() != parse_spec(MINIMAL).config_hash()
+
+
+def test_specs_are_immutable() -> None:
+    spec = parse_spec(MINIMAL)
+    with pytest.raises(Exception):  # noqa: B017 - pydantic raises ValidationError for frozen models
+        spec.camera.width_px = 10  # type: ignore[misc]
+
+
+def test_schema_is_json_schema_of_every_section() -> None:
+    result = CliRunner().invoke(cli, ["schema"])
+    assert result.exit_code == 0
+    schema = json.loads(result.output)
+    assert set(schema["properties"]) == set(JobSpec.model_fields)
+    assert schema["additionalProperties"] is False
+    assert schema["required"] == ["name", "seed"]
