@@ -110,13 +110,14 @@ class StablePosesSpec(_Section):
         description="Keep poses with probability above this (DN api_defaults stp_min_prob 0.01; the generator's "
         "stable_pose_min_p 0.0 only saw poses the database had already pruned at 0.01).",
     )
-    merge_angle_deg: float = Field(
-        2.0,
+    merge_tolerance: float = Field(
+        0.01,
         ge=0.0,
-        le=45.0,
-        description="Poses whose table normals (in the object frame) are within this angle differ only by a "
-        "rotation about the table normal and are merged, their probabilities summed (our choice: round "
-        "objects otherwise give hundreds of tiny poses).",
+        le=0.5,
+        description="Poses whose resting shapes differ only by a rotation about the table normal are merged and "
+        "their probabilities summed. Two poses match when their rotation-invariant signatures (centre-of-mass "
+        "height, top height, inertia seen from the table) agree within this relative tolerance (our choice: "
+        "round and symmetric objects otherwise give hundreds of tiny, identical-looking poses).",
     )
     max_per_object: int = Field(
         20,

@@ -1,0 +1,202 @@
+"""Ferrari–Canny ε and force closure against hand-derived wrenches and invariances."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+from scipy.optimize import linprog, minimize
+from scipy.spatial import ConvexHull
+from scipy.spatial.transform import Rotation
+
+from factory.spec import QualitySpec
+from workers.quality import ferrari_canny_l1, force_closure, grasp_matrices, robust_ferrari_canny
+
+H = 0.02  # half side of a 4 cm cube, metres
+CUBE = dict(
+    points=np.array([[-H, 0, 0], [H, 0, 0]]),
+    normals=np.array([[-1.0, 0, 0], [1.0, 0, 0]]),
+    jaw_dirs=np.array([[1.0, 0, 0], [-1.0, 0, 0]]),
+    com=np.zeros(3),
+)
+
+
+def _cube_wrenches(mu: float, r: float, scale: float, k: int = 8) -> np.ndarray:
+    """The cube grasp's 20 wrenches, written out by hand (rows are wrenches, (20, 6)).
+
+    Contact 0 at (−h,0,0) has inward normal +x; x is parallel to it, so t1 = y and t2 = n × t1 = z:
+    cone edge j is f = (1, µ cos a, µ sin a) and its torque (−h,0,0) × f = (0, h µ sin a, −h µ cos a).
+    Contact 1 at (+h,0,0): inward −x, t1 = y, t2 = (−x) × y = −z: f = (−1, µ cos a, −µ sin a), torque
+    (h,0,0) × f = (0, h µ sin a, h µ cos a). Both normal force magnitudes are 1. Soft fingers add the
+    torsions ±π r² µ (±x) with zero force.
+    """
+    rows = []
+    for j in range(k):
+        a = 2 * np.pi * j / k
+        c, s = np.cos(a), np.sin(a)
+        rows.append([1, mu * c, mu * s, 0, scale * H * mu * s, -scale * H * mu * c])
+    for j in range(k):
+        a = 2 * np.pi * j / k
+        c, s = np.cos(a), np.sin(a)
+        rows.append([-1, mu * c, -mu * s, 0, scale * H * mu * s, scale * H * mu * c])
+    tau = scale * np.pi * r**2 * mu
+    rows += [[0, 0, 0, tau, 0, 0], [0, 0, 0, -tau, 0, 0], [0, 0, 0, -tau, 0, 0], [0, 0, 0, tau, 0, 0]]
+    return np.array(rows, dtype=np.float64)
+
+
+def _epsilon_by_facet_qp(W: np.ndarray) -> float:
+    """Dex-Net's own procedure: is the origin in the hull (LP), then the min-norm point of every facet."""
+    n = len(W)
+    inside = linprog(np.zeros(n), A_eq=np.vstack([W.T, np.ones(n)]), b_eq=np.r_[np.zeros(6), 1], bounds=(0, None))
+    if inside.status != 0:
+        return 0.0
+    best = np.inf
+    for simplex in ConvexHull(W).simplices:
+        V = W[simplex]
+        m = len(V)
+        res = minimize(
+            lambda a, V=V: float(np.sum((a @ V) ** 2)),
+            np.full(m, 1.0 / m),
+            jac=lambda a, V=V: 2 * V @ (a @ V),
+            bounds=[(0, 1)] * m,
+            constraints=[{"type": "eq", "fun": lambda a: a.sum() - 1}],
+            method="SLSQP",
+            options={"ftol": 1e-14, "maxiter": 200},
+        )
+        best = min(best, float(np.sqrt(res.fun)))
+    return best
+
+
+def test_cube_wrenches_match_hand_derivation() -> None:
+    G, in_cone = grasp_matrices(
+        CUBE["points"][None],
+        CUBE["normals"][None],
+        CUBE["jaw_dirs"][None],
+        CUBE["com"][None],
+        np.array([0.5]),
+        8,
+        True,
+        0.01,
+        1000.0,
+    )
+    assert in_cone.all()
+    np.testing.assert_allclose(G[0].T, _cube_wrenches(0.5, 0.01, 1000.0), atol=1e-12)
+
+
+@pytest.mark.parametrize("mu", [0.3, 0.5, 0.8])
+def test_cube_epsilon_equals_independent_value(mu: float) -> None:
+    expected = _epsilon_by_facet_qp(_cube_wrenches(mu, 0.01, 1000.0))
+    assert expected > 0
+    got = ferrari_canny_l1(**CUBE, friction=mu)
+    assert got == pytest.approx(expected, rel=1e-5)
+
+
+def test_jaw_outside_friction_cone_gives_zero() -> None:
+    mu = 0.5
+    tilt = np.arctan(mu) + 0.05  # just outside the cone
+    d0 = np.array([np.cos(tilt), np.sin(tilt), 0.0])
+    jaw = np.array([d0, -d0])
+    assert ferrari_canny_l1(CUBE["points"], CUBE["normals"], jaw, CUBE["com"], friction=mu) == 0.0
+    inside = np.arctan(mu) - 0.05
+    d1 = np.array([np.cos(inside), np.sin(inside), 0.0])
+    assert ferrari_canny_l1(CUBE["points"], CUBE["normals"], np.array([d1, -d1]), CUBE["com"], friction=mu) > 0
+
+
+def test_degenerate_wrenches_give_zero_not_an_exception() -> None:
+    # Without soft fingers and with µ = 0 every wrench lies on the x axis: a flat hull.
+    assert ferrari_canny_l1(**CUBE, friction=0.0, soft_fingers=False) == 0.0
+    same_point = dict(CUBE, points=np.zeros((2, 3)))
+    assert ferrari_canny_l1(**same_point) >= 0.0
+    nan = dict(CUBE, points=np.full((2, 3), np.nan))
+    assert ferrari_canny_l1(**nan) == 0.0
+
+
+def _random_grasp(rng: np.random.Generator) -> dict:
+    n0 = np.array([-1.0, 0, 0]) + 0.15 * rng.normal(size=3)
+    n1 = np.array([1.0, 0, 0]) + 0.15 * rng.normal(size=3)
+    return dict(
+        points=np.array([[-H, 0, 0], [H, 0, 0]]) + 0.003 * rng.normal(size=(2, 3)),
+        normals=np.array([n0 / np.linalg.norm(n0), n1 / np.linalg.norm(n1)]),
+        jaw_dirs=np.array([[1.0, 0, 0], [-1.0, 0, 0]]),
+        com=0.004 * rng.normal(size=3),
+    )
+
+
+def test_swapping_contacts_leaves_epsilon_unchanged() -> None:
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        g = _random_grasp(rng)
+        swapped = {k: (v[::-1] if k != "com" else v) for k, v in g.items()}
+        assert ferrari_canny_l1(**swapped) == pytest.approx(ferrari_canny_l1(**g), rel=1e-9, abs=1e-12)
+
+
+def test_rigid_motion_leaves_epsilon_unchanged() -> None:
+    rng = np.random.default_rng(4)
+    for _ in range(20):
+        g = _random_grasp(rng)
+        R = Rotation.random(random_state=rng.integers(1 << 31)).as_matrix()
+        t = rng.normal(size=3)
+        moved = dict(
+            points=g["points"] @ R.T + t,
+            normals=g["normals"] @ R.T,
+            jaw_dirs=g["jaw_dirs"] @ R.T,
+            com=R @ g["com"] + t,
+        )
+        # The cone's first tangent follows the object's x axis, which moves with the object.
+        assert ferrari_canny_l1(**moved, frame=R) == pytest.approx(ferrari_canny_l1(**g), rel=1e-9, abs=1e-12)
+
+
+def test_force_closure_two_point_test() -> None:
+    mu = 0.5
+    assert force_closure(CUBE["points"], CUBE["normals"], mu)
+    # normal tilted beyond arctan µ from the contact line
+    tilt = np.arctan(mu) + 0.02
+    bad = CUBE["normals"].copy()
+    bad[1] = [np.cos(tilt), np.sin(tilt), 0.0]
+    assert not force_closure(CUBE["points"], bad, mu)
+    tilt = np.arctan(mu) - 0.02
+    bad[1] = [np.cos(tilt), np.sin(tilt), 0.0]
+    assert force_closure(CUBE["points"], bad, mu)
+    # the normal's sign is ignored, as in Dex-Net
+    assert force_closure(CUBE["points"], -CUBE["normals"], mu)
+
+
+def _box_mesh() -> trimesh.Trimesh:
+    return trimesh.creation.box((2 * H, 2 * H, 2 * H))
+
+
+def test_robust_epsilon_without_uncertainty_is_the_deterministic_value() -> None:
+    spec = QualitySpec(
+        num_quality_samples=5,
+        sigma_grasp_trans_m=0,
+        sigma_grasp_rot_rad=0,
+        sigma_obj_trans_m=0,
+        sigma_obj_rot_rad=0,
+        sigma_obj_com_m=0,
+        friction_variance=0,
+    )
+    q = robust_ferrari_canny(
+        _box_mesh(), np.zeros((1, 3)), np.array([[1.0, 0, 0]]), 0.05, spec, 0.01, np.random.default_rng(0)
+    )
+    assert q[0] == pytest.approx(ferrari_canny_l1(**CUBE, friction=0.5), rel=1e-9)
+
+
+def test_robust_epsilon_reproducible_from_its_seed() -> None:
+    spec = QualitySpec()
+    centers = np.array([[0, 0, 0], [0, 0.01, 0.005]])
+    axes = np.array([[1.0, 0, 0], [0, 1.0, 0]])
+    a = robust_ferrari_canny(_box_mesh(), centers, axes, 0.05, spec, 0.01, np.random.default_rng(11))
+    b = robust_ferrari_canny(_box_mesh(), centers, axes, 0.05, spec, 0.01, np.random.default_rng(11))
+    c = robust_ferrari_canny(_box_mesh(), centers, axes, 0.05, spec, 0.01, np.random.default_rng(12))
+    assert a.tobytes() == b.tobytes()
+    assert not np.array_equal(a, c)
+    # uncertainty only lowers the centred cube grasp's quality on average
+    assert 0 < a[0] < ferrari_canny_l1(**CUBE)
+
+
+def test_robust_epsilon_zero_when_object_wider_than_the_opening() -> None:
+    wide = trimesh.creation.box((0.08, 0.08, 0.08))
+    q = robust_ferrari_canny(
+        wide, np.zeros((1, 3)), np.array([[1.0, 0, 0]]), 0.05, QualitySpec(), 0.01, np.random.default_rng(0)
+    )
+    assert q[0] == 0.0

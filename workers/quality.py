@@ -1,0 +1,316 @@
+"""Grasp quality: the two-point force-closure test and Ferrari–Canny ε (L1), deterministic and robust.
+
+Conventions follow Dex-Net's ``PointGraspMetrics3D`` (dexnet2-facts.md §3.2): friction cones around the
+INWARD normal with the first tangent aligned to the object x axis; a contact whose jaw direction lies
+outside its cone is rejected (ε = 0); cone forces and their torques about the centre of mass are scaled
+by the normal force magnitude max(0, jaw · inward normal); soft-finger torsion columns
+±π r² µ (magnitude · inward normal); torques are multiplied by ``torque_scaling`` so that forces (N) and
+torques (N·m) are commensurate. ε is in the units of that scaled wrench space; Dex-Net labels a grasp
+positive when its robust ε exceeds δ = 0.002.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import trimesh
+from scipy.spatial import ConvexHull, QhullError
+from scipy.spatial.transform import Rotation
+
+from workers.contacts import close_jaws
+
+# Hull facets closer to the origin than this count as passing through it (origin on the boundary: ε = 0).
+_ON_BOUNDARY = 1e-12
+# Qhull without pre-merging: on 3,000 perturbed two-contact wrench sets it matched the default options
+# ("Qbb Qc Qz Qx Q12") to 1e-15 and ran 3.7× faster (0.34 vs 1.25 ms a hull in 6-D).
+_QHULL_OPTIONS = "Q0"
+
+
+def force_closure(points: np.ndarray, normals: np.ndarray, friction: float | np.ndarray) -> np.ndarray:
+    """Two-point antipodal test: each contact's inward normal within arctan µ of the line to the other.
+
+    As Dex-Net's ``force_closure``, the absolute projection is used, so the normal's sign is ignored.
+
+    Parameters
+    ----------
+    points : (..., 2, 3) float64 contact points, metres.
+    normals : (..., 2, 3) float64 unit surface normals.
+    friction : float or (...,) friction coefficient µ ≥ 0.
+
+    Returns
+    -------
+    (...,) bool
+    """
+    points = np.asarray(points, dtype=np.float64)
+    normals = np.asarray(normals, dtype=np.float64)
+    line = points[..., 1, :] - points[..., 0, :]
+    length = np.linalg.norm(line, axis=-1)
+    safe = np.where(length > 0, length, 1.0)
+    line = line / safe[..., None]
+    cos_limit = np.cos(np.arctan(np.asarray(friction, dtype=np.float64)))
+    cos0 = np.abs(np.einsum("...i,...i->...", normals[..., 0, :], line))
+    cos1 = np.abs(np.einsum("...i,...i->...", normals[..., 1, :], line))
+    return (length > 0) & (cos0 >= cos_limit) & (cos1 >= cos_limit)
+
+
+def _tangents(inward: np.ndarray, frame: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Tangent bases (t1, t2), each (..., 3), with t1 the tangent direction closest to the object x axis.
+
+    ``frame`` (3, 3) holds the object's x and y axes as its first two columns. Dex-Net picks t1 from 1,000
+    discrete tangent directions; the projection of x onto the tangent plane is the exact maximiser. Where
+    the normal is parallel to x, y is projected instead.
+    """
+    ex, ey = frame[:, 0], frame[:, 1]
+    t1 = ex - np.einsum("...i,i->...", inward, ex)[..., None] * inward
+    norm = np.linalg.norm(t1, axis=-1, keepdims=True)
+    alt = ey - np.einsum("...i,i->...", inward, ey)[..., None] * inward
+    t1 = np.where(norm > 1e-9, t1, alt)
+    t1 = t1 / np.linalg.norm(t1, axis=-1, keepdims=True)
+    t2 = np.cross(inward, t1)
+    return t1, t2
+
+
+def grasp_matrices(
+    points: np.ndarray,
+    normals: np.ndarray,
+    jaw_dirs: np.ndarray,
+    com: np.ndarray,
+    friction: np.ndarray,
+    cone_faces: int,
+    soft_fingers: bool,
+    finger_radius: float,
+    torque_scaling: float,
+    frame: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Grasp (wrench) matrices of m two-contact grasps.
+
+    Parameters
+    ----------
+    points, normals, jaw_dirs : (m, 2, 3) float64
+        Contact points (metres), unit OUTWARD normals, unit jaw closing directions.
+    com : (m, 3) float64
+        Centre of mass, metres.
+    friction : (m,) float64
+        Friction coefficient per grasp.
+    frame : (3, 3) float64, optional
+        Object axes as columns in the frame of the points (identity: the points are in the object frame).
+
+    Returns
+    -------
+    G : (m, 6, 2·cone_faces + 4·soft_fingers) float64
+        Columns are wrenches: force (N) over torque_scaling × torque (N·m).
+    in_cone : (m,) bool
+        Both jaw directions lie inside their friction cones; ε is 0 where False.
+    """
+    inward = -normals
+    t1, t2 = _tangents(inward, np.eye(3) if frame is None else np.asarray(frame, dtype=np.float64))
+    mu = friction[:, None, None]
+    angles = 2.0 * np.pi * np.arange(cone_faces) / cone_faces
+    # (m, 2, k, 3) cone edge vectors: n_in + µ (t1 cos + t2 sin)
+    cone = inward[:, :, None, :] + mu[..., None] * (
+        np.cos(angles)[None, None, :, None] * t1[:, :, None, :]
+        + np.sin(angles)[None, None, :, None] * t2[:, :, None, :]
+    )
+    normal_part = np.einsum("mci,mci->mc", jaw_dirs, inward)
+    tangential = np.linalg.norm(jaw_dirs - normal_part[..., None] * inward, axis=-1)
+    in_cone = ((normal_part > 0) & (tangential <= friction[:, None] * normal_part)).all(axis=1)
+    magnitude = np.maximum(normal_part, 0.0)  # (m,2)
+
+    forces = magnitude[..., None, None] * cone  # (m,2,k,3)
+    arms = points - com[:, None, :]  # (m,2,3)
+    torques = np.cross(arms[:, :, None, :], forces)  # (m,2,k,3)
+    m = len(points)
+    wrenches = [np.concatenate([forces, torque_scaling * torques], axis=-1).reshape(m, 2 * cone_faces, 6)]
+    if soft_fingers:
+        torsion = (np.pi * finger_radius**2) * friction[:, None, None] * magnitude[..., None] * inward
+        torsion = torque_scaling * torsion  # (m,2,3)
+        zeros = np.zeros_like(torsion)
+        soft = np.concatenate([np.concatenate([zeros, torsion], -1), np.concatenate([zeros, -torsion], -1)], axis=1)
+        wrenches.append(soft)
+    return np.concatenate(wrenches, axis=1).transpose(0, 2, 1), in_cone
+
+
+def epsilon_from_wrenches(G: np.ndarray) -> float:
+    """Ferrari–Canny ε of one grasp matrix: distance from the origin to the nearest facet of the convex hull
+    of its columns when the origin lies strictly inside, else 0.
+
+    Qhull's facet equations (unit outward normal n, offset b, n·x + b ≤ 0 inside) give the distance from the
+    origin to each facet plane directly as −b. For an interior point the nearest boundary point lies on the
+    nearest facet plane, which is the same value Dex-Net obtains with one QP per facet. Degenerate
+    (rank-deficient) wrench sets raise in Qhull and give 0.
+
+    G : (6, k) float64.
+    """
+    if not np.all(np.isfinite(G)):
+        return 0.0
+    try:
+        hull = ConvexHull(G.T, qhull_options=_QHULL_OPTIONS)
+    except (QhullError, ValueError):
+        return 0.0
+    distance = float(np.min(-hull.equations[:, -1]))
+    return distance if distance > _ON_BOUNDARY else 0.0
+
+
+def ferrari_canny_l1(
+    points: np.ndarray,
+    normals: np.ndarray,
+    jaw_dirs: np.ndarray,
+    com: np.ndarray,
+    friction: float = 0.5,
+    cone_faces: int = 8,
+    soft_fingers: bool = True,
+    finger_radius: float = 0.01,
+    torque_scaling: float = 1000.0,
+    frame: np.ndarray | None = None,
+) -> float:
+    """Ferrari–Canny ε (L1) of a two-contact grasp, exactly as Dex-Net computes it.
+
+    Parameters
+    ----------
+    points : (2, 3) contact points, metres.
+    normals : (2, 3) unit OUTWARD surface normals at the contacts.
+    jaw_dirs : (2, 3) unit direction each jaw closes in.
+    com : (3,) centre of mass, metres.
+    friction : friction coefficient µ.
+    cone_faces : friction-cone faces.
+    soft_fingers : add the ±π r² µ n torsion columns.
+    finger_radius : soft-finger radius r, metres.
+    torque_scaling : multiplier of torques in the wrench space.
+    frame : (3, 3) object axes as columns, when the inputs are not in the object frame (default identity);
+        the cone's first tangent follows the object x axis.
+
+    Returns
+    -------
+    ε ≥ 0; 0 when a jaw direction lies outside its friction cone or the hull is degenerate.
+    """
+    return float(
+        epsilon_batch(
+            np.asarray(points, dtype=np.float64)[None],
+            np.asarray(normals, dtype=np.float64)[None],
+            np.asarray(jaw_dirs, dtype=np.float64)[None],
+            np.asarray(com, dtype=np.float64).reshape(1, 3),
+            np.array([friction], dtype=np.float64),
+            cone_faces,
+            soft_fingers,
+            finger_radius,
+            torque_scaling,
+            frame=frame,
+        )[0]
+    )
+
+
+def epsilon_batch(
+    points: np.ndarray,
+    normals: np.ndarray,
+    jaw_dirs: np.ndarray,
+    com: np.ndarray,
+    friction: np.ndarray,
+    cone_faces: int,
+    soft_fingers: bool,
+    finger_radius: float,
+    torque_scaling: float,
+    valid: np.ndarray | None = None,
+    frame: np.ndarray | None = None,
+) -> np.ndarray:
+    """Ferrari–Canny ε of m grasps (shapes as :func:`grasp_matrices`); 0 where ``valid`` (m,) is False."""
+    G, in_cone = grasp_matrices(
+        points, normals, jaw_dirs, com, friction, cone_faces, soft_fingers, finger_radius, torque_scaling, frame
+    )
+    ok = in_cone if valid is None else in_cone & valid
+    eps = np.zeros(len(points))
+    for i in np.flatnonzero(ok):
+        eps[i] = epsilon_from_wrenches(G[i])
+    return eps
+
+
+@dataclass(frozen=True)
+class Perturbations:
+    """The Monte-Carlo draws of the robust metric for n grasps × s samples (dexnet2-facts.md §3.3).
+
+    obj_rot : (n, s, 3, 3) object rotation; obj_trans : (n, s, 3) metres; com_offset : (n, s, 3) metres
+    (the centre of mass in the object frame); grasp_trans : (n, s, 3) metres; grasp_rot : (n, s, 3, 3)
+    rotation applied to the jaw axis; friction : (n, s).
+    """
+
+    obj_rot: np.ndarray
+    obj_trans: np.ndarray
+    com_offset: np.ndarray
+    grasp_trans: np.ndarray
+    grasp_rot: np.ndarray
+    friction: np.ndarray
+
+
+def sample_perturbations(n: int, spec, rng: np.random.Generator) -> Perturbations:
+    """Draw the robust metric's perturbations for n grasps from ``spec`` (a :class:`QualitySpec`).
+
+    Rotations are exp([ξ]×) with ξ ~ N(0, σ² I); translations N(0, σ² I); friction
+    N(µ, variance) clipped at 0 (release) or to [0, 1] (supplement), per ``spec.friction_clip``.
+    """
+    s = spec.num_quality_samples
+
+    def rotations(sigma: float) -> np.ndarray:
+        return Rotation.from_rotvec(rng.normal(0.0, sigma, size=(n * s, 3))).as_matrix().reshape(n, s, 3, 3)
+
+    obj_rot = rotations(spec.sigma_obj_rot_rad)
+    obj_trans = rng.normal(0.0, spec.sigma_obj_trans_m, size=(n, s, 3))
+    com_offset = rng.normal(0.0, spec.sigma_obj_com_m, size=(n, s, 3))
+    grasp_rot = rotations(spec.sigma_grasp_rot_rad)
+    grasp_trans = rng.normal(0.0, spec.sigma_grasp_trans_m, size=(n, s, 3))
+    friction = spec.friction_coef + np.sqrt(spec.friction_variance) * rng.standard_normal(size=(n, s))
+    friction = np.clip(friction, 0.0, 1.0 if spec.friction_clip == "unit" else None)
+    return Perturbations(obj_rot, obj_trans, com_offset, grasp_trans, grasp_rot, friction)
+
+
+def robust_ferrari_canny(
+    mesh: trimesh.Trimesh,
+    centers: np.ndarray,
+    axes: np.ndarray,
+    width: float,
+    spec,
+    finger_radius: float,
+    rng: np.random.Generator,
+) -> np.ndarray:
+    """Robust ε: the mean of Ferrari–Canny ε over ``spec.num_quality_samples`` perturbed configurations.
+
+    Each sample perturbs the object pose and centre of mass, the gripper pose and the friction coefficient
+    (:func:`sample_perturbations`), and finds the contacts again by closing the jaws on the perturbed
+    object. The perturbed gripper is expressed in the perturbed object's frame, so every sample's rays are
+    cast against the one unperturbed mesh in a single batch; ε is invariant under the rigid motion.
+
+    Parameters
+    ----------
+    mesh : watertight object mesh, metres, centre of mass at the origin.
+    centers : (n, 3) grasp centres, metres; axes : (n, 3) unit jaw axes; width : opening, metres.
+    spec : :class:`factory.spec.QualitySpec`.
+
+    Returns
+    -------
+    (n,) float64 robust ε.
+    """
+    centers = np.asarray(centers, dtype=np.float64).reshape(-1, 3)
+    axes = np.asarray(axes, dtype=np.float64).reshape(-1, 3)
+    n, s = len(centers), spec.num_quality_samples
+    if n == 0:
+        return np.zeros(0)
+    p = sample_perturbations(n, spec, rng)
+    world_centers = centers[:, None, :] + p.grasp_trans  # (n,s,3)
+    world_axes = np.einsum("nsij,nj->nsi", p.grasp_rot, axes)
+    # Into the perturbed object's frame: x_obj = Rᵀ (x − t).
+    inv = p.obj_rot.transpose(0, 1, 3, 2)
+    obj_centers = np.einsum("nsij,nsj->nsi", inv, world_centers - p.obj_trans)
+    obj_axes = np.einsum("nsij,nsj->nsi", inv, world_axes)
+    contacts = close_jaws(mesh, obj_centers.reshape(-1, 3), obj_axes.reshape(-1, 3), width)
+    eps = epsilon_batch(
+        contacts.points,
+        contacts.normals,
+        contacts.jaw_dirs,
+        p.com_offset.reshape(-1, 3),
+        p.friction.reshape(-1),
+        spec.num_cone_faces,
+        spec.soft_fingers,
+        finger_radius,
+        spec.torque_scaling,
+        valid=contacts.valid,
+    )
+    return eps.reshape(n, s).mean(axis=1)
