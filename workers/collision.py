@@ -1,0 +1,240 @@
+"""Table alignment and approach collision checking of grasps in one stable pose (Dex-Net 2.0 stage 1, facts §1.3).
+
+For each grasp and stable pose:
+
+1. align: of ``approach_angle_samples`` approach angles θ in [0, 2π), keep the one whose approach x points most
+   nearly down into the table (maximises x · −ẑ_table);
+2. reject: a grasp is aligned only if ψ = arccos(|ẑ_table · x|) < ``max_approach_table_angle_deg``; unaligned
+   grasps give no datapoints for this pose;
+3. check: for each offset φ of ``num_approach_offset_samples`` evenly spaced over ±``max_approach_offset_deg``,
+   rotate the approach angle to θ + φ and step the gripper back along −x from 0 to ``approach_dist_m`` in
+   ``delta_approach_m`` steps; the grasp is collision-free if any φ gives a path that touches neither the object
+   nor the table.
+
+The table's top face lies at z = −``table_offset_m`` in the table frame, where the stable pose rests the object
+on z = 0: the same as Dex-Net lifting the object by table_offset, so the gripper may dip 5 mm below the support
+plane. Approach angles are measured in the object frame, as Dex-Net stores them: the table normal is taken in
+object coordinates (row 2 of the stable-pose rotation) and ``grasp_frames(axes_obj, approach_angles)`` gives the
+stored grasp's rotation.
+
+The discrete path is checked exactly but not pose by pose. A box stepped back by s occupies the box shifted by
+−s x; when the step δ is no longer than the box along x, consecutive poses overlap, so the union of all poses is
+one box stretched over the path, and it collides exactly when some pose does. With the defaults (δ = 5 mm,
+fingers 5 cm, palm 13 cm long) each φ costs three box tests instead of 63; a box shorter than δ keeps its
+separate poses.
+
+Object collision is python-fcl boxes against the mesh's BVH. fcl tests surfaces only and misses a box wholly
+inside the mesh, so a box whose centre lies inside the (watertight) mesh also counts: a box that is partly
+inside crosses the surface and fcl finds it, so "centre inside" is exact for the remaining case.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import fcl
+import numpy as np
+import trimesh
+
+from factory.spec import CollisionSpec, GripperSpec
+from workers.gripper import grasp_frames, gripper_boxes
+
+# Slack when counting approach steps, so 0.1 m / 0.005 m gives 21 poses despite rounding.
+_STEP_SLACK = 1e-9
+
+
+@dataclass(frozen=True)
+class PoseCollision:
+    """Alignment and collision results for n grasps in one stable pose. Arrays are read-only.
+
+    Attributes
+    ----------
+    aligned : (n,) bool
+        The best approach is within ``max_approach_table_angle_deg`` of the table normal.
+    collision_free : (n,) bool
+        Some approach offset φ gives a collision-free path; False wherever not aligned.
+    approach_angles : (n,) float
+        The aligned (φ = 0) approach angle θ in the object frame, radians: the grasp's stored pose.
+    psi : (n,) float
+        Angle between the aligned approach axis and the table normal, radians, in [0, π/2].
+    T_table_grasp : (n, 4, 4) float
+        Grasp poses in the table frame at the aligned approach angle: rotation columns are the grasp x, y, z
+        axes, translation is the grasp centre, metres. Defined for every grasp; only aligned rows give datapoints.
+    """
+
+    aligned: np.ndarray
+    collision_free: np.ndarray
+    approach_angles: np.ndarray
+    psi: np.ndarray
+    T_table_grasp: np.ndarray
+
+    def __post_init__(self) -> None:
+        for field in fields(self):
+            getattr(self, field.name).setflags(write=False)
+
+
+class GraspCollisionChecker:
+    """Checks grasps on one object in any of its stable poses; build it once per object.
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh
+        The prepared object in its object frame, metres; must be watertight (the inside test counts crossings).
+    gripper : GripperSpec
+        Gripper geometry; it approaches fully open (``max_width_m``).
+    collision : CollisionSpec
+        Alignment and approach-path settings.
+    """
+
+    def __init__(self, mesh: trimesh.Trimesh, gripper: GripperSpec, collision: CollisionSpec) -> None:
+        if not mesh.is_watertight:
+            raise ValueError("the collision mesh must be watertight: the inside test relies on a closed surface")
+        self._collision = collision
+        bvh = fcl.BVHModel()
+        bvh.beginModel(len(mesh.vertices), len(mesh.faces))
+        bvh.addSubModel(np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64))
+        bvh.endModel()
+        self._object = fcl.CollisionObject(bvh, fcl.Transform())
+        self._rays = mesh.ray
+        self._bounds = np.array(mesh.bounds, dtype=np.float64)
+
+        centers, half_extents = gripper_boxes(gripper)
+        self._piece_centers, self._piece_half = _path_pieces(centers, half_extents, _approach_steps(collision))
+        self._pieces = [fcl.CollisionObject(fcl.Box(*(2.0 * half))) for half in self._piece_half]
+        self._request = fcl.CollisionRequest()
+
+        k = collision.approach_angle_samples
+        self._angle_samples = 2.0 * np.pi * np.arange(k) / k
+        self._offsets = _approach_offsets(collision)
+        self._max_psi = np.radians(collision.max_approach_table_angle_deg)
+
+    def check(self, T_table_obj: np.ndarray, centers: np.ndarray, axes: np.ndarray) -> PoseCollision:
+        """Align and collision-check grasps with the object in one stable pose.
+
+        Parameters
+        ----------
+        T_table_obj : (4, 4) float
+            Rigid transform placing the object in the table frame (table normal +z, object resting on z = 0),
+            metres; e.g. a transform from ``trimesh.poses.compute_stable_poses``.
+        centers : (n, 3) float
+            Grasp centres in the object frame, metres.
+        axes : (n, 3) float
+            Jaw axes in the object frame (normalised here).
+
+        Returns
+        -------
+        PoseCollision
+        """
+        T = np.asarray(T_table_obj, dtype=np.float64)
+        centers = np.asarray(centers, dtype=np.float64)
+        axes = np.asarray(axes, dtype=np.float64)
+        if T.shape != (4, 4) or centers.ndim != 2 or centers.shape[1] != 3 or axes.shape != centers.shape:
+            raise ValueError(
+                f"T_table_obj must be (4, 4) and centers, axes (n, 3); got {T.shape}, {centers.shape}, {axes.shape}"
+            )
+        n = len(centers)
+        angles, psi = self._align(axes, T[2, :3])
+        aligned = psi < self._max_psi
+        collision_free = np.zeros(n, dtype=bool)
+        collision_free[aligned] = self._path_free(T, centers[aligned], axes[aligned], angles[aligned])
+
+        T_obj_grasp = np.tile(np.eye(4), (n, 1, 1))
+        T_obj_grasp[:, :3, :3] = grasp_frames(axes, angles)
+        T_obj_grasp[:, :3, 3] = centers
+        return PoseCollision(aligned, collision_free, angles, psi, T @ T_obj_grasp)
+
+    def _align(self, axes: np.ndarray, normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Best sampled approach angle (n,) and its ψ (n,), radians, for a table normal (3,) in object coordinates."""
+        unrotated = grasp_frames(axes, np.zeros(len(axes)))
+        x0_up = unrotated[:, :, 0] @ normal
+        z0_up = unrotated[:, :, 2] @ normal
+        # x(θ) = cos θ x0 − sin θ z0, so x(θ) · −n over all samples is (n, k)
+        down = np.sin(self._angle_samples) * z0_up[:, None] - np.cos(self._angle_samples) * x0_up[:, None]
+        best = np.argmax(down, axis=1)
+        best_down = down[np.arange(len(axes)), best]
+        return self._angle_samples[best], np.arccos(np.clip(np.abs(best_down), 0.0, 1.0))
+
+    def _path_free(self, T: np.ndarray, centers: np.ndarray, axes: np.ndarray, angles: np.ndarray) -> np.ndarray:
+        """(m,) bool: some approach offset gives a clear path, for m aligned grasps in object coordinates."""
+        m, f = len(centers), len(self._offsets)
+        rotations = grasp_frames(np.repeat(axes, f, axis=0), (angles[:, None] + self._offsets).ravel())
+        rotations = rotations.reshape(m, f, 3, 3)
+        # (m, f, p, 3) path-piece centres in the object frame
+        piece_centers = centers[:, None, None, :] + np.einsum("mfij,pj->mfpi", rotations, self._piece_centers)
+
+        # Table: a piece's lowest vertex sits its half extents, projected on the normal, below its centre.
+        normal, height = T[2, :3], T[2, 3]
+        normal_spread = np.abs(np.einsum("i,mfij->mfj", normal, rotations)) @ self._piece_half.T
+        lowest = piece_centers @ normal + height - normal_spread
+        on_table = np.any(lowest < -self._collision.table_offset_m, axis=2)
+
+        # Broad phase: object-frame AABB of each piece against the object's; skip paths already on the table.
+        reach = np.einsum("mfij,pj->mfpi", np.abs(rotations), self._piece_half)
+        low, high = self._bounds
+        near = np.all((piece_centers + reach >= low) & (piece_centers - reach <= high), axis=3)
+        near &= ~on_table[:, :, None]
+
+        inside = np.zeros_like(near)
+        if near.any():
+            inside[near] = self._rays.contains_points(piece_centers[near])
+        blocked = on_table | inside.any(axis=2)
+
+        free = np.zeros(m, dtype=bool)
+        for g in range(m):
+            for o in range(f):
+                if not blocked[g, o] and not self._touches_surface(rotations[g, o], piece_centers[g, o], near[g, o]):
+                    free[g] = True
+                    break
+        return free
+
+    def _touches_surface(self, rotation: np.ndarray, piece_centers: np.ndarray, near: np.ndarray) -> bool:
+        """fcl test of the path pieces marked ``near`` (p,) at one rotation (3, 3) and centres (p, 3), metres."""
+        for p in np.flatnonzero(near):
+            piece = self._pieces[p]
+            piece.setTransform(fcl.Transform(rotation, piece_centers[p]))
+            if fcl.collide(piece, self._object, self._request, fcl.CollisionResult()):
+                return True
+        return False
+
+
+def _approach_steps(collision: CollisionSpec) -> np.ndarray:
+    """(k,) distances the gripper steps back, metres: 0, δ, 2δ, … up to approach_dist_m."""
+    count = int(np.floor(collision.approach_dist_m / collision.delta_approach_m + _STEP_SLACK)) + 1
+    return collision.delta_approach_m * np.arange(count)
+
+
+def _approach_offsets(collision: CollisionSpec) -> np.ndarray:
+    """(f,) approach-angle offsets φ, radians, evenly spaced over ±max; a single sample is φ = 0."""
+    if collision.num_approach_offset_samples == 1:
+        return np.zeros(1)
+    limit = np.radians(collision.max_approach_offset_deg)
+    return np.linspace(-limit, limit, collision.num_approach_offset_samples)
+
+
+def _path_pieces(centers: np.ndarray, half_extents: np.ndarray, steps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Boxes whose union is each gripper box at every step back along −x.
+
+    Parameters
+    ----------
+    centers, half_extents : (b, 3) float
+        Gripper boxes in the grasp frame, metres (x = approach).
+    steps : (k,) float
+        Evenly spaced distances stepped back along −x, metres, starting at 0.
+
+    Returns
+    -------
+    centers, half_extents : (p, 3) float
+        One box stretched over the path for each box at least as long along x as the step, else one box per step.
+    """
+    reach = steps[-1]
+    step = steps[1] - steps[0] if len(steps) > 1 else 0.0
+    back = np.array([1.0, 0.0, 0.0])
+    piece_centers, piece_half = [], []
+    for center, half in zip(centers, half_extents, strict=True):
+        if 2.0 * half[0] >= step:
+            piece_centers.append(center - back * reach / 2.0)
+            piece_half.append(half + back * reach / 2.0)
+        else:
+            piece_centers.extend(center - back * s for s in steps)
+            piece_half.extend(half for _ in steps)
+    return np.array(piece_centers), np.array(piece_half)

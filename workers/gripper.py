@@ -1,0 +1,104 @@
+"""The parallel-jaw gripper in its grasp frame: Dex-Net's frame convention and the collision boxes.
+
+Grasp frame (Dex-Net 2.0 ``grasp.py`` ``unrotated_full_axis`` / ``rotated_full_axis``, facts §1.3 item 5):
+
+- y is the jaw (grasp) axis, pointing from one finger to the other;
+- the unrotated x0 is ``[y1, -y0, 0]`` normalised, or ``[1, 0, 0]`` when the jaw axis is parallel to z
+  (the formula then has no direction); x0 is always perpendicular to y;
+- z0 = x0 × y, so (x0, y, z0) is right-handed;
+- the frame is then rotated about y by the approach angle θ, right-hand rule:
+  x = cos θ x0 − sin θ z0, z = sin θ x0 + cos θ z0.
+
+x is the approach direction: the gripper moves along +x towards the object, its fingertips point along +x,
+and stepping the gripper back moves it along −x. The origin is the grasp centre, midway between the jaws.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from factory.spec import GripperSpec
+
+# Below this |[y1, -y0]| the jaw axis is parallel to z to working precision: x0 falls back to [1, 0, 0].
+_DEGENERATE_XY = 1e-12
+
+
+def grasp_frames(axes: np.ndarray, approach_angles: np.ndarray) -> np.ndarray:
+    """Rotation matrices of grasp frames from jaw axes and approach angles.
+
+    Parameters
+    ----------
+    axes : (n, 3) float
+        Jaw axes in the input frame; normalised here, so any non-zero length will do.
+    approach_angles : (n,) float
+        Rotation θ about the jaw axis, radians, right-hand rule, measured from the unrotated x0.
+
+    Returns
+    -------
+    frames : (n, 3, 3) float
+        Proper rotations whose columns are the grasp x (approach), y (jaw) and z axes in the input frame,
+        i.e. ``R_input_grasp``.
+    """
+    y = np.asarray(axes, dtype=np.float64)
+    theta = np.asarray(approach_angles, dtype=np.float64)
+    if y.ndim != 2 or y.shape[1] != 3 or theta.shape != (len(y),):
+        raise ValueError(f"axes must be (n, 3) and approach_angles (n,), got {y.shape} and {theta.shape}")
+    length = np.linalg.norm(y, axis=1)
+    if np.any(length == 0.0) or not np.all(np.isfinite(length)):
+        raise ValueError("every jaw axis must be finite and non-zero")
+    y = y / length[:, None]
+
+    x0 = np.stack([y[:, 1], -y[:, 0], np.zeros(len(y))], axis=1)
+    xy_length = np.linalg.norm(x0, axis=1)
+    degenerate = xy_length < _DEGENERATE_XY
+    x0 = np.where(degenerate[:, None], np.array([1.0, 0.0, 0.0]), x0 / np.where(degenerate, 1.0, xy_length)[:, None])
+    z0 = np.cross(x0, y)
+
+    cos, sin = np.cos(theta)[:, None], np.sin(theta)[:, None]
+    x = cos * x0 - sin * z0
+    z = sin * x0 + cos * z0
+    return np.stack([x, y, z], axis=2)
+
+
+def gripper_boxes(spec: GripperSpec, width_m: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The gripper's collision boxes (two fingers and the palm), axis-aligned with the grasp frame.
+
+    ``spec.finger_extents_m`` and ``spec.palm_extents_m`` are sizes along (jaw axis = grasp y,
+    thickness = grasp z, approach = grasp x). With fingertip offset t = finger thickness / 2 (the tips
+    pass the grasp centre by half a finger, so the contact patch is centred on the grasp):
+
+    - fingers: centred on y = ±(w/2 + finger_jaw/2), so their inner faces are w apart; they span approach
+      x ∈ [t − finger_len, t] and z ∈ ±finger_thickness/2;
+    - palm: centred on y = z = 0, spanning approach x ∈ [t − finger_len − palm_len, t − finger_len].
+
+    With the YuMi defaults (w = 0.05 m) the three boxes span 0.1808 m of approach, 0.0904 m of jaw axis
+    and 0.075 m of thickness: the ±9.04 × ±4.52 × ±3.75 cm bounding box of the YuMi collision mesh.
+
+    Parameters
+    ----------
+    spec : GripperSpec
+        Gripper geometry, metres.
+    width_m : float, optional
+        Jaw opening w, metres, within [spec.min_width_m, spec.max_width_m]. Defaults to spec.max_width_m:
+        the gripper approaches fully open.
+
+    Returns
+    -------
+    centers : (3, 3) float
+        Box centres in the grasp frame, metres, in the order (+y finger, −y finger, palm).
+    half_extents : (3, 3) float
+        Box half sizes along grasp (x, y, z), metres, same order.
+    """
+    width = spec.max_width_m if width_m is None else float(width_m)
+    if not spec.min_width_m <= width <= spec.max_width_m:
+        raise ValueError(f"width_m {width} is outside the gripper's range [{spec.min_width_m}, {spec.max_width_m}]")
+    finger_jaw, finger_thickness, finger_len = spec.finger_extents_m
+    palm_jaw, palm_thickness, palm_len = spec.palm_extents_m
+    tip = finger_thickness / 2.0
+    finger_x = tip - finger_len / 2.0
+    finger_y = width / 2.0 + finger_jaw / 2.0
+    palm_x = tip - finger_len - palm_len / 2.0
+    centers = np.array([[finger_x, finger_y, 0.0], [finger_x, -finger_y, 0.0], [palm_x, 0.0, 0.0]])
+    finger_half = [finger_len / 2.0, finger_jaw / 2.0, finger_thickness / 2.0]
+    half_extents = np.array([finger_half, finger_half, [palm_len / 2.0, palm_jaw / 2.0, palm_thickness / 2.0]])
+    return centers, half_extents
