@@ -204,10 +204,36 @@ def _set_gl_platform(platform: str) -> None:
     os.environ["PYOPENGL_PLATFORM"] = platform
 
 
+def _single_context_program_cache(pyrender_module):
+    """A pyrender ShaderProgramCache keyed by shaders and defines only.
+
+    pyrender keys compiled programs by ``OpenGL.contextdata.getContext()``, which under OSMesa returns a new
+    ctypes pointer object on every call; pointers compare by identity, so every frame misses the cache and
+    compiles fresh shaders (measured: +0.35 MB and ~1 ms a depth frame, without bound). Each of our renderers
+    owns exactly one context, so the context can be left out of the key.
+    """
+    base = pyrender_module.shader_program.ShaderProgramCache
+
+    class SingleContextProgramCache(base):
+        single_context = True
+
+        def get_program(self, vertex_shader, fragment_shader, geometry_shader=None, defines=None):
+            key = (vertex_shader, fragment_shader, geometry_shader, tuple(sorted((defines or {}).items())))
+            programs = self.__dict__.setdefault("_by_shaders", {})
+            if key not in programs:
+                programs[key] = super().get_program(vertex_shader, fragment_shader, geometry_shader, defines)
+            return programs[key]
+
+    return SingleContextProgramCache()
+
+
 class PyrenderRenderer(DepthRenderer):
     """pyrender off-screen depth rendering through OSMesa (CPU) or EGL (GPU driver or Mesa)."""
 
-    block_quantum = 64
+    # OSMesa cannot resize its framebuffer: pyrender destroys and recreates the whole context (with a
+    # gc.collect, ~70 ms) whenever the viewport size changes, so blocks come in few, large sizes. 256 px
+    # holds a 30 cm object at the closest camera.
+    block_quantum = 256
 
     def __init__(self, width_px: int, height_px: int, z_near: float, z_far: float, platform: str) -> None:
         super().__init__(width_px, height_px, z_near, z_far)
@@ -263,6 +289,11 @@ class PyrenderRenderer(DepthRenderer):
         pose = camera.T_table_camera @ np.diag([1.0, -1.0, -1.0, 1.0])
         self._scene.set_pose(self._camera_node, pose)
         flags = self._pyrender.RenderFlags.DEPTH_ONLY
+        # A size change makes pyrender build a new inner Renderer (and OSMesa a new context) during render();
+        # that one frame compiles with pyrender's own cache, and ours is installed again before the next.
+        inner = self._renderer._renderer
+        if not getattr(inner._program_cache, "single_context", False):
+            inner._program_cache = _single_context_program_cache(self._pyrender)
         return np.asarray(self._renderer.render(self._scene, flags=flags), dtype=np.float32)
 
     def close(self) -> None:
