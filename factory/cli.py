@@ -8,13 +8,14 @@ from __future__ import annotations
 
 import json
 import sys
+from collections import Counter
 from pathlib import Path
 
 import click
 
 from factory import __version__
 from factory.presets import preset_names, resolve_job
-from factory.spec import JobSpec, SpecError, json_schema, load_spec
+from factory.spec import JobSpec, SpecError, json_schema, load_spec, parse_spec
 
 EXIT_REFUSED = 1
 EXIT_NOT_IMPLEMENTED = 2
@@ -133,6 +134,69 @@ def run(job: str | None, out: str | None, address: str | None) -> None:
         )
 
 
+def _with_object_overrides(path: Path, spec: JobSpec, overrides: dict[str, object], seed: int | None) -> JobSpec:
+    """The spec with command-line overrides of the objects section (and seed), validated like a spec file."""
+    overrides = dict(overrides)
+    if "source" in overrides:
+        # Switching source drops settings that only the other sources accept, unless given again.
+        overrides.setdefault("path", None)
+        if overrides["source"] != "procedural":
+            overrides["families"] = None
+    updated = spec.model_copy(update={"objects": spec.objects.model_copy(update=overrides)})
+    if seed is not None:
+        updated = updated.model_copy(update={"seed": seed})
+    try:
+        return parse_spec(updated.model_dump(mode="json"), f"{path} with command-line overrides")
+    except SpecError as exc:
+        click.echo(f"error: {exc}", err=True)
+        sys.exit(EXIT_REFUSED)
+
+
+@cli.command()
+@click.argument("job", required=False)
+@click.option("--count", type=int, help="Number of objects (overrides objects.count).")
+@click.option("--seed", type=int, help="Job seed (overrides seed).")
+@click.option(
+    "--source",
+    type=click.Choice(["procedural", "directory", "pybullet_random_urdfs"]),
+    help="Object source (overrides objects.source).",
+)
+@click.option("--path", "mesh_dir", help="Mesh directory for --source directory (overrides objects.path).")
+@click.option("--out", "out", required=True, type=click.Path(file_okay=False, path_type=Path), help="Output folder.")
+@click.option("--no-progress", is_flag=True, help="Do not show a progress bar.")
+def objects(
+    job: str | None,
+    count: int | None,
+    seed: int | None,
+    source: str | None,
+    mesh_dir: str | None,
+    out: Path,
+    no_progress: bool,
+) -> None:
+    """Prepare an object set: meshes, catalog.json and a contact sheet (default job: smoke)."""
+    # Imported here so that the other commands start without loading the geometry stack.
+    from factory.objects import SourceError, build_catalog
+
+    path, spec = _load(job)
+    overrides = {k: v for k, v in {"count": count, "source": source, "path": mesh_dir}.items() if v is not None}
+    if overrides or seed is not None:
+        spec = _with_object_overrides(path, spec, overrides, seed)
+    try:
+        catalog = build_catalog(spec, out, progress=not no_progress)
+    except SourceError as exc:
+        click.echo(f"error: {exc}", err=True)
+        sys.exit(EXIT_REFUSED)
+    families = Counter(entry.family or "(imported)" for entry in catalog.entries)
+    click.echo(f"prepared     {len(catalog.entries)} objects from {spec.objects.source} (seed {spec.seed})")
+    click.echo(f"quarantined  {len(catalog.quarantined)}")
+    for q in catalog.quarantined:
+        click.echo(f"  {q.object_id}: {q.reason}")
+    click.echo("families     " + (", ".join(f"{name} {n}" for name, n in sorted(families.items())) or "none"))
+    click.echo(f"catalog      {catalog.catalog_path}")
+    click.echo(f"meshes       {catalog.meshes_dir}")
+    click.echo(f"sheet        {catalog.contact_sheet_path}")
+
+
 _PENDING: dict[str, tuple[int | None, str]] = {
     "status": (5, "Show a job's progress from its ledger."),
     "resume": (5, "Re-run only the missing, failed or corrupt shards of a job."),
@@ -141,7 +205,6 @@ _PENDING: dict[str, tuple[int | None, str]] = {
     "audit": (6, "Verify a dataset against its manifests and checksums."),
     "diff": (6, "Differences between two datasets."),
     "export": (6, "Export a dataset in the gqcnn tensor layout."),
-    "objects": (3, "Prepare an object set: meshes, catalog.json and a contact sheet."),
     "preview": (4, "Render one object's stable poses and grasp images to a PNG."),
     "train": (None, "Train a GQ-CNN on a dataset."),
 }

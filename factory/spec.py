@@ -372,17 +372,34 @@ class StorageSpec(_Section):
         description="Output location: a local path or an fsspec URL; '{name}' becomes the job name. "
         "`factory run --out` overrides it.",
     )
-    compression: Literal["zstd", "gzip", "none"] = Field("zstd", description="Chunk compression.")
-    compression_level: int = Field(3, ge=0, le=22, description="Compression level (zstd 1–22, gzip 0–9).")
+    compression: Literal["zstd", "gzip", "lzf", "none"] | None = Field(
+        None,
+        description="Chunk compression; null picks the format's fast default: zstd for Zarr, lzf for HDF5 "
+        "(HDF5 has no built-in zstd; zarr has no lzf).",
+    )
+    compression_level: int = Field(3, ge=0, le=22, description="Compression level (zstd 1–22, gzip 0–9; lzf: unused).")
     datapoints_per_chunk: int = Field(
         1000, ge=1, le=1_000_000, description="Datapoints per chunk (tensors.datapoints_per_file 1000)."
     )
 
     @model_validator(mode="after")
-    def _level(self) -> StorageSpec:
-        if self.compression == "gzip" and self.compression_level > 9:
+    def _codec(self) -> StorageSpec:
+        allowed = {"zarr": ("zstd", "gzip", "none"), "hdf5": ("gzip", "lzf", "none")}[self.format]
+        if self.compression is not None and self.compression not in allowed:
+            raise ValueError(
+                f"compression {self.compression!r} is not available for {self.format} shards; "
+                f"use one of {', '.join(allowed)}"
+            )
+        if self.codec == "gzip" and self.compression_level > 9:
             raise ValueError(f"compression_level {self.compression_level} is out of gzip's range 0–9")
         return self
+
+    @property
+    def codec(self) -> str:
+        """The compression in force: the named one, or the format's default."""
+        if self.compression is not None:
+            return self.compression
+        return "zstd" if self.format == "zarr" else "lzf"
 
 
 class SchedulerSpec(_Section):

@@ -32,6 +32,6 @@ patch:
   final_px: 32
 storage:
   format: zarr
-  compression: zstd
+  compression: zstd  # the Zarr default, written out
   datapoints_per_chunk: 1000
   uri: out/{name}

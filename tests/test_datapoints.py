@@ -7,8 +7,8 @@ import pytest
 import trimesh
 
 from factory.spec import parse_spec
-from workers.grasp_analysis import analyse_object
 from workers.datapoints import field_specs, pose_datapoints
+from workers.grasp_analysis import analyse_object
 from workers.rendering import EmbreeRenderer, make_renderer
 
 SPEC = parse_spec(

@@ -97,7 +97,8 @@ def test_defaults_are_dexnet2_values() -> None:
         0.005,
         4,
     )
-    assert (s.storage.format, s.storage.compression, s.storage.datapoints_per_chunk) == ("zarr", "zstd", 1000)
+    assert (s.storage.format, s.storage.codec, s.storage.datapoints_per_chunk) == ("zarr", "zstd", 1000)
+    assert parse_spec({**MINIMAL, "storage": {"format": "hdf5"}}).storage.codec == "lzf"
     assert s.scheduler.address is None and s.scheduler.max_retries == 3
 
 
@@ -140,6 +141,7 @@ BAD_SPECS = [
     ("NaN sigma", _with("quality.sigma_obj_trans_m", float("nan")), "quality.sigma_obj_trans_m"),
     ("probability above 1", _with("noise.gp_rate", 1.5), "noise.gp_rate"),
     ("bad Ray address", _with("scheduler.address", "http://head"), "scheduler.address"),
+    ("zstd for HDF5 shards", {**MINIMAL, "storage": {"format": "hdf5", "compression": "zstd"}}, "storage"),
     ("unknown render backend", _with("render.backend", "vulkan"), "render.backend"),
     ("section given as a list", _with("camera", [1, 2]), "camera"),
 ]

@@ -27,7 +27,7 @@ class StablePoses:
         return len(self.probabilities)
 
 
-def _signatures(mesh: trimesh.Trimesh, transforms: np.ndarray) -> np.ndarray:
+def _signatures(mesh: trimesh.Trimesh, transforms: np.ndarray, com: np.ndarray) -> np.ndarray:
     """Per-pose shape signature that is invariant to rotations about the table normal.
 
     Returns (n, 6) float64: centre-of-mass height, top height (both over the object's scale), and the
@@ -35,7 +35,6 @@ def _signatures(mesh: trimesh.Trimesh, transforms: np.ndarray) -> np.ndarray:
     block, the norm of the xz/yz coupling), over its trace.
     """
     rotations = transforms[:, :3, :3]
-    com = mesh.center_mass
     scale = float(mesh.scale)
     inertia = mesh.moment_inertia
     tilted = rotations @ inertia @ rotations.transpose(0, 2, 1)  # (n,3,3) inertia in the table frame
@@ -55,8 +54,13 @@ def _signatures(mesh: trimesh.Trimesh, transforms: np.ndarray) -> np.ndarray:
     )
 
 
-def compute_stable_poses(mesh: trimesh.Trimesh, spec: StablePosesSpec) -> StablePoses:
-    """The stable poses of ``mesh`` (watertight, centre of mass at its mass centre) kept by ``spec``.
+def compute_stable_poses(
+    mesh: trimesh.Trimesh, spec: StablePosesSpec, center_of_mass: np.ndarray | None = None
+) -> StablePoses:
+    """The stable poses of ``mesh`` (watertight, metres) kept by ``spec``.
+
+    ``center_of_mass`` (3,) defaults to the bounding-box centre, where Dex-Net puts every object's mass
+    (RSS: "mass of 1.0 kg centered in the object bounding box"); prepared meshes have it at the origin.
 
     Quasi-static probabilities come from trimesh (Goldberg et al. 1999 on the convex hull), called with
     ``sigma=0`` so no unseeded global random draw happens. Poses whose resting shapes match up to a
@@ -64,14 +68,15 @@ def compute_stable_poses(mesh: trimesh.Trimesh, spec: StablePosesSpec) -> Stable
     box) are merged into the most probable of them, probabilities summed; then poses with probability
     ≤ ``spec.min_probability`` are dropped and at most ``spec.max_per_object`` kept.
     """
-    transforms, probs = trimesh.poses.compute_stable_poses(mesh, center_mass=mesh.center_mass, sigma=0.0)
+    com = mesh.bounds.mean(axis=0) if center_of_mass is None else np.asarray(center_of_mass, dtype=np.float64)
+    transforms, probs = trimesh.poses.compute_stable_poses(mesh, center_mass=com, sigma=0.0)
     transforms = np.asarray(transforms, dtype=np.float64)
     probs = np.asarray(probs, dtype=np.float64)
     # Stable sort by descending probability so ties keep trimesh's deterministic order.
     order = np.argsort(-probs, kind="stable")
     transforms, probs = transforms[order], probs[order]
 
-    signatures = _signatures(mesh, transforms)
+    signatures = _signatures(mesh, transforms, com)
     kept: list[int] = []
     merged_probs: list[float] = []
     for i, sig in enumerate(signatures):

@@ -1,0 +1,479 @@
+"""The object catalog: load or generate each object, prepare it, and write meshes, catalog.json and a contact sheet.
+
+This is the I/O side of stage 1. The science lives in ``workers``: :mod:`workers.procedural` builds the
+seeded shapes, :mod:`workers.mesh_prep` repairs and canonicalises every mesh, :mod:`workers.stable_poses`
+finds its resting poses, :mod:`workers.thumbnail` draws it. An object that cannot be prepared is
+quarantined: recorded in catalog.json with the reason, while the build goes on.
+
+Output layout under ``out_dir``::
+
+    meshes/<object_id>.obj   prepared meshes (metres, canonical pose)
+    catalog.json             one entry per prepared object, plus the quarantined ones
+    contact_sheet.png        labelled thumbnails of the prepared objects
+"""
+
+from __future__ import annotations
+
+import importlib
+import io
+import json
+import math
+import os
+import re
+import xml.etree.ElementTree as ET
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import trimesh
+from PIL import Image, ImageDraw
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+from factory.seeding import rng_for
+from factory.spec import OBJECT_FAMILIES, JobSpec
+from workers.mesh_prep import MeshError, PreparedMesh, mesh_from_bytes, prepare_mesh
+from workers.procedural import ObjectRecipe, build_mesh, sample_recipe
+from workers.stable_poses import compute_stable_poses
+from workers.thumbnail import shaded_thumbnail
+
+MESH_SUFFIXES = (".obj", ".stl", ".ply", ".off", ".glb", ".urdf")
+CATALOG_FILE = "catalog.json"
+CONTACT_SHEET_FILE = "contact_sheet.png"
+MESHES_DIR = "meshes"
+CATALOG_VERSION = 1
+THUMBNAIL_PX = 128
+LABEL_PX = 28
+# A sheet of every object of a 1,500-object job would be ~25 megapixels; the first few hundred show the set.
+SHEET_MAX_OBJECTS = 400
+# Nine decimals of a metre keep the prepared 1 nm vertex grid exactly in the OBJ text.
+OBJ_DIGITS = 9
+
+
+class SourceError(ValueError):
+    """An object source that cannot be listed: a missing directory, no mesh files, a missing optional extra."""
+
+
+@dataclass(frozen=True)
+class CatalogEntry:
+    """One prepared object as catalog.json records it (``to_json``); lengths in metres."""
+
+    object_id: str
+    family: str | None
+    source: str
+    source_path: str | None
+    content_hash: str
+    mesh_file: str
+    extents_m: tuple[float, float, float]
+    volume_m3: float
+    num_faces: int
+    mass_kg: float
+    center_of_mass_m: tuple[float, float, float]
+    stable_pose_count: int
+    params: dict[str, Any] | None
+    repairs: tuple[str, ...]
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "id": self.object_id,
+            "family": self.family,
+            "source": self.source,
+            "source_path": self.source_path,
+            "content_hash": self.content_hash,
+            "mesh_file": self.mesh_file,
+            "extents_m": list(self.extents_m),
+            "volume_m3": self.volume_m3,
+            "num_faces": self.num_faces,
+            "mass_kg": self.mass_kg,
+            "center_of_mass_m": list(self.center_of_mass_m),
+            "stable_pose_count": self.stable_pose_count,
+            "params": self.params,
+            "repairs": list(self.repairs),
+        }
+
+
+@dataclass(frozen=True)
+class Quarantined:
+    """An object left out of the catalog, and why."""
+
+    object_id: str
+    reason: str
+    source_path: str | None
+
+    def to_json(self) -> dict[str, Any]:
+        return {"id": self.object_id, "reason": self.reason, "source_path": self.source_path}
+
+
+@dataclass(frozen=True)
+class Catalog:
+    """The result of :func:`build_catalog`: entries in catalog order and where everything was written."""
+
+    entries: tuple[CatalogEntry, ...]
+    quarantined: tuple[Quarantined, ...]
+    out_dir: Path
+    catalog_path: Path
+    contact_sheet_path: Path
+    meshes_dir: Path
+
+
+@dataclass(frozen=True)
+class _Pending:
+    """An object to prepare: its identity and how to get its raw mesh."""
+
+    object_id: str
+    family: str | None
+    source_path: str | None
+    params: dict[str, Any] | None
+    load: Callable[[], trimesh.Trimesh]
+
+
+# -- loading mesh files --------------------------------------------------------------------------
+
+
+def load_mesh_file(path: str | Path, object_id: str | None = None) -> trimesh.Trimesh:
+    """Read an OBJ, STL, PLY, OFF, GLB or URDF file as one triangle mesh, in the file's own units.
+
+    A URDF contributes every link's <visual> geometry (mesh files with their scale, boxes, cylinders,
+    spheres), each placed by its <origin> and its link's pose in the zero joint configuration.
+    ``object_id`` (default: the file's stem) is named in errors. Raises :class:`MeshError`.
+    """
+    path = Path(path)
+    object_id = object_id or sanitize_id(path.stem)
+    if not path.is_file():
+        raise MeshError(object_id, f"mesh file not found: {path}")
+    suffix = path.suffix.lower()
+    if suffix not in MESH_SUFFIXES:
+        raise MeshError(object_id, f"unsupported file type '{suffix}' ({path}); supported: {', '.join(MESH_SUFFIXES)}")
+    if suffix == ".urdf":
+        return _load_urdf(path, object_id)
+    return mesh_from_bytes(_read_bytes(path, object_id), suffix, object_id)
+
+
+def _read_bytes(path: Path, object_id: str) -> bytes:
+    try:
+        return path.read_bytes()
+    except OSError as exc:
+        raise MeshError(object_id, f"cannot read {path}: {exc.strerror or exc}") from None
+
+
+def _parse_urdf(path: Path, object_id: str) -> ET.Element:
+    try:
+        root = ET.fromstring(_read_bytes(path, object_id))
+    except ET.ParseError as exc:
+        raise MeshError(object_id, f"not valid URDF XML ({path}): {exc}") from None
+    if root.tag != "robot":
+        raise MeshError(object_id, f"not a URDF ({path}): the root element is <{root.tag}>, not <robot>")
+    return root
+
+
+def _floats(text: str | None, count: int, default: float, what: str, object_id: str) -> np.ndarray:
+    """Parse a URDF attribute of ``count`` space-separated floats; one value is repeated (as for scale)."""
+    if text is None:
+        return np.full(count, default)
+    try:
+        values = np.array([float(v) for v in text.split()])
+    except ValueError:
+        raise MeshError(object_id, f"URDF {what} is not a list of numbers: {text!r}") from None
+    if len(values) == 1 and count > 1:
+        values = np.repeat(values, count)
+    if len(values) != count or not np.isfinite(values).all():
+        raise MeshError(object_id, f"URDF {what} must be {count} finite numbers, got {text!r}")
+    return values
+
+
+def _origin(element: ET.Element | None, object_id: str) -> np.ndarray:
+    """The 4×4 transform of a URDF <origin xyz rpy> (fixed-axis roll, pitch, yaw); identity when absent."""
+    if element is None:
+        return np.eye(4)
+    roll, pitch, yaw = _floats(element.get("rpy"), 3, 0.0, "origin rpy", object_id)
+    transform = trimesh.transformations.euler_matrix(roll, pitch, yaw, "sxyz")
+    transform[:3, 3] = _floats(element.get("xyz"), 3, 0.0, "origin xyz", object_id)
+    return transform
+
+
+def _link_poses(root: ET.Element, object_id: str) -> dict[str, np.ndarray]:
+    """Each link's pose in the root link's frame with every joint at zero, from the joints' <origin>s."""
+    children: dict[str, list[tuple[str, np.ndarray]]] = {}
+    child_links = set()
+    for joint in root.findall("joint"):
+        parent, child = joint.find("parent"), joint.find("child")
+        if parent is None or child is None:
+            raise MeshError(object_id, f"URDF joint '{joint.get('name')}' lacks a <parent> or <child>")
+        children.setdefault(parent.get("link", ""), []).append(
+            (child.get("link", ""), _origin(joint.find("origin"), object_id))
+        )
+        child_links.add(child.get("link", ""))
+    poses: dict[str, np.ndarray] = {}
+    stack = [(link.get("name", ""), np.eye(4)) for link in root.findall("link") if link.get("name") not in child_links]
+    while stack:
+        name, pose = stack.pop()
+        if name in poses:
+            raise MeshError(object_id, f"URDF kinematic tree has a loop through link '{name}'")
+        poses[name] = pose
+        stack.extend((child, pose @ offset) for child, offset in children.get(name, []))
+    return poses
+
+
+def _visual_file(mesh: ET.Element, urdf: Path, object_id: str) -> Path:
+    filename = mesh.get("filename")
+    if not filename:
+        raise MeshError(object_id, f"URDF <mesh> without a filename ({urdf})")
+    if filename.startswith("package://"):
+        raise MeshError(object_id, f"URDF mesh '{filename}' uses package:// paths, which are not supported")
+    return urdf.parent / filename.removeprefix("file://")
+
+
+def _visual_geometry(geometry: ET.Element, urdf: Path, object_id: str) -> trimesh.Trimesh:
+    """One <visual><geometry> as a mesh in the visual's own frame."""
+    shape = next(iter(geometry), None)
+    if shape is None:
+        raise MeshError(object_id, f"URDF <geometry> is empty ({urdf})")
+    if shape.tag == "mesh":
+        path = _visual_file(shape, urdf, object_id)
+        if not path.is_file():
+            raise MeshError(object_id, f"URDF mesh file not found: {path}")
+        mesh = mesh_from_bytes(_read_bytes(path, object_id), path.suffix, object_id)
+        mesh.apply_scale(_floats(shape.get("scale"), 3, 1.0, "mesh scale", object_id))
+        return mesh
+    if shape.tag == "box":
+        return trimesh.creation.box(extents=_floats(shape.get("size"), 3, 0.0, "box size", object_id))
+    if shape.tag == "cylinder":
+        radius = _floats(shape.get("radius"), 1, 0.0, "cylinder radius", object_id)[0]
+        length = _floats(shape.get("length"), 1, 0.0, "cylinder length", object_id)[0]
+        return trimesh.creation.cylinder(radius=radius, height=length, sections=32)
+    if shape.tag == "sphere":
+        return trimesh.creation.icosphere(3, radius=_floats(shape.get("radius"), 1, 0.0, "sphere radius", object_id)[0])
+    raise MeshError(object_id, f"unsupported URDF geometry <{shape.tag}> ({urdf})")
+
+
+def _load_urdf(path: Path, object_id: str) -> trimesh.Trimesh:
+    root = _parse_urdf(path, object_id)
+    poses = _link_poses(root, object_id)
+    parts = []
+    for link in root.findall("link"):
+        for visual in link.findall("visual"):
+            geometry = visual.find("geometry")
+            if geometry is None:
+                raise MeshError(object_id, f"URDF <visual> without <geometry> in link '{link.get('name')}'")
+            part = _visual_geometry(geometry, path, object_id)
+            part.apply_transform(poses.get(link.get("name", ""), np.eye(4)) @ _origin(visual.find("origin"), object_id))
+            parts.append(part)
+    if not parts:
+        raise MeshError(object_id, f"URDF has no <visual> geometry ({path})")
+    return trimesh.util.concatenate(parts)
+
+
+def _urdf_mesh_files(path: Path) -> list[Path]:
+    """The mesh files a URDF's visuals and collisions refer to; none if it cannot be parsed (loading reports that)."""
+    try:
+        root = ET.fromstring(path.read_bytes())
+    except (OSError, ET.ParseError):
+        return []
+    files = []
+    for mesh in root.iter("mesh"):
+        filename = mesh.get("filename") or ""
+        if filename and not filename.startswith("package://"):
+            files.append((path.parent / filename.removeprefix("file://")).resolve())
+    return files
+
+
+# -- object sources ------------------------------------------------------------------------------
+
+
+def sanitize_id(text: str) -> str:
+    """An object id from free text: runs of characters outside [A-Za-z0-9._-] become '_'."""
+    return re.sub(r"[^A-Za-z0-9._-]+", "_", text).strip("_.-") or "object"
+
+
+def directory_sources(path: str | Path) -> list[tuple[str, Path]]:
+    """(object id, file) for every mesh file under ``path``, sorted by relative path.
+
+    The id is the relative path without its suffix, sanitised ('chairs/oak 2.obj' → 'chairs_oak_2');
+    ids that collide get '-2', '-3', … in sorted order. Mesh files that a URDF in the tree refers to are
+    parts of that URDF's object, not objects of their own. Raises :class:`SourceError`.
+    """
+    root = Path(path)
+    if not root.is_dir():
+        raise SourceError(f"object directory not found: {root}")
+    files = sorted(
+        (p for p in root.rglob("*") if p.is_file() and p.suffix.lower() in MESH_SUFFIXES),
+        key=lambda p: p.relative_to(root).as_posix(),
+    )
+    parts = {part for f in files if f.suffix.lower() == ".urdf" for part in _urdf_mesh_files(f)}
+    files = [f for f in files if f.resolve() not in parts]
+    if not files:
+        raise SourceError(f"no mesh files ({', '.join(MESH_SUFFIXES)}) under {root}")
+    sources, seen = [], {}
+    for f in files:
+        base = sanitize_id(f.relative_to(root).with_suffix("").as_posix())
+        seen[base] = seen.get(base, 0) + 1
+        sources.append((base if seen[base] == 1 else f"{base}-{seen[base]}", f))
+    return sources
+
+
+def pybullet_sources() -> list[tuple[str, Path]]:
+    """(object id, URDF) for pybullet_data's random_urdfs 000..999, ids 'rnd000'…; needs the pybullet extra."""
+    try:
+        pybullet_data = importlib.import_module("pybullet_data")
+    except ImportError:
+        raise SourceError(
+            "objects.source 'pybullet_random_urdfs' needs the optional pybullet package: pip install -e .[pybullet]"
+        ) from None
+    root = Path(pybullet_data.getDataPath()) / "random_urdfs"
+    if not root.is_dir():
+        raise SourceError(f"pybullet_data has no random_urdfs folder ({root})")
+    sources = [
+        (f"rnd{d.name}", d / f"{d.name}.urdf") for d in sorted(root.iterdir()) if (d / f"{d.name}.urdf").is_file()
+    ]
+    if not sources:
+        raise SourceError(f"no random_urdfs/NNN/NNN.urdf files under {root}")
+    return sources
+
+
+def plan_catalog(count: int, seed: int, families: Sequence[str] | None = None) -> list[ObjectRecipe]:
+    """The first ``count`` procedural recipes of a job seed.
+
+    Object i gets family ``families[i % len(families)]`` (all families by default) and parameters drawn
+    from ``rng_for(seed, "object", str(i))``, so an object does not depend on the count or on the others.
+    """
+    families = tuple(families) if families else OBJECT_FAMILIES
+    return [sample_recipe(i, families[i % len(families)], rng_for(seed, "object", str(i))) for i in range(count)]
+
+
+def _pending(spec: JobSpec) -> list[_Pending]:
+    """The objects a spec asks for, in catalog order; raises :class:`SourceError` before anything is written."""
+    o = spec.objects
+    if o.source == "procedural":
+        return [
+            _Pending(r.object_id, r.family, None, r.params, lambda r=r: build_mesh(r))
+            for r in plan_catalog(o.count, spec.seed, o.families)
+        ]
+    files = directory_sources(o.path) if o.source == "directory" else pybullet_sources()
+    return [
+        _Pending(object_id, None, str(f), None, lambda f=f, object_id=object_id: load_mesh_file(f, object_id))
+        for object_id, f in files[: o.count]
+    ]
+
+
+# -- building the catalog ------------------------------------------------------------------------
+
+
+def build_catalog(spec: JobSpec, out_dir: str | Path, progress: bool = True) -> Catalog:
+    """Prepare every object of ``spec.objects`` and write meshes, catalog.json and the contact sheet.
+
+    Objects that fail preparation (:class:`MeshError`) or have no stable pose above the spec's minimum
+    probability are quarantined with their reason. Every file is written under a temporary name and
+    renamed into place, so a crash never leaves a half-written file. Raises :class:`SourceError` when the
+    source cannot be listed; nothing is written then.
+    """
+    pending = _pending(spec)
+    out_dir = Path(out_dir)
+    meshes_dir = out_dir / MESHES_DIR
+    meshes_dir.mkdir(parents=True, exist_ok=True)
+    entries: list[CatalogEntry] = []
+    quarantined: list[Quarantined] = []
+    thumbnails: list[tuple[np.ndarray, str]] = []
+    columns = (
+        TextColumn("objects"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TextColumn("{task.description}"),
+    )
+    with Progress(*columns, disable=not progress) as bar:
+        task = bar.add_task("", total=len(pending))
+        for item in pending:
+            bar.update(task, description=item.object_id)
+            try:
+                prepared, pose_count = _prepare(item, spec)
+            except MeshError as exc:
+                quarantined.append(Quarantined(item.object_id, exc.reason, item.source_path))
+            else:
+                mesh_file = f"{MESHES_DIR}/{item.object_id}.obj"
+                _write_atomic(out_dir / mesh_file, _obj_bytes(prepared.mesh))
+                entries.append(_entry(item, prepared, pose_count, mesh_file, spec))
+                if len(thumbnails) < SHEET_MAX_OBJECTS:
+                    thumbnails.append((shaded_thumbnail(prepared.mesh, THUMBNAIL_PX), _label(item)))
+            bar.advance(task)
+    catalog_path, sheet_path = out_dir / CATALOG_FILE, out_dir / CONTACT_SHEET_FILE
+    _write_atomic(sheet_path, _contact_sheet(thumbnails))
+    document = {
+        "version": CATALOG_VERSION,
+        "job": spec.name,
+        "seed": spec.seed,
+        "objects_spec": spec.objects.model_dump(mode="json"),
+        "stable_poses_spec": spec.stable_poses.model_dump(mode="json"),
+        "objects": [e.to_json() for e in entries],
+        "quarantined": [q.to_json() for q in quarantined],
+        "contact_sheet": CONTACT_SHEET_FILE,
+    }
+    text = json.dumps(document, sort_keys=True, indent=2, ensure_ascii=False, allow_nan=False) + "\n"
+    _write_atomic(catalog_path, text.encode("utf-8"))
+    return Catalog(tuple(entries), tuple(quarantined), out_dir, catalog_path, sheet_path, meshes_dir)
+
+
+def _prepare(item: _Pending, spec: JobSpec) -> tuple[PreparedMesh, int]:
+    prepared = prepare_mesh(item.load(), item.object_id, spec.objects)
+    poses = compute_stable_poses(prepared.mesh, spec.stable_poses)
+    if len(poses.probabilities) == 0:
+        raise MeshError(item.object_id, f"no stable pose with probability above {spec.stable_poses.min_probability}")
+    return prepared, len(poses.probabilities)
+
+
+def _entry(item: _Pending, prepared: PreparedMesh, pose_count: int, mesh_file: str, spec: JobSpec) -> CatalogEntry:
+    return CatalogEntry(
+        object_id=item.object_id,
+        family=item.family,
+        source=spec.objects.source,
+        source_path=item.source_path,
+        content_hash=prepared.content_hash,
+        mesh_file=mesh_file,
+        extents_m=prepared.extents_m,
+        volume_m3=prepared.volume_m3,
+        num_faces=len(prepared.mesh.faces),
+        mass_kg=prepared.mass_kg,
+        center_of_mass_m=tuple(float(c) for c in prepared.center_of_mass),
+        stable_pose_count=pose_count,
+        params=item.params,
+        repairs=prepared.repairs,
+    )
+
+
+def _label(item: _Pending) -> str:
+    return f"{item.object_id}\n{item.family or Path(item.source_path or '').suffix.lstrip('.') or 'file'}"
+
+
+def _obj_bytes(mesh: trimesh.Trimesh) -> bytes:
+    text = trimesh.exchange.obj.export_obj(
+        mesh, include_normals=False, include_color=False, include_texture=False, digits=OBJ_DIGITS, header=None
+    )
+    return text.encode("utf-8")
+
+
+def _contact_sheet(thumbnails: list[tuple[np.ndarray, str]]) -> bytes:
+    """PNG bytes of a grid of labelled thumbnails, roughly square."""
+    columns = max(1, math.ceil(math.sqrt(len(thumbnails))))
+    rows = max(1, math.ceil(len(thumbnails) / columns))
+    cell_h = THUMBNAIL_PX + LABEL_PX
+    sheet = Image.new("RGB", (columns * THUMBNAIL_PX, rows * cell_h), "white")
+    draw = ImageDraw.Draw(sheet)
+    if not thumbnails:
+        draw.text((4, 4), "no prepared objects", fill="black")
+    for k, (image, label) in enumerate(thumbnails):
+        x, y = (k % columns) * THUMBNAIL_PX, (k // columns) * cell_h
+        sheet.paste(Image.fromarray(image), (x, y))
+        draw.multiline_text((x + 4, y + THUMBNAIL_PX + 1), label, fill="black", spacing=1)
+    buffer = io.BytesIO()
+    sheet.save(buffer, format="PNG")
+    return buffer.getvalue()
+
+
+def _write_atomic(path: Path, data: bytes) -> None:
+    """Write ``data`` to a temporary file beside ``path`` and rename it into place."""
+    temporary = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        temporary.write_bytes(data)
+        os.replace(temporary, path)
+    finally:
+        temporary.unlink(missing_ok=True)

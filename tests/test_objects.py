@@ -1,0 +1,255 @@
+"""The object catalog: `factory objects`, mesh-file and URDF loading, sources, quarantine, thumbnails."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import types
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+from click.testing import CliRunner
+from PIL import Image
+
+from factory.cli import cli
+from factory.objects import (
+    CONTACT_SHEET_FILE,
+    LABEL_PX,
+    THUMBNAIL_PX,
+    SourceError,
+    build_catalog,
+    directory_sources,
+    load_mesh_file,
+    pybullet_sources,
+)
+from factory.presets import resolve_job
+from factory.spec import load_spec, parse_spec
+from workers.thumbnail import shaded_thumbnail
+
+ENTRY_FIELDS = {
+    "id",
+    "family",
+    "source",
+    "source_path",
+    "content_hash",
+    "mesh_file",
+    "extents_m",
+    "volume_m3",
+    "num_faces",
+    "mass_kg",
+    "center_of_mass_m",
+    "stable_pose_count",
+    "params",
+    "repairs",
+}
+
+
+def _objects(*args: str):
+    return CliRunner().invoke(cli, ["objects", "--no-progress", *args])
+
+
+def _sheet_size(count: int) -> tuple[int, int]:
+    columns = math.ceil(math.sqrt(count))
+    return columns * THUMBNAIL_PX, math.ceil(count / columns) * (THUMBNAIL_PX + LABEL_PX)
+
+
+# -- the command -----------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def nine(tmp_path_factory) -> tuple[Path, object]:
+    out = tmp_path_factory.mktemp("nine")
+    result = _objects("--count", "9", "--seed", "1", "--out", str(out))
+    return out, result
+
+
+def test_objects_command_writes_meshes_catalog_and_sheet(nine) -> None:
+    out, result = nine
+    assert result.exit_code == 0, result.output
+    assert "prepared     9 objects from procedural (seed 1)" in result.output
+    catalog = json.loads((out / "catalog.json").read_text())
+    assert catalog["seed"] == 1 and catalog["quarantined"] == []
+    entries = catalog["objects"]
+    assert [e["id"] for e in entries] == [f"p{i:05d}" for i in range(9)]
+    assert sorted(p.name for p in (out / "meshes").iterdir()) == [f"p{i:05d}.obj" for i in range(9)]
+    smoke_families = load_spec(resolve_job("smoke")).objects.families
+    assert [e["family"] for e in entries] == [smoke_families[i % len(smoke_families)] for i in range(9)]
+    for entry in entries:
+        assert set(entry) == ENTRY_FIELDS
+        assert entry["source"] == "procedural" and entry["stable_pose_count"] >= 1
+        assert entry["params"]["variant"]
+        # The written mesh is the prepared one: watertight, smallest extent 4 cm, centred.
+        mesh = trimesh.load(out / entry["mesh_file"], process=False)
+        assert mesh.is_watertight and len(mesh.faces) == entry["num_faces"]
+        assert mesh.extents == pytest.approx(entry["extents_m"], abs=1e-9)
+        assert min(entry["extents_m"]) == pytest.approx(0.04, abs=1e-9)
+        assert mesh.bounds.mean(axis=0) == pytest.approx(np.zeros(3), abs=1e-9)
+        assert mesh.volume == pytest.approx(entry["volume_m3"], rel=1e-6)
+    with Image.open(out / CONTACT_SHEET_FILE) as sheet:
+        assert sheet.format == "PNG" and sheet.size == _sheet_size(9)
+    assert not [p for p in out.rglob("*.tmp")]
+
+
+def test_objects_command_is_deterministic(nine, tmp_path) -> None:
+    out, _ = nine
+    again = _objects("--count", "9", "--seed", "1", "--out", str(tmp_path))
+    assert again.exit_code == 0, again.output
+    assert (tmp_path / "catalog.json").read_bytes() == (out / "catalog.json").read_bytes()
+    assert (tmp_path / "meshes" / "p00004.obj").read_bytes() == (out / "meshes" / "p00004.obj").read_bytes()
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--count", "0"], "objects.count"),
+        (["--source", "directory"], "objects.path is required"),
+        (["--seed", "-3"], "seed"),
+        (["no-such-job"], "no job spec file"),
+    ],
+)
+def test_objects_command_refuses_bad_overrides(args: list[str], message: str, tmp_path) -> None:
+    result = _objects(*args, "--out", str(tmp_path / "o"))
+    assert result.exit_code == 1
+    assert message in result.output
+    assert not (tmp_path / "o").exists()
+
+
+def test_objects_command_reports_missing_pybullet(tmp_path, monkeypatch) -> None:
+    monkeypatch.setitem(sys.modules, "pybullet_data", None)  # import fails as if not installed
+    result = _objects("--source", "pybullet_random_urdfs", "--out", str(tmp_path / "o"))
+    assert result.exit_code == 1
+    assert "pip install -e .[pybullet]" in result.output
+
+
+# -- directory import and quarantine ---------------------------------------------------------------
+
+
+def _write_mesh(path: Path, mesh: trimesh.Trimesh) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    data = mesh.export(file_type=path.suffix.lstrip("."))
+    path.write_bytes(data.encode() if isinstance(data, str) else data)
+    return path
+
+
+def _urdf(path: Path, links: str, joints: str = "") -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(f'<?xml version="1.0"?>\n<robot name="r">{links}{joints}</robot>\n')
+    return path
+
+
+def _mesh_link(name: str, filename: str, scale: str = "1 1 1", xyz: str = "0 0 0", rpy: str = "0 0 0") -> str:
+    return (
+        f'<link name="{name}"><visual><origin xyz="{xyz}" rpy="{rpy}"/>'
+        f'<geometry><mesh filename="{filename}" scale="{scale}"/></geometry></visual></link>'
+    )
+
+
+def test_directory_import_quarantines_the_bad_file_and_keeps_the_rest(tmp_path) -> None:
+    meshes = tmp_path / "meshes in"
+    _write_mesh(meshes / "box.stl", trimesh.creation.box(extents=(0.1, 0.06, 0.03)))
+    _write_mesh(meshes / "tools" / "can 1.obj", trimesh.creation.cylinder(radius=0.02, height=0.07))
+    (meshes / "broken.ply").write_bytes(b"ply\nthis is not a mesh\n")
+    _write_mesh(meshes / "robot" / "part.obj", trimesh.creation.icosphere(2, radius=0.5))
+    _urdf(meshes / "robot" / "ball.urdf", _mesh_link("base", "part.obj", scale="0.05"))
+    spec = parse_spec({"name": "dir", "seed": 3, "objects": {"source": "directory", "path": str(meshes)}})
+    catalog = build_catalog(spec, tmp_path / "out", progress=False)
+
+    assert [e.object_id for e in catalog.entries] == ["box", "robot_ball", "tools_can_1"]
+    assert [(q.object_id, q.source_path) for q in catalog.quarantined] == [("broken", str(meshes / "broken.ply"))]
+    document = json.loads(catalog.catalog_path.read_text())
+    assert [q["id"] for q in document["quarantined"]] == ["broken"]
+    assert "cannot parse as ply" in document["quarantined"][0]["reason"]
+    entry = {e["id"]: e for e in document["objects"]}
+    assert entry["box"]["family"] is None and entry["box"]["source"] == "directory"
+    assert entry["box"]["extents_m"] == pytest.approx([0.1 / 0.03 * 0.04, 0.06 / 0.03 * 0.04, 0.04], abs=1e-8)
+    assert sorted(p.name for p in catalog.meshes_dir.iterdir()) == ["box.obj", "robot_ball.obj", "tools_can_1.obj"]
+    with Image.open(catalog.contact_sheet_path) as sheet:
+        assert sheet.size == _sheet_size(3)
+
+
+def test_directory_command_prints_quarantine_reasons(tmp_path) -> None:
+    _write_mesh(tmp_path / "in" / "good.off", trimesh.creation.box(extents=(0.04, 0.05, 0.06)))
+    (tmp_path / "in" / "empty.obj").write_bytes(b"")
+    result = _objects("--source", "directory", "--path", str(tmp_path / "in"), "--out", str(tmp_path / "o"))
+    assert result.exit_code == 0, result.output
+    assert "prepared     1 objects from directory" in result.output
+    assert "empty: empty obj file" in result.output
+
+
+def test_directory_sources_ids_sorting_and_urdf_parts(tmp_path) -> None:
+    for name in ["b.obj", "a.stl", "a.obj", "sub/x y.ply", "notes.txt", "parts/p.obj"]:
+        path = tmp_path / name
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_bytes(b"")
+    _urdf(tmp_path / "parts" / "thing.urdf", _mesh_link("l", "p.obj"))
+    sources = directory_sources(tmp_path)
+    assert [i for i, _ in sources] == ["a", "a-2", "b", "parts_thing", "sub_x_y"]
+    assert [p.name for _, p in sources] == ["a.obj", "a.stl", "b.obj", "thing.urdf", "x y.ply"]
+
+
+def test_directory_sources_refuses_missing_or_empty_directory(tmp_path) -> None:
+    with pytest.raises(SourceError, match="not found"):
+        directory_sources(tmp_path / "nope")
+    with pytest.raises(SourceError, match="no mesh files"):
+        directory_sources(tmp_path)
+
+
+def test_pybullet_sources_lists_random_urdfs(tmp_path, monkeypatch) -> None:
+    for name in ["001", "000"]:
+        _urdf(tmp_path / "random_urdfs" / name / f"{name}.urdf", _mesh_link("l", f"{name}.obj"))
+    monkeypatch.setitem(sys.modules, "pybullet_data", types.SimpleNamespace(getDataPath=lambda: str(tmp_path)))
+    assert pybullet_sources() == [
+        ("rnd000", tmp_path / "random_urdfs" / "000" / "000.urdf"),
+        ("rnd001", tmp_path / "random_urdfs" / "001" / "001.urdf"),
+    ]
+
+
+def test_pybullet_sources_without_pybullet_says_how_to_install(monkeypatch) -> None:
+    monkeypatch.setitem(sys.modules, "pybullet_data", None)
+    with pytest.raises(SourceError, match=r"pip install -e \.\[pybullet\]"):
+        pybullet_sources()
+
+
+# -- URDF ------------------------------------------------------------------------------------------
+
+
+def test_urdf_visual_scale_and_origin_are_applied(tmp_path) -> None:
+    _write_mesh(tmp_path / "cube.obj", trimesh.creation.box(extents=(1.0, 1.0, 1.0)))
+    # Scaled to 2 × 3 × 4 cm, turned 90° about z (x and y swap), moved to (1, 2, 3).
+    link = _mesh_link("base", "cube.obj", scale="0.02 0.03 0.04", xyz="1 2 3", rpy=f"0 0 {math.pi / 2}")
+    mesh = load_mesh_file(_urdf(tmp_path / "r.urdf", link))
+    assert mesh.extents == pytest.approx([0.03, 0.02, 0.04])
+    assert mesh.bounds.mean(axis=0) == pytest.approx([1.0, 2.0, 3.0])
+
+
+def test_urdf_links_are_placed_by_their_joints(tmp_path) -> None:
+    _write_mesh(tmp_path / "cube.obj", trimesh.creation.box(extents=(0.01, 0.01, 0.01)))
+    links = _mesh_link("base", "cube.obj") + _mesh_link("tip", "cube.obj", xyz="0 0 0.01")
+    joint = (
+        '<joint name="j" type="fixed"><parent link="base"/><child link="tip"/>'
+        '<origin xyz="0.05 0 0" rpy="0 0 0"/></joint>'
+    )
+    mesh = load_mesh_file(_urdf(tmp_path / "r.urdf", links, joint))
+    assert len(mesh.faces) == 24
+    assert mesh.bounds == pytest.approx(np.array([[-0.005, -0.005, -0.005], [0.055, 0.005, 0.015]]))
+
+
+def test_urdf_primitive_visuals(tmp_path) -> None:
+    link = '<link name="b"><visual><geometry><box size="0.01 0.02 0.03"/></geometry></visual></link>'
+    assert load_mesh_file(_urdf(tmp_path / "r.urdf", link)).extents == pytest.approx([0.01, 0.02, 0.03])
+
+
+# -- thumbnails ------------------------------------------------------------------------------------
+
+
+def test_thumbnail_is_shaded_object_on_white() -> None:
+    image = shaded_thumbnail(trimesh.creation.box(extents=(0.04, 0.04, 0.04)), size_px=64)
+    assert image.shape == (64, 64, 3) and image.dtype == np.uint8
+    assert (image[0, 0] == 255).all() and (image[-1, -1] == 255).all()  # background corners
+    assert (image[32, 32] < 250).any()  # the cube covers the centre
+    # Three visible faces of a cube from an oblique view: three distinct shades.
+    covered = image[(image < 250).any(axis=2)]
+    assert len(np.unique(covered // 8 * 8, axis=0)) >= 3
