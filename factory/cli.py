@@ -197,6 +197,44 @@ def objects(
     click.echo(f"sheet        {catalog.contact_sheet_path}")
 
 
+@cli.command()
+@click.argument("job", required=False)
+@click.option("--object", "object_id", required=True, help="Object id, e.g. p00042 (see catalog.json).")
+@click.option("--out", "out", required=True, type=click.Path(dir_okay=False, path_type=Path), help="PNG to write.")
+@click.option("--poses", default=4, show_default=True, help="Most stable poses to show.")
+def preview(job: str | None, object_id: str, out: Path, poses: int) -> None:
+    """Render one object's stable poses with its grasps drawn, beside its grasp images, into a PNG."""
+    from factory.objects import SourceError, object_sources, prepare_object
+    from factory.preview import preview_image
+    from factory.seeding import rng_for
+    from workers.grasp_analysis import analyse_object
+    from workers.mesh_prep import MeshError
+
+    path, spec = _load(job)
+    try:
+        sources = {s.object_id: s for s in object_sources(spec)}
+    except SourceError as exc:
+        click.echo(f"error: {exc}", err=True)
+        sys.exit(EXIT_REFUSED)
+    if object_id not in sources:
+        known = ", ".join(list(sources)[:5])
+        click.echo(f"error: job {spec.name} has no object {object_id!r} (its objects: {known}, …)", err=True)
+        sys.exit(EXIT_REFUSED)
+    source = sources[object_id]
+    try:
+        prepared, stable = prepare_object(source, spec)
+    except MeshError as exc:
+        click.echo(f"error: {exc}", err=True)
+        sys.exit(EXIT_REFUSED)
+    analysis = analyse_object(prepared.mesh, spec, rng_for(spec.seed, "grasps", prepared.content_hash), poses=stable)
+    image = preview_image(analysis, prepared.mesh, spec, object_id, source.family or "file", max_poses=poses)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.name}.partial")
+    image.save(tmp, format="PNG")
+    tmp.replace(out)
+    click.echo(f"preview of {object_id} ({len(stable)} stable poses, {len(analysis.grasps)} grasps) → {out}")
+
+
 _PENDING: dict[str, tuple[int | None, str]] = {
     "status": (5, "Show a job's progress from its ledger."),
     "resume": (5, "Re-run only the missing, failed or corrupt shards of a job."),
@@ -205,7 +243,6 @@ _PENDING: dict[str, tuple[int | None, str]] = {
     "audit": (6, "Verify a dataset against its manifests and checksums."),
     "diff": (6, "Differences between two datasets."),
     "export": (6, "Export a dataset in the gqcnn tensor layout."),
-    "preview": (4, "Render one object's stable poses and grasp images to a PNG."),
     "train": (None, "Train a GQ-CNN on a dataset."),
 }
 

@@ -21,7 +21,7 @@ import math
 import os
 import re
 import xml.etree.ElementTree as ET
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -35,7 +35,7 @@ from factory.seeding import rng_for
 from factory.spec import OBJECT_FAMILIES, JobSpec
 from workers.mesh_prep import MeshError, PreparedMesh, mesh_from_bytes, prepare_mesh
 from workers.procedural import ObjectRecipe, build_mesh, sample_recipe
-from workers.stable_poses import compute_stable_poses
+from workers.stable_poses import StablePoses, compute_stable_poses
 from workers.thumbnail import shaded_thumbnail
 
 MESH_SUFFIXES = (".obj", ".stl", ".ply", ".off", ".glb", ".urdf")
@@ -118,14 +118,23 @@ class Catalog:
 
 
 @dataclass(frozen=True)
-class _Pending:
-    """An object to prepare: its identity and how to get its raw mesh."""
+class ObjectSource:
+    """An object to prepare: its identity and where its raw mesh comes from (a procedural recipe or a file).
 
+    Plain data, so it can travel to a Ray task.
+    """
+
+    index: int
     object_id: str
     family: str | None
     source_path: str | None
     params: dict[str, Any] | None
-    load: Callable[[], trimesh.Trimesh]
+
+    def load(self) -> trimesh.Trimesh:
+        """The raw mesh; raises :class:`MeshError` naming the object when it cannot be read."""
+        if self.params is not None:
+            return build_mesh(ObjectRecipe(self.object_id, self.family or "", self.index, self.params))
+        return load_mesh_file(self.source_path or "", self.object_id)
 
 
 # -- loading mesh files --------------------------------------------------------------------------
@@ -341,19 +350,16 @@ def plan_catalog(count: int, seed: int, families: Sequence[str] | None = None) -
     return [sample_recipe(i, families[i % len(families)], rng_for(seed, "object", str(i))) for i in range(count)]
 
 
-def _pending(spec: JobSpec) -> list[_Pending]:
+def object_sources(spec: JobSpec) -> list[ObjectSource]:
     """The objects a spec asks for, in catalog order; raises :class:`SourceError` before anything is written."""
     o = spec.objects
     if o.source == "procedural":
         return [
-            _Pending(r.object_id, r.family, None, r.params, lambda r=r: build_mesh(r))
+            ObjectSource(r.index, r.object_id, r.family, None, r.params)
             for r in plan_catalog(o.count, spec.seed, o.families)
         ]
     files = directory_sources(o.path) if o.source == "directory" else pybullet_sources()
-    return [
-        _Pending(object_id, None, str(f), None, lambda f=f, object_id=object_id: load_mesh_file(f, object_id))
-        for object_id, f in files[: o.count]
-    ]
+    return [ObjectSource(i, object_id, None, str(f), None) for i, (object_id, f) in enumerate(files[: o.count])]
 
 
 # -- building the catalog ------------------------------------------------------------------------
@@ -367,7 +373,7 @@ def build_catalog(spec: JobSpec, out_dir: str | Path, progress: bool = True) -> 
     renamed into place, so a crash never leaves a half-written file. Raises :class:`SourceError` when the
     source cannot be listed; nothing is written then.
     """
-    pending = _pending(spec)
+    pending = object_sources(spec)
     out_dir = Path(out_dir)
     meshes_dir = out_dir / MESHES_DIR
     meshes_dir.mkdir(parents=True, exist_ok=True)
@@ -386,13 +392,13 @@ def build_catalog(spec: JobSpec, out_dir: str | Path, progress: bool = True) -> 
         for item in pending:
             bar.update(task, description=item.object_id)
             try:
-                prepared, pose_count = _prepare(item, spec)
+                prepared, poses = prepare_object(item, spec)
             except MeshError as exc:
                 quarantined.append(Quarantined(item.object_id, exc.reason, item.source_path))
             else:
                 mesh_file = f"{MESHES_DIR}/{item.object_id}.obj"
                 _write_atomic(out_dir / mesh_file, _obj_bytes(prepared.mesh))
-                entries.append(_entry(item, prepared, pose_count, mesh_file, spec))
+                entries.append(catalog_entry(item, prepared, len(poses), mesh_file, spec))
                 if len(thumbnails) < SHEET_MAX_OBJECTS:
                     thumbnails.append((shaded_thumbnail(prepared.mesh, THUMBNAIL_PX), _label(item)))
             bar.advance(task)
@@ -413,15 +419,19 @@ def build_catalog(spec: JobSpec, out_dir: str | Path, progress: bool = True) -> 
     return Catalog(tuple(entries), tuple(quarantined), out_dir, catalog_path, sheet_path, meshes_dir)
 
 
-def _prepare(item: _Pending, spec: JobSpec) -> tuple[PreparedMesh, int]:
+def prepare_object(item: ObjectSource, spec: JobSpec) -> tuple[PreparedMesh, StablePoses]:
+    """Load, prepare and find the stable poses of one object; raises :class:`MeshError` to quarantine it."""
     prepared = prepare_mesh(item.load(), item.object_id, spec.objects)
-    poses = compute_stable_poses(prepared.mesh, spec.stable_poses)
-    if len(poses.probabilities) == 0:
+    poses = compute_stable_poses(prepared.mesh, spec.stable_poses, prepared.center_of_mass)
+    if len(poses) == 0:
         raise MeshError(item.object_id, f"no stable pose with probability above {spec.stable_poses.min_probability}")
-    return prepared, len(poses.probabilities)
+    return prepared, poses
 
 
-def _entry(item: _Pending, prepared: PreparedMesh, pose_count: int, mesh_file: str, spec: JobSpec) -> CatalogEntry:
+def catalog_entry(
+    item: ObjectSource, prepared: PreparedMesh, pose_count: int, mesh_file: str, spec: JobSpec
+) -> CatalogEntry:
+    """The catalog.json record of a prepared object."""
     return CatalogEntry(
         object_id=item.object_id,
         family=item.family,
@@ -440,7 +450,7 @@ def _entry(item: _Pending, prepared: PreparedMesh, pose_count: int, mesh_file: s
     )
 
 
-def _label(item: _Pending) -> str:
+def _label(item: ObjectSource) -> str:
     return f"{item.object_id}\n{item.family or Path(item.source_path or '').suffix.lstrip('.') or 'file'}"
 
 
