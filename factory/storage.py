@@ -1,0 +1,568 @@
+"""Storage of job outputs: an output root (local path or fsspec URL) and the shards written under it.
+
+A shard holds the datapoints of one (object, stable pose): named numpy arrays that share their first
+dimension N (N may be 0), stored as one Zarr v3 group (``shards/<id>.zarr``) or one HDF5 file
+(``shards/<id>.h5``).
+
+Commit rule. A shard counts only once its manifest exists, and the manifest is written after the shard
+(manifest-last; the manifests are written by the caller). :func:`write_shard` makes each shard whole before
+it becomes visible: on a local root it writes under ``shards/.tmp/``, reads everything back, checks every
+array's sha256 and renames the shard into place. Object stores cannot rename a directory atomically, so on a
+remote root the shard is written at its final path and read back there, and only the manifest-last rule
+keeps a half-written shard from counting. One writer per shard is the caller's guarantee; unique temporary
+names only keep two attempts from writing into the same files.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import os
+import re
+import shutil
+import tempfile
+import uuid
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import fsspec
+import h5py
+import numpy as np
+import zarr
+import zarr.codecs
+from fsspec.implementations.local import LocalFileSystem
+from zarr.abc.store import Store
+from zarr.storage import FsspecStore, LocalStore
+
+from factory.spec import StorageSpec
+
+SHARD_DIR = "shards"
+TMP_DIR = f"{SHARD_DIR}/.tmp"
+FORMATS = {"zarr": ".zarr", "hdf5": ".h5"}
+
+_SHARD_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,199}$")
+_ARRAY_NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9._-]{0,99}$")
+# Numeric and boolean arrays only: both formats store them natively and hash them byte for byte.
+_ARRAY_KINDS = "biufc"
+
+
+class OutputError(RuntimeError):
+    """An output that cannot be used: unwritable, full, an unknown protocol, or data that did not read back.
+
+    ``uri`` is the location concerned and ``reason`` says why; ``str()`` names both.
+    """
+
+    def __init__(self, uri: str, reason: str):
+        # Both go to args so the exception survives the pickling Ray applies to task errors.
+        super().__init__(uri, reason)
+        self.uri = uri
+        self.reason = reason
+
+    def __str__(self) -> str:
+        return f"output {self.uri}: {self.reason}"
+
+
+def _os_reason(exc: BaseException) -> str:
+    return getattr(exc, "strerror", None) or str(exc) or type(exc).__name__
+
+
+class OutputStore:
+    """The root of a job's outputs: a local directory or an fsspec URL (``s3://bucket/job``, ``memory://job``).
+
+    Every method takes a path relative to the root, with ``/`` separators; ``""`` is the root itself.
+
+    Parameters
+    ----------
+    uri : str
+        A local path (relative paths are made absolute) or an fsspec URL.
+
+    Raises
+    ------
+    OutputError
+        If the protocol is unknown or its fsspec backend is not installed.
+    """
+
+    def __init__(self, uri: str):
+        self.uri = uri
+        try:
+            self._fs, root = fsspec.core.url_to_fs(uri)
+        except (ValueError, ImportError) as exc:
+            raise OutputError(uri, f"unusable location: {exc}") from None
+        self._root = root.rstrip("/") or root
+
+    @property
+    def is_local(self) -> bool:
+        """Whether the root is a directory of the local file system."""
+        return isinstance(self._fs, LocalFileSystem)
+
+    def _path(self, rel: str) -> str:
+        parts = rel.split("/") if rel else []
+        if rel.startswith("/") or any(p in ("", ".", "..") for p in parts):
+            raise ValueError(f"not a relative path inside the output {self.uri}: {rel!r}")
+        return "/".join([self._root, *parts])
+
+    def local_path(self, rel: str) -> str:
+        """The absolute local path of ``rel``; only for local stores."""
+        if not self.is_local:
+            raise ValueError(f"output {self.uri} is not local: {rel!r} has no local path")
+        return self._path(rel)
+
+    def url(self, rel: str) -> str:
+        """Where ``rel`` lives, in the form the root was given: a local path, or a URL under the root URL."""
+        if self.is_local:
+            return self._path(rel)
+        self._path(rel)  # validates rel
+        return self.uri.rstrip("/") + "/" + rel if rel else self.uri
+
+    def exists(self, rel: str) -> bool:
+        """Whether a file or directory exists at ``rel``."""
+        return os.path.exists(self._path(rel)) if self.is_local else self._fs.exists(self._path(rel))
+
+    def read_bytes(self, rel: str) -> bytes:
+        """The content of the file at ``rel``; FileNotFoundError if there is none."""
+        if self.is_local:
+            return Path(self._path(rel)).read_bytes()
+        return self._fs.cat_file(self._path(rel))
+
+    def write_bytes_atomic(self, rel: str, data: bytes) -> None:
+        """Write ``data`` to ``rel`` so that readers see the old file or the whole new one, never a part.
+
+        Locally the data goes to ``<name>.<uuid>.partial`` in the same directory, is flushed and fsynced,
+        then renamed over ``rel`` (the rename is atomic within one file system). On an object store one PUT
+        makes the object visible whole or not at all; a commit that spans several objects is atomic only
+        through the manifest-last rule.
+
+        Raises
+        ------
+        OutputError
+            If the file cannot be written (the reason names the OS error, e.g. no space left on device).
+        """
+        path = self._path(rel)
+        if not self.is_local:
+            try:
+                self._fs.pipe_file(path, data)
+            except OSError as exc:
+                raise OutputError(self.url(rel), f"cannot write: {_os_reason(exc)}") from exc
+            return
+        partial = f"{path}.{uuid.uuid4().hex}.partial"
+        try:
+            os.makedirs(os.path.dirname(path), exist_ok=True)
+            fd = os.open(partial, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+            try:
+                view = memoryview(data)
+                while view:
+                    view = view[os.write(fd, view) :]
+                os.fsync(fd)
+            finally:
+                os.close(fd)
+            os.replace(partial, path)
+        except BaseException as exc:
+            with _suppress_missing():
+                os.remove(partial)
+            if isinstance(exc, OSError):
+                raise OutputError(self.url(rel), f"cannot write: {_os_reason(exc)}") from exc
+            raise
+
+    def read_json(self, rel: str) -> Any:
+        """The parsed JSON document at ``rel``."""
+        return json.loads(self.read_bytes(rel))
+
+    def write_json_atomic(self, rel: str, obj: Any) -> None:
+        """Write ``obj`` as JSON (sorted keys, indent 2, no NaN, trailing newline) with :meth:`write_bytes_atomic`."""
+        text = json.dumps(obj, sort_keys=True, indent=2, allow_nan=False, ensure_ascii=False) + "\n"
+        self.write_bytes_atomic(rel, text.encode("utf-8"))
+
+    def list_dir(self, rel: str) -> list[str]:
+        """The sorted names in the directory ``rel``; ``[]`` if it does not exist."""
+        path = self._path(rel)
+        try:
+            if self.is_local:
+                return sorted(os.listdir(path))
+            return sorted(p.rstrip("/").rsplit("/", 1)[-1] for p in self._fs.ls(path, detail=False))
+        except (FileNotFoundError, NotADirectoryError):
+            return []
+
+    def remove(self, rel: str) -> None:
+        """Remove the file or directory tree at ``rel``; nothing happens if it does not exist."""
+        path = self._path(rel)
+        if not self.is_local:
+            if self._fs.exists(path):
+                self._fs.rm(path, recursive=True)
+            return
+        with _suppress_missing():
+            if os.path.isdir(path) and not os.path.islink(path):
+                shutil.rmtree(path)
+            else:
+                os.remove(path)
+
+    def nbytes(self, rel: str) -> int:
+        """Total size in bytes of the file, or of all files in the tree, at ``rel``."""
+        path = self._path(rel)
+        if not self.exists(rel):
+            raise FileNotFoundError(f"no file or directory at {self.url(rel)}")
+        if not self.is_local:
+            return int(self._fs.du(path, total=True))
+        if not os.path.isdir(path):
+            return os.path.getsize(path)
+        return sum(os.path.getsize(os.path.join(d, f)) for d, _, files in os.walk(path) for f in files)
+
+    def check_writable(self) -> None:
+        """Create the root if needed, then write and remove a probe file.
+
+        Raises
+        ------
+        OutputError
+            With the OS reason (permission denied, no space left on device, a path component that is a file).
+        """
+        probe = f".write-probe.{uuid.uuid4().hex}"
+        try:
+            if self.is_local:
+                os.makedirs(self._root, exist_ok=True)
+                fd = os.open(self._path(probe), os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+                try:
+                    os.write(fd, b"probe")
+                    os.fsync(fd)
+                finally:
+                    os.close(fd)
+            else:
+                self._fs.makedirs(self._root, exist_ok=True)
+                self._fs.pipe_file(self._path(probe), b"probe")
+            self.remove(probe)
+        except OSError as exc:
+            raise OutputError(self.uri, f"not writable: {_os_reason(exc)}") from exc
+
+
+@contextmanager
+def _suppress_missing() -> Iterator[None]:
+    try:
+        yield
+    except FileNotFoundError:
+        pass
+
+
+# -- array records --------------------------------------------------------------------------------------------
+
+
+def _canonical(a: np.ndarray) -> np.ndarray:
+    """``a`` as a C-ordered little-endian array: the one byte layout both formats store and hashes cover."""
+    a = np.asarray(a)
+    return np.ascontiguousarray(a, dtype=a.dtype.newbyteorder("<"))
+
+
+def array_sha256(a: np.ndarray) -> str:
+    """Hex sha256 of an array's dtype, shape and C-order little-endian bytes.
+
+    Equal arrays give equal hashes whatever their memory layout or byte order; arrays that differ in dtype
+    or shape (even with the same bytes) do not.
+    """
+    c = _canonical(a)
+    h = hashlib.sha256(json.dumps({"dtype": c.dtype.str, "shape": list(c.shape)}, sort_keys=True).encode())
+    h.update(b"\0")
+    h.update(c.reshape(-1).view(np.uint8))
+    return h.hexdigest()
+
+
+@dataclass(frozen=True)
+class ArrayInfo:
+    """What a manifest records about one array of a shard.
+
+    Attributes
+    ----------
+    shape : tuple of int
+        Array shape, first dimension N.
+    dtype : str
+        Little-endian numpy dtype string, e.g. ``"<f4"``, ``"|u1"``.
+    sha256 : str
+        :func:`array_sha256` of the array.
+    nbytes : int
+        Uncompressed size in bytes.
+    """
+
+    shape: tuple[int, ...]
+    dtype: str
+    sha256: str
+    nbytes: int
+
+    @classmethod
+    def of(cls, a: np.ndarray) -> ArrayInfo:
+        """The record of array ``a``."""
+        c = _canonical(a)
+        return cls(shape=tuple(int(d) for d in c.shape), dtype=c.dtype.str, sha256=array_sha256(c), nbytes=c.nbytes)
+
+    def to_json(self) -> dict[str, Any]:
+        """A JSON-serialisable dict with keys shape, dtype, sha256, nbytes."""
+        return {"shape": list(self.shape), "dtype": self.dtype, "sha256": self.sha256, "nbytes": self.nbytes}
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> ArrayInfo:
+        """Inverse of :meth:`to_json`; ValueError if a field is missing or malformed."""
+        try:
+            return cls(
+                shape=tuple(int(d) for d in data["shape"]),
+                dtype=np.dtype(data["dtype"]).str,
+                sha256=str(data["sha256"]),
+                nbytes=int(data["nbytes"]),
+            )
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ValueError(f"not an array record ({type(exc).__name__}: {exc}): {data!r}") from None
+
+
+# -- shards ---------------------------------------------------------------------------------------------------
+
+
+def _extension(fmt: str) -> str:
+    if fmt not in FORMATS:
+        raise ValueError(f"unknown shard format {fmt!r}; use one of {', '.join(FORMATS)}")
+    return FORMATS[fmt]
+
+
+def shard_path(shard_id: str, fmt: str) -> str:
+    """The path of a shard relative to the output root: ``shards/<shard_id>.zarr`` or ``shards/<shard_id>.h5``."""
+    if not _SHARD_ID.match(shard_id):
+        raise ValueError(f"invalid shard id {shard_id!r}: letters, digits, '.', '_' and '-', starting alphanumeric")
+    return f"{SHARD_DIR}/{shard_id}{_extension(fmt)}"
+
+
+def _checked_arrays(shard_id: str, arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """``arrays`` in canonical layout (C order, little-endian); refuses what a shard cannot hold."""
+    if not arrays:
+        raise ValueError(f"shard {shard_id}: no arrays to write")
+    out = {}
+    for name, a in sorted(arrays.items()):
+        a = np.asarray(a)
+        if not _ARRAY_NAME.match(name):
+            raise ValueError(f"shard {shard_id}: invalid array name {name!r}")
+        if a.dtype.kind not in _ARRAY_KINDS:
+            raise ValueError(f"shard {shard_id}: array {name!r} has dtype {a.dtype}; only numeric or bool arrays")
+        if a.ndim == 0:
+            raise ValueError(f"shard {shard_id}: array {name!r} is a scalar; arrays need a first dimension N")
+        out[name] = _canonical(a)
+    lengths = {name: a.shape[0] for name, a in out.items()}
+    if len(set(lengths.values())) > 1:
+        raise ValueError(f"shard {shard_id}: arrays disagree on the first dimension N: {lengths}")
+    return out
+
+
+def _zarr_store(store: OutputStore, rel: str, read_only: bool) -> Store:
+    if store.is_local:
+        return LocalStore(store.local_path(rel), read_only=read_only)
+    return FsspecStore.from_url(store.url(rel), read_only=read_only)
+
+
+def _write_zarr(store: OutputStore, rel: str, arrays: dict[str, np.ndarray], storage: StorageSpec, attrs: dict) -> None:
+    compressors = {
+        "zstd": zarr.codecs.ZstdCodec(level=storage.compression_level),
+        "gzip": zarr.codecs.GzipCodec(level=storage.compression_level),
+        "none": None,
+    }[storage.codec]
+    zstore = _zarr_store(store, rel, read_only=False)
+    try:
+        group = zarr.open_group(store=zstore, mode="w", attributes=attrs)
+        for name, a in arrays.items():
+            # Zarr refuses zero-length chunks: every chunk dimension is at least 1, even for N = 0.
+            chunks = (storage.datapoints_per_chunk, *(max(1, d) for d in a.shape[1:]))
+            z = group.create_array(
+                name, shape=a.shape, dtype=a.dtype, chunks=chunks, compressors=compressors, fill_value=0
+            )
+            z[...] = a
+    finally:
+        zstore.close()
+
+
+def _write_hdf5_file(path: str, arrays: dict[str, np.ndarray], storage: StorageSpec, attrs: dict) -> None:
+    compression, opts = {
+        "gzip": ("gzip", storage.compression_level),
+        "lzf": ("lzf", None),
+        "none": (None, None),
+    }[storage.codec]
+    with h5py.File(path, "w") as f:
+        for name, a in arrays.items():
+            if a.size:
+                chunks = (min(storage.datapoints_per_chunk, a.shape[0]), *a.shape[1:])
+                f.create_dataset(name, data=a, chunks=chunks, compression=compression, compression_opts=opts)
+            else:
+                # HDF5 chunks (and so filters) need every dimension > 0: empty arrays are stored contiguous.
+                f.create_dataset(name, data=a)
+        f.attrs["attrs"] = json.dumps(attrs, sort_keys=True)
+
+
+def _write_hdf5(store: OutputStore, rel: str, arrays: dict[str, np.ndarray], storage: StorageSpec, attrs: dict) -> None:
+    if store.is_local:
+        path = store.local_path(rel)
+        os.makedirs(os.path.dirname(path), exist_ok=True)
+        _write_hdf5_file(path, arrays, storage, attrs)
+        return
+    # h5py writes through the C library to a real file: build it locally, then upload it in one PUT.
+    with tempfile.TemporaryDirectory(prefix="grasp-shard-") as tmp:
+        local = os.path.join(tmp, "shard.h5")
+        _write_hdf5_file(local, arrays, storage, attrs)
+        store.write_bytes_atomic(rel, Path(local).read_bytes())
+
+
+@contextmanager
+def _open_arrays(store: OutputStore, rel: str, fmt: str) -> Iterator[tuple[dict[str, Any], dict[str, Any]]]:
+    """Open the shard at ``rel`` (format ``fmt``, already validated) for reading: yields (array handles by name, attrs).
+
+    Handles are zarr arrays or h5py datasets; both have ``shape``, ``dtype`` and ``[...]``. A remote HDF5 shard
+    is downloaded whole, since h5py reads real files.
+    """
+    if fmt == "zarr":
+        zstore = _zarr_store(store, rel, read_only=True)
+        try:
+            group = zarr.open_group(store=zstore, mode="r")
+            yield dict(group.arrays()), group.attrs.asdict()
+        finally:
+            zstore.close()
+    else:
+        source = store.local_path(rel) if store.is_local else io.BytesIO(store.read_bytes(rel))
+        with h5py.File(source, "r") as f:
+            handles = {name: item for name, item in f.items() if isinstance(item, h5py.Dataset)}
+            yield handles, json.loads(f.attrs.get("attrs", "{}"))
+
+
+def _problems(store: OutputStore, rel: str, fmt: str, expected: dict[str, ArrayInfo]) -> list[str]:
+    """The ways the shard at ``rel`` differs from ``expected``; empty when it matches exactly."""
+    where = store.url(rel)
+    if not store.exists(rel):
+        return [f"{where}: shard missing"]
+    problems = []
+    try:
+        with _open_arrays(store, rel, fmt) as (handles, _):
+            for name in sorted(set(handles) - set(expected)):
+                problems.append(f"{where}: unexpected array {name!r}")
+            for name, want in sorted(expected.items()):
+                if name not in handles:
+                    problems.append(f"{where}: array {name!r} missing")
+                    continue
+                h = handles[name]
+                shape, dtype = tuple(h.shape), np.dtype(h.dtype).newbyteorder("<").str
+                if shape != want.shape or dtype != np.dtype(want.dtype).str:
+                    problems.append(f"{where}: array {name!r} is {dtype} {shape}, expected {want.dtype} {want.shape}")
+                    continue
+                try:
+                    digest = array_sha256(h[...])
+                except Exception as exc:  # any codec or I/O failure means the data is unreadable
+                    problems.append(f"{where}: array {name!r} unreadable ({type(exc).__name__}: {exc})")
+                    continue
+                if digest != want.sha256:
+                    problems.append(
+                        f"{where}: array {name!r} checksum mismatch (sha256 {digest}, expected {want.sha256})"
+                    )
+    except Exception as exc:  # zarr and h5py raise many types for corrupt metadata or truncated files
+        problems.append(f"{where}: unreadable ({type(exc).__name__}: {exc})")
+    return problems
+
+
+def _fsync_tree(path: str) -> None:
+    """fsync every file and directory under ``path``, so a manifest written later never names lost data."""
+    paths = [path]
+    if os.path.isdir(path):
+        for d, _, files in os.walk(path):
+            paths += [d] + [os.path.join(d, f) for f in files]
+    for p in paths:
+        fd = os.open(p, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
+def write_shard(
+    store: OutputStore, shard_id: str, arrays: dict[str, np.ndarray], storage: StorageSpec, attrs: dict[str, Any]
+) -> dict[str, ArrayInfo]:
+    """Write one shard, verify it by reading it back, and put it at :func:`shard_path`.
+
+    Parameters
+    ----------
+    store : OutputStore
+        The job's output root.
+    shard_id : str
+        Stable shard id (letters, digits, ``.``, ``_``, ``-``).
+    arrays : dict of str to ndarray
+        Numeric or bool arrays sharing the first dimension N (N may be 0), e.g. ``depth (N, 32, 32, 1) float32``,
+        ``label (N,) uint32``. Stored little-endian, C order.
+    storage : StorageSpec
+        Format, compression (``storage.codec``), level and datapoints per chunk.
+    attrs : dict
+        JSON-serialisable shard attributes (stored as Zarr group attributes or the HDF5 attribute ``attrs``).
+
+    Returns
+    -------
+    dict of str to ArrayInfo
+        The record of every array, for the manifest.
+
+    Raises
+    ------
+    ValueError
+        For arrays or attrs a shard cannot hold.
+    OutputError
+        If writing fails with an OS error or the read-back differs; nothing is left at the shard path.
+    """
+    fmt = storage.format
+    final = shard_path(shard_id, fmt)
+    arrays = _checked_arrays(shard_id, arrays)
+    try:
+        # The JSON round trip makes both formats return the same attrs (tuples come back as lists).
+        attrs = json.loads(json.dumps(attrs, allow_nan=False))
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"shard {shard_id}: attrs are not JSON-serialisable: {exc}") from None
+    infos = {name: ArrayInfo.of(a) for name, a in arrays.items()}
+    # A stale target is a previous attempt that never got a manifest (the caller writes only those).
+    rel = f"{TMP_DIR}/{shard_id}.{uuid.uuid4().hex}{FORMATS[fmt]}" if store.is_local else final
+    if not store.is_local:
+        store.remove(final)
+    try:
+        (_write_zarr if fmt == "zarr" else _write_hdf5)(store, rel, arrays, storage, attrs)
+        problems = _problems(store, rel, fmt, infos)
+        if problems:
+            raise OutputError(store.url(final), "read-back verification failed: " + "; ".join(problems))
+        if store.is_local:
+            _fsync_tree(store.local_path(rel))
+            store.remove(final)
+            os.replace(store.local_path(rel), store.local_path(final))
+    except BaseException as exc:
+        store.remove(rel)
+        if isinstance(exc, OSError):
+            raise OutputError(store.url(final), f"cannot write shard: {_os_reason(exc)}") from exc
+        raise
+    return infos
+
+
+def read_shard(store: OutputStore, shard_id: str, fmt: str) -> dict[str, np.ndarray]:
+    """All arrays of a shard, by name (sorted), as numpy arrays."""
+    with _open_arrays(store, shard_path(shard_id, fmt), fmt) as (handles, _):
+        return {name: np.asarray(handles[name][...]) for name in sorted(handles)}
+
+
+def read_shard_attrs(store: OutputStore, shard_id: str, fmt: str) -> dict[str, Any]:
+    """The attrs a shard was written with."""
+    with _open_arrays(store, shard_path(shard_id, fmt), fmt) as (_, attrs):
+        return attrs
+
+
+def verify_shard(store: OutputStore, shard_id: str, fmt: str, expected: dict[str, ArrayInfo]) -> list[str]:
+    """Check a stored shard against its manifest records.
+
+    Returns
+    -------
+    list of str
+        One readable line per problem, each naming the shard: missing, unreadable (corrupt or truncated data),
+        an array missing or unexpected, a shape or dtype mismatch, a checksum mismatch. Empty means the shard
+        is exactly what was written. A deleted Zarr chunk reads as fill value, so it shows as a checksum mismatch.
+    """
+    return _problems(store, shard_path(shard_id, fmt), fmt, expected)
+
+
+def clean_temporaries(store: OutputStore) -> int:
+    """Remove what interrupted writers left under ``shards/.tmp``; returns how many entries were removed.
+
+    Call it only while no shard is being written (e.g. from the driver before scheduling): a running writer's
+    temporary files live there too.
+    """
+    names = store.list_dir(TMP_DIR)
+    store.remove(TMP_DIR)
+    return len(names)
