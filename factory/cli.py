@@ -20,18 +20,6 @@ from factory.spec import JobSpec, SpecError, json_schema, load_spec, parse_spec
 EXIT_REFUSED = 1
 EXIT_NOT_IMPLEMENTED = 2
 
-# Pipeline stages in order, with the issue that delivers each. `factory run` reports the ones that are
-# not there yet instead of pretending to run them.
-PIPELINE_STAGES: tuple[tuple[str, int | None], ...] = (
-    ("validate job spec", None),
-    ("objects: mesh preparation and catalog", 3),
-    ("stable poses, antipodal grasps, collision, robust Ferrari-Canny", 3),
-    ("camera sampling, depth rendering, grasp images", 4),
-    ("shard plan, Ray scheduling, shards and manifests", 5),
-    ("merge, label statistics, audit", 6),
-)
-IMPLEMENTED_STAGES = {"validate job spec"}
-
 
 def _load(job: str | None) -> tuple[Path, JobSpec]:
     """Resolve and validate a job argument, or exit with code 1 and the reason on stderr."""
@@ -108,30 +96,130 @@ def jobs() -> None:
         click.echo(name)
 
 
+def _print_result(result) -> None:
+    rate = result.datapoints / max(result.seconds, 1e-9)
+    frac = result.positives / max(result.datapoints, 1)
+    o, s = result.objects, result.shards
+    click.echo(
+        "\n".join(
+            [
+                f"output     {result.output_uri}",
+                f"objects    {o['done']} analysed, {o['quarantined']} quarantined, {o['failed']} failed",
+                f"shards     {s['done']} committed ({result.shards_run} run now, {result.shards_reused} kept), "
+                f"{s['failed']} failed",
+                f"datapoints {result.datapoints:,} ({frac:.1%} positive; Dex-Net 2.0: 21.2%)",
+                f"time       {result.seconds:.1f} s ({rate:,.0f} datapoints/s)",
+            ]
+        )
+    )
+    for oid, reason in result.quarantined[:10]:
+        click.echo(f"quarantined {oid}: {reason}")
+    for key, reason in result.failed[:10]:
+        click.echo(f"failed     {key}: {reason}", err=True)
+
+
+def _run(spec: JobSpec, out: str, address: str | None, progress: bool) -> None:
+    from factory.objects import SourceError
+    from factory.scheduler import JobInterrupted, JobMismatch, OutputError, run_job
+
+    try:
+        result = run_job(spec, out, address=address, progress=progress)
+    except (OutputError, JobMismatch, SourceError) as exc:
+        click.echo(f"error: {exc}", err=True)
+        sys.exit(EXIT_REFUSED)
+    except JobInterrupted as exc:
+        click.echo(f"\nstopped: {exc}", err=True)
+        sys.exit(130)
+    _print_result(result)
+    if not result.ok:
+        click.echo(f"{len(result.failed)} task(s) failed; after fixing the cause: factory resume {out}", err=True)
+        sys.exit(EXIT_REFUSED)
+
+
 @cli.command()
 @click.argument("job", required=False)
-@click.option("--out", "out", help="Output URI (default: the spec's storage.uri).")
-@click.option("--address", help="Ray cluster to join: auto, ray://host:10001 or host:port.")
-def run(job: str | None, out: str | None, address: str | None) -> None:
-    """Run a generation job (default: the built-in smoke job).
-
-    Until every pipeline stage exists, this runs the stages that do and says which do not.
-    """
+@click.option("--out", "out", help="Output URI: a folder or an fsspec URL (default: the spec's storage.uri).")
+@click.option("--address", help="Ray cluster to join: auto, ray://host:10001 or host:port (default: local Ray).")
+@click.option("--no-progress", is_flag=True, help="Do not show the progress bar.")
+def run(job: str | None, out: str | None, address: str | None, no_progress: bool) -> None:
+    """Run a generation job (default: the built-in smoke job). Re-running it on the same output resumes."""
     path, spec = _load(job)
     click.echo(_summary(path, spec))
-    click.echo("\nstages:")
-    missing = []
-    for stage, issue in PIPELINE_STAGES:
-        if stage in IMPLEMENTED_STAGES:
-            click.echo(f"  done              {stage}")
-        else:
-            click.echo(f"  NOT IMPLEMENTED   {stage} (issue #{issue})")
-            missing.append(stage)
-    if missing:
+    _run(spec, out or spec.output_uri(), address, not no_progress)
+
+
+def _job_spec(uri: str) -> JobSpec:
+    from factory.scheduler import JOB_FILE, absolute_uri
+    from factory.storage import OutputError, OutputStore
+
+    try:
+        store = OutputStore(absolute_uri(uri))
+        if not store.exists(JOB_FILE):
+            raise OutputError(uri, f"no {JOB_FILE}: not a job output")
+        return parse_spec(store.read_json(JOB_FILE)["spec"], f"{uri}/{JOB_FILE}")
+    except (OutputError, SpecError) as exc:
+        click.echo(f"error: {exc}", err=True)
+        sys.exit(EXIT_REFUSED)
+
+
+@cli.command()
+@click.argument("uri")
+@click.option("--address", help="Ray cluster to join (default: local Ray).")
+@click.option("--no-progress", is_flag=True, help="Do not show the progress bar.")
+def resume(uri: str, address: str | None, no_progress: bool) -> None:
+    """Verify a job's committed records and shards and run only what is missing, failed or corrupt."""
+    spec = _job_spec(uri)
+    _run(spec, uri, address, not no_progress)
+
+
+@cli.command()
+@click.argument("uri")
+@click.option("--json", "as_json", is_flag=True, help="Print the ledger's totals and problems as JSON.")
+def status(uri: str, as_json: bool) -> None:
+    """Show a job's progress from its ledger; works while the job runs."""
+    from factory.ledger import read_ledger
+    from factory.scheduler import absolute_uri
+    from factory.storage import OutputError, OutputStore
+
+    try:
+        ledger = read_ledger(OutputStore(absolute_uri(uri)))
+    except OutputError as exc:
+        click.echo(f"error: {exc}", err=True)
+        sys.exit(EXIT_REFUSED)
+    if ledger is None:
+        click.echo(f"error: {uri} has no ledger.json (no job has started there)", err=True)
+        sys.exit(EXIT_REFUSED)
+    problems = {
+        kind: {k: e for k, e in ledger[kind].items() if e["state"] in ("failed", "quarantined")}
+        for kind in ("objects", "shards")
+    }
+    if as_json:
         click.echo(
-            f"\nsummary: spec valid; {len(missing)} of {len(PIPELINE_STAGES)} stages are not implemented yet, "
-            "so no datapoints were generated and nothing was written."
+            json.dumps(
+                {
+                    **{
+                        k: ledger[k] for k in ("job", "config_hash", "started", "updated", "finished", "note", "totals")
+                    },
+                    "problems": problems,
+                },
+                indent=2,
+            )
         )
+        return
+    t = ledger["totals"]
+    elapsed = (ledger["finished"] or ledger["updated"]) - ledger["started"]
+    state = "finished" if ledger["finished"] else "running or stopped"
+    click.echo(f"job        {ledger['job']} ({state}, {elapsed:.0f} s)  config {ledger['config_hash'][:16]}…")
+    for kind in ("objects", "shards"):
+        counts = ", ".join(f"{v} {k}" for k, v in t[kind].items() if v)
+        click.echo(f"{kind:<10} {sum(t[kind].values())}: {counts or 'none'}")
+    frac = t["positives"] / max(t["datapoints"], 1)
+    click.echo(f"datapoints {t['datapoints']:,} ({frac:.1%} positive), {t['datapoints'] / max(elapsed, 1e-9):,.0f}/s")
+    if ledger["note"]:
+        click.echo(f"note       {ledger['note']}")
+    for kind, entries in problems.items():
+        for key, e in list(entries.items())[:20]:
+            click.echo(f"{e['state']:<11} {kind[:-1]} {key}: {e['reason']}")
 
 
 def _with_object_overrides(path: Path, spec: JobSpec, overrides: dict[str, object], seed: int | None) -> JobSpec:
@@ -236,8 +324,6 @@ def preview(job: str | None, object_id: str, out: Path, poses: int) -> None:
 
 
 _PENDING: dict[str, tuple[int | None, str]] = {
-    "status": (5, "Show a job's progress from its ledger."),
-    "resume": (5, "Re-run only the missing, failed or corrupt shards of a job."),
     "merge": (6, "Merge committed shards into one versioned dataset."),
     "stats": (6, "Label statistics of a dataset."),
     "audit": (6, "Verify a dataset against its manifests and checksums."),

@@ -560,9 +560,15 @@ def verify_shard(store: OutputStore, shard_id: str, fmt: str, expected: dict[str
 def clean_temporaries(store: OutputStore) -> int:
     """Remove what interrupted writers left under ``shards/.tmp``; returns how many entries were removed.
 
-    Call it only while no shard is being written (e.g. from the driver before scheduling): a running writer's
-    temporary files live there too.
+    Call it from the driver before scheduling. A task of a driver that was killed can still be writing there;
+    an entry that changes while it is removed is left for the next clean-up (its writer's rename is harmless:
+    shards are deterministic and only a manifest commits one).
     """
-    names = store.list_dir(TMP_DIR)
-    store.remove(TMP_DIR)
-    return len(names)
+    removed = 0
+    for name in store.list_dir(TMP_DIR):
+        try:
+            store.remove(f"{TMP_DIR}/{name}")
+            removed += 1
+        except OSError:
+            continue
+    return removed

@@ -10,10 +10,10 @@ objects:
 stable_poses:
   max_per_object: 3
 grasps:
-  target_num_grasps: 25
-  num_candidates: 200
+  target_num_grasps: 50
+  num_candidates: 300
 camera:
-  images_per_stable_pose: 3
+  images_per_stable_pose: 5
 storage:
   format: zarr
   uri: out/{name}

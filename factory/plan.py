@@ -1,0 +1,70 @@
+"""The deterministic plan of a job: which objects, which tasks, and how shard ids and seeds are derived.
+
+A job has two kinds of task. An *object task* runs once per object: prepare the mesh, find its stable
+poses, sample grasps, compute robust quality and per-pose collision (Dex-Net computes these once per
+object), and store the result as the object's record. A *shard task* runs once per (object, stable pose):
+render, cut grasp images and write one shard. The stable poses of an object are known only after its
+object task, so the plan fixes the objects and the rule that names every shard:
+
+    shard id   = sha256("shard", config hash, object content hash, pose index)[:20]
+    shard seed = derive_seed(job seed, "shard", shard id)
+
+Neither depends on scheduling order, retries or the number of workers.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Any
+
+from factory.hashing import canonical_json, sha256_hex
+from factory.objects import ObjectSource, object_sources
+from factory.seeding import derive_seed
+from factory.spec import JobSpec
+
+PLAN_VERSION = 1
+SHARD_ID_HEX = 20
+
+
+def shard_id(config_hash: str, content_hash: str, pose_index: int) -> str:
+    """The stable id of one (object, stable pose) shard."""
+    return sha256_hex(canonical_json(["shard", config_hash, content_hash, pose_index]))[:SHARD_ID_HEX]
+
+
+def shard_seed(job_seed: int, shard: str) -> int:
+    """The seed of a shard's random draws (cameras, noise)."""
+    return derive_seed(job_seed, "shard", shard)
+
+
+def object_seed(job_seed: int, content_hash: str) -> int:
+    """The seed of an object task's random draws (grasp sampling, robust quality): keyed by the prepared
+    mesh's content, so the same object gets the same grasps whatever its place in the catalog."""
+    return derive_seed(job_seed, "grasps", content_hash)
+
+
+@dataclass(frozen=True)
+class Plan:
+    """The objects of a job, in catalog order, and the config hash their shards are named under."""
+
+    job: str
+    config_hash: str
+    objects: tuple[ObjectSource, ...]
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "version": PLAN_VERSION,
+            "job": self.job,
+            "config_hash": self.config_hash,
+            "shard_id_rule": "sha256(['shard', config_hash, content_hash, pose_index])[:20]",
+            "shard_seed_rule": "derive_seed(job_seed, 'shard', shard_id)",
+            "objects": [asdict(o) for o in self.objects],
+        }
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> Plan:
+        return cls(data["job"], data["config_hash"], tuple(ObjectSource(**o) for o in data["objects"]))
+
+
+def make_plan(spec: JobSpec) -> Plan:
+    """The plan of ``spec``; raises :class:`factory.objects.SourceError` if the objects cannot be listed."""
+    return Plan(spec.name, spec.config_hash(), tuple(object_sources(spec)))

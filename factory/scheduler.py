@@ -1,0 +1,352 @@
+"""Running a job on Ray: a local Ray started in-process, or an existing cluster.
+
+The driver owns the plan and the ledger and never blocks on a single task: it keeps at most
+``max_in_flight`` tasks submitted (``ray.wait`` backpressure), wakes at least once a second, and cancels
+and resubmits any task older than ``shard_timeout_s`` (a watchdog for the hangs Ray is known to show after
+node loss). Ray retries tasks whose worker or node died (``max_retries``); Python exceptions are retried
+only when known to be transient. Renderer workers are recycled after ``worker_max_calls`` tasks.
+
+Resume is the same run: records and shards whose manifests and checksums verify are kept, everything else
+runs again, and since every seed derives from stable ids the result is byte-identical.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass
+from typing import Any
+
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+from factory.hashing import canonical_json
+from factory.ledger import Entry, Ledger
+from factory.plan import Plan, make_plan
+from factory.spec import JobSpec, parse_spec
+from factory.storage import OutputError, OutputStore, clean_temporaries
+from factory.tasks import (
+    ObjectOutcome,
+    ShardOutcome,
+    TaskContext,
+    object_task,
+    outcome_from_record,
+    shard_task,
+    valid_object_record,
+    valid_shard,
+)
+
+JOB_FILE = "job.json"
+PLAN_FILE = "plan.json"
+# Exceptions worth another attempt: the same input may succeed when the storage or network recovers.
+TRANSIENT = (ConnectionError, TimeoutError, BlockingIOError, InterruptedError)
+
+
+class JobMismatch(ValueError):
+    """The output already holds a job with a different spec; the message lists the differences."""
+
+
+class JobInterrupted(RuntimeError):
+    """Ctrl-C: in-flight tasks were cancelled and the ledger saved; ``factory resume`` continues."""
+
+
+@dataclass(frozen=True)
+class JobResult:
+    output_uri: str
+    objects: dict[str, int]
+    shards: dict[str, int]
+    shards_run: int
+    shards_reused: int
+    datapoints: int
+    positives: int
+    seconds: float
+    failed: tuple[tuple[str, str], ...]  # (id, reason)
+    quarantined: tuple[tuple[str, str], ...]
+
+    @property
+    def ok(self) -> bool:
+        return not self.failed
+
+
+def _flatten(d: Any, prefix: str = "") -> dict[str, Any]:
+    if isinstance(d, dict):
+        out: dict[str, Any] = {}
+        for k, v in d.items():
+            out.update(_flatten(v, f"{prefix}{k}."))
+        return out
+    return {prefix[:-1]: d}
+
+
+def spec_differences(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
+    """Dotted paths whose values differ between two resolved data configs, as 'path: old → new'."""
+    a, b = _flatten(old), _flatten(new)
+    return [f"{k}: {a.get(k)!r} → {b.get(k)!r}" for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
+
+
+def absolute_uri(uri: str) -> str:
+    """Local paths made absolute, so workers on any node (and any working directory) find the output."""
+    return uri if "://" in uri else os.path.abspath(uri)
+
+
+def prepare_output(spec: JobSpec, store: OutputStore) -> Plan:
+    """Check the output, refuse a different job already there, and write job.json and plan.json.
+
+    Raises :class:`OutputError`, :class:`JobMismatch` or :class:`factory.objects.SourceError` before
+    anything is written.
+    """
+    plan = make_plan(spec)
+    if store.exists(JOB_FILE):
+        existing = store.read_json(JOB_FILE)
+        if existing.get("config_hash") != spec.config_hash():
+            old = parse_spec(existing["spec"], f"{store.uri}/{JOB_FILE}")
+            diffs = spec_differences(old.data_config(), spec.data_config())
+            raise JobMismatch(
+                f"{store.uri} holds job {existing.get('job')!r} with a different spec; refusing to mix them. "
+                "Differences:\n  " + "\n  ".join(diffs or ["(job name only)"])
+            )
+    store.check_writable()
+    if not store.exists(JOB_FILE):
+        store.write_json_atomic(
+            JOB_FILE, {"job": spec.name, "config_hash": spec.config_hash(), "spec": spec.model_dump(mode="json")}
+        )
+    if not store.exists(PLAN_FILE):
+        store.write_json_atomic(PLAN_FILE, plan.to_json())
+    elif canonical_json(store.read_json(PLAN_FILE)["objects"]) != canonical_json(plan.to_json()["objects"]):
+        raise JobMismatch(
+            f"{store.uri}/{PLAN_FILE} lists other objects than this spec makes (the mesh folder changed?)"
+        )
+    return plan
+
+
+def _start_ray(spec: JobSpec, address: str | None):
+    import ray
+
+    if ray.is_initialized():
+        return ray, False
+    kwargs: dict[str, Any] = {"log_to_driver": False, "configure_logging": False}
+    if address:
+        ray.init(address=address, **kwargs)
+    else:
+        # address="local": always a new in-process cluster, never one a `ray start` left registered.
+        ray.init(
+            address="local",
+            num_cpus=spec.scheduler.num_cpus,
+            include_dashboard=False,
+            dashboard_host="127.0.0.1",
+            **kwargs,
+        )
+    return ray, True
+
+
+class _Runner:
+    """The scheduling loop of one job run."""
+
+    def __init__(self, spec: JobSpec, store: OutputStore, plan: Plan, ray_module, progress: bool) -> None:
+        self.spec, self.store, self.plan, self.ray = spec, store, plan, ray_module
+        s = spec.scheduler
+        self.ledger = Ledger(store, spec.name, plan.config_hash)
+        cpus = int(ray_module.cluster_resources().get("CPU", 1))
+        self.max_in_flight = s.max_in_flight or max(2, 2 * cpus)
+        common = {
+            "num_cpus": s.cpus_per_task,
+            "memory": s.memory_per_task_mb * 2**20,
+            "max_retries": s.max_retries,
+            "retry_exceptions": list(TRANSIENT),
+        }
+        self.object_remote = ray_module.remote(object_task).options(**common)
+        self.shard_remote = ray_module.remote(max_calls=s.worker_max_calls)(shard_task).options(**common)
+        self.ctx = TaskContext(spec.model_dump(mode="json"), store.uri, ray_module.get_runtime_context().get_job_id())
+        self.labels = {o.object_id: o.index for o in plan.objects}
+        self.sources = {o.object_id: o for o in plan.objects}
+        self.inflight: dict[Any, tuple[str, str, float]] = {}  # ref -> (kind, key, submitted)
+        self.queue_objects: list[str] = []
+        self.queue_shards: list[str] = []
+        self.shards_run = 0
+        self.progress = Progress(
+            TextColumn("[bold]{task.fields[phase]}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TextColumn("{task.fields[detail]}"),
+            TimeElapsedColumn(),
+            TimeRemainingColumn(),
+            disable=not progress,
+            console=Console(stderr=True),
+        )
+
+    # -- bookkeeping -------------------------------------------------------------------------------
+
+    def _add_shards(self, outcome: ObjectOutcome) -> None:
+        for shard, pose in outcome.shards:
+            entry = self.ledger.shards.setdefault(shard, Entry(object_id=outcome.object_id, pose_index=pose))
+            meta = valid_shard(self.store, shard, self.spec.storage.format)
+            if meta is not None:
+                entry.state, entry.reused = "done", True
+                entry.datapoints, entry.positives = meta["datapoints"], meta["labels"]["positive"]
+            else:
+                entry.state = "planned"
+                self.queue_shards.append(shard)
+
+    def scan(self) -> None:
+        """Find what is already committed; queue the rest."""
+        for source in self.plan.objects:
+            entry = self.ledger.objects.setdefault(source.object_id, Entry(object_id=source.object_id))
+            meta = valid_object_record(self.store, source.object_id)
+            if meta is not None and meta.get("config_hash") == self.plan.config_hash:
+                entry.state, entry.reused = "done", True
+                self._add_shards(outcome_from_record(meta))
+            else:
+                self.queue_objects.append(source.object_id)
+
+    # -- submission --------------------------------------------------------------------------------
+
+    def _submit(self, kind: str, key: str) -> None:
+        table = self.ledger.objects if kind == "object" else self.ledger.shards
+        entry = table[key]
+        entry.attempts += 1
+        entry.state = "running" if entry.attempts == 1 else "retrying"
+        ctx = TaskContext(self.ctx.spec_json, self.ctx.output_uri, self.ctx.ray_job_id, entry.attempts, self.ctx.code)
+        if kind == "object":
+            ref = self.object_remote.remote(ctx, self.sources[key])
+        else:
+            oid = entry.object_id or ""
+            ref = self.shard_remote.remote(ctx, oid, key, entry.pose_index, self.labels[oid])
+        self.inflight[ref] = (kind, key, time.monotonic())
+
+    def _fill(self) -> None:
+        # Shards first: they finish the objects already analysed and keep the number of records low.
+        while len(self.inflight) < self.max_in_flight and (self.queue_shards or self.queue_objects):
+            if self.queue_shards:
+                self._submit("shard", self.queue_shards.pop(0))
+            else:
+                self._submit("object", self.queue_objects.pop(0))
+
+    # -- results -----------------------------------------------------------------------------------
+
+    def _fail_or_retry(self, kind: str, key: str, reason: str, retry: bool) -> None:
+        table = self.ledger.objects if kind == "object" else self.ledger.shards
+        entry = table[key]
+        if retry and entry.attempts <= self.spec.scheduler.max_retries:
+            entry.state, entry.reason = "retrying", reason
+            (self.queue_objects if kind == "object" else self.queue_shards).insert(0, key)
+        else:
+            entry.state, entry.reason = "failed", reason
+
+    def _collect(self, ref) -> None:
+        kind, key, _ = self.inflight.pop(ref)
+        ray = self.ray
+        try:
+            result = ray.get(ref)
+        except ray.exceptions.TaskCancelledError:
+            self._fail_or_retry(kind, key, "cancelled after the shard timeout", retry=True)
+            return
+        except ray.exceptions.RayTaskError as exc:
+            cause = exc.cause if getattr(exc, "cause", None) is not None else exc
+            self._fail_or_retry(kind, key, f"{type(cause).__name__}: {cause}", retry=False)
+            return
+        except ray.exceptions.RayError as exc:  # worker or node died after Ray's own retries
+            self._fail_or_retry(kind, key, f"{type(exc).__name__}: {exc}", retry=False)
+            return
+        if kind == "object":
+            self._object_done(key, result)
+        else:
+            self._shard_done(key, result)
+
+    def _object_done(self, key: str, outcome: ObjectOutcome) -> None:
+        entry = self.ledger.objects[key]
+        if outcome.quarantine_reason is not None:
+            entry.state, entry.reason = "quarantined", outcome.quarantine_reason
+            return
+        entry.state, entry.reason = "done", None
+        self._add_shards(outcome)
+
+    def _shard_done(self, key: str, outcome: ShardOutcome) -> None:
+        entry = self.ledger.shards[key]
+        entry.state, entry.reason = "done", None
+        entry.datapoints, entry.positives = outcome.datapoints, outcome.positives
+        self.shards_run += 1
+
+    def _watchdog(self) -> None:
+        limit = self.spec.scheduler.shard_timeout_s
+        now = time.monotonic()
+        for ref, (_, _, submitted) in list(self.inflight.items()):
+            if now - submitted > limit:
+                self.ray.cancel(ref, force=True)
+
+    # -- the loop ----------------------------------------------------------------------------------
+
+    def _describe(self) -> dict[str, Any]:
+        o, s = self.ledger.counts(self.ledger.objects), self.ledger.counts(self.ledger.shards)
+        rate = self.ledger.datapoints() / max(time.time() - self.ledger.started, 1e-9)
+        detail = (
+            f"objects {o['done']}/{len(self.ledger.objects)} ({o['quarantined']} quarantined)  "
+            f"shards failed {s['failed']} retrying {s['retrying']}  "
+            f"datapoints {self.ledger.datapoints():,} ({rate:,.0f}/s)"
+        )
+        total = len(self.plan.objects) + len(self.ledger.shards)
+        done = sum(o[k] for k in ("done", "failed", "quarantined")) + s["done"] + s["failed"]
+        return {"total": total, "completed": done, "detail": detail}
+
+    def run(self) -> None:
+        self.scan()
+        self.ledger.flush(force=True)
+        with self.progress:
+            bar = self.progress.add_task("", phase=self.spec.name, detail="", total=1)
+            try:
+                while self.inflight or self.queue_objects or self.queue_shards:
+                    self._fill()
+                    ready, _ = self.ray.wait(list(self.inflight), num_returns=1, timeout=1.0)
+                    for ref in ready:
+                        self._collect(ref)
+                    self._watchdog()
+                    self.progress.update(bar, **self._describe())
+                    self.ledger.flush()
+            except KeyboardInterrupt:
+                for ref in self.inflight:
+                    self.ray.cancel(ref, force=True)
+                for kind, key, _ in self.inflight.values():
+                    table = self.ledger.objects if kind == "object" else self.ledger.shards
+                    table[key].state = "planned"
+                self.ledger.note = "interrupted (Ctrl-C): run `factory resume` to continue"
+                self.ledger.flush(force=True)
+                raise JobInterrupted(self.ledger.note) from None
+            self.progress.update(bar, **self._describe())
+        self.ledger.finished = time.time()
+        self.ledger.flush(force=True)
+
+
+def run_job(spec: JobSpec, output_uri: str, address: str | None = None, progress: bool = True) -> JobResult:
+    """Run (or resume) ``spec`` into ``output_uri``; see the module docstring."""
+    store = OutputStore(absolute_uri(output_uri))
+    plan = prepare_output(spec, store)
+    clean_temporaries(store)
+    ray, started = _start_ray(spec, address or spec.scheduler.address)
+    start = time.time()
+    try:
+        runner = _Runner(spec, store, plan, ray, progress)
+        runner.run()
+    finally:
+        if started:
+            ray.shutdown()
+    ledger = runner.ledger
+    failed = tuple(
+        (k, e.reason or "")
+        for table in (ledger.objects, ledger.shards)
+        for k, e in table.items()
+        if e.state == "failed"
+    )
+    quarantined = tuple((k, e.reason or "") for k, e in ledger.objects.items() if e.state == "quarantined")
+    return JobResult(
+        output_uri=store.uri,
+        objects=ledger.counts(ledger.objects),
+        shards=ledger.counts(ledger.shards),
+        shards_run=runner.shards_run,
+        shards_reused=sum(1 for e in ledger.shards.values() if e.reused),
+        datapoints=ledger.datapoints(),
+        positives=ledger.positives(),
+        seconds=time.time() - start,
+        failed=failed,
+        quarantined=quarantined,
+    )
+
+
+__all__ = ["JobInterrupted", "JobMismatch", "JobResult", "OutputError", "run_job", "spec_differences"]

@@ -1,0 +1,329 @@
+"""Jobs on a real local Ray: end to end, resume, corruption, faults, quarantine, a two-node cluster.
+
+In-process runs share the session's Ray (``ray_session``); the tests that kill a driver or build a cluster
+start their own in subprocesses.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from factory.scheduler import JobMismatch, run_job
+from factory.spec import parse_spec
+from factory.storage import OutputStore, read_shard, shard_path
+from factory.tasks import TaskContext, manifest_path, object_task, shard_task
+
+REPO = Path(__file__).resolve().parent.parent
+FACTORY = [sys.executable, "-m", "factory"]
+
+BASE = {
+    "name": "job-test",
+    "seed": 11,
+    "objects": {"source": "procedural", "count": 3, "families": ["box", "cylinder", "bracket"]},
+    "stable_poses": {"max_per_object": 2},
+    "grasps": {"target_num_grasps": 30, "num_candidates": 200},
+    "camera": {"images_per_stable_pose": 3},
+    "scheduler": {"num_cpus": 2, "max_retries": 3},
+}
+
+
+def _spec(**changes):
+    data = json.loads(json.dumps(BASE))
+    for dotted, value in changes.items():
+        section, key = dotted.split("__")
+        data.setdefault(section, {})[key] = value
+    return parse_spec(data)
+
+
+def job_arrays(out: Path) -> dict[str, dict[str, bytes]]:
+    """Every committed shard's arrays, by shard id: what must be byte-identical across runs."""
+    store = OutputStore(str(out))
+    result = {}
+    for name in store.list_dir("manifests"):
+        meta = store.read_json(f"manifests/{name}")
+        arrays = read_shard(store, meta["shard_id"], meta["format"])
+        result[meta["shard_id"]] = {k: v.tobytes() for k, v in arrays.items()}
+    return result
+
+
+@pytest.fixture(scope="module")
+def clean_run(ray_session, tmp_path_factory) -> tuple[Path, dict]:
+    out = tmp_path_factory.mktemp("clean")
+    result = run_job(_spec(), str(out), progress=False)
+    assert result.ok, result.failed
+    return out, job_arrays(out)
+
+
+def test_job_end_to_end(clean_run) -> None:
+    out, arrays = clean_run
+    ledger = json.loads((out / "ledger.json").read_text())
+    assert ledger["totals"]["objects"]["done"] == 3
+    assert ledger["totals"]["shards"]["done"] == len(arrays) >= 3
+    assert all(e["state"] == "done" for e in ledger["shards"].values())
+    assert ledger["totals"]["datapoints"] == sum(
+        json.loads((out / "manifests" / f"{s}.json").read_text())["datapoints"] for s in arrays
+    )
+    plan = json.loads((out / "plan.json").read_text())
+    assert [o["object_id"] for o in plan["objects"]] == ["p00000", "p00001", "p00002"]
+    meta = json.loads((out / manifest_path(next(iter(arrays)))).read_text())
+    for key in ("config_hash", "code_version", "packages", "renderer", "seed", "content_hash", "arrays", "node"):
+        assert key in meta
+    assert (out / shard_path(meta["shard_id"], "zarr")).is_dir()
+
+
+def test_rerun_reuses_everything(clean_run) -> None:
+    out, arrays = clean_run
+    again = run_job(_spec(), str(out), progress=False)
+    assert again.shards_run == 0 and again.shards_reused == len(arrays)
+    assert job_arrays(out) == arrays
+
+
+def test_same_arrays_without_ray_and_with_other_worker_counts(clean_run, tmp_path) -> None:
+    """Calling the task bodies directly, in another order, gives the bytes the Ray run committed."""
+    _, arrays = clean_run
+    spec = _spec()
+    ctx = TaskContext(spec.model_dump(mode="json"), str(tmp_path))
+    from factory.plan import make_plan
+
+    plan = make_plan(spec)
+    outcomes = [object_task(ctx, o) for o in reversed(plan.objects)]
+    for outcome in outcomes:
+        label = int(outcome.object_id[1:])
+        for shard, pose in reversed(outcome.shards):
+            shard_task(ctx, outcome.object_id, shard, pose, label)
+    assert job_arrays(tmp_path) == arrays
+
+
+def test_corrupt_and_missing_shards_are_regenerated(clean_run, tmp_path) -> None:
+    out, arrays = clean_run
+    work = tmp_path / "work"
+    subprocess.run(["cp", "-r", str(out), str(work)], check=True)
+    ids = sorted(arrays)
+    # flip a byte in one chunk, truncate another shard's chunk, delete a third shard's manifest
+    chunk = next(
+        p
+        for p in (work / "shards" / f"{ids[0]}.zarr" / "depth_ims_tf_table").rglob("*")
+        if p.is_file() and p.name != "zarr.json"
+    )
+    data = bytearray(chunk.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    chunk.write_bytes(bytes(data))
+    other = next(
+        p
+        for p in (work / "shards" / f"{ids[1]}.zarr" / "hand_poses").rglob("*")
+        if p.is_file() and p.name != "zarr.json"
+    )
+    other.write_bytes(other.read_bytes()[:5])
+    (work / "manifests" / f"{ids[2]}.json").unlink()
+    result = run_job(_spec(), str(work), progress=False)
+    assert result.ok and result.shards_run == 3 and result.shards_reused == len(ids) - 3
+    assert job_arrays(work) == arrays
+
+
+def test_different_spec_against_existing_output_is_refused(clean_run) -> None:
+    out, _ = clean_run
+    with pytest.raises(JobMismatch) as info:
+        run_job(_spec(camera__images_per_stable_pose=4), str(out), progress=False)
+    assert "camera.images_per_stable_pose: 3 → 4" in str(info.value)
+
+
+def test_bad_meshes_are_quarantined_and_the_rest_completes(ray_session, tmp_path) -> None:
+    meshes = tmp_path / "meshes"
+    meshes.mkdir()
+    trimesh.creation.box((0.03, 0.04, 0.05)).export(meshes / "good_box.stl")
+    trimesh.creation.cylinder(0.015, 0.05).export(meshes / "good_can.obj")
+    (meshes / "garbage.stl").write_bytes(b"this is not a mesh at all")
+    (meshes / "empty.obj").write_bytes(b"")
+    spec = parse_spec(
+        {**json.loads(json.dumps(BASE)), "objects": {"source": "directory", "path": str(meshes), "count": 10}}
+    )
+    out = tmp_path / "out"
+    result = run_job(spec, str(out), progress=False)
+    quarantined = dict(result.quarantined)
+    assert set(quarantined) == {"garbage", "empty"}
+    assert all(quarantined.values())
+    assert result.ok and result.objects["done"] == 2 and result.shards["done"] >= 2
+    ledger = json.loads((out / "ledger.json").read_text())
+    assert ledger["objects"]["empty"]["state"] == "quarantined" and ledger["objects"]["empty"]["reason"]
+
+
+def _task_pids(name: str) -> list[int]:
+    """Ray workers currently running a task of this function (Ray sets the process title to ray::<name>)."""
+    pids = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                cmdline = Path(f"/proc/{entry}/cmdline").read_bytes()
+            except OSError:
+                continue
+            if cmdline.startswith(f"ray::{name}".encode()):
+                pids.append(int(entry))
+    return pids
+
+
+def test_worker_killed_mid_shard_is_retried_with_identical_arrays(clean_run, tmp_path) -> None:
+    _, arrays = clean_run
+    killed: list[int] = []
+
+    def killer() -> None:
+        deadline = time.monotonic() + 60
+        while not killed and time.monotonic() < deadline:
+            pids = _task_pids("shard_task")
+            if pids:
+                os.kill(pids[0], signal.SIGKILL)
+                killed.append(pids[0])
+            time.sleep(0.01)
+
+    thread = threading.Thread(target=killer)
+    thread.start()
+    result = run_job(_spec(), str(tmp_path / "out"), progress=False)
+    thread.join()
+    assert killed, "no shard task was seen running"
+    assert result.ok
+    assert job_arrays(tmp_path / "out") == arrays
+
+
+def _spec_file(tmp_path: Path, **changes) -> Path:
+    path = tmp_path / "job.yaml"
+    path.write_text(json.dumps(_spec(**changes).model_dump(mode="json")))
+    return path
+
+
+def test_driver_killed_then_resume_runs_only_the_missing_shards(clean_run, tmp_path) -> None:
+    _, arrays = clean_run
+    out = tmp_path / "out"
+    job = _spec_file(tmp_path)
+    mark = f"factory-test-{os.getpid()}-{time.monotonic_ns()}"
+    proc = subprocess.Popen(
+        [*FACTORY, "run", str(job), "--out", str(out), "--no-progress"],
+        cwd=REPO,
+        start_new_session=True,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        env={**os.environ, "FACTORY_TEST_MARK": mark},
+    )
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            done = len(list((out / "manifests").glob("*.json"))) if (out / "manifests").exists() else 0
+            if done >= 1:
+                break
+            time.sleep(0.05)
+        assert done >= 1, "the job never committed a shard"
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+        _kill_marked(mark)  # the local Ray it started: raylet and workers run in sessions of their own
+    committed = {p.stem for p in (out / "manifests").glob("*.json")}
+    assert len(committed) < len(arrays), "the driver finished before it was killed"
+    result = run_job(_spec(), str(out), progress=False)  # what `factory resume` does
+    assert result.ok
+    assert result.shards_run == len(arrays) - len(committed)
+    assert job_arrays(out) == arrays
+
+
+def _kill_marked(mark: str) -> None:
+    """SIGKILL every process whose environment carries ``FACTORY_TEST_MARK=mark``."""
+    needle = f"FACTORY_TEST_MARK={mark}".encode()
+    for entry in os.listdir("/proc"):
+        if entry.isdigit() and int(entry) != os.getpid():
+            try:
+                if needle in Path(f"/proc/{entry}/environ").read_bytes():
+                    os.kill(int(entry), signal.SIGKILL)
+            except (OSError, ProcessLookupError):
+                continue
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_two_node_cluster_runs_a_job_through_address(clean_run, tmp_path) -> None:
+    _, arrays = clean_run
+    port = _free_port()
+    ray_bin = str(Path(sys.executable).parent / "ray")
+    mark = f"factory-2node-{os.getpid()}-{time.monotonic_ns()}"
+    env = {**os.environ, "RAY_AUTH_MODE": "disabled", "FACTORY_TEST_MARK": mark}
+    head = [
+        ray_bin,
+        "start",
+        "--head",
+        f"--port={port}",
+        "--num-cpus=1",
+        "--include-dashboard=false",
+        "--node-ip-address=127.0.0.1",
+    ]
+    worker = [ray_bin, "start", f"--address=127.0.0.1:{port}", "--num-cpus=1", "--node-ip-address=127.0.0.1"]
+    try:
+        subprocess.run(head, check=True, env=env, capture_output=True, timeout=120)
+        subprocess.run(worker, check=True, env=env, capture_output=True, timeout=120)
+        out = tmp_path / "out"
+        run = subprocess.run(
+            [
+                *FACTORY,
+                "run",
+                str(_spec_file(tmp_path)),
+                "--out",
+                str(out),
+                "--address",
+                f"127.0.0.1:{port}",
+                "--no-progress",
+            ],
+            cwd=REPO,
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+        assert run.returncode == 0, run.stderr[-3000:]
+        nodes = {json.loads(p.read_text())["node"]["ray_node_id"] for p in (out / "manifests").glob("*.json")}
+        assert len(nodes) == 2, nodes  # both nodes did work
+        assert job_arrays(out) == arrays
+    finally:
+        _kill_marked(mark)  # only this cluster's processes: `ray stop` would also end the session's Ray
+
+
+def test_status_reads_the_ledger(clean_run) -> None:
+    out, arrays = clean_run
+    done = subprocess.run([*FACTORY, "status", str(out), "--json"], capture_output=True, text=True, check=True)
+    totals = json.loads(done.stdout)["totals"]
+    assert totals["shards"]["done"] == len(arrays)
+
+
+def test_unwritable_output_fails_before_anything_is_written(ray_session, tmp_path) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("not a directory")
+    from factory.storage import OutputError
+
+    with pytest.raises(OutputError):
+        run_job(_spec(), str(blocker / "out"), progress=False)
+    assert blocker.read_text() == "not a directory"
+
+
+def test_same_seed_gives_same_object_records(clean_run, tmp_path) -> None:
+    out, _ = clean_run
+    a = sorted((out / "objects").glob("*.npz"))
+    spec = _spec()
+    ctx = TaskContext(spec.model_dump(mode="json"), str(tmp_path))
+    from factory.plan import make_plan
+
+    for source in make_plan(spec).objects:
+        object_task(ctx, source)
+    b = sorted((tmp_path / "objects").glob("*.npz"))
+    assert [p.read_bytes() for p in a] == [p.read_bytes() for p in b]
+    with np.load(a[0], allow_pickle=False) as z:
+        assert "robust_ferrari_canny" in z.files
