@@ -6,6 +6,7 @@ returns a small summary to the driver.
 from __future__ import annotations
 
 import os
+import resource
 import socket
 import time
 from dataclasses import dataclass, field
@@ -73,7 +74,8 @@ def _node() -> dict[str, Any]:
         node_id = ray.get_runtime_context().get_node_id() if ray.is_initialized() else None
     except Exception:  # noqa: BLE001 - provenance only: never fail a task over it
         node_id = None
-    return {"hostname": socket.gethostname(), "pid": os.getpid(), "ray_node_id": node_id}
+    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    return {"hostname": socket.gethostname(), "pid": os.getpid(), "ray_node_id": node_id, "peak_rss_mb": peak_mb}
 
 
 def valid_object_record(store: OutputStore, object_id: str) -> dict[str, Any] | None:

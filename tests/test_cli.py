@@ -23,11 +23,22 @@ def test_python_dash_m_factory_matches_console_script() -> None:
     assert out.stdout.startswith("factory, version ")
 
 
-def test_run_defaults_to_builtin_smoke_and_reports_missing_stages(tmp_path) -> None:
-    result = CliRunner().invoke(cli, ["run", "--out", str(tmp_path / "o")])
+def test_run_defaults_to_the_builtin_smoke_job_and_prints_a_summary(ray_session, tmp_path) -> None:
+    out = tmp_path / "o"
+    result = CliRunner().invoke(cli, ["run", "--out", str(out), "--no-progress"])
     assert result.exit_code == 0, result.output
     assert "job        smoke" in result.output
-    assert "NOT IMPLEMENTED" in result.output
+    assert "objects    4 analysed, 0 quarantined, 0 failed" in result.output
+    assert (out / "ledger.json").exists()
+    status = CliRunner().invoke(cli, ["status", str(out)])
+    assert status.exit_code == 0 and "finished" in status.output
+
+
+def test_resume_and_status_refuse_a_folder_that_is_not_a_job(tmp_path) -> None:
+    for command in ("resume", "status"):
+        result = CliRunner().invoke(cli, [command, str(tmp_path)])
+        assert result.exit_code == 1
+        assert str(tmp_path) in result.output
 
 
 def test_jobs_lists_presets() -> None:

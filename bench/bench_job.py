@@ -1,0 +1,90 @@
+"""End to end on this machine: datapoints per second at the Dex-Net 2.0 settings (50 images per stable pose,
+100 grasps per object) over 30 procedural objects on a local Ray with every core; the scheduler's overhead
+per shard; peak memory of the driver and of a worker; bytes on disk per datapoint; and the driver's memory
+holding the 1,500-object plan and ledger.
+
+Usage: ``python bench/bench_job.py [--objects 30] [--out /tmp/bench-job]``. The output folder is replaced.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import shutil
+import time
+from pathlib import Path
+
+from common import emit
+
+from factory.ledger import Entry, Ledger
+from factory.plan import make_plan
+from factory.scheduler import run_job
+from factory.spec import parse_spec
+from factory.storage import OutputStore
+
+
+def _rss_mb() -> float:
+    return int(open("/proc/self/statm").read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--objects", type=int, default=30)
+    parser.add_argument("--out", default="/tmp/bench-job")
+    args = parser.parse_args()
+    cpus = os.cpu_count() or 1
+
+    before = _rss_mb()
+    full = parse_spec({"name": "dexnet2", "seed": 20170712})
+    plan = make_plan(full)
+    ledger = Ledger(OutputStore(args.out + "-plan"), full.name, plan.config_hash)
+    for o in plan.objects:  # ~4 stable poses an object: the shards the ledger would hold
+        ledger.objects[o.object_id] = Entry(object_id=o.object_id)
+        for k in range(4):
+            ledger.shards[f"{o.object_id}-{k}"] = Entry(object_id=o.object_id, pose_index=k)
+    emit("job", "driver_rss_with_1500_object_plan", _rss_mb(), "MB", plan_and_ledger_mb=_rss_mb() - before)
+
+    spec = parse_spec({"name": "bench", "seed": 20170712, "objects": {"count": args.objects}})
+    shutil.rmtree(args.out, ignore_errors=True)
+    start = time.perf_counter()
+    result = run_job(spec, args.out, progress=False)
+    wall = time.perf_counter() - start
+    manifests = [json.loads(p.read_text()) for p in Path(args.out, "manifests").glob("*.json")]
+    objects = [json.loads(p.read_text()) for p in Path(args.out, "objects").glob("*.json")]
+    task_s = sum(m["timings_s"]["total"] for m in manifests) + sum(o["timings_s"]["total"] for o in objects)
+    store = OutputStore(args.out)
+    emit(
+        "job",
+        "datapoints_per_s",
+        result.datapoints / wall,
+        "datapoints/s",
+        cpus=cpus,
+        objects=args.objects,
+        datapoints=result.datapoints,
+        seconds=wall,
+        images_per_stable_pose=50,
+    )
+    emit(
+        "job",
+        "scheduler_overhead_per_task",
+        (wall * cpus - task_s) / (len(manifests) + len(objects)),
+        "s",
+        note="(wall × cpus − Σ task seconds) / tasks; includes Ray start-up and idle tail",
+    )
+    emit("job", "worker_peak_rss", max(m["node"]["peak_rss_mb"] for m in manifests), "MB")
+    emit("job", "driver_peak_rss", resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, "MB")
+    emit(
+        "job",
+        "bytes_per_datapoint",
+        store.nbytes("shards") / max(result.datapoints, 1),
+        "bytes",
+        format="zarr",
+        codec=spec.storage.codec,
+    )
+    emit("job", "positive_fraction", result.positives / max(result.datapoints, 1), "fraction", dexnet2_reported=0.212)
+
+
+if __name__ == "__main__":
+    main()
