@@ -1,0 +1,328 @@
+"""`factory merge`: every committed shard of a job into one versioned dataset folder (see factory.dataset).
+
+Shards are taken in Dex-Net's generation order (object, stable pose) and their label fields renumbered as
+Dex-Net's running counters: ``pose_labels`` counts (object, stable pose) pairs and ``image_labels`` rendered
+images over the whole dataset. Each shard's arrays are checked against its manifest's checksums as they are
+read. The folder is built under a temporary name and renamed into place when complete, ``dataset.json``
+last; the version id is a hash of the shards' contents (their ids and array checksums) and the config hash,
+so the same data always gets the same version.
+"""
+
+from __future__ import annotations
+
+import shutil
+import uuid
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+import zarr
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+from factory.dataset import (
+    CHECKSUMS_FILE,
+    DATASET_FILE,
+    FORMAT_VERSION,
+    HDF5_DATA,
+    SPLIT_NAMES,
+    ZARR_DATA,
+    block_sha256,
+    save_split,
+    write_json,
+)
+from factory.hashing import canonical_json, sha256_hex
+from factory.ledger import read_ledger
+from factory.provenance import code_version, package_versions
+from factory.records import record_paths
+from factory.scheduler import JOB_FILE, PLAN_FILE, absolute_uri
+from factory.seeding import rng_for
+from factory.spec import parse_spec
+from factory.storage import OutputStore, array_sha256, read_shard, shard_path
+from factory.tasks import MANIFEST_DIR, manifest_path
+from workers.datapoints import field_specs
+
+# Merged data is written once and read many times: Blosc with zstd at a low level and bit-shuffle compresses
+# 32×32 float depth patches about as well as plain zstd and decompresses several times faster.
+_MERGED_CODEC = zarr.codecs.BloscCodec(cname="zstd", clevel=1, shuffle="bitshuffle")
+RELABELLED = ("pose_labels", "image_labels")
+
+
+class MergeError(ValueError):
+    """The job cannot be merged as asked; the message lists what is missing or wrong."""
+
+
+@dataclass(frozen=True)
+class MergeResult:
+    dataset: Path
+    version_id: str
+    datapoints: int
+    shards: int
+    missing: tuple[str, ...]
+
+
+def _committed(store: OutputStore, config_hash: str) -> tuple[list[dict[str, Any]], list[str], list[str]]:
+    """(manifests of committed shards, missing shard or object descriptions, quarantined objects)."""
+    plan = store.read_json(PLAN_FILE)
+    ledger = read_ledger(store) or {"objects": {}}
+    manifests, missing, quarantined = [], [], []
+    for obj in plan["objects"]:
+        oid = obj["object_id"]
+        state = ledger["objects"].get(oid, {}).get("state")
+        if state == "quarantined":
+            quarantined.append(oid)
+            continue
+        _, record_manifest = record_paths(oid)
+        if not store.exists(record_manifest):
+            missing.append(f"object {oid} (never analysed: state {state or 'unknown'})")
+            continue
+        for shard in store.read_json(record_manifest)["shards"]:
+            path = manifest_path(shard["shard_id"])
+            if not store.exists(path):
+                missing.append(f"shard {shard['shard_id']} (object {oid}, pose {shard['pose_index']})")
+                continue
+            meta = store.read_json(path)
+            if meta["config_hash"] != config_hash:
+                raise MergeError(f"{store.uri}/{path}: made under config {meta['config_hash'][:16]}…, not this job's")
+            manifests.append(meta)
+    manifests.sort(key=lambda m: (m["object_label"], m["stable_pose"]["index"]))
+    return manifests, missing, quarantined
+
+
+def _splits(root: Path, seed: int, obj: np.ndarray, pose: np.ndarray, train_pct: float) -> dict[str, Any]:
+    """Seeded 80/20 splits by datapoint, by (object, stable pose) and by object; stored sorted."""
+    n = len(obj)
+    out = {}
+    for name, groups in zip(SPLIT_NAMES, (np.arange(n), pose, obj), strict=True):
+        unique = np.unique(groups)
+        order = rng_for(seed, "split", name).permutation(len(unique))
+        train_groups = unique[order[: int(train_pct * len(unique))]]
+        in_train = np.isin(groups, train_groups)
+        train, val = np.flatnonzero(in_train), np.flatnonzero(~in_train)
+        save_split(root, name, train, val)
+        out[name] = {
+            "train": len(train),
+            "val": len(val),
+            "train_pct": train_pct,
+            "unit": ("datapoint", "stable pose", "object")[SPLIT_NAMES.index(name)],
+        }
+    return out
+
+
+class _Blocks:
+    """Streams rows into fixed blocks of ``chunk`` rows, so each block is written (and hashed) once."""
+
+    def __init__(self, sink, chunk: int) -> None:
+        self.sink, self.chunk = sink, chunk
+        self.parts: dict[str, list[np.ndarray]] = {}
+        self.buffered = 0
+        self.written = 0
+        self.checksums: dict[str, list[str]] = {}
+
+    def add(self, arrays: dict[str, np.ndarray]) -> None:
+        for k, v in arrays.items():
+            self.parts.setdefault(k, []).append(v)
+        self.buffered += len(next(iter(arrays.values())))
+        while self.buffered >= self.chunk:
+            self._flush(self.chunk)
+
+    def finish(self) -> None:
+        if self.buffered:
+            self._flush(self.buffered)
+
+    def _flush(self, rows: int) -> None:
+        for k, parts in self.parts.items():
+            joined = np.concatenate(parts) if len(parts) > 1 else parts[0]
+            block, rest = joined[:rows], joined[rows:]
+            self.checksums.setdefault(k, []).append(block_sha256(block))
+            self.sink(k, self.written, block)
+            self.parts[k] = [rest]
+        self.written += rows
+        self.buffered -= rows
+
+
+def merge_job(
+    output_uri: str,
+    dataset_dir: str | Path,
+    fmt: str = "zarr",
+    allow_partial: bool = False,
+    train_pct: float = 0.8,
+    progress: bool = True,
+) -> MergeResult:
+    """Merge a job's committed shards into ``dataset_dir`` (which must not exist yet)."""
+    store = OutputStore(absolute_uri(output_uri))
+    if not store.exists(JOB_FILE):
+        raise MergeError(f"{store.uri}: no {JOB_FILE}; not a job output")
+    job = store.read_json(JOB_FILE)
+    spec = parse_spec(job["spec"], f"{store.uri}/{JOB_FILE}")
+    target = Path(dataset_dir)
+    if target.exists():
+        raise MergeError(f"{target} already exists; datasets are never overwritten (choose a new folder)")
+    if fmt not in ("zarr", "hdf5"):
+        raise MergeError(f"unknown dataset format {fmt!r}; expected zarr or hdf5")
+    manifests, missing, quarantined = _committed(store, job["config_hash"])
+    if missing and not allow_partial:
+        listed = "\n  ".join(missing[:20]) + (f"\n  … and {len(missing) - 20} more" if len(missing) > 20 else "")
+        raise MergeError(
+            f"{store.uri}: {len(missing)} planned part(s) are not committed; run `factory resume {output_uri}` "
+            f"or merge with --allow-partial:\n  {listed}"
+        )
+    if not manifests:
+        raise MergeError(f"{store.uri}: no committed shard to merge")
+
+    fields = field_specs(spec.patch.final_px)
+    total = sum(m["datapoints"] for m in manifests)
+    chunk = spec.storage.datapoints_per_chunk
+    work = target.with_name(f".{target.name}.partial-{uuid.uuid4().hex[:8]}")
+    work.mkdir(parents=True)
+    try:
+        shard_rows, labels = _write_data(
+            store, manifests, fields, total, chunk, fmt, work, spec.storage.format, progress
+        )
+        (work / MANIFEST_DIR).mkdir()
+        for m in manifests:
+            write_json(work / MANIFEST_DIR / f"{m['shard_id']}.json", m)
+        splits = _splits(work, spec.seed, labels["obj_labels"], labels["pose_labels"], train_pct)
+        content = [[r["shard_id"], r["arrays"]] for r in shard_rows]
+        version = sha256_hex(canonical_json([job["config_hash"], content]))[:16]
+        meta = {
+            "format_version": FORMAT_VERSION,
+            "version_id": version,
+            "name": spec.name,
+            "source": {"job": spec.name, "output_uri": store.uri, "config_hash": job["config_hash"]},
+            "parent_version": None,
+            "config": job["spec"],
+            "num_datapoints": total,
+            "fields": {k: {"dtype": dt, "shape": list(shape)} for k, (dt, shape) in fields.items()},
+            "storage": {
+                "format": fmt,
+                "path": ZARR_DATA if fmt == "zarr" else HDF5_DATA,
+                "chunk": chunk,
+                "virtual": fmt == "hdf5" and spec.storage.format == "hdf5",
+            },
+            "shards": shard_rows,
+            "splits": splits,
+            "missing": missing,
+            "quarantined": quarantined,
+            "merged_with": {"code_version": code_version(), "packages": package_versions()},
+        }
+        write_json(work / CHECKSUMS_FILE, {"block_rows": chunk, "blocks": labels["checksums"]})
+        write_json(work / DATASET_FILE, meta)
+        from factory.stats import write_report
+
+        write_report(work)
+        work.rename(target)
+    except BaseException:
+        shutil.rmtree(work, ignore_errors=True)
+        raise
+    return MergeResult(target, version, total, len(manifests), tuple(missing))
+
+
+def _write_data(store, manifests, fields, total, chunk, fmt, work: Path, shard_fmt: str, progress: bool):
+    """Write the merged arrays; returns (per-shard row table, {obj_labels, pose_labels, checksums})."""
+    virtual = fmt == "hdf5" and shard_fmt == "hdf5"
+    h5file = h5py.File(work / HDF5_DATA, "w") if fmt == "hdf5" else None
+    if fmt == "zarr":
+        group = zarr.open_group(str(work / ZARR_DATA), mode="w")
+        handles = {
+            k: group.create_array(
+                k,
+                shape=(total, *shape),
+                dtype=dt,
+                chunks=(chunk, *(max(1, d) for d in shape)),
+                compressors=_MERGED_CODEC,
+                fill_value=0,
+            )
+            for k, (dt, shape) in fields.items()
+        }
+    else:
+        real = RELABELLED if virtual else tuple(fields)
+        handles = {
+            k: h5file.create_dataset(
+                k,
+                shape=(total, *fields[k][1]),
+                dtype=fields[k][0],
+                chunks=(min(chunk, total), *fields[k][1]) if total else None,
+                compression="lzf" if total else None,
+            )
+            for k in real
+        }
+
+    def sink(name: str, start: int, block: np.ndarray) -> None:
+        if name in handles:
+            handles[name][start : start + len(block)] = block
+
+    blocks = _Blocks(sink, chunk)
+    layouts = (
+        {
+            k: h5py.VirtualLayout(shape=(total, *shape), dtype=dt)
+            for k, (dt, shape) in fields.items()
+            if k not in RELABELLED
+        }
+        if virtual
+        else {}
+    )
+    rows, obj_all, pose_all = [], [], []
+    start, pose_counter, image_counter = 0, 0, 0
+    columns = (TextColumn("merge"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
+    with Progress(*columns, disable=not progress, console=Console(stderr=True)) as bar:
+        task = bar.add_task("", total=len(manifests))
+        for m in manifests:
+            sid = m["shard_id"]
+            arrays = read_shard(store, sid, m["format"])
+            for name, info in m["arrays"].items():
+                if array_sha256(arrays[name]) != info["sha256"]:
+                    raise MergeError(
+                        f"shard {sid}: array {name!r} does not match its manifest; run `factory resume` to regenerate"
+                    )
+            n = m["datapoints"]
+            arrays["pose_labels"] = np.full(n, pose_counter, dtype=np.uint32)
+            arrays["image_labels"] = (arrays["image_labels"].astype(np.int64) + image_counter).astype(np.uint32)
+            blocks.add({k: arrays[k] for k in fields})
+            if n:
+                for k, layout in layouts.items():
+                    source = store.local_path(shard_path(sid, "hdf5"))
+                    layout[start : start + n] = h5py.VirtualSource(source, k, shape=(n, *fields[k][1]))
+            rows.append(
+                {
+                    "shard_id": sid,
+                    "object_id": m["object_id"],
+                    "object_label": m["object_label"],
+                    "family": m.get("family"),
+                    "pose_index": m["stable_pose"]["index"],
+                    "pose_label": pose_counter,
+                    "start": start,
+                    "count": n,
+                    "arrays": {k: v["sha256"] for k, v in m["arrays"].items()},
+                }
+            )
+            obj_all.append(arrays["obj_labels"])
+            pose_all.append(arrays["pose_labels"])
+            start += n
+            pose_counter += 1
+            image_counter += spec_images(m)
+            bar.advance(task)
+        blocks.finish()
+    for k, layout in layouts.items():
+        h5file.create_virtual_dataset(k, layout, fillvalue=0)
+    if h5file is not None:
+        h5file.close()
+    if fmt == "zarr":
+        with warnings.catch_warnings():
+            # zarr warns that consolidated metadata is not in the v3 spec yet; it is written once, here, by design.
+            warnings.simplefilter("ignore", UserWarning)
+            zarr.consolidate_metadata(str(work / ZARR_DATA))
+    labels = {
+        "obj_labels": np.concatenate(obj_all) if obj_all else np.zeros(0, np.uint32),
+        "pose_labels": np.concatenate(pose_all) if pose_all else np.zeros(0, np.uint32),
+        "checksums": blocks.checksums,
+    }
+    return rows, labels
+
+
+def spec_images(manifest: dict[str, Any]) -> int:
+    """Images rendered for a shard (its image labels run 0 … images − 1)."""
+    return int(manifest["config"]["camera"]["images_per_stable_pose"])
