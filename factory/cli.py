@@ -323,11 +323,81 @@ def preview(job: str | None, object_id: str, out: Path, poses: int) -> None:
     click.echo(f"preview of {object_id} ({len(stable)} stable poses, {len(analysis.grasps)} grasps) → {out}")
 
 
+@cli.command()
+@click.argument("uri")
+@click.option("--dataset", "dataset_dir", required=True, type=click.Path(path_type=Path), help="New dataset folder.")
+@click.option(
+    "--format",
+    "fmt",
+    type=click.Choice(["zarr", "hdf5"]),
+    default="zarr",
+    show_default=True,
+    help="zarr: one Zarr v3 group; hdf5: virtual datasets over the job's HDF5 shards (no copy).",
+)
+@click.option("--allow-partial", is_flag=True, help="Merge even if planned shards are missing; record which.")
+@click.option(
+    "--train-pct",
+    default=0.8,
+    show_default=True,
+    type=click.FloatRange(0.0, 1.0, min_open=True, max_open=True),
+    help="Training share of each split.",
+)
+@click.option("--no-progress", is_flag=True, help="Do not show the progress bar.")
+def merge(uri: str, dataset_dir: Path, fmt: str, allow_partial: bool, train_pct: float, no_progress: bool) -> None:
+    """Merge a job's committed shards into one versioned dataset, with splits, statistics and a card."""
+    from factory.merge import MergeError, merge_job
+    from factory.storage import OutputError
+
+    try:
+        result = merge_job(uri, dataset_dir, fmt, allow_partial, train_pct, progress=not no_progress)
+    except (MergeError, OutputError) as exc:
+        click.echo(f"error: {exc}", err=True)
+        sys.exit(EXIT_REFUSED)
+    click.echo(f"dataset    {result.dataset} (version {result.version_id})")
+    click.echo(f"merged     {result.datapoints:,} datapoints from {result.shards} shards")
+    if result.missing:
+        click.echo(f"partial    {len(result.missing)} planned part(s) missing, recorded in dataset.json")
+
+
+def _open(path: str):
+    from factory.dataset import DatasetError, open_dataset
+
+    try:
+        return open_dataset(path)
+    except DatasetError as exc:
+        click.echo(f"error: {exc}", err=True)
+        sys.exit(EXIT_REFUSED)
+
+
+@cli.command()
+@click.argument("dataset")
+@click.option("--reproduce", default=0, show_default=True, help="Regenerate this many random shards and compare.")
+@click.option("--seed", default=0, show_default=True, help="Which shards --reproduce picks.")
+def audit(dataset: str, reproduce: int, seed: int) -> None:
+    """Verify a dataset: schema, counts, continuity, duplicates, checksums, manifests, statistics."""
+    from factory.audit import audit_dataset
+
+    _open(dataset).close()
+    report = audit_dataset(dataset, reproduce=reproduce, seed=seed)
+    click.echo(report.render())
+    sys.exit(0 if report.ok else EXIT_REFUSED)
+
+
+@cli.command()
+@click.argument("a")
+@click.argument("b")
+@click.option("--json", "as_json", is_flag=True, help="Print the differences as JSON.")
+def diff(a: str, b: str, as_json: bool) -> None:
+    """Differences of config, code and package versions, objects, counts and label statistics."""
+    from factory.diff import diff_datasets, render
+
+    da, db = _open(a), _open(b)
+    diffs = diff_datasets(da, db)
+    click.echo(json.dumps(diffs, indent=2) if as_json else render(da, db, diffs))
+
+
 _PENDING: dict[str, tuple[int | None, str]] = {
-    "merge": (6, "Merge committed shards into one versioned dataset."),
     "stats": (6, "Label statistics of a dataset."),
-    "audit": (6, "Verify a dataset against its manifests and checksums."),
-    "diff": (6, "Differences between two datasets."),
     "export": (6, "Export a dataset in the gqcnn tensor layout."),
     "train": (None, "Train a GQ-CNN on a dataset."),
 }

@@ -327,3 +327,57 @@ def test_same_seed_gives_same_object_records(clean_run, tmp_path) -> None:
     assert [p.read_bytes() for p in a] == [p.read_bytes() for p in b]
     with np.load(a[0], allow_pickle=False) as z:
         assert "robust_ferrari_canny" in z.files
+
+
+def test_ctrl_c_stops_cleanly_and_resume_completes(clean_run, tmp_path) -> None:
+    _, arrays = clean_run
+    out = tmp_path / "out"
+    mark = f"factory-test-{os.getpid()}-{time.monotonic_ns()}"
+    proc = subprocess.Popen(
+        [*FACTORY, "run", str(_spec_file(tmp_path)), "--out", str(out), "--no-progress"],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "FACTORY_TEST_MARK": mark},
+    )
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and not list(out.glob("objects/*.json")):
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        _kill_marked(mark)
+    if proc.returncode == 0:
+        pytest.skip("the job finished before Ctrl-C arrived")
+    assert proc.returncode == 130, err[-2000:]
+    assert "factory resume" in err
+    ledger = json.loads((out / "ledger.json").read_text())
+    assert "interrupted" in ledger["note"]
+    assert not any(e["state"] == "running" for e in ledger["shards"].values())
+    result = run_job(_spec(), str(out), progress=False)
+    assert result.ok and job_arrays(out) == arrays
+
+
+def test_full_disk_leaves_no_committed_shard(clean_run, tmp_path, monkeypatch) -> None:
+    import errno
+
+    import factory.storage as storage
+    from factory.plan import make_plan
+    from factory.storage import OutputError
+
+    spec = _spec()
+    ctx = TaskContext(spec.model_dump(mode="json"), str(tmp_path))
+    source = make_plan(spec).objects[0]
+    outcome = object_task(ctx, source)
+    shard, pose = outcome.shards[0]
+
+    def full(*args, **kwargs):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(storage, "_write_zarr", full)
+    with pytest.raises(OutputError, match="No space left"):
+        shard_task(ctx, source.object_id, shard, pose, 0)
+    assert not (tmp_path / manifest_path(shard)).exists()
+    assert not (tmp_path / shard_path(shard, "zarr")).exists()

@@ -1,0 +1,268 @@
+"""`factory audit`: check a dataset folder against everything it records about itself.
+
+Checks, each reported by name: the schema (fields, dtypes, shapes), the counts, the continuity of shard row
+ranges and label counters, duplicate shards and datapoints, the sha256 of every block of every array, the
+shard manifests (present, unedited, one config hash, one code version), the version id, the statistics
+(recomputed and compared), and optionally that K randomly chosen shards regenerate byte-identically from the
+job that made them.
+"""
+
+from __future__ import annotations
+
+import json
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from factory.dataset import CHECKSUMS_FILE, Dataset, block_sha256
+from factory.hashing import canonical_json, sha256_hex
+from factory.tasks import MANIFEST_DIR
+
+
+@dataclass
+class AuditReport:
+    """Problems found, by check; a check with no problem passed."""
+
+    dataset: str
+    checks: dict[str, list[str]] = field(default_factory=dict)
+
+    def add(self, check: str, problem: str | None = None) -> None:
+        self.checks.setdefault(check, [])
+        if problem is not None:
+            self.checks[check].append(problem)
+
+    @property
+    def ok(self) -> bool:
+        return not any(self.checks.values())
+
+    def render(self) -> str:
+        lines = [f"audit of {self.dataset}: {'OK' if self.ok else 'FAILED'}"]
+        for check, problems in self.checks.items():
+            lines.append(f"  {'ok  ' if not problems else 'FAIL'} {check}")
+            lines += [f"         - {p}" for p in problems[:25]]
+            if len(problems) > 25:
+                lines.append(f"         … and {len(problems) - 25} more")
+        return "\n".join(lines)
+
+
+def _schema(ds: Dataset, report: AuditReport) -> bool:
+    report.add("schema")
+    try:
+        handles = ds._open()
+    except Exception as exc:  # noqa: BLE001 - any failure to open is the finding
+        report.add("schema", f"data unreadable: {type(exc).__name__}: {exc}")
+        return False
+    for name in sorted(set(handles) - set(ds.fields)):
+        report.add("schema", f"unexpected array {name!r}")
+    ok = True
+    for name, info in ds.fields.items():
+        if name not in handles:
+            report.add("schema", f"array {name!r} missing")
+            ok = False
+            continue
+        h = handles[name]
+        want_shape = (ds.num_datapoints, *info["shape"])
+        if np.dtype(h.dtype) != np.dtype(info["dtype"]) or tuple(h.shape) != want_shape:
+            report.add(
+                "schema",
+                f"array {name!r} is {np.dtype(h.dtype)} {tuple(h.shape)}, expected {info['dtype']} {want_shape}",
+            )
+            ok = False
+    return ok
+
+
+def _rows(ds: Dataset, report: AuditReport) -> None:
+    shards = ds.meta["shards"]
+    report.add("counts")
+    total = sum(s["count"] for s in shards)
+    if shards and total != ds.num_datapoints:
+        report.add("counts", f"shards hold {total} datapoints, dataset.json says {ds.num_datapoints}")
+    report.add("index continuity")
+    expected_start = 0
+    for i, s in enumerate(shards):
+        if s["start"] != expected_start:
+            report.add(
+                "index continuity", f"shard {s['shard_id']} starts at row {s['start']}, expected {expected_start}"
+            )
+        if s.get("pose_label", i) != i:
+            report.add("index continuity", f"shard {s['shard_id']} has pose label {s['pose_label']}, expected {i}")
+        expected_start = s["start"] + s["count"]
+    report.add("duplicates")
+    ids = [s["shard_id"] for s in shards]
+    for sid in sorted({x for x in ids if ids.count(x) > 1}):
+        report.add("duplicates", f"shard {sid} is listed {ids.count(sid)} times")
+    contents: dict[str, str] = {}
+    for s in shards:
+        key = canonical_json(s["arrays"])
+        if s["count"] and key in contents:
+            report.add("duplicates", f"shard {s['shard_id']} has the same arrays as shard {contents[key]}")
+        contents.setdefault(key, s["shard_id"])
+
+
+def _blocks(ds: Dataset, report: AuditReport) -> None:
+    report.add("checksums")
+    path = ds.root / CHECKSUMS_FILE
+    if not path.is_file():
+        report.add("checksums", f"{CHECKSUMS_FILE} missing")
+        return
+    recorded = json.loads(path.read_text())
+    rows = int(recorded["block_rows"])
+    for name in ds.fields:
+        want = recorded["blocks"].get(name)
+        if want is None:
+            report.add("checksums", f"no checksums for {name!r}")
+            continue
+        expected_blocks = -(-ds.num_datapoints // rows)
+        if len(want) != expected_blocks:
+            report.add("checksums", f"{name!r}: {len(want)} block checksums for {expected_blocks} blocks")
+        for b in range(expected_blocks):
+            start, stop = b * rows, min((b + 1) * rows, ds.num_datapoints)
+            try:
+                digest = block_sha256(ds.read(name, start, stop))
+            except Exception as exc:  # noqa: BLE001 - a truncated or corrupt chunk raises in the codec
+                report.add("checksums", f"{name!r} rows {start}–{stop}: unreadable ({type(exc).__name__}: {exc})")
+                continue
+            if b < len(want) and digest != want[b]:
+                report.add("checksums", f"{name!r} rows {start}–{stop}: sha256 mismatch")
+
+
+def _keys(ds: Dataset, report: AuditReport) -> None:
+    """Every datapoint's key (object, stable pose, image, grasp) is unique and agrees with its shard row."""
+    names = ("obj_labels", "pose_labels", "image_labels", "grasp_ids")
+    if not all(n in ds.fields for n in names):
+        return
+    try:
+        cols = [ds.read(n).astype(np.int64) for n in names]
+    except Exception:  # noqa: BLE001 - unreadable data is reported by the checksum check
+        return
+    keys = np.stack(cols, axis=1)
+    unique = np.unique(keys, axis=0)
+    if len(unique) != len(keys):
+        report.add("duplicates", f"{len(keys) - len(unique)} datapoints repeat another's (object, pose, image, grasp)")
+    for s in ds.meta["shards"]:
+        block = slice(s["start"], s["start"] + s["count"])
+        if s["count"] and (
+            np.any(cols[0][block] != s["object_label"]) or np.any(cols[1][block] != s.get("pose_label", -1))
+        ):
+            report.add("index continuity", f"rows of shard {s['shard_id']} carry other object or pose labels")
+
+
+def _manifests(ds: Dataset, report: AuditReport) -> None:
+    report.add("manifests")
+    configs: dict[str, list[str]] = {}
+    codes: dict[str, list[str]] = {}
+    for s in ds.meta["shards"]:
+        path = ds.root / MANIFEST_DIR / f"{s['shard_id']}.json"
+        if not path.is_file():
+            report.add("manifests", f"manifest of shard {s['shard_id']} missing")
+            continue
+        try:
+            m = json.loads(path.read_text())
+        except ValueError as exc:
+            report.add("manifests", f"{path.name}: unreadable ({exc})")
+            continue
+        recorded = {k: v["sha256"] for k, v in m.get("arrays", {}).items()}
+        if recorded != s["arrays"] or m.get("datapoints") != s["count"] or m.get("shard_id") != s["shard_id"]:
+            report.add("manifests", f"manifest of shard {s['shard_id']} does not match the dataset's record of it")
+        configs.setdefault(m.get("config_hash", "?"), []).append(s["shard_id"])
+        codes.setdefault(canonical_json(m.get("code_version")), []).append(s["shard_id"])
+    report.add("one config")
+    source = ds.meta.get("source", {}).get("config_hash")
+    if len(configs) > 1 or (source and configs and set(configs) != {source}):
+        for h, shards in sorted(configs.items()):
+            report.add("one config", f"config {h[:16]}… in {len(shards)} shard(s), e.g. {shards[0]}")
+    report.add("one code version")
+    if len(codes) > 1:
+        for code, shards in sorted(codes.items()):
+            report.add("one code version", f"{code} in {len(shards)} shard(s)")
+
+
+def _version(ds: Dataset, report: AuditReport) -> None:
+    report.add("version id")
+    config_hash = ds.meta.get("source", {}).get("config_hash")
+    if not ds.meta["shards"] or config_hash is None:
+        return
+    content = [[s["shard_id"], s["arrays"]] for s in ds.meta["shards"]]
+    if sha256_hex(canonical_json([config_hash, content]))[:16] != ds.version:
+        report.add("version id", f"version id {ds.version} does not match the shards it lists")
+
+
+def _stats(ds: Dataset, report: AuditReport) -> None:
+    from factory.stats import compute_stats
+
+    path = ds.root / "stats.json"
+    report.add("statistics")
+    if not path.is_file():
+        report.add("statistics", "stats.json missing")
+        return
+    try:
+        fresh = compute_stats(ds)
+    except Exception as exc:  # noqa: BLE001 - unreadable data is reported elsewhere
+        report.add("statistics", f"cannot recompute: {type(exc).__name__}: {exc}")
+        return
+    stored = json.loads(path.read_text())
+    for key in ("num_datapoints", "positive_fraction", "collision_free_rate"):
+        if stored.get(key) != fresh.get(key):
+            report.add("statistics", f"{key}: stored {stored.get(key)!r}, recomputed {fresh.get(key)!r}")
+
+
+def _reproduce(ds: Dataset, k: int, seed: int, report: AuditReport) -> None:
+    from factory.spec import parse_spec
+    from factory.storage import OutputStore, read_shard
+    from factory.tasks import TaskContext, shard_task
+
+    report.add(f"reproduce {k} shard(s)")
+    source = ds.meta.get("source", {}).get("output_uri")
+    spec_json = ds.meta.get("config")
+    if not source or spec_json is None:
+        report.add(f"reproduce {k} shard(s)", "the dataset records no source job to regenerate from")
+        return
+    job = OutputStore(source)
+    spec = parse_spec(spec_json)
+    rng = np.random.default_rng(seed)
+    picks = rng.choice(len(ds.meta["shards"]), size=min(k, len(ds.meta["shards"])), replace=False)
+    with tempfile.TemporaryDirectory(prefix="audit-reproduce-") as tmp:
+        scratch = OutputStore(tmp)
+        for i in sorted(picks):
+            s = ds.meta["shards"][i]
+            rel = f"objects/{s['object_id']}"
+            for ext in (".npz", ".json"):
+                if not job.exists(rel + ext):
+                    report.add(f"reproduce {k} shard(s)", f"object record {rel}{ext} missing in {source}")
+                    break
+                scratch.write_bytes_atomic(rel + ext, job.read_bytes(rel + ext))
+            else:
+                ctx = TaskContext(spec.model_dump(mode="json"), tmp)
+                shard_task(ctx, s["object_id"], s["shard_id"], s["pose_index"], s["object_label"])
+                fresh = read_shard(scratch, s["shard_id"], spec.storage.format)
+                rows = slice(s["start"], s["start"] + s["count"])
+                for name in ds.fields:
+                    if name in ("pose_labels", "image_labels"):  # renumbered by the merge
+                        continue
+                    if fresh[name].tobytes() != ds.read(name, rows.start, rows.stop).tobytes():
+                        report.add(
+                            f"reproduce {k} shard(s)", f"shard {s['shard_id']}: {name!r} differs when regenerated"
+                        )
+
+
+def audit_dataset(root: str | Path, reproduce: int = 0, seed: int = 0) -> AuditReport:
+    """Run every check on a dataset folder (see the module docstring)."""
+    ds = Dataset(root)
+    report = AuditReport(str(ds.root))
+    try:
+        schema_ok = _schema(ds, report)
+        _rows(ds, report)
+        if schema_ok:
+            _blocks(ds, report)
+            _keys(ds, report)
+        _manifests(ds, report)
+        _version(ds, report)
+        if schema_ok:
+            _stats(ds, report)
+        if reproduce:
+            _reproduce(ds, reproduce, seed, report)
+    finally:
+        ds.close()
+    return report

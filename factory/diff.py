@@ -1,0 +1,76 @@
+"""`factory diff A B`: how two datasets differ in config, code and packages, objects, counts and labels."""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+from factory.dataset import Dataset
+from factory.hashing import canonical_json
+from factory.scheduler import spec_differences
+from factory.tasks import MANIFEST_DIR
+
+
+def summarize(ds: Dataset) -> dict[str, Any]:
+    """What `factory diff` compares of one dataset."""
+    stats_path = ds.root / "stats.json"
+    stats = json.loads(stats_path.read_text()) if stats_path.is_file() else {}
+    codes, packages = set(), set()
+    for s in ds.meta["shards"]:
+        path = ds.root / MANIFEST_DIR / f"{s['shard_id']}.json"
+        if path.is_file():
+            m = json.loads(path.read_text())
+            codes.add(canonical_json(m.get("code_version")))
+            packages.add(canonical_json(m.get("packages")))
+    return {
+        "version": ds.version,
+        "config": ds.meta.get("config") or {},
+        "code_versions": sorted(codes),
+        "packages": [json.loads(p) for p in sorted(packages)],
+        "objects": sorted({s["object_id"] for s in ds.meta["shards"]}),
+        "counts": {
+            "datapoints": ds.num_datapoints,
+            "shards": len(ds.meta["shards"]),
+            "objects": len({s["object_id"] for s in ds.meta["shards"]}),
+        },
+        "stats": {k: stats.get(k) for k in ("positive_fraction", "collision_free_rate")},
+        "families": {k: v.get("positive_fraction") for k, v in (stats.get("per_family") or {}).items()},
+    }
+
+
+def diff_datasets(a: Dataset, b: Dataset) -> dict[str, list[str]]:
+    """Differences by section; an empty list means the section is the same."""
+    sa, sb = summarize(a), summarize(b)
+    out: dict[str, list[str]] = {}
+    out["config"] = spec_differences(sa["config"], sb["config"])
+    out["code versions"] = (
+        [] if sa["code_versions"] == sb["code_versions"] else [f"A: {sa['code_versions']}", f"B: {sb['code_versions']}"]
+    )
+    pa = {k: v for p in sa["packages"] for k, v in p.items()}
+    pb = {k: v for p in sb["packages"] for k, v in p.items()}
+    out["packages"] = [f"{k}: {pa.get(k)} → {pb.get(k)}" for k in sorted(set(pa) | set(pb)) if pa.get(k) != pb.get(k)]
+    only_a = sorted(set(sa["objects"]) - set(sb["objects"]))
+    only_b = sorted(set(sb["objects"]) - set(sa["objects"]))
+    out["objects"] = ([f"only in A ({len(only_a)}): {', '.join(only_a[:20])}"] if only_a else []) + (
+        [f"only in B ({len(only_b)}): {', '.join(only_b[:20])}"] if only_b else []
+    )
+    out["counts"] = [f"{k}: {v} → {sb['counts'][k]}" for k, v in sa["counts"].items() if v != sb["counts"][k]]
+    labels = [f"{k}: {v} → {sb['stats'][k]}" for k, v in sa["stats"].items() if v != sb["stats"][k]]
+    fams = sorted(set(sa["families"]) | set(sb["families"]))
+    labels += [
+        f"family {f} positive fraction: {sa['families'].get(f)} → {sb['families'].get(f)}"
+        for f in fams
+        if sa["families"].get(f) != sb["families"].get(f)
+    ]
+    out["label statistics"] = labels
+    return out
+
+
+def render(a: Dataset, b: Dataset, diffs: dict[str, list[str]]) -> str:
+    lines = [f"A {a.root} (version {a.version})", f"B {b.root} (version {b.version})"]
+    if a.version == b.version:
+        lines.append("same version id: identical data")
+    for section, items in diffs.items():
+        lines.append(f"{section}: {'same' if not items else ''}")
+        lines += [f"  {item}" for item in items]
+    return "\n".join(lines)

@@ -1,0 +1,194 @@
+"""Merge, splits, versions, audit (against eight kinds of damage) and diff, on a real small job."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zarr
+from click.testing import CliRunner
+
+from factory.audit import audit_dataset
+from factory.cli import cli
+from factory.dataset import open_dataset
+from factory.diff import diff_datasets
+from factory.merge import MergeError, merge_job
+from factory.storage import OutputStore, read_shard
+
+
+def _copy(src: Path, dst: Path) -> Path:
+    shutil.copytree(src, dst)
+    return dst
+
+
+def test_merge_concatenates_every_shard_in_generation_order(tiny_job, tiny_dataset) -> None:
+    ds = open_dataset(tiny_dataset)
+    store = OutputStore(str(tiny_job))
+    shards = ds.meta["shards"]
+    assert [(s["object_label"], s["pose_index"]) for s in shards] == sorted(
+        (s["object_label"], s["pose_index"]) for s in shards
+    )
+    for i, s in enumerate(shards):
+        original = read_shard(store, s["shard_id"], "zarr")
+        rows = slice(s["start"], s["start"] + s["count"])
+        for name in ("depth_ims_tf_table", "hand_poses", "robust_ferrari_canny", "obj_labels", "grasp_ids"):
+            assert ds.read(name, rows.start, rows.stop).tobytes() == original[name].tobytes(), name
+        assert (ds.read("pose_labels", rows.start, rows.stop) == i).all()
+    images = ds.read("image_labels")
+    assert (np.diff(images.astype(np.int64)) >= 0).all()  # Dex-Net's running image counter
+    assert ds.num_datapoints == sum(s["count"] for s in shards)
+
+
+def test_splits_are_seeded_and_disjoint_by_their_unit(tiny_dataset) -> None:
+    ds = open_dataset(tiny_dataset)
+    obj, pose = ds.read("obj_labels"), ds.read("pose_labels")
+    for name, groups in (
+        ("image_wise", np.arange(ds.num_datapoints)),
+        ("stable_pose_wise", pose),
+        ("object_wise", obj),
+    ):
+        train, val = ds.split(name)
+        assert len(np.intersect1d(train, val)) == 0
+        assert len(train) + len(val) == ds.num_datapoints
+        assert not set(groups[train]) & set(groups[val]), name  # no group on both sides
+    train, val = ds.split("image_wise")
+    assert len(train) == pytest.approx(0.8 * ds.num_datapoints, abs=1)
+
+
+def test_same_data_same_version_in_either_format(ray_session, tiny_job, tiny_dataset, tmp_path) -> None:
+    """An HDF5 job of the same spec makes the same arrays: the merged datasets share their version id."""
+    from factory.scheduler import run_job
+    from factory.spec import parse_spec
+    from conftest import TINY_JOB
+
+    job = tmp_path / "h5job"
+    result = run_job(parse_spec({**TINY_JOB, "storage": {"format": "hdf5"}}), str(job), progress=False)
+    assert result.ok
+    # the config hash differs (storage format), so compare arrays, not versions, across the two jobs
+    h5 = merge_job(str(job), tmp_path / "h5ds", fmt="hdf5", progress=False)
+    a, b = open_dataset(tiny_dataset), open_dataset(h5.dataset)
+    assert b.meta["storage"]["virtual"] is True
+    for name in a.fields:
+        assert a.read(name).tobytes() == b.read(name).tobytes(), name
+    again = merge_job(str(job), tmp_path / "h5ds-again", fmt="zarr", progress=False)
+    assert again.version_id == h5.version_id  # same shards → same version, whatever the dataset format
+    assert audit_dataset(h5.dataset).ok
+
+
+def test_merge_refuses_missing_shards_unless_partial(tiny_job, tmp_path) -> None:
+    job = _copy(tiny_job, tmp_path / "job")
+    victim = sorted((job / "manifests").glob("*.json"))[0]
+    victim.unlink()
+    with pytest.raises(MergeError, match=f"shard {victim.stem}"):
+        merge_job(str(job), tmp_path / "ds", progress=False)
+    assert not (tmp_path / "ds").exists()
+    result = merge_job(str(job), tmp_path / "ds", allow_partial=True, progress=False)
+    assert any(victim.stem in m for m in result.missing)
+    assert json.loads((tmp_path / "ds" / "dataset.json").read_text())["missing"] == list(result.missing)
+
+
+def test_merge_never_overwrites(tiny_job, tiny_dataset) -> None:
+    with pytest.raises(MergeError, match="already exists"):
+        merge_job(str(tiny_job), tiny_dataset, progress=False)
+
+
+def test_clean_dataset_audits_ok_and_reproduces(tiny_dataset) -> None:
+    report = audit_dataset(tiny_dataset, reproduce=2)
+    assert report.ok, report.render()
+    assert "reproduce 2 shard(s)" in report.checks
+
+
+def _chunk_files(ds_dir: Path, field: str) -> list[Path]:
+    return sorted(p for p in (ds_dir / "data.zarr" / field).rglob("*") if p.is_file() and p.name != "zarr.json")
+
+
+def _flip_byte(ds: Path) -> None:
+    chunk = _chunk_files(ds, "depth_ims_tf_table")[0]
+    data = bytearray(chunk.read_bytes())
+    data[len(data) // 2] ^= 0x5A
+    chunk.write_bytes(bytes(data))
+
+
+def _truncate_chunk(ds: Path) -> None:
+    chunk = _chunk_files(ds, "hand_poses")[0]
+    chunk.write_bytes(chunk.read_bytes()[:7])
+
+
+def _edit_dataset_json(ds: Path, edit) -> None:
+    meta = json.loads((ds / "dataset.json").read_text())
+    edit(meta)
+    (ds / "dataset.json").write_text(json.dumps(meta))
+
+
+def _missing_shard(ds: Path) -> None:
+    _edit_dataset_json(ds, lambda m: m["shards"].pop(1))
+
+
+def _edited_manifest(ds: Path) -> None:
+    path = sorted((ds / "manifests").glob("*.json"))[0]
+    m = json.loads(path.read_text())
+    m["arrays"]["hand_poses"]["sha256"] = "0" * 64
+    path.write_text(json.dumps(m))
+
+
+def _duplicated_shard(ds: Path) -> None:
+    _edit_dataset_json(ds, lambda m: m["shards"].insert(1, dict(m["shards"][0])))
+
+
+def _wrong_dtype(ds: Path) -> None:
+    group = zarr.open_group(str(ds / "data.zarr"), mode="r+", use_consolidated=False)
+    values = np.asarray(group["collision_free"][...]).astype(np.float32)
+    del group["collision_free"]
+    group.create_array("collision_free", data=values, chunks=(1000,))
+
+
+def _index_gap(ds: Path) -> None:
+    def shift(m):
+        m["shards"][-1]["start"] += 3
+
+    _edit_dataset_json(ds, shift)
+
+
+def _config_mismatch(ds: Path) -> None:
+    path = sorted((ds / "manifests").glob("*.json"))[-1]
+    m = json.loads(path.read_text())
+    m["config_hash"] = "f" * 64
+    path.write_text(json.dumps(m))
+
+
+DAMAGE = [
+    ("flipped byte in a chunk", _flip_byte, "checksums"),
+    ("truncated chunk", _truncate_chunk, "checksums"),
+    ("missing shard", _missing_shard, "counts"),
+    ("edited manifest", _edited_manifest, "manifests"),
+    ("duplicated shard", _duplicated_shard, "duplicates"),
+    ("wrong dtype", _wrong_dtype, "schema"),
+    ("index gap", _index_gap, "index continuity"),
+    ("config mismatch", _config_mismatch, "one config"),
+]
+
+
+@pytest.mark.parametrize(("kind", "damage", "check"), DAMAGE, ids=[d[0] for d in DAMAGE])
+def test_audit_catches_damage(tiny_dataset, tmp_path, kind, damage, check) -> None:
+    ds = _copy(tiny_dataset, tmp_path / "ds")
+    damage(ds)
+    report = audit_dataset(ds)
+    assert not report.ok
+    assert report.checks.get(check), report.render()
+    result = CliRunner().invoke(cli, ["audit", str(ds)])
+    assert result.exit_code == 1 and "FAIL" in result.output
+
+
+def test_diff_names_config_counts_and_objects(tiny_job, tiny_dataset, tmp_path) -> None:
+    job = _copy(tiny_job, tmp_path / "job")
+    victim = json.loads(sorted((job / "manifests").glob("*.json"))[0].read_text())
+    (job / "manifests" / f"{victim['shard_id']}.json").unlink()
+    partial = merge_job(str(job), tmp_path / "ds", allow_partial=True, progress=False)
+    diffs = diff_datasets(open_dataset(tiny_dataset), open_dataset(partial.dataset))
+    assert any(d.startswith("datapoints:") for d in diffs["counts"])
+    assert diffs["config"] == []
+    result = CliRunner().invoke(cli, ["diff", str(tiny_dataset), str(tiny_dataset)])
+    assert result.exit_code == 0 and "identical data" in result.output
