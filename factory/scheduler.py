@@ -97,9 +97,15 @@ def prepare_output(spec: JobSpec, store: OutputStore) -> Plan:
     plan = make_plan(spec)
     if store.exists(JOB_FILE):
         existing = store.read_json(JOB_FILE)
-        if existing.get("config_hash") != spec.config_hash():
-            old = parse_spec(existing["spec"], f"{store.uri}/{JOB_FILE}")
-            diffs = spec_differences(old.data_config(), spec.data_config())
+        old = parse_spec(existing["spec"], f"{store.uri}/{JOB_FILE}")
+        # Storage settings do not change the arrays but must not be mixed within one output either.
+        layout = ("format", "compression", "compression_level", "datapoints_per_chunk")
+        old_storage = {k: getattr(old.storage, k) for k in layout}
+        new_storage = {k: getattr(spec.storage, k) for k in layout}
+        if existing.get("config_hash") != spec.config_hash() or old_storage != new_storage:
+            diffs = spec_differences(
+                {**old.data_config(), "storage": old_storage}, {**spec.data_config(), "storage": new_storage}
+            )
             raise JobMismatch(
                 f"{store.uri} holds job {existing.get('job')!r} with a different spec; refusing to mix them. "
                 "Differences:\n  " + "\n  ".join(diffs or ["(job name only)"])

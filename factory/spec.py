@@ -470,11 +470,10 @@ class JobSpec(_Section):
         return self.storage.uri.replace("{name}", self.name)
 
     def data_config(self) -> dict[str, Any]:
-        """The part of the config that determines the generated arrays: everything but where the job
-        runs (scheduler), where it writes (storage.uri) and the free-text description."""
+        """The part of the config that determines the generated arrays: everything but where and how the job
+        runs (scheduler), where and how it stores them (storage) and the free-text description."""
         data = self.model_dump(mode="json")
-        del data["scheduler"], data["description"]
-        del data["storage"]["uri"]
+        del data["scheduler"], data["description"], data["storage"]
         return data
 
     def config_hash(self) -> str:

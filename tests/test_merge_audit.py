@@ -60,9 +60,10 @@ def test_splits_are_seeded_and_disjoint_by_their_unit(tiny_dataset) -> None:
 
 def test_same_data_same_version_in_either_format(ray_session, tiny_job, tiny_dataset, tmp_path) -> None:
     """An HDF5 job of the same spec makes the same arrays: the merged datasets share their version id."""
+    from conftest import TINY_JOB
+
     from factory.scheduler import run_job
     from factory.spec import parse_spec
-    from conftest import TINY_JOB
 
     job = tmp_path / "h5job"
     result = run_job(parse_spec({**TINY_JOB, "storage": {"format": "hdf5"}}), str(job), progress=False)

@@ -210,17 +210,23 @@ def test_run_with_bad_spec_writes_nothing(tmp_path: Path) -> None:
     assert not out.exists()
 
 
-def test_config_hash_ignores_key_order_scheduler_and_uri() -> None:
+def test_config_hash_ignores_key_order_scheduler_and_storage() -> None:
     a = parse_spec({"seed": 3, "name": "t", "camera": {"width_px": 640, "height_px": 480}})
     b = parse_spec({"name": "t", "camera": {"height_px": 480, "width_px": 640}, "seed": 3})
     assert a.config_hash() == b.config_hash()
-    c = parse_spec({**MINIMAL, "scheduler": {"num_cpus": 7}, "storage": {"uri": "/elsewhere"}})
+    c = parse_spec(
+        {
+            **MINIMAL,
+            "scheduler": {"num_cpus": 7},
+            "storage": {"uri": "/elsewhere", "format": "hdf5", "datapoints_per_chunk": 10},
+        }
+    )
     assert c.config_hash() == parse_spec(MINIMAL).config_hash()
 
 
 @pytest.mark.parametrize(
     "change",
-    [_with("seed", 1), _with("camera.images_per_stable_pose", 5), _with("storage.datapoints_per_chunk", 10)],
+    [_with("seed", 1), _with("camera.images_per_stable_pose", 5), _with("gripper.max_width_m", 0.06)],
 )
 def test_config_hash_changes_with_data_fields(change: dict) -> None:
     assert parse_spec(change).config_hash() != parse_spec(MINIMAL).config_hash()
