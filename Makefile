@@ -9,8 +9,12 @@ setup: $(VENV)/.installed
 $(VENV)/.installed: pyproject.toml scripts/setup.sh
 	bash scripts/setup.sh
 
+# The smoke job from scratch: generate (local Ray), merge into a dataset, print its label statistics.
 demo: setup
+	rm -rf out/smoke out/smoke-dataset
 	$(BIN)/factory run jobs/smoke.yaml --out out/smoke
+	$(BIN)/factory merge out/smoke --dataset out/smoke-dataset
+	$(BIN)/factory stats out/smoke-dataset
 
 test: setup
 	$(BIN)/ruff check .
