@@ -1,0 +1,415 @@
+"""PyTorch reader over a merged dataset folder and one of its splits, for GQ-CNN training.
+
+What the trainer is fed (Dex-Net 2.0, GQ ``cfg/train_dex-net_2.0.yaml``): the 32x32 depth image with the table
+(``depth_ims_tf_table``, stored (N, 32, 32, 1), handed out channels-first), the gripper depth (``hand_poses`` column 2)
+and the label ``robust_ferrari_canny > δ`` (δ = the job's ``quality.label_threshold``, 0.002).
+
+Reading is chunk-local by design. The merged arrays are stored in compressed chunks of ``Dataset.chunk`` rows (1000):
+reading one row decompresses its whole chunk, so 128 random rows cost 128 chunk decodes (hundreds of ms). Here
+
+* :class:`GraspDataset` decodes whole chunks (all requested fields at once) into a small per-process LRU cache, and
+  gathers whole batches (``dataset[list_of_items]``) chunk by chunk;
+* :class:`ChunkShuffleSampler` shuffles the order of chunks and the order inside each chunk (seeded by seed and epoch),
+  so consecutive indices come from the same chunk yet every epoch's order is random;
+* :class:`ChunkBatchSampler` cuts that order into batches and hands each DataLoader worker a contiguous stretch of it
+  (see the class for why this matters with several workers);
+* :func:`make_loader` puts them together with spawned, persistent workers.
+
+Each epoch then decodes every chunk about once in total, whatever the number of workers.
+"""
+
+from __future__ import annotations
+
+import math
+import multiprocessing
+from collections import OrderedDict
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch.utils.data import DataLoader, Sampler
+
+from factory.dataset import Dataset, DatasetError
+
+DEFAULT_FIELDS = ("depth_ims_tf_table", "hand_poses", "robust_ferrari_canny")
+DEFAULT_THRESHOLD = 0.002  # δ of Dex-Net 2.0 (GQ metric_thresh), used when the dataset carries no config
+PARTS = ("train", "val")
+
+
+def _label_threshold(meta: dict[str, Any]) -> float:
+    """The dataset config's quality.label_threshold, or δ = 0.002 when the config (or the key) is absent."""
+    config = meta.get("config")
+    quality = config.get("quality") if isinstance(config, dict) else None
+    value = quality.get("label_threshold") if isinstance(quality, dict) else None
+    return DEFAULT_THRESHOLD if value is None else float(value)
+
+
+class GraspDataset(torch.utils.data.Dataset):
+    """Datapoints of one part (train or val) of one split of a merged dataset, as dicts of tensors.
+
+    Item ``i`` (0 <= i < len) is the i-th datapoint of the part, in the split's sorted order::
+
+        image    float32 (C, H, W)  fields[0] (depth_ims_tf_table, stored (H, W, C)) channels-first: (1, 32, 32)
+        pose     float32 (k,)       fields[1][pose_column] (hand_poses column 2, the gripper depth): (1,)
+        label    int64 ()           1 when fields[2] (robust_ferrari_canny) > threshold (compared in float32), else 0
+        quality  float32 ()         fields[2] itself
+        index    int64 ()           the global datapoint index (row of the merged arrays)
+
+    Fields after the third are returned too, under their own names (unsigned integers widened to int64).
+
+    Rows are read whole chunks at a time: the first request that touches a chunk decodes all of its rows of every
+    field and keeps them in an LRU cache of ``cache_chunks`` chunks (per process; :attr:`chunk_loads` counts the
+    decodes). The on-disk arrays are opened lazily, in the process that reads them: a pickled copy (what a spawned
+    DataLoader worker receives) carries neither open handles nor the cache.
+    """
+
+    def __init__(
+        self,
+        dataset_dir: str | Path,
+        split: str = "image_wise",
+        part: str = "train",
+        fields: Sequence[str] = DEFAULT_FIELDS,
+        threshold: float | None = None,
+        pose_column: int | Sequence[int] = 2,
+        cache_chunks: int = 2,
+    ) -> None:
+        if part not in PARTS:
+            raise ValueError(f"part must be one of {PARTS}, not {part!r}")
+        fields = tuple(fields)
+        if len(fields) < 3 or len(set(fields)) != len(fields):
+            raise ValueError(f"fields must name image, pose and quality fields (distinct), got {fields!r}")
+        if cache_chunks < 1:
+            raise ValueError(f"cache_chunks must be >= 1, got {cache_chunks}")
+        self._ds = Dataset(dataset_dir)  # reads dataset.json only; arrays open on first read, per process
+        self.root = self._ds.root
+        self.split, self.part, self.fields = split, part, fields
+        self.chunk = self._ds.chunk
+        self.cache_chunks = int(cache_chunks)
+        self.threshold = _label_threshold(self._ds.meta) if threshold is None else float(threshold)
+        train, val = self._ds.split(split)
+        self.indices: np.ndarray = np.asarray(train if part == "train" else val, dtype=np.int64)
+        if len(self.indices) and (self.indices[0] < 0 or self.indices[-1] >= self._ds.num_datapoints):
+            raise DatasetError(f"{self.root}: split {split!r} {part} indices outside 0…{self._ds.num_datapoints - 1}")
+
+        for name in fields:
+            if name not in self._ds.fields:
+                raise DatasetError(f"{self.root}: no field {name!r} (fields: {', '.join(sorted(self._ds.fields))})")
+        image_shape = tuple(self._ds.fields[fields[0]]["shape"])
+        pose_shape = tuple(self._ds.fields[fields[1]]["shape"])
+        if len(image_shape) not in (2, 3):
+            raise DatasetError(f"{self.root}: image field {fields[0]!r} has per-datapoint shape {image_shape}")
+        if len(pose_shape) != 1:
+            raise DatasetError(f"{self.root}: pose field {fields[1]!r} has per-datapoint shape {pose_shape}")
+        if tuple(self._ds.fields[fields[2]]["shape"]):
+            raise DatasetError(f"{self.root}: quality field {fields[2]!r} is not one value per datapoint")
+        columns = [pose_column] if isinstance(pose_column, int) else list(pose_column)
+        if not columns or any(not -pose_shape[0] <= c < pose_shape[0] for c in columns):
+            raise ValueError(f"pose_column {pose_column!r} out of range for {fields[1]!r} of width {pose_shape[0]}")
+        self.pose_columns = np.asarray(columns, dtype=np.int64)
+
+        self._cache: OrderedDict[int, dict[str, np.ndarray]] = OrderedDict()
+        self.chunk_loads = 0  # chunks decoded by this process (not shared with DataLoader workers)
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+    @property
+    def chunk_ids(self) -> np.ndarray:
+        """Chunk number of every item, (len,) int64 (non-decreasing: the split's indices are sorted)."""
+        return self.indices // self.chunk
+
+    def __getstate__(self) -> dict[str, Any]:
+        # A copy for another process: no decoded chunks, a fresh counter; Dataset drops its own handles.
+        state = dict(self.__dict__)
+        state["_cache"], state["chunk_loads"] = OrderedDict(), 0
+        return state
+
+    def _load_chunk(self, c: int) -> dict[str, np.ndarray]:
+        """All requested fields of rows [c·chunk, (c+1)·chunk), converted once to what items hand out."""
+        cached = self._cache.get(c)
+        if cached is not None:
+            self._cache.move_to_end(c)
+            return cached
+        start = c * self.chunk
+        stop = min(start + self.chunk, self._ds.num_datapoints)
+        raw = {name: self._ds.read(name, start, stop) for name in self.fields}
+        image = raw[self.fields[0]]
+        image = image[:, None] if image.ndim == 3 else np.moveaxis(image, -1, 1)  # (n, C, H, W)
+        quality = np.asarray(raw[self.fields[2]], dtype=np.float32)
+        data = {
+            "image": np.ascontiguousarray(image, dtype=np.float32),
+            "pose": np.ascontiguousarray(raw[self.fields[1]][:, self.pose_columns], dtype=np.float32),
+            "label": (quality > np.float32(self.threshold)).astype(np.int64),  # in float32: ε == δ is negative
+            "quality": quality,
+        }
+        for name in self.fields[3:]:
+            a = raw[name]
+            data[name] = a.astype(np.int64) if a.dtype.kind == "u" and a.dtype.itemsize > 1 else a
+        self._cache[c] = data
+        self.chunk_loads += 1
+        while len(self._cache) > self.cache_chunks:
+            self._cache.popitem(last=False)
+        return data
+
+    def __getitem__(self, i: int | Sequence[int]) -> dict[str, torch.Tensor]:
+        """Item ``i``; given a sequence of items, their collated batch (as :meth:`batch`)."""
+        if np.ndim(i) != 0:
+            return self.batch(i)
+        i = int(i)
+        n = len(self.indices)
+        if not -n <= i < n:
+            raise IndexError(f"item {i} out of range for {n} datapoints")
+        g = int(self.indices[i])
+        data = self._load_chunk(g // self.chunk)
+        r = g - (g // self.chunk) * self.chunk
+        item = {k: torch.from_numpy(np.array(v[r])) for k, v in data.items()}  # copies: the cache stays intact
+        item["index"] = torch.tensor(g, dtype=torch.int64)
+        return item
+
+    def batch(self, items: Sequence[int]) -> dict[str, torch.Tensor]:
+        """The collated batch of ``items`` (each key stacked along a new first axis, as default_collate would).
+
+        Rows are gathered chunk by chunk, each chunk touched decoded at most once for the batch. In a DataLoader
+        worker the batch travels to the main process by value (see :class:`_WorkerBatch`).
+        """
+        pos = np.asarray(items, dtype=np.int64).reshape(-1)
+        n = len(self.indices)
+        if len(pos) and (pos.min() < -n or pos.max() >= n):
+            raise IndexError(f"items out of range for {n} datapoints")
+        glob = self.indices[pos]
+        chunks = glob // self.chunk
+        out: dict[str, np.ndarray] = {}
+        _, first = np.unique(chunks, return_index=True)
+        for c in chunks[np.sort(first)].tolist():  # chunks in the order the batch first touches them
+            data = self._load_chunk(c)
+            if not out:
+                out = {k: np.empty((len(pos), *v.shape[1:]), dtype=v.dtype) for k, v in data.items()}
+            sel = np.flatnonzero(chunks == c)
+            rows = glob[sel] - c * self.chunk
+            for k, v in data.items():
+                out[k][sel] = v[rows]
+        if not out:  # an empty batch: the shapes of chunk 0 with no rows
+            out = {k: v[:0].copy() for k, v in self._load_chunk(0).items()}
+        out["index"] = glob.copy()
+        batch = {k: torch.from_numpy(v) for k, v in out.items()}
+        return _WorkerBatch(batch) if torch.utils.data.get_worker_info() is not None else batch
+
+    def __getitems__(self, items: Sequence[int]) -> list[dict[str, torch.Tensor]]:
+        """The items of a batch as a list (what a DataLoader with automatic batching asks for), read chunk-wise.
+
+        Used by a plain ``DataLoader(dataset, batch_size=…)``: it collates them with the default collate_fn.
+        :func:`make_loader` asks for whole batches instead (``dataset[list]``), which skips the per-item step.
+        """
+        batch = self.batch(items)
+        return [{k: v[j] for k, v in batch.items()} for j in range(len(batch["index"]))]
+
+
+class _WorkerBatch(dict):
+    """A batch made in a DataLoader worker: a dict of tensors that pickles its arrays by value.
+
+    A tensor pickled by torch's multiprocessing moves to shared memory and travels as a file descriptor; each one
+    costs a socket round trip to the worker's resource-sharer thread, which waits for the busy worker's GIL. With
+    5 small tensors per batch that cost ~0.5 ms each on a 2-core machine and capped 2 workers at ~25k datapoints/s.
+    Sending the bytes through the worker's pipe (~0.5 MB per batch of 128) is several times cheaper. The main
+    process receives a plain dict of tensors.
+    """
+
+    def __reduce__(self):
+        return _rebuild_batch, ({k: v.numpy() for k, v in self.items()},)
+
+    def __copy__(self) -> _WorkerBatch:  # default_convert copies the batch: keep the type (copy would use __reduce__)
+        return _WorkerBatch(self)
+
+
+def _rebuild_batch(arrays: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
+    return {k: torch.from_numpy(v) for k, v in arrays.items()}
+
+
+class ChunkShuffleSampler(Sampler[int]):
+    """Every item of a :class:`GraspDataset` once per epoch, grouped by chunk, in a seeded random order.
+
+    The order of the chunks and the order of the items inside each chunk are both shuffled by a generator seeded
+    from ``(seed, epoch)``; call :meth:`set_epoch` before each epoch (as with ``DistributedSampler``) to get a new
+    order. The same (seed, epoch) always gives the same order. ``shuffle=False`` gives the items in storage order.
+
+    ``data_source`` is a :class:`GraspDataset` or, for other datasets, the chunk number of each item.
+
+    Distributed training (``num_replicas`` > 1): every rank computes the same epoch order and takes a contiguous
+    share of it (contiguous, not strided as in DistributedSampler, so that ranks do not decode each other's chunks).
+    All ranks get the same number of items. With ``drop_last=False`` (default) the order is PADDED at its end with its
+    first items up to a multiple of ``num_replicas``: the shares cover every item and are disjoint except for those
+    at most ``num_replicas - 1`` repeated items. With ``drop_last=True`` the last ``len % num_replicas`` items of the
+    order are DROPPED instead: the shares are disjoint and miss those few items (different ones each epoch).
+    """
+
+    def __init__(
+        self,
+        data_source: GraspDataset | Sequence[int] | np.ndarray,
+        shuffle: bool = True,
+        seed: int = 0,
+        num_replicas: int | None = None,
+        rank: int | None = None,
+        drop_last: bool = False,
+    ) -> None:
+        ids = data_source.chunk_ids if hasattr(data_source, "chunk_ids") else data_source
+        self.chunk_ids = np.asarray(ids, dtype=np.int64)
+        if self.chunk_ids.ndim != 1:
+            raise ValueError("chunk ids must be one number per item")
+        num_replicas = 1 if num_replicas is None else int(num_replicas)
+        rank = 0 if rank is None else int(rank)
+        if num_replicas < 1 or not 0 <= rank < num_replicas:
+            raise ValueError(f"need num_replicas >= 1 and 0 <= rank < num_replicas (got {num_replicas}, {rank})")
+        if int(seed) < 0:
+            raise ValueError(f"seed must be >= 0, got {seed}")
+        self.shuffle, self.seed, self.drop_last = bool(shuffle), int(seed), bool(drop_last)
+        self.num_replicas, self.rank = num_replicas, rank
+        self.epoch = 0
+        _, self._chunk_of = np.unique(self.chunk_ids, return_inverse=True)  # dense chunk number of each item
+        self._num_chunks = int(self._chunk_of.max()) + 1 if len(self._chunk_of) else 0
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = int(epoch)
+
+    def __len__(self) -> int:
+        n, r = len(self.chunk_ids), self.num_replicas
+        return n // r if self.drop_last else math.ceil(n / r)
+
+    def epoch_order(self) -> np.ndarray:
+        """The whole epoch's order over all ranks (item positions), before the rank's share is taken."""
+        n = len(self.chunk_ids)
+        if not self.shuffle:
+            return np.argsort(self._chunk_of, kind="stable")
+        rng = np.random.default_rng([self.seed, self.epoch])
+        chunk_rank = rng.permutation(self._num_chunks)
+        # Sort by (shuffled chunk rank, random key): chunks in random order, items shuffled within each chunk.
+        return np.lexsort((rng.random(n), chunk_rank[self._chunk_of]))
+
+    def order(self) -> np.ndarray:
+        """This rank's items for the current epoch, in order (int64 positions)."""
+        order = self.epoch_order()
+        per = len(self)
+        if self.num_replicas > 1:
+            total = per * self.num_replicas
+            order = order[:total] if self.drop_last else np.resize(order, total)  # resize repeats from the start
+        return order[self.rank * per : (self.rank + 1) * per]
+
+    def __iter__(self) -> Iterator[int]:
+        return iter(self.order().tolist())
+
+
+class ChunkBatchSampler(Sampler[list[int]]):
+    """Batches of a :class:`ChunkShuffleSampler`'s order, each DataLoader worker getting one contiguous stretch.
+
+    The rank's epoch order is cut into consecutive batches of ``batch_size`` exactly as ``BatchSampler`` would (so
+    each batch spans one or two chunks, and only the last batch may be short; ``drop_last`` drops it). Then the
+    batches are re-ordered for the workers. A map-style DataLoader with ``in_order=True`` (the default) sends batch k
+    of an epoch to worker ``k % num_workers``, round-robin from worker 0. Fed the plain batch sequence, worker 0 would
+    get batches 0, 2, 4, … and worker 1 batches 1, 3, 5, …: both would touch every chunk, so every chunk would be
+    decoded by every worker (num_workers × the decoding work, and caches that barely help). Here the batch sequence
+    is split into ``num_workers`` contiguous blocks (block w: batches [w·m/W, (w+1)·m/W)) and interleaved so that
+    the k-th batch handed to worker w is the k-th batch of block w. Every worker thus reads a contiguous stretch of
+    the chunk-grouped order and the epoch decodes about (chunks + num_workers) chunks in all. The first ``m % W``
+    blocks hold one batch more, which keeps the round-robin aligned to the last batch.
+
+    The order therefore depends on (seed, epoch, num_workers, num_replicas, rank). With ``num_workers`` 0 or 1 it is
+    the plain batch sequence. Any other assignment of batches to workers (``in_order=False``, a worker that dies and
+    is replaced) only costs extra chunk decodes; every batch is still delivered once.
+    """
+
+    def __init__(
+        self, sampler: ChunkShuffleSampler, batch_size: int, drop_last: bool = False, num_workers: int = 0
+    ) -> None:
+        if batch_size < 1:
+            raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+        self.sampler, self.batch_size, self.drop_last = sampler, int(batch_size), bool(drop_last)
+        self.num_workers = max(1, int(num_workers))
+
+    def set_epoch(self, epoch: int) -> None:
+        self.sampler.set_epoch(epoch)
+
+    def __len__(self) -> int:
+        n = len(self.sampler)
+        return n // self.batch_size if self.drop_last else math.ceil(n / self.batch_size)
+
+    def batches(self) -> list[np.ndarray]:
+        """This epoch's batches in the order they are yielded (int64 item positions)."""
+        order = self.sampler.order()
+        m = len(self)
+        plain = [order[k * self.batch_size : (k + 1) * self.batch_size] for k in range(m)]
+        w = self.num_workers
+        if w == 1 or m <= w:
+            return plain
+        q, r = divmod(m, w)
+        starts = [b * q + min(b, r) for b in range(w + 1)]  # block b = plain[starts[b]:starts[b+1]], r longer ones
+        return [plain[starts[b] + k] for k in range(q + 1) for b in range(w) if starts[b] + k < starts[b + 1]]
+
+    def __iter__(self) -> Iterator[list[int]]:
+        for batch in self.batches():
+            yield batch.tolist()
+
+
+def set_epoch(loader: DataLoader, epoch: int) -> None:
+    """Tell a loader from :func:`make_loader` (or any loader whose sampler has set_epoch) which epoch starts."""
+    for s in (loader.batch_sampler, loader.sampler):
+        if hasattr(s, "set_epoch"):
+            s.set_epoch(epoch)
+            return
+
+
+def make_loader(
+    dataset_dir: str | Path,
+    split: str = "image_wise",
+    part: str = "train",
+    batch_size: int = 128,
+    num_workers: int = 2,
+    seed: int = 0,
+    *,
+    shuffle: bool | None = None,
+    drop_last: bool = False,
+    num_replicas: int | None = None,
+    rank: int | None = None,
+    fields: Sequence[str] = DEFAULT_FIELDS,
+    threshold: float | None = None,
+    pose_column: int | Sequence[int] = 2,
+    cache_chunks: int = 2,
+    **loader_kw: Any,
+) -> DataLoader:
+    """A DataLoader over ``part`` of ``split``: chunk-shuffled, chunk-local batches, spawned persistent workers.
+
+    Each batch is a dict of tensors as :class:`GraspDataset` items, stacked: image (B, 1, 32, 32) float32, pose (B, 1)
+    float32, label (B,) int64, quality (B,) float32, index (B,) int64. ``shuffle`` defaults to True for the train
+    part and False for val. Call :func:`set_epoch` (or ``loader.sampler.set_epoch``) before each epoch for a new
+    order; ``len(loader)`` is the number of batches. ``num_replicas``/``rank`` give this rank's share for distributed
+    training (padded, or dropped with ``drop_last``: see :class:`ChunkShuffleSampler`). Other keyword arguments go to
+    ``DataLoader`` (pin_memory, prefetch_factor, timeout, …).
+
+    Workers are started with ``spawn``, never ``fork``: zarr 3 runs its I/O on an asyncio event loop in a background
+    thread, and a forked child inherits the loop object but not the thread, so its reads can hang; h5py/HDF5 state
+    is not fork-safe either. Spawned workers import the modules afresh and open the dataset themselves (the pickled
+    :class:`GraspDataset` carries no open handles and no cache). Spawning costs a few seconds (each worker imports
+    torch), so the workers are persistent: started once, kept across epochs (the sampler runs in this process, so
+    ``set_epoch`` still takes effect).
+    """
+    dataset = GraspDataset(dataset_dir, split, part, fields, threshold, pose_column, cache_chunks)
+    sampler = ChunkShuffleSampler(
+        dataset, part == "train" if shuffle is None else shuffle, seed, num_replicas, rank, drop_last
+    )
+    # Batches and workers. A map-style DataLoader hands batch k to worker k % num_workers (round-robin, in order).
+    # Cutting the chunk-grouped order into consecutive batches keeps every batch within one or two chunks, but dealt
+    # out round-robin, worker 0 would get batches 0, 2, 4, … and worker 1 batches 1, 3, 5, …, so both would decode
+    # every chunk. ChunkBatchSampler re-orders the batches so that each worker receives one contiguous stretch of
+    # the order: each worker sees contiguous, chunk-local indices and every chunk is decoded about once per epoch.
+    # (The alternative, a batch sampler of whole-chunk batches, gives short batches at every chunk's end.) The
+    # sampler yields whole batches and ``dataset[list]`` gathers one chunk-wise, hence batch_size=None below.
+    batches = ChunkBatchSampler(sampler, batch_size, drop_last, num_workers)
+    if num_workers > 0:
+        context = loader_kw.get("multiprocessing_context") or "spawn"
+        if isinstance(context, str):
+            context = multiprocessing.get_context(context)
+        if context.get_start_method() == "fork":
+            raise ValueError("fork breaks zarr/h5py readers in DataLoader workers; use spawn (the default)")
+        loader_kw["multiprocessing_context"] = context
+        loader_kw.setdefault("persistent_workers", True)
+    return DataLoader(dataset, sampler=batches, batch_size=None, num_workers=num_workers, **loader_kw)

@@ -1,0 +1,306 @@
+"""The PyTorch reader: items against the stored arrays, chunk-local reading, epoch orders, workers, ranks."""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import zarr
+from torch.utils.data import DataLoader, default_collate
+
+from factory.dataset import DATASET_FILE, SPLIT_NAMES, ZARR_DATA, Dataset, DatasetError, save_split, write_json
+from factory.reader import (
+    ChunkBatchSampler,
+    ChunkShuffleSampler,
+    GraspDataset,
+    make_loader,
+    set_epoch,
+)
+
+N, CHUNK = 2500, 1000  # three chunks, the last one short
+
+
+def write_synthetic(root: Path, n: int = N, chunk: int = CHUNK, threshold: float | None = 0.003) -> dict:
+    """A merged-dataset folder with distinct, checkable values; returns its arrays."""
+    rng = np.random.default_rng(7)
+    arrays = {
+        "depth_ims_tf_table": (
+            np.arange(n, dtype=np.float32)[:, None, None, None]
+            + np.arange(32 * 32, dtype=np.float32).reshape(1, 32, 32, 1) / 4096
+        ),
+        "hand_poses": np.arange(n, dtype=np.float32)[:, None] * 10 + np.arange(7, dtype=np.float32),
+        "robust_ferrari_canny": rng.choice(np.float32([0.0, 0.001, 0.002, 0.003, 0.004, 0.01]), n),
+        "obj_labels": (np.arange(n) // 100).astype(np.uint32),
+    }
+    root.mkdir(parents=True)
+    group = zarr.open_group(str(root / ZARR_DATA), mode="w")
+    for k, a in arrays.items():
+        group.create_array(k, shape=a.shape, dtype=a.dtype, chunks=(chunk, *a.shape[1:]))[:] = a
+    order = rng.permutation(n)
+    save_split(root, "image_wise", order[: int(0.8 * n)], order[int(0.8 * n) :])
+    objects = np.unique(arrays["obj_labels"])
+    in_train = np.isin(arrays["obj_labels"], objects[: int(0.8 * len(objects))])
+    save_split(root, "object_wise", np.flatnonzero(in_train), np.flatnonzero(~in_train))
+    meta = {
+        "num_datapoints": n,
+        "storage": {"format": "zarr", "path": ZARR_DATA, "chunk": chunk},
+        "fields": {k: {"dtype": a.dtype.name, "shape": list(a.shape[1:])} for k, a in arrays.items()},
+        "version_id": "synthetic",
+    }
+    if threshold is not None:
+        meta["config"] = {"quality": {"label_threshold": threshold}}
+    write_json(root / DATASET_FILE, meta)
+    return arrays
+
+
+@pytest.fixture(scope="module")
+def synthetic(tmp_path_factory) -> tuple[Path, dict]:
+    root = tmp_path_factory.mktemp("reader") / "ds"
+    return root, write_synthetic(root)
+
+
+def check_batch(batch: dict, arrays: dict, threshold: float) -> None:
+    idx = batch["index"].numpy()
+    assert batch["image"].dtype == torch.float32 and batch["image"].shape == (len(idx), 1, 32, 32)
+    assert batch["pose"].dtype == torch.float32 and batch["pose"].shape == (len(idx), 1)
+    assert batch["label"].dtype == torch.int64 and batch["quality"].dtype == torch.float32
+    np.testing.assert_array_equal(batch["image"].numpy(), arrays["depth_ims_tf_table"][idx].transpose(0, 3, 1, 2))
+    np.testing.assert_array_equal(batch["pose"].numpy()[:, 0], arrays["hand_poses"][idx, 2])
+    quality = arrays["robust_ferrari_canny"][idx]
+    np.testing.assert_array_equal(batch["quality"].numpy(), quality)
+    np.testing.assert_array_equal(batch["label"].numpy(), (quality > threshold).astype(np.int64))
+
+
+def test_items_match_the_arrays(synthetic):
+    root, arrays = synthetic
+    ds = GraspDataset(root)
+    train, val = Dataset(root).split("image_wise")
+    assert len(ds) == len(train) and ds.threshold == 0.003  # the config's label_threshold
+    np.testing.assert_array_equal(ds.indices, train)
+    for i in (0, 1, 799, 800, len(ds) - 1, -1):
+        item = ds[i]
+        g = int(train[i])
+        assert set(item) == {"image", "pose", "label", "quality", "index"}
+        assert item["index"].dtype == torch.int64 and int(item["index"]) == g
+        assert item["image"].shape == (1, 32, 32) and item["image"].dtype == torch.float32
+        np.testing.assert_array_equal(item["image"].numpy(), arrays["depth_ims_tf_table"][g].transpose(2, 0, 1))
+        assert item["pose"].shape == (1,) and float(item["pose"]) == arrays["hand_poses"][g, 2]
+        q = arrays["robust_ferrari_canny"][g]
+        assert item["quality"].shape == () and float(item["quality"]) == q
+        assert item["label"].dtype == torch.int64 and int(item["label"]) == int(q > 0.003)
+    equal = [i for i in range(len(ds)) if arrays["robust_ferrari_canny"][train[i]] == np.float32(0.003)]
+    assert equal and not ds[equal]["label"].any()  # ε == δ is not positive
+    item = ds[np.int64(3)]
+    item["image"].zero_()  # items are copies: changing one leaves the cache intact
+    assert float(ds[3]["image"][0, 0, 1]) == float(arrays["depth_ims_tf_table"][train[3], 0, 1, 0])
+    batch = ds[[5, 1700, 3, 1999]]  # spans chunks, out of order
+    check_batch(batch, arrays, 0.003)
+    np.testing.assert_array_equal(batch["index"].numpy(), train[[5, 1700, 3, 1999]])
+    with pytest.raises(IndexError):
+        ds[len(ds)]
+
+
+def test_plain_dataloader_collates_items(synthetic):
+    root, arrays = synthetic
+    ds = GraspDataset(root, part="val")
+    loader = DataLoader(ds, batch_size=64)  # automatic batching: __getitems__ and the default collate_fn
+    seen = []
+    for batch in loader:
+        check_batch(batch, arrays, 0.003)
+        seen.append(batch["index"].numpy())
+    np.testing.assert_array_equal(np.concatenate(seen), Dataset(root).split("image_wise")[1])
+    items = [ds[i] for i in (0, 9, 499)]
+    torch.testing.assert_close(default_collate(items), ds.batch([0, 9, 499]), rtol=0, atol=0)
+
+
+def test_threshold_pose_columns_and_extra_fields(synthetic, tmp_path):
+    root, arrays = synthetic
+    bare = tmp_path / "bare"
+    write_synthetic(bare, n=300, chunk=100, threshold=None)
+    assert GraspDataset(bare).threshold == 0.002  # no config: Dex-Net's δ
+    ds = GraspDataset(root, threshold=0.0015, pose_column=(2, 4))
+    item = ds[10]
+    g = int(item["index"])
+    assert int(item["label"]) == int(arrays["robust_ferrari_canny"][g] > 0.0015)
+    np.testing.assert_array_equal(item["pose"].numpy(), arrays["hand_poses"][g, [2, 4]])
+    ds = GraspDataset(root, fields=("depth_ims_tf_table", "hand_poses", "robust_ferrari_canny", "obj_labels"))
+    batch = ds[[0, 1, 2]]
+    assert batch["obj_labels"].dtype == torch.int64
+    np.testing.assert_array_equal(batch["obj_labels"].numpy(), arrays["obj_labels"][batch["index"].numpy()])
+
+
+def test_bad_arguments_are_refused(synthetic):
+    root, _ = synthetic
+    with pytest.raises(ValueError, match="part"):
+        GraspDataset(root, part="test")
+    with pytest.raises(DatasetError, match="no split 'stable_pose_wise'"):
+        GraspDataset(root, split="stable_pose_wise")
+    with pytest.raises(DatasetError, match="no field 'binary_ims_tf'"):
+        GraspDataset(root, fields=("binary_ims_tf", "hand_poses", "robust_ferrari_canny"))
+    with pytest.raises(ValueError, match="pose_column"):
+        GraspDataset(root, pose_column=7)
+    with pytest.raises(ValueError, match="fork"):
+        make_loader(root, num_workers=1, multiprocessing_context="fork")
+
+
+def test_cache_decodes_each_chunk_once_in_a_sequential_pass(synthetic):
+    root, _ = synthetic
+    ds = GraspDataset(root)
+    for i in range(len(ds)):
+        ds[i]
+    assert ds.chunk_loads == 3  # 2,500 rows in chunks of 1000
+    ds = GraspDataset(root)
+    order = ChunkShuffleSampler(ds, seed=3).order()
+    for i in order.tolist():  # shuffled, but grouped by chunk
+        ds[i]
+    assert ds.chunk_loads == 3
+    ds = GraspDataset(root)
+    for i in np.random.default_rng(0).permutation(len(ds))[:200].tolist():  # what a plain RandomSampler would do
+        ds[i]
+    assert ds.chunk_loads > 50
+    ds = GraspDataset(root)
+    ds[np.random.default_rng(0).permutation(len(ds))[:200]]  # a batch touching all chunks: each decoded once
+    assert ds.chunk_loads == 3
+    loader = make_loader(root, batch_size=100, num_workers=0)
+    for e in range(2):
+        set_epoch(loader, e)
+        for _ in loader:
+            pass
+    assert loader.dataset.chunk_loads == 6  # once per chunk per epoch
+    twin = copy.deepcopy(loader.dataset)  # what a worker receives: no cache, a fresh counter, no open handles
+    assert twin.chunk_loads == 0 and not twin._cache and twin._ds._handles is None
+
+
+def test_epoch_orders(synthetic):
+    root, _ = synthetic
+    ds = GraspDataset(root)
+    chunks = ds.chunk_ids
+
+    def order(seed, epoch):
+        s = ChunkShuffleSampler(ds, seed=seed)
+        s.set_epoch(epoch)
+        return list(s)
+
+    first = order(0, 0)
+    assert len(first) == len(ds) and sorted(first) == list(range(len(ds)))
+    runs = np.count_nonzero(np.diff(chunks[first])) + 1
+    assert runs == 3  # every chunk's items come together
+    assert order(0, 0) == first
+    assert order(0, 1) != first and sorted(order(0, 1)) == sorted(first)
+    assert order(1, 0) != first
+    assert first != sorted(first)
+    within = [i for i in first if chunks[i] == chunks[first[0]]]
+    assert within != sorted(within)  # shuffled inside the chunk too
+    assert list(ChunkShuffleSampler(ds, shuffle=False)) == list(range(len(ds)))
+    starts = [order(0, e)[0] for e in range(6)]
+    assert len({int(chunks[i]) for i in starts}) > 1  # the chunk order changes between epochs
+
+
+def test_batches_give_each_worker_a_contiguous_stretch(synthetic):
+    root, _ = synthetic
+    ds = GraspDataset(root)
+    sampler = ChunkShuffleSampler(ds, seed=0)
+    plain = ChunkBatchSampler(sampler, 50, num_workers=0).batches()
+    dealt = ChunkBatchSampler(sampler, 50, num_workers=2).batches()
+    assert len(plain) == len(dealt) == 40 and len(ChunkBatchSampler(sampler, 50, num_workers=2)) == 40
+    assert [b.tolist() for b in dealt[0::2]] == [b.tolist() for b in plain[:20]]
+    assert [b.tolist() for b in dealt[1::2]] == [b.tolist() for b in plain[20:]]
+    for batches, most in ((dealt, 3 + 2), (plain, None)):
+        workers = [copy.deepcopy(ds) for _ in range(2)]  # round-robin, as DataLoader deals batches out
+        for k, b in enumerate(batches):
+            workers[k % 2][b.tolist()]
+        loads = sum(w.chunk_loads for w in workers)
+        if most is not None:
+            assert loads <= most
+        else:
+            assert loads == 6  # without re-ordering, both workers decode every chunk
+    for m, w in ((7, 3), (41, 4), (2, 5)):  # uneven blocks keep the round-robin aligned
+        ids = np.repeat(np.arange(m), 3)
+        b = ChunkBatchSampler(ChunkShuffleSampler(ids, seed=1), 3, num_workers=w).batches()
+        p = ChunkBatchSampler(ChunkShuffleSampler(ids, seed=1), 3).batches()
+        assert sorted(x.tolist() for x in b) == sorted(x.tolist() for x in p)
+        per_worker = [np.concatenate(b[k::w]).tolist() for k in range(min(w, m))]
+        assert np.concatenate(per_worker).tolist() == np.concatenate(p).tolist()
+    short = ChunkBatchSampler(ChunkShuffleSampler(ds), 128, drop_last=True, num_workers=2)
+    assert len(short) == 15 and all(len(b) == 128 for b in short.batches())
+
+
+def test_distributed_shares(synthetic):
+    root, _ = synthetic
+    ds = GraspDataset(root)
+    n = len(ds)  # 2000
+    for replicas in (2, 3, 7):
+        for drop_last in (False, True):
+            shares = []
+            for rank in range(replicas):
+                s = ChunkShuffleSampler(ds, seed=4, num_replicas=replicas, rank=rank, drop_last=drop_last)
+                s.set_epoch(2)
+                shares.append(list(s))
+                assert len(shares[-1]) == len(s)
+            sizes = {len(x) for x in shares}
+            assert len(sizes) == 1  # equal shares, or DDP ranks fall out of step
+            union = set().union(*map(set, shares))
+            total = sum(map(len, shares))
+            if drop_last:
+                assert total == len(union) == n - n % replicas  # disjoint, the last few dropped
+            else:
+                assert union == set(range(n)) and total == -(-n // replicas) * replicas  # cover, few repeats
+            if replicas == 2:
+                assert total == len(union) == n and not set(shares[0]) & set(shares[1])
+    with pytest.raises(ValueError):
+        ChunkShuffleSampler(ds, num_replicas=2, rank=2)
+
+
+def test_loader_with_two_spawned_workers(synthetic):
+    root, arrays = synthetic
+    train = Dataset(root).split("image_wise")[0]
+    loader = make_loader(root, "image_wise", "train", batch_size=128, num_workers=2, seed=5)
+    assert loader.num_workers == 2 and loader.persistent_workers
+    assert loader.multiprocessing_context.get_start_method() == "spawn"
+    loader.dataset[0]  # the main process has open handles and a cache: the workers must not inherit them
+    orders = []
+    for epoch in (0, 1):
+        set_epoch(loader, epoch)
+        seen = []
+        for batch in loader:
+            check_batch(batch, arrays, 0.003)
+            seen.append(batch["index"].numpy())
+        assert len(seen) == len(loader) == 16
+        got = np.concatenate(seen)
+        np.testing.assert_array_equal(np.sort(got), train)  # every training index exactly once
+        expected = loader.sampler.batches()  # the same (seed, epoch) gives the same order, workers or not
+        np.testing.assert_array_equal(got, train[np.concatenate(expected)])
+        orders.append(got)
+    assert not np.array_equal(orders[0], orders[1])
+
+
+def test_val_part_and_other_splits_of_a_merged_dataset(tiny_dataset):
+    view = Dataset(tiny_dataset)
+    arrays = {k: view.read(k) for k in ("depth_ims_tf_table", "hand_poses", "robust_ferrari_canny")}
+    for name in SPLIT_NAMES:
+        train, val = view.split(name)
+        for part, idx in (("train", train), ("val", val)):
+            ds = GraspDataset(tiny_dataset, name, part)
+            assert ds.threshold == 0.002 and len(ds) == len(idx)
+            np.testing.assert_array_equal(ds.indices, idx)
+            if len(ds):
+                check_batch(ds[list(range(len(ds)))], arrays, 0.002)
+    loader = make_loader(tiny_dataset, "object_wise", "val", batch_size=32, num_workers=0)
+    got = np.concatenate([b["index"].numpy() for b in loader])
+    np.testing.assert_array_equal(got, view.split("object_wise")[1])  # val: not shuffled, storage order
+    loader = make_loader(tiny_dataset, "stable_pose_wise", "train", batch_size=32, num_workers=0, drop_last=True)
+    assert all(len(b["index"]) == 32 for b in loader)
+
+
+def test_hdf5_dataset_reads_like_zarr(tiny_job, tiny_dataset, tmp_path):
+    from factory.merge import merge_job
+
+    merge_job(str(tiny_job), tmp_path / "h5", fmt="hdf5", progress=False)
+    h5, zr = GraspDataset(tmp_path / "h5", part="val"), GraspDataset(tiny_dataset, part="val")
+    assert h5._ds.format == "hdf5" and len(h5) == len(zr) > 0
+    items = list(range(len(h5)))
+    torch.testing.assert_close(h5[items], zr[items], rtol=0, atol=0)
+    assert h5.chunk_loads == zr.chunk_loads == len(np.unique(h5.chunk_ids))
