@@ -80,15 +80,17 @@ def _rows(ds: Dataset, report: AuditReport) -> None:
     if shards and total != ds.num_datapoints:
         report.add("counts", f"shards hold {total} datapoints, dataset.json says {ds.num_datapoints}")
     report.add("index continuity")
-    expected_start = 0
-    for i, s in enumerate(shards):
+    expected_start, previous_pose = 0, -1
+    for s in shards:
         if s["start"] != expected_start:
             report.add(
                 "index continuity", f"shard {s['shard_id']} starts at row {s['start']}, expected {expected_start}"
             )
-        if s.get("pose_label", i) != i:
-            report.add("index continuity", f"shard {s['shard_id']} has pose label {s['pose_label']}, expected {i}")
-        expected_start = s["start"] + s["count"]
+        pose = s.get("pose_label", previous_pose + 1)
+        # A merge numbers every stable pose, empty ones too; an import only sees poses that have rows.
+        if pose != previous_pose + 1 and not (s.get("pseudo") and pose > previous_pose):
+            report.add("index continuity", f"shard {s['shard_id']} has pose label {pose}, expected {previous_pose + 1}")
+        expected_start, previous_pose = s["start"] + s["count"], pose
     report.add("duplicates")
     ids = [s["shard_id"] for s in shards]
     for sid in sorted({x for x in ids if ids.count(x) > 1}):
@@ -154,6 +156,8 @@ def _manifests(ds: Dataset, report: AuditReport) -> None:
     configs: dict[str, list[str]] = {}
     codes: dict[str, list[str]] = {}
     for s in ds.meta["shards"]:
+        if s.get("pseudo"):  # row ranges of an imported dataset: no job made them, so no manifest
+            continue
         path = ds.root / MANIFEST_DIR / f"{s['shard_id']}.json"
         if not path.is_file():
             report.add("manifests", f"manifest of shard {s['shard_id']} missing")

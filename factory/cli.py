@@ -127,8 +127,8 @@ def _run(spec: JobSpec, out: str, address: str | None, progress: bool) -> None:
     except (OutputError, JobMismatch, SourceError) as exc:
         click.echo(f"error: {exc}", err=True)
         sys.exit(EXIT_REFUSED)
-    except JobInterrupted as exc:
-        click.echo(f"\nstopped: {exc}", err=True)
+    except (JobInterrupted, KeyboardInterrupt) as exc:
+        click.echo(f"\nstopped: {exc or 'interrupted'}; continue with: factory resume {out}", err=True)
         sys.exit(130)
     _print_result(result)
     if not result.ok:
@@ -396,9 +396,115 @@ def diff(a: str, b: str, as_json: bool) -> None:
     click.echo(json.dumps(diffs, indent=2) if as_json else render(da, db, diffs))
 
 
+@cli.command()
+@click.argument("dataset", type=click.Path(path_type=Path))
+@click.option("--json", "as_json", is_flag=True, help="Print the full statistics as JSON.")
+@click.option(
+    "--band",
+    nargs=2,
+    type=click.FloatRange(0.0, 1.0),
+    default=(0.10, 0.35),
+    show_default=True,
+    metavar="LOW HIGH",
+    help="Expected band of the positive fraction; outside it a warning goes to stderr (the exit code stays 0).",
+)
+@click.option(
+    "--threshold",
+    type=click.FloatRange(min=0.0),
+    help="δ: positive when robust ε > δ (default: the dataset config's quality.label_threshold).",
+)
+def stats(dataset: Path, as_json: bool, band: tuple[float, float], threshold: float | None) -> None:
+    """Label statistics of a merged dataset: positive fraction (vs Dex-Net 2.0's 21.2%), collision-free rate,
+    per-family table and datapoints per object. Reads the label fields only; writes nothing."""
+    from factory.dataset import DatasetError, open_dataset
+    from factory.stats import check_band, compute_stats, format_summary
+
+    low, high = band
+    if low > high:
+        raise click.BadParameter(f"LOW ({low}) is above HIGH ({high})", param_hint="--band")
+    try:
+        with open_dataset(dataset) as ds:
+            result = compute_stats(ds, threshold)
+    except DatasetError as exc:
+        click.echo(f"error: {exc}", err=True)
+        sys.exit(EXIT_REFUSED)
+    except (KeyError, TypeError) as exc:
+        click.echo(f"error: {dataset}: dataset.json is malformed (missing or bad entry {exc})", err=True)
+        sys.exit(EXIT_REFUSED)
+    click.echo(json.dumps(result, sort_keys=True, indent=2) if as_json else format_summary(result))
+    warning = check_band(result, low, high)
+    if warning:
+        click.echo(f"warning: {warning}", err=True)
+
+
+def _size(n: int) -> str:
+    return f"{n / 1e9:.2f} GB" if n >= 1e9 else f"{n / 1e6:.1f} MB"
+
+
+@cli.command()
+@click.argument("dataset", type=click.Path(file_okay=False, path_type=Path))
+@click.argument("out", type=click.Path(path_type=Path))
+@click.option(
+    "--format", "fmt", type=click.Choice(["gqcnn"]), default="gqcnn", show_default=True, help="Layout to write."
+)
+@click.option("--datapoints-per-file", default=1000, show_default=True, help="Rows per tensor file.")
+@click.option("--no-progress", is_flag=True, help="Do not show the progress bar.")
+def export(dataset: Path, out: Path, fmt: str, datapoints_per_file: int, no_progress: bool) -> None:
+    """Export DATASET into a new folder OUT in gqcnn's tensor layout (config.json, tensors/, splits/)."""
+    from factory.dataset import DatasetError, open_dataset
+    from factory.gqcnn_io import GqcnnFormatError, describe, export_gqcnn
+
+    try:
+        export_gqcnn(dataset, out, datapoints_per_file=datapoints_per_file, progress=not no_progress)
+        info = describe(out)
+        version = open_dataset(dataset).version
+    except (DatasetError, GqcnnFormatError) as exc:
+        click.echo(f"error: {exc}", err=True)
+        sys.exit(EXIT_REFUSED)
+    n = info["datapoints"]
+    click.echo(f"exported   {n:,} datapoints of dataset {version} ({dataset}) → {out} ({fmt})")
+    click.echo(
+        f"fields     {len(info['fields'])}, {info['files_per_field']} file(s) each of "
+        f"{info['datapoints_per_file']} datapoints: {', '.join(info['fields'])}"
+    )
+    click.echo(f"splits     {', '.join(info['splits']) or 'none'}")
+    click.echo(f"size       {_size(info['bytes'])} ({info['bytes'] / max(n, 1):,.0f} bytes per datapoint)")
+
+
+@cli.command(name="import")
+@click.argument("src", type=click.Path(file_okay=False, path_type=Path))
+@click.option(
+    "--format", "fmt", type=click.Choice(["gqcnn"]), default="gqcnn", show_default=True, help="Layout of SRC."
+)
+@click.option("--dataset", "dataset", required=True, type=click.Path(path_type=Path), help="Dataset folder to create.")
+@click.option("--seed", default=0, show_default=True, help="Seed of the 80/20 splits made when SRC has none.")
+@click.option("--no-progress", is_flag=True, help="Do not show the progress bar.")
+def import_(src: Path, fmt: str, dataset: Path, seed: int, no_progress: bool) -> None:
+    """Import a gqcnn tensor dataset (or the flat 2017 layout) at SRC as a new dataset folder."""
+    from factory.dataset import DatasetError, open_dataset
+    from factory.gqcnn_io import GqcnnFormatError, import_gqcnn
+    from workers.datapoints import field_specs
+
+    try:
+        import_gqcnn(src, dataset, progress=not no_progress, seed=seed)
+        ds = open_dataset(dataset)
+    except (DatasetError, GqcnnFormatError) as exc:
+        click.echo(f"error: {exc}", err=True)
+        sys.exit(EXIT_REFUSED)
+    meta = ds.meta
+    renamed = ", ".join(f"{a} → {b}" for a, b in meta["source"]["renamed"].items())
+    absent = [k for k in field_specs(32) if k not in ds.fields]
+    click.echo(f"imported   {ds.num_datapoints:,} datapoints from {src} ({meta['source']['layout']} {fmt} layout)")
+    click.echo(f"dataset    {dataset}  version {ds.version}")
+    click.echo(f"fields     {', '.join(ds.fields)}" + (f" (renamed {renamed})" if renamed else ""))
+    if absent:
+        click.echo(f"absent     {', '.join(absent)} (not in the source)")
+    how = "imported" if meta["source"]["split_seed"] is None else f"made, seed {seed}"
+    splits = ", ".join(f"{k} {v['train']:,}/{v['val']:,}" for k, v in meta["splits"].items())
+    click.echo(f"splits     {splits or 'none'} ({how})")
+
+
 _PENDING: dict[str, tuple[int | None, str]] = {
-    "stats": (6, "Label statistics of a dataset."),
-    "export": (6, "Export a dataset in the gqcnn tensor layout."),
     "train": (None, "Train a GQ-CNN on a dataset."),
 }
 

@@ -42,7 +42,10 @@ def diff_datasets(a: Dataset, b: Dataset) -> dict[str, list[str]]:
     """Differences by section; an empty list means the section is the same."""
     sa, sb = summarize(a), summarize(b)
     out: dict[str, list[str]] = {}
-    out["config"] = spec_differences(sa["config"], sb["config"])
+    if bool(sa["config"]) != bool(sb["config"]):
+        out["config"] = [f"only {'A' if sa['config'] else 'B'} records a job config (the other was imported)"]
+    else:
+        out["config"] = spec_differences(sa["config"], sb["config"])
     out["code versions"] = (
         [] if sa["code_versions"] == sb["code_versions"] else [f"A: {sa['code_versions']}", f"B: {sb['code_versions']}"]
     )

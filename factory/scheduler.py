@@ -307,8 +307,13 @@ class _Runner:
                     self.progress.update(bar, **self._describe())
                     self.ledger.flush()
             except KeyboardInterrupt:
+                # A polite cancel: forcing worker exits while the core worker is still completing tasks can
+                # crash Ray's C++ core on the way out. A local Ray ends its workers at shutdown anyway.
                 for ref in self.inflight:
-                    self.ray.cancel(ref, force=True)
+                    try:
+                        self.ray.cancel(ref)
+                    except Exception:  # noqa: BLE001 - best effort while stopping
+                        pass
                 for kind, key, _ in self.inflight.values():
                     table = self.ledger.objects if kind == "object" else self.ledger.shards
                     table[key].state = "planned"
@@ -325,11 +330,14 @@ def run_job(spec: JobSpec, output_uri: str, address: str | None = None, progress
     store = OutputStore(absolute_uri(output_uri))
     plan = prepare_output(spec, store)
     clean_temporaries(store)
-    ray, started = _start_ray(spec, address or spec.scheduler.address)
     start = time.time()
+    started = False
     try:
+        ray, started = _start_ray(spec, address or spec.scheduler.address)
         runner = _Runner(spec, store, plan, ray, progress)
         runner.run()
+    except KeyboardInterrupt:  # before or after the loop (Ray start-up, shutdown)
+        raise JobInterrupted("interrupted (Ctrl-C): run `factory resume` to continue") from None
     finally:
         if started:
             ray.shutdown()

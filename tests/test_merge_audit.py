@@ -193,3 +193,14 @@ def test_diff_names_config_counts_and_objects(tiny_job, tiny_dataset, tmp_path) 
     assert diffs["config"] == []
     result = CliRunner().invoke(cli, ["diff", str(tiny_dataset), str(tiny_dataset)])
     assert result.exit_code == 0 and "identical data" in result.output
+
+
+def test_an_imported_gqcnn_dataset_audits_ok(tiny_dataset, tmp_path) -> None:
+    from factory.gqcnn_io import export_gqcnn, import_gqcnn
+
+    export_gqcnn(tiny_dataset, tmp_path / "gq", progress=False)
+    imported = import_gqcnn(tmp_path / "gq", tmp_path / "imp", progress=False)
+    report = audit_dataset(imported)
+    assert report.ok, report.render()
+    diffs = diff_datasets(open_dataset(tiny_dataset), open_dataset(imported))
+    assert diffs["objects"] == [] and diffs["label statistics"] == []

@@ -1,0 +1,738 @@
+"""`factory export` / `factory import`: our dataset folders to and from gqcnn's tensor dataset layout.
+
+The gqcnn layout (autolab_core ``TensorDataset``; dexnet2-facts.md §5)::
+
+    config.json                     {"datapoints_per_file": 1000, "fields": {name: {"dtype", "height"?, ...}}}
+    metadata.json                   free-form; ours names the dataset version the export came from
+    tensors/<field>_<NNNNN>.npz     np.savez_compressed, one array under key arr_0, 1000 rows (the last fewer)
+    splits/<name>/train_indices.npz, val_indices.npz (sorted int64, key arr_0), metadata.json
+                                    {"field_name": "index" | <label field>, "train_pct": 0.8}
+
+A field of per-datapoint shape (H, W, C) is declared with height, width and channels, a vector (K,) with height
+only, a scalar with neither. Global datapoint i is row i % 1000 of file i // 1000.
+
+Export writes every field of our dataset under our names (``obj_masks``, ``obj_labels``, …) and every split.
+
+Import also reads the June-2017 flat layout: ``<field>_<NNNNN>.npz`` directly in the folder, no config.json; a
+field is the file name up to its last "_", the number of datapoints per file is the first file's row count. The
+released names are mapped to ours (``binary_ims_tf`` → ``obj_masks``, ``object_labels`` → ``obj_labels``) unless
+the source also has our name; other fields keep their names, dtypes and shapes (e.g. 6-column ``hand_poses``).
+With a config.json, only the fields it declares are read (other files in ``tensors/`` are ignored, as
+autolab_core ignores them), and every file must match its declared dtype and shape.
+Fields the source lacks (often ``grasp_ids``, ``camera_intrs``, ``camera_poses``) are simply absent from the
+dataset. The imported dataset is a Zarr dataset folder as ``factory merge`` writes it, with one chunk per source
+file; ``config: null``; a version id that hashes its arrays' block checksums and its splits; an empty
+``manifests/``; and one pseudo-shard row (``"pseudo": true``, no manifest) per run of equal (object, stable pose)
+labels, so that the statistics and the card, which work on shard row ranges, work on imported data too. The
+stats report and card are written as merge writes them when ``robust_ferrari_canny`` and ``collision_free``
+exist. An export records object ids, families and pose indices in its metadata.json, and an import reads them.
+Splits are imported when the source has a ``splits/`` folder; otherwise the seeded 80/20 splits of ``merge`` are
+made, each only where its grouping field exists (``stable_pose_wise`` needs ``pose_labels``, ``object_wise``
+needs ``obj_labels``).
+
+Nothing is unpickled: every ``np.load`` has ``allow_pickle=False``, and object arrays are refused from their
+header. Both directions build the target under a temporary name and rename it into place when complete.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import uuid
+import warnings
+import zipfile
+from collections import deque
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zarr
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+from factory.dataset import (
+    CHECKSUMS_FILE,
+    DATASET_FILE,
+    FORMAT_VERSION,
+    SPLITS_DIR,
+    ZARR_DATA,
+    Dataset,
+    DatasetError,
+    block_sha256,
+    open_dataset,
+    save_split,
+    write_json,
+)
+from factory.hashing import canonical_json, sha256_hex
+
+CONFIG_FILE = "config.json"
+METADATA_FILE = "metadata.json"
+TENSORS_DIR = "tensors"
+DATAPOINTS_PER_FILE = 1000
+RELEASED_NAMES = {"binary_ims_tf": "obj_masks", "object_labels": "obj_labels"}
+# Our split names and the field each groups by, as autolab_core's split metadata names it ("index": datapoints).
+SPLIT_FIELDS = {"image_wise": "index", "stable_pose_wise": "pose_labels", "object_wise": "obj_labels"}
+_UNITS = {"index": "datapoint", "pose_labels": "stable pose", "obj_labels": "object", "object_labels": "object"}
+_SHAPE_KEYS = ("height", "width", "channels")
+_TENSOR_FILE = re.compile(r"^(?P<field>.+)_(?P<index>\d+)\.npz$")
+_NUMERIC_KINDS = "biufc"
+_REPORT_FIELDS = {"robust_ferrari_canny", "collision_free"}  # what factory.stats needs to write the report
+
+
+class GqcnnFormatError(ValueError):
+    """A gqcnn layout that cannot be read or written as asked; the message names the file and why."""
+
+
+def _workers(workers: int | None) -> int:
+    return max(1, workers if workers else min(8, os.cpu_count() or 1))
+
+
+def _progress(label: str, enabled: bool) -> Progress:
+    columns = (TextColumn(label), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
+    return Progress(*columns, disable=not enabled, console=Console(stderr=True))
+
+
+def _partial(target: Path) -> Path:
+    work = target.with_name(f".{target.name}.partial-{uuid.uuid4().hex[:8]}")
+    work.mkdir(parents=True)
+    return work
+
+
+def field_config(name: str, dtype: str, shape: tuple[int, ...] | list[int]) -> dict[str, Any]:
+    """The config.json entry of a field with per-datapoint ``shape``: dtype, then height, width, channels."""
+    if len(shape) > len(_SHAPE_KEYS):
+        raise GqcnnFormatError(f"field {name!r} has per-datapoint shape {tuple(shape)}: gqcnn allows at most 3 dims")
+    return {"dtype": np.dtype(dtype).name, **{k: int(d) for k, d in zip(_SHAPE_KEYS, shape, strict=False)}}
+
+
+def _config_shape(name: str, spec: Any, where: Path) -> tuple[np.dtype, tuple[int, ...]]:
+    """(dtype, per-datapoint shape) of a config.json field entry, read as autolab_core does."""
+    if not isinstance(spec, dict) or "dtype" not in spec:
+        raise GqcnnFormatError(f"{where}: field {name!r} has no dtype")
+    try:
+        dtype = np.dtype(spec["dtype"])
+    except TypeError:
+        raise GqcnnFormatError(f"{where}: field {name!r} has an unknown dtype {spec['dtype']!r}") from None
+    shape: list[int] = []
+    for key in _SHAPE_KEYS:  # width counts only with height, channels only with both
+        if key not in spec:
+            break
+        shape.append(int(spec[key]))
+    return dtype, tuple(shape)
+
+
+def _save_npz(path: Path, array: np.ndarray) -> None:
+    with open(path, "wb") as f:
+        np.savez_compressed(f, np.ascontiguousarray(array))
+
+
+# ----------------------------------------------------------------------------------------------------- export
+
+
+def export_gqcnn(
+    dataset_dir: str | Path,
+    out_dir: str | Path,
+    datapoints_per_file: int = DATAPOINTS_PER_FILE,
+    progress: bool = True,
+    workers: int | None = None,
+    verify: bool = True,
+) -> Path:
+    """Write the dataset at ``dataset_dir`` as a gqcnn tensor dataset in ``out_dir`` (which must not exist).
+
+    The dataset is read in whole chunks, one field after another, each chunk once; the files are compressed on
+    ``workers`` threads. With ``verify``, every chunk is checked against ``checksums.json`` as it is read.
+    Raises :class:`DatasetError` for an unreadable or damaged dataset, :class:`GqcnnFormatError` otherwise.
+    """
+    ds = open_dataset(dataset_dir)
+    target = Path(out_dir)
+    if target.exists():
+        raise GqcnnFormatError(f"{target} already exists; exports are never overwritten (choose a new folder)")
+    if datapoints_per_file < 1:
+        raise GqcnnFormatError(f"datapoints per file must be at least 1, got {datapoints_per_file}")
+    if ds.num_datapoints == 0:
+        raise GqcnnFormatError(f"{ds.root}: the dataset has no datapoints; gqcnn cannot read an empty layout")
+    fields = {name: field_config(name, f["dtype"], f["shape"]) for name, f in ds.fields.items()}
+    expected = _expected_checksums(ds) if verify else {}
+    files = -(-ds.num_datapoints // datapoints_per_file)
+    if files > 100_000:
+        raise GqcnnFormatError(
+            f"{files:,} files per field: autolab_core reads 5-digit file numbers (at most 100,000 files); "
+            "raise the datapoints per file"
+        )
+    work = _partial(target)
+    try:
+        (work / TENSORS_DIR).mkdir()
+        write_json(work / CONFIG_FILE, {"datapoints_per_file": datapoints_per_file, "fields": fields})
+        threads = _workers(workers)
+        with ThreadPoolExecutor(threads) as pool, _progress("export", progress) as bar:
+            task = bar.add_task("", total=files * len(fields))
+            try:
+                for name in fields:
+                    sink = _FileSink(pool, 2 * threads, work / TENSORS_DIR, name, lambda: bar.advance(task))
+                    _export_field(ds, name, datapoints_per_file, sink, expected.get(name))
+            except BaseException:
+                pool.shutdown(wait=True, cancel_futures=True)
+                raise
+        for name in ds.split_names():
+            _export_split(ds, name, work)
+        write_json(work / METADATA_FILE, _export_metadata(ds))
+        ds.close()
+        work.rename(target)
+    except BaseException:
+        ds.close()
+        shutil.rmtree(work, ignore_errors=True)
+        raise
+    return target
+
+
+def _expected_checksums(ds: Dataset) -> dict[str, list[str]]:
+    path = ds.root / CHECKSUMS_FILE
+    if not path.is_file():
+        return {}
+    try:
+        sums = json.loads(path.read_text())
+    except ValueError as exc:
+        raise DatasetError(f"{path}: unreadable ({exc})") from None
+    return sums["blocks"] if int(sums.get("block_rows", -1)) == ds.chunk else {}
+
+
+class _FileSink:
+    """Writes ``<field>_<NNNNN>.npz`` files in order on a thread pool, with at most ``limit`` in flight."""
+
+    def __init__(self, pool: ThreadPoolExecutor, limit: int, folder: Path, name: str, done) -> None:
+        self.pool, self.limit, self.folder, self.name, self.done = pool, limit, folder, name, done
+        self.in_flight: deque[Future] = deque()
+        self.index = 0
+
+    def write(self, rows: np.ndarray) -> None:
+        while len(self.in_flight) >= self.limit:
+            self.in_flight.popleft().result()
+        future = self.pool.submit(_save_npz, self.folder / f"{self.name}_{self.index:05d}.npz", rows)
+        future.add_done_callback(lambda _: self.done())
+        self.in_flight.append(future)
+        self.index += 1
+
+    def finish(self) -> None:
+        while self.in_flight:
+            self.in_flight.popleft().result()
+
+
+def _export_field(ds: Dataset, name: str, per_file: int, sink: _FileSink, expected: list[str] | None) -> None:
+    """Stream one field chunk by chunk (each read once, checked) into files of ``per_file`` rows."""
+    dtype, shape = np.dtype(ds.fields[name]["dtype"]), tuple(ds.fields[name]["shape"])
+    rest: np.ndarray | None = None
+    for j, start in enumerate(range(0, ds.num_datapoints, ds.chunk)):
+        stop = min(start + ds.chunk, ds.num_datapoints)
+        block = ds.read(name, start, stop)
+        if block.dtype != dtype or block.shape[1:] != shape or len(block) != stop - start:
+            raise DatasetError(
+                f"{ds.root}: field {name!r} rows {start}–{stop} are {block.dtype} {block.shape}, but dataset.json "
+                f"declares {dtype} {shape}"
+            )
+        if expected is not None and j < len(expected) and block_sha256(block) != expected[j]:
+            raise DatasetError(
+                f"{ds.root}: field {name!r} rows {start}–{stop} do not match {CHECKSUMS_FILE}; "
+                "the dataset is damaged (run `factory audit`)"
+            )
+        rows = block if rest is None or not len(rest) else np.concatenate([rest, block])
+        while len(rows) >= per_file:
+            sink.write(rows[:per_file])
+            rows = rows[per_file:]
+        rest = rows
+    if rest is not None and len(rest):
+        sink.write(rest)
+    sink.finish()
+
+
+def _export_split(ds: Dataset, name: str, work: Path) -> None:
+    train, val = ds.split(name)
+    info = ds.meta.get("splits", {}).get(name, {})
+    unit_fields = {unit: field for field, unit in _UNITS.items() if field != "object_labels"}
+    field_name = info.get("field_name") or unit_fields.get(info.get("unit"), SPLIT_FIELDS.get(name, "index"))
+    total = len(train) + len(val)
+    train_pct = info.get("train_pct", round(len(train) / total, 6) if total else 0.0)
+    folder = work / SPLITS_DIR / name
+    folder.mkdir(parents=True)
+    for part, idx in (("train", train), ("val", val)):
+        _save_npz(folder / f"{part}_indices.npz", np.sort(np.asarray(idx, dtype=np.int64)))
+    write_json(folder / METADATA_FILE, {"field_name": field_name, "train_pct": train_pct})
+
+
+def _export_metadata(ds: Dataset) -> dict[str, Any]:
+    from factory.provenance import code_version
+
+    meta = ds.meta
+    return {
+        "exported_from": {
+            "format": "grasp-factory",
+            "format_version": meta.get("format_version"),
+            "version_id": meta["version_id"],
+            "name": meta.get("name"),
+            "source": meta.get("source"),
+            "parent_version": meta.get("parent_version"),
+            "num_datapoints": ds.num_datapoints,
+            "path": str(ds.root.resolve()),
+        },
+        "exported_with": code_version(),
+        # What the tensors cannot say, so that an import can name objects and poses again (see _pseudo_shards).
+        "objects": {
+            str(r["object_label"]): {"object_id": r.get("object_id"), "family": r.get("family")}
+            for r in meta.get("shards", [])
+            if r.get("object_label") is not None
+        },
+        "poses": {
+            str(r["pose_label"]): r.get("pose_index") for r in meta.get("shards", []) if r.get("pose_label") is not None
+        },
+    }
+
+
+# ----------------------------------------------------------------------------------------------------- import
+
+
+@dataclass(frozen=True)
+class _Layout:
+    """A scanned gqcnn folder: source field name → its files in index order, and what config.json declares."""
+
+    root: Path
+    kind: str  # "tensor" (config.json + tensors/) or "legacy" (flat, no config.json)
+    files: dict[str, list[Path]]
+    declared: dict[str, tuple[np.dtype, tuple[int, ...]]]
+    datapoints_per_file: int | None
+
+
+def _scan(src: Path) -> _Layout:
+    if not src.is_dir():
+        raise GqcnnFormatError(f"{src}: not a folder")
+    config_path = src / CONFIG_FILE
+    if config_path.is_file():
+        try:
+            config = json.loads(config_path.read_text())
+        except ValueError as exc:
+            raise GqcnnFormatError(f"{config_path}: unreadable ({exc})") from None
+        if not isinstance(config, dict) or not isinstance(config.get("fields"), dict) or not config["fields"]:
+            raise GqcnnFormatError(f'{config_path}: no "fields" mapping')
+        per_file = config.get("datapoints_per_file")
+        if not isinstance(per_file, int) or per_file < 1:
+            raise GqcnnFormatError(f"{config_path}: datapoints_per_file must be a positive integer, got {per_file!r}")
+        tensors = src / TENSORS_DIR
+        if not tensors.is_dir():
+            raise GqcnnFormatError(f"{src}: has {CONFIG_FILE} but no {TENSORS_DIR}/ folder")
+        found = _tensor_files(tensors)
+        declared = {name: _config_shape(name, spec, config_path) for name, spec in config["fields"].items()}
+        for name in declared:
+            if name not in found:
+                raise GqcnnFormatError(f"{config_path}: declares field {name!r}, but {tensors} has no {name}_*.npz")
+        return _Layout(src, "tensor", _ordered(tensors, {k: found[k] for k in declared}), declared, per_file)
+    found = _tensor_files(src)
+    if not found:
+        raise GqcnnFormatError(
+            f"{src}: not a gqcnn dataset (no {CONFIG_FILE} with {TENSORS_DIR}/, and no <field>_NNNNN.npz files)"
+        )
+    return _Layout(src, "legacy", _ordered(src, found), {}, None)
+
+
+def _tensor_files(folder: Path) -> dict[str, dict[int, tuple[str, Path]]]:
+    """field → {file index: (digits, path)} of the ``<field>_<digits>.npz`` files in ``folder``."""
+    found: dict[str, dict[int, tuple[str, Path]]] = {}
+    for path in sorted(folder.iterdir()):
+        match = _TENSOR_FILE.match(path.name)
+        if match and path.is_file():
+            digits = match["index"]
+            found.setdefault(match["field"], {})[int(digits)] = (digits, path)
+    return found
+
+
+def _ordered(folder: Path, found: dict[str, dict[int, tuple[str, Path]]]) -> dict[str, list[Path]]:
+    """Files of every field as a list by index; refuses gaps, unequal file counts and mixed digit counts."""
+    first = min((digits, path) for by_index in found.values() for digits, path in by_index.values())[1]
+    width = len(_TENSOR_FILE.match(first.name)["index"])  # the number of digits, from the first file
+    count = max(len(by_index) for by_index in found.values())
+    out = {}
+    for name, by_index in sorted(found.items()):
+        for index, (digits, path) in sorted(by_index.items()):
+            if len(digits) != width:
+                raise GqcnnFormatError(f"{path}: file number has {len(digits)} digits, {first.name} has {width}")
+            if index >= count:
+                raise GqcnnFormatError(f"{path}: file number {index} is past the last file ({count - 1})")
+        for index in range(count):
+            if index not in by_index:
+                raise GqcnnFormatError(
+                    f"{folder / f'{name}_{index:0{width}d}.npz'}: missing ({name} has {len(by_index)} of {count} "
+                    "files; every field needs one file per file number)"
+                )
+        out[name] = [by_index[i][1] for i in range(count)]
+    return out
+
+
+def _npz_header(path: Path) -> tuple[tuple[int, ...], np.dtype]:
+    """(shape, dtype) of ``arr_0`` in an npz file from its header: nothing is decompressed or unpickled."""
+    try:
+        with zipfile.ZipFile(path) as z:
+            names = z.namelist()
+            if "arr_0.npy" not in names:
+                keys = ", ".join(n.removesuffix(".npy") for n in names) or "none"
+                raise GqcnnFormatError(f"{path}: no array under key arr_0 (keys: {keys})")
+            with z.open("arr_0.npy") as f:
+                version = np.lib.format.read_magic(f)
+                if version == (1, 0):
+                    shape, _, dtype = np.lib.format.read_array_header_1_0(f)
+                elif version in ((2, 0), (3, 0)):
+                    shape, _, dtype = np.lib.format.read_array_header_2_0(f)
+                else:
+                    raise ValueError(f"unsupported .npy format version {version}")
+    except GqcnnFormatError:
+        raise
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+        raise GqcnnFormatError(f"{path}: not a readable npz file ({exc})") from None
+    if dtype.hasobject or dtype.kind not in _NUMERIC_KINDS or dtype.fields is not None:
+        raise GqcnnFormatError(f"{path}: arr_0 has dtype {dtype}; only numeric arrays are read (no pickles)")
+    if not shape:
+        raise GqcnnFormatError(f"{path}: arr_0 is a 0-d array; expected one row per datapoint")
+    return tuple(shape), dtype
+
+
+@dataclass
+class _Field:
+    source: str
+    name: str
+    dtype: np.dtype
+    shape: tuple[int, ...]
+    files: list[Path]
+
+
+def _validate(layout: _Layout) -> tuple[list[_Field], list[int], int]:
+    """The fields (renamed), the row count of every file number and the datapoints per file; refuses
+    inconsistent dtypes, shapes and row counts, naming the file."""
+    headers = {name: [_npz_header(p) for p in paths] for name, paths in layout.files.items()}
+    fields = []
+    for name, paths in layout.files.items():
+        (shape0, dtype0), path0 = headers[name][0], paths[0]
+        want = layout.declared.get(name)
+        if want is not None and (want[0].newbyteorder("=") != dtype0.newbyteorder("=") or want[1] != shape0[1:]):
+            raise GqcnnFormatError(
+                f"{path0}: arr_0 is {dtype0} with rows of shape {shape0[1:]}, but {CONFIG_FILE} declares {name} as "
+                f"{want[0]} {want[1]}"
+            )
+        for (shape, dtype), path in zip(headers[name], paths, strict=True):
+            if dtype != dtype0 or shape[1:] != shape0[1:]:
+                raise GqcnnFormatError(
+                    f"{path}: arr_0 is {dtype} with rows of shape {shape[1:]}, but {path0.name} has {dtype0} "
+                    f"{shape0[1:]} (every file of a field must agree)"
+                )
+        fields.append(_Field(name, name, dtype0.newbyteorder("="), shape0[1:], paths))
+    names = {f.source for f in fields}
+    for f in fields:  # released names → ours, unless the source also has our name
+        if f.source in RELEASED_NAMES and RELEASED_NAMES[f.source] not in names:
+            f.name = RELEASED_NAMES[f.source]
+    reference = fields[0]
+    rows = [shape[0] for shape, _ in headers[reference.source]]
+    for f in fields[1:]:
+        for i, ((shape, _), path) in enumerate(zip(headers[f.source], f.files, strict=True)):
+            if shape[0] != rows[i]:
+                raise GqcnnFormatError(
+                    f"{path}: {shape[0]} rows, but {reference.files[i].name} has {rows[i]} (the files of every field "
+                    "with the same number must hold the same datapoints)"
+                )
+    per_file = layout.datapoints_per_file or rows[0]
+    for i, n in enumerate(rows):
+        last = i == len(rows) - 1
+        if n == 0 or n > per_file or (not last and n != per_file):
+            want_rows = f"1 to {per_file}" if last else str(per_file)
+            raise GqcnnFormatError(
+                f"{reference.files[i]}: {n} rows; expected {want_rows} ({per_file} datapoints per file, the last "
+                "file may hold fewer)"
+            )
+    return sorted(fields, key=lambda f: f.name), rows, per_file
+
+
+def import_gqcnn(
+    src_dir: str | Path,
+    dataset_dir: str | Path,
+    progress: bool = True,
+    seed: int = 0,
+    train_pct: float = 0.8,
+    workers: int | None = None,
+    report: bool = True,
+) -> Path:
+    """Read a gqcnn tensor dataset (or the flat legacy layout) at ``src_dir`` into a new Zarr dataset folder
+    ``dataset_dir`` (which must not exist). ``seed`` and ``train_pct`` make the splits when the source has none.
+    With ``report``, the stats report and dataset card are written as ``merge`` writes them (when the dataset has
+    the label fields they need). Raises :class:`GqcnnFormatError` naming the offending file; writes nothing
+    unless everything checks out.
+    """
+    src, target = Path(src_dir), Path(dataset_dir)
+    if target.exists():
+        raise GqcnnFormatError(f"{target} already exists; datasets are never overwritten (choose a new folder)")
+    layout = _scan(src)
+    fields, rows, per_file = _validate(layout)
+    total = int(sum(rows))
+    source_splits = _read_splits(src, total)
+    work = _partial(target)
+    try:
+        checksums = _write_arrays(work, fields, rows, per_file, progress, workers)
+        if source_splits is not None:
+            splits = {}
+            for name, (train, val, info) in source_splits.items():
+                save_split(work, name, train, val)
+                splits[name] = {"train": len(train), "val": len(val), **info}
+        else:
+            splits = _make_splits(work, seed, train_pct, {f.name for f in fields}, total)
+        (work / "manifests").mkdir()
+        split_sums = {name: [block_sha256(a) for a in _stored_split(work, name)] for name in sorted(splits)}
+        field_meta = {f.name: {"dtype": f.dtype.name, "shape": list(f.shape)} for f in fields}
+        version = sha256_hex(canonical_json({"fields": field_meta, "blocks": checksums, "splits": split_sums}))[:16]
+        source_meta = _source_metadata(src)
+        exported_from = source_meta.get("exported_from")
+        shards = _pseudo_shards(work, [f.name for f in fields], total, per_file, source_meta)
+        renamed = {f.source: f.name for f in fields if f.source != f.name}
+        meta = {
+            "format_version": FORMAT_VERSION,
+            "version_id": version,
+            "name": src.resolve().name,
+            "source": {
+                "format": "gqcnn",
+                "path": str(src.resolve()),
+                "layout": layout.kind,
+                "renamed": renamed,
+                "split_seed": None if source_splits is not None else seed,
+                "exported_from": exported_from if isinstance(exported_from, dict) else None,
+            },
+            "parent_version": exported_from.get("version_id") if isinstance(exported_from, dict) else None,
+            "config": None,
+            "num_datapoints": total,
+            "fields": field_meta,
+            "storage": {"format": "zarr", "path": ZARR_DATA, "chunk": per_file, "virtual": False},
+            "shards": shards,
+            "splits": splits,
+            "missing": [],
+            "quarantined": [],
+            "imported_with": _provenance(),
+        }
+        write_json(work / CHECKSUMS_FILE, {"block_rows": per_file, "blocks": checksums})
+        write_json(work / DATASET_FILE, meta)
+        if report and _REPORT_FIELDS <= set(field_meta):
+            from factory.stats import write_report
+
+            write_report(work)
+        work.rename(target)
+    except BaseException:
+        shutil.rmtree(work, ignore_errors=True)
+        raise
+    return target
+
+
+def _pseudo_shards(work: Path, names: list[str], total: int, per_file: int, hints: dict[str, Any]) -> list[dict]:
+    """One shard row per run of equal (obj_labels, pose_labels), in the shape merge writes, so that row-range
+    tools (stats, the card) work: the layout records no shards, so these rows have no manifests (``pseudo``).
+
+    ``arrays`` holds the sha256 of each field's rows in the run (as a shard manifest would); object ids,
+    families and pose indices come from the source's metadata.json when an export of ours wrote them, else
+    the object id is ``label-<obj_labels>`` and the family and pose index are null.
+    """
+    from factory.storage import array_sha256
+
+    group = zarr.open_group(str(work / ZARR_DATA), mode="r", use_consolidated=False)
+    obj = np.asarray(group["obj_labels"][:]) if "obj_labels" in names else None
+    pose = np.asarray(group["pose_labels"][:]) if "pose_labels" in names else None
+    change = np.zeros(total, dtype=bool)
+    change[0] = True
+    for labels in (obj, pose):
+        if labels is not None:
+            change[1:] |= labels[1:] != labels[:-1]
+    starts = np.flatnonzero(change)
+    stops = np.append(starts[1:], total)
+    hashes: list[dict[str, str]] = [{} for _ in starts]
+    for name in names:  # each field read once, in chunks; a run may span chunks
+        array, run, parts = group[name], 0, []
+        for block_start in range(0, total, per_file):
+            block = np.asarray(array[block_start : min(block_start + per_file, total)])
+            at = block_start
+            while at < block_start + len(block):
+                take = min(stops[run], block_start + len(block)) - at
+                parts.append(block[at - block_start : at - block_start + take])
+                at += take
+                if at == stops[run]:
+                    hashes[run][name] = array_sha256(np.concatenate(parts) if len(parts) > 1 else parts[0])
+                    run, parts = run + 1, []
+    objects = hints.get("objects") if isinstance(hints.get("objects"), dict) else {}
+    poses = hints.get("poses") if isinstance(hints.get("poses"), dict) else {}
+    rows = []
+    for i, (start, stop) in enumerate(zip(starts.tolist(), stops.tolist(), strict=True)):
+        label = None if obj is None else int(obj[start])
+        pose_label = i if pose is None else int(pose[start])
+        known = objects.get(str(label)) if isinstance(objects.get(str(label)), dict) else {}
+        rows.append(
+            {
+                "shard_id": f"gqcnn-{i:06d}",
+                "pseudo": True,
+                "object_id": known.get("object_id") or (f"label-{label}" if label is not None else "unknown"),
+                "object_label": label,
+                "family": known.get("family"),
+                "pose_index": poses.get(str(pose_label)),
+                "pose_label": pose_label,
+                "start": start,
+                "count": stop - start,
+                "arrays": hashes[i],
+            }
+        )
+    return rows
+
+
+def _stored_split(root: Path, name: str) -> tuple[np.ndarray, np.ndarray]:
+    folder = root / SPLITS_DIR / name
+    return tuple(np.load(folder / f"{p}_indices.npy", allow_pickle=False) for p in ("train", "val"))
+
+
+def _provenance() -> dict[str, Any]:
+    from factory.provenance import code_version, package_versions
+
+    return {"code_version": code_version(), "packages": package_versions()}
+
+
+def _source_metadata(src: Path) -> dict[str, Any]:
+    path = src / METADATA_FILE
+    try:
+        meta = json.loads(path.read_text()) if path.is_file() else {}
+    except ValueError:
+        return {}
+    return meta if isinstance(meta, dict) else {}
+
+
+def _write_arrays(work, fields, rows, per_file, progress, workers) -> dict[str, list[str]]:
+    """Copy every file into its chunk of a Zarr array (merge's codec), hashing each block; returns the checksums."""
+    from factory.merge import _MERGED_CODEC
+
+    total = int(sum(rows))
+    group = zarr.open_group(str(work / ZARR_DATA), mode="w")
+    handles = {
+        f.name: group.create_array(
+            f.name,
+            shape=(total, *f.shape),
+            dtype=f.dtype,
+            chunks=(per_file, *(max(1, d) for d in f.shape)),
+            compressors=_MERGED_CODEC,
+            fill_value=0,
+        )
+        for f in fields
+    }
+    checksums = {f.name: [""] * len(rows) for f in fields}
+
+    def copy(i: int) -> None:
+        start = i * per_file
+        for f in fields:
+            path = f.files[i]
+            try:
+                with np.load(path, allow_pickle=False) as npz:
+                    a = npz["arr_0"]
+            except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+                raise GqcnnFormatError(f"{path}: unreadable ({exc})") from None
+            if a.shape != (rows[i], *f.shape) or a.dtype.newbyteorder("=") != f.dtype:
+                raise GqcnnFormatError(f"{path}: arr_0 is {a.dtype} {a.shape}, its header said {f.dtype}")
+            a = np.ascontiguousarray(a, dtype=f.dtype)
+            checksums[f.name][i] = block_sha256(a)
+            handles[f.name][start : start + len(a)] = a
+
+    with ThreadPoolExecutor(_workers(workers)) as pool, _progress("import", progress) as bar:
+        task = bar.add_task("", total=len(rows))
+        futures = [pool.submit(copy, i) for i in range(len(rows))]
+        try:
+            for future in futures:
+                future.result()
+                bar.advance(task)
+        except BaseException:
+            pool.shutdown(wait=True, cancel_futures=True)
+            raise
+    with warnings.catch_warnings():
+        # zarr warns that consolidated metadata is not in the v3 spec yet; merge writes it too.
+        warnings.simplefilter("ignore", UserWarning)
+        zarr.consolidate_metadata(str(work / ZARR_DATA))
+    return checksums
+
+
+def _load_indices(path: Path, total: int) -> np.ndarray:
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            if "arr_0" not in npz.files:
+                raise GqcnnFormatError(f"{path}: no array under key arr_0 (keys: {', '.join(npz.files) or 'none'})")
+            idx = npz["arr_0"]
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+        if isinstance(exc, GqcnnFormatError):
+            raise
+        raise GqcnnFormatError(f"{path}: unreadable ({exc})") from None
+    if idx.ndim != 1 or (idx.size and idx.dtype.kind not in "iu"):
+        raise GqcnnFormatError(f"{path}: expected a 1-d integer index array, got {idx.dtype} {idx.shape}")
+    idx = idx.astype(np.int64)
+    if idx.size and (idx.min() < 0 or idx.max() >= total):
+        raise GqcnnFormatError(f"{path}: indices must lie in [0, {total}), got {idx.min()} … {idx.max()}")
+    if len(np.unique(idx)) != len(idx):
+        raise GqcnnFormatError(f"{path}: repeats datapoint indices")
+    return np.sort(idx)
+
+
+def _read_splits(src: Path, total: int) -> dict[str, tuple[np.ndarray, np.ndarray, dict[str, Any]]] | None:
+    """Every split under ``src/splits`` as (train, val, dataset.json info), or None when there is none."""
+    folder = src / SPLITS_DIR
+    names = sorted(p.name for p in folder.iterdir() if p.is_dir()) if folder.is_dir() else []
+    if not names:
+        return None
+    out = {}
+    for name in names:
+        train, val = (_load_indices(folder / name / f"{p}_indices.npz", total) for p in ("train", "val"))
+        if np.intersect1d(train, val).size:
+            raise GqcnnFormatError(f"{folder / name}: train and val indices overlap")
+        meta = _source_metadata(folder / name)
+        field_name = meta.get("field_name", "index")
+        field_name = RELEASED_NAMES.get(field_name, field_name) if isinstance(field_name, str) else "index"
+        pct = meta.get("train_pct")
+        info = {
+            "train_pct": pct if isinstance(pct, int | float) else round(len(train) / max(len(train) + len(val), 1), 6),
+            "unit": _UNITS.get(field_name, field_name),
+            "field_name": field_name,
+        }
+        out[name] = (train, val, info)
+    return out
+
+
+def _make_splits(work: Path, seed: int, train_pct: float, names: set[str], total: int) -> dict[str, Any]:
+    """merge's seeded splits; those whose grouping field the source lacks are dropped rather than faked."""
+    from factory.merge import _splits
+
+    group = zarr.open_group(str(work / ZARR_DATA), mode="r", use_consolidated=False)
+    placeholder = np.arange(total)
+    obj = np.asarray(group["obj_labels"][:]) if "obj_labels" in names else placeholder
+    pose = np.asarray(group["pose_labels"][:]) if "pose_labels" in names else placeholder
+    splits = _splits(work, seed, obj, pose, train_pct)
+    for name, field in SPLIT_FIELDS.items():
+        if field != "index" and field not in names:
+            shutil.rmtree(work / SPLITS_DIR / name)
+            del splits[name]
+        elif name in splits:
+            splits[name]["field_name"] = field
+    return splits
+
+
+def describe(path: str | Path) -> dict[str, Any]:
+    """Counts of a gqcnn layout for summaries, read as autolab_core does (config.json, file names and the last
+    file's header): datapoints, fields, files per field, splits and bytes on disk. Does not validate."""
+    root = Path(path)
+    layout = _scan(root)
+    files = next(iter(layout.files.values()))
+    per_file = layout.datapoints_per_file or _npz_header(files[0])[0][0]
+    last = _npz_header(files[-1])[0][0]
+    folder = root / SPLITS_DIR
+    return {
+        "datapoints": int(per_file * (len(files) - 1) + last),
+        "fields": sorted(layout.files),
+        "files_per_field": len(files),
+        "datapoints_per_file": int(per_file),
+        "splits": sorted(p.name for p in folder.iterdir() if p.is_dir()) if folder.is_dir() else [],
+        "bytes": sum(p.stat().st_size for p in root.rglob("*") if p.is_file()),
+        "layout": layout.kind,
+    }
+
+
+__all__ = ["GqcnnFormatError", "describe", "export_gqcnn", "field_config", "import_gqcnn", "RELEASED_NAMES"]
