@@ -112,8 +112,13 @@ def _splits(root: Path, seed: int, obj: np.ndarray, pose: np.ndarray, train_pct:
     return out
 
 
+# Rows handed to the array per write: whole chunks, many at a time, so zarr encodes them concurrently and
+# its per-call overhead is paid rarely.
+_CHUNKS_PER_WRITE = 16
+
+
 class _Blocks:
-    """Streams rows into fixed blocks of ``chunk`` rows, so each block is written (and hashed) once."""
+    """Streams rows into writes of whole ``chunk``-row blocks; each block is hashed once, in order."""
 
     def __init__(self, sink, chunk: int) -> None:
         self.sink, self.chunk = sink, chunk
@@ -126,8 +131,9 @@ class _Blocks:
         for k, v in arrays.items():
             self.parts.setdefault(k, []).append(v)
         self.buffered += len(next(iter(arrays.values())))
-        while self.buffered >= self.chunk:
-            self._flush(self.chunk)
+        step = self.chunk * _CHUNKS_PER_WRITE
+        while self.buffered >= step:
+            self._flush(step)
 
     def finish(self) -> None:
         if self.buffered:
@@ -137,11 +143,24 @@ class _Blocks:
         for k, parts in self.parts.items():
             joined = np.concatenate(parts) if len(parts) > 1 else parts[0]
             block, rest = joined[:rows], joined[rows:]
-            self.checksums.setdefault(k, []).append(block_sha256(block))
+            sums = self.checksums.setdefault(k, [])
+            sums += [block_sha256(block[i : i + self.chunk]) for i in range(0, rows, self.chunk)]
             self.sink(k, self.written, block)
             self.parts[k] = [rest]
         self.written += rows
         self.buffered -= rows
+
+
+def _read_verified(store: OutputStore, manifest: dict[str, Any]) -> dict[str, np.ndarray]:
+    """A shard's arrays, each checked against its manifest's sha256."""
+    sid = manifest["shard_id"]
+    arrays = read_shard(store, sid, manifest["format"])
+    for name, info in manifest["arrays"].items():
+        if array_sha256(arrays[name]) != info["sha256"]:
+            raise MergeError(
+                f"shard {sid}: array {name!r} does not match its manifest; run `factory resume` to regenerate"
+            )
+    return arrays
 
 
 def merge_job(
@@ -272,12 +291,9 @@ def _write_data(store, manifests, fields, total, chunk, fmt, work: Path, shard_f
         task = bar.add_task("", total=len(manifests))
         for m in manifests:
             sid = m["shard_id"]
-            arrays = read_shard(store, sid, m["format"])
-            for name, info in m["arrays"].items():
-                if array_sha256(arrays[name]) != info["sha256"]:
-                    raise MergeError(
-                        f"shard {sid}: array {name!r} does not match its manifest; run `factory resume` to regenerate"
-                    )
+            # Reading is bound by zarr-python's per-array overhead (~2 ms an array, 13 arrays a shard):
+            # neither threads nor asyncio.gather over shards sped it up measurably (1.47 s → 1.2–1.4 s).
+            arrays = _read_verified(store, m)
             n = m["datapoints"]
             arrays["pose_labels"] = np.full(n, pose_counter, dtype=np.uint32)
             arrays["image_labels"] = (arrays["image_labels"].astype(np.int64) + image_counter).astype(np.uint32)

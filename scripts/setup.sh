@@ -9,8 +9,9 @@ PYTHON=${PYTHON:-python3}
 VENV=${VENV:-.venv}
 
 need_apt=()
-# libosmesa6: pyrender's CPU off-screen renderer. The EGL packages give Mesa's llvmpipe EGL path.
-for pkg in libosmesa6 libegl1 libgl1 libglu1-mesa; do
+# libosmesa6: pyrender's CPU off-screen renderer; libegl1, libegl-mesa0, libgbm1, libgl1-mesa-dri: the EGL path
+# (Mesa llvmpipe without a GPU, the vendor driver where one exists).
+for pkg in libosmesa6 libegl1 libegl-mesa0 libgbm1 libgl1-mesa-dri libgl1 libglu1-mesa; do
   dpkg -s "$pkg" >/dev/null 2>&1 || need_apt+=("$pkg")
 done
 if [ ${#need_apt[@]} -gt 0 ]; then

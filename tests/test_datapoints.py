@@ -112,3 +112,18 @@ def test_reproducible_from_the_seed_with_either_backend(analysis) -> None:
         for name in x.arrays:
             assert x.arrays[name].tobytes() == y.arrays[name].tobytes(), (backend, name)
         r.close()
+
+
+def test_noise_at_generation_is_opt_in_and_seeded(analysis) -> None:
+    mesh, a = analysis
+    k = _pose_with_most_aligned(a)
+    noisy_spec = SPEC.model_copy(update={"noise": SPEC.noise.model_copy(update={"at_generation": True})})
+    r = EmbreeRenderer(600, 600, 0.05, 100.0)
+    r.set_object(mesh, a.poses.transforms[k])
+    clean = pose_datapoints(a, k, 0, SPEC, r, np.random.default_rng(4)).arrays["depth_ims_tf_table"]
+    noisy = pose_datapoints(a, k, 0, noisy_spec, r, np.random.default_rng(4)).arrays["depth_ims_tf_table"]
+    again = pose_datapoints(a, k, 0, noisy_spec, r, np.random.default_rng(4)).arrays["depth_ims_tf_table"]
+    assert noisy.tobytes() == again.tobytes() and not np.array_equal(noisy, clean)
+    assert ((clean == 0) == (noisy == 0)).all()  # nothing where nothing was seen
+    ratio = noisy[clean > 0] / clean[clean > 0]
+    assert abs(np.median(ratio) - 1.0) < 0.1  # a multiplicative factor near 1 (Gamma mean 1), plus small noise

@@ -122,3 +122,41 @@ def test_backend_choice(monkeypatch) -> None:
     with pytest.raises(ValueError, match="unknown render backend"):
         choose_backend("vulkan")
     assert issubclass(PyrenderRenderer, object)
+
+
+EGL_SCRIPT = """
+import sys, numpy as np, trimesh
+from workers.camera import sample_cameras
+from factory.spec import CameraSpec
+from workers.rendering import make_renderer
+r = make_renderer("egl", 600, 600, 0.05, 100.0)
+T = np.eye(4); T[2, 3] = 0.012
+r.set_object(trimesh.creation.torus(0.03, 0.012), T)
+cams = sample_cameras(CameraSpec(), 3, np.random.default_rng(1))
+np.save(sys.argv[1], np.stack([r.render(cams[i]).depth for i in range(3)]), allow_pickle=False)
+print(r.vendor)
+"""
+
+
+def test_egl_agrees_with_embree(tmp_path) -> None:
+    """EGL runs in its own process: the OpenGL platform is fixed when OpenGL is first imported."""
+    import os
+    import subprocess
+    import sys
+
+    out = tmp_path / "egl.npy"
+    env = {**os.environ, "PYOPENGL_PLATFORM": "egl"}
+    done = subprocess.run([sys.executable, "-c", EGL_SCRIPT, str(out)], env=env, capture_output=True, text=True)
+    if done.returncode != 0:
+        pytest.skip(f"no EGL here: {done.stderr.strip().splitlines()[-1] if done.stderr else done.returncode}")
+    egl = np.load(out, allow_pickle=False)
+    ray = EmbreeRenderer(W, H, 0.05, 100.0)
+    T = np.eye(4)
+    T[2, 3] = 0.012
+    ray.set_object(trimesh.creation.torus(0.03, 0.012), T)
+    cams = sample_cameras(CameraSpec(), 3, np.random.default_rng(1))
+    for i in range(3):
+        b = ray.render(cams[i])
+        inner = binary_erosion(b.mask & (egl[i] < b.table_depth - 1e-4), iterations=2)
+        assert inner.sum() > 1000
+        assert np.abs(egl[i] - b.depth)[inner].max() < 1e-3
