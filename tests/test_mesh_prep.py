@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import pickle
-
 import numpy as np
 import pytest
 import trimesh
@@ -228,8 +226,10 @@ def test_stl_bytes_round_trip() -> None:
     assert prepare_mesh(mesh, "box", SPEC).extents_m == pytest.approx(np.array(BOX) * 0.04 / 0.03, abs=1e-8)
 
 
-def test_mesh_error_pickles_with_its_fields() -> None:
-    error = pickle.loads(pickle.dumps(MeshError("obj7", "too few faces")))  # noqa: S301 - our own object
+def test_mesh_error_rebuilds_from_its_reduce_with_its_fields() -> None:
+    # Ray ships exceptions between processes by pickling: their __reduce__ must rebuild them whole.
+    rebuild, args = MeshError("obj7", "too few faces").__reduce__()[:2]
+    error = rebuild(*args)
     assert (error.object_id, error.reason) == ("obj7", "too few faces")
     assert "obj7" in str(error) and "too few faces" in str(error)
 
