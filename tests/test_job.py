@@ -343,8 +343,9 @@ def test_ctrl_c_stops_cleanly_and_resume_completes(clean_run, tmp_path) -> None:
     )
     try:
         deadline = time.monotonic() + 120
-        while time.monotonic() < deadline and not list(out.glob("objects/*.json")):
-            time.sleep(0.05)
+        # The ledger appears once Ray is up and the loop starts: interrupt right then, mid-job.
+        while time.monotonic() < deadline and not (out / "ledger.json").exists():
+            time.sleep(0.02)
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=120)
     finally:
