@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from factory.dataset import CHECKSUMS_FILE, Dataset, block_sha256
-from factory.hashing import canonical_json, sha256_hex
+from factory.dataset import CHECKSUMS_FILE, Dataset, block_sha256, split_checksum, version_id
+from factory.hashing import canonical_json
 from factory.tasks import MANIFEST_DIR
 
 
@@ -188,9 +188,19 @@ def _version(ds: Dataset, report: AuditReport) -> None:
     config_hash = ds.meta.get("source", {}).get("config_hash")
     if not ds.meta["shards"] or config_hash is None:
         return
-    content = [[s["shard_id"], s["arrays"]] for s in ds.meta["shards"]]
-    if sha256_hex(canonical_json([config_hash, content]))[:16] != ds.version:
-        report.add("version id", f"version id {ds.version} does not match the shards it lists")
+    if version_id(config_hash, ds.meta["shards"], ds.meta.get("splits", {})) != ds.version:
+        report.add("version id", f"version id {ds.version} does not match the shards and splits it lists")
+    report.add("splits")
+    for name, info in ds.meta.get("splits", {}).items():
+        try:
+            train, val = ds.split(name)
+        except Exception as exc:  # noqa: BLE001 - a missing or unreadable split file is the finding
+            report.add("splits", f"split {name!r} unreadable: {exc}")
+            continue
+        if info.get("sha256") and split_checksum(train, val) != info["sha256"]:
+            report.add("splits", f"split {name!r} does not match its checksum")
+        if len(np.intersect1d(train, val)) or len(train) + len(val) != ds.num_datapoints:
+            report.add("splits", f"split {name!r} does not partition the {ds.num_datapoints} datapoints")
 
 
 def _stats(ds: Dataset, report: AuditReport) -> None:
@@ -213,42 +223,55 @@ def _stats(ds: Dataset, report: AuditReport) -> None:
 
 
 def _reproduce(ds: Dataset, k: int, seed: int, report: AuditReport) -> None:
+    """Regenerate k random shards from scratch, object stage included, and compare them byte for byte."""
+    from factory.objects import ObjectSource
+    from factory.records import record_paths
+    from factory.scheduler import PLAN_FILE
     from factory.spec import parse_spec
     from factory.storage import OutputStore, read_shard
-    from factory.tasks import TaskContext, shard_task
+    from factory.tasks import TaskContext, object_task, shard_task
 
-    report.add(f"reproduce {k} shard(s)")
+    check = f"reproduce {k} shard(s)"
+    report.add(check)
     source = ds.meta.get("source", {}).get("output_uri")
     spec_json = ds.meta.get("config")
     if not source or spec_json is None:
-        report.add(f"reproduce {k} shard(s)", "the dataset records no source job to regenerate from")
+        report.add(check, "the dataset records no source job to regenerate from")
         return
     job = OutputStore(source)
-    spec = parse_spec(spec_json)
+    if not job.exists(PLAN_FILE):
+        report.add(check, f"{source}: no {PLAN_FILE} to regenerate from")
+        return
+    sources = {o["object_id"]: ObjectSource(**o) for o in job.read_json(PLAN_FILE)["objects"]}
+    spec_json = dict(spec_json)
     rng = np.random.default_rng(seed)
     picks = rng.choice(len(ds.meta["shards"]), size=min(k, len(ds.meta["shards"])), replace=False)
     with tempfile.TemporaryDirectory(prefix="audit-reproduce-") as tmp:
         scratch = OutputStore(tmp)
         for i in sorted(picks):
             s = ds.meta["shards"][i]
-            rel = f"objects/{s['object_id']}"
-            for ext in (".npz", ".json"):
-                if not job.exists(rel + ext):
-                    report.add(f"reproduce {k} shard(s)", f"object record {rel}{ext} missing in {source}")
-                    break
-                scratch.write_bytes_atomic(rel + ext, job.read_bytes(rel + ext))
-            else:
-                ctx = TaskContext(spec.model_dump(mode="json"), tmp)
+            manifest = json.loads((ds.root / MANIFEST_DIR / f"{s['shard_id']}.json").read_text())
+            # Render with the backend that made the shard: backends differ in the last bits of depth.
+            spec_json["render"] = {**spec_json["render"], "backend": manifest["renderer"]["backend"]}
+            ctx = TaskContext(
+                parse_spec(spec_json).model_dump(mode="json"), tmp, config_hash=ds.meta["source"]["config_hash"]
+            )
+            try:
+                object_task(ctx, sources[s["object_id"]])
+                _, record_manifest = record_paths(s["object_id"])
+                if scratch.read_json(record_manifest)["sha256"] != job.read_json(record_manifest)["sha256"]:
+                    report.add(check, f"object {s['object_id']}: the regenerated grasp record differs")
                 shard_task(ctx, s["object_id"], s["shard_id"], s["pose_index"], s["object_label"])
-                fresh = read_shard(scratch, s["shard_id"], spec.storage.format)
-                rows = slice(s["start"], s["start"] + s["count"])
-                for name in ds.fields:
-                    if name in ("pose_labels", "image_labels"):  # renumbered by the merge
-                        continue
-                    if fresh[name].tobytes() != ds.read(name, rows.start, rows.stop).tobytes():
-                        report.add(
-                            f"reproduce {k} shard(s)", f"shard {s['shard_id']}: {name!r} differs when regenerated"
-                        )
+            except Exception as exc:  # noqa: BLE001 - a failure to regenerate is the finding
+                report.add(check, f"shard {s['shard_id']}: cannot regenerate ({type(exc).__name__}: {exc})")
+                continue
+            fresh = read_shard(scratch, s["shard_id"], manifest["format"])
+            rows = slice(s["start"], s["start"] + s["count"])
+            for name in ds.fields:
+                if name in ("pose_labels", "image_labels"):  # renumbered by the merge
+                    continue
+                if fresh[name].tobytes() != ds.read(name, rows.start, rows.stop).tobytes():
+                    report.add(check, f"shard {s['shard_id']}: {name!r} differs when regenerated")
 
 
 def audit_dataset(root: str | Path, reproduce: int = 0, seed: int = 0) -> AuditReport:

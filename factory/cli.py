@@ -120,11 +120,11 @@ def _print_result(result) -> None:
 
 def _run(spec: JobSpec, out: str, address: str | None, progress: bool) -> None:
     from factory.objects import SourceError
-    from factory.scheduler import JobInterrupted, JobMismatch, OutputError, run_job
+    from factory.scheduler import JobInterrupted, JobMismatch, OutputError, RayUnavailable, run_job
 
     try:
         result = run_job(spec, out, address=address, progress=progress)
-    except (OutputError, JobMismatch, SourceError) as exc:
+    except (OutputError, JobMismatch, SourceError, SpecError, RayUnavailable) as exc:
         click.echo(f"error: {exc}", err=True)
         sys.exit(EXIT_REFUSED)
     except (JobInterrupted, KeyboardInterrupt) as exc:
@@ -157,7 +157,7 @@ def _job_spec(uri: str) -> JobSpec:
         if not store.exists(JOB_FILE):
             raise OutputError(uri, f"no {JOB_FILE}: not a job output")
         return parse_spec(store.read_json(JOB_FILE)["spec"], f"{uri}/{JOB_FILE}")
-    except (OutputError, SpecError) as exc:
+    except (OutputError, SpecError, ValueError, KeyError) as exc:
         click.echo(f"error: {exc}", err=True)
         sys.exit(EXIT_REFUSED)
 
@@ -293,8 +293,8 @@ def objects(
 def preview(job: str | None, object_id: str, out: Path, poses: int) -> None:
     """Render one object's stable poses with its grasps drawn, beside its grasp images, into a PNG."""
     from factory.objects import SourceError, object_sources, prepare_object
+    from factory.plan import object_rng
     from factory.preview import preview_image
-    from factory.seeding import rng_for
     from workers.grasp_analysis import analyse_object
     from workers.mesh_prep import MeshError
 
@@ -314,7 +314,7 @@ def preview(job: str | None, object_id: str, out: Path, poses: int) -> None:
     except MeshError as exc:
         click.echo(f"error: {exc}", err=True)
         sys.exit(EXIT_REFUSED)
-    analysis = analyse_object(prepared.mesh, spec, rng_for(spec.seed, "grasps", prepared.content_hash), poses=stable)
+    analysis = analyse_object(prepared.mesh, spec, object_rng(spec.seed, prepared.content_hash), poses=stable)
     image = preview_image(analysis, prepared.mesh, spec, object_id, source.family or "file", max_poses=poses)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.name}.partial")

@@ -24,6 +24,8 @@ import h5py
 import numpy as np
 import zarr
 
+from factory.hashing import canonical_json, sha256_hex
+
 DATASET_FILE = "dataset.json"
 CHECKSUMS_FILE = "checksums.json"
 ZARR_DATA = "data.zarr"
@@ -46,6 +48,19 @@ def block_sha256(a: np.ndarray) -> str:
     h = hashlib.sha256(json.dumps([a.dtype.str, list(a.shape)]).encode())
     h.update(a.tobytes())
     return h.hexdigest()
+
+
+def split_checksum(train: np.ndarray, val: np.ndarray) -> str:
+    """sha256 of a split's sorted train and val indices."""
+    return block_sha256(np.sort(np.asarray(train, np.int64))) + block_sha256(np.sort(np.asarray(val, np.int64)))
+
+
+def version_id(config_hash: str, shards: list[dict[str, Any]], splits: dict[str, Any]) -> str:
+    """A merged dataset's version: a hash of its content (each shard's id and array checksums, in order), the
+    config it was made under and its splits, never of times or places."""
+    content = [[s["shard_id"], s["arrays"]] for s in shards]
+    split_sums = {name: info.get("sha256") for name, info in sorted(splits.items())}
+    return sha256_hex(canonical_json([config_hash, content, split_sums]))[:16]
 
 
 def write_json(path: Path, obj: Any) -> None:

@@ -32,9 +32,10 @@ from factory.dataset import (
     ZARR_DATA,
     block_sha256,
     save_split,
+    split_checksum,
+    version_id,
     write_json,
 )
-from factory.hashing import canonical_json, sha256_hex
 from factory.ledger import read_ledger
 from factory.provenance import code_version, package_versions
 from factory.records import record_paths
@@ -108,6 +109,7 @@ def _splits(root: Path, seed: int, obj: np.ndarray, pose: np.ndarray, train_pct:
             "val": len(val),
             "train_pct": train_pct,
             "unit": ("datapoint", "stable pose", "object")[SPLIT_NAMES.index(name)],
+            "sha256": split_checksum(train, val),
         }
     return out
 
@@ -182,6 +184,10 @@ def merge_job(
         raise MergeError(f"{target} already exists; datasets are never overwritten (choose a new folder)")
     if fmt not in ("zarr", "hdf5"):
         raise MergeError(f"unknown dataset format {fmt!r}; expected zarr or hdf5")
+    if fmt == "hdf5" and spec.storage.format == "hdf5" and not store.is_local:
+        raise MergeError(f"{store.uri}: HDF5 virtual datasets need the job's shards on a local filesystem")
+    if not store.exists(PLAN_FILE):
+        raise MergeError(f"{store.uri}: no {PLAN_FILE}; the job never started")
     manifests, missing, quarantined = _committed(store, job["config_hash"])
     if missing and not allow_partial:
         listed = "\n  ".join(missing[:20]) + (f"\n  … and {len(missing) - 20} more" if len(missing) > 20 else "")
@@ -205,8 +211,7 @@ def merge_job(
         for m in manifests:
             write_json(work / MANIFEST_DIR / f"{m['shard_id']}.json", m)
         splits = _splits(work, spec.seed, labels["obj_labels"], labels["pose_labels"], train_pct)
-        content = [[r["shard_id"], r["arrays"]] for r in shard_rows]
-        version = sha256_hex(canonical_json([job["config_hash"], content]))[:16]
+        version = version_id(job["config_hash"], shard_rows, splits)
         meta = {
             "format_version": FORMAT_VERSION,
             "version_id": version,

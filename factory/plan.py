@@ -6,7 +6,7 @@ object), and store the result as the object's record. A *shard task* runs once p
 render, cut grasp images and write one shard. The stable poses of an object are known only after its
 object task, so the plan fixes the objects and the rule that names every shard:
 
-    shard id   = sha256("shard", config hash, object content hash, pose index)[:20]
+    shard id   = sha256("shard", config hash, object id, object content hash, pose index)[:20]
     shard seed = derive_seed(job seed, "shard", shard id)
 
 Neither depends on scheduling order, retries or the number of workers.
@@ -17,6 +17,8 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 from typing import Any
 
+import numpy as np
+
 from factory.hashing import canonical_json, sha256_hex
 from factory.objects import ObjectSource, object_sources
 from factory.seeding import derive_seed
@@ -26,9 +28,10 @@ PLAN_VERSION = 1
 SHARD_ID_HEX = 20
 
 
-def shard_id(config_hash: str, content_hash: str, pose_index: int) -> str:
-    """The stable id of one (object, stable pose) shard."""
-    return sha256_hex(canonical_json(["shard", config_hash, content_hash, pose_index]))[:SHARD_ID_HEX]
+def shard_id(config_hash: str, object_id: str, content_hash: str, pose_index: int) -> str:
+    """The stable id of one (object, stable pose) shard. The object id keeps two copies of one mesh (a folder
+    with duplicates) apart: each gets its own shards, writer and camera draws."""
+    return sha256_hex(canonical_json(["shard", config_hash, object_id, content_hash, pose_index]))[:SHARD_ID_HEX]
 
 
 def shard_seed(job_seed: int, shard: str) -> int:
@@ -40,6 +43,11 @@ def object_seed(job_seed: int, content_hash: str) -> int:
     """The seed of an object task's random draws (grasp sampling, robust quality): keyed by the prepared
     mesh's content, so the same object gets the same grasps whatever its place in the catalog."""
     return derive_seed(job_seed, "grasps", content_hash)
+
+
+def object_rng(job_seed: int, content_hash: str) -> np.random.Generator:
+    """The generator of an object task (and of `factory preview`, which must show the same grasps)."""
+    return np.random.Generator(np.random.PCG64(object_seed(job_seed, content_hash)))
 
 
 @dataclass(frozen=True)
@@ -55,7 +63,7 @@ class Plan:
             "version": PLAN_VERSION,
             "job": self.job,
             "config_hash": self.config_hash,
-            "shard_id_rule": "sha256(['shard', config_hash, content_hash, pose_index])[:20]",
+            "shard_id_rule": "sha256(['shard', config_hash, object_id, content_hash, pose_index])[:20]",
             "shard_seed_rule": "derive_seed(job_seed, 'shard', shard_id)",
             "objects": [asdict(o) for o in self.objects],
         }

@@ -12,6 +12,7 @@ runs again, and since every seed derives from stable ids the result is byte-iden
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import time
 from dataclasses import dataclass
@@ -35,6 +36,7 @@ from factory.tasks import (
     valid_object_record,
     valid_shard,
 )
+from workers.rendering import choose_backend
 
 JOB_FILE = "job.json"
 PLAN_FILE = "plan.json"
@@ -44,6 +46,10 @@ TRANSIENT = (ConnectionError, TimeoutError, BlockingIOError, InterruptedError)
 
 class JobMismatch(ValueError):
     """The output already holds a job with a different spec; the message lists the differences."""
+
+
+class RayUnavailable(RuntimeError):
+    """Ray could not be started or reached; the message names the address."""
 
 
 class JobInterrupted(RuntimeError):
@@ -108,7 +114,7 @@ def prepare_output(spec: JobSpec, store: OutputStore) -> Plan:
             )
             raise JobMismatch(
                 f"{store.uri} holds job {existing.get('job')!r} with a different spec; refusing to mix them. "
-                "Differences:\n  " + "\n  ".join(diffs or ["(job name only)"])
+                "Differences:\n  " + "\n  ".join(diffs)
             )
     store.check_writable()
     if not store.exists(JOB_FILE):
@@ -131,14 +137,19 @@ def _start_ray(spec: JobSpec, address: str | None):
         return ray, False
     kwargs: dict[str, Any] = {"log_to_driver": False, "configure_logging": False}
     if address:
-        ray.init(address=address, **kwargs)
+        try:
+            ray.init(address=address, **kwargs)
+        except (ConnectionError, RuntimeError, ValueError) as exc:
+            raise RayUnavailable(f"cannot join the Ray cluster at {address!r}: {exc}") from None
     else:
         # address="local": always a new in-process cluster, never one a `ray start` left registered.
+        # Bound to the loopback interface: a local Ray serves nobody else.
         ray.init(
             address="local",
             num_cpus=spec.scheduler.num_cpus,
             include_dashboard=False,
             dashboard_host="127.0.0.1",
+            _node_ip_address="127.0.0.1",
             **kwargs,
         )
     return ray, True
@@ -161,7 +172,13 @@ class _Runner:
         }
         self.object_remote = ray_module.remote(object_task).options(**common)
         self.shard_remote = ray_module.remote(max_calls=s.worker_max_calls)(shard_task).options(**common)
-        self.ctx = TaskContext(spec.model_dump(mode="json"), store.uri, ray_module.get_runtime_context().get_job_id())
+        spec_json = spec.model_dump(mode="json")
+        # "auto" is resolved once, here: every worker renders with the same backend, so shards do not depend
+        # on which node ran them (a worker that cannot start it fails loudly instead of switching).
+        spec_json["render"]["backend"] = choose_backend(spec.render.backend)
+        self.ctx = TaskContext(
+            spec_json, store.uri, ray_module.get_runtime_context().get_job_id(), config_hash=plan.config_hash
+        )
         self.labels = {o.object_id: o.index for o in plan.objects}
         self.sources = {o.object_id: o for o in plan.objects}
         self.inflight: dict[Any, tuple[str, str, float]] = {}  # ref -> (kind, key, submitted)
@@ -210,7 +227,7 @@ class _Runner:
         entry = table[key]
         entry.attempts += 1
         entry.state = "running" if entry.attempts == 1 else "retrying"
-        ctx = TaskContext(self.ctx.spec_json, self.ctx.output_uri, self.ctx.ray_job_id, entry.attempts, self.ctx.code)
+        ctx = dataclasses.replace(self.ctx, attempt=entry.attempts)
         if kind == "object":
             ref = self.object_remote.remote(ctx, self.sources[key])
         else:
@@ -363,4 +380,4 @@ def run_job(spec: JobSpec, output_uri: str, address: str | None = None, progress
     )
 
 
-__all__ = ["JobInterrupted", "JobMismatch", "JobResult", "OutputError", "run_job", "spec_differences"]
+__all__ = ["JobInterrupted", "JobMismatch", "JobResult", "OutputError", "RayUnavailable", "run_job", "spec_differences"]

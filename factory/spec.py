@@ -142,7 +142,12 @@ class GripperSpec(_Section):
     finger_radius_m: PositiveLength = Field(
         0.01, description="Soft-finger contact radius (yumi_metal_spline finger_radius 0.01 m)."
     )
-    force_limit_n: float = Field(20.0, gt=0.0, description="Grip force limit (yumi_metal_spline force_limit 20 N).")
+    force_limit_n: float = Field(
+        20.0,
+        gt=0.0,
+        description="Grip force limit (yumi_metal_spline force_limit 20 N); recorded: Ferrari–Canny ε is a unit-force "
+        "quality and does not use it, as in Dex-Net's robust_ferrari_canny.",
+    )
     finger_extents_m: tuple[PositiveLength, PositiveLength, PositiveLength] = Field(
         (0.0202, 0.02, 0.05),
         description="Finger box size along (jaw axis, thickness, approach), metres. With max_width 0.05 the "
@@ -248,9 +253,14 @@ class QualitySpec(_Section):
         100.0, gt=0.0, description="Torque scaling of the stored deterministic `ferrari_canny` (DN-rel: 100)."
     )
     wrench_norm_thresh: float = Field(
-        0.001, gt=0.0, description="Origin farther than this from the wrench hull: quality 0 (0.001)."
+        0.001,
+        gt=0.0,
+        description="Dex-Net's QP tolerance for 'origin inside the wrench hull' (0.001). Recorded for provenance: "
+        "ε here comes exactly from the hull's facet planes, which need no tolerance.",
     )
-    wrench_regularizer: float = Field(1e-10, ge=0.0, description="QP regulariser (1e-10).")
+    wrench_regularizer: float = Field(
+        1e-10, ge=0.0, description="Dex-Net's QP regulariser (1e-10); recorded, unused by the facet-plane method."
+    )
     num_quality_samples: int = Field(25, ge=1, le=10_000, description="Monte-Carlo samples per grasp (25).")
     sigma_grasp_trans_m: Sigma = Field(0.001, description="Gripper centre std, metres (0.001).")
     sigma_grasp_rot_rad: Sigma = Field(0.001, description="Gripper axis rotation std, radians (0.001).")
@@ -359,7 +369,9 @@ class NoiseSpec(_Section):
         "bandwidth gp_bandwidth_px.",
     )
     gp_bandwidth_px: float = Field(math.sqrt(2.0), gt=0.0, description="GP kernel bandwidth ℓ (SUP: √2 px).")
-    symmetrize: bool = Field(True, description="Random 180° rotation and flips (symmetrize 1).")
+    symmetrize: bool = Field(
+        True, description="Random 180° rotation and flips at training time (symmetrize 1); never at generation."
+    )
 
 
 class StorageSpec(_Section):
@@ -470,10 +482,13 @@ class JobSpec(_Section):
         return self.storage.uri.replace("{name}", self.name)
 
     def data_config(self) -> dict[str, Any]:
-        """The part of the config that determines the generated arrays: everything but where and how the job
-        runs (scheduler), where and how it stores them (storage) and the free-text description."""
+        """The part of the config that determines the generated arrays: everything but the job's name and
+        description, where and how it runs (scheduler) and stores (storage), and the noise model unless it is
+        applied at generation."""
         data = self.model_dump(mode="json")
-        del data["scheduler"], data["description"], data["storage"]
+        del data["scheduler"], data["description"], data["storage"], data["name"]
+        if not self.noise.at_generation:
+            del data["noise"]  # then a training-time setting: it changes no stored array
         return data
 
     def config_hash(self) -> str:

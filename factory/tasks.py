@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from factory.objects import ObjectSource, prepare_object
-from factory.plan import object_seed, shard_id, shard_seed
+from factory.plan import object_rng, shard_id, shard_seed
 from factory.provenance import code_version, package_versions
 from factory.records import decode_record, encode_record, record_checksum, record_paths, summary
 from factory.spec import JobSpec
@@ -43,9 +43,15 @@ class TaskContext:
     ray_job_id: str | None = None
     attempt: int = 1
     code: dict[str, Any] = field(default_factory=code_version)
+    # The job's config hash, from its plan: the spec above may carry the driver's resolution of
+    # render.backend "auto", which must not change the names of the shards.
+    config_hash: str | None = None
 
     def spec(self) -> JobSpec:
         return JobSpec.model_validate(self.spec_json)
+
+    def job_hash(self) -> str:
+        return self.config_hash or self.spec().config_hash()
 
 
 @dataclass(frozen=True)
@@ -102,13 +108,12 @@ def object_task(ctx: TaskContext, source: ObjectSource) -> ObjectOutcome:
         return ObjectOutcome(source.object_id, None, (), quarantine_reason=exc.reason)
     except Exception as exc:  # noqa: BLE001 - any other failure on this input also quarantines it, named
         return ObjectOutcome(source.object_id, None, (), quarantine_reason=f"{type(exc).__name__}: {exc}")
-    rng = np.random.Generator(np.random.PCG64(object_seed(spec.seed, prepared.content_hash)))
-    analysis = analyse_object(prepared.mesh, spec, rng, poses=poses)
+    analysis = analyse_object(prepared.mesh, spec, object_rng(spec.seed, prepared.content_hash), poses=poses)
     data = encode_record(prepared.mesh, analysis)
     data_path, manifest = record_paths(source.object_id)
     store.write_bytes_atomic(data_path, data)
-    config_hash = spec.config_hash()
-    shards = tuple((shard_id(config_hash, prepared.content_hash, k), k) for k in range(len(poses)))
+    config_hash = ctx.job_hash()
+    shards = tuple((shard_id(config_hash, source.object_id, prepared.content_hash, k), k) for k in range(len(poses)))
     counts = summary(analysis, spec.quality.label_threshold)
     store.write_json_atomic(
         manifest,
@@ -170,7 +175,10 @@ def shard_task(ctx: TaskContext, object_id: str, shard: str, pose_index: int, ob
     start = time.perf_counter()
     data_path, manifest_file = record_paths(object_id)
     record_meta = store.read_json(manifest_file)
-    mesh, analysis = decode_record(store.read_bytes(data_path))
+    data = store.read_bytes(data_path)
+    if record_checksum(data) != record_meta["sha256"]:
+        raise ValueError(f"object record {data_path} does not match its manifest; `factory resume` redoes it")
+    mesh, analysis = decode_record(data)
     seed = shard_seed(spec.seed, shard)
     renderer = _renderer(spec)
     renderer.set_object(mesh, analysis.poses.transforms[pose_index])
@@ -192,7 +200,7 @@ def shard_task(ctx: TaskContext, object_id: str, shard: str, pose_index: int, ob
             "path": shard_path(shard, spec.storage.format),
             "format": spec.storage.format,
             "job": spec.name,
-            "config_hash": spec.config_hash(),
+            "config_hash": ctx.job_hash(),
             "config": ctx.spec_json,
             "code_version": ctx.code,
             "packages": package_versions(),

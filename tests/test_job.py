@@ -382,3 +382,22 @@ def test_full_disk_leaves_no_committed_shard(clean_run, tmp_path, monkeypatch) -
         shard_task(ctx, source.object_id, shard, pose, 0)
     assert not (tmp_path / manifest_path(shard)).exists()
     assert not (tmp_path / shard_path(shard, "zarr")).exists()
+
+
+def test_two_copies_of_one_mesh_get_their_own_shards(ray_session, tmp_path) -> None:
+    meshes = tmp_path / "meshes"
+    for folder in ("a", "b"):
+        (meshes / folder).mkdir(parents=True)
+        trimesh.creation.box((0.03, 0.04, 0.05)).export(meshes / folder / "box.stl")
+    spec = parse_spec(
+        {**json.loads(json.dumps(BASE)), "objects": {"source": "directory", "path": str(meshes), "count": 10}}
+    )
+    result = run_job(spec, str(tmp_path / "out"), progress=False)
+    assert result.ok and result.objects["done"] == 2
+    owners = {}
+    for path in (tmp_path / "out" / "manifests").glob("*.json"):
+        meta = json.loads(path.read_text())
+        owners.setdefault(meta["object_id"], set()).add(meta["shard_id"])
+    assert len(owners) == 2
+    a, b = owners.values()
+    assert a and b and not a & b

@@ -185,7 +185,8 @@ def test_audit_catches_damage(tiny_dataset, tmp_path, kind, damage, check) -> No
 
 def test_diff_names_config_counts_and_objects(tiny_job, tiny_dataset, tmp_path) -> None:
     job = _copy(tiny_job, tmp_path / "job")
-    victim = json.loads(sorted((job / "manifests").glob("*.json"))[0].read_text())
+    manifests = [json.loads(p.read_text()) for p in sorted((job / "manifests").glob("*.json"))]
+    victim = next(m for m in manifests if m["datapoints"] > 0)
     (job / "manifests" / f"{victim['shard_id']}.json").unlink()
     partial = merge_job(str(job), tmp_path / "ds", allow_partial=True, progress=False)
     diffs = diff_datasets(open_dataset(tiny_dataset), open_dataset(partial.dataset))

@@ -77,8 +77,10 @@ def _candidates(mesh: trimesh.Trimesh, count: int, friction: float, gripper: Gri
     """One round of candidate grasps: points, cone directions, the far contact, jaws closed again."""
     width = gripper.max_width_m
     points, normals = sample_surface(mesh, count, rng)
+    # Dex-Net also flips each draw with probability 0.5; a flipped (outward) line of action finds the
+    # sampled point again as its far contact and is always rejected, so the flip is left out: same grasps,
+    # half the wasted candidates.
     dirs = _cone_directions(normals, friction, rng)
-    dirs[rng.random(count) < 0.5] *= -1.0  # Dex-Net flips the draw with probability 0.5
     # The far jaw: from one opening along the line back towards the surface point.
     far_start = points + dirs * width
     hit, dist, _ = first_hits(mesh, far_start, -dirs, max_dist=width)
