@@ -20,6 +20,7 @@ from factory.gqcnn_io import export_gqcnn
 from factory.merge import merge_job
 from factory.scheduler import run_job
 from factory.spec import parse_spec
+from factory.stats import write_report
 
 
 def _size(path: Path) -> int:
@@ -46,6 +47,9 @@ def main() -> None:
         result = merge_job(str(job), target, fmt=fmt, progress=False)
         seconds = time.perf_counter() - start
         data = target / ("data.zarr" if fmt == "zarr" else "data.h5")
+        start = time.perf_counter()
+        write_report(target)  # the report alone, to separate its fixed cost from the per-datapoint work
+        report_s = time.perf_counter() - start
         emit(
             "merge",
             "merge_datapoints_per_s",
@@ -53,7 +57,16 @@ def main() -> None:
             "datapoints/s",
             format=fmt,
             datapoints=result.datapoints,
-            note="includes verifying every shard, splits, statistics and plots",
+            note="everything: verifying every shard, splits, statistics, plots",
+        )
+        emit(
+            "merge",
+            "merge_data_datapoints_per_s",
+            result.datapoints / max(seconds - report_s, 1e-9),
+            "datapoints/s",
+            format=fmt,
+            report_seconds=report_s,
+            note="without the statistics report",
         )
         emit(
             "merge",

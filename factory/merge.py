@@ -156,7 +156,10 @@ class _Blocks:
 def _read_verified(store: OutputStore, manifest: dict[str, Any]) -> dict[str, np.ndarray]:
     """A shard's arrays, each checked against its manifest's sha256."""
     sid = manifest["shard_id"]
-    arrays = read_shard(store, sid, manifest["format"])
+    try:
+        arrays = read_shard(store, sid, manifest["format"])
+    except Exception as exc:  # noqa: BLE001 - a truncated or corrupt chunk raises in the decoder
+        raise MergeError(f"shard {sid} is unreadable ({type(exc).__name__}: {exc}); run `factory resume`") from None
     for name, info in manifest["arrays"].items():
         if array_sha256(arrays[name]) != info["sha256"]:
             raise MergeError(

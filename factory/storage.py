@@ -31,6 +31,7 @@ from typing import Any
 
 import fsspec
 import h5py
+import numcodecs
 import numpy as np
 import zarr
 import zarr.codecs
@@ -534,8 +535,64 @@ def write_shard(
 
 def read_shard(store: OutputStore, shard_id: str, fmt: str) -> dict[str, np.ndarray]:
     """All arrays of a shard, by name (sorted), as numpy arrays."""
-    with _open_arrays(store, shard_path(shard_id, fmt), fmt) as (handles, _):
+    rel = shard_path(shard_id, fmt)
+    if fmt == "zarr" and store.is_local:
+        fast = _read_local_zarr(store.local_path(rel))
+        if fast is not None:
+            return fast
+    with _open_arrays(store, rel, fmt) as (handles, _):
         return {name: np.asarray(handles[name][...]) for name in sorted(handles)}
+
+
+# The Zarr v3 arrays this module writes: regular chunks split along the first axis only, default "/" chunk
+# keys, little-endian bytes, then zstd or gzip or nothing.
+_FAST_CODECS = {("bytes",), ("bytes", "zstd"), ("bytes", "gzip")}
+_DECODERS = {"zstd": numcodecs.Zstd().decode, "gzip": numcodecs.GZip().decode}
+
+
+def _read_local_zarr(path: str) -> dict[str, np.ndarray] | None:
+    """Read a local shard written by :func:`write_shard` straight from its chunk files, or None when its layout
+    is not the one this module writes (then zarr reads it).
+
+    zarr-python spends about 2 ms of Python per array opening and decoding (13 arrays a shard), several times
+    the cost of the decompression itself; merges read every shard, so they take this path. What it returns is
+    checked by the callers against the manifest's sha256 like any other read.
+    """
+    out: dict[str, np.ndarray] = {}
+    for name in sorted(os.listdir(path)):
+        meta_path = os.path.join(path, name, "zarr.json")
+        if not os.path.isfile(meta_path):
+            continue
+        with open(meta_path, encoding="utf-8") as f:
+            meta = json.load(f)
+        codecs = tuple(c["name"] for c in meta.get("codecs", ()))
+        chunks = meta["chunk_grid"]["configuration"]["chunk_shape"]
+        shape = meta["shape"]
+        if (
+            meta.get("node_type") != "array"
+            or codecs not in _FAST_CODECS
+            or meta["codecs"][0].get("configuration", {}).get("endian", "little") != "little"
+            or meta["chunk_key_encoding"].get("configuration", {}).get("separator", "/") != "/"
+            or list(chunks[1:]) != [max(1, d) for d in shape[1:]]
+        ):
+            return None
+        dtype = np.dtype(meta["data_type"]).newbyteorder("<")
+        array = np.full(shape, meta["fill_value"], dtype=dtype)
+        rows = chunks[0]
+        tail = "/".join("0" for _ in shape[1:])
+        for i, start in enumerate(range(0, shape[0], rows)):
+            chunk_file = os.path.join(path, name, "c", str(i), *(tail.split("/") if tail else []))
+            if not os.path.isfile(chunk_file):  # an all-fill chunk is not stored
+                continue
+            with open(chunk_file, "rb") as f:
+                raw = f.read()
+            if len(codecs) == 2:
+                raw = _DECODERS[codecs[1]](raw)
+            block = np.frombuffer(raw, dtype=dtype).reshape(chunks)
+            stop = min(start + rows, shape[0])
+            array[start:stop] = block[: stop - start]
+        out[name] = array
+    return out or None
 
 
 def read_shard_attrs(store: OutputStore, shard_id: str, fmt: str) -> dict[str, Any]:

@@ -415,3 +415,32 @@ def test_check_writable_names_the_os_reason(monkeypatch, tmp_path: Path, target:
 def test_unknown_protocol_is_an_output_error() -> None:
     with pytest.raises(OutputError, match="nosuchproto://bucket/job"):
         OutputStore("nosuchproto://bucket/job")
+
+
+def test_fast_local_zarr_read_equals_zarr_and_fails_loudly_on_damage(tmp_path) -> None:
+    """read_shard reads local Zarr shards from their chunk files; it must agree with zarr exactly."""
+    import zarr as zarr_module
+
+    from factory.spec import StorageSpec
+    from factory.storage import OutputStore, read_shard, shard_path, write_shard
+
+    rng = np.random.default_rng(0)
+    arrays = {
+        "depth": rng.random((2500, 32, 32, 1)).astype(np.float32),
+        "mask": (rng.random((2500, 32, 32, 1)) > 0.5).astype(np.uint8) * 255,
+        "poses": rng.random((2500, 7)).astype(np.float32),
+        "ids": np.arange(2500, dtype=np.uint32),
+        "zeros": np.zeros(2500, dtype=np.float32),  # all-fill chunks are not stored at all
+    }
+    for codec in ("zstd", "gzip", "none"):
+        store = OutputStore(str(tmp_path / codec))
+        write_shard(store, "s1", arrays, StorageSpec(compression=codec), {})
+        fast = read_shard(store, "s1", "zarr")
+        group = zarr_module.open_group(store.local_path(shard_path("s1", "zarr")), mode="r")
+        for name, a in arrays.items():
+            assert fast[name].dtype == a.dtype and fast[name].tobytes() == a.tobytes(), (codec, name)
+            assert np.asarray(group[name][...]).tobytes() == a.tobytes()
+    chunk = tmp_path / "zstd" / "shards" / "s1.zarr" / "depth" / "c" / "1" / "0" / "0" / "0"
+    chunk.write_bytes(chunk.read_bytes()[:100])
+    with pytest.raises(Exception):  # noqa: B017 - any decoder error; merge turns it into a MergeError
+        read_shard(OutputStore(str(tmp_path / "zstd")), "s1", "zarr")
