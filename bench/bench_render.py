@@ -16,7 +16,7 @@ import time
 os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
 
 import numpy as np  # noqa: E402
-from common import emit  # noqa: E402
+from common import best_of, emit  # noqa: E402
 
 from factory.seeding import rng_for  # noqa: E402
 from factory.spec import parse_spec  # noqa: E402
@@ -71,9 +71,8 @@ def main() -> None:
     centers = np.stack([ys[pick], xs[pick]], axis=1)
     angles = rng.uniform(0, 2 * np.pi, size=n)
     grasp_images(images.depth, images.mask, centers[:100], angles[:100])
-    start = time.perf_counter()
-    grasp_images(images.depth, images.mask, centers, angles)
-    emit("render", "grasp_images_per_s_per_core", n / (time.perf_counter() - start), "images/s", size="96->32")
+    seconds = best_of(lambda: grasp_images(images.depth, images.mask, centers, angles))
+    emit("render", "grasp_images_per_s_per_core", n / seconds, "images/s", size="96->32", repeats="best of 3")
 
     renderer = make_renderer("osmesa", c.width_px, c.height_px, c.z_near_m, c.z_far_m)
     renderer.set_object(mesh, pose)
