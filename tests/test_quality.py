@@ -10,7 +10,7 @@ from scipy.spatial import ConvexHull
 from scipy.spatial.transform import Rotation
 
 from factory.spec import QualitySpec
-from workers.quality import ferrari_canny_l1, force_closure, grasp_matrices, robust_ferrari_canny
+from workers.quality import WrenchModel, ferrari_canny_l1, force_closure, grasp_matrices, robust_ferrari_canny
 
 H = 0.02  # half side of a 4 cm cube, metres
 CUBE = dict(
@@ -74,10 +74,7 @@ def test_cube_wrenches_match_hand_derivation() -> None:
         CUBE["jaw_dirs"][None],
         CUBE["com"][None],
         np.array([0.5]),
-        8,
-        True,
-        0.01,
-        1000.0,
+        WrenchModel(cone_faces=8, soft_fingers=True, finger_radius=0.01, torque_scaling=1000.0),
     )
     assert in_cone.all()
     np.testing.assert_allclose(G[0].T, _cube_wrenches(0.5, 0.01, 1000.0), atol=1e-12)

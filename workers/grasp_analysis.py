@@ -16,7 +16,7 @@ import trimesh
 from factory.spec import JobSpec
 from workers.collision import GraspCollisionChecker, PoseCollision
 from workers.grasp_sampling import Grasps, sample_antipodal_grasps
-from workers.quality import epsilon_batch, force_closure, robust_ferrari_canny
+from workers.quality import WrenchModel, epsilon_batch, force_closure, robust_ferrari_canny
 from workers.stable_poses import StablePoses, compute_stable_poses
 
 
@@ -84,10 +84,7 @@ def analyse_object(
         jaw_dirs,
         np.zeros((n, 3)),
         friction,
-        q.num_cone_faces,
-        q.soft_fingers,
-        spec.gripper.finger_radius_m,
-        q.ferrari_canny_torque_scaling,
+        WrenchModel(q.num_cone_faces, q.soft_fingers, spec.gripper.finger_radius_m, q.ferrari_canny_torque_scaling),
     )
     closure = force_closure(grasps.contacts, grasps.normals, q.friction_coef)
     timings["quality"] = time.perf_counter() - start

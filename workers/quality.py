@@ -27,6 +27,17 @@ _ON_BOUNDARY = 1e-12
 _QHULL_OPTIONS = "Q0"
 
 
+@dataclass(frozen=True)
+class WrenchModel:
+    """How contacts become wrenches: friction-cone faces, soft-finger torsion (finger radius r, metres) and the
+    torque scaling that makes torques (N·m) commensurate with forces (N)."""
+
+    cone_faces: int = 8
+    soft_fingers: bool = True
+    finger_radius: float = 0.01
+    torque_scaling: float = 1000.0
+
+
 def force_closure(points: np.ndarray, normals: np.ndarray, friction: float | np.ndarray) -> np.ndarray:
     """Two-point antipodal test: each contact's inward normal within arctan µ of the line to the other.
 
@@ -77,10 +88,7 @@ def grasp_matrices(
     jaw_dirs: np.ndarray,
     com: np.ndarray,
     friction: np.ndarray,
-    cone_faces: int,
-    soft_fingers: bool,
-    finger_radius: float,
-    torque_scaling: float,
+    model: WrenchModel,
     frame: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Grasp (wrench) matrices of m two-contact grasps.
@@ -98,11 +106,12 @@ def grasp_matrices(
 
     Returns
     -------
-    G : (m, 6, 2·cone_faces + 4·soft_fingers) float64
+    G : (m, 6, 2·model.cone_faces + 4·model.soft_fingers) float64
         Columns are wrenches: force (N) over torque_scaling × torque (N·m).
     in_cone : (m,) bool
         Both jaw directions lie inside their friction cones; ε is 0 where False.
     """
+    cone_faces, torque_scaling = model.cone_faces, model.torque_scaling
     inward = -normals
     t1, t2 = _tangents(inward, np.eye(3) if frame is None else np.asarray(frame, dtype=np.float64))
     mu = friction[:, None, None]
@@ -122,8 +131,8 @@ def grasp_matrices(
     torques = np.cross(arms[:, :, None, :], forces)  # (m,2,k,3)
     m = len(points)
     wrenches = [np.concatenate([forces, torque_scaling * torques], axis=-1).reshape(m, 2 * cone_faces, 6)]
-    if soft_fingers:
-        torsion = (np.pi * finger_radius**2) * friction[:, None, None] * magnitude[..., None] * inward
+    if model.soft_fingers:
+        torsion = (np.pi * model.finger_radius**2) * friction[:, None, None] * magnitude[..., None] * inward
         torsion = torque_scaling * torsion  # (m,2,3)
         zeros = np.zeros_like(torsion)
         soft = np.concatenate([np.concatenate([zeros, torsion], -1), np.concatenate([zeros, -torsion], -1)], axis=1)
@@ -191,10 +200,7 @@ def ferrari_canny_l1(
             np.asarray(jaw_dirs, dtype=np.float64)[None],
             np.asarray(com, dtype=np.float64).reshape(1, 3),
             np.array([friction], dtype=np.float64),
-            cone_faces,
-            soft_fingers,
-            finger_radius,
-            torque_scaling,
+            WrenchModel(cone_faces, soft_fingers, finger_radius, torque_scaling),
             frame=frame,
         )[0]
     )
@@ -206,17 +212,12 @@ def epsilon_batch(
     jaw_dirs: np.ndarray,
     com: np.ndarray,
     friction: np.ndarray,
-    cone_faces: int,
-    soft_fingers: bool,
-    finger_radius: float,
-    torque_scaling: float,
+    model: WrenchModel,
     valid: np.ndarray | None = None,
     frame: np.ndarray | None = None,
 ) -> np.ndarray:
     """Ferrari–Canny ε of m grasps (shapes as :func:`grasp_matrices`); 0 where ``valid`` (m,) is False."""
-    G, in_cone = grasp_matrices(
-        points, normals, jaw_dirs, com, friction, cone_faces, soft_fingers, finger_radius, torque_scaling, frame
-    )
+    G, in_cone = grasp_matrices(points, normals, jaw_dirs, com, friction, model, frame)
     ok = in_cone if valid is None else in_cone & valid
     eps = np.zeros(len(points))
     for i in np.flatnonzero(ok):
@@ -307,10 +308,7 @@ def robust_ferrari_canny(
         contacts.jaw_dirs,
         p.com_offset.reshape(-1, 3),
         p.friction.reshape(-1),
-        spec.num_cone_faces,
-        spec.soft_fingers,
-        finger_radius,
-        spec.torque_scaling,
+        WrenchModel(spec.num_cone_faces, spec.soft_fingers, finger_radius, spec.torque_scaling),
         valid=contacts.valid,
     )
     return eps.reshape(n, s).mean(axis=1)
