@@ -65,6 +65,7 @@ from factory.dataset import (
     block_sha256,
     open_dataset,
     save_split,
+    split_checksum,
     write_json,
 )
 from factory.hashing import canonical_json, sha256_hex
@@ -478,7 +479,7 @@ def import_gqcnn(
             splits = {}
             for name, (train, val, info) in source_splits.items():
                 save_split(work, name, train, val)
-                splits[name] = {"train": len(train), "val": len(val), **info}
+                splits[name] = {"train": len(train), "val": len(val), **info, "sha256": split_checksum(train, val)}
         else:
             splits = _make_splits(work, seed, train_pct, {f.name for f in fields}, total)
         (work / "manifests").mkdir()
