@@ -127,8 +127,8 @@ def _run(spec: JobSpec, out: str, address: str | None, progress: bool) -> None:
     except (OutputError, JobMismatch, SourceError, SpecError, RayUnavailable) as exc:
         click.echo(f"error: {exc}", err=True)
         sys.exit(EXIT_REFUSED)
-    except (JobInterrupted, KeyboardInterrupt) as exc:
-        click.echo(f"\nstopped: {exc or 'interrupted'}; continue with: factory resume {out}", err=True)
+    except (JobInterrupted, KeyboardInterrupt):
+        click.echo(f"\nstopped: interrupted (Ctrl-C); continue with: factory resume {out}", err=True)
         sys.exit(130)
     _print_result(result)
     if not result.ok:

@@ -334,7 +334,7 @@ class _Runner:
                 for kind, key, _ in self.inflight.values():
                     table = self.ledger.objects if kind == "object" else self.ledger.shards
                     table[key].state = "planned"
-                self.ledger.note = "interrupted (Ctrl-C): run `factory resume` to continue"
+                self.ledger.note = f"interrupted (Ctrl-C): `factory resume {self.store.uri}` continues"
                 self.ledger.flush(force=True)
                 raise JobInterrupted(self.ledger.note) from None
             self.progress.update(bar, **self._describe())
@@ -354,7 +354,7 @@ def run_job(spec: JobSpec, output_uri: str, address: str | None = None, progress
         runner = _Runner(spec, store, plan, ray, progress)
         runner.run()
     except KeyboardInterrupt:  # before or after the loop (Ray start-up, shutdown)
-        raise JobInterrupted("interrupted (Ctrl-C): run `factory resume` to continue") from None
+        raise JobInterrupted("interrupted (Ctrl-C)") from None
     finally:
         if started:
             ray.shutdown()

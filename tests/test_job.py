@@ -340,6 +340,9 @@ def test_ctrl_c_stops_cleanly_and_resume_completes(clean_run, tmp_path) -> None:
         stderr=subprocess.PIPE,
         text=True,
         env={**os.environ, "FACTORY_TEST_MARK": mark},
+        # A shell runs background jobs with SIGINT ignored, and Python keeps it ignored: give the job the
+        # default disposition, as a terminal would, so Ctrl-C reaches it however the tests were started.
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     try:
         deadline = time.monotonic() + 120
