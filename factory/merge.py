@@ -10,6 +10,7 @@ so the same data always gets the same version.
 
 from __future__ import annotations
 
+import os
 import shutil
 import uuid
 import warnings
@@ -308,7 +309,10 @@ def _write_data(store, manifests, fields, total, chunk, fmt, work: Path, shard_f
             blocks.add({k: arrays[k] for k in fields})
             if n:
                 for k, layout in layouts.items():
-                    source = store.local_path(shard_path(sid, "hdf5"))
+                    # Relative to the dataset folder (HDF5 resolves it from the file's own directory), so the
+                    # job output and the dataset can move together; the temporary folder is a sibling of the
+                    # final one, so the path is the same from both.
+                    source = os.path.relpath(store.local_path(shard_path(sid, "hdf5")), work)
                     layout[start : start + n] = h5py.VirtualSource(source, k, shape=(n, *fields[k][1]))
             rows.append(
                 {

@@ -77,6 +77,14 @@ def test_same_data_same_version_in_either_format(ray_session, tiny_job, tiny_dat
     again = merge_job(str(job), tmp_path / "h5ds-again", fmt="zarr", progress=False)
     assert again.version_id == h5.version_id  # same shards → same version, whatever the dataset format
     assert audit_dataset(h5.dataset).ok
+    # The virtual datasets point at the shards by relative path: job and dataset can move together.
+    moved = tmp_path / "moved"
+    moved.mkdir()
+    (tmp_path / "h5job").rename(moved / "h5job")
+    (tmp_path / "h5ds").rename(moved / "h5ds")
+    b.close()
+    c = open_dataset(moved / "h5ds")
+    assert c.read("depth_ims_tf_table").tobytes() == a.read("depth_ims_tf_table").tobytes()
 
 
 def test_merge_refuses_missing_shards_unless_partial(tiny_job, tmp_path) -> None:
