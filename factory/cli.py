@@ -6,6 +6,7 @@ implemented yet, or a usage error.
 
 from __future__ import annotations
 
+import io
 import json
 import sys
 from collections import Counter
@@ -316,10 +317,11 @@ def preview(job: str | None, object_id: str, out: Path, poses: int) -> None:
         sys.exit(EXIT_REFUSED)
     analysis = analyse_object(prepared.mesh, spec, object_rng(spec.seed, prepared.content_hash), poses=stable)
     image = preview_image(analysis, prepared.mesh, spec, object_id, source.family or "file", max_poses=poses)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.partial")
-    image.save(tmp, format="PNG")
-    tmp.replace(out)
+    from factory.storage import write_file_atomic
+
+    buffer = io.BytesIO()
+    image.save(buffer, format="PNG")
+    write_file_atomic(out, buffer.getvalue())
     click.echo(f"preview of {object_id} ({len(stable)} stable poses, {len(analysis.grasps)} grasps) → {out}")
 
 

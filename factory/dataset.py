@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import io
 import json
+import uuid
 from pathlib import Path
 from typing import Any
 
@@ -25,6 +26,7 @@ import numpy as np
 import zarr
 
 from factory.hashing import canonical_json, sha256_hex
+from factory.storage import write_file_atomic
 
 DATASET_FILE = "dataset.json"
 CHECKSUMS_FILE = "checksums.json"
@@ -65,21 +67,23 @@ def version_id(config_hash: str, shards: list[dict[str, Any]], splits: dict[str,
 
 def write_json(path: Path, obj: Any) -> None:
     """Write JSON atomically (temporary name, then rename), sorted keys."""
-    tmp = path.with_name(f".{path.name}.partial")
-    tmp.write_text(json.dumps(obj, sort_keys=True, indent=2, allow_nan=False) + "\n")
-    tmp.replace(path)
+    write_file_atomic(path, (json.dumps(obj, sort_keys=True, indent=2, allow_nan=False) + "\n").encode("utf-8"))
 
 
 def save_split(root: Path, name: str, train: np.ndarray, val: np.ndarray) -> None:
     """Store a split as sorted int64 index arrays (``np.save``, no pickles)."""
     folder = root / SPLITS_DIR / name
-    folder.mkdir(parents=True, exist_ok=True)
     for part, idx in (("train", train), ("val", val)):
         buffer = io.BytesIO()
         np.save(buffer, np.sort(np.asarray(idx, dtype=np.int64)), allow_pickle=False)
-        tmp = folder / f".{part}_indices.npy.partial"
-        tmp.write_bytes(buffer.getvalue())
-        tmp.replace(folder / f"{part}_indices.npy")
+        write_file_atomic(folder / f"{part}_indices.npy", buffer.getvalue())
+
+
+def partial_folder(target: Path) -> Path:
+    """A new, empty sibling of ``target`` to build a dataset folder in, renamed onto ``target`` when complete."""
+    work = target.with_name(f".{target.name}.partial-{uuid.uuid4().hex[:8]}")
+    work.mkdir(parents=True)
+    return work
 
 
 class Dataset:

@@ -40,7 +40,6 @@ import json
 import os
 import re
 import shutil
-import uuid
 import warnings
 import zipfile
 from collections import deque
@@ -64,6 +63,7 @@ from factory.dataset import (
     DatasetError,
     block_sha256,
     open_dataset,
+    partial_folder,
     save_split,
     split_checksum,
     write_json,
@@ -95,12 +95,6 @@ def _workers(workers: int | None) -> int:
 def _progress(label: str, enabled: bool) -> Progress:
     columns = (TextColumn(label), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
     return Progress(*columns, disable=not enabled, console=Console(stderr=True))
-
-
-def _partial(target: Path) -> Path:
-    work = target.with_name(f".{target.name}.partial-{uuid.uuid4().hex[:8]}")
-    work.mkdir(parents=True)
-    return work
 
 
 def field_config(name: str, dtype: str, shape: tuple[int, ...] | list[int]) -> dict[str, Any]:
@@ -164,7 +158,7 @@ def export_gqcnn(
             f"{files:,} files per field: autolab_core reads 5-digit file numbers (at most 100,000 files); "
             "raise the datapoints per file"
         )
-    work = _partial(target)
+    work = partial_folder(target)
     try:
         (work / TENSORS_DIR).mkdir()
         write_json(work / CONFIG_FILE, {"datapoints_per_file": datapoints_per_file, "fields": fields})
@@ -472,7 +466,7 @@ def import_gqcnn(
     fields, rows, per_file = _validate(layout)
     total = int(sum(rows))
     source_splits = _read_splits(src, total)
-    work = _partial(target)
+    work = partial_folder(target)
     try:
         checksums = _write_arrays(work, fields, rows, per_file, progress, workers)
         if source_splits is not None:

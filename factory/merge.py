@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import os
 import shutil
-import uuid
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,6 +31,7 @@ from factory.dataset import (
     SPLIT_NAMES,
     ZARR_DATA,
     block_sha256,
+    partial_folder,
     save_split,
     split_checksum,
     version_id,
@@ -205,8 +205,7 @@ def merge_job(
     fields = field_specs(spec.patch.final_px)
     total = sum(m["datapoints"] for m in manifests)
     chunk = spec.storage.datapoints_per_chunk
-    work = target.with_name(f".{target.name}.partial-{uuid.uuid4().hex[:8]}")
-    work.mkdir(parents=True)
+    work = partial_folder(target)
     try:
         shard_rows, labels = _write_data(
             store, manifests, fields, total, chunk, fmt, work, spec.storage.format, progress

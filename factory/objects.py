@@ -18,7 +18,6 @@ import importlib
 import io
 import json
 import math
-import os
 import re
 import xml.etree.ElementTree as ET
 from collections.abc import Sequence
@@ -33,6 +32,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from factory.seeding import rng_for
 from factory.spec import OBJECT_FAMILIES, JobSpec
+from factory.storage import write_file_atomic
 from workers.mesh_prep import MeshError, PreparedMesh, mesh_from_bytes, prepare_mesh
 from workers.procedural import ObjectRecipe, build_mesh, sample_recipe
 from workers.stable_poses import StablePoses, compute_stable_poses
@@ -397,13 +397,13 @@ def build_catalog(spec: JobSpec, out_dir: str | Path, progress: bool = True) -> 
                 quarantined.append(Quarantined(item.object_id, exc.reason, item.source_path))
             else:
                 mesh_file = f"{MESHES_DIR}/{item.object_id}.obj"
-                _write_atomic(out_dir / mesh_file, _obj_bytes(prepared.mesh))
+                write_file_atomic(out_dir / mesh_file, _obj_bytes(prepared.mesh))
                 entries.append(catalog_entry(item, prepared, len(poses), mesh_file, spec))
                 if len(thumbnails) < SHEET_MAX_OBJECTS:
                     thumbnails.append((shaded_thumbnail(prepared.mesh, THUMBNAIL_PX), _label(item)))
             bar.advance(task)
     catalog_path, sheet_path = out_dir / CATALOG_FILE, out_dir / CONTACT_SHEET_FILE
-    _write_atomic(sheet_path, _contact_sheet(thumbnails))
+    write_file_atomic(sheet_path, _contact_sheet(thumbnails))
     document = {
         "version": CATALOG_VERSION,
         "job": spec.name,
@@ -415,7 +415,7 @@ def build_catalog(spec: JobSpec, out_dir: str | Path, progress: bool = True) -> 
         "contact_sheet": CONTACT_SHEET_FILE,
     }
     text = json.dumps(document, sort_keys=True, indent=2, ensure_ascii=False, allow_nan=False) + "\n"
-    _write_atomic(catalog_path, text.encode("utf-8"))
+    write_file_atomic(catalog_path, text.encode("utf-8"))
     return Catalog(tuple(entries), tuple(quarantined), out_dir, catalog_path, sheet_path, meshes_dir)
 
 
@@ -477,13 +477,3 @@ def _contact_sheet(thumbnails: list[tuple[np.ndarray, str]]) -> bytes:
     buffer = io.BytesIO()
     sheet.save(buffer, format="PNG")
     return buffer.getvalue()
-
-
-def _write_atomic(path: Path, data: bytes) -> None:
-    """Write ``data`` to a temporary file beside ``path`` and rename it into place."""
-    temporary = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        temporary.write_bytes(data)
-        os.replace(temporary, path)
-    finally:
-        temporary.unlink(missing_ok=True)

@@ -25,6 +25,7 @@ dataset folder; merge calls it on the finished folder just before renaming it in
 
 from __future__ import annotations
 
+import io
 import json
 import math
 from pathlib import Path
@@ -33,6 +34,7 @@ from typing import Any
 import numpy as np
 
 from factory.dataset import Dataset, DatasetError, open_dataset, write_json
+from factory.storage import write_file_atomic
 
 DEXNET2_POSITIVE_FRACTION = 0.212  # Dex-Net 2.0 at δ = 0.002 (RSS §IV-B2; dexnet2-facts.md §7)
 DEXNET2_THRESHOLD = 0.002
@@ -382,14 +384,14 @@ def _pyplot():
 
 
 def _save(fig, path: Path) -> None:
-    tmp = path.with_name(f".{path.name}.partial")
+    buffer = io.BytesIO()
     try:
-        fig.savefig(tmp, format="png", dpi=100)
+        fig.savefig(buffer, format="png", dpi=100)
     finally:
         import matplotlib.pyplot as plt
 
         plt.close(fig)
-    tmp.replace(path)
+    write_file_atomic(path, buffer.getvalue())
 
 
 def _plot_epsilon(stats: dict[str, Any], path: Path) -> None:
@@ -651,12 +653,10 @@ def write_report(root: Path, band: tuple[float, float] = DEFAULT_BAND) -> dict[s
         _plot_families(stats, plots / PLOT_FILES["positive_fraction_by_family"])
         _plot_per_object(stats, plots / PLOT_FILES["datapoints_per_object"])
         gallery = gallery_image(ds, stats["threshold"], block_positives=block_positives)
-        tmp = root / f".{GALLERY_FILE}.partial"
-        gallery.save(tmp, format="PNG")
-        tmp.replace(root / GALLERY_FILE)
+        buffer = io.BytesIO()
+        gallery.save(buffer, format="PNG")
+        write_file_atomic(root / GALLERY_FILE, buffer.getvalue())
         card = dataset_card(ds, stats, warning, _manifests(root, ds))
-    tmp = root / f".{CARD_FILE}.partial"
-    tmp.write_text(card, encoding="utf-8")
-    tmp.replace(root / CARD_FILE)
+    write_file_atomic(root / CARD_FILE, card.encode("utf-8"))
     write_json(root / STATS_FILE, stats)
     return stats

@@ -71,6 +71,29 @@ def _os_reason(exc: BaseException) -> str:
     return getattr(exc, "strerror", None) or str(exc) or type(exc).__name__
 
 
+def write_file_atomic(path: str | Path, data: bytes) -> None:
+    """Write a local file so that readers see the old file or the whole new one, never a part: the data goes to
+    ``<name>.<uuid>.partial`` in the same directory, is flushed and fsynced, then renamed over ``path``.
+    Raises OSError (nothing is left behind)."""
+    path = os.fspath(path)
+    partial = f"{path}.{uuid.uuid4().hex}.partial"
+    try:
+        os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
+        fd = os.open(partial, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+        try:
+            view = memoryview(data)
+            while view:
+                view = view[os.write(fd, view) :]
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        os.replace(partial, path)
+    except BaseException:
+        with _suppress_missing():
+            os.remove(partial)
+        raise
+
+
 class OutputStore:
     """The root of a job's outputs: a local directory or an fsspec URL (``s3://bucket/job``, ``memory://job``).
 
@@ -149,24 +172,10 @@ class OutputStore:
             except OSError as exc:
                 raise OutputError(self.url(rel), f"cannot write: {_os_reason(exc)}") from exc
             return
-        partial = f"{path}.{uuid.uuid4().hex}.partial"
         try:
-            os.makedirs(os.path.dirname(path), exist_ok=True)
-            fd = os.open(partial, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
-            try:
-                view = memoryview(data)
-                while view:
-                    view = view[os.write(fd, view) :]
-                os.fsync(fd)
-            finally:
-                os.close(fd)
-            os.replace(partial, path)
-        except BaseException as exc:
-            with _suppress_missing():
-                os.remove(partial)
-            if isinstance(exc, OSError):
-                raise OutputError(self.url(rel), f"cannot write: {_os_reason(exc)}") from exc
-            raise
+            write_file_atomic(path, data)
+        except OSError as exc:
+            raise OutputError(self.url(rel), f"cannot write: {_os_reason(exc)}") from exc
 
     def read_json(self, rel: str) -> Any:
         """The parsed JSON document at ``rel``."""

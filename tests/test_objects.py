@@ -90,7 +90,7 @@ def test_objects_command_writes_meshes_catalog_and_sheet(nine) -> None:
         assert mesh.volume == pytest.approx(entry["volume_m3"], rel=1e-6)
     with Image.open(out / CONTACT_SHEET_FILE) as sheet:
         assert sheet.format == "PNG" and sheet.size == _sheet_size(9)
-    assert not [p for p in out.rglob("*.tmp")]
+    assert not [p for p in out.rglob("*partial*")]
 
 
 def test_objects_command_is_deterministic(nine, tmp_path) -> None:

@@ -19,7 +19,7 @@ def test_preview_writes_a_png_with_grasps_drawn(tmp_path: Path) -> None:
     assert image.width > 600 and image.height > 400
     colours = {c for _, c in image.getcolors(maxcolors=1 << 20)}
     assert colours & {POSITIVE, WEAK, COLLIDING}  # grasps are drawn in their label colours
-    assert not list(tmp_path.glob(".*partial"))
+    assert not list(tmp_path.glob("*partial*"))
 
 
 def test_preview_unknown_object_is_refused(tmp_path: Path) -> None:

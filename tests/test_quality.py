@@ -102,8 +102,9 @@ def test_jaw_outside_friction_cone_gives_zero() -> None:
 def test_degenerate_wrenches_give_zero_not_an_exception() -> None:
     # Without soft fingers and with µ = 0 every wrench lies on the x axis: a flat hull.
     assert ferrari_canny_l1(**CUBE, friction=0.0, soft_fingers=False) == 0.0
+    # Both contacts at the centre of mass: no moment arm, so torques span only the torsion axis (rank-deficient).
     same_point = dict(CUBE, points=np.zeros((2, 3)))
-    assert ferrari_canny_l1(**same_point) >= 0.0
+    assert ferrari_canny_l1(**same_point) == 0.0
     nan = dict(CUBE, points=np.full((2, 3), np.nan))
     assert ferrari_canny_l1(**nan) == 0.0
 

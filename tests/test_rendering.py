@@ -11,7 +11,7 @@ from scipy.ndimage import binary_erosion
 
 from factory.spec import CameraSpec
 from workers.camera import Camera, look_at_poses, project, sample_cameras
-from workers.rendering import EmbreeRenderer, PyrenderRenderer, choose_backend, make_renderer, table_depth
+from workers.rendering import EmbreeRenderer, choose_backend, make_renderer, table_depth
 
 W = H = 600
 K = np.array([[525.0, 0, 299.5], [0, 525.0, 299.5], [0, 0, 1]])
@@ -121,7 +121,11 @@ def test_backend_choice(monkeypatch) -> None:
     assert choose_backend("auto") == "osmesa"
     with pytest.raises(ValueError, match="unknown render backend"):
         choose_backend("vulkan")
-    assert issubclass(PyrenderRenderer, object)
+    monkeypatch.delenv("PYOPENGL_PLATFORM")
+    monkeypatch.setattr("workers.rendering._gpu_present", lambda: True)
+    assert choose_backend("auto") == "egl"
+    monkeypatch.setattr("workers.rendering._gpu_present", lambda: False)
+    assert choose_backend("auto") == "osmesa"
 
 
 EGL_SCRIPT = """

@@ -250,7 +250,7 @@ def test_write_report_writes_every_file_and_leaves_dataset_json_alone(tmp_path) 
         assert text in card, text
     assert "| box | 1 | 2 | 16 | 6 | 37.5% |" in card
     assert "| numpy | 9.9.9 |" in card and "object_wise" in card
-    assert not list(root.glob(".*partial*")) and not list((root / "plots").glob(".*"))
+    assert not list(root.glob("*partial*")) and not list((root / "plots").glob("*partial*"))
     # deterministic: a second report on a copy is byte-identical
     copy = tmp_path / "copy"
     shutil.copytree(root, copy)
