@@ -11,12 +11,20 @@ The gqcnn layout (autolab_core ``TensorDataset``; dexnet2-facts.md §5)::
 A field of per-datapoint shape (H, W, C) is declared with height, width and channels, a vector (K,) with height
 only, a scalar with neither. Global datapoint i is row i % 1000 of file i // 1000.
 
-Export writes every field of our dataset under our names (``obj_masks``, ``obj_labels``, …) and every split.
+Export writes every field and every split of our dataset under the released Dex-Net 2.0 names, so that gqcnn's
+own trainer reads it: ``obj_masks`` → ``binary_ims_tf`` and ``obj_labels`` → ``object_labels`` (config.json,
+``tensors/`` file names and the object-wise split's ``field_name``); every other field of ours already has its
+released name (``depth_ims_tf_table``, ``hand_poses``, ``robust_ferrari_canny``, ``ferrari_canny``,
+``force_closure``, ``collision_free``, ``pose_labels``, ``image_labels``, ``camera_intrs``, ``camera_poses``) or
+has none (``grasp_ids``, which the trainer ignores). A dataset that already holds a released name next to ours
+(an import of a source that had both) keeps both names as they are. metadata.json records the renaming.
 
 Import also reads the June-2017 flat layout: ``<field>_<NNNNN>.npz`` directly in the folder, no config.json; a
 field is the file name up to its last "_", the number of datapoints per file is the first file's row count. The
 released names are mapped to ours (``binary_ims_tf`` → ``obj_masks``, ``object_labels`` → ``obj_labels``) unless
-the source also has our name; other fields keep their names, dtypes and shapes (e.g. 6-column ``hand_poses``).
+the source also has our name, so our own exports import under our names again, and so do our older exports,
+which wrote ``obj_masks`` and ``obj_labels``; other fields keep their names, dtypes and shapes (e.g. 6-column
+``hand_poses``).
 With a config.json, only the fields it declares are read (other files in ``tensors/`` are ignored, as
 autolab_core ignores them), and every file must match its declared dtype and shape.
 Fields the source lacks (often ``grasp_ids``, ``camera_intrs``, ``camera_poses``) are simply absent from the
@@ -74,8 +82,10 @@ CONFIG_FILE = "config.json"
 METADATA_FILE = "metadata.json"
 TENSORS_DIR = "tensors"
 DATAPOINTS_PER_FILE = 1000
+# The released Dex-Net 2.0 name → ours, for the fields whose names differ (dexnet2-facts.md §5.2); export maps back.
 RELEASED_NAMES = {"binary_ims_tf": "obj_masks", "object_labels": "obj_labels"}
-# Our split names and the field each groups by, as autolab_core's split metadata names it ("index": datapoints).
+# Our split names and the field of our dataset each groups by ("index": datapoints); an export writes the field's
+# released name in the split's metadata.json, as autolab_core's split metadata names it.
 SPLIT_FIELDS = {"image_wise": "index", "stable_pose_wise": "pose_labels", "object_wise": "obj_labels"}
 _UNITS = {"index": "datapoint", "pose_labels": "stable pose", "obj_labels": "object", "object_labels": "object"}
 _SHAPE_KEYS = ("height", "width", "channels")
@@ -120,6 +130,15 @@ def _config_shape(name: str, spec: Any, where: Path) -> tuple[np.dtype, tuple[in
     return dtype, tuple(shape)
 
 
+def export_names(fields) -> dict[str, str]:
+    """Our field name → its name in an export, for every name in ``fields``: the released name where ours differs,
+    unless ``fields`` also holds that released name (then both keep theirs, so that import, which renames only
+    where our name is absent, gives the same fields back)."""
+    released = {ours: theirs for theirs, ours in RELEASED_NAMES.items()}
+    names = set(fields)
+    return {n: released[n] if n in released and released[n] not in names else n for n in fields}
+
+
 def _save_npz(path: Path, array: np.ndarray) -> None:
     with open(path, "wb") as f:
         np.savez_compressed(f, np.ascontiguousarray(array))
@@ -150,7 +169,8 @@ def export_gqcnn(
         raise GqcnnFormatError(f"datapoints per file must be at least 1, got {datapoints_per_file}")
     if ds.num_datapoints == 0:
         raise GqcnnFormatError(f"{ds.root}: the dataset has no datapoints; gqcnn cannot read an empty layout")
-    fields = {name: field_config(name, f["dtype"], f["shape"]) for name, f in ds.fields.items()}
+    names = export_names(ds.fields)  # ours → the name gqcnn's trainer and the released data use
+    fields = {names[name]: field_config(name, f["dtype"], f["shape"]) for name, f in ds.fields.items()}
     expected = _expected_checksums(ds) if verify else {}
     files = -(-ds.num_datapoints // datapoints_per_file)
     if files > 100_000:
@@ -166,15 +186,15 @@ def export_gqcnn(
         with ThreadPoolExecutor(threads) as pool, _progress("export", progress) as bar:
             task = bar.add_task("", total=files * len(fields))
             try:
-                for name in fields:
-                    sink = _FileSink(pool, 2 * threads, work / TENSORS_DIR, name, lambda: bar.advance(task))
+                for name, out_name in names.items():
+                    sink = _FileSink(pool, 2 * threads, work / TENSORS_DIR, out_name, lambda: bar.advance(task))
                     _export_field(ds, name, datapoints_per_file, sink, expected.get(name))
             except BaseException:
                 pool.shutdown(wait=True, cancel_futures=True)
                 raise
         for name in ds.split_names():
-            _export_split(ds, name, work)
-        write_json(work / METADATA_FILE, _export_metadata(ds))
+            _export_split(ds, name, work, names)
+        write_json(work / METADATA_FILE, _export_metadata(ds, names))
         ds.close()
         work.rename(target)
     except BaseException:
@@ -243,11 +263,13 @@ def _export_field(ds: Dataset, name: str, per_file: int, sink: _FileSink, expect
     sink.finish()
 
 
-def _export_split(ds: Dataset, name: str, work: Path) -> None:
+def _export_split(ds: Dataset, name: str, work: Path, names: dict[str, str]) -> None:
+    """One split as autolab_core stores it; its ``field_name`` is the grouping field's name in the export."""
     train, val = ds.split(name)
     info = ds.meta.get("splits", {}).get(name, {})
-    unit_fields = {unit: field for field, unit in _UNITS.items() if field != "object_labels"}
+    unit_fields = {unit: field for field, unit in _UNITS.items() if field not in RELEASED_NAMES}  # unit → ours
     field_name = info.get("field_name") or unit_fields.get(info.get("unit"), SPLIT_FIELDS.get(name, "index"))
+    field_name = names.get(field_name, field_name)
     total = len(train) + len(val)
     train_pct = info.get("train_pct", round(len(train) / total, 6) if total else 0.0)
     folder = work / SPLITS_DIR / name
@@ -257,11 +279,13 @@ def _export_split(ds: Dataset, name: str, work: Path) -> None:
     write_json(folder / METADATA_FILE, {"field_name": field_name, "train_pct": train_pct})
 
 
-def _export_metadata(ds: Dataset) -> dict[str, Any]:
+def _export_metadata(ds: Dataset, names: dict[str, str]) -> dict[str, Any]:
     from factory.provenance import code_version
 
     meta = ds.meta
     return {
+        # Our field name → its name in tensors/, where they differ; an import maps them back by RELEASED_NAMES.
+        "renamed": {ours: theirs for ours, theirs in names.items() if ours != theirs},
         "exported_from": {
             "format": "grasp-factory",
             "format_version": meta.get("format_version"),
@@ -465,7 +489,8 @@ def import_gqcnn(
     layout = _scan(src)
     fields, rows, per_file = _validate(layout)
     total = int(sum(rows))
-    source_splits = _read_splits(src, total)
+    renamed = {f.source: f.name for f in fields if f.source != f.name}
+    source_splits = _read_splits(src, total, renamed)
     work = partial_folder(target)
     try:
         checksums = _write_arrays(work, fields, rows, per_file, progress, workers)
@@ -483,7 +508,6 @@ def import_gqcnn(
         source_meta = _source_metadata(src)
         exported_from = source_meta.get("exported_from")
         shards = _pseudo_shards(work, [f.name for f in fields], total, per_file, source_meta)
-        renamed = {f.source: f.name for f in fields if f.source != f.name}
         meta = {
             "format_version": FORMAT_VERSION,
             "version_id": version,
@@ -668,8 +692,11 @@ def _load_indices(path: Path, total: int) -> np.ndarray:
     return np.sort(idx)
 
 
-def _read_splits(src: Path, total: int) -> dict[str, tuple[np.ndarray, np.ndarray, dict[str, Any]]] | None:
-    """Every split under ``src/splits`` as (train, val, dataset.json info), or None when there is none."""
+def _read_splits(
+    src: Path, total: int, renamed: dict[str, str]
+) -> dict[str, tuple[np.ndarray, np.ndarray, dict[str, Any]]] | None:
+    """Every split under ``src/splits`` as (train, val, dataset.json info), or None when there is none; a
+    ``field_name`` is renamed as its field was (``renamed``: source name → ours), so it names a field we hold."""
     folder = src / SPLITS_DIR
     names = sorted(p.name for p in folder.iterdir() if p.is_dir()) if folder.is_dir() else []
     if not names:
@@ -681,7 +708,7 @@ def _read_splits(src: Path, total: int) -> dict[str, tuple[np.ndarray, np.ndarra
             raise GqcnnFormatError(f"{folder / name}: train and val indices overlap")
         meta = _source_metadata(folder / name)
         field_name = meta.get("field_name", "index")
-        field_name = RELEASED_NAMES.get(field_name, field_name) if isinstance(field_name, str) else "index"
+        field_name = renamed.get(field_name, field_name) if isinstance(field_name, str) else "index"
         pct = meta.get("train_pct")
         info = {
             "train_pct": pct if isinstance(pct, int | float) else round(len(train) / max(len(train) + len(val), 1), 6),

@@ -15,6 +15,8 @@ from factory.dataset import DatasetError, block_sha256, open_dataset
 from factory.gqcnn_io import GqcnnFormatError, export_gqcnn, import_gqcnn
 
 SPLIT_FILES = {"train_indices.npz", "val_indices.npz", "metadata.json"}
+# Our field name → the released Dex-Net 2.0 name an export writes (dexnet2-facts.md §5.2); all others are equal.
+RELEASED = {"obj_masks": "binary_ims_tf", "obj_labels": "object_labels"}
 
 
 def released_arrays(n: int, seed: int = 0) -> dict[str, np.ndarray]:
@@ -70,6 +72,27 @@ def assert_same_dataset(a: Path, b: Path, splits: bool = True) -> None:
                 assert x.dtype == y.dtype == np.int64 and np.array_equal(x, y)
 
 
+def to_old_style(export: Path) -> Path:
+    """Turn an export into what exports wrote before they used the released names: obj_masks and obj_labels in
+    config.json, tensors/ and the object-wise split's metadata; metadata.json without "renamed"."""
+    back = {theirs: ours for ours, theirs in RELEASED.items()}
+    config = json.loads((export / "config.json").read_text())
+    config["fields"] = {back.get(k, k): v for k, v in config["fields"].items()}
+    (export / "config.json").write_text(json.dumps(config))
+    for path in (export / "tensors").iterdir():
+        field, index = path.name.rsplit("_", 1)
+        if field in back:
+            path.rename(path.with_name(f"{back[field]}_{index}"))
+    for path in (export / "splits").glob("*/metadata.json"):
+        meta = json.loads(path.read_text())
+        meta["field_name"] = back.get(meta["field_name"], meta["field_name"])
+        path.write_text(json.dumps(meta))
+    meta = json.loads((export / "metadata.json").read_text())
+    del meta["renamed"]
+    (export / "metadata.json").write_text(json.dumps(meta))
+    return export
+
+
 def npz_keys(path: Path) -> list[str]:
     with np.load(path, allow_pickle=False) as z:
         return list(z.files)
@@ -94,6 +117,7 @@ def test_round_trip_is_byte_identical(tiny_dataset: Path, tmp_path: Path, per_fi
     assert imported.meta["source"]["format"] == "gqcnn" and imported.meta["source"]["layout"] == "tensor"
     assert imported.meta["parent_version"] == original.version
     assert imported.meta["fields"] == original.meta["fields"]
+    assert imported.meta["source"]["renamed"] == {theirs: ours for ours, theirs in RELEASED.items()}
     assert imported.meta["config"] is None
     assert (back / "manifests").is_dir() and not any((back / "manifests").iterdir())
     # One pseudo-shard per (object, pose) run: the original's non-empty shards, object ids and families kept.
@@ -127,19 +151,25 @@ def test_export_layout_matches_the_spec(tiny_dataset: Path, tmp_path: Path) -> N
     config = json.loads((out / "config.json").read_text())
     assert config["datapoints_per_file"] == 100
     fields = config["fields"]
+    # The released Dex-Net 2.0 names, which gqcnn's cfg/train_dex-net_2.0.yaml and the released data use.
     assert fields["depth_ims_tf_table"] == {"dtype": "float32", "height": 32, "width": 32, "channels": 1}
-    assert fields["obj_masks"] == {"dtype": "uint8", "height": 32, "width": 32, "channels": 1}
+    assert fields["binary_ims_tf"] == {"dtype": "uint8", "height": 32, "width": 32, "channels": 1}
     assert fields["hand_poses"] == {"dtype": "float32", "height": 7}
     assert fields["camera_intrs"] == {"dtype": "float32", "height": 4}
     assert fields["camera_poses"] == {"dtype": "float32", "height": 7}
     for scalar in ("robust_ferrari_canny", "ferrari_canny", "force_closure"):
         assert fields[scalar] == {"dtype": "float32"}
-    for label in ("collision_free", "obj_labels", "pose_labels", "image_labels", "grasp_ids"):
+    for label in ("collision_free", "object_labels", "pose_labels", "image_labels", "grasp_ids"):
         assert fields[label] == {"dtype": "uint32"}
-    assert set(fields) == set(ds.fields)
+    assert set(fields) == {RELEASED.get(k, k) for k in ds.fields}
+    assert not {"obj_masks", "obj_labels"} & set(fields)
     files = -(-n // 100)
     want = {f"{name}_{i:05d}.npz" for name in fields for i in range(files)}
-    assert {p.name for p in (out / "tensors").iterdir()} == want
+    tensors = {p.name for p in (out / "tensors").iterdir()}
+    assert tensors == want
+    assert {"binary_ims_tf_00000.npz", "object_labels_00000.npz"} <= tensors
+    assert not [t for t in tensors if t.startswith(("obj_masks_", "obj_labels_"))]
+    ours = {theirs: mine for mine, theirs in RELEASED.items()}
     for name, spec in fields.items():
         shape = tuple(spec[k] for k in ("height", "width", "channels") if k in spec)
         for i in range(files):
@@ -148,9 +178,9 @@ def test_export_layout_matches_the_spec(tiny_dataset: Path, tmp_path: Path) -> N
             with np.load(path, allow_pickle=False) as z:
                 a = z["arr_0"]
             assert a.dtype == np.dtype(spec["dtype"]) and a.shape == (min(100, n - 100 * i), *shape)
-            assert np.array_equal(a, ds.read(name, 100 * i, min(100 * (i + 1), n)))
+            assert np.array_equal(a, ds.read(ours.get(name, name), 100 * i, min(100 * (i + 1), n)))
     assert sorted(p.name for p in (out / "splits").iterdir()) == ["image_wise", "object_wise", "stable_pose_wise"]
-    want_fields = {"image_wise": "index", "stable_pose_wise": "pose_labels", "object_wise": "obj_labels"}
+    want_fields = {"image_wise": "index", "stable_pose_wise": "pose_labels", "object_wise": "object_labels"}
     for name, field_name in want_fields.items():
         folder = out / "splits" / name
         assert {p.name for p in folder.iterdir()} == SPLIT_FILES
@@ -164,6 +194,50 @@ def test_export_layout_matches_the_spec(tiny_dataset: Path, tmp_path: Path) -> N
     meta = json.loads((out / "metadata.json").read_text())
     assert meta["exported_from"]["version_id"] == ds.version
     assert meta["exported_from"]["source"] == ds.meta["source"]
+    assert meta["renamed"] == RELEASED
+
+
+def test_old_style_exports_with_our_names_still_import(tiny_dataset: Path, tmp_path: Path) -> None:
+    new = export_gqcnn(tiny_dataset, tmp_path / "new", datapoints_per_file=64, progress=False)
+    old = to_old_style(export_gqcnn(tiny_dataset, tmp_path / "old", datapoints_per_file=64, progress=False))
+    assert {"obj_masks", "obj_labels"} <= set(json.loads((old / "config.json").read_text())["fields"])
+    assert (old / "tensors" / "obj_masks_00000.npz").is_file()
+    assert not list((old / "tensors").glob("binary_ims_tf_*")) and not list((old / "tensors").glob("object_labels_*"))
+    from_old = import_gqcnn(old, tmp_path / "from_old", progress=False, report=False)
+    from_new = import_gqcnn(new, tmp_path / "from_new", progress=False, report=False)
+    assert_same_dataset(tiny_dataset, from_old)
+    a, b = open_dataset(from_old), open_dataset(from_new)
+    assert a.meta["source"]["renamed"] == {}
+    assert a.meta["splits"]["object_wise"]["field_name"] == "obj_labels"
+    assert a.meta["splits"] == b.meta["splits"]
+    # Equal arrays under equal names and equal splits: the same version id, whichever names the export used.
+    assert a.version == b.version and a.meta["parent_version"] == b.meta["parent_version"]
+
+
+def test_a_dataset_holding_both_names_round_trips_with_both(tmp_path: Path) -> None:
+    arrays = released_arrays(300)
+    arrays["obj_masks"] = 255 - arrays["binary_ims_tf"]
+    arrays["obj_labels"] = arrays["object_labels"] + 100
+    src = write_layout(tmp_path / "src", arrays, per_file=128, legacy=False)
+    folder = src / "splits" / "by_object"
+    folder.mkdir(parents=True)
+    in_val = arrays["object_labels"] >= 5
+    np.savez_compressed(folder / "train_indices.npz", np.flatnonzero(~in_val))
+    np.savez_compressed(folder / "val_indices.npz", np.flatnonzero(in_val))
+    (folder / "metadata.json").write_text(json.dumps({"field_name": "object_labels", "train_pct": 0.8}))
+    ds_dir = import_gqcnn(src, tmp_path / "ds", progress=False, report=False)
+    ds = open_dataset(ds_dir)
+    assert set(ds.fields) == set(arrays) and ds.meta["source"]["renamed"] == {}
+    # Nothing was renamed, so the split still groups by the field the source named.
+    assert ds.meta["splits"]["by_object"]["field_name"] == "object_labels"
+    out = export_gqcnn(ds_dir, tmp_path / "out", progress=False)
+    assert set(json.loads((out / "config.json").read_text())["fields"]) == set(arrays)
+    assert json.loads((out / "metadata.json").read_text())["renamed"] == {}
+    split_meta = json.loads((out / "splits" / "by_object" / "metadata.json").read_text())
+    assert split_meta["field_name"] == "object_labels"
+    back = import_gqcnn(out, tmp_path / "back", progress=False, report=False)
+    assert_same_dataset(ds_dir, back)
+    assert open_dataset(back).meta["splits"]["by_object"]["field_name"] == "object_labels"
 
 
 def test_default_export_has_1000_rows_per_file_and_rechunks(legacy_dataset, tmp_path: Path) -> None:
@@ -370,6 +444,7 @@ def test_cli_export_and_import(legacy_dataset, tmp_path: Path) -> None:
     result = runner.invoke(cli, ["export", str(ds_dir), "--format", "gqcnn", str(out), "--no-progress"])
     assert result.exit_code == 0, result.output
     assert "2,345 datapoints" in result.output and "3 file(s) each of 1000" in result.output
+    assert "binary_ims_tf" in result.output and "obj_masks" not in result.output
     result = runner.invoke(cli, ["import", str(out), "--format", "gqcnn", "--dataset", str(tmp_path / "ds")])
     assert result.exit_code == 0, result.output
     assert "2,345 datapoints" in result.output and "absent     ferrari_canny" in result.output
