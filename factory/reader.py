@@ -13,7 +13,11 @@ reading one row decompresses its whole chunk, so 128 random rows cost 128 chunk 
   so consecutive indices come from the same chunk yet every epoch's order is random;
 * :class:`ChunkBatchSampler` cuts that order into batches and hands each DataLoader worker a contiguous stretch of it
   (see the class for why this matters with several workers);
-* :func:`make_loader` puts them together with spawned, persistent workers.
+* :func:`make_loader` puts them together with spawned, persistent workers;
+* :class:`TrainBatchSampler` and :func:`make_train_loader` serve training: the epoch's batches in one order that
+  does not depend on the number of workers, handed out in groups of consecutive batches (so each worker still reads
+  whole chunks), resumable mid-epoch, each batch passed through a seeded ``transform`` (noise, symmetries) keyed by
+  its place in the epoch, so the augmented data are the same with 0, 2 or 8 workers.
 
 Each epoch then decodes every chunk about once in total, whatever the number of workers.
 """
@@ -23,7 +27,8 @@ from __future__ import annotations
 import math
 import multiprocessing
 from collections import OrderedDict
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -36,6 +41,19 @@ from factory.dataset import Dataset, DatasetError
 DEFAULT_FIELDS = ("depth_ims_tf_table", "hand_poses", "robust_ferrari_canny")
 DEFAULT_THRESHOLD = 0.002  # δ of Dex-Net 2.0 (GQ metric_thresh), used when the dataset carries no config
 PARTS = ("train", "val")
+
+# A batch transform: (batch of numpy arrays as GraspDataset.batch gives them, key) -> batch. The key,
+# (epoch, rank, batch number), names the batch's place in training, so a transform that seeds its draws from it gives
+# the same result in any process.
+Transform = Callable[[dict[str, np.ndarray], tuple[int, int, int]], dict[str, np.ndarray]]
+
+
+@dataclass(frozen=True)
+class BatchRequest:
+    """One training batch to gather: its key (epoch, rank, batch number in the epoch) and item positions (B,)."""
+
+    key: tuple[int, int, int]
+    items: np.ndarray
 
 
 def _label_threshold(meta: dict[str, Any]) -> float:
@@ -59,6 +77,9 @@ class GraspDataset(torch.utils.data.Dataset):
 
     Fields after the third are returned too, under their own names (unsigned integers widened to int64).
 
+    ``transform`` (a picklable callable, see :data:`Transform`) is applied to the batches of :class:`BatchRequest`
+    lists (what :class:`TrainBatchSampler` yields), never to plain items or batches.
+
     Rows are read whole chunks at a time: the first request that touches a chunk decodes all of its rows of every
     field and keeps them in an LRU cache of ``cache_chunks`` chunks (per process; :attr:`chunk_loads` counts the
     decodes). The on-disk arrays are opened lazily, in the process that reads them: a pickled copy (what a spawned
@@ -74,6 +95,7 @@ class GraspDataset(torch.utils.data.Dataset):
         threshold: float | None = None,
         pose_column: int | Sequence[int] = 2,
         cache_chunks: int = 2,
+        transform: Transform | None = None,
     ) -> None:
         if part not in PARTS:
             raise ValueError(f"part must be one of {PARTS}, not {part!r}")
@@ -87,6 +109,7 @@ class GraspDataset(torch.utils.data.Dataset):
         self.split, self.part, self.fields = split, part, fields
         self.chunk = self._ds.chunk
         self.cache_chunks = int(cache_chunks)
+        self.transform = transform
         self.threshold = _label_threshold(self._ds.meta) if threshold is None else float(threshold)
         train, val = self._ds.split(split)
         self.indices: np.ndarray = np.asarray(train if part == "train" else val, dtype=np.int64)
@@ -153,8 +176,11 @@ class GraspDataset(torch.utils.data.Dataset):
             self._cache.popitem(last=False)
         return data
 
-    def __getitem__(self, i: int | Sequence[int]) -> dict[str, torch.Tensor]:
-        """Item ``i``; given a sequence of items, their collated batch (as :meth:`batch`)."""
+    def __getitem__(self, i: int | Sequence[int] | Sequence[BatchRequest]) -> Any:
+        """Item ``i``; given a sequence of items, their collated batch (as :meth:`batch`); given a list of
+        :class:`BatchRequest`, the list of their transformed batches (as :meth:`requested`)."""
+        if isinstance(i, (list, tuple)) and i and isinstance(i[0], BatchRequest):
+            return self.requested(i)
         if np.ndim(i) != 0:
             return self.batch(i)
         i = int(i)
@@ -174,6 +200,20 @@ class GraspDataset(torch.utils.data.Dataset):
         Rows are gathered chunk by chunk, each chunk touched decoded at most once for the batch. In a DataLoader
         worker the batch travels to the main process by value (see :class:`_WorkerBatch`).
         """
+        return _to_tensors(self.gather(items))
+
+    def requested(self, requests: Sequence[BatchRequest]) -> list[dict[str, torch.Tensor]]:
+        """The batches of ``requests``, each gathered as :meth:`batch` and passed through ``transform``."""
+        out = []
+        for request in requests:
+            arrays = self.gather(request.items)
+            if self.transform is not None:
+                arrays = self.transform(arrays, request.key)
+            out.append(_to_tensors(arrays))
+        return out
+
+    def gather(self, items: Sequence[int]) -> dict[str, np.ndarray]:
+        """The batch of ``items`` as numpy arrays (the arrays behind :meth:`batch`)."""
         pos = np.asarray(items, dtype=np.int64).reshape(-1)
         n = len(self.indices)
         if len(pos) and (pos.min() < -n or pos.max() >= n):
@@ -193,8 +233,7 @@ class GraspDataset(torch.utils.data.Dataset):
         if not out:  # an empty batch: the shapes of chunk 0 with no rows
             out = {k: v[:0].copy() for k, v in self._load_chunk(0).items()}
         out["index"] = glob.copy()
-        batch = {k: torch.from_numpy(v) for k, v in out.items()}
-        return _WorkerBatch(batch) if torch.utils.data.get_worker_info() is not None else batch
+        return out
 
     def __getitems__(self, items: Sequence[int]) -> list[dict[str, torch.Tensor]]:
         """The items of a batch as a list (what a DataLoader with automatic batching asks for), read chunk-wise.
@@ -225,6 +264,12 @@ class _WorkerBatch(dict):
 
 def _rebuild_batch(arrays: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
     return {k: torch.from_numpy(v) for k, v in arrays.items()}
+
+
+def _to_tensors(arrays: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
+    """A batch of numpy arrays as tensors; in a DataLoader worker, as a :class:`_WorkerBatch`."""
+    batch = _rebuild_batch(arrays)
+    return _WorkerBatch(batch) if torch.utils.data.get_worker_info() is not None else batch
 
 
 class ChunkShuffleSampler(Sampler[int]):
@@ -350,6 +395,96 @@ class ChunkBatchSampler(Sampler[list[int]]):
             yield batch.tolist()
 
 
+class TrainBatchSampler(Sampler[list[BatchRequest]]):
+    """A rank's training batches in one fixed order, in groups of ``group`` consecutive batches, resumable.
+
+    The epoch's order (a :class:`ChunkShuffleSampler`'s, this rank's share) is cut into consecutive batches of
+    ``batch_size`` (batch k = positions [k·B, (k+1)·B); only the last may be short, and ``drop_last`` drops it). The
+    batches are yielded in that plain order, ``group`` at a time as a list of :class:`BatchRequest`; a DataLoader
+    worker gathers a whole group, so with group · batch_size about a chunk each chunk is decoded about once by one
+    worker, and the order, unlike :class:`ChunkBatchSampler`'s, does not depend on the number of workers. Keys are
+    (epoch, rank, k).
+
+    ``set_epoch(epoch, start)`` begins the epoch at batch ``start`` (resuming mid-epoch: the batches before it are
+    skipped, the rest are exactly those an uninterrupted epoch would have yielded).
+    """
+
+    def __init__(self, sampler: ChunkShuffleSampler, batch_size: int, drop_last: bool = False, group: int = 8) -> None:
+        if batch_size < 1:
+            raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+        if group < 1:
+            raise ValueError(f"group must be >= 1, got {group}")
+        self.sampler, self.batch_size, self.drop_last = sampler, int(batch_size), bool(drop_last)
+        self.group = int(group)
+        self.start = 0
+
+    @property
+    def batches_per_epoch(self) -> int:
+        n = len(self.sampler)
+        return n // self.batch_size if self.drop_last else math.ceil(n / self.batch_size)
+
+    def set_epoch(self, epoch: int, start: int = 0) -> None:
+        if not 0 <= start <= self.batches_per_epoch:
+            raise ValueError(f"start batch {start} outside 0…{self.batches_per_epoch}")
+        self.sampler.set_epoch(epoch)
+        self.start = int(start)
+
+    def __len__(self) -> int:
+        return math.ceil((self.batches_per_epoch - self.start) / self.group)
+
+    def __iter__(self) -> Iterator[list[BatchRequest]]:
+        order = self.sampler.order()
+        b, epoch, rank = self.batch_size, self.sampler.epoch, self.sampler.rank
+        numbers = range(self.start, self.batches_per_epoch)
+        for g in range(0, len(numbers), self.group):
+            yield [BatchRequest((epoch, rank, k), order[k * b : (k + 1) * b]) for k in numbers[g : g + self.group]]
+
+
+def make_train_loader(
+    dataset: GraspDataset,
+    batch_size: int = 128,
+    num_workers: int = 2,
+    seed: int = 0,
+    *,
+    shuffle: bool = True,
+    drop_last: bool = False,
+    num_replicas: int | None = None,
+    rank: int | None = None,
+    group: int | None = None,
+    **loader_kw: Any,
+) -> DataLoader:
+    """A DataLoader for training over ``dataset`` that yields LISTS of batches (flatten them with
+    :func:`iter_batches`): :class:`TrainBatchSampler` order, each batch through ``dataset.transform``.
+
+    ``group`` defaults to the number of batches in about one chunk, ``ceil(chunk / batch_size)``. Call
+    ``loader.sampler.set_epoch(epoch, start)`` before each epoch. Workers are spawned and persistent as in
+    :func:`make_loader`. The batches, and so training, are the same whatever ``num_workers``.
+    """
+    sampler = ChunkShuffleSampler(dataset, shuffle, seed, num_replicas, rank, drop_last)
+    group = max(1, math.ceil(dataset.chunk / batch_size)) if group is None else group
+    batches = TrainBatchSampler(sampler, batch_size, drop_last, group)
+    _spawn_workers(num_workers, loader_kw)
+    return DataLoader(dataset, sampler=batches, batch_size=None, num_workers=num_workers, **loader_kw)
+
+
+def iter_batches(loader: DataLoader) -> Iterator[dict[str, torch.Tensor]]:
+    """The batches of a :func:`make_train_loader` loader, one at a time."""
+    for group in loader:
+        yield from group
+
+
+def _spawn_workers(num_workers: int, loader_kw: dict[str, Any]) -> None:
+    """Set ``loader_kw`` for spawned, persistent workers (see :func:`make_loader` for why never fork)."""
+    if num_workers > 0:
+        context = loader_kw.get("multiprocessing_context") or "spawn"
+        if isinstance(context, str):
+            context = multiprocessing.get_context(context)
+        if context.get_start_method() == "fork":
+            raise ValueError("fork breaks zarr/h5py readers in DataLoader workers; use spawn (the default)")
+        loader_kw["multiprocessing_context"] = context
+        loader_kw.setdefault("persistent_workers", True)
+
+
 def set_epoch(loader: DataLoader, epoch: int) -> None:
     """Tell a loader from :func:`make_loader` (or any loader whose sampler has set_epoch) which epoch starts."""
     for s in (loader.batch_sampler, loader.sampler):
@@ -404,12 +539,5 @@ def make_loader(
     # (The alternative, a batch sampler of whole-chunk batches, gives short batches at every chunk's end.) The
     # sampler yields whole batches and ``dataset[list]`` gathers one chunk-wise, hence batch_size=None below.
     batches = ChunkBatchSampler(sampler, batch_size, drop_last, num_workers)
-    if num_workers > 0:
-        context = loader_kw.get("multiprocessing_context") or "spawn"
-        if isinstance(context, str):
-            context = multiprocessing.get_context(context)
-        if context.get_start_method() == "fork":
-            raise ValueError("fork breaks zarr/h5py readers in DataLoader workers; use spawn (the default)")
-        loader_kw["multiprocessing_context"] = context
-        loader_kw.setdefault("persistent_workers", True)
+    _spawn_workers(num_workers, loader_kw)
     return DataLoader(dataset, sampler=batches, batch_size=None, num_workers=num_workers, **loader_kw)

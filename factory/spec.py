@@ -22,7 +22,7 @@ from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationErr
 from factory.hashing import canonical_json, sha256_hex
 
 
-class _Section(BaseModel):
+class SpecSection(BaseModel):
     """Base of every spec section: unknown keys are errors, values are immutable once validated."""
 
     model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
@@ -61,7 +61,7 @@ OBJECT_FAMILIES = (
 ObjectFamily = Literal["box", "cylinder", "ellipsoid", "torus", "cone", "mug", "bracket", "assembly", "blob"]
 
 
-class ObjectsSpec(_Section):
+class ObjectsSpec(SpecSection):
     """Where the objects come from and how each mesh is prepared."""
 
     source: Literal["procedural", "directory", "pybullet_random_urdfs"] = Field(
@@ -100,7 +100,7 @@ class ObjectsSpec(_Section):
     )
 
 
-class StablePosesSpec(_Section):
+class StablePosesSpec(SpecSection):
     """Which quasi-static resting poses of each object are used."""
 
     min_probability: float = Field(
@@ -128,7 +128,7 @@ class StablePosesSpec(_Section):
     )
 
 
-class GripperSpec(_Section):
+class GripperSpec(SpecSection):
     """The parallel-jaw gripper: kinematics and collision geometry.
 
     Collision geometry is two finger boxes and a palm box in the grasp frame (x = approach, y = jaw
@@ -166,7 +166,7 @@ class GripperSpec(_Section):
         return self
 
 
-class GraspSamplingSpec(_Section):
+class GraspSamplingSpec(SpecSection):
     """The antipodal grasp sampler (DN grasp_sampler.py AntipodalGraspSampler)."""
 
     target_num_grasps: int = Field(
@@ -219,7 +219,7 @@ class GraspSamplingSpec(_Section):
         return self
 
 
-class CollisionSpec(_Section):
+class CollisionSpec(SpecSection):
     """Table alignment and approach collision checking (DN generate_gqcnn_dataset.yaml)."""
 
     max_approach_table_angle_deg: float = Field(
@@ -242,7 +242,7 @@ class CollisionSpec(_Section):
     delta_approach_m: PositiveLength = Field(0.005, description="Step along the approach path (0.005 m: 21 poses).")
 
 
-class QualitySpec(_Section):
+class QualitySpec(SpecSection):
     """Robust Ferrari–Canny labels (DN-rel api_defaults robust_ferrari_canny, the release column)."""
 
     friction_coef: Friction = Field(0.5, description="Mean friction coefficient of the quality metric (0.5).")
@@ -287,7 +287,7 @@ class QualitySpec(_Section):
 TWO_PI = 2.0 * math.pi
 
 
-class CameraSpec(_Section):
+class CameraSpec(SpecSection):
     """Virtual camera sampled per rendered image (DN UniformPlanarWorksurfaceImageRandomVariable)."""
 
     images_per_stable_pose: int = Field(
@@ -328,7 +328,7 @@ class CameraSpec(_Section):
         return self
 
 
-class RenderSpec(_Section):
+class RenderSpec(SpecSection):
     """Depth renderer."""
 
     backend: Literal["auto", "osmesa", "egl", "embree"] = Field(
@@ -338,7 +338,7 @@ class RenderSpec(_Section):
     )
 
 
-class PatchSpec(_Section):
+class PatchSpec(SpecSection):
     """The grasp-aligned image cut around each projected grasp (DN generate_gqcnn_dataset.yaml gqcnn)."""
 
     crop_px: int = Field(96, ge=2, le=4096, description="Crop size before resizing (crop_width 96).")
@@ -351,7 +351,7 @@ class PatchSpec(_Section):
         return self
 
 
-class NoiseSpec(_Section):
+class NoiseSpec(SpecSection):
     """Depth noise as Dex-Net applies it at training time (gqcnn trainer _distort)."""
 
     at_generation: bool = Field(
@@ -374,7 +374,7 @@ class NoiseSpec(_Section):
     )
 
 
-class StorageSpec(_Section):
+class StorageSpec(SpecSection):
     """Shard storage."""
 
     format: Literal["zarr", "hdf5"] = Field("zarr", description="Shard format: Zarr v3 groups or HDF5 files.")
@@ -414,7 +414,7 @@ class StorageSpec(_Section):
         return "zstd" if self.format == "zarr" else "lzf"
 
 
-class SchedulerSpec(_Section):
+class SchedulerSpec(SpecSection):
     """Where and how tasks run. None of these fields changes the generated arrays."""
 
     address: str | None = Field(
@@ -431,7 +431,7 @@ class SchedulerSpec(_Section):
     worker_max_calls: int = Field(50, ge=1, description="Recycle a worker process after this many tasks.")
 
 
-class JobSpec(_Section):
+class JobSpec(SpecSection):
     """One dataset-generation job."""
 
     name: str = Field(
@@ -499,11 +499,11 @@ class JobSpec(_Section):
 class SpecError(ValueError):
     """A job spec that cannot be used. ``problems`` holds one line per fault; ``str()`` names the source."""
 
-    def __init__(self, source: str, problems: list[str]):
+    def __init__(self, source: str, problems: list[str], kind: str = "job spec"):
         self.source = source
         self.problems = problems
         lines = "\n".join(f"  - {p}" for p in problems)
-        super().__init__(f"invalid job spec {source}: {len(problems)} problem(s)\n{lines}")
+        super().__init__(f"invalid {kind} {source}: {len(problems)} problem(s)\n{lines}")
 
 
 class _UniqueKeySafeLoader(yaml.SafeLoader):
@@ -538,15 +538,16 @@ def _allowed_keys(model: type[BaseModel], loc: tuple[Any, ...]) -> list[str]:
     return sorted(model.model_fields)
 
 
-def describe_errors(exc: ValidationError) -> list[str]:
-    """One readable line per pydantic error: field path, offending value, what is allowed."""
+def describe_errors(exc: ValidationError, model: type[BaseModel] | None = None) -> list[str]:
+    """One readable line per pydantic error: field path, offending value, what is allowed (keys of ``model``,
+    by default :class:`JobSpec`)."""
     problems = []
     for err in exc.errors(include_url=False):
         loc = tuple(err["loc"])
         path = _field_path(loc)
         value = err.get("input")
         if err["type"] == "extra_forbidden":
-            allowed = ", ".join(_allowed_keys(JobSpec, loc))
+            allowed = ", ".join(_allowed_keys(model or JobSpec, loc))
             problems.append(f"{path}: unknown key (value {value!r}); allowed keys here: {allowed}")
             continue
         msg = err["msg"].removeprefix("Value error, ")
@@ -570,18 +571,22 @@ def parse_spec(data: Any, source: str = "<spec>") -> JobSpec:
         raise SpecError(source, describe_errors(exc)) from None
 
 
-def load_spec(path: str | Path) -> JobSpec:
-    """Read and validate a YAML job spec with a safe loader; raise :class:`SpecError` on any fault."""
+def read_yaml(path: str | Path, kind: str = "job spec") -> Any:
+    """A YAML file read with a safe loader that refuses duplicate keys; raise :class:`SpecError` on any fault."""
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
-        raise SpecError(str(path), [f"cannot read the file: {exc.strerror or exc}"]) from None
+        raise SpecError(str(path), [f"cannot read the file: {exc.strerror or exc}"], kind) from None
     try:
-        data = yaml.load(text, Loader=_UniqueKeySafeLoader)  # noqa: S506 - a SafeLoader subclass
+        return yaml.load(text, Loader=_UniqueKeySafeLoader)  # noqa: S506 - a SafeLoader subclass
     except yaml.YAMLError as exc:
-        raise SpecError(str(path), [f"not valid YAML: {exc}"]) from None
-    return parse_spec(data, str(path))
+        raise SpecError(str(path), [f"not valid YAML: {exc}"], kind) from None
+
+
+def load_spec(path: str | Path) -> JobSpec:
+    """Read and validate a YAML job spec with a safe loader; raise :class:`SpecError` on any fault."""
+    return parse_spec(read_yaml(path), str(path))
 
 
 def json_schema() -> dict[str, Any]:

@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 
 from factory.dataset import Dataset, DatasetError, open_dataset, write_json
+from factory.plotting import pyplot, save_figure
 from factory.storage import write_file_atomic
 
 DEXNET2_POSITIVE_FRACTION = 0.212  # Dex-Net 2.0 at δ = 0.002 (RSS §IV-B2; dexnet2-facts.md §7)
@@ -75,7 +76,7 @@ def dataset_threshold(ds: Dataset) -> float:
     return float(quality.get("label_threshold", DEXNET2_THRESHOLD))
 
 
-def _shard_table(ds: Dataset) -> list[dict[str, Any]]:
+def shard_table(ds: Dataset) -> list[dict[str, Any]]:
     """The shard rows, checked to tile [0, N) in order."""
     shards = ds.meta.get("shards")
     if not isinstance(shards, list):
@@ -110,7 +111,7 @@ def compute_stats(ds: Dataset, threshold: float | None = None) -> dict[str, Any]
 def _compute(ds: Dataset, threshold: float | None) -> tuple[dict[str, Any], np.ndarray]:
     """(statistics, positives per block of ``ds.chunk`` rows), in one pass over the label fields."""
     threshold = dataset_threshold(ds) if threshold is None else float(threshold)
-    shards = _shard_table(ds)
+    shards = shard_table(ds)
     starts = np.array([int(s["start"]) for s in shards], dtype=np.int64)
     n_shards = len(shards)
     positives = np.zeros(n_shards, dtype=np.int64)
@@ -374,28 +375,8 @@ def gallery_image(
 # -- plots -----------------------------------------------------------------------------------------------------
 
 
-def _pyplot():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def _save(fig, path: Path) -> None:
-    buffer = io.BytesIO()
-    try:
-        fig.savefig(buffer, format="png", dpi=100)
-    finally:
-        import matplotlib.pyplot as plt
-
-        plt.close(fig)
-    write_file_atomic(path, buffer.getvalue())
-
-
 def _plot_epsilon(stats: dict[str, Any], path: Path) -> None:
-    plt = _pyplot()
+    plt = pyplot()
     h = stats["robust_epsilon"]["histogram"]
     delta = stats["threshold"]
     fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(10, 4.5), gridspec_kw={"width_ratios": [1, 5]})
@@ -411,11 +392,11 @@ def _plot_epsilon(stats: dict[str, Any], path: Path) -> None:
         ax1.legend(loc="upper left")
     ax1.set_title(f"{stats['num_datapoints']:,} datapoints, {_pct(stats['positive_fraction'])} with ε > δ = {delta:g}")
     fig.tight_layout()
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def _plot_families(stats: dict[str, Any], path: Path) -> None:
-    plt = _pyplot()
+    plt = pyplot()
     names = list(stats["families"])
     fams = [stats["families"][n] for n in names]
     fracs = [f["positive_fraction"] or 0.0 for f in fams]
@@ -440,11 +421,11 @@ def _plot_families(stats: dict[str, Any], path: Path) -> None:
     ax.legend(loc="upper left", fontsize=8)
     ax.tick_params(axis="x", labelrotation=30)
     fig.tight_layout()
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def _plot_per_object(stats: dict[str, Any], path: Path) -> None:
-    plt = _pyplot()
+    plt = pyplot()
     objects = stats["objects"]
     fig, ax = plt.subplots(figsize=(8, 4.5))
     if len(objects) <= 40:
@@ -465,7 +446,7 @@ def _plot_per_object(stats: dict[str, Any], path: Path) -> None:
     dpo = stats["datapoints_per_object"]
     ax.set_title(f"datapoints per object: min {dpo['min']}, median {dpo['median']}, max {dpo['max']}")
     fig.tight_layout()
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 # -- the dataset card ------------------------------------------------------------------------------------------

@@ -65,3 +65,63 @@ def tiny_dataset(tiny_job, tmp_path_factory) -> Path:
     target = tmp_path_factory.mktemp("tiny-ds") / "ds"
     merge_job(str(tiny_job), target, progress=False)
     return target
+
+
+def write_separable(root: Path, n: int = 1200, chunk: int = 250, seed: int = 3) -> dict:
+    """A merged-dataset folder whose label is visible in the image: positives have a 3 cm deep square pit at the
+    centre of a table 0.6–0.8 m away, negatives a 3 cm high square bump; both with 1 mm pixel noise. Gripper depth
+    0.68–0.72 m, unrelated to the label. About 30 % positive, three splits (image-, pose- and object-wise);
+    object labels in blocks of 50 rows, families 'pit' and 'bump' recorded per 50-row shard row."""
+    import numpy as np
+    import zarr
+
+    from factory.dataset import DATASET_FILE, ZARR_DATA, save_split, write_json
+
+    rng = np.random.default_rng(seed)
+    positive = rng.random(n) < 0.3
+    table = rng.uniform(0.6, 0.8, n).astype(np.float32)[:, None, None, None]
+    images = table + 0.001 * rng.standard_normal((n, 32, 32, 1)).astype(np.float32)
+    images[:, 12:20, 12:20, 0] += np.where(positive, 0.03, -0.03)[:, None, None].astype(np.float32)
+    poses = np.zeros((n, 7), np.float32)
+    poses[:, 2] = rng.uniform(0.68, 0.72, n)
+    arrays = {
+        "depth_ims_tf_table": images.astype(np.float32),
+        "hand_poses": poses,
+        "robust_ferrari_canny": np.where(positive, 0.01, 0.0).astype(np.float32),
+        "obj_labels": (np.arange(n) // 50).astype(np.uint32),
+    }
+    root.mkdir(parents=True)
+    group = zarr.open_group(str(root / ZARR_DATA), mode="w")
+    for k, a in arrays.items():
+        group.create_array(k, shape=a.shape, dtype=a.dtype, chunks=(chunk, *a.shape[1:]))[:] = a
+    order = rng.permutation(n)
+    cut = int(0.8 * n)
+    save_split(root, "image_wise", order[:cut], order[cut:])
+    objects = arrays["obj_labels"]
+    in_train = objects < int(0.8 * objects.max() + 1)
+    save_split(root, "object_wise", np.flatnonzero(in_train), np.flatnonzero(~in_train))
+    save_split(root, "stable_pose_wise", np.flatnonzero(in_train), np.flatnonzero(~in_train))
+    shards = [
+        {"shard_id": f"s{i}", "object_id": f"o{i}", "family": "pit" if i % 2 else "bump", "start": s, "count": 50}
+        for i, s in enumerate(range(0, n, 50))
+    ]
+    write_json(
+        root / DATASET_FILE,
+        {
+            "num_datapoints": n,
+            "storage": {"format": "zarr", "path": ZARR_DATA, "chunk": chunk},
+            "fields": {k: {"dtype": a.dtype.name, "shape": list(a.shape[1:])} for k, a in arrays.items()},
+            "version_id": f"separable-{n}-{seed}",
+            "config": {"quality": {"label_threshold": 0.002}},
+            "shards": shards,
+        },
+    )
+    return arrays
+
+
+@pytest.fixture(scope="session")
+def separable_dataset(tmp_path_factory) -> Path:
+    """A small dataset whose labels a GQ-CNN can learn quickly (see write_separable); read-only."""
+    root = tmp_path_factory.mktemp("separable") / "ds"
+    write_separable(root)
+    return root

@@ -1,0 +1,99 @@
+"""Checkpoints as safetensors files: tensors only, never pickles, written atomically.
+
+A checkpoint holds the model's state (weights and the normalisation buffers ``im_mean``, ``im_std``, ``pose_mean``,
+``pose_std``) under ``model.<name>``, optionally the SGD momentum buffers under ``optim.<index>`` (index of the
+parameter in ``model.parameters()`` order), and a JSON ``state`` in the file's metadata: the step, epoch and batch
+where training continues, the model variant and the dataset version. ``last.safetensors`` has all three;
+``best.safetensors`` the model and state only.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load as load_bytes
+from safetensors.torch import save as save_bytes
+
+from factory.storage import write_file_atomic
+from workers.learning.gqcnn import GQCNN
+
+FORMAT = "grasp-factory-gqcnn/1"
+MODEL_PREFIX = "model."
+OPTIM_PREFIX = "optim."
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that cannot be used; the message names the file and why."""
+
+
+def save_checkpoint(
+    path: Path, model: torch.nn.Module, state: dict[str, Any], optimizer: torch.optim.Optimizer | None = None
+) -> None:
+    """Write ``model`` (and ``optimizer``'s momentum buffers) with ``state`` to ``path`` atomically."""
+    tensors = {MODEL_PREFIX + k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+    if optimizer is not None:
+        params = [p for group in optimizer.param_groups for p in group["params"]]
+        for i, p in enumerate(params):
+            buf = optimizer.state.get(p, {}).get("momentum_buffer")
+            if buf is not None:
+                tensors[f"{OPTIM_PREFIX}{i}"] = buf.detach().cpu().contiguous()
+    metadata = {"format": FORMAT, "state": json.dumps(state, sort_keys=True)}
+    write_file_atomic(path, save_bytes(tensors, metadata=metadata))
+
+
+def read_checkpoint(path: Path) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+    """The tensors and the ``state`` of a checkpoint file; refuses anything else."""
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise CheckpointError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    try:
+        tensors = load_bytes(data)
+        header_len = int.from_bytes(data[:8], "little")
+        metadata = json.loads(data[8 : 8 + header_len]).get("__metadata__") or {}
+    except (SafetensorError, ValueError, RuntimeError) as exc:
+        raise CheckpointError(f"{path}: not a readable safetensors file ({exc})") from None
+    if metadata.get("format") != FORMAT:
+        raise CheckpointError(f"{path}: format {metadata.get('format')!r}, expected {FORMAT!r}")
+    try:
+        state = json.loads(metadata["state"])
+    except (KeyError, ValueError) as exc:
+        raise CheckpointError(f"{path}: no readable training state in its metadata ({exc})") from None
+    return tensors, state
+
+
+def load_model(path: Path, device: str | torch.device = "cpu") -> tuple[GQCNN, dict[str, Any]]:
+    """The GQ-CNN of a checkpoint (weights and normalisation), in eval mode, and its state."""
+    tensors, state = read_checkpoint(path)
+    model = GQCNN(state.get("variant", "2017"))
+    load_state(model, tensors, path)
+    return model.to(device).eval(), state
+
+
+def load_state(model: torch.nn.Module, tensors: dict[str, torch.Tensor], path: Path) -> None:
+    """Load the ``model.`` tensors into ``model``, refusing missing, extra or misshapen ones by name."""
+    weights = {k[len(MODEL_PREFIX) :]: v for k, v in tensors.items() if k.startswith(MODEL_PREFIX)}
+    expected = model.state_dict()
+    missing, extra = sorted(set(expected) - set(weights)), sorted(set(weights) - set(expected))
+    if missing or extra:
+        raise CheckpointError(f"{path}: tensors do not match the model (missing {missing}, unexpected {extra})")
+    for k, v in weights.items():
+        if tuple(v.shape) != tuple(expected[k].shape):
+            raise CheckpointError(f"{path}: {k} has shape {tuple(v.shape)}, the model {tuple(expected[k].shape)}")
+    model.load_state_dict(weights)
+
+
+def load_optimizer(optimizer: torch.optim.Optimizer, tensors: dict[str, torch.Tensor], path: Path) -> None:
+    """Restore the momentum buffers saved by :func:`save_checkpoint`."""
+    params = [p for group in optimizer.param_groups for p in group["params"]]
+    for i, p in enumerate(params):
+        buf = tensors.get(f"{OPTIM_PREFIX}{i}")
+        if buf is None:
+            continue
+        if buf.shape != p.shape:
+            raise CheckpointError(f"{path}: momentum buffer {i} has shape {tuple(buf.shape)}, not {tuple(p.shape)}")
+        optimizer.state[p]["momentum_buffer"] = buf.to(p.device, p.dtype).clone()

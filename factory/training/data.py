@@ -1,0 +1,155 @@
+"""What training reads from a dataset: labels, the normalisation statistics, the noise model, object families.
+
+Everything is read in whole chunks (``Dataset.blocks`` or chunk reads), never a full copy of the images: a
+6.7 M-datapoint dataset is scanned with one chunk in memory at a time.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from factory.dataset import Dataset, DatasetError
+from factory.reader import DEFAULT_FIELDS
+from factory.spec import NoiseSpec, SpecError
+from factory.stats import dataset_threshold, shard_table
+
+IMAGE_FIELD, POSE_FIELD, QUALITY_FIELD = DEFAULT_FIELDS
+POSE_COLUMN = 2  # hand_poses column 2: the gripper depth, metres (Dex-Net 2.0's pose input)
+
+
+class TrainingDataError(DatasetError):
+    """A dataset or split that cannot be trained or evaluated on; the message names it and why."""
+
+
+@dataclass(frozen=True)
+class SplitData:
+    """A split's parts with their labels: positions into the merged arrays (sorted) and 0/1 labels."""
+
+    train: np.ndarray  # (n_train,) int64
+    val: np.ndarray  # (n_val,) int64
+    train_labels: np.ndarray  # (n_train,) int64
+    val_labels: np.ndarray  # (n_val,) int64
+    threshold: float
+
+
+def labels_of(ds: Dataset, threshold: float) -> np.ndarray:
+    """Labels (N,) int64 of every datapoint: robust ε > δ at the stored precision (as the reader and stats)."""
+    eps = ds.read(QUALITY_FIELD)
+    if not np.isfinite(eps).all():
+        raise TrainingDataError(f"{ds.root}: {QUALITY_FIELD} holds NaN or infinite values")
+    return (eps > eps.dtype.type(threshold)).astype(np.int64)
+
+
+def load_split(ds: Dataset, split: str, *, require_train: bool = True) -> SplitData:
+    """The split's train and val parts and labels, refused when a part needed is empty or single-class."""
+    for name in (IMAGE_FIELD, POSE_FIELD, QUALITY_FIELD):
+        if name not in ds.fields:
+            raise TrainingDataError(f"{ds.root}: no field {name!r}, needed for training")
+    train, val = ds.split(split)
+    threshold = dataset_threshold(ds)
+    labels = labels_of(ds, threshold)
+    data = SplitData(train, val, labels[train], labels[val], threshold)
+    if require_train:
+        if not len(train):
+            raise TrainingDataError(f"{ds.root}: split {split!r} has no training datapoints")
+        if len(np.unique(data.train_labels)) < 2:
+            only = "positive" if data.train_labels[0] else "negative"
+            raise TrainingDataError(
+                f"{ds.root}: the training part of split {split!r} is single-class (all {len(train):,} {only} at "
+                f"δ = {threshold}); a classifier cannot be trained on it"
+            )
+    if not len(val):
+        raise TrainingDataError(f"{ds.root}: split {split!r} has no validation datapoints")
+    return data
+
+
+def sample_chunks(indices: np.ndarray, chunk: int, limit: int | None, rng: np.random.Generator) -> np.ndarray:
+    """``indices`` (sorted, int64), or when ``limit`` is below their count, those of whole randomly chosen chunks
+    (in random order, until at least ``limit`` are taken), returned sorted."""
+    if limit is None or limit >= len(indices):
+        return indices
+    chunks = indices // chunk
+    ids, counts = np.unique(chunks, return_counts=True)
+    order = rng.permutation(len(ids))
+    taken = order[: int(np.searchsorted(np.cumsum(counts[order]), limit)) + 1]
+    return indices[np.isin(chunks, ids[taken])]
+
+
+def normalization(ds: Dataset, indices: np.ndarray) -> dict[str, Any]:
+    """Image mean/std (one scalar each, over every pixel) and gripper-depth mean/std of the datapoints ``indices``.
+
+    gqcnn ``_compute_data_metrics``: the image statistics over all pixels of the training datapoints; the pose
+    statistics per column of ``hand_poses`` with a zero std replaced by 1, then the depth column taken. Computed
+    chunk by chunk in float64 (sums of x and x², so the result does not depend on the chunking beyond rounding).
+
+    Returns ``{"im_mean", "im_std" (metres), "pose_mean", "pose_std" (lists of one value, metres), "count"}``.
+    """
+    if not len(indices):
+        raise TrainingDataError(f"{ds.root}: no datapoints to compute normalisation statistics from")
+    n_pix = int(np.prod(ds.fields[IMAGE_FIELD]["shape"]))
+    sums = np.zeros(2)
+    pose_sums = np.zeros((2, 1))
+    chunks = indices // ds.chunk
+    for c in np.unique(chunks):
+        rows = indices[chunks == c] - c * ds.chunk
+        start = int(c) * ds.chunk
+        stop = min(start + ds.chunk, ds.num_datapoints)
+        images = ds.read(IMAGE_FIELD, start, stop)[rows].astype(np.float64)
+        poses = ds.read(POSE_FIELD, start, stop)[rows][:, [POSE_COLUMN]].astype(np.float64)
+        sums += (images.sum(), np.square(images).sum())
+        pose_sums += np.stack([poses.sum(axis=0), np.square(poses).sum(axis=0)])
+    n = len(indices)
+    im_mean = sums[0] / (n * n_pix)
+    im_var = max(sums[1] / (n * n_pix) - im_mean**2, 0.0)
+    pose_mean = pose_sums[0] / n
+    pose_std = np.sqrt(np.maximum(pose_sums[1] / n - pose_mean**2, 0.0))
+    pose_std[pose_std == 0] = 1.0
+    im_std = float(np.sqrt(im_var)) or 1.0
+    if not all(np.isfinite([im_mean, im_std, *pose_mean, *pose_std])):
+        raise TrainingDataError(f"{ds.root}: {IMAGE_FIELD} or {POSE_FIELD} holds NaN or infinite values")
+    return {
+        "im_mean": float(im_mean),
+        "im_std": im_std,
+        "pose_mean": [float(v) for v in pose_mean],
+        "pose_std": [float(v) for v in pose_std],
+        "count": n,
+    }
+
+
+def dataset_noise(ds: Dataset) -> tuple[NoiseSpec, bool]:
+    """The noise section of the job that made ``ds`` (Dex-Net defaults when it has none) and whether that job
+    already applied it to the stored images (``at_generation``)."""
+    config = ds.meta.get("config")
+    section = config.get("noise") if isinstance(config, dict) else None
+    if section is None:
+        return NoiseSpec(), False
+    try:
+        spec = NoiseSpec.model_validate(section)
+    except ValueError as exc:
+        raise SpecError(f"{ds.root}/dataset.json", [f"config.noise: {exc}"]) from None
+    return spec, spec.at_generation
+
+
+def training_noise(ds: Dataset, noise: bool, override: NoiseSpec | None) -> NoiseSpec | None:
+    """The noise model training adds: the override, else the dataset job's, and none when the images were
+    already made noisy at generation (Dex-Net added noise once, at training) or ``noise`` is off."""
+    if not noise:
+        return None
+    if override is not None:
+        return override
+    spec, at_generation = dataset_noise(ds)
+    return None if at_generation else spec
+
+
+def row_families(ds: Dataset) -> np.ndarray | None:
+    """The object family of every datapoint (N,) object array, from the shard table; None when no row has one."""
+    shards = shard_table(ds)
+    if not any(s.get("family") for s in shards):
+        return None
+    families = np.empty(ds.num_datapoints, dtype=object)
+    for s in shards:
+        families[int(s["start"]) : int(s["start"]) + int(s["count"])] = s.get("family") or "(none)"
+    return families

@@ -1,0 +1,402 @@
+"""The GQ-CNN training loop: one process, or one rank of a distributed (DDP) run.
+
+``train`` reads a merged dataset through :mod:`factory.reader` (chunk-local, no full copy), augments each batch in
+the loader workers (:class:`workers.learning.augment.Augmentation`, keyed by the batch's place in training), trains
+:class:`workers.learning.gqcnn.GQCNN` with SGD + momentum under gqcnn's staircase decay, evaluates on the split's
+validation part, and writes the run folder (:mod:`factory.training.run_files`). Rank 0 does all the writing.
+
+Determinism: the initial weights, the epoch orders and every noise draw derive from the spec's seed, and the batch
+sequence does not depend on the number of loader workers, so on one CPU the same spec and dataset give the same
+weights, and a run resumed from ``last.safetensors`` (model, momentum, step and batch position) ends with the same
+weights as one that was never interrupted.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+from factory.dataset import Dataset
+from factory.provenance import code_version, package_versions
+from factory.reader import GraspDataset, iter_batches, make_train_loader
+from factory.seeding import derive_seed, rng_for
+from factory.training import run_files as rf
+from factory.training.checkpoint import (
+    load_optimizer,
+    load_state,
+    read_checkpoint,
+    save_checkpoint,
+)
+from factory.training.data import load_split, normalization, sample_chunks, training_noise
+from factory.training.report import write_card, write_plots
+from factory.training.spec import TrainSpec, parse_train_spec
+from workers.learning.augment import Augmentation
+from workers.learning.gqcnn import GQCNN
+from workers.learning.metrics import classification_metrics
+from workers.learning.schedule import staircase_lr
+
+TRAINING_PACKAGES = ("safetensors", "tensorboardX", "scikit-learn")
+
+
+@dataclass(frozen=True)
+class World:
+    """This process's place in a distributed run (rank 0 of 1 when alone)."""
+
+    rank: int = 0
+    size: int = 1
+
+    @property
+    def main(self) -> bool:
+        return self.rank == 0
+
+
+@dataclass
+class TrainResult:
+    run: Path
+    steps: int
+    epochs_done: float
+    final: dict[str, Any]
+    best: dict[str, Any] | None
+    seconds: float
+    images_per_s: float
+
+
+def resolve_device(device: str) -> torch.device:
+    """'cpu', 'cuda' (refused when no GPU is visible) or 'auto' (cuda when available)."""
+    if device == "auto":
+        device = "cuda" if torch.cuda.is_available() else "cpu"
+    if device == "cuda" and not torch.cuda.is_available():
+        raise rf.RunError("--device cuda: no CUDA GPU is visible to torch on this machine")
+    if device not in ("cpu", "cuda"):
+        raise rf.RunError(f"device must be cpu, cuda or auto, not {device!r}")
+    return torch.device(device)
+
+
+def _torch_seed(seed: int, *parts: str) -> torch.Generator:
+    return torch.Generator().manual_seed(derive_seed(seed, *parts) % 2**63)
+
+
+def _record(spec: TrainSpec, ds: Dataset, split, norm: dict[str, Any], noise, device: str, world: World) -> dict:
+    packages = package_versions()
+    from importlib.metadata import PackageNotFoundError, version
+
+    for name in TRAINING_PACKAGES:
+        try:
+            packages[name] = version(name)
+        except PackageNotFoundError:
+            packages[name] = None
+    return {
+        "format_version": rf.FORMAT_VERSION,
+        "spec": spec.model_dump(mode="json"),
+        "dataset": {
+            "path": str(ds.root.resolve()),
+            "version_id": ds.version,
+            "split": spec.split,
+            "train": len(split.train),
+            "val": len(split.val),
+            "train_positive_fraction": float(split.train_labels.mean()),
+            "val_positive_fraction": float(split.val_labels.mean()),
+            "threshold": split.threshold,
+        },
+        "normalization": norm,
+        "noise": None if noise is None else noise.model_dump(mode="json"),
+        "device": device,
+        "world_size": world.size,
+        "code": code_version(),
+        "packages": packages,
+    }
+
+
+def _check_resume(run: Path, spec: TrainSpec, ds: Dataset) -> dict[str, Any]:
+    record = rf.read_record(run)
+    stored = parse_train_spec(record["spec"], str(run / rf.TRAIN_FILE))
+    diffs = rf.differences(stored.model_dump(mode="json"), spec.model_dump(mode="json"))
+    if diffs:
+        raise rf.RunError(f"{run}: --resume with a different training spec; stored → given:\n  " + "\n  ".join(diffs))
+    if record["dataset"].get("version_id") != ds.version:
+        raise rf.RunError(
+            f"{run}: trained on dataset version {record['dataset'].get('version_id')}, "
+            f"but {ds.root} is version {ds.version}"
+        )
+    return record
+
+
+def predict(
+    model: torch.nn.Module, dataset: GraspDataset, positions: np.ndarray, batch_size: int, device: torch.device
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """Labels (n,) int64 and p(robust) (n,) float64 of items ``positions`` of ``dataset``, and the summed
+    cross-entropy (nats). Inputs are the stored images, without noise or symmetries."""
+    model.eval()
+    labels, probs, loss = [], [], 0.0
+    with torch.no_grad(), _autocast(device):
+        for i in range(0, len(positions), batch_size):
+            batch = dataset.batch(positions[i : i + batch_size])
+            image, pose = _inputs(batch, device)
+            logits = model(image, pose).float()
+            loss += float(F.cross_entropy(logits, batch["label"].to(device), reduction="sum"))
+            probs.append(torch.softmax(logits, 1)[:, 1].double().cpu().numpy())
+            labels.append(batch["label"].numpy())
+    if not probs:
+        return np.zeros(0, np.int64), np.zeros(0), 0.0
+    return np.concatenate(labels), np.concatenate(probs), loss
+
+
+def _inputs(batch: dict[str, torch.Tensor], device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
+    image = batch["image"].to(device, non_blocking=True)
+    if device.type == "cuda":
+        image = image.contiguous(memory_format=torch.channels_last)
+    return image, batch["pose"].to(device, non_blocking=True)
+
+
+def _autocast(device: torch.device):
+    """bf16 autocast on a GPU; nothing on the CPU (where training stays float32 and deterministic)."""
+    if device.type == "cuda":
+        return torch.autocast("cuda", dtype=torch.bfloat16)
+    return contextlib.nullcontext()
+
+
+def evaluate_model(
+    model: torch.nn.Module, dataset: GraspDataset, positions: np.ndarray, batch_size: int, device: torch.device
+) -> tuple[dict[str, Any], np.ndarray, np.ndarray]:
+    """Metrics of ``model`` on items ``positions`` of ``dataset``; also the labels and probabilities."""
+    labels, probs, loss = predict(model, dataset, positions, batch_size, device)
+    metrics = classification_metrics(labels, probs)
+    metrics["loss"] = loss / len(positions)
+    return metrics, labels, probs
+
+
+def _progress(enabled: bool) -> Progress:
+    return Progress(
+        TextColumn("[bold]train[/bold] epoch {task.fields[epoch]}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("loss {task.fields[loss]:.4f}  {task.fields[rate]:,.0f} img/s"),
+        TimeRemainingColumn(),
+        disable=not enabled,
+        console=Console(stderr=True),
+    )
+
+
+def train(
+    dataset_dir: str | Path,
+    run_dir: str | Path,
+    spec: TrainSpec,
+    *,
+    device: str = "cpu",
+    resume: bool = False,
+    progress: bool = True,
+    world: World | None = None,
+    on_checkpoint: Callable[[Path, dict[str, Any]], None] | None = None,
+) -> TrainResult:
+    """Train a GQ-CNN on ``spec.split`` of the dataset at ``dataset_dir`` into the run folder ``run_dir``.
+
+    ``resume`` continues from ``RUN/checkpoints/last.safetensors`` (refused unless the stored spec and dataset
+    version equal the given ones). ``world`` is this process's rank in a DDP run (torch.distributed initialised by
+    the caller); only rank 0 evaluates and writes. ``on_checkpoint(path, metrics)`` is called on rank 0 after each
+    evaluation's checkpoint (Ray Train reports it).
+    """
+    world = world or World()
+    run = Path(run_dir)
+    dev = resolve_device(device)
+    ds = Dataset(dataset_dir)
+    if world.main and not resume and (run / rf.TRAIN_FILE).exists():
+        raise rf.RunError(f"{run}: already holds a training run; continue it with --resume or choose another --out")
+    if resume and not rf.last_checkpoint(run).exists():
+        raise rf.RunError(f"{run}: nothing to resume (no {rf.CHECKPOINTS}/{rf.LAST})")
+    record = _check_resume(run, spec, ds) if resume else None
+    split = load_split(ds, spec.split)
+    noise = training_noise(ds, spec.augment.noise, spec.augment.noise_model)
+
+    if record is not None:
+        norm = record["normalization"]
+    else:
+        sample = sample_chunks(
+            split.train, ds.chunk, spec.normalization_max_datapoints, rng_for(spec.seed, "normalization")
+        )
+        norm = normalization(ds, sample)
+        if world.main:
+            run.mkdir(parents=True, exist_ok=True)
+            record = _record(spec, ds, split, norm, noise, dev.type, world)
+            rf.write_record(run, record)
+
+    model = GQCNN(spec.model.variant)
+    model.reset_parameters(_torch_seed(spec.seed, "init"))
+    model.set_normalization(norm["im_mean"], norm["im_std"], norm["pose_mean"], norm["pose_std"])
+    model.to(dev)
+    if dev.type == "cuda":
+        model = model.to(memory_format=torch.channels_last)
+    opt = spec.optimizer
+    optimizer = torch.optim.SGD(
+        model.parameters(), lr=opt.base_lr, momentum=opt.momentum, weight_decay=opt.l2_regularizer
+    )
+    state = {"step": 0, "epoch": 0, "batch": 0, "best": None, "loss_sum": 0.0, "loss_count": 0}
+    if resume:
+        tensors, saved = read_checkpoint(rf.last_checkpoint(run))
+        load_state(model, tensors, rf.last_checkpoint(run))
+        load_optimizer(optimizer, tensors, rf.last_checkpoint(run))
+        state.update({k: saved[k] for k in state if k in saved})
+    trainable: torch.nn.Module = model
+    if world.size > 1:
+        ids = [dev.index if dev.index is not None else torch.cuda.current_device()] if dev.type == "cuda" else None
+        trainable = torch.nn.parallel.DistributedDataParallel(model, device_ids=ids)
+
+    augmentation = Augmentation(noise, spec.augment.symmetry, derive_seed(spec.seed, "aug"))
+    train_set = GraspDataset(ds.root, spec.split, "train", transform=augmentation)
+    val_set = GraspDataset(ds.root, spec.split, "val")
+    loader = make_train_loader(
+        train_set,
+        spec.batch_size,
+        spec.num_workers,
+        derive_seed(spec.seed, "order"),
+        num_replicas=world.size,
+        rank=world.rank,
+        pin_memory=dev.type == "cuda",
+    )
+    sampler = loader.sampler  # the TrainBatchSampler (batch_size=None: the DataLoader sees it as its sampler)
+    per_epoch = sampler.batches_per_epoch
+    total = spec.epochs * per_epoch if spec.max_steps is None else min(spec.max_steps, spec.epochs * per_epoch)
+    eval_every = max(1, round(spec.eval_every_epochs * per_epoch))
+    num_train = len(split.train)
+
+    metrics_rows = [r for r in rf.read_metrics(run) if r.get("step", 0) <= state["step"]] if world.main else []
+    writer = _tensorboard(run, state["step"]) if world.main else None
+    eval_rng = rng_for(spec.seed, "eval-subset")
+    val_positions = np.arange(len(val_set))
+    last_eval: tuple[dict[str, Any], np.ndarray, np.ndarray] | None = None
+
+    def evaluate(final: bool) -> dict[str, Any]:
+        nonlocal last_eval
+        positions = val_positions
+        if not final and spec.eval_max_datapoints is not None:
+            positions = np.flatnonzero(
+                np.isin(val_set.indices, sample_chunks(val_set.indices, ds.chunk, spec.eval_max_datapoints, eval_rng))
+            )
+        metrics, labels, probs = evaluate_model(model, val_set, positions, spec.eval_batch_size, dev)
+        last_eval = (metrics, labels, probs)
+        model.train()
+        return metrics
+
+    started = time.perf_counter()
+    step_at_start = state["step"]
+    model.train()
+    with _progress(progress and world.main) as bar:
+        task = bar.add_task("train", total=total, completed=state["step"], epoch=state["epoch"] + 1, loss=0.0, rate=0)
+        while state["step"] < total:
+            sampler.set_epoch(state["epoch"], state["batch"])
+            for batch in iter_batches(loader):
+                if state["step"] >= total:
+                    break
+                lr = staircase_lr(
+                    state["step"], opt.base_lr, opt.decay_rate, opt.decay_epochs, spec.batch_size, num_train
+                )
+                for group in optimizer.param_groups:
+                    group["lr"] = lr
+                image, pose = _inputs(batch, dev)
+                with _autocast(dev):
+                    logits = trainable(image, pose)
+                loss = F.cross_entropy(logits.float(), batch["label"].to(dev, non_blocking=True))
+                optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                optimizer.step()
+                value = float(loss.detach())
+                if not math.isfinite(value):
+                    raise rf.RunError(f"training diverged at step {state['step'] + 1}: loss {value} (lr {lr:g})")
+                state["step"] += 1
+                state["batch"] += 1
+                state["loss_sum"] += value
+                state["loss_count"] += 1
+                elapsed = time.perf_counter() - started
+                rate = (state["step"] - step_at_start) * spec.batch_size * world.size / max(elapsed, 1e-9)
+                bar.update(task, completed=state["step"], epoch=state["epoch"] + 1, loss=value, rate=rate)
+                if writer is not None and state["step"] % 10 == 0:
+                    writer.add_scalar("train/loss", value, state["step"])
+                    writer.add_scalar("train/lr", lr, state["step"])
+                done = state["step"] >= total
+                if state["batch"] >= per_epoch:
+                    state["epoch"] += 1
+                    state["batch"] = 0
+                if state["step"] % eval_every == 0 or done:
+                    _barrier(world)
+                    if world.main:
+                        metrics = evaluate(final=done)
+                        row = _metrics_row(state, per_epoch, spec.batch_size, lr, metrics, world)
+                        metrics_rows.append(row)
+                        state["loss_sum"], state["loss_count"] = 0.0, 0
+                        if state["best"] is None or row["val_accuracy"] > state["best"]["val_accuracy"]:
+                            state["best"] = row
+                            save_checkpoint(rf.best_checkpoint(run), model, _ckpt_state(spec, ds, state))
+                        save_checkpoint(rf.last_checkpoint(run), model, _ckpt_state(spec, ds, state), optimizer)
+                        rf.write_metrics(run, metrics_rows)
+                        _log_eval(writer, row)
+                        write_plots(run, metrics_rows, last_eval[1], last_eval[2])
+                        if on_checkpoint is not None:
+                            on_checkpoint(rf.last_checkpoint(run), row)
+                    _barrier(world)
+                elif state["step"] % spec.checkpoint_every_steps == 0 and world.main:
+                    save_checkpoint(rf.last_checkpoint(run), model, _ckpt_state(spec, ds, state), optimizer)
+                if state["batch"] == 0:
+                    break  # the epoch is over: the next set_epoch starts the next one
+    seconds = time.perf_counter() - started
+    images = (state["step"] - step_at_start) * spec.batch_size * world.size
+    if writer is not None:
+        writer.close()
+    final = metrics_rows[-1] if metrics_rows else {}
+    if world.main:
+        write_card(run, rf.read_record(run), metrics_rows, state["best"])
+    return TrainResult(
+        run, state["step"], state["step"] / per_epoch, final, state["best"], seconds, images / max(seconds, 1e-9)
+    )
+
+
+def _barrier(world: World) -> None:
+    if world.size > 1:
+        torch.distributed.barrier()
+
+
+def _ckpt_state(spec: TrainSpec, ds: Dataset, state: dict[str, Any]) -> dict[str, Any]:
+    return {**state, "variant": spec.model.variant, "dataset_version": ds.version, "split": spec.split}
+
+
+def _metrics_row(state: dict[str, Any], per_epoch: int, batch_size: int, lr: float, m: dict, world: World) -> dict:
+    return {
+        "epoch": round(state["step"] / per_epoch, 4),
+        "step": state["step"],
+        "lr": lr,
+        "train_loss": state["loss_sum"] / max(state["loss_count"], 1),
+        "val_loss": m["loss"],
+        "val_accuracy": m["accuracy"],
+        "val_auc": m["auc"],
+        "val_precision": m["precision"],
+        "val_recall": m["recall"],
+        "val_baseline_accuracy": m["baseline_accuracy"],
+        "val_count": m["count"],
+        "val_confusion": m["confusion"],
+        "images_seen": state["step"] * world.size * batch_size,
+    }
+
+
+def _tensorboard(run: Path, step: int):
+    from tensorboardX import SummaryWriter
+
+    # purge_step drops events a resumed run is about to write again.
+    return SummaryWriter(str(run / rf.TENSORBOARD), purge_step=step if step else None)
+
+
+def _log_eval(writer, row: dict[str, Any]) -> None:
+    if writer is None:
+        return
+    for key in ("val_loss", "val_accuracy", "val_auc", "val_precision", "val_recall", "train_loss"):
+        if row.get(key) is not None:
+            writer.add_scalar(key.replace("_", "/", 1), row[key], row["step"])
+    writer.flush()

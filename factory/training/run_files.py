@@ -1,0 +1,99 @@
+"""The files of a training run folder, and the record that ties it to its spec and dataset.
+
+Layout of RUN/::
+
+    train.json                 resolved spec, dataset version and split sizes, normalisation, code and packages
+    train.yaml                 the resolved spec again, as a file `factory train --config` takes
+    metrics.jsonl              one JSON object per evaluation
+    checkpoints/last.safetensors, best.safetensors
+    plots/*.png                loss and accuracy curves, ROC and precision-recall curves
+    tensorboard/               TensorBoard event files
+    README.md                  the model card
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from factory.dataset import write_json
+from factory.storage import write_file_atomic
+
+TRAIN_FILE = "train.json"
+SPEC_FILE = "train.yaml"
+METRICS_FILE = "metrics.jsonl"
+CHECKPOINTS = "checkpoints"
+LAST = "last.safetensors"
+BEST = "best.safetensors"
+PLOTS = "plots"
+TENSORBOARD = "tensorboard"
+CARD = "README.md"
+FORMAT_VERSION = 1
+
+
+class RunError(ValueError):
+    """A run folder that cannot be used as asked (exists, differs, damaged); the message names it and why."""
+
+
+def last_checkpoint(run: Path) -> Path:
+    return run / CHECKPOINTS / LAST
+
+
+def best_checkpoint(run: Path) -> Path:
+    return run / CHECKPOINTS / BEST
+
+
+def write_record(run: Path, record: dict[str, Any]) -> None:
+    """``train.json`` and ``train.yaml`` (the spec alone)."""
+    write_json(run / TRAIN_FILE, record)
+    text = yaml.safe_dump(record["spec"], sort_keys=False, allow_unicode=True)
+    write_file_atomic(run / SPEC_FILE, text.encode("utf-8"))
+
+
+def read_record(run: Path) -> dict[str, Any]:
+    path = run / TRAIN_FILE
+    try:
+        record = json.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise RunError(f"{path}: cannot read ({exc.strerror or exc}); is {run} a training run?") from None
+    except ValueError as exc:
+        raise RunError(f"{path}: not valid JSON ({exc})") from None
+    if not isinstance(record, dict) or record.get("format_version") != FORMAT_VERSION:
+        raise RunError(f"{path}: not a training record of format {FORMAT_VERSION}")
+    for key in ("spec", "dataset", "normalization"):
+        if not isinstance(record.get(key), dict):
+            raise RunError(f"{path}: no {key!r} section")
+    return record
+
+
+def read_metrics(run: Path) -> list[dict[str, Any]]:
+    path = run / METRICS_FILE
+    if not path.exists():
+        return []
+    rows = []
+    for n, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
+        if line.strip():
+            try:
+                rows.append(json.loads(line))
+            except ValueError as exc:
+                raise RunError(f"{path}: line {n} is not JSON ({exc})") from None
+    return rows
+
+
+def write_metrics(run: Path, rows: list[dict[str, Any]]) -> None:
+    """Rewrite ``metrics.jsonl`` whole, atomically (it is small: one line per evaluation)."""
+    text = "".join(json.dumps(r, sort_keys=True, allow_nan=False) + "\n" for r in rows)
+    write_file_atomic(run / METRICS_FILE, text.encode("utf-8"))
+
+
+def differences(a: Any, b: Any, path: str = "") -> list[str]:
+    """Paths where two JSON values differ, as 'path: a → b' lines."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        out = []
+        for k in sorted(set(a) | set(b)):
+            out += differences(a.get(k), b.get(k), f"{path}.{k}" if path else str(k))
+        return out
+    return [] if a == b else [f"{path or '(value)'}: {a!r} → {b!r}"]

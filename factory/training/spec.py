@@ -1,0 +1,151 @@
+"""Training specs: the validated description of one GQ-CNN training run (YAML, like job specs).
+
+Every default is Dex-Net 2.0's (``dexnet2-facts.md`` §6): the seed overview and RSS paper where they give a number
+(batch 128, 5 epochs, the 90° symmetries), otherwise gqcnn's release. Each field's description names its source and
+says where we chose between conflicting sources. A training spec has ``kind: train`` at its top level, which tells
+it apart from a job spec in ``jobs/``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import Field, ValidationError, model_validator
+
+from factory.dataset import SPLIT_NAMES
+from factory.spec import NoiseSpec, SpecError, SpecSection, describe_errors, read_yaml
+
+KIND = "train"
+SplitName = Literal["image_wise", "stable_pose_wise", "object_wise"]
+assert set(SplitName.__args__) == set(SPLIT_NAMES)  # noqa: S101 - a definition check, not input validation
+
+
+class ModelSpec(SpecSection):
+    """The network."""
+
+    variant: Literal["2017", "head"] = Field(
+        "2017",
+        description="2017: the paper's GQ-CNN (one max-pool, 18,025,826 parameters, RSS Fig. 4, GQ-2017 configs); "
+        "head: gqcnn HEAD's replication net (a second max-pool, 5,442,914 parameters).",
+    )
+
+
+class OptimizerSpec(SpecSection):
+    """SGD with momentum and gqcnn's staircase exponential decay."""
+
+    base_lr: float = Field(0.01, gt=0.0, le=10.0, allow_inf_nan=False, description="Initial learning rate (0.01).")
+    momentum: float = Field(0.9, ge=0.0, lt=1.0, description="SGD momentum (0.9, RSS).")
+    decay_rate: float = Field(0.95, gt=0.0, le=1.0, description="Learning-rate factor per decay (0.95, staircase).")
+    decay_epochs: float = Field(
+        0.2,
+        gt=0.0,
+        le=1000.0,
+        allow_inf_nan=False,
+        description="Epochs between decays (gqcnn decay_step_multiplier). 0.2 is GQ-2017's, the code of the paper's "
+        "network, and over the paper's 5 epochs decays the rate to 0.95^25 ≈ 0.28 of base_lr; gqcnn HEAD uses 0.66 "
+        "(the rate would end at 0.68 of base_lr after 5 epochs) and cfeab30 0.5.",
+    )
+    l2_regularizer: float = Field(
+        0.0005,
+        ge=0.0,
+        le=1.0,
+        allow_inf_nan=False,
+        description="gqcnn train_l2_regularizer: adds l2 · Σ ½‖w‖² over every weight and bias to the loss "
+        "(applied as SGD weight decay l2, the same gradient); reported losses are the cross-entropy alone.",
+    )
+
+
+class AugmentSpec(SpecSection):
+    """What the trainer does to each training image before normalisation (gqcnn _distort)."""
+
+    noise: bool = Field(
+        True,
+        description="Add the observation noise (Gamma multiplicative, then correlated noise) of `noise_model`, "
+        "fresh for every batch, as Dex-Net did. Off when the dataset's images were made noisy at generation.",
+    )
+    noise_model: NoiseSpec | None = Field(
+        None,
+        description="null: the noise section of the job that made the dataset (the Dex-Net defaults when the dataset "
+        "has no job config, e.g. an import); or a noise section to use instead.",
+    )
+    symmetry: Literal["d4", "gqcnn", "none"] = Field(
+        "d4",
+        description="d4 (the seed overview: rotations by multiples of 90° and flips; the 8 symmetries of the square, "
+        "uniformly); gqcnn (gqcnn symmetrize: 1, 180° rotation, fliplr, flipud; the jaw axis stays on the centre "
+        "row); none.",
+    )
+
+
+class TrainSpec(SpecSection):
+    """One GQ-CNN training run on a merged dataset."""
+
+    kind: Literal["train"] = Field(..., description="Always 'train': marks a training spec.")
+    name: str = Field(
+        "gqcnn",
+        pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$",
+        description="Run name: letters, digits, '.', '_' and '-', at most 64 characters.",
+    )
+    seed: int = Field(24098, ge=0, le=2**63 - 1, description="Training seed (gqcnn HEAD 24098): init, order, noise.")
+    split: SplitName = Field("image_wise", description="Dataset split to train and validate on (RSS: image-wise).")
+    epochs: int = Field(5, ge=1, le=10_000, description="Epochs (RSS: 5 on Dex-Net-Large; gqcnn HEAD 50).")
+    max_steps: int | None = Field(
+        None, ge=1, description="Stop after this many optimiser steps in all (null: after `epochs`)."
+    )
+    batch_size: int = Field(128, ge=1, le=65_536, description="Training batch (RSS and the seed: 128; gqcnn 64).")
+    eval_batch_size: int = Field(1024, ge=1, le=1_000_000, description="Batch for evaluation (no effect on results).")
+    eval_every_epochs: float = Field(
+        1.0,
+        gt=0.0,
+        le=10_000.0,
+        allow_inf_nan=False,
+        description="Evaluate on the validation part this often (and always at the end). gqcnn: every 5 epochs.",
+    )
+    eval_max_datapoints: int | None = Field(
+        None,
+        ge=1,
+        description="Evaluate during training on at most this many validation datapoints (whole chunks, seeded); "
+        "null: all (gqcnn max_files_eval 1000 files of 1000). The final evaluation always uses all.",
+    )
+    checkpoint_every_steps: int = Field(
+        500, ge=1, description="Write checkpoints/last.safetensors this often (and at every evaluation)."
+    )
+    normalization_max_datapoints: int | None = Field(
+        None,
+        ge=1,
+        description="Image/pose mean and std from at most this many training datapoints (whole chunks, seeded); "
+        "null: all (gqcnn HEAD num_random_files = all; GQ-2017 used 100 files).",
+    )
+    model: ModelSpec = ModelSpec()
+    optimizer: OptimizerSpec = OptimizerSpec()
+    augment: AugmentSpec = AugmentSpec()
+    num_workers: int = Field(2, ge=0, le=256, description="Loader processes (results do not depend on it).")
+
+    @model_validator(mode="after")
+    def _cross_section(self) -> TrainSpec:
+        if self.augment.noise_model is not None and not self.augment.noise:
+            raise ValueError("augment.noise_model is set but augment.noise is false")
+        return self
+
+
+def parse_train_spec(data: Any, source: str = "<train spec>") -> TrainSpec:
+    """Validate an already-parsed mapping into a :class:`TrainSpec`; raise :class:`SpecError` naming each field."""
+    if not isinstance(data, dict):
+        raise SpecError(source, [f"(top level): expected a mapping, got {type(data).__name__}"], "training spec")
+    if data.get("kind") != KIND:
+        problem = f"kind: must be {KIND!r} for a training spec (got {data.get('kind')!r})"
+        raise SpecError(source, [problem], "training spec")
+    try:
+        return TrainSpec.model_validate(data)
+    except ValidationError as exc:
+        raise SpecError(source, describe_errors(exc, TrainSpec), "training spec") from None
+
+
+def load_train_spec(path: str | Path) -> TrainSpec:
+    """Read and validate a YAML training spec; raise :class:`SpecError` on any fault."""
+    return parse_train_spec(read_yaml(path, "training spec"), str(path))
+
+
+def default_train_spec(**overrides: Any) -> TrainSpec:
+    """The Dex-Net 2.0 training spec, with top-level ``overrides`` validated like a file."""
+    return parse_train_spec({"kind": KIND, **overrides}, "defaults with overrides")
