@@ -506,26 +506,118 @@ def import_(src: Path, fmt: str, dataset: Path, seed: int, no_progress: bool) ->
     click.echo(f"splits     {splits or 'none'} ({how})")
 
 
-_PENDING: dict[str, tuple[int | None, str]] = {
-    "train": (None, "Train a GQ-CNN on a dataset."),
-}
+def _train_spec(config: str | None, run: Path, resume: bool, overrides: dict[str, object]):
+    """The training spec: --config (a file or built-in name), else on --resume the run's stored one, else the
+    default gqcnn-2017; with the command line's overrides, validated like a file. Exits 1 on a bad spec."""
+    from factory.presets import resolve_train
+    from factory.training import run_files as rf
+    from factory.training.spec import load_train_spec, parse_train_spec
+
+    try:
+        if config is None and resume:
+            spec = parse_train_spec(rf.read_record(run)["spec"], str(run / rf.TRAIN_FILE))
+        else:
+            spec = load_train_spec(resolve_train(config))
+        given = {k: v for k, v in overrides.items() if v is not None}
+        if given:
+            spec = parse_train_spec({**spec.model_dump(mode="json"), **given}, "the spec with command-line overrides")
+        return spec
+    except (SpecError, FileNotFoundError, rf.RunError) as exc:
+        click.echo(f"error: {exc}", err=True)
+        sys.exit(EXIT_REFUSED)
 
 
-def _pending_command(name: str, issue: int | None, help_text: str) -> click.Command:
-    @click.command(
-        name=name,
-        help=f"{help_text} (not implemented yet)",
-        context_settings={"ignore_unknown_options": True},
-    )
-    @click.argument("args", nargs=-1, type=click.UNPROCESSED)
-    def command(args: tuple[str, ...]) -> None:
-        _not_implemented(name, issue)
+def _training_errors():
+    from factory.dataset import DatasetError
+    from factory.training.checkpoint import CheckpointError
+    from factory.training.run_files import RunError
 
-    return command
+    return (DatasetError, CheckpointError, RunError, SpecError)
 
 
-for _name, (_issue, _help) in _PENDING.items():
-    cli.add_command(_pending_command(_name, _issue, _help))
+def _print_training(result) -> None:
+    f, b = result.final, result.best
+    click.echo(f"run        {result.run}  ({result.steps:,} steps, {result.epochs_done:.2f} epochs)")
+    if f:
+        auc = "–" if f["val_auc"] is None else f"{f['val_auc']:.3f}"
+        click.echo(
+            f"final      val accuracy {f['val_accuracy']:.2%} (baseline {f['val_baseline_accuracy']:.2%}), "
+            f"AUC {auc}, loss {f['val_loss']:.4f}"
+        )
+    if b:
+        click.echo(f"best       val accuracy {b['val_accuracy']:.2%} at step {b['step']:,}")
+    click.echo(f"time       {result.seconds:.0f} s ({result.images_per_s:,.0f} training images/s)")
+
+
+def _train(dataset: str, out: Path, spec, device: str, resume: bool, address: str | None, workers: int, progress: bool):
+    try:
+        if address is not None or workers > 1:
+            from factory.training.distributed import train_distributed
+
+            result = train_distributed(
+                dataset, out, spec, address=address, num_workers=workers, device=device, resume=resume
+            )
+        else:
+            from factory.training.loop import train
+
+            result = train(dataset, out, spec, device=device, resume=resume, progress=progress)
+    except _training_errors() as exc:
+        click.echo(f"error: {exc}", err=True)
+        sys.exit(EXIT_REFUSED)
+    except KeyboardInterrupt:
+        click.echo(
+            f"\nstopped: interrupted (Ctrl-C); continue with: factory train {dataset} --out {out} --resume", err=True
+        )
+        sys.exit(130)
+    _print_training(result)
+    return result
+
+
+_DEVICE = click.Choice(["cpu", "cuda", "auto"])
+
+
+@cli.command()
+@click.argument("dataset")
+@click.option("--out", "out", required=True, type=click.Path(file_okay=False, path_type=Path), help="Run folder.")
+@click.option("--config", help="Training spec: a YAML file or a built-in name (default: gqcnn-2017).")
+@click.option("--split", type=click.Choice(["image_wise", "stable_pose_wise", "object_wise"]), help="Overrides split.")
+@click.option("--epochs", type=int, help="Overrides epochs.")
+@click.option("--max-steps", type=int, help="Overrides max_steps.")
+@click.option("--device", type=_DEVICE, default="cpu", show_default=True, help="cuda: bf16 autocast, channels-last.")
+@click.option("--resume", is_flag=True, help="Continue RUN from checkpoints/last.safetensors.")
+@click.option("--address", help="Ray cluster for Ray Train (auto, ray://host:10001, host:port); see --workers.")
+@click.option("--workers", default=1, show_default=True, help="Ray Train workers (DDP); > 1 starts a local Ray.")
+@click.option("--no-progress", is_flag=True, help="Do not show the progress bar.")
+def train(dataset, out, config, split, epochs, max_steps, device, resume, address, workers, no_progress) -> None:
+    """Train a GQ-CNN on a merged (or imported) DATASET into the run folder OUT."""
+    spec = _train_spec(config, out, resume, {"split": split, "epochs": epochs, "max_steps": max_steps})
+    _train(dataset, out, spec, device, resume, address, workers, not no_progress)
+
+
+@cli.command()
+@click.argument("run", type=click.Path(file_okay=False, path_type=Path))
+@click.argument("dataset")
+@click.option("--split", type=click.Choice(["image_wise", "stable_pose_wise", "object_wise"]), help="Default: RUN's.")
+@click.option(
+    "--part",
+    type=click.Choice(["val", "train", "all"]),
+    default="val",
+    show_default=True,
+    help="all: both parts (a dataset of objects never trained on).",
+)
+@click.option("--checkpoint", type=click.Choice(["best", "last"]), default="best", show_default=True)
+@click.option("--device", type=_DEVICE, default="cpu", show_default=True)
+@click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
+def evaluate(run, dataset, split, part, checkpoint, device, as_json) -> None:
+    """Evaluate a trained RUN on a DATASET: accuracy, ROC AUC, precision, recall, baseline, confusion, per family."""
+    from factory.training.evaluate import evaluate_run, format_evaluation
+
+    try:
+        result = evaluate_run(run, dataset, split, part, checkpoint, device)
+    except _training_errors() as exc:
+        click.echo(f"error: {exc}", err=True)
+        sys.exit(EXIT_REFUSED)
+    click.echo(json.dumps(result, indent=2, sort_keys=True) if as_json else format_evaluation(result))
 
 
 def main() -> None:

@@ -1,27 +1,50 @@
-"""Built-in job specs: the YAML files in the repository's jobs/ folder, addressable by name."""
+"""Built-in specs: the YAML files in the repository's jobs/ folder, addressable by name.
+
+Job specs and training specs live side by side; a training spec says ``kind: train`` at its top level.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
 
+import yaml
+
 JOBS_DIR = Path(__file__).resolve().parent.parent / "jobs"
 DEFAULT_JOB = "smoke"
+DEFAULT_TRAIN = "gqcnn-2017"
 
 
-def preset_names() -> list[str]:
-    """Names of the built-in job specs, sorted."""
-    return sorted(p.stem for p in JOBS_DIR.glob("*.yaml"))
+def _kind(path: Path) -> str:
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except (OSError, yaml.YAMLError):
+        return "job"
+    return "train" if isinstance(data, dict) and data.get("kind") == "train" else "job"
+
+
+def preset_names(kind: str = "job") -> list[str]:
+    """Names of the built-in specs of ``kind`` ('job' or 'train'), sorted."""
+    return sorted(p.stem for p in JOBS_DIR.glob("*.yaml") if _kind(p) == kind)
+
+
+def _resolve(name: str | None, default: str, kind: str) -> Path:
+    name = default if name is None else name
+    path = Path(name)
+    if path.exists():
+        return path
+    preset = JOBS_DIR / f"{name}.yaml"
+    if "/" not in name and preset.exists() and _kind(preset) == kind:
+        return preset
+    what = "job" if kind == "job" else "training"
+    known = ", ".join(preset_names(kind)) or "none"
+    raise FileNotFoundError(f"no {what} spec file '{name}' and no built-in {what} spec of that name (built-in: {known})")
 
 
 def resolve_job(job: str | None) -> Path:
-    """A job argument as a path: an existing file, or the name of a built-in spec (default: smoke)."""
-    if job is None:
-        job = DEFAULT_JOB
-    path = Path(job)
-    if path.exists():
-        return path
-    preset = JOBS_DIR / f"{job}.yaml"
-    if "/" not in job and preset.exists():
-        return preset
-    known = ", ".join(preset_names()) or "none"
-    raise FileNotFoundError(f"no job spec file '{job}' and no built-in job of that name (built-in: {known})")
+    """A job argument as a path: an existing file, or the name of a built-in job spec (default: smoke)."""
+    return _resolve(job, DEFAULT_JOB, "job")
+
+
+def resolve_train(spec: str | None) -> Path:
+    """A training-spec argument as a path: an existing file, or a built-in training spec (default: gqcnn-2017)."""
+    return _resolve(spec, DEFAULT_TRAIN, "train")

@@ -118,10 +118,18 @@ def _record(spec: TrainSpec, ds: Dataset, split, norm: dict[str, Any], noise, de
     }
 
 
-def _check_resume(run: Path, spec: TrainSpec, ds: Dataset) -> dict[str, Any]:
+# Fields a resumed run may change: how long it runs and how it reads, evaluates and checkpoints, none of which
+# changes the weights at a given step (the learning rate depends on the step, not on the number of epochs).
+RESUME_MUTABLE = ("epochs", "max_steps", "num_workers", "eval_batch_size", "checkpoint_every_steps")
+
+
+def _check_resume(run: Path, spec: TrainSpec, ds: Dataset, write: bool) -> dict[str, Any]:
     record = rf.read_record(run)
-    stored = parse_train_spec(record["spec"], str(run / rf.TRAIN_FILE))
-    diffs = rf.differences(stored.model_dump(mode="json"), spec.model_dump(mode="json"))
+    stored = parse_train_spec(record["spec"], str(run / rf.TRAIN_FILE)).model_dump(mode="json")
+    given = spec.model_dump(mode="json")
+    diffs = rf.differences(
+        {**stored, **{k: None for k in RESUME_MUTABLE}}, {**given, **{k: None for k in RESUME_MUTABLE}}
+    )
     if diffs:
         raise rf.RunError(f"{run}: --resume with a different training spec; stored → given:\n  " + "\n  ".join(diffs))
     if record["dataset"].get("version_id") != ds.version:
@@ -129,6 +137,10 @@ def _check_resume(run: Path, spec: TrainSpec, ds: Dataset) -> dict[str, Any]:
             f"{run}: trained on dataset version {record['dataset'].get('version_id')}, "
             f"but {ds.root} is version {ds.version}"
         )
+    if given != stored:
+        record = {**record, "spec": given}
+        if write:
+            rf.write_record(run, record)
     return record
 
 
@@ -214,7 +226,7 @@ def train(
         raise rf.RunError(f"{run}: already holds a training run; continue it with --resume or choose another --out")
     if resume and not rf.last_checkpoint(run).exists():
         raise rf.RunError(f"{run}: nothing to resume (no {rf.CHECKPOINTS}/{rf.LAST})")
-    record = _check_resume(run, spec, ds) if resume else None
+    record = _check_resume(run, spec, ds, world.main) if resume else None
     split = load_split(ds, spec.split)
     noise = training_noise(ds, spec.augment.noise, spec.augment.noise_model)
 

@@ -1,0 +1,299 @@
+"""Data-parallel GQ-CNN training on Ray Train: one :func:`factory.training.loop.train` per worker, joined by DDP.
+
+:func:`train_distributed` runs Ray Train's ``TorchTrainer`` with one worker per rank. TorchTrainer initialises
+``torch.distributed`` before the workers start: the gloo backend on CPUs, NCCL on GPUs (``use_gpu``), and on a GPU
+it makes the worker's own GPU torch's current device. Each worker then calls the ordinary training loop with its
+:class:`~factory.training.loop.World`; the loop splits every epoch's batches between the ranks (the sampler's
+``num_replicas`` / ``rank``), wraps the model in DDP, and lets rank 0 alone evaluate and write the run folder, which
+is therefore the same folder a single process writes (``train.json`` records the world size).
+
+Ray Train's own checkpoints live in ``RUN/ray_train/<spec.name>/``: each holds ``last.safetensors`` as it was after
+one evaluation, with that evaluation's metrics (plain numbers). Ray keeps the one of best ``val_accuracy`` and the
+latest. ``ray.train.report`` is a barrier: every rank must call it, the same number of times. The loop calls
+``on_checkpoint`` on rank 0 only, between two ``torch.distributed`` barriers, so a report made there would wait for
+ranks that wait for rank 0 (a deadlock). Instead rank 0 keeps a copy of the checkpoints worth reporting and, once
+training is over, every rank makes the same reports: one per evaluation, then one summary. Ray Train therefore
+sees the checkpoints at the end, not as they are made; the run folder's own ``last.safetensors`` (``--resume``) is
+written during training as usual.
+
+CPUs: each worker asks Ray for ``1 + spec.num_workers`` CPUs when the cluster has that many for every worker, so
+the spec's loader processes get a CPU each; otherwise (a small machine) each worker asks for one CPU and loads its
+batches itself (``num_workers`` 0 in the worker's spec, and so in ``train.json``; the batches, and so the weights,
+do not depend on it). On ``resume`` the run's stored loader count is kept, as the loop refuses to resume with
+another spec.
+
+Paths: the dataset and the run folder are made absolute; on a cluster of several machines they must be on storage
+every node (and this driver) sees at the same path, such as NFS.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Any
+
+from factory.dataset import Dataset
+from factory.scheduler import RayUnavailable
+from factory.training import run_files as rf
+from factory.training.loop import TrainResult, World
+from factory.training.spec import TrainSpec
+
+RAY_TRAIN = "ray_train"
+# The exceptions the loop raises for a run that cannot go ahead; a worker's is raised again here as a RunError.
+_REFUSALS = ("RunError", "DatasetError", "CheckpointError", "SpecError")
+
+
+class TrainClusterError(rf.RunError, RayUnavailable):
+    """Ray could not be started or reached, or cannot run this training (no GPUs for ``device="cuda"``)."""
+
+
+def train_distributed(
+    dataset_dir: str | Path,
+    run_dir: str | Path,
+    spec: TrainSpec,
+    *,
+    address: str | None = None,
+    num_workers: int = 2,
+    device: str = "cpu",
+    resume: bool = False,
+    cpus_per_worker: int | None = None,
+) -> TrainResult:
+    """Train ``spec`` on ``num_workers`` Ray Train workers (DDP) into ``run_dir``; see the module docstring.
+
+    ``address``: None uses the Ray this process already joined, else starts a local Ray on 127.0.0.1 for this run
+    alone; ``auto``, ``ray://host:10001`` or ``host:port`` joins a cluster. ``device``: cpu, cuda (one GPU per
+    worker) or auto (cuda when the cluster has a GPU for every worker). ``cpus_per_worker``: Ray CPUs per worker
+    (default: see the module docstring). Raises :class:`~factory.training.run_files.RunError` (or its
+    :class:`TrainClusterError`) for a run that cannot go ahead, mostly before any worker starts.
+    """
+    if num_workers < 1:
+        raise rf.RunError(f"--workers must be at least 1, not {num_workers}")
+    if device not in ("cpu", "cuda", "auto"):
+        raise rf.RunError(f"device must be cpu, cuda or auto, not {device!r}")
+    if cpus_per_worker is not None and cpus_per_worker < 1:
+        raise rf.RunError(f"cpus_per_worker must be at least 1, not {cpus_per_worker}")
+    run = Path(run_dir).resolve()
+    dataset = Path(dataset_dir).resolve()
+    _preflight(dataset, run, resume)
+
+    ray, started = _connect(address, num_workers * (cpus_per_worker or 1))
+    try:
+        resources = ray.cluster_resources()
+        use_gpu = _use_gpu(device, resources.get("GPU", 0), num_workers)
+        if cpus_per_worker is None:
+            wanted = 1 + spec.num_workers
+            cpus_per_worker = wanted if resources.get("CPU", 0) >= num_workers * wanted else 1
+        worker_spec = _worker_spec(spec, run, resume, cpus_per_worker)
+        result = _fit(dataset, run, worker_spec, num_workers, use_gpu, cpus_per_worker, resume)
+    finally:
+        if started:
+            ray.shutdown()
+    return _result(run, result.metrics or {})
+
+
+def _preflight(dataset: Path, run: Path, resume: bool) -> None:
+    """The loop's refusals that need no worker, so that they come before Ray starts and read plainly."""
+    Dataset(dataset)  # DatasetError when it is not a readable dataset
+    if not resume and (run / rf.TRAIN_FILE).exists():
+        raise rf.RunError(f"{run}: already holds a training run; continue it with --resume or choose another --out")
+    if resume and not rf.last_checkpoint(run).exists():
+        raise rf.RunError(f"{run}: nothing to resume (no {rf.CHECKPOINTS}/{rf.LAST})")
+
+
+def _connect(address: str | None, cpus_needed: int):
+    """Ray: the one already joined, a cluster at ``address``, or a new local one; and whether we started it."""
+    import ray
+
+    if ray.is_initialized():
+        return ray, False
+    kwargs: dict[str, Any] = {"log_to_driver": False, "configure_logging": False}
+    if address:
+        try:
+            ray.init(address=address, **kwargs)
+        except (ConnectionError, RuntimeError, ValueError) as exc:
+            raise TrainClusterError(f"cannot join the Ray cluster at {address!r}: {exc}") from None
+        return ray, True
+    # As the scheduler does: always a new in-process Ray (never one a `ray start` left registered), serving only
+    # the loopback interface; with at least the CPUs the workers ask for, so that they never wait for each other.
+    try:
+        ray.init(
+            address="local",
+            num_cpus=max(os.cpu_count() or 1, cpus_needed),
+            include_dashboard=False,
+            dashboard_host="127.0.0.1",
+            _node_ip_address="127.0.0.1",
+            **kwargs,
+        )
+    except (ConnectionError, RuntimeError, ValueError) as exc:
+        raise TrainClusterError(f"cannot start a local Ray: {exc}") from None
+    return ray, True
+
+
+def _use_gpu(device: str, gpus: float, num_workers: int) -> bool:
+    if device == "auto":
+        return gpus >= num_workers
+    if device == "cuda" and gpus < 1:
+        raise TrainClusterError("--device cuda: the Ray cluster has no GPU")
+    return device == "cuda"
+
+
+def _worker_spec(spec: TrainSpec, run: Path, resume: bool, cpus_per_worker: int) -> dict[str, Any]:
+    """The spec the workers train, as JSON: the given one with a loader count that fits the worker's CPUs."""
+    data = spec.model_dump(mode="json")
+    if resume:
+        stored = rf.read_record(run)["spec"].get("num_workers", data["num_workers"])
+        if isinstance(stored, int):
+            data["num_workers"] = stored
+    else:
+        data["num_workers"] = min(spec.num_workers, cpus_per_worker - 1)
+    return data
+
+
+def _fit(dataset: Path, run: Path, spec_json: dict, num_workers: int, use_gpu: bool, cpus: int, resume: bool):
+    from ray.train import CheckpointConfig, RunConfig, ScalingConfig, WorkerGroupError
+    from ray.train.torch import TorchTrainer
+
+    trainer = TorchTrainer(
+        _train_worker,
+        train_loop_config={
+            "dataset": str(dataset),
+            "run": str(run),
+            "spec": spec_json,
+            "device": "cuda" if use_gpu else "cpu",
+            "resume": resume,
+        },
+        scaling_config=ScalingConfig(num_workers=num_workers, use_gpu=use_gpu, resources_per_worker={"CPU": cpus}),
+        run_config=RunConfig(
+            storage_path=str(run / RAY_TRAIN),
+            name=spec_json["name"],
+            # The best evaluation's checkpoint and the latest (Ray always keeps the latest).
+            checkpoint_config=CheckpointConfig(
+                num_to_keep=1, checkpoint_score_attribute="val_accuracy", checkpoint_score_order="max"
+            ),
+        ),
+    )
+    try:
+        return trainer.fit()
+    except WorkerGroupError as exc:
+        refusal = _refusal(exc.worker_failures)
+        if refusal is not None:
+            raise rf.RunError(refusal) from exc
+        raise
+
+
+def _refusal(failures: dict[int, Exception]) -> str | None:
+    """The message of the first rank's failure when it is one of the loop's refusals (a RunError, ...).
+
+    Ray Train hands the workers' exceptions back wrapped, as their traceback text: the message is what follows the
+    last line that names the exception class."""
+    pattern = re.compile(rf"^(?:\w+\.)*(?:{'|'.join(_REFUSALS)}): ", re.M)
+    for rank in sorted(failures):
+        text = str(failures[rank])
+        matches = list(pattern.finditer(text))
+        if matches:
+            return text[matches[-1].end() :].strip()
+    return None
+
+
+def _plain(row: dict[str, Any]) -> dict[str, int | float]:
+    """The numbers of a metrics row (Ray Train metrics: no None, lists or tensors)."""
+    return {k: v for k, v in row.items() if isinstance(v, int | float) and not isinstance(v, bool)}
+
+
+def _train_worker(config: dict[str, Any]) -> None:
+    """One Ray Train worker: the training loop on this rank, then the reports (the same number on every rank)."""
+    import ray.train
+    from ray.train import Checkpoint
+    from ray.train.collective import broadcast_from_rank_zero
+
+    from factory.training.loop import train
+    from factory.training.spec import parse_train_spec
+
+    context = ray.train.get_context()
+    world = World(context.get_world_rank(), context.get_world_size())
+    spec = parse_train_spec(config["spec"], "the spec given to train_distributed")
+
+    with tempfile.TemporaryDirectory(prefix="gqcnn-ray-ckpt-") as scratch:
+        # Rank 0: the metrics of each evaluation, and copies of the checkpoints of the best evaluation so far and of
+        # the latest (Ray Train keeps no others; each copy holds the model and the momentum).
+        reports: list[dict[str, int | float]] = []
+        copies: dict[int, Path] = {}
+        best: int | None = None
+
+        def on_checkpoint(path: Path, row: dict[str, Any]) -> None:
+            nonlocal best
+            i = len(reports)
+            folder = Path(scratch) / f"evaluation-{i:06d}"
+            folder.mkdir()
+            shutil.copy2(path, folder / rf.LAST)
+            reports.append(_plain(row))
+            copies[i] = folder
+            if best is None or row["val_accuracy"] > reports[best]["val_accuracy"]:  # the loop's rule for best
+                best = i
+            for j in [j for j in copies if j not in (i, best)]:
+                shutil.rmtree(copies.pop(j))
+
+        result = train(
+            config["dataset"],
+            config["run"],
+            spec,
+            device=config["device"],
+            resume=config["resume"],
+            progress=False,
+            world=world,
+            on_checkpoint=on_checkpoint if world.main else None,
+        )
+        count = broadcast_from_rank_zero(len(reports))
+        for i in range(count):
+            if world.main:
+                folder = copies.get(i)
+                checkpoint = None if folder is None else Checkpoint.from_directory(str(folder))
+                ray.train.report(reports[i], checkpoint=checkpoint)
+            else:
+                ray.train.report({}, checkpoint=None)
+        summary: dict[str, Any] = {}
+        if world.main:
+            summary = {
+                **_plain(result.final),
+                "steps": result.steps,
+                "epochs_done": result.epochs_done,
+                "seconds": result.seconds,
+                "images_per_s": result.images_per_s,
+            }
+            if result.best is not None:
+                summary["best_step"] = result.best["step"]
+        ray.train.report(summary, checkpoint=None)
+
+
+def _result(run: Path, summary: dict[str, Any]) -> TrainResult:
+    """The TrainResult of rank 0, from its summary report and the run folder (which must be complete)."""
+    missing = [
+        name
+        for name in (rf.TRAIN_FILE, rf.METRICS_FILE, f"{rf.CHECKPOINTS}/{rf.LAST}", f"{rf.CHECKPOINTS}/{rf.BEST}")
+        if not (run / name).exists()
+    ]
+    if missing:
+        raise rf.RunError(
+            f"{run}: training ended without {', '.join(missing)}; is the run folder on storage that every Ray node "
+            "and this machine share?"
+        )
+    if "steps" not in summary:
+        raise rf.RunError(f"{run}: Ray Train returned no summary from rank 0 (metrics {sorted(summary)})")
+    rows = rf.read_metrics(run)
+    best_step = summary.get("best_step")
+    best = next((r for r in rows if r.get("step") == best_step), None) if best_step is not None else None
+    return TrainResult(
+        run=run,
+        steps=int(summary["steps"]),
+        epochs_done=float(summary["epochs_done"]),
+        final=rows[-1] if rows else {},
+        best=best,
+        seconds=float(summary["seconds"]),
+        images_per_s=float(summary["images_per_s"]),
+    )
+
+
+__all__ = ["RAY_TRAIN", "TrainClusterError", "train_distributed"]

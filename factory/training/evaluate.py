@@ -1,0 +1,109 @@
+"""`factory evaluate`: a trained run's checkpoint on any dataset's split, overall and per object family."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from factory.dataset import Dataset
+from factory.reader import GraspDataset
+from factory.training import run_files as rf
+from factory.training.checkpoint import load_model
+from factory.training.data import load_split, row_families
+from factory.training.loop import predict, resolve_device
+from workers.learning.metrics import classification_metrics
+
+PARTS = ("val", "train", "all")
+
+
+def evaluate_run(
+    run_dir: str | Path,
+    dataset_dir: str | Path,
+    split: str | None = None,
+    part: str = "val",
+    checkpoint: str = "best",
+    device: str = "cpu",
+    batch_size: int = 1024,
+) -> dict[str, Any]:
+    """Metrics of RUN's ``checkpoint`` ('best' or 'last') on ``part`` of ``split`` of a dataset.
+
+    ``split`` defaults to the run's own; ``part`` 'all' takes both parts (a dataset of objects never seen in
+    training, e.g. other families). Returns the overall metrics (accuracy, ROC AUC, precision, recall, majority
+    baseline, confusion matrix), per family where the dataset records families, and what was evaluated.
+    """
+    if part not in PARTS:
+        raise rf.RunError(f"part must be one of {PARTS}, not {part!r}")
+    run = Path(run_dir)
+    record = rf.read_record(run)
+    path = {"best": rf.best_checkpoint(run), "last": rf.last_checkpoint(run)}.get(checkpoint)
+    if path is None:
+        raise rf.RunError(f"checkpoint must be 'best' or 'last', not {checkpoint!r}")
+    if not path.exists():
+        raise rf.RunError(f"{run}: no {rf.CHECKPOINTS}/{path.name} (has training written a checkpoint yet?)")
+    dev = resolve_device(device)
+    model, state = load_model(path, dev)
+    ds = Dataset(dataset_dir)
+    split = split or record["spec"]["split"]
+    load_split(ds, split, require_train=part == "train")
+    labels, probs, indices = [], [], []
+    for name in ("train", "val") if part == "all" else (part,):
+        data = GraspDataset(ds.root, split, name)
+        if not len(data):
+            continue
+        lab, prob, _ = predict(model, data, np.arange(len(data)), batch_size, dev)
+        labels.append(lab)
+        probs.append(prob)
+        indices.append(data.indices)
+    labels_all, probs_all, rows = np.concatenate(labels), np.concatenate(probs), np.concatenate(indices)
+    result: dict[str, Any] = {
+        "run": str(run.resolve()),
+        "checkpoint": path.name,
+        "checkpoint_step": state.get("step"),
+        "trained_on": record["dataset"]["version_id"],
+        "dataset": str(ds.root.resolve()),
+        "dataset_version": ds.version,
+        "same_dataset": ds.version == record["dataset"]["version_id"],
+        "split": split,
+        "part": part,
+        "metrics": classification_metrics(labels_all, probs_all),
+        "per_family": None,
+    }
+    families = row_families(ds)
+    if families is not None:
+        fam = families[rows]
+        result["per_family"] = {
+            str(f): classification_metrics(labels_all[fam == f], probs_all[fam == f]) for f in sorted(set(fam))
+        }
+    return result
+
+
+def _pct(x: float | None) -> str:
+    return "     –" if x is None else f"{100 * x:5.1f}%"
+
+
+def format_evaluation(result: dict[str, Any]) -> str:
+    """A plain-text table of :func:`evaluate_run`'s result."""
+    m = result["metrics"]
+    c = m["confusion"]
+    auc = "–" if m["auc"] is None else f"{m['auc']:.3f}"
+    lines = [
+        f"run        {result['run']} ({result['checkpoint']}, step {result['checkpoint_step']})",
+        f"dataset    {result['dataset']} version {result['dataset_version']}"
+        + ("" if result["same_dataset"] else f" (trained on {result['trained_on']})"),
+        f"split      {result['split']}, part {result['part']}: {m['count']:,} datapoints, "
+        f"{m['positives'] / m['count']:.1%} positive",
+        f"accuracy   {m['accuracy']:.2%} (majority baseline {m['baseline_accuracy']:.2%})",
+        f"ROC AUC    {auc}   precision {_pct(m['precision']).strip()}   recall {_pct(m['recall']).strip()}",
+        f"confusion  tn {c['tn']:,}  fp {c['fp']:,}  fn {c['fn']:,}  tp {c['tp']:,}",
+    ]
+    if result["per_family"]:
+        lines += ["", f"{'family':<14}{'count':>9}{'pos':>8}{'acc':>8}{'base':>8}{'prec':>8}{'recall':>8}{'auc':>7}"]
+        for fam, f in result["per_family"].items():
+            fauc = "    –" if f["auc"] is None else f"{f['auc']:7.3f}"
+            lines.append(
+                f"{fam:<14}{f['count']:>9,}{_pct(f['positives'] / f['count']):>8}{_pct(f['accuracy']):>8}"
+                f"{_pct(f['baseline_accuracy']):>8}{_pct(f['precision']):>8}{_pct(f['recall']):>8}{fauc:>7}"
+            )
+    return "\n".join(lines)

@@ -1,0 +1,109 @@
+"""The GQ-CNN, its augmentation and schedule against values derived by hand."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from factory.spec import NoiseSpec
+from workers.learning.augment import Augmentation, dihedral
+from workers.learning.gqcnn import GQCNN, TFLocalResponseNorm
+from workers.learning.metrics import classification_metrics
+from workers.learning.schedule import staircase_lr
+
+
+def conv(k: int, cin: int, cout: int) -> int:
+    return k * k * cin * cout + cout
+
+
+def fc(nin: int, nout: int, bias: bool = True) -> int:
+    return nin * nout + (nout if bias else 0)
+
+
+def test_parameter_count_follows_from_the_layer_shapes():
+    convs = conv(7, 1, 64) + conv(5, 64, 64) + conv(3, 64, 64) + conv(3, 64, 64)
+    head = fc(1, 16) + fc(1024, 1024) + fc(16, 1024, bias=False) + fc(1024, 2)  # pc1, fc4 (one bias), fc5
+    expected_2017 = convs + fc(16 * 16 * 64, 1024) + head  # one 2x2 pool: 32 -> 16
+    expected_head = convs + fc(8 * 8 * 64, 1024) + head  # two pools: 32 -> 8
+    assert expected_2017 == 18_025_826  # dexnet2-facts.md §6.1, computed there independently
+    assert sum(p.numel() for p in GQCNN("2017").parameters()) == expected_2017
+    assert sum(p.numel() for p in GQCNN("head").parameters()) == expected_head == 5_442_914
+
+
+def test_lrn_has_tensorflow_semantics():
+    x = np.array([1.0, 2.0, 3.0, 4.0, 5.0, 6.0])
+    radius, alpha, beta, bias = 2, 0.1, 0.75, 1.0
+    expected = []
+    for c in range(6):  # TF: sum of squares over the window c-r..c+r, clipped at the ends, not averaged
+        window = x[max(0, c - radius) : c + radius + 1]
+        expected.append(x[c] / (bias + alpha * np.sum(window**2)) ** beta)
+    lrn = TFLocalResponseNorm(radius, alpha, beta, bias)
+    got = lrn(torch.tensor(x, dtype=torch.float64).reshape(1, 6, 1, 1)).reshape(-1).numpy()
+    np.testing.assert_allclose(got, expected, rtol=1e-12)
+
+
+def test_initialisation_is_truncated_he_and_seeded():
+    a, b = GQCNN(), GQCNN()
+    a.reset_parameters(torch.Generator().manual_seed(1))
+    b.reset_parameters(torch.Generator().manual_seed(1))
+    for (name, pa), pb in zip(a.named_parameters(), b.parameters(), strict=True):
+        assert torch.equal(pa, pb), name
+    w = a.fc3.weight.detach().numpy().ravel()
+    std = np.sqrt(2.0 / (16 * 16 * 64))
+    assert np.abs(w).max() <= 2 * std + 1e-9  # truncated at 2σ as TF's truncated_normal
+    # A normal truncated at ±2σ has std 0.8796σ.
+    assert w.std() == pytest.approx(0.8796 * std, rel=0.01)
+    assert torch.count_nonzero(a.fc5.bias) == 0
+
+
+def test_normalisation_is_inside_the_model():
+    m = GQCNN()
+    image, pose = torch.rand(4, 1, 32, 32), torch.rand(4, 1)
+    base = m(image, pose)
+    m.set_normalization(0.5, 2.0, np.array([0.25]), np.array([4.0]))
+    np.testing.assert_allclose(m(image * 2 + 0.5, pose * 4 + 0.25).detach(), base.detach(), rtol=1e-4, atol=1e-5)
+    with pytest.raises(ValueError, match="positive std"):
+        m.set_normalization(0.5, 0.0, np.array([0.25]), np.array([4.0]))
+
+
+def test_staircase_schedule_at_known_steps():
+    # 1000 training datapoints, batches of 100, a decay every 0.5 epochs = every 5 steps.
+    lr = [staircase_lr(s, 0.01, 0.95, 0.5, 100, 1000) for s in (0, 4, 5, 9, 10, 26)]
+    assert lr == pytest.approx([0.01, 0.01, 0.0095, 0.0095, 0.009025, 0.01 * 0.95**5])
+
+
+def test_dihedral_draws_all_eight_symmetries_uniformly():
+    base = np.arange(16, dtype=np.float32).reshape(1, 4, 4)
+    images = np.repeat(base, 8000, axis=0)
+    out = dihedral(images, np.random.default_rng(0))
+    group = [np.rot90(base[0], k) for k in range(4)]
+    group += [g[:, ::-1] for g in group]
+    counts = [int(np.all(out == g, axis=(1, 2)).sum()) for g in group]
+    assert sum(counts) == 8000 and min(counts) > 850 and max(counts) < 1150
+
+
+def test_augmentation_is_keyed_and_noise_only_on_images():
+    batch = {"image": np.full((8, 1, 32, 32), 0.7, np.float32), "pose": np.full((8, 1), 0.7, np.float32)}
+    aug = Augmentation(NoiseSpec(), "d4", seed=5)
+    a, b, c = aug(batch, (0, 0, 3)), aug(batch, (0, 0, 3)), aug(batch, (0, 0, 4))
+    assert np.array_equal(a["image"], b["image"]) and not np.array_equal(a["image"], c["image"])
+    assert np.array_equal(a["pose"], batch["pose"]) and a["image"].dtype == np.float32
+    assert np.array_equal(batch["image"], np.full((8, 1, 32, 32), 0.7, np.float32))  # input untouched
+    plain = Augmentation(None, "none", seed=5)(batch, (0, 0, 3))
+    assert np.array_equal(plain["image"], batch["image"])
+    with pytest.raises(ValueError, match="symmetry"):
+        Augmentation(None, "rot45", seed=1)
+
+
+def test_classification_metrics_by_hand():
+    labels = np.array([1, 1, 0, 0, 0])
+    probs = np.array([0.9, 0.4, 0.6, 0.2, 0.1])
+    m = classification_metrics(labels, probs)
+    assert m["confusion"] == {"tn": 2, "fp": 1, "fn": 1, "tp": 1}
+    assert m["accuracy"] == pytest.approx(3 / 5) and m["baseline_accuracy"] == pytest.approx(3 / 5)
+    assert m["precision"] == pytest.approx(1 / 2) and m["recall"] == pytest.approx(1 / 2)
+    # Pairs (positive, negative) ranked correctly: 0.9 beats all 3; 0.4 beats 0.2 and 0.1: 5 of 6.
+    assert m["auc"] == pytest.approx(5 / 6)
+    single = classification_metrics(np.zeros(3, int), np.array([0.1, 0.2, 0.7]))
+    assert single["auc"] is None and single["recall"] is None

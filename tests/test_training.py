@@ -1,0 +1,214 @@
+"""Training and evaluation end to end on small synthetic datasets: learning, resume, checkpoints, errors, CLI."""
+
+from __future__ import annotations
+
+import json
+import pickle
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from click.testing import CliRunner
+
+from factory.cli import cli
+from factory.dataset import DATASET_FILE, Dataset, save_split
+from factory.reader import ChunkShuffleSampler, GraspDataset, TrainBatchSampler
+from factory.spec import SpecError
+from factory.training import run_files as rf
+from factory.training.checkpoint import CheckpointError, load_model, read_checkpoint
+from factory.training.data import TrainingDataError, normalization
+from factory.training.loop import train
+from factory.training.spec import default_train_spec, load_train_spec
+
+REQUIRED = ("epoch", "step", "train_loss", "val_loss", "val_accuracy", "val_auc", "val_precision", "val_recall")
+
+
+def quick(**overrides):
+    """A short CPU run: batches of 64, no loader workers, frequent evaluations."""
+    values = {"batch_size": 64, "num_workers": 0, "epochs": 2, "eval_every_epochs": 0.5}
+    return default_train_spec(**{**values, **overrides})
+
+
+def weights(path: Path) -> dict[str, torch.Tensor]:
+    tensors, _ = read_checkpoint(path)
+    return tensors
+
+
+@pytest.fixture(scope="module")
+def trained(separable_dataset, tmp_path_factory) -> tuple[Path, object]:
+    run = tmp_path_factory.mktemp("train") / "run"
+    result = train(separable_dataset, run, quick(), progress=False)
+    return run, result
+
+
+def test_training_beats_the_majority_baseline(trained):
+    run, result = trained
+    final = result.final
+    assert final["val_accuracy"] > final["val_baseline_accuracy"] + 0.1
+    assert final["val_auc"] > 0.9
+    rows = rf.read_metrics(run)
+    assert [r["step"] for r in rows] == [r for r in range(1, result.steps + 1) if r % 8 == 0 or r == result.steps]
+    for row in rows:
+        assert all(k in row for k in (*REQUIRED, "val_baseline_accuracy"))
+    assert result.best["val_accuracy"] == max(r["val_accuracy"] for r in rows)
+
+
+def test_run_folder_is_complete_and_checkpoints_are_not_pickles(trained, separable_dataset):
+    run, result = trained
+    for name in ("train.json", "train.yaml", "metrics.jsonl", "README.md"):
+        assert (run / name).is_file(), name
+    for name in ("loss.png", "accuracy.png", "roc.png", "precision_recall.png"):
+        assert (run / "plots" / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
+    assert any((run / "tensorboard").glob("events.out.tfevents.*"))
+    record = json.loads((run / "train.json").read_text())
+    assert record["dataset"]["version_id"] == Dataset(separable_dataset).version
+    assert record["spec"]["optimizer"]["decay_epochs"] == 0.2 and record["packages"]["torch"]
+    assert load_train_spec(run / "train.yaml").model_dump() == quick().model_dump()
+    card = (run / "README.md").read_text()
+    assert Dataset(separable_dataset).version in card and "factory train" in card
+    last = (run / "checkpoints" / "last.safetensors").read_bytes()
+    header = json.loads(last[8 : 8 + int.from_bytes(last[:8], "little")])
+    assert header["__metadata__"]["format"].startswith("grasp-factory-gqcnn")
+    assert any(k.startswith("optim.") for k in header)  # momentum buffers travel with last
+    model, state = load_model(run / "checkpoints" / "best.safetensors")
+    assert state["step"] == result.best["step"] and float(model.im_std) > 0
+    bad = run.parent / "pickled.safetensors"
+    bad.write_bytes(pickle.dumps({"model.fc5.bias": torch.zeros(2)}))
+    with pytest.raises(CheckpointError, match="not a readable safetensors"):
+        load_model(bad)
+
+
+def test_normalisation_statistics_match_numpy(separable_dataset):
+    ds = Dataset(separable_dataset)
+    train_idx, _ = ds.split("image_wise")
+    images = ds.read("depth_ims_tf_table")[train_idx].astype(np.float64)
+    poses = ds.read("hand_poses")[train_idx][:, 2].astype(np.float64)
+    norm = normalization(ds, train_idx)
+    assert norm["im_mean"] == pytest.approx(images.mean(), rel=1e-12)
+    assert norm["im_std"] == pytest.approx(images.std(), rel=1e-9)
+    assert norm["pose_mean"][0] == pytest.approx(poses.mean(), rel=1e-12)
+    assert norm["pose_std"][0] == pytest.approx(poses.std(), rel=1e-9)
+
+
+def test_resumed_run_ends_with_the_same_weights(separable_dataset, tmp_path):
+    # 7 steps of 64 over 960 training rows: the interruption at step 3 falls mid-epoch (15 batches an epoch).
+    spec = quick(max_steps=7, eval_every_epochs=1.0)
+    whole = train(separable_dataset, tmp_path / "whole", spec, progress=False)
+    assert whole.steps == 7
+    train(separable_dataset, tmp_path / "parts", quick(max_steps=3, eval_every_epochs=1.0), progress=False)
+    # The rest with two spawned loader workers: the batches (and their noise) do not depend on them.
+    resumed = train(
+        separable_dataset,
+        tmp_path / "parts",
+        quick(max_steps=7, eval_every_epochs=1.0, num_workers=2),
+        resume=True,
+        progress=False,
+    )
+    assert resumed.steps == 7
+    a = weights(tmp_path / "whole" / "checkpoints" / "last.safetensors")
+    b = weights(tmp_path / "parts" / "checkpoints" / "last.safetensors")
+    assert a.keys() == b.keys()
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+
+
+def test_resume_refuses_another_spec_or_dataset(separable_dataset, tmp_path):
+    run = tmp_path / "run"
+    train(separable_dataset, run, quick(max_steps=1), progress=False)
+    with pytest.raises(rf.RunError, match=r"optimizer.base_lr: 0.01 → 0.02"):
+        train(separable_dataset, run, quick(max_steps=2, optimizer={"base_lr": 0.02}), resume=True, progress=False)
+    with pytest.raises(rf.RunError, match="already holds a training run"):
+        train(separable_dataset, run, quick(max_steps=2), progress=False)
+    other = tmp_path / "other"
+    shutil.copytree(separable_dataset, other)
+    meta = json.loads((other / DATASET_FILE).read_text())
+    meta["version_id"] = "edited"
+    (other / DATASET_FILE).write_text(json.dumps(meta))
+    with pytest.raises(rf.RunError, match="edited"):
+        train(other, run, quick(max_steps=2), resume=True, progress=False)
+
+
+def test_empty_or_single_class_splits_are_refused(separable_dataset, tmp_path):
+    ds_dir = tmp_path / "ds"
+    shutil.copytree(separable_dataset, ds_dir)
+    ds = Dataset(ds_dir)
+    train_idx, val_idx = ds.split("image_wise")
+    negatives = train_idx[ds.read("robust_ferrari_canny")[train_idx] == 0]
+    save_split(ds_dir, "image_wise", negatives, val_idx)
+    with pytest.raises(TrainingDataError, match="single-class"):
+        train(ds_dir, tmp_path / "r1", quick(), progress=False)
+    save_split(ds_dir, "object_wise", train_idx, np.zeros(0, np.int64))
+    with pytest.raises(TrainingDataError, match="no validation datapoints"):
+        train(ds_dir, tmp_path / "r2", quick(split="object_wise"), progress=False)
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("kind: train\nbatch_size: 0\n", "batch_size: Input should be greater than or equal to 1"),
+        ("kind: train\noptimizer: {momentum: 1.5}\n", "optimizer.momentum"),
+        ("kind: train\nsplit: random\n", "split"),
+        ("kind: train\nlearning_rate: 0.1\n", "learning_rate: unknown key"),
+        ("name: not-a-train-spec\n", "kind: must be 'train'"),
+        ("kind: train\naugment: {noise: false, noise_model: {gp_rate: 0.1}}\n", "noise_model is set"),
+    ],
+)
+def test_bad_training_specs_name_the_field(tmp_path, text, message):
+    path = tmp_path / "train.yaml"
+    path.write_text(text)
+    with pytest.raises(SpecError, match="invalid training spec") as info:
+        load_train_spec(path)
+    assert message in str(info.value)
+
+
+def test_train_batches_do_not_depend_on_workers_and_resume_mid_epoch(separable_dataset):
+    data = GraspDataset(separable_dataset, "image_wise", "train")
+    sampler = TrainBatchSampler(ChunkShuffleSampler(data, seed=9), batch_size=64, group=4)
+    sampler.set_epoch(2)
+    whole = [r for group in sampler for r in group]
+    assert [r.key for r in whole] == [(2, 0, k) for k in range(15)]
+    assert np.array_equal(np.sort(np.concatenate([r.items for r in whole])), np.arange(len(data)))
+    sampler.set_epoch(2, start=6)
+    tail = [r for group in sampler for r in group]
+    assert [r.key for r in tail] == [r.key for r in whole[6:]]
+    assert all(np.array_equal(a.items, b.items) for a, b in zip(tail, whole[6:], strict=True))
+
+
+def test_cli_train_and_evaluate(trained, separable_dataset, tmp_path):
+    runner = CliRunner()
+    run = tmp_path / "cli-run"
+    result = runner.invoke(
+        cli,
+        [
+            "train",
+            str(separable_dataset),
+            "--out",
+            str(run),
+            "--config",
+            "gqcnn-quick",
+            "--max-steps",
+            "2",
+            "--no-progress",
+        ],
+    )
+    assert result.exit_code == 0, result.output
+    assert "val accuracy" in result.output and (run / "checkpoints" / "best.safetensors").is_file()
+    result = runner.invoke(
+        cli, ["evaluate", str(trained[0]), str(separable_dataset), "--split", "object_wise", "--json"]
+    )
+    assert result.exit_code == 0, result.output
+    report = json.loads(result.output)
+    assert report["split"] == "object_wise" and report["same_dataset"]
+    m = report["metrics"]
+    assert m["count"] == len(Dataset(separable_dataset).split("object_wise")[1])
+    assert set(m) >= {"accuracy", "auc", "precision", "recall", "baseline_accuracy", "confusion"}
+    assert set(report["per_family"]) == {"pit", "bump"}
+    assert sum(f["count"] for f in report["per_family"].values()) == m["count"]
+    text = runner.invoke(cli, ["evaluate", str(trained[0]), str(separable_dataset), "--part", "all"])
+    assert text.exit_code == 0 and "ROC AUC" in text.output and "1,200 datapoints" in text.output
+    bad = runner.invoke(cli, ["train", str(separable_dataset), "--out", str(run), "--epochs", "0"])
+    assert bad.exit_code == 1 and "epochs" in bad.output
+    missing = runner.invoke(cli, ["evaluate", str(tmp_path / "nowhere"), str(separable_dataset)])
+    assert missing.exit_code == 1 and "train.json" in missing.output
