@@ -1,7 +1,6 @@
 """The `factory` command line.
 
-Exit codes: 0 success; 1 the input was refused (a bad spec, a missing file); 2 a command that is not
-implemented yet, or a usage error.
+Exit codes: 0 success; 1 the input was refused (a bad spec, a missing file); 2 a usage error; 130 interrupted.
 """
 
 from __future__ import annotations
@@ -19,7 +18,7 @@ from factory.presets import preset_names, resolve_job
 from factory.spec import JobSpec, SpecError, json_schema, load_spec, parse_spec
 
 EXIT_REFUSED = 1
-EXIT_NOT_IMPLEMENTED = 2
+_DEVICE = click.Choice(["cpu", "cuda", "auto"])
 
 
 def _load(job: str | None) -> tuple[Path, JobSpec]:
@@ -47,12 +46,6 @@ def _summary(path: Path, spec: JobSpec) -> str:
             f"storage    {spec.storage.format} → {spec.output_uri()}",
         ]
     )
-
-
-def _not_implemented(command: str, issue: int | None) -> None:
-    where = f"issue #{issue}" if issue else "no issue filed yet"
-    click.echo(f"factory {command}: not implemented yet ({where})", err=True)
-    sys.exit(EXIT_NOT_IMPLEMENTED)
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -137,16 +130,49 @@ def _run(spec: JobSpec, out: str, address: str | None, progress: bool) -> None:
         sys.exit(EXIT_REFUSED)
 
 
+def _train_options(command):
+    """--train, --train-out and --device: train a GQ-CNN once the dataset is complete."""
+    command = click.option("--device", type=_DEVICE, default="cpu", show_default=True, help="Training device.")(command)
+    command = click.option(
+        "--train-out", type=click.Path(file_okay=False, path_type=Path), help="Run folder (default: DATASET-NAME)."
+    )(command)
+    return click.option(
+        "--train", "train_config", help="Then train: a training spec file or built-in name (e.g. gqcnn-2017)."
+    )(command)
+
+
+def _then_train(dataset: Path, train_config: str | None, train_out: Path | None, device: str, progress: bool):
+    """The training step after a merge: resolve the run folder and train (spec validated beforehand)."""
+    if train_config is None:
+        return
+    spec = _train_spec(train_config, Path("."), False, {})
+    run = train_out or dataset.with_name(f"{dataset.name}-{spec.name}")
+    click.echo(f"training   {spec.name} on {dataset} → {run}")
+    _train(str(dataset), run, spec, device, False, None, 1, progress)
+
+
 @cli.command()
 @click.argument("job", required=False)
 @click.option("--out", "out", help="Output URI: a folder or an fsspec URL (default: the spec's storage.uri).")
 @click.option("--address", help="Ray cluster to join: auto, ray://host:10001 or host:port (default: local Ray).")
+@click.option("--dataset", "dataset_dir", type=click.Path(path_type=Path), help="Then merge into this dataset folder.")
+@_train_options
 @click.option("--no-progress", is_flag=True, help="Do not show the progress bar.")
-def run(job: str | None, out: str | None, address: str | None, no_progress: bool) -> None:
-    """Run a generation job (default: the built-in smoke job). Re-running it on the same output resumes."""
+def run(job, out, address, dataset_dir, train_config, train_out, device, no_progress) -> None:
+    """Run a generation job (default: the built-in smoke job). Re-running it on the same output resumes.
+
+    With --dataset, merge the finished job into a dataset; with --train too, then train a GQ-CNN on it."""
     path, spec = _load(job)
+    if train_config is not None:
+        if dataset_dir is None:
+            raise click.UsageError("--train needs --dataset (the folder to merge into and train on)")
+        _train_spec(train_config, Path("."), False, {})  # a bad training spec fails before anything runs
     click.echo(_summary(path, spec))
-    _run(spec, out or spec.output_uri(), address, not no_progress)
+    out = out or spec.output_uri()
+    _run(spec, out, address, not no_progress)
+    if dataset_dir is not None:
+        _merge(out, dataset_dir, "zarr", False, 0.8, not no_progress)
+        _then_train(dataset_dir, train_config, train_out, device, not no_progress)
 
 
 def _job_spec(uri: str) -> JobSpec:
@@ -344,14 +370,24 @@ def preview(job: str | None, object_id: str, out: Path, poses: int) -> None:
     type=click.FloatRange(0.0, 1.0, min_open=True, max_open=True),
     help="Training share of each split.",
 )
+@_train_options
 @click.option("--no-progress", is_flag=True, help="Do not show the progress bar.")
-def merge(uri: str, dataset_dir: Path, fmt: str, allow_partial: bool, train_pct: float, no_progress: bool) -> None:
-    """Merge a job's committed shards into one versioned dataset, with splits, statistics and a card."""
+def merge(uri, dataset_dir, fmt, allow_partial, train_pct, train_config, train_out, device, no_progress) -> None:
+    """Merge a job's committed shards into one versioned dataset, with splits, statistics and a card.
+
+    With --train, then train a GQ-CNN on the new dataset (the spec is checked before merging)."""
+    if train_config is not None:
+        _train_spec(train_config, Path("."), False, {})
+    _merge(uri, dataset_dir, fmt, allow_partial, train_pct, not no_progress)
+    _then_train(dataset_dir, train_config, train_out, device, not no_progress)
+
+
+def _merge(uri: str, dataset_dir: Path, fmt: str, allow_partial: bool, train_pct: float, progress: bool) -> None:
     from factory.merge import MergeError, merge_job
     from factory.storage import OutputError
 
     try:
-        result = merge_job(uri, dataset_dir, fmt, allow_partial, train_pct, progress=not no_progress)
+        result = merge_job(uri, dataset_dir, fmt, allow_partial, train_pct, progress=progress)
     except (MergeError, OutputError) as exc:
         click.echo(f"error: {exc}", err=True)
         sys.exit(EXIT_REFUSED)
@@ -571,9 +607,6 @@ def _train(dataset: str, out: Path, spec, device: str, resume: bool, address: st
         sys.exit(130)
     _print_training(result)
     return result
-
-
-_DEVICE = click.Choice(["cpu", "cuda", "auto"])
 
 
 @cli.command()

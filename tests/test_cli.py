@@ -1,21 +1,40 @@
-"""The `factory` command: entry points and commands that are not implemented yet."""
+"""The `factory` command: entry points, run/status/resume and merge with training."""
 
 from __future__ import annotations
 
 import subprocess
 import sys
 
-import pytest
 from click.testing import CliRunner
 
-from factory.cli import _PENDING, cli
+from factory.cli import cli
 
 
-@pytest.mark.parametrize("command", sorted(_PENDING))
-def test_pending_commands_exit_2(command: str) -> None:
-    result = CliRunner().invoke(cli, [command, "some-arg", "--flag"])
-    assert result.exit_code == 2
-    assert "not implemented yet" in result.output
+def test_merge_then_train(tiny_job, tmp_path) -> None:
+    spec = tmp_path / "t.yaml"
+    spec.write_text("kind: train\nname: tiny\nmax_steps: 2\nbatch_size: 32\nnum_workers: 0\n")
+    dataset = tmp_path / "ds"
+    result = CliRunner().invoke(
+        cli, ["merge", str(tiny_job), "--dataset", str(dataset), "--train", str(spec), "--no-progress"]
+    )
+    assert result.exit_code == 0, result.output
+    run = tmp_path / "ds-tiny"
+    assert "training   tiny" in result.output and (run / "checkpoints" / "last.safetensors").is_file()
+    assert '"step": 2' in (run / "metrics.jsonl").read_text()
+
+
+def test_a_bad_training_spec_fails_before_merging_or_running(tiny_job, tmp_path) -> None:
+    spec = tmp_path / "bad.yaml"
+    spec.write_text("kind: train\nbatch_size: -1\n")
+    dataset = tmp_path / "ds"
+    merged = CliRunner().invoke(cli, ["merge", str(tiny_job), "--dataset", str(dataset), "--train", str(spec)])
+    assert merged.exit_code == 1 and "batch_size" in merged.output and not dataset.exists()
+    run = CliRunner().invoke(
+        cli, ["run", "--out", str(tmp_path / "o"), "--dataset", str(dataset), "--train", str(spec)]
+    )
+    assert run.exit_code == 1 and "batch_size" in run.output and not (tmp_path / "o").exists()
+    no_dataset = CliRunner().invoke(cli, ["run", "--out", str(tmp_path / "o"), "--train", "gqcnn-2017"])
+    assert no_dataset.exit_code == 2 and "--train needs --dataset" in no_dataset.output
 
 
 def test_python_dash_m_factory_matches_console_script() -> None:

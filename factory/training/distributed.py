@@ -12,9 +12,11 @@ one evaluation, with that evaluation's metrics (plain numbers). Ray keeps the on
 latest. ``ray.train.report`` is a barrier: every rank must call it, the same number of times. The loop calls
 ``on_checkpoint`` on rank 0 only, between two ``torch.distributed`` barriers, so a report made there would wait for
 ranks that wait for rank 0 (a deadlock). Instead rank 0 keeps a copy of the checkpoints worth reporting and, once
-training is over, every rank makes the same reports: one per evaluation, then one summary. Ray Train therefore
-sees the checkpoints at the end, not as they are made; the run folder's own ``last.safetensors`` (``--resume``) is
-written during training as usual.
+training is over, every rank makes the same reports, one per evaluation (rank 0's with the metrics and, for the best
+and the last, the checkpoint; the others' empty). Ray Train's ``Result`` keeps only the metrics of its latest
+checkpoint, so the last report also carries rank 0's step count and timing. Ray Train therefore sees the
+checkpoints at the end, not as they are made; the run folder's own ``last.safetensors`` (``--resume``) is written
+during training as usual.
 
 CPUs: each worker asks Ray for ``1 + spec.num_workers`` CPUs when the cluster has that many for every worker, so
 the spec's loader processes get a CPU each; otherwise (a small machine) each worker asks for one CPU and loads its
@@ -231,7 +233,8 @@ def _train_worker(config: dict[str, Any]) -> None:
             shutil.copy2(path, folder / rf.LAST)
             reports.append(_plain(row))
             copies[i] = folder
-            if best is None or row["val_accuracy"] > reports[best]["val_accuracy"]:  # the loop's rule for best
+            accuracy = row.get("val_accuracy", float("-inf"))
+            if best is None or accuracy > reports[best].get("val_accuracy", float("-inf")):  # the loop's rule
                 best = i
             for j in [j for j in copies if j not in (i, best)]:
                 shutil.rmtree(copies.pop(j))
@@ -246,6 +249,12 @@ def _train_worker(config: dict[str, Any]) -> None:
             world=world,
             on_checkpoint=on_checkpoint if world.main else None,
         )
+        if world.main:
+            if not reports:  # nothing left to train (a resumed run that was complete): report its latest state
+                on_checkpoint(rf.last_checkpoint(Path(config["run"])), {**result.final})
+            # Ray Train's Result holds the metrics of the latest checkpoint only (reports without one are not kept):
+            # the last report carries rank 0's TrainResult numbers.
+            reports[-1].update(_summary(result))
         count = broadcast_from_rank_zero(len(reports))
         for i in range(count):
             if world.main:
@@ -254,22 +263,22 @@ def _train_worker(config: dict[str, Any]) -> None:
                 ray.train.report(reports[i], checkpoint=checkpoint)
             else:
                 ray.train.report({}, checkpoint=None)
-        summary: dict[str, Any] = {}
-        if world.main:
-            summary = {
-                **_plain(result.final),
-                "steps": result.steps,
-                "epochs_done": result.epochs_done,
-                "seconds": result.seconds,
-                "images_per_s": result.images_per_s,
-            }
-            if result.best is not None:
-                summary["best_step"] = result.best["step"]
-        ray.train.report(summary, checkpoint=None)
+
+
+def _summary(result: TrainResult) -> dict[str, int | float]:
+    summary: dict[str, int | float] = {
+        "steps": result.steps,
+        "epochs_done": result.epochs_done,
+        "seconds": result.seconds,
+        "images_per_s": result.images_per_s,
+    }
+    if result.best is not None:
+        summary["best_step"] = result.best["step"]
+    return summary
 
 
 def _result(run: Path, summary: dict[str, Any]) -> TrainResult:
-    """The TrainResult of rank 0, from its summary report and the run folder (which must be complete)."""
+    """Rank 0's TrainResult, from its last report's numbers and the run folder (which must be complete)."""
     missing = [
         name
         for name in (rf.TRAIN_FILE, rf.METRICS_FILE, f"{rf.CHECKPOINTS}/{rf.LAST}", f"{rf.CHECKPOINTS}/{rf.BEST}")
@@ -281,7 +290,7 @@ def _result(run: Path, summary: dict[str, Any]) -> TrainResult:
             "and this machine share?"
         )
     if "steps" not in summary:
-        raise rf.RunError(f"{run}: Ray Train returned no summary from rank 0 (metrics {sorted(summary)})")
+        raise rf.RunError(f"{run}: Ray Train returned no step count from rank 0 (metrics {sorted(summary)})")
     rows = rf.read_metrics(run)
     best_step = summary.get("best_step")
     best = next((r for r in rows if r.get("step") == best_step), None) if best_step is not None else None

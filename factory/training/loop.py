@@ -47,6 +47,7 @@ from workers.learning.metrics import classification_metrics
 from workers.learning.schedule import staircase_lr
 
 TRAINING_PACKAGES = ("safetensors", "tensorboardX", "scikit-learn")
+LOG_EVERY_S = 60.0  # progress lines when stderr is not a terminal
 
 
 @dataclass(frozen=True)
@@ -304,6 +305,8 @@ def train(
     model.train()
     with _progress(progress and world.main) as bar:
         task = bar.add_task("train", total=total, completed=state["step"], epoch=state["epoch"] + 1, loss=0.0, rate=0)
+        log_every = LOG_EVERY_S if progress and world.main and not bar.console.is_terminal else 0.0
+        next_log = time.perf_counter() + log_every
         while state["step"] < total:
             sampler.set_epoch(state["epoch"], state["batch"])
             for batch in iter_batches(loader):
@@ -331,6 +334,14 @@ def train(
                 elapsed = time.perf_counter() - started
                 rate = (state["step"] - step_at_start) * spec.batch_size * world.size / max(elapsed, 1e-9)
                 bar.update(task, completed=state["step"], epoch=state["epoch"] + 1, loss=value, rate=rate)
+                if log_every and time.perf_counter() >= next_log:
+                    # No terminal (a log file, a Ray Job): a plain line now and then instead of the live bar.
+                    next_log = time.perf_counter() + log_every
+                    bar.console.print(
+                        f"step {state['step']:,}/{total:,}  epoch {state['epoch'] + 1}  loss {value:.4f}  "
+                        f"{rate:,.0f} img/s  lr {lr:.3g}",
+                        highlight=False,
+                    )
                 if writer is not None and state["step"] % 10 == 0:
                     writer.add_scalar("train/loss", value, state["step"])
                     writer.add_scalar("train/lr", lr, state["step"])
