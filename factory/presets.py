@@ -37,7 +37,7 @@ def _resolve(name: str | None, default: str, kind: str) -> Path:
         return preset
     what = "job" if kind == "job" else "training"
     known = ", ".join(preset_names(kind)) or "none"
-    raise FileNotFoundError(f"no {what} spec file '{name}' and no built-in {what} spec of that name (built-in: {known})")
+    raise FileNotFoundError(f"no {what} spec file '{name}' and no built-in {what} spec of that name ({known})")
 
 
 def resolve_job(job: str | None) -> Path:
