@@ -59,11 +59,24 @@ def cli() -> None:
 @click.option("--quiet", "-q", is_flag=True, help="Print nothing on success.")
 @click.option("--resolved", is_flag=True, help="Also print the fully resolved spec as JSON.")
 def validate(jobs: tuple[str, ...], quiet: bool, resolved: bool) -> None:
-    """Check job specs (files or built-in names). Exits 1 if any is invalid; writes nothing."""
+    """Check job specs and training specs (files or built-in names). Exits 1 if any is invalid; writes nothing."""
+    from factory.presets import resolve_train, spec_kind
+    from factory.training.spec import load_train_spec
+
     failed = False
     for job in jobs:
         try:
-            path = resolve_job(job)
+            try:
+                path = resolve_job(job)
+            except FileNotFoundError:
+                path = resolve_train(job)
+            if spec_kind(path) == "train":
+                train_spec = load_train_spec(path)
+                if not quiet:
+                    click.echo(f"valid: {path} (training spec {train_spec.name})")
+                    if resolved:
+                        click.echo(json.dumps(train_spec.model_dump(mode="json"), indent=2))
+                continue
             spec = load_spec(path)
         except (SpecError, FileNotFoundError) as exc:
             click.echo(f"error: {exc}", err=True)
@@ -78,16 +91,21 @@ def validate(jobs: tuple[str, ...], quiet: bool, resolved: bool) -> None:
 
 @cli.command()
 @click.option("--indent", default=2, show_default=True, help="JSON indentation.")
-def schema(indent: int) -> None:
-    """Print the JSON Schema of a job spec."""
-    click.echo(json.dumps(json_schema(), indent=indent))
+@click.option("--train", "train_schema", is_flag=True, help="The schema of a training spec instead.")
+def schema(indent: int, train_schema: bool) -> None:
+    """Print the JSON Schema of a job spec (or, with --train, of a training spec)."""
+    from factory.training.spec import TrainSpec
+
+    click.echo(json.dumps(TrainSpec.model_json_schema() if train_schema else json_schema(), indent=indent))
 
 
 @cli.command()
 def jobs() -> None:
-    """List the built-in job specs."""
+    """List the built-in job specs and training specs."""
     for name in preset_names():
         click.echo(name)
+    for name in preset_names("train"):
+        click.echo(f"{name} (training)")
 
 
 def _print_result(result) -> None:

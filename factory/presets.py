@@ -14,7 +14,8 @@ DEFAULT_JOB = "smoke"
 DEFAULT_TRAIN = "gqcnn-2017"
 
 
-def _kind(path: Path) -> str:
+def spec_kind(path: Path) -> str:
+    """'train' for a YAML file whose top level says ``kind: train``, else 'job' (unreadable files included)."""
     try:
         data = yaml.safe_load(path.read_text(encoding="utf-8"))
     except (OSError, yaml.YAMLError):
@@ -24,7 +25,7 @@ def _kind(path: Path) -> str:
 
 def preset_names(kind: str = "job") -> list[str]:
     """Names of the built-in specs of ``kind`` ('job' or 'train'), sorted."""
-    return sorted(p.stem for p in JOBS_DIR.glob("*.yaml") if _kind(p) == kind)
+    return sorted(p.stem for p in JOBS_DIR.glob("*.yaml") if spec_kind(p) == kind)
 
 
 def _resolve(name: str | None, default: str, kind: str) -> Path:
@@ -33,7 +34,7 @@ def _resolve(name: str | None, default: str, kind: str) -> Path:
     if path.exists():
         return path
     preset = JOBS_DIR / f"{name}.yaml"
-    if "/" not in name and preset.exists() and _kind(preset) == kind:
+    if "/" not in name and preset.exists() and spec_kind(preset) == kind:
         return preset
     what = "job" if kind == "job" else "training"
     known = ", ".join(preset_names(kind)) or "none"

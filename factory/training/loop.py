@@ -64,6 +64,9 @@ class World:
 
 @dataclass
 class TrainResult:
+    """What a call of :func:`train` did: steps in all, the last and best evaluation rows, its wall time and its
+    training rate (images per second over all ranks, evaluation time excluded)."""
+
     run: Path
     steps: int
     epochs_done: float
@@ -288,8 +291,11 @@ def train(
     val_positions = np.arange(len(val_set))
     last_eval: tuple[dict[str, Any], np.ndarray, np.ndarray] | None = None
 
+    eval_seconds = 0.0
+
     def evaluate(final: bool) -> dict[str, Any]:
-        nonlocal last_eval
+        nonlocal last_eval, eval_seconds
+        begun = time.perf_counter()
         positions = val_positions
         if not final and spec.eval_max_datapoints is not None:
             positions = np.flatnonzero(
@@ -298,6 +304,7 @@ def train(
         metrics, labels, probs = evaluate_model(model, val_set, positions, spec.eval_batch_size, dev)
         last_eval = (metrics, labels, probs)
         model.train()
+        eval_seconds += time.perf_counter() - begun
         return metrics
 
     started = time.perf_counter()
@@ -377,9 +384,8 @@ def train(
     final = metrics_rows[-1] if metrics_rows else {}
     if world.main:
         write_card(run, rf.read_record(run), metrics_rows, state["best"])
-    return TrainResult(
-        run, state["step"], state["step"] / per_epoch, final, state["best"], seconds, images / max(seconds, 1e-9)
-    )
+    rate = images / max(seconds - eval_seconds, 1e-9)
+    return TrainResult(run, state["step"], state["step"] / per_epoch, final, state["best"], seconds, rate)
 
 
 def _barrier(world: World) -> None:

@@ -1,0 +1,140 @@
+"""GQ-CNN training throughput: the model alone, the loader alone, and the two together.
+
+* ``model``: forward + backward + SGD step of the 2017 GQ-CNN (18.0 M parameters) on random tensors already in
+  memory, batch 128: the ceiling the loader must keep up with.
+* ``loader``: the training loader (:func:`factory.reader.make_train_loader`) over a synthetic 50,000-datapoint merged
+  dataset (bench_reader's), with the training augmentation (Gamma + correlated noise, the d4 symmetries), no model;
+  0 and 2 spawned workers.
+* ``train``: :func:`factory.training.loop.train` for ``--steps`` steps on that dataset (2 loader workers; the
+  evaluation at the end is excluded from the rate), and its ratio to ``model`` (the target: ≥ 0.8, the loader
+  never the bottleneck).
+
+``--learn DATASET --run RUN`` instead reports what a finished (or resumable) training run learned: validation
+accuracy, AUC and the majority baseline of RUN's split, and of DATASET's object-wise split for a run trained on
+it, read from ``factory evaluate``. Usage::
+
+    .venv/bin/python bench/bench_train.py [--steps 40] [--device cpu|cuda]
+    .venv/bin/python bench/bench_train.py --learn DATASET --run RUN
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+from common import emit
+
+BATCH = 128
+
+
+def model_rate(device: str, steps: int) -> float:
+    import torch
+
+    from workers.learning.gqcnn import GQCNN
+
+    dev = torch.device(device)
+    model = GQCNN().to(dev)
+    opt = torch.optim.SGD(model.parameters(), lr=0.001, momentum=0.9)
+    image = torch.rand(BATCH, 1, 32, 32, device=dev) * 0.1 + 0.65
+    pose = torch.rand(BATCH, 1, device=dev) * 0.1 + 0.65
+    label = torch.randint(0, 2, (BATCH,), device=dev)
+    autocast = torch.autocast("cuda", dtype=torch.bfloat16) if dev.type == "cuda" else None
+
+    def step() -> None:
+        if autocast is not None:
+            with autocast:
+                logits = model(image.contiguous(memory_format=torch.channels_last), pose)
+        else:
+            logits = model(image, pose)
+        loss = torch.nn.functional.cross_entropy(logits.float(), label)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+
+    for _ in range(3):
+        step()
+    if dev.type == "cuda":
+        torch.cuda.synchronize()
+    start = time.perf_counter()
+    for _ in range(steps):
+        step()
+    if dev.type == "cuda":
+        torch.cuda.synchronize()
+    return steps * BATCH / (time.perf_counter() - start)
+
+
+def loader_rate(root: Path, workers: int) -> float:
+    from factory.reader import GraspDataset, iter_batches, make_train_loader
+    from factory.spec import NoiseSpec
+    from workers.learning.augment import Augmentation
+
+    data = GraspDataset(root, "image_wise", "train", transform=Augmentation(NoiseSpec(), "d4", 1))
+    loader = make_train_loader(data, BATCH, workers, seed=1)
+    loader.sampler.set_epoch(0)
+    it = iter_batches(loader)
+    next(it)  # workers started
+    start, seen = time.perf_counter(), 0
+    for batch in it:
+        seen += len(batch["index"])
+    return seen / (time.perf_counter() - start)
+
+
+def train_rate(root: Path, run: Path, steps: int, device: str) -> float:
+    from factory.training.loop import train
+    from factory.training.spec import default_train_spec
+
+    spec = default_train_spec(max_steps=steps, num_workers=2, eval_every_epochs=1000, eval_max_datapoints=1000)
+    result = train(root, run, spec, device=device, progress=False)
+    emit("train", "train_total_seconds", result.seconds, "s", steps=steps)
+    return result.images_per_s  # evaluation time excluded
+
+
+def learn(dataset: str, run: str) -> None:
+    from factory.training import run_files as rf
+    from factory.training.evaluate import evaluate_run
+
+    record = rf.read_record(Path(run))
+    rows = rf.read_metrics(Path(run))
+    if rows:
+        last = rows[-1]
+        emit("train", "learn_steps", last["step"], "steps", epochs=last["epoch"], split=record["spec"]["split"])
+    for split in dict.fromkeys([record["spec"]["split"], "object_wise"]):
+        result = evaluate_run(run, dataset, split=split)
+        m = result["metrics"]
+        tag = {"split": split, "trained_on": record["spec"]["split"], "datapoints": m["count"]}
+        emit("train", "learn_val_accuracy", m["accuracy"], "fraction", **tag)
+        emit("train", "learn_val_baseline_accuracy", m["baseline_accuracy"], "fraction", **tag)
+        emit("train", "learn_val_auc", m["auc"] if m["auc"] is not None else float("nan"), "auc", **tag)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--steps", type=int, default=40, help="Steps for the model and train figures.")
+    parser.add_argument("--device", default="cpu", choices=("cpu", "cuda"))
+    parser.add_argument("--learn", metavar="DATASET", help="Report what RUN learned on DATASET instead.")
+    parser.add_argument("--run", help="The training run folder for --learn.")
+    args = parser.parse_args()
+    if args.learn:
+        if not args.run:
+            parser.error("--learn needs --run")
+        learn(args.learn, args.run)
+        return
+
+    from bench_reader import build
+
+    model = model_rate(args.device, args.steps)
+    emit("train", "model_images_per_s", model, "images/s", batch=BATCH, device=args.device)
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp) / "ds"
+        build(root)
+        for workers in (0, 2):
+            emit("train", "loader_images_per_s", loader_rate(root, workers), "images/s", workers=workers)
+        rate = train_rate(root, Path(tmp) / "run", args.steps, args.device)
+    emit("train", "train_images_per_s", rate, "images/s", steps=args.steps, device=args.device)
+    emit("train", "train_vs_model", rate / model, "ratio", target=0.8)
+
+
+if __name__ == "__main__":
+    main()
