@@ -25,7 +25,7 @@ def evaluate_run(
     part: str = "val",
     checkpoint: str = "best",
     device: str = "cpu",
-    batch_size: int = 1024,
+    batch_size: int = 256,
 ) -> dict[str, Any]:
     """Metrics of RUN's ``checkpoint`` ('best' or 'last') on ``part`` of ``split`` of a dataset.
 

@@ -93,7 +93,12 @@ class TrainSpec(SpecSection):
         None, ge=1, description="Stop after this many optimiser steps in all (null: after `epochs`)."
     )
     batch_size: int = Field(128, ge=1, le=65_536, description="Training batch (RSS and the seed: 128; gqcnn 64).")
-    eval_batch_size: int = Field(1024, ge=1, le=1_000_000, description="Batch for evaluation (no effect on results).")
+    eval_batch_size: int = Field(
+        256,
+        ge=1,
+        le=1_000_000,
+        description="Batch for evaluation (no effect on results; on a CPU each 256 costs about 0.3 GB of activations).",
+    )
     eval_every_epochs: float = Field(
         1.0,
         gt=0.0,
