@@ -212,3 +212,21 @@ def test_cli_train_and_evaluate(trained, separable_dataset, tmp_path):
     assert bad.exit_code == 1 and "epochs" in bad.output
     missing = runner.invoke(cli, ["evaluate", str(tmp_path / "nowhere"), str(separable_dataset)])
     assert missing.exit_code == 1 and "train.json" in missing.output
+
+
+def test_trains_on_an_imported_gqcnn_folder_and_evaluates_across_datasets(tiny_dataset, trained, tmp_path):
+    from factory.gqcnn_io import export_gqcnn, import_gqcnn
+    from factory.training.evaluate import evaluate_run
+
+    export = tmp_path / "export"
+    export_gqcnn(tiny_dataset, export, datapoints_per_file=100, progress=False)
+    imported = tmp_path / "imported"
+    import_gqcnn(export, imported, progress=False)
+    result = train(imported, tmp_path / "run", quick(max_steps=2, split="object_wise"), progress=False)
+    record = json.loads((tmp_path / "run" / "train.json").read_text())
+    assert result.steps == 2 and record["dataset"]["version_id"] == Dataset(imported).version
+    assert record["noise"]["gamma_shape"] == 1000.0  # an import carries no job config: Dex-Net's noise model
+    # A run trained on one dataset, evaluated on another (all of it: none of its objects were trained on).
+    other = evaluate_run(trained[0], tiny_dataset, split="object_wise", part="all")
+    assert not other["same_dataset"] and other["metrics"]["count"] == Dataset(tiny_dataset).num_datapoints
+    assert other["per_family"] and set(other["per_family"]) <= {"box", "cylinder", "mug"}
