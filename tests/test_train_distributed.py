@@ -9,7 +9,7 @@ import pytest
 
 from factory.training import run_files as rf
 from factory.training.checkpoint import load_model, read_checkpoint
-from factory.training.distributed import RAY_TRAIN, train_distributed
+from factory.training.distributed import RAY_TRAIN, TrainClusterError, _check_reachable, train_distributed
 from factory.training.spec import default_train_spec
 
 ROW_KEYS = {
@@ -79,3 +79,14 @@ def test_refusals_come_before_ray(tmp_path: Path, separable_dataset) -> None:
         train_distributed(separable_dataset, tmp_path / "empty", spec, resume=True)
     with pytest.raises(rf.RunError, match="at least 1"):
         train_distributed(separable_dataset, tmp_path / "run", spec, num_workers=0)
+
+
+@pytest.mark.parametrize(
+    ("address", "message"),
+    [("127.0.0.1:1", "nothing answers at 127.0.0.1:1"), ("ray://127.0.0.1:1", "nothing answers"), ("h:x", "not a Ray")],
+)
+def test_an_unreachable_address_is_refused_at_once(address: str, message: str) -> None:
+    # ray.init itself would retry an unreachable host:port for about a quarter of an hour.
+    with pytest.raises(TrainClusterError, match=message) as caught:
+        _check_reachable(address)
+    assert isinstance(caught.value, rf.RunError)  # the CLI prints it as a refusal

@@ -21,8 +21,7 @@ during training as usual.
 CPUs: each worker asks Ray for ``1 + spec.num_workers`` CPUs when the cluster has that many for every worker, so
 the spec's loader processes get a CPU each; otherwise (a small machine) each worker asks for one CPU and loads its
 batches itself (``num_workers`` 0 in the worker's spec, and so in ``train.json``; the batches, and so the weights,
-do not depend on it). On ``resume`` the run's stored loader count is kept, as the loop refuses to resume with
-another spec.
+do not depend on it; a resumed run may change it).
 
 Paths: the dataset and the run folder are made absolute; on a cluster of several machines they must be on storage
 every node (and this driver) sees at the same path, such as NFS.
@@ -31,8 +30,8 @@ every node (and this driver) sees at the same path, such as NFS.
 from __future__ import annotations
 
 import os
-import re
 import shutil
+import socket
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -44,8 +43,7 @@ from factory.training.loop import TrainResult, World
 from factory.training.spec import TrainSpec
 
 RAY_TRAIN = "ray_train"
-# The exceptions the loop raises for a run that cannot go ahead; a worker's is raised again here as a RunError.
-_REFUSALS = ("RunError", "DatasetError", "CheckpointError", "SpecError")
+CONNECT_TIMEOUT_S = 10.0  # to reach a cluster's address before Ray is asked to join it
 
 
 class TrainClusterError(rf.RunError, RayUnavailable):
@@ -65,11 +63,13 @@ def train_distributed(
 ) -> TrainResult:
     """Train ``spec`` on ``num_workers`` Ray Train workers (DDP) into ``run_dir``; see the module docstring.
 
-    ``address``: None uses the Ray this process already joined, else starts a local Ray on 127.0.0.1 for this run
-    alone; ``auto``, ``ray://host:10001`` or ``host:port`` joins a cluster. ``device``: cpu, cuda (one GPU per
-    worker) or auto (cuda when the cluster has a GPU for every worker). ``cpus_per_worker``: Ray CPUs per worker
-    (default: see the module docstring). Raises :class:`~factory.training.run_files.RunError` (or its
-    :class:`TrainClusterError`) for a run that cannot go ahead, mostly before any worker starts.
+    Ray: the one this process already joined (whatever ``address``), else with ``address`` None a local Ray on
+    127.0.0.1 for this run alone, or the cluster at ``auto``, ``ray://host:10001`` or ``host:port``. ``device``: cpu,
+    cuda (one GPU per worker) or auto (cuda when the cluster has a GPU for every worker). ``cpus_per_worker``: Ray
+    CPUs per worker (default: see the module docstring). A run that cannot go ahead raises what the loop raises
+    (:class:`~factory.training.run_files.RunError`, ``DatasetError``, ``CheckpointError``, ``SpecError``), before any
+    worker starts where it can, or raised again from the worker; Ray that cannot be reached raises
+    :class:`TrainClusterError`, a RunError too.
     """
     if num_workers < 1:
         raise rf.RunError(f"--workers must be at least 1, not {num_workers}")
@@ -88,7 +88,7 @@ def train_distributed(
         if cpus_per_worker is None:
             wanted = 1 + spec.num_workers
             cpus_per_worker = wanted if resources.get("CPU", 0) >= num_workers * wanted else 1
-        worker_spec = _worker_spec(spec, run, resume, cpus_per_worker)
+        worker_spec = _worker_spec(spec, cpus_per_worker)
         result = _fit(dataset, run, worker_spec, num_workers, use_gpu, cpus_per_worker, resume)
     finally:
         if started:
@@ -113,6 +113,7 @@ def _connect(address: str | None, cpus_needed: int):
         return ray, False
     kwargs: dict[str, Any] = {"log_to_driver": False, "configure_logging": False}
     if address:
+        _check_reachable(address)
         try:
             ray.init(address=address, **kwargs)
         except (ConnectionError, RuntimeError, ValueError) as exc:
@@ -134,6 +135,24 @@ def _connect(address: str | None, cpus_needed: int):
     return ray, True
 
 
+def _check_reachable(address: str) -> None:
+    """Refuse at once a ``host:port`` or ``ray://host:port`` where nothing listens: ``ray.init`` would retry for
+    about a quarter of an hour. ``auto`` (and any other form) is left to Ray, which fails quickly."""
+    target = address.removeprefix("ray://")
+    if (target == address and "://" in address) or ":" not in target:
+        return
+    host, _, port = target.rpartition(":")
+    if not port.isdigit() or not host:
+        raise TrainClusterError(f"{address!r} is not a Ray address: expected auto, ray://host:10001 or host:port")
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=CONNECT_TIMEOUT_S):
+            pass
+    except OSError as exc:
+        raise TrainClusterError(
+            f"cannot join the Ray cluster at {address!r}: nothing answers at {host}:{port} ({exc.strerror or exc})"
+        ) from None
+
+
 def _use_gpu(device: str, gpus: float, num_workers: int) -> bool:
     if device == "auto":
         return gpus >= num_workers
@@ -142,15 +161,11 @@ def _use_gpu(device: str, gpus: float, num_workers: int) -> bool:
     return device == "cuda"
 
 
-def _worker_spec(spec: TrainSpec, run: Path, resume: bool, cpus_per_worker: int) -> dict[str, Any]:
-    """The spec the workers train, as JSON: the given one with a loader count that fits the worker's CPUs."""
+def _worker_spec(spec: TrainSpec, cpus_per_worker: int) -> dict[str, Any]:
+    """The spec the workers train, as JSON: the given one with at most one loader process per extra CPU (the loop
+    lets a resumed run change its loader count, which does not change the batches)."""
     data = spec.model_dump(mode="json")
-    if resume:
-        stored = rf.read_record(run)["spec"].get("num_workers", data["num_workers"])
-        if isinstance(stored, int):
-            data["num_workers"] = stored
-    else:
-        data["num_workers"] = min(spec.num_workers, cpus_per_worker - 1)
+    data["num_workers"] = min(spec.num_workers, cpus_per_worker - 1)
     return data
 
 
@@ -182,22 +197,18 @@ def _fit(dataset: Path, run: Path, spec_json: dict, num_workers: int, use_gpu: b
     except WorkerGroupError as exc:
         refusal = _refusal(exc.worker_failures)
         if refusal is not None:
-            raise rf.RunError(refusal) from exc
+            raise refusal from exc  # e.g. a --resume with another spec: the loop's own message
         raise
 
 
-def _refusal(failures: dict[int, Exception]) -> str | None:
-    """The message of the first rank's failure when it is one of the loop's refusals (a RunError, ...).
+def _refusal(failures: dict[int, BaseException]) -> BaseException | None:
+    """The lowest rank's failure when it is one of the loop's refusals (Ray Train hands back the exceptions)."""
+    from factory.dataset import DatasetError
+    from factory.spec import SpecError
+    from factory.training.checkpoint import CheckpointError
 
-    Ray Train hands the workers' exceptions back wrapped, as their traceback text: the message is what follows the
-    last line that names the exception class."""
-    pattern = re.compile(rf"^(?:\w+\.)*(?:{'|'.join(_REFUSALS)}): ", re.M)
-    for rank in sorted(failures):
-        text = str(failures[rank])
-        matches = list(pattern.finditer(text))
-        if matches:
-            return text[matches[-1].end() :].strip()
-    return None
+    refusals = (rf.RunError, DatasetError, CheckpointError, SpecError)
+    return next((failures[r] for r in sorted(failures) if isinstance(failures[r], refusals)), None)
 
 
 def _plain(row: dict[str, Any]) -> dict[str, int | float]:
