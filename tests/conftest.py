@@ -67,13 +67,24 @@ def tiny_dataset(tiny_job, tmp_path_factory) -> Path:
     return target
 
 
+def store_arrays(root: Path, arrays: dict, chunk: int) -> None:
+    """A new folder ``root`` with a Zarr group of ``arrays`` in chunks of ``chunk`` rows, as a merged dataset's."""
+    import zarr
+
+    from factory.dataset import ZARR_DATA
+
+    root.mkdir(parents=True)
+    group = zarr.open_group(str(root / ZARR_DATA), mode="w")
+    for k, a in arrays.items():
+        group.create_array(k, shape=a.shape, dtype=a.dtype, chunks=(chunk, *a.shape[1:]))[:] = a
+
+
 def write_separable(root: Path, n: int = 1200, chunk: int = 250, seed: int = 3) -> dict:
     """A merged-dataset folder whose label is visible in the image: positives have a 3 cm deep square pit at the
     centre of a table 0.6–0.8 m away, negatives a 3 cm high square bump; both with 1 mm pixel noise. Gripper depth
     0.68–0.72 m, unrelated to the label. About 30 % positive, three splits (image-, pose- and object-wise);
     object labels in blocks of 50 rows, families 'pit' and 'bump' recorded per 50-row shard row."""
     import numpy as np
-    import zarr
 
     from factory.dataset import DATASET_FILE, ZARR_DATA, save_split, write_json
 
@@ -90,10 +101,7 @@ def write_separable(root: Path, n: int = 1200, chunk: int = 250, seed: int = 3) 
         "robust_ferrari_canny": np.where(positive, 0.01, 0.0).astype(np.float32),
         "obj_labels": (np.arange(n) // 50).astype(np.uint32),
     }
-    root.mkdir(parents=True)
-    group = zarr.open_group(str(root / ZARR_DATA), mode="w")
-    for k, a in arrays.items():
-        group.create_array(k, shape=a.shape, dtype=a.dtype, chunks=(chunk, *a.shape[1:]))[:] = a
+    store_arrays(root, arrays, chunk)
     order = rng.permutation(n)
     cut = int(0.8 * n)
     save_split(root, "image_wise", order[:cut], order[cut:])

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-import zarr
+from conftest import store_arrays
 from torch.utils.data import DataLoader, default_collate
 
 from factory.dataset import DATASET_FILE, SPLIT_NAMES, ZARR_DATA, Dataset, DatasetError, save_split, write_json
@@ -35,10 +35,7 @@ def write_synthetic(root: Path, n: int = N, chunk: int = CHUNK, threshold: float
         "robust_ferrari_canny": rng.choice(np.float32([0.0, 0.001, 0.002, 0.003, 0.004, 0.01]), n),
         "obj_labels": (np.arange(n) // 100).astype(np.uint32),
     }
-    root.mkdir(parents=True)
-    group = zarr.open_group(str(root / ZARR_DATA), mode="w")
-    for k, a in arrays.items():
-        group.create_array(k, shape=a.shape, dtype=a.dtype, chunks=(chunk, *a.shape[1:]))[:] = a
+    store_arrays(root, arrays, chunk)
     order = rng.permutation(n)
     save_split(root, "image_wise", order[: int(0.8 * n)], order[int(0.8 * n) :])
     objects = np.unique(arrays["obj_labels"])

@@ -9,14 +9,10 @@ is therefore the same folder a single process writes (``train.json`` records the
 
 Ray Train's own checkpoints live in ``RUN/ray_train/<spec.name>/``: each holds ``last.safetensors`` as it was after
 one evaluation, with that evaluation's metrics (plain numbers). Ray keeps the one of best ``val_accuracy`` and the
-latest. ``ray.train.report`` is a barrier: every rank must call it, the same number of times. The loop calls
-``on_checkpoint`` on rank 0 only, between two ``torch.distributed`` barriers, so a report made there would wait for
-ranks that wait for rank 0 (a deadlock). Instead rank 0 keeps a copy of the checkpoints worth reporting and, once
-training is over, every rank makes the same reports, one per evaluation (rank 0's with the metrics and, for the best
-and the last, the checkpoint; the others' empty). Ray Train's ``Result`` keeps only the metrics of its latest
-checkpoint, so the last report also carries rank 0's step count and timing. Ray Train therefore sees the
-checkpoints at the end, not as they are made; the run folder's own ``last.safetensors`` (``--resume``) is written
-during training as usual.
+latest. ``ray.train.report`` is a barrier: the loop calls ``on_checkpoint`` on every rank at the same point after
+each evaluation, where rank 0 reports the checkpoint it has just written and the other ranks report nothing. Ray
+Train's ``Result`` keeps only the metrics of its latest checkpoint, so a last report after training carries rank
+0's step count and timing.
 
 CPUs: each worker asks Ray for ``1 + spec.num_workers`` CPUs when the cluster has that many for every worker, so
 the spec's loader processes get a CPU each; otherwise (a small machine) each worker asks for one CPU and loads its
@@ -198,7 +194,12 @@ def _fit(dataset: Path, run: Path, spec_json: dict, num_workers: int, use_gpu: b
         refusal = _refusal(exc.worker_failures)
         if refusal is not None:
             raise refusal from exc  # e.g. a --resume with another spec: the loop's own message
-        raise
+        failures = exc.worker_failures or {}
+        first = failures[min(failures)] if failures else exc
+        raise TrainClusterError(
+            f"a Ray Train worker failed ({type(first).__name__}: {first}); "
+            f"the run folder {run} keeps its last checkpoint: continue with --resume"
+        ) from exc
 
 
 def _refusal(failures: dict[int, BaseException]) -> BaseException | None:
@@ -220,7 +221,6 @@ def _train_worker(config: dict[str, Any]) -> None:
     """One Ray Train worker: the training loop on this rank, then the reports (the same number on every rank)."""
     import ray.train
     from ray.train import Checkpoint
-    from ray.train.collective import broadcast_from_rank_zero
 
     from factory.training.loop import train
     from factory.training.spec import parse_train_spec
@@ -230,25 +230,19 @@ def _train_worker(config: dict[str, Any]) -> None:
     spec = parse_train_spec(config["spec"], "the spec given to train_distributed")
 
     with tempfile.TemporaryDirectory(prefix="gqcnn-ray-ckpt-") as scratch:
-        # Rank 0: the metrics of each evaluation, and copies of the checkpoints of the best evaluation so far and of
-        # the latest (Ray Train keeps no others; each copy holds the model and the momentum).
-        reports: list[dict[str, int | float]] = []
-        copies: dict[int, Path] = {}
-        best: int | None = None
+        reported = 0
 
-        def on_checkpoint(path: Path, row: dict[str, Any]) -> None:
-            nonlocal best
-            i = len(reports)
-            folder = Path(scratch) / f"evaluation-{i:06d}"
+        def on_checkpoint(path: Path | None, row: dict[str, Any]) -> None:
+            nonlocal reported
+            reported += 1
+            if path is None:  # not rank 0: reach the report barrier with nothing
+                ray.train.report({}, checkpoint=None)
+                return
+            # Ray Train moves the reported folder into its storage: hand it a copy of last.safetensors.
+            folder = Path(scratch) / f"evaluation-{reported:06d}"
             folder.mkdir()
             shutil.copy2(path, folder / rf.LAST)
-            reports.append(_plain(row))
-            copies[i] = folder
-            accuracy = row.get("val_accuracy", float("-inf"))
-            if best is None or accuracy > reports[best].get("val_accuracy", float("-inf")):  # the loop's rule
-                best = i
-            for j in [j for j in copies if j not in (i, best)]:
-                shutil.rmtree(copies.pop(j))
+            ray.train.report(_plain(row), checkpoint=Checkpoint.from_directory(str(folder)))
 
         result = train(
             config["dataset"],
@@ -258,22 +252,18 @@ def _train_worker(config: dict[str, Any]) -> None:
             resume=config["resume"],
             progress=False,
             world=world,
-            on_checkpoint=on_checkpoint if world.main else None,
+            on_checkpoint=on_checkpoint,
         )
+        # Ray Train's Result holds the metrics of its latest checkpoint only (reports without one are not kept):
+        # a last report carries rank 0's TrainResult numbers with the final checkpoint.
         if world.main:
-            if not reports:  # nothing left to train (a resumed run that was complete): report its latest state
-                on_checkpoint(rf.last_checkpoint(Path(config["run"])), {**result.final})
-            # Ray Train's Result holds the metrics of the latest checkpoint only (reports without one are not kept):
-            # the last report carries rank 0's TrainResult numbers.
-            reports[-1].update(_summary(result))
-        count = broadcast_from_rank_zero(len(reports))
-        for i in range(count):
-            if world.main:
-                folder = copies.get(i)
-                checkpoint = None if folder is None else Checkpoint.from_directory(str(folder))
-                ray.train.report(reports[i], checkpoint=checkpoint)
-            else:
-                ray.train.report({}, checkpoint=None)
+            folder = Path(scratch) / "final"
+            folder.mkdir()
+            shutil.copy2(rf.last_checkpoint(Path(config["run"])), folder / rf.LAST)
+            row = _plain(result.final) if result.final else {}
+            ray.train.report({**row, **_summary(result)}, checkpoint=Checkpoint.from_directory(str(folder)))
+        else:
+            ray.train.report({}, checkpoint=None)
 
 
 def _summary(result: TrainResult) -> dict[str, int | float]:

@@ -213,14 +213,15 @@ def train(
     resume: bool = False,
     progress: bool = True,
     world: World | None = None,
-    on_checkpoint: Callable[[Path, dict[str, Any]], None] | None = None,
+    on_checkpoint: Callable[[Path | None, dict[str, Any]], None] | None = None,
 ) -> TrainResult:
     """Train a GQ-CNN on ``spec.split`` of the dataset at ``dataset_dir`` into the run folder ``run_dir``.
 
     ``resume`` continues from ``RUN/checkpoints/last.safetensors`` (refused unless the stored spec and dataset
     version equal the given ones). ``world`` is this process's rank in a DDP run (torch.distributed initialised by
-    the caller); only rank 0 evaluates and writes. ``on_checkpoint(path, metrics)`` is called on rank 0 after each
-    evaluation's checkpoint (Ray Train reports it).
+    the caller); only rank 0 evaluates and writes. ``on_checkpoint(path, metrics)`` is called on every rank after
+    each evaluation, at the same point: on rank 0 with ``last.safetensors`` and the metrics row just written, on the
+    others with (None, {}) (Ray Train's report is a barrier that every rank must reach).
     """
     world = world or World()
     run = Path(run_dir)
@@ -370,8 +371,8 @@ def train(
                         rf.write_metrics(run, metrics_rows)
                         _log_eval(writer, row)
                         write_plots(run, metrics_rows, last_eval[1], last_eval[2])
-                        if on_checkpoint is not None:
-                            on_checkpoint(rf.last_checkpoint(run), row)
+                    if on_checkpoint is not None:
+                        on_checkpoint(rf.last_checkpoint(run) if world.main else None, row if world.main else {})
                     _barrier(world)
                 elif state["step"] % spec.checkpoint_every_steps == 0 and world.main:
                     save_checkpoint(rf.last_checkpoint(run), model, _ckpt_state(spec, ds, state), optimizer)
