@@ -62,4 +62,10 @@ def test_resume_and_status_refuse_a_folder_that_is_not_a_job(tmp_path) -> None:
 
 def test_jobs_lists_presets() -> None:
     result = CliRunner().invoke(cli, ["jobs"])
-    assert result.output.split() == ["dexnet2", "dexnet2-small", "smoke"]
+    assert result.output.splitlines() == [
+        "dexnet2",
+        "dexnet2-small",
+        "smoke",
+        "gqcnn-2017 (training)",
+        "gqcnn-quick (training)",
+    ]
