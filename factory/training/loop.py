@@ -228,7 +228,8 @@ def train(
     dev = resolve_device(device)
     ds = Dataset(dataset_dir)
     if world.main and not resume and (run / rf.TRAIN_FILE).exists():
-        raise rf.RunError(f"{run}: already holds a training run; continue it with --resume or choose another --out")
+        how = "continue it with --resume" if rf.last_checkpoint(run).exists() else "it has no checkpoint yet: remove it"
+        raise rf.RunError(f"{run}: already holds a training run; {how} or choose another --out")
     if resume and not rf.last_checkpoint(run).exists():
         raise rf.RunError(f"{run}: nothing to resume (no {rf.CHECKPOINTS}/{rf.LAST})")
     record = _check_resume(run, spec, ds, world.main) if resume else None
@@ -288,7 +289,6 @@ def train(
 
     metrics_rows = [r for r in rf.read_metrics(run) if r.get("step", 0) <= state["step"]] if world.main else []
     writer = _tensorboard(run, state["step"]) if world.main else None
-    eval_rng = rng_for(spec.seed, "eval-subset")
     val_positions = np.arange(len(val_set))
     last_eval: tuple[dict[str, Any], np.ndarray, np.ndarray] | None = None
 
@@ -299,9 +299,10 @@ def train(
         begun = time.perf_counter()
         positions = val_positions
         if not final and spec.eval_max_datapoints is not None:
-            positions = np.flatnonzero(
-                np.isin(val_set.indices, sample_chunks(val_set.indices, ds.chunk, spec.eval_max_datapoints, eval_rng))
-            )
+            # Chunks drawn for this step alone, so that a resumed run evaluates on the same subsets.
+            rng = rng_for(spec.seed, "eval-subset", str(state["step"]))
+            chosen = sample_chunks(val_set.indices, ds.chunk, spec.eval_max_datapoints, rng)
+            positions = np.flatnonzero(np.isin(val_set.indices, chosen))
         metrics, labels, probs = evaluate_model(model, val_set, positions, spec.eval_batch_size, dev)
         last_eval = (metrics, labels, probs)
         model.train()
