@@ -153,6 +153,11 @@ def test_empty_or_single_class_splits_are_refused(separable_dataset, tmp_path):
         ("kind: train\nlearning_rate: 0.1\n", "learning_rate: unknown key"),
         ("name: not-a-train-spec\n", "kind: must be 'train'"),
         ("kind: train\naugment: {noise: false, noise_model: {gp_rate: 0.1}}\n", "noise_model is set"),
+        ("kind: train\nepochs: '5'\n", "epochs: Input should be a valid integer"),
+        ("kind: train\nepochs: 5.0\n", "epochs: Input should be a valid integer"),
+        ("kind: train\nseed: true\n", "seed: Input should be a valid integer"),
+        ("kind: train\naugment: {noise: 1}\n", "augment.noise: Input should be a valid boolean"),
+        ("kind: train\noptimizer: {base_lr: '0.1'}\n", "optimizer.base_lr: Input should be a valid number"),
     ],
 )
 def test_bad_training_specs_name_the_field(tmp_path, text, message):

@@ -3,7 +3,8 @@
 Every default is Dex-Net 2.0's (``dexnet2-facts.md`` §6): the seed overview and RSS paper where they give a number
 (batch 128, 5 epochs, the 90° symmetries), otherwise gqcnn's release. Each field's description names its source and
 says where we chose between conflicting sources. A training spec has ``kind: train`` at its top level, which tells
-it apart from a job spec in ``jobs/``.
+it apart from a job spec in ``jobs/``. Numbers and switches are strict: ``epochs: "5"``, ``epochs: 5.0`` or
+``augment: {noise: 1}`` are refused, not coerced (a float field takes an integer).
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import Field, ValidationError, model_validator
+from pydantic import Field, StrictBool, StrictFloat, StrictInt, ValidationError, model_validator
 
 from factory.dataset import SPLIT_NAMES
 from factory.spec import NoiseSpec, SpecError, SpecSection, describe_errors, read_yaml
@@ -34,10 +35,14 @@ class ModelSpec(SpecSection):
 class OptimizerSpec(SpecSection):
     """SGD with momentum and gqcnn's staircase exponential decay."""
 
-    base_lr: float = Field(0.01, gt=0.0, le=10.0, allow_inf_nan=False, description="Initial learning rate (0.01).")
-    momentum: float = Field(0.9, ge=0.0, lt=1.0, description="SGD momentum (0.9, RSS).")
-    decay_rate: float = Field(0.95, gt=0.0, le=1.0, description="Learning-rate factor per decay (0.95, staircase).")
-    decay_epochs: float = Field(
+    base_lr: StrictFloat = Field(
+        0.01, gt=0.0, le=10.0, allow_inf_nan=False, description="Initial learning rate (0.01)."
+    )
+    momentum: StrictFloat = Field(0.9, ge=0.0, lt=1.0, description="SGD momentum (0.9, RSS).")
+    decay_rate: StrictFloat = Field(
+        0.95, gt=0.0, le=1.0, description="Learning-rate factor per decay (0.95, staircase)."
+    )
+    decay_epochs: StrictFloat = Field(
         0.2,
         gt=0.0,
         le=1000.0,
@@ -46,7 +51,7 @@ class OptimizerSpec(SpecSection):
         "network, and over the paper's 5 epochs decays the rate to 0.95^25 ≈ 0.28 of base_lr; gqcnn HEAD uses 0.66 "
         "(the rate would end at 0.68 of base_lr after 5 epochs) and cfeab30 0.5.",
     )
-    l2_regularizer: float = Field(
+    l2_regularizer: StrictFloat = Field(
         0.0005,
         ge=0.0,
         le=1.0,
@@ -59,7 +64,7 @@ class OptimizerSpec(SpecSection):
 class AugmentSpec(SpecSection):
     """What the trainer does to each training image before normalisation (gqcnn _distort)."""
 
-    noise: bool = Field(
+    noise: StrictBool = Field(
         True,
         description="Add the observation noise (Gamma multiplicative, then correlated noise) of `noise_model`, "
         "fresh for every batch, as Dex-Net did. Off when the dataset's images were made noisy at generation.",
@@ -86,36 +91,38 @@ class TrainSpec(SpecSection):
         pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$",
         description="Run name: letters, digits, '.', '_' and '-', at most 64 characters.",
     )
-    seed: int = Field(24098, ge=0, le=2**63 - 1, description="Training seed (gqcnn HEAD 24098): init, order, noise.")
+    seed: StrictInt = Field(
+        24098, ge=0, le=2**63 - 1, description="Training seed (gqcnn HEAD 24098): init, order, noise."
+    )
     split: SplitName = Field("image_wise", description="Dataset split to train and validate on (RSS: image-wise).")
-    epochs: int = Field(5, ge=1, le=10_000, description="Epochs (RSS: 5 on Dex-Net-Large; gqcnn HEAD 50).")
-    max_steps: int | None = Field(
+    epochs: StrictInt = Field(5, ge=1, le=10_000, description="Epochs (RSS: 5 on Dex-Net-Large; gqcnn HEAD 50).")
+    max_steps: StrictInt | None = Field(
         None, ge=1, description="Stop after this many optimiser steps in all (null: after `epochs`)."
     )
-    batch_size: int = Field(128, ge=1, le=65_536, description="Training batch (RSS and the seed: 128; gqcnn 64).")
-    eval_batch_size: int = Field(
+    batch_size: StrictInt = Field(128, ge=1, le=65_536, description="Training batch (RSS and the seed: 128; gqcnn 64).")
+    eval_batch_size: StrictInt = Field(
         256,
         ge=1,
         le=1_000_000,
         description="Batch for evaluation (no effect on results; on a CPU each 256 costs about 0.3 GB of activations).",
     )
-    eval_every_epochs: float = Field(
+    eval_every_epochs: StrictFloat = Field(
         1.0,
         gt=0.0,
         le=10_000.0,
         allow_inf_nan=False,
         description="Evaluate on the validation part this often (and always at the end). gqcnn: every 5 epochs.",
     )
-    eval_max_datapoints: int | None = Field(
+    eval_max_datapoints: StrictInt | None = Field(
         None,
         ge=1,
         description="Evaluate during training on at most this many validation datapoints (whole chunks, seeded); "
         "null: all (gqcnn max_files_eval 1000 files of 1000). The final evaluation always uses all.",
     )
-    checkpoint_every_steps: int = Field(
+    checkpoint_every_steps: StrictInt = Field(
         500, ge=1, description="Write checkpoints/last.safetensors this often (and at every evaluation)."
     )
-    normalization_max_datapoints: int | None = Field(
+    normalization_max_datapoints: StrictInt | None = Field(
         None,
         ge=1,
         description="Image/pose mean and std from at most this many training datapoints (whole chunks, seeded); "
@@ -124,7 +131,7 @@ class TrainSpec(SpecSection):
     model: ModelSpec = ModelSpec()
     optimizer: OptimizerSpec = OptimizerSpec()
     augment: AugmentSpec = AugmentSpec()
-    num_workers: int = Field(2, ge=0, le=256, description="Loader processes (results do not depend on it).")
+    num_workers: StrictInt = Field(2, ge=0, le=256, description="Loader processes (results do not depend on it).")
 
     @model_validator(mode="after")
     def _cross_section(self) -> TrainSpec:
