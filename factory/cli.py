@@ -60,6 +60,7 @@ def cli() -> None:
 @click.option("--resolved", is_flag=True, help="Also print the fully resolved spec as JSON.")
 def validate(jobs: tuple[str, ...], quiet: bool, resolved: bool) -> None:
     """Check job specs and training specs (files or built-in names). Exits 1 if any is invalid; writes nothing."""
+    from factory.objects import SourceError, object_sources
     from factory.presets import resolve_train, spec_kind
     from factory.training.spec import load_train_spec
 
@@ -78,6 +79,10 @@ def validate(jobs: tuple[str, ...], quiet: bool, resolved: bool) -> None:
                         click.echo(json.dumps(train_spec.model_dump(mode="json"), indent=2))
                 continue
             spec = load_spec(path)
+            try:
+                object_sources(spec)  # what `run` refuses: a missing mesh folder, no meshes in it, no pybullet_data
+            except SourceError as exc:
+                raise SpecError(str(path), [f"objects ({spec.objects.source}): {exc}"]) from None
         except (SpecError, FileNotFoundError) as exc:
             click.echo(f"error: {exc}", err=True)
             failed = True

@@ -17,7 +17,17 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import yaml
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    StrictBool,
+    StrictFloat,
+    StrictInt,
+    ValidationError,
+    model_validator,
+)
 
 from factory.hashing import canonical_json, sha256_hex
 
@@ -36,16 +46,16 @@ def _ordered(value: tuple[float, float]) -> tuple[float, float]:
 
 def _interval(ge: float | None = None, le: float | None = None) -> Any:
     """A closed interval ``[low, high]`` written as a two-element list, each end within [ge, le]."""
-    end = Annotated[float, Field(ge=ge, le=le, allow_inf_nan=False)]
+    end = Annotated[StrictFloat, Field(ge=ge, le=le, allow_inf_nan=False)]
     return Annotated[tuple[end, end], AfterValidator(_ordered)]
 
 
-Probability = Annotated[float, Field(ge=0.0, le=1.0)]
-PositiveLength = Annotated[float, Field(gt=0.0, le=10.0, allow_inf_nan=False)]
-NonNegativeLength = Annotated[float, Field(ge=0.0, le=10.0, allow_inf_nan=False)]
-Sigma = Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)]
-Friction = Annotated[float, Field(ge=0.0, le=10.0, allow_inf_nan=False)]
-ConeFaces = Annotated[int, Field(ge=3, le=64)]
+Probability = Annotated[StrictFloat, Field(ge=0.0, le=1.0)]
+PositiveLength = Annotated[StrictFloat, Field(gt=0.0, le=10.0, allow_inf_nan=False)]
+NonNegativeLength = Annotated[StrictFloat, Field(ge=0.0, le=10.0, allow_inf_nan=False)]
+Sigma = Annotated[StrictFloat, Field(ge=0.0, le=1.0, allow_inf_nan=False)]
+Friction = Annotated[StrictFloat, Field(ge=0.0, le=10.0, allow_inf_nan=False)]
+ConeFaces = Annotated[StrictInt, Field(ge=3, le=64)]
 
 OBJECT_FAMILIES = (
     "box",
@@ -69,7 +79,7 @@ class ObjectsSpec(SpecSection):
         description="procedural: the seeded built-in catalog; directory: user meshes under `path`; "
         "pybullet_random_urdfs: the 1,000 random_urdfs of pybullet_data (optional extra).",
     )
-    count: int = Field(
+    count: StrictInt = Field(
         1500,
         ge=1,
         le=1_000_000,
@@ -80,7 +90,7 @@ class ObjectsSpec(SpecSection):
     families: tuple[ObjectFamily, ...] | None = Field(
         None, min_length=1, description="Procedural families to draw from; null means all of them."
     )
-    target_scale_m: float = Field(
+    target_scale_m: StrictFloat = Field(
         0.04,
         gt=0.0,
         le=1.0,
@@ -92,8 +102,8 @@ class ObjectsSpec(SpecSection):
         description="Which bounding-box dimension is scaled to target_scale_m (DN-rel obj_scaling_mode 'min'); "
         "none keeps the mesh's own scale.",
     )
-    mass_kg: float = Field(1.0, gt=0.0, le=1000.0, description="Object mass (DN-rel default_mass 1.0 kg).")
-    max_faces: int = Field(
+    mass_kg: StrictFloat = Field(1.0, gt=0.0, le=1000.0, description="Object mass (DN-rel default_mass 1.0 kg).")
+    max_faces: StrictInt = Field(
         200_000,
         ge=4,
         description="Meshes with more faces are quarantined (our choice, to bound per-object time and memory).",
@@ -103,14 +113,14 @@ class ObjectsSpec(SpecSection):
 class StablePosesSpec(SpecSection):
     """Which quasi-static resting poses of each object are used."""
 
-    min_probability: float = Field(
+    min_probability: StrictFloat = Field(
         0.01,
         ge=0.0,
         lt=1.0,
         description="Keep poses with probability above this (DN api_defaults stp_min_prob 0.01; the generator's "
         "stable_pose_min_p 0.0 only saw poses the database had already pruned at 0.01).",
     )
-    merge_tolerance: float = Field(
+    merge_tolerance: StrictFloat = Field(
         0.01,
         ge=0.0,
         le=0.5,
@@ -119,7 +129,7 @@ class StablePosesSpec(SpecSection):
         "height, top height, inertia seen from the table) agree within this relative tolerance (our choice: "
         "round and symmetric objects otherwise give hundreds of tiny, identical-looking poses).",
     )
-    max_per_object: int = Field(
+    max_per_object: StrictInt = Field(
         20,
         ge=1,
         le=1000,
@@ -142,7 +152,7 @@ class GripperSpec(SpecSection):
     finger_radius_m: PositiveLength = Field(
         0.01, description="Soft-finger contact radius (yumi_metal_spline finger_radius 0.01 m)."
     )
-    force_limit_n: float = Field(
+    force_limit_n: StrictFloat = Field(
         20.0,
         gt=0.0,
         description="Grip force limit (yumi_metal_spline force_limit 20 N); recorded: Ferrari–Canny ε is a unit-force "
@@ -169,7 +179,7 @@ class GripperSpec(SpecSection):
 class GraspSamplingSpec(SpecSection):
     """The antipodal grasp sampler (DN grasp_sampler.py AntipodalGraspSampler)."""
 
-    target_num_grasps: int = Field(
+    target_num_grasps: StrictInt = Field(
         100,
         ge=1,
         le=10_000,
@@ -180,7 +190,7 @@ class GraspSamplingSpec(SpecSection):
         description="object: target_num_grasps per object, as the paper (gives its 6.7 M); stable_pose: per "
         "stable pose, as the seed overview words it (about five times as many datapoints).",
     )
-    num_candidates: int = Field(
+    num_candidates: StrictInt = Field(
         500, ge=1, le=1_000_000, description="Candidates drawn per sampling round (seed overview: O(500))."
     )
     friction_coef: Friction = Field(
@@ -195,13 +205,13 @@ class GraspSamplingSpec(SpecSection):
     )
     max_friction_coef: Friction = Field(1.0, description="Upper bound for the raised sampling friction (SUP: 1.0).")
     num_cone_faces: ConeFaces = Field(8, description="Friction-cone faces (DN-rel num_cone_faces 8).")
-    max_sampling_iters: int = Field(
+    max_sampling_iters: StrictInt = Field(
         10, ge=1, le=100, description="Sampling rounds (DN-rel max_grasp_sampling_iters 10)."
     )
     grasp_dist_thresh_m: NonNegativeLength = Field(
         0.0025, description="De-duplication distance (DN-rel grasp_dist_thresh 0.0025)."
     )
-    grasp_dist_alpha: float = Field(
+    grasp_dist_alpha: StrictFloat = Field(
         0.05,
         ge=0.0,
         le=1.0,
@@ -222,16 +232,16 @@ class GraspSamplingSpec(SpecSection):
 class CollisionSpec(SpecSection):
     """Table alignment and approach collision checking (DN generate_gqcnn_dataset.yaml)."""
 
-    max_approach_table_angle_deg: float = Field(
+    max_approach_table_angle_deg: StrictFloat = Field(
         5.0, gt=0.0, le=90.0, description="Drop grasps whose approach is further off the table normal (5°)."
     )
-    max_approach_offset_deg: float = Field(
+    max_approach_offset_deg: StrictFloat = Field(
         10.0, ge=0.0, le=90.0, description="Largest approach-angle offset tried (max_approach_offset 10°)."
     )
-    num_approach_offset_samples: int = Field(
+    num_approach_offset_samples: StrictInt = Field(
         5, ge=1, le=101, description="Offsets tried, evenly spaced over ±max (num_approach_offset_samples 5)."
     )
-    approach_angle_samples: int = Field(
+    approach_angle_samples: StrictInt = Field(
         64, ge=4, le=4096, description="Angles searched to align the approach with the table (grasp.py: 64)."
     )
     table_offset_m: NonNegativeLength = Field(
@@ -247,27 +257,27 @@ class QualitySpec(SpecSection):
 
     friction_coef: Friction = Field(0.5, description="Mean friction coefficient of the quality metric (0.5).")
     num_cone_faces: ConeFaces = Field(8, description="Friction-cone faces of the metric (8).")
-    soft_fingers: bool = Field(True, description="Add soft-finger torsion wrenches (soft_fingers 1).")
-    torque_scaling: float = Field(1000.0, gt=0.0, description="Torque scaling of the robust metric (1000.0).")
-    ferrari_canny_torque_scaling: float = Field(
+    soft_fingers: StrictBool = Field(True, description="Add soft-finger torsion wrenches (soft_fingers 1).")
+    torque_scaling: StrictFloat = Field(1000.0, gt=0.0, description="Torque scaling of the robust metric (1000.0).")
+    ferrari_canny_torque_scaling: StrictFloat = Field(
         100.0, gt=0.0, description="Torque scaling of the stored deterministic `ferrari_canny` (DN-rel: 100)."
     )
-    wrench_norm_thresh: float = Field(
+    wrench_norm_thresh: StrictFloat = Field(
         0.001,
         gt=0.0,
         description="Dex-Net's QP tolerance for 'origin inside the wrench hull' (0.001). Recorded for provenance: "
         "ε here comes exactly from the hull's facet planes, which need no tolerance.",
     )
-    wrench_regularizer: float = Field(
+    wrench_regularizer: StrictFloat = Field(
         1e-10, ge=0.0, description="Dex-Net's QP regulariser (1e-10); recorded, unused by the facet-plane method."
     )
-    num_quality_samples: int = Field(25, ge=1, le=10_000, description="Monte-Carlo samples per grasp (25).")
+    num_quality_samples: StrictInt = Field(25, ge=1, le=10_000, description="Monte-Carlo samples per grasp (25).")
     sigma_grasp_trans_m: Sigma = Field(0.001, description="Gripper centre std, metres (0.001).")
     sigma_grasp_rot_rad: Sigma = Field(0.001, description="Gripper axis rotation std, radians (0.001).")
     sigma_obj_trans_m: Sigma = Field(0.005, description="Object translation std, metres (0.005).")
     sigma_obj_rot_rad: Sigma = Field(0.01, description="Object rotation std, radians (0.01).")
     sigma_obj_com_m: Sigma = Field(0.01, description="Centre-of-mass offset std, metres (0.01).")
-    friction_variance: float = Field(
+    friction_variance: StrictFloat = Field(
         0.1,
         ge=0.0,
         le=10.0,
@@ -279,7 +289,7 @@ class QualitySpec(SpecSection):
         description="nonnegative: clip sampled friction at 0 (release code); unit: truncate to [0, 1] "
         "(RSS supplement). The release is taken.",
     )
-    label_threshold: float = Field(
+    label_threshold: StrictFloat = Field(
         0.002, ge=0.0, description="δ: a grasp is positive when collision-free and robust ε > δ (RSS: 0.002)."
     )
 
@@ -290,7 +300,7 @@ TWO_PI = 2.0 * math.pi
 class CameraSpec(SpecSection):
     """Virtual camera sampled per rendered image (DN UniformPlanarWorksurfaceImageRandomVariable)."""
 
-    images_per_stable_pose: int = Field(
+    images_per_stable_pose: StrictInt = Field(
         50,
         ge=1,
         le=100_000,
@@ -312,12 +322,12 @@ class CameraSpec(SpecSection):
     focal_px: _interval(ge=1.0, le=100_000.0) = Field(
         (520.0, 530.0), description="Focal length fx = fy ~ U[520, 530] px, drawn per image."
     )
-    width_px: int = Field(600, ge=8, le=8192, description="Image width (600).")
-    height_px: int = Field(600, ge=8, le=8192, description="Image height (600).")
-    cx_px: float = Field(299.5, description="Principal point x before the shift (299.5).")
-    cy_px: float = Field(299.5, description="Principal point y before the shift (299.5).")
+    width_px: StrictInt = Field(600, ge=8, le=8192, description="Image width (600).")
+    height_px: StrictInt = Field(600, ge=8, le=8192, description="Image height (600).")
+    cx_px: StrictFloat = Field(299.5, description="Principal point x before the shift (299.5).")
+    cy_px: StrictFloat = Field(299.5, description="Principal point y before the shift (299.5).")
     z_near_m: PositiveLength = Field(0.05, description="Near clipping plane (meshrender z_near 0.05 m).")
-    z_far_m: float = Field(100.0, gt=0.0, le=10_000.0, description="Far clipping plane (meshrender z_far 100 m).")
+    z_far_m: StrictFloat = Field(100.0, gt=0.0, le=10_000.0, description="Far clipping plane (meshrender z_far 100 m).")
 
     @model_validator(mode="after")
     def _clipping(self) -> CameraSpec:
@@ -341,8 +351,8 @@ class RenderSpec(SpecSection):
 class PatchSpec(SpecSection):
     """The grasp-aligned image cut around each projected grasp (DN generate_gqcnn_dataset.yaml gqcnn)."""
 
-    crop_px: int = Field(96, ge=2, le=4096, description="Crop size before resizing (crop_width 96).")
-    final_px: int = Field(32, ge=2, le=1024, description="Final grasp-image size (final_width 32).")
+    crop_px: StrictInt = Field(96, ge=2, le=4096, description="Crop size before resizing (crop_width 96).")
+    final_px: StrictInt = Field(32, ge=2, le=1024, description="Final grasp-image size (final_width 32).")
 
     @model_validator(mode="after")
     def _sizes(self) -> PatchSpec:
@@ -354,22 +364,22 @@ class PatchSpec(SpecSection):
 class NoiseSpec(SpecSection):
     """Depth noise as Dex-Net applies it at training time (gqcnn trainer _distort)."""
 
-    at_generation: bool = Field(
+    at_generation: StrictBool = Field(
         False,
         description="Also corrupt the stored images. Dex-Net stored clean renders and added noise in training.",
     )
-    gamma_shape: float = Field(1000.0, gt=0.0, description="Multiplicative Gamma shape (gamma_shape 1000).")
-    gamma_scale: float = Field(0.001, gt=0.0, description="Multiplicative Gamma scale (1/gamma_shape): mean 1.")
+    gamma_shape: StrictFloat = Field(1000.0, gt=0.0, description="Multiplicative Gamma shape (gamma_shape 1000).")
+    gamma_scale: StrictFloat = Field(0.001, gt=0.0, description="Multiplicative Gamma scale (1/gamma_shape): mean 1.")
     gp_rate: Probability = Field(0.5, description="Probability an image gets correlated noise (0.5).")
     gp_sigma_m: Sigma = Field(0.005, description="Correlated-noise std, metres (0.005).")
-    gp_scaling_factor: int = Field(4, ge=1, le=64, description="Noise grid is final_px / this, upsampled (4.0).")
+    gp_scaling_factor: StrictInt = Field(4, ge=1, le=64, description="Noise grid is final_px / this, upsampled (4.0).")
     gp_kind: Literal["grid", "kernel"] = Field(
         "grid",
         description="grid: the trainer's bicubic-upsampled 8×8 grid; kernel: the paper's Gaussian process with "
         "bandwidth gp_bandwidth_px.",
     )
-    gp_bandwidth_px: float = Field(math.sqrt(2.0), gt=0.0, description="GP kernel bandwidth ℓ (SUP: √2 px).")
-    symmetrize: bool = Field(
+    gp_bandwidth_px: StrictFloat = Field(math.sqrt(2.0), gt=0.0, description="GP kernel bandwidth ℓ (SUP: √2 px).")
+    symmetrize: StrictBool = Field(
         True, description="Random 180° rotation and flips at training time (symmetrize 1); never at generation."
     )
 
@@ -389,8 +399,10 @@ class StorageSpec(SpecSection):
         description="Chunk compression; null picks the format's fast default: zstd for Zarr, lzf for HDF5 "
         "(HDF5 has no built-in zstd; zarr has no lzf).",
     )
-    compression_level: int = Field(3, ge=0, le=22, description="Compression level (zstd 1–22, gzip 0–9; lzf: unused).")
-    datapoints_per_chunk: int = Field(
+    compression_level: StrictInt = Field(
+        3, ge=0, le=22, description="Compression level (zstd 1–22, gzip 0–9; lzf: unused)."
+    )
+    datapoints_per_chunk: StrictInt = Field(
         1000, ge=1, le=1_000_000, description="Datapoints per chunk (tensors.datapoints_per_file 1000)."
     )
 
@@ -422,13 +434,13 @@ class SchedulerSpec(SpecSection):
         pattern=r"^(auto|ray://[^\s/:]+:\d{1,5}|[^\s/:]+:\d{1,5})$",
         description="null: start a local Ray in-process; 'auto', 'ray://host:10001' or 'host:port' joins a cluster.",
     )
-    num_cpus: int | None = Field(None, ge=1, le=100_000, description="CPUs of the local Ray; null uses all.")
-    cpus_per_task: float = Field(1.0, gt=0.0, le=1024.0, description="CPUs reserved by each task.")
-    memory_per_task_mb: int = Field(1500, ge=64, description="Memory reserved by each task (scheduling only).")
-    max_retries: int = Field(3, ge=0, le=100, description="Retries after worker or node death (Ray default 3).")
-    shard_timeout_s: float = Field(1800.0, gt=0.0, description="A shard running longer is cancelled and retried.")
-    max_in_flight: int | None = Field(None, ge=1, description="Tasks submitted at once; null: 2 × cluster CPUs.")
-    worker_max_calls: int = Field(50, ge=1, description="Recycle a worker process after this many tasks.")
+    num_cpus: StrictInt | None = Field(None, ge=1, le=100_000, description="CPUs of the local Ray; null uses all.")
+    cpus_per_task: StrictFloat = Field(1.0, gt=0.0, le=1024.0, description="CPUs reserved by each task.")
+    memory_per_task_mb: StrictInt = Field(1500, ge=64, description="Memory reserved by each task (scheduling only).")
+    max_retries: StrictInt = Field(3, ge=0, le=100, description="Retries after worker or node death (Ray default 3).")
+    shard_timeout_s: StrictFloat = Field(1800.0, gt=0.0, description="A shard running longer is cancelled and retried.")
+    max_in_flight: StrictInt | None = Field(None, ge=1, description="Tasks submitted at once; null: 2 × cluster CPUs.")
+    worker_max_calls: StrictInt = Field(50, ge=1, description="Recycle a worker process after this many tasks.")
 
 
 class JobSpec(SpecSection):
@@ -439,7 +451,7 @@ class JobSpec(SpecSection):
         pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$",
         description="Job name: letters, digits, '.', '_' and '-', at most 64 characters.",
     )
-    seed: int = Field(..., ge=0, le=2**63 - 1, description="Job seed; every random draw derives from it.")
+    seed: StrictInt = Field(..., ge=0, le=2**63 - 1, description="Job seed; every random draw derives from it.")
     description: str = Field("", max_length=10_000, description="Free text recorded with the dataset.")
     objects: ObjectsSpec = ObjectsSpec()
     stable_poses: StablePosesSpec = StablePosesSpec()
@@ -506,6 +518,17 @@ class SpecError(ValueError):
         super().__init__(f"invalid {kind} {source}: {len(problems)} problem(s)\n{lines}")
 
 
+# A spec of 1,500 objects is a few hundred nodes; this is far above any real spec and far below a YAML bomb.
+MAX_YAML_NODES = 100_000
+MAX_VALUE_CHARS = 200  # of an offending value quoted in an error message
+
+
+def _shown(value: Any) -> str:
+    """``repr(value)``, cut to :data:`MAX_VALUE_CHARS` characters."""
+    text = repr(value)
+    return text if len(text) <= MAX_VALUE_CHARS else f"{text[:MAX_VALUE_CHARS]}… ({len(text):,} characters)"
+
+
 class _UniqueKeySafeLoader(yaml.SafeLoader):
     """yaml.SafeLoader that refuses duplicate mapping keys instead of silently keeping the last one."""
 
@@ -548,7 +571,7 @@ def describe_errors(exc: ValidationError, model: type[BaseModel] | None = None) 
         value = err.get("input")
         if err["type"] == "extra_forbidden":
             allowed = ", ".join(_allowed_keys(model or JobSpec, loc))
-            problems.append(f"{path}: unknown key (value {value!r}); allowed keys here: {allowed}")
+            problems.append(f"{path}: unknown key (value {_shown(value)}); allowed keys here: {allowed}")
             continue
         msg = err["msg"].removeprefix("Value error, ")
         if err["type"] == "missing":
@@ -557,7 +580,7 @@ def describe_errors(exc: ValidationError, model: type[BaseModel] | None = None) 
             # Model-level check: the message names the fields involved.
             problems.append(f"{path}: {msg}")
         else:
-            problems.append(f"{path}: {msg} (got {value!r})")
+            problems.append(f"{path}: {msg} (got {_shown(value)})")
     return problems
 
 
@@ -571,17 +594,60 @@ def parse_spec(data: Any, source: str = "<spec>") -> JobSpec:
         raise SpecError(source, describe_errors(exc)) from None
 
 
+def _expanded_size(root: yaml.Node, limit: int) -> int:
+    """Nodes of the document with every alias expanded, counted without expanding (each node's size once), stopping
+    past ``limit``: anchors nested k deep can stand for 2^k nodes in a file of a few hundred bytes."""
+    sizes: dict[int, int] = {}
+    visiting: set[int] = set()  # nodes whose children are being counted: meeting one again is a recursive alias
+    stack: list[tuple[yaml.Node, bool]] = [(root, False)]
+    while stack:
+        node, children_done = stack.pop()
+        if id(node) in sizes:
+            continue
+        if isinstance(node, yaml.ScalarNode):
+            sizes[id(node)] = 1
+            continue
+        parts = [n for pair in node.value for n in pair] if isinstance(node, yaml.MappingNode) else list(node.value)
+        if not children_done:
+            if id(node) in visiting:
+                return limit + 1  # a structure that contains itself expands without end
+            visiting.add(id(node))
+            stack.append((node, True))
+            stack.extend((child, False) for child in parts if id(child) not in sizes)
+            continue
+        visiting.discard(id(node))
+        sizes[id(node)] = min(1 + sum(sizes.get(id(child), 1) for child in parts), limit + 1)
+    return sizes[id(root)]
+
+
 def read_yaml(path: str | Path, kind: str = "job spec") -> Any:
-    """A YAML file read with a safe loader that refuses duplicate keys; raise :class:`SpecError` on any fault."""
+    """A YAML file read with a safe loader that refuses duplicate keys, non-UTF-8 text and documents that expand
+    (through aliases) past :data:`MAX_YAML_NODES` nodes; raise :class:`SpecError` on any fault."""
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        text = path.read_bytes().decode("utf-8")
     except OSError as exc:
         raise SpecError(str(path), [f"cannot read the file: {exc.strerror or exc}"], kind) from None
+    except UnicodeDecodeError as exc:
+        where = f"byte 0x{exc.object[exc.start]:02x} at offset {exc.start}"
+        raise SpecError(str(path), [f"not UTF-8 text ({where}); save the file as UTF-8"], kind) from None
+    loader = _UniqueKeySafeLoader(text)
     try:
-        return yaml.load(text, Loader=_UniqueKeySafeLoader)  # noqa: S506 - a SafeLoader subclass
+        node = loader.get_single_node()
+        if node is None:
+            return None
+        size = _expanded_size(node, MAX_YAML_NODES)
+        if size > MAX_YAML_NODES:
+            raise SpecError(
+                str(path),
+                [f"the document expands to more than {MAX_YAML_NODES:,} nodes (nested YAML aliases?); refused"],
+                kind,
+            )
+        return loader.construct_document(node)
     except yaml.YAMLError as exc:
         raise SpecError(str(path), [f"not valid YAML: {exc}"], kind) from None
+    finally:
+        loader.dispose()
 
 
 def load_spec(path: str | Path) -> JobSpec:

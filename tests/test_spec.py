@@ -259,3 +259,58 @@ def test_schema_is_json_schema_of_every_section() -> None:
     assert set(schema["properties"]) == set(JobSpec.model_fields)
     assert schema["additionalProperties"] is False
     assert schema["required"] == ["name", "seed"]
+
+
+@pytest.mark.parametrize(
+    ("yaml_text", "message"),
+    [
+        ("name: j\nseed: true\n", "seed: Input should be a valid integer"),
+        ("name: j\nseed: 1.0\n", "seed: Input should be a valid integer"),
+        ("name: j\nseed: '7'\n", "seed: Input should be a valid integer"),
+        ("name: j\nseed: 1\nobjects: {count: true}\n", "objects.count: Input should be a valid integer"),
+        ("name: j\nseed: 1\ncamera: {images_per_stable_pose: '7'}\n", "camera.images_per_stable_pose"),
+        ("name: j\nseed: 1\nnoise: {at_generation: 1}\n", "noise.at_generation: Input should be a valid boolean"),
+        ("name: j\nseed: 1\nquality: {label_threshold: '0.002'}\n", "quality.label_threshold"),
+    ],
+)
+def test_types_are_strict(tmp_path: Path, yaml_text: str, message: str) -> None:
+    with pytest.raises(SpecError) as info:
+        load_spec(_write(tmp_path, yaml_text))
+    assert message in str(info.value)
+
+
+def test_a_float_field_still_takes_an_integer_and_hashes_alike(tmp_path: Path) -> None:
+    a = load_spec(_write(tmp_path, "name: j\nseed: 1\nquality: {friction_coef: 1}\n"))
+    b = parse_spec({"name": "j", "seed": 1, "quality": {"friction_coef": 1.0}})
+    assert a.quality.friction_coef == 1.0 and a.config_hash() == b.config_hash()
+
+
+def test_yaml_alias_bombs_are_refused_quickly(tmp_path: Path) -> None:
+    import time
+
+    lines = ["name: j", "seed: 1", "a0: &a0 [x, x, x, x, x, x, x, x, x, x]"]
+    lines += [f"a{i}: &a{i} [*a{i - 1}, *a{i - 1}, *a{i - 1}, *a{i - 1}, *a{i - 1}]" for i in range(1, 12)]
+    path = _write(tmp_path, "\n".join(lines) + "\n")  # 10 · 5^11 ≈ 4.9e8 nodes when expanded
+    start = time.perf_counter()
+    with pytest.raises(SpecError, match="expands to more than 100,000 nodes"):
+        load_spec(path)
+    assert time.perf_counter() - start < 5
+    with pytest.raises(SpecError, match="expands to more than"):
+        load_spec(_write(tmp_path, "name: j\nseed: 1\nloop: &l [*l]\n"))  # a list that contains itself
+
+
+def test_non_utf8_files_and_long_values(tmp_path: Path) -> None:
+    path = tmp_path / "latin1.yaml"
+    path.write_bytes("name: caf\xe9\nseed: 1\n".encode("latin-1"))
+    with pytest.raises(SpecError, match=r"not UTF-8 text \(byte 0xe9 at offset 9\)"):
+        load_spec(path)
+    with pytest.raises(SpecError) as info:
+        load_spec(_write(tmp_path, f"name: j\nseed: 1\nobjects: {{count: '{'9' * 5000}'}}\n"))
+    assert len(str(info.value)) < 600 and "(5,002 characters)" in str(info.value)
+
+
+def test_validate_refuses_what_run_would_refuse(tmp_path: Path) -> None:
+    path = _write(tmp_path, f"name: j\nseed: 1\nobjects: {{source: directory, path: {tmp_path / 'absent'}}}\n")
+    result = CliRunner().invoke(cli, ["validate", str(path)])
+    assert result.exit_code == 1
+    assert "objects (directory): object directory not found" in result.output
