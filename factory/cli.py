@@ -8,6 +8,7 @@ from __future__ import annotations
 import io
 import json
 import sys
+import time
 from collections import Counter
 from pathlib import Path
 
@@ -228,11 +229,14 @@ def resume(uri: str, address: str | None, no_progress: bool) -> None:
 def status(uri: str, as_json: bool) -> None:
     """Show a job's progress from its ledger; works while the job runs."""
     from factory.ledger import read_ledger
+    from factory.locking import lock_state
     from factory.scheduler import absolute_uri
     from factory.storage import OutputError, OutputStore
 
     try:
-        ledger = read_ledger(OutputStore(absolute_uri(uri)))
+        store = OutputStore(absolute_uri(uri))
+        ledger = read_ledger(store)
+        driver = lock_state(store)
     except OutputError as exc:
         click.echo(f"error: {exc}", err=True)
         sys.exit(EXIT_REFUSED)
@@ -251,6 +255,7 @@ def status(uri: str, as_json: bool) -> None:
                         k: ledger[k] for k in ("job", "config_hash", "started", "updated", "finished", "note", "totals")
                     },
                     "problems": problems,
+                    "driver": driver,
                 },
                 indent=2,
             )
@@ -258,7 +263,15 @@ def status(uri: str, as_json: bool) -> None:
         return
     t = ledger["totals"]
     elapsed = (ledger["finished"] or ledger["updated"]) - ledger["started"]
-    state = "finished" if ledger["finished"] else "running or stopped"
+    if driver is not None and driver["alive"]:
+        beat = max(time.time() - driver["heartbeat"], 0)
+        state = f"running: pid {driver['pid']} on {driver['host']}, heartbeat {beat:.0f} s ago"
+    elif ledger["finished"]:
+        state = "finished"
+    elif driver is not None:
+        state = f"stopped: its driver (pid {driver['pid']} on {driver['host']}) is gone; factory resume continues"
+    else:
+        state = "stopped; factory resume continues"
     click.echo(f"job        {ledger['job']} ({state}, {elapsed:.0f} s)  config {ledger['config_hash'][:16]}…")
     for kind in ("objects", "shards"):
         counts = ", ".join(f"{v} {k}" for k, v in t[kind].items() if v)
@@ -588,10 +601,11 @@ def _train_spec(config: str | None, run: Path, resume: bool, overrides: dict[str
 
 def _training_errors():
     from factory.dataset import DatasetError
+    from factory.storage import OutputError
     from factory.training.checkpoint import CheckpointError
     from factory.training.run_files import RunError
 
-    return (DatasetError, CheckpointError, RunError, SpecError)
+    return (DatasetError, CheckpointError, RunError, SpecError, OutputError)
 
 
 def _print_training(result) -> None:

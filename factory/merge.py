@@ -38,6 +38,7 @@ from factory.dataset import (
     write_json,
 )
 from factory.ledger import read_ledger
+from factory.locking import lock_state, target_lock
 from factory.provenance import code_version, package_versions
 from factory.records import record_paths
 from factory.scheduler import JOB_FILE, PLAN_FILE, absolute_uri
@@ -192,60 +193,70 @@ def merge_job(
         raise MergeError(f"{store.uri}: HDF5 virtual datasets need the job's shards on a local filesystem")
     if not store.exists(PLAN_FILE):
         raise MergeError(f"{store.uri}: no {PLAN_FILE}; the job never started")
-    manifests, missing, quarantined = _committed(store, job["config_hash"])
-    if missing and not allow_partial:
-        listed = "\n  ".join(missing[:20]) + (f"\n  … and {len(missing) - 20} more" if len(missing) > 20 else "")
+    running = lock_state(store)
+    if running is not None and running["alive"] and not allow_partial:
         raise MergeError(
-            f"{store.uri}: {len(missing)} planned part(s) are not committed; run `factory resume {output_uri}` "
-            f"or merge with --allow-partial:\n  {listed}"
+            f"{store.uri}: its job is still running ({running['command']!r} on {running['host']}, pid "
+            f"{running['pid']}); merge when it has finished, or snapshot what is committed with --allow-partial"
         )
-    if not manifests:
-        raise MergeError(f"{store.uri}: no committed shard to merge")
+    # One merge per dataset folder: a second one into the same folder is refused while the first runs.
+    with target_lock(target, "factory merge"):
+        if target.exists():
+            raise MergeError(f"{target} already exists; datasets are never overwritten (choose a new folder)")
+        manifests, missing, quarantined = _committed(store, job["config_hash"])
+        if missing and not allow_partial:
+            listed = "\n  ".join(missing[:20]) + (f"\n  … and {len(missing) - 20} more" if len(missing) > 20 else "")
+            raise MergeError(
+                f"{store.uri}: {len(missing)} planned part(s) are not committed; run `factory resume {output_uri}` "
+                f"or merge with --allow-partial:\n  {listed}"
+            )
+        if not manifests:
+            raise MergeError(f"{store.uri}: no committed shard to merge")
 
-    fields = field_specs(spec.patch.final_px)
-    total = sum(m["datapoints"] for m in manifests)
-    chunk = spec.storage.datapoints_per_chunk
-    work = partial_folder(target)
-    try:
-        shard_rows, labels = _write_data(
-            store, manifests, fields, total, chunk, fmt, work, spec.storage.format, progress
-        )
-        (work / MANIFEST_DIR).mkdir()
-        for m in manifests:
-            write_json(work / MANIFEST_DIR / f"{m['shard_id']}.json", m)
-        splits = _splits(work, spec.seed, labels["obj_labels"], labels["pose_labels"], train_pct)
-        version = version_id(job["config_hash"], shard_rows, splits)
-        meta = {
-            "format_version": FORMAT_VERSION,
-            "version_id": version,
-            "name": spec.name,
-            "source": {"job": spec.name, "output_uri": store.uri, "config_hash": job["config_hash"]},
-            "parent_version": None,
-            "config": job["spec"],
-            "num_datapoints": total,
-            "fields": {k: {"dtype": dt, "shape": list(shape)} for k, (dt, shape) in fields.items()},
-            "storage": {
-                "format": fmt,
-                "path": ZARR_DATA if fmt == "zarr" else HDF5_DATA,
-                "chunk": chunk,
-                "virtual": fmt == "hdf5" and spec.storage.format == "hdf5",
-            },
-            "shards": shard_rows,
-            "splits": splits,
-            "missing": missing,
-            "quarantined": quarantined,
-            "merged_with": {"code_version": code_version(), "packages": package_versions()},
-        }
-        write_json(work / CHECKSUMS_FILE, {"block_rows": chunk, "blocks": labels["checksums"]})
-        write_json(work / DATASET_FILE, meta)
-        from factory.stats import write_report
+        fields = field_specs(spec.patch.final_px)
+        total = sum(m["datapoints"] for m in manifests)
+        chunk = spec.storage.datapoints_per_chunk
+        work = partial_folder(target)
+        try:
+            shard_rows, labels = _write_data(
+                store, manifests, fields, total, chunk, fmt, work, spec.storage.format, progress
+            )
+            (work / MANIFEST_DIR).mkdir()
+            for m in manifests:
+                write_json(work / MANIFEST_DIR / f"{m['shard_id']}.json", m)
+            splits = _splits(work, spec.seed, labels["obj_labels"], labels["pose_labels"], train_pct)
+            version = version_id(job["config_hash"], shard_rows, splits)
+            meta = {
+                "format_version": FORMAT_VERSION,
+                "version_id": version,
+                "name": spec.name,
+                "source": {"job": spec.name, "output_uri": store.uri, "config_hash": job["config_hash"]},
+                "parent_version": None,
+                "config": job["spec"],
+                "num_datapoints": total,
+                "fields": {k: {"dtype": dt, "shape": list(shape)} for k, (dt, shape) in fields.items()},
+                "storage": {
+                    "format": fmt,
+                    "path": ZARR_DATA if fmt == "zarr" else HDF5_DATA,
+                    "chunk": chunk,
+                    "virtual": fmt == "hdf5" and spec.storage.format == "hdf5",
+                },
+                "shards": shard_rows,
+                "splits": splits,
+                "missing": missing,
+                "quarantined": quarantined,
+                "merged_with": {"code_version": code_version(), "packages": package_versions()},
+            }
+            write_json(work / CHECKSUMS_FILE, {"block_rows": chunk, "blocks": labels["checksums"]})
+            write_json(work / DATASET_FILE, meta)
+            from factory.stats import write_report
 
-        write_report(work)
-        work.rename(target)
-    except BaseException:
-        shutil.rmtree(work, ignore_errors=True)
-        raise
-    return MergeResult(target, version, total, len(manifests), tuple(missing))
+            write_report(work)
+            work.rename(target)
+        except BaseException:
+            shutil.rmtree(work, ignore_errors=True)
+            raise
+        return MergeResult(target, version, total, len(manifests), tuple(missing))
 
 
 def _write_data(store, manifests, fields, total, chunk, fmt, work: Path, shard_fmt: str, progress: bool):

@@ -23,6 +23,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from factory.hashing import canonical_json
 from factory.ledger import Entry, Ledger
+from factory.locking import DriverLock
 from factory.plan import Plan, make_plan
 from factory.spec import JobSpec, parse_spec
 from factory.storage import OutputError, OutputStore, clean_temporaries
@@ -94,12 +95,8 @@ def absolute_uri(uri: str) -> str:
     return uri if "://" in uri else os.path.abspath(uri)
 
 
-def prepare_output(spec: JobSpec, store: OutputStore) -> Plan:
-    """Check the output, refuse a different job already there, and write job.json and plan.json.
-
-    Raises :class:`OutputError`, :class:`JobMismatch` or :class:`factory.objects.SourceError` before
-    anything is written.
-    """
+def check_output(spec: JobSpec, store: OutputStore) -> Plan:
+    """The plan, after refusing a different job already in the output (read-only; the writability probe aside)."""
     plan = make_plan(spec)
     if store.exists(JOB_FILE):
         existing = store.read_json(JOB_FILE)
@@ -117,6 +114,16 @@ def prepare_output(spec: JobSpec, store: OutputStore) -> Plan:
                 "Differences:\n  " + "\n  ".join(diffs)
             )
     store.check_writable()
+    return plan
+
+
+def prepare_output(spec: JobSpec, store: OutputStore) -> Plan:
+    """Check the output (:func:`check_output`), then write job.json and plan.json; call it under the lock.
+
+    Raises :class:`OutputError`, :class:`JobMismatch` or :class:`factory.objects.SourceError` before
+    anything is written.
+    """
+    plan = check_output(spec, store)
     if not store.exists(JOB_FILE):
         store.write_json_atomic(
             JOB_FILE, {"job": spec.name, "config_hash": spec.config_hash(), "spec": spec.model_dump(mode="json")}
@@ -343,21 +350,28 @@ class _Runner:
 
 
 def run_job(spec: JobSpec, output_uri: str, address: str | None = None, progress: bool = True) -> JobResult:
-    """Run (or resume) ``spec`` into ``output_uri``; see the module docstring."""
+    """Run (or resume) ``spec`` into ``output_uri``; see the module docstring.
+
+    The driver holds the output's lock (:mod:`factory.locking`) from before it writes anything until it returns:
+    a second driver on the same output is refused with :class:`factory.locking.OutputLocked`, and the temporaries
+    of interrupted writers are cleaned only under the lock.
+    """
     store = OutputStore(absolute_uri(output_uri))
-    plan = prepare_output(spec, store)
-    clean_temporaries(store)
-    start = time.time()
-    started = False
-    try:
-        ray, started = _start_ray(spec, address or spec.scheduler.address)
-        runner = _Runner(spec, store, plan, ray, progress)
-        runner.run()
-    except KeyboardInterrupt:  # before or after the loop (Ray start-up, shutdown)
-        raise JobInterrupted("interrupted (Ctrl-C)") from None
-    finally:
-        if started:
-            ray.shutdown()
+    check_output(spec, store)  # refusals (another job's output, a bad source) before the lock is written
+    with DriverLock(store, "factory run/resume"):
+        plan = prepare_output(spec, store)
+        clean_temporaries(store)
+        start = time.time()
+        started = False
+        try:
+            ray, started = _start_ray(spec, address or spec.scheduler.address)
+            runner = _Runner(spec, store, plan, ray, progress)
+            runner.run()
+        except KeyboardInterrupt:  # before or after the loop (Ray start-up, shutdown)
+            raise JobInterrupted("interrupted (Ctrl-C)") from None
+        finally:
+            if started:
+                ray.shutdown()
     ledger = runner.ledger
     failed = tuple(
         (k, e.reason or "")

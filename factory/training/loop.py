@@ -28,6 +28,7 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
 from factory.dataset import Dataset
+from factory.locking import folder_lock
 from factory.provenance import code_version, package_versions
 from factory.reader import GraspDataset, iter_batches, make_train_loader
 from factory.seeding import derive_seed, rng_for
@@ -232,162 +233,168 @@ def train(
         raise rf.RunError(f"{run}: already holds a training run; {how} or choose another --out")
     if resume and not rf.last_checkpoint(run).exists():
         raise rf.RunError(f"{run}: nothing to resume (no {rf.CHECKPOINTS}/{rf.LAST})")
-    record = _check_resume(run, spec, ds, world.main) if resume else None
     split = load_split(ds, spec.split)
     noise = training_noise(ds, spec.augment.noise, spec.augment.noise_model)
 
-    if record is not None:
-        norm = record["normalization"]
-    else:
-        sample = sample_chunks(
-            split.train, ds.chunk, spec.normalization_max_datapoints, rng_for(spec.seed, "normalization")
+    # One driver per run folder (rank 0 holds it for the whole DDP run): a second `factory train` or a --resume
+    # while this one runs is refused with the owner's details.
+    lock = folder_lock(run, "factory train") if world.main else None
+    with lock if lock is not None else contextlib.nullcontext():
+        record = _check_resume(run, spec, ds, world.main) if resume else None
+        if record is not None:
+            norm = record["normalization"]
+        else:
+            sample = sample_chunks(
+                split.train, ds.chunk, spec.normalization_max_datapoints, rng_for(spec.seed, "normalization")
+            )
+            norm = normalization(ds, sample)
+            if world.main:
+                run.mkdir(parents=True, exist_ok=True)
+                record = _record(spec, ds, split, norm, noise, dev.type, world)
+                rf.write_record(run, record)
+
+        model = GQCNN(spec.model.variant)
+        model.reset_parameters(_torch_seed(spec.seed, "init"))
+        model.set_normalization(norm["im_mean"], norm["im_std"], norm["pose_mean"], norm["pose_std"])
+        model.to(dev)
+        if dev.type == "cuda":
+            model = model.to(memory_format=torch.channels_last)
+        opt = spec.optimizer
+        optimizer = torch.optim.SGD(
+            model.parameters(), lr=opt.base_lr, momentum=opt.momentum, weight_decay=opt.l2_regularizer
         )
-        norm = normalization(ds, sample)
-        if world.main:
-            run.mkdir(parents=True, exist_ok=True)
-            record = _record(spec, ds, split, norm, noise, dev.type, world)
-            rf.write_record(run, record)
+        state = {"step": 0, "epoch": 0, "batch": 0, "best": None, "loss_sum": 0.0, "loss_count": 0}
+        if resume:
+            tensors, saved = read_checkpoint(rf.last_checkpoint(run))
+            load_state(model, tensors, rf.last_checkpoint(run))
+            load_optimizer(optimizer, tensors, rf.last_checkpoint(run))
+            state.update({k: saved[k] for k in state if k in saved})
+        trainable: torch.nn.Module = model
+        if world.size > 1:
+            ids = [dev.index if dev.index is not None else torch.cuda.current_device()] if dev.type == "cuda" else None
+            trainable = torch.nn.parallel.DistributedDataParallel(model, device_ids=ids)
 
-    model = GQCNN(spec.model.variant)
-    model.reset_parameters(_torch_seed(spec.seed, "init"))
-    model.set_normalization(norm["im_mean"], norm["im_std"], norm["pose_mean"], norm["pose_std"])
-    model.to(dev)
-    if dev.type == "cuda":
-        model = model.to(memory_format=torch.channels_last)
-    opt = spec.optimizer
-    optimizer = torch.optim.SGD(
-        model.parameters(), lr=opt.base_lr, momentum=opt.momentum, weight_decay=opt.l2_regularizer
-    )
-    state = {"step": 0, "epoch": 0, "batch": 0, "best": None, "loss_sum": 0.0, "loss_count": 0}
-    if resume:
-        tensors, saved = read_checkpoint(rf.last_checkpoint(run))
-        load_state(model, tensors, rf.last_checkpoint(run))
-        load_optimizer(optimizer, tensors, rf.last_checkpoint(run))
-        state.update({k: saved[k] for k in state if k in saved})
-    trainable: torch.nn.Module = model
-    if world.size > 1:
-        ids = [dev.index if dev.index is not None else torch.cuda.current_device()] if dev.type == "cuda" else None
-        trainable = torch.nn.parallel.DistributedDataParallel(model, device_ids=ids)
+        augmentation = Augmentation(noise, spec.augment.symmetry, derive_seed(spec.seed, "aug"))
+        train_set = GraspDataset(ds.root, spec.split, "train", transform=augmentation)
+        val_set = GraspDataset(ds.root, spec.split, "val")
+        loader = make_train_loader(
+            train_set,
+            spec.batch_size,
+            spec.num_workers,
+            derive_seed(spec.seed, "order"),
+            num_replicas=world.size,
+            rank=world.rank,
+            pin_memory=dev.type == "cuda",
+        )
+        sampler = loader.sampler  # the TrainBatchSampler (batch_size=None: the DataLoader sees it as its sampler)
+        per_epoch = sampler.batches_per_epoch
+        total = spec.epochs * per_epoch if spec.max_steps is None else min(spec.max_steps, spec.epochs * per_epoch)
+        eval_every = max(1, round(spec.eval_every_epochs * per_epoch))
+        num_train = len(split.train)
 
-    augmentation = Augmentation(noise, spec.augment.symmetry, derive_seed(spec.seed, "aug"))
-    train_set = GraspDataset(ds.root, spec.split, "train", transform=augmentation)
-    val_set = GraspDataset(ds.root, spec.split, "val")
-    loader = make_train_loader(
-        train_set,
-        spec.batch_size,
-        spec.num_workers,
-        derive_seed(spec.seed, "order"),
-        num_replicas=world.size,
-        rank=world.rank,
-        pin_memory=dev.type == "cuda",
-    )
-    sampler = loader.sampler  # the TrainBatchSampler (batch_size=None: the DataLoader sees it as its sampler)
-    per_epoch = sampler.batches_per_epoch
-    total = spec.epochs * per_epoch if spec.max_steps is None else min(spec.max_steps, spec.epochs * per_epoch)
-    eval_every = max(1, round(spec.eval_every_epochs * per_epoch))
-    num_train = len(split.train)
+        metrics_rows = [r for r in rf.read_metrics(run) if r.get("step", 0) <= state["step"]] if world.main else []
+        writer = _tensorboard(run, state["step"]) if world.main else None
+        val_positions = np.arange(len(val_set))
+        last_eval: tuple[dict[str, Any], np.ndarray, np.ndarray] | None = None
 
-    metrics_rows = [r for r in rf.read_metrics(run) if r.get("step", 0) <= state["step"]] if world.main else []
-    writer = _tensorboard(run, state["step"]) if world.main else None
-    val_positions = np.arange(len(val_set))
-    last_eval: tuple[dict[str, Any], np.ndarray, np.ndarray] | None = None
+        eval_seconds = 0.0
 
-    eval_seconds = 0.0
+        def evaluate(final: bool) -> dict[str, Any]:
+            nonlocal last_eval, eval_seconds
+            begun = time.perf_counter()
+            positions = val_positions
+            if not final and spec.eval_max_datapoints is not None:
+                # Chunks drawn for this step alone, so that a resumed run evaluates on the same subsets.
+                rng = rng_for(spec.seed, "eval-subset", str(state["step"]))
+                chosen = sample_chunks(val_set.indices, ds.chunk, spec.eval_max_datapoints, rng)
+                positions = np.flatnonzero(np.isin(val_set.indices, chosen))
+            metrics, labels, probs = evaluate_model(model, val_set, positions, spec.eval_batch_size, dev)
+            last_eval = (metrics, labels, probs)
+            model.train()
+            eval_seconds += time.perf_counter() - begun
+            return metrics
 
-    def evaluate(final: bool) -> dict[str, Any]:
-        nonlocal last_eval, eval_seconds
-        begun = time.perf_counter()
-        positions = val_positions
-        if not final and spec.eval_max_datapoints is not None:
-            # Chunks drawn for this step alone, so that a resumed run evaluates on the same subsets.
-            rng = rng_for(spec.seed, "eval-subset", str(state["step"]))
-            chosen = sample_chunks(val_set.indices, ds.chunk, spec.eval_max_datapoints, rng)
-            positions = np.flatnonzero(np.isin(val_set.indices, chosen))
-        metrics, labels, probs = evaluate_model(model, val_set, positions, spec.eval_batch_size, dev)
-        last_eval = (metrics, labels, probs)
+        started = time.perf_counter()
+        step_at_start = state["step"]
         model.train()
-        eval_seconds += time.perf_counter() - begun
-        return metrics
-
-    started = time.perf_counter()
-    step_at_start = state["step"]
-    model.train()
-    with _progress(progress and world.main) as bar:
-        task = bar.add_task("train", total=total, completed=state["step"], epoch=state["epoch"] + 1, loss=0.0, rate=0)
-        log_every = LOG_EVERY_S if progress and world.main and not bar.console.is_terminal else 0.0
-        next_log = time.perf_counter() + log_every
-        while state["step"] < total:
-            sampler.set_epoch(state["epoch"], state["batch"])
-            for batch in iter_batches(loader):
-                if state["step"] >= total:
-                    break
-                lr = staircase_lr(
-                    state["step"], opt.base_lr, opt.decay_rate, opt.decay_epochs, spec.batch_size, num_train
-                )
-                for group in optimizer.param_groups:
-                    group["lr"] = lr
-                image, pose = _inputs(batch, dev)
-                with _autocast(dev):
-                    logits = trainable(image, pose)
-                loss = F.cross_entropy(logits.float(), batch["label"].to(dev, non_blocking=True))
-                optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                optimizer.step()
-                value = float(loss.detach())
-                if not math.isfinite(value):
-                    raise rf.RunError(f"training diverged at step {state['step'] + 1}: loss {value} (lr {lr:g})")
-                state["step"] += 1
-                state["batch"] += 1
-                state["loss_sum"] += value
-                state["loss_count"] += 1
-                elapsed = time.perf_counter() - started
-                rate = (state["step"] - step_at_start) * spec.batch_size * world.size / max(elapsed, 1e-9)
-                bar.update(task, completed=state["step"], epoch=state["epoch"] + 1, loss=value, rate=rate)
-                if log_every and time.perf_counter() >= next_log:
-                    # No terminal (a log file, a Ray Job): a plain line now and then instead of the live bar.
-                    next_log = time.perf_counter() + log_every
-                    bar.console.print(
-                        f"step {state['step']:,}/{total:,}  epoch {state['epoch'] + 1}  loss {value:.4f}  "
-                        f"{rate:,.0f} img/s  lr {lr:.3g}",
-                        highlight=False,
+        with _progress(progress and world.main) as bar:
+            task = bar.add_task(
+                "train", total=total, completed=state["step"], epoch=state["epoch"] + 1, loss=0.0, rate=0
+            )
+            log_every = LOG_EVERY_S if progress and world.main and not bar.console.is_terminal else 0.0
+            next_log = time.perf_counter() + log_every
+            while state["step"] < total:
+                sampler.set_epoch(state["epoch"], state["batch"])
+                for batch in iter_batches(loader):
+                    if state["step"] >= total:
+                        break
+                    lr = staircase_lr(
+                        state["step"], opt.base_lr, opt.decay_rate, opt.decay_epochs, spec.batch_size, num_train
                     )
-                if writer is not None and state["step"] % 10 == 0:
-                    writer.add_scalar("train/loss", value, state["step"])
-                    writer.add_scalar("train/lr", lr, state["step"])
-                done = state["step"] >= total
-                if state["batch"] >= per_epoch:
-                    state["epoch"] += 1
-                    state["batch"] = 0
-                if state["step"] % eval_every == 0 or done:
-                    _barrier(world)
-                    if world.main:
-                        metrics = evaluate(final=done)
-                        row = _metrics_row(state, per_epoch, spec.batch_size, lr, metrics, world)
-                        metrics_rows.append(row)
-                        state["loss_sum"], state["loss_count"] = 0.0, 0
-                        if state["best"] is None or row["val_accuracy"] > state["best"]["val_accuracy"]:
-                            state["best"] = row
-                            save_checkpoint(rf.best_checkpoint(run), model, _ckpt_state(spec, ds, state))
+                    for group in optimizer.param_groups:
+                        group["lr"] = lr
+                    image, pose = _inputs(batch, dev)
+                    with _autocast(dev):
+                        logits = trainable(image, pose)
+                    loss = F.cross_entropy(logits.float(), batch["label"].to(dev, non_blocking=True))
+                    optimizer.zero_grad(set_to_none=True)
+                    loss.backward()
+                    optimizer.step()
+                    value = float(loss.detach())
+                    if not math.isfinite(value):
+                        raise rf.RunError(f"training diverged at step {state['step'] + 1}: loss {value} (lr {lr:g})")
+                    state["step"] += 1
+                    state["batch"] += 1
+                    state["loss_sum"] += value
+                    state["loss_count"] += 1
+                    elapsed = time.perf_counter() - started
+                    rate = (state["step"] - step_at_start) * spec.batch_size * world.size / max(elapsed, 1e-9)
+                    bar.update(task, completed=state["step"], epoch=state["epoch"] + 1, loss=value, rate=rate)
+                    if log_every and time.perf_counter() >= next_log:
+                        # No terminal (a log file, a Ray Job): a plain line now and then instead of the live bar.
+                        next_log = time.perf_counter() + log_every
+                        bar.console.print(
+                            f"step {state['step']:,}/{total:,}  epoch {state['epoch'] + 1}  loss {value:.4f}  "
+                            f"{rate:,.0f} img/s  lr {lr:.3g}",
+                            highlight=False,
+                        )
+                    if writer is not None and state["step"] % 10 == 0:
+                        writer.add_scalar("train/loss", value, state["step"])
+                        writer.add_scalar("train/lr", lr, state["step"])
+                    done = state["step"] >= total
+                    if state["batch"] >= per_epoch:
+                        state["epoch"] += 1
+                        state["batch"] = 0
+                    if state["step"] % eval_every == 0 or done:
+                        _barrier(world)
+                        if world.main:
+                            metrics = evaluate(final=done)
+                            row = _metrics_row(state, per_epoch, spec.batch_size, lr, metrics, world)
+                            metrics_rows.append(row)
+                            state["loss_sum"], state["loss_count"] = 0.0, 0
+                            if state["best"] is None or row["val_accuracy"] > state["best"]["val_accuracy"]:
+                                state["best"] = row
+                                save_checkpoint(rf.best_checkpoint(run), model, _ckpt_state(spec, ds, state))
+                            save_checkpoint(rf.last_checkpoint(run), model, _ckpt_state(spec, ds, state), optimizer)
+                            rf.write_metrics(run, metrics_rows)
+                            _log_eval(writer, row)
+                            write_plots(run, metrics_rows, last_eval[1], last_eval[2])
+                        if on_checkpoint is not None:
+                            on_checkpoint(rf.last_checkpoint(run) if world.main else None, row if world.main else {})
+                        _barrier(world)
+                    elif state["step"] % spec.checkpoint_every_steps == 0 and world.main:
                         save_checkpoint(rf.last_checkpoint(run), model, _ckpt_state(spec, ds, state), optimizer)
-                        rf.write_metrics(run, metrics_rows)
-                        _log_eval(writer, row)
-                        write_plots(run, metrics_rows, last_eval[1], last_eval[2])
-                    if on_checkpoint is not None:
-                        on_checkpoint(rf.last_checkpoint(run) if world.main else None, row if world.main else {})
-                    _barrier(world)
-                elif state["step"] % spec.checkpoint_every_steps == 0 and world.main:
-                    save_checkpoint(rf.last_checkpoint(run), model, _ckpt_state(spec, ds, state), optimizer)
-                if state["batch"] == 0:
-                    break  # the epoch is over: the next set_epoch starts the next one
-    seconds = time.perf_counter() - started
-    images = (state["step"] - step_at_start) * spec.batch_size * world.size
-    if writer is not None:
-        writer.close()
-    final = metrics_rows[-1] if metrics_rows else {}
-    if world.main:
-        write_card(run, rf.read_record(run), metrics_rows, state["best"])
-    rate = images / max(seconds - eval_seconds, 1e-9)
-    return TrainResult(run, state["step"], state["step"] / per_epoch, final, state["best"], seconds, rate)
+                    if state["batch"] == 0:
+                        break  # the epoch is over: the next set_epoch starts the next one
+        seconds = time.perf_counter() - started
+        images = (state["step"] - step_at_start) * spec.batch_size * world.size
+        if writer is not None:
+            writer.close()
+        final = metrics_rows[-1] if metrics_rows else {}
+        if world.main:
+            write_card(run, rf.read_record(run), metrics_rows, state["best"])
+        rate = images / max(seconds - eval_seconds, 1e-9)
+        return TrainResult(run, state["step"], state["step"] / per_epoch, final, state["best"], seconds, rate)
 
 
 def _barrier(world: World) -> None:

@@ -1,0 +1,180 @@
+"""One driver per output: the lock, its heartbeat and takeover, and the commands it guards."""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+
+from factory.cli import cli
+from factory.locking import LOCK_FILE, DriverLock, OutputLocked, folder_lock, lock_state, read_owner, target_lock
+from factory.storage import OutputStore
+
+
+def dead_pid() -> int:
+    """The pid of a process that has exited (and been reaped)."""
+    proc = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    return int(proc.stdout)
+
+
+def write_lock(store: OutputStore, **fields) -> None:
+    now = time.time()
+    owner = {"token": "t0", "command": "factory run", "host": socket.gethostname(), "pid": 1, "pid_start": None}
+    owner.update({"started": now, "heartbeat": now, **fields})
+    store.check_writable()
+    store.write_bytes_atomic(LOCK_FILE, json.dumps(owner).encode())
+
+
+def test_a_second_driver_is_refused_with_the_owners_details(tmp_path: Path) -> None:
+    store = OutputStore(str(tmp_path / "out"))
+    with DriverLock(store, "factory run"):
+        with pytest.raises(OutputLocked) as info:
+            DriverLock(store, "factory resume").acquire()
+        message = str(info.value)
+        assert "'factory run'" in message and socket.gethostname() in message
+        assert f"pid {__import__('os').getpid()}" in message and "last heartbeat 0 s ago" in message
+    assert not store.exists(LOCK_FILE)  # released
+    DriverLock(store, "again").acquire().release()
+
+
+def test_a_dead_drivers_lock_is_taken_over(tmp_path: Path) -> None:
+    store = OutputStore(str(tmp_path / "out"))
+    write_lock(store, pid=dead_pid())
+    lock = DriverLock(store, "factory resume").acquire()
+    try:
+        assert lock.took_over is not None and lock.took_over.token == "t0"
+        assert read_owner(store).token == lock.owner.token
+    finally:
+        lock.release()
+
+
+def test_heartbeat_decides_for_drivers_on_other_hosts(tmp_path: Path) -> None:
+    store = OutputStore(str(tmp_path / "out"))
+    write_lock(store, host="elsewhere", pid=12345, heartbeat=time.time() - 5)
+    with pytest.raises(OutputLocked, match="on host elsewhere"):
+        DriverLock(store, "x", heartbeat_s=1, stale_after_s=60).acquire()
+    write_lock(store, host="elsewhere", pid=12345, heartbeat=time.time() - 120)
+    with DriverLock(store, "x", heartbeat_s=1, stale_after_s=60) as lock:
+        assert lock.took_over.host == "elsewhere"
+
+
+def test_the_heartbeat_advances_and_never_overwrites_a_new_owner(tmp_path: Path) -> None:
+    store = OutputStore(str(tmp_path / "out"))
+    lock = DriverLock(store, "x", heartbeat_s=0.1, stale_after_s=10).acquire()
+    first = read_owner(store).heartbeat
+    time.sleep(0.5)
+    assert read_owner(store).heartbeat > first
+    write_lock(store, token="someone-else", pid=dead_pid())  # another driver took it over (it judged us dead)
+    time.sleep(0.3)
+    assert read_owner(store).token == "someone-else"
+    lock.release()
+    assert read_owner(store).token == "someone-else"  # not ours to remove
+
+
+def test_only_one_of_many_takers_wins_a_stale_lock(tmp_path: Path) -> None:
+    store = OutputStore(str(tmp_path / "out"))
+    write_lock(store, pid=dead_pid())
+    won, refused = [], []
+
+    def take() -> None:
+        lock = DriverLock(store, "racer")
+        try:
+            won.append(lock.acquire())
+        except OutputLocked:
+            refused.append(lock)
+
+    threads = [threading.Thread(target=take) for _ in range(8)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert len(won) == 1 and len(refused) == 7
+    assert read_owner(store).token == won[0].owner.token
+    won[0].release()
+
+
+def test_object_store_lock(tmp_path: Path) -> None:
+    store = OutputStore("memory://locks/job")
+    with DriverLock(store, "factory run", settle_s=0.01):
+        with pytest.raises(OutputLocked):
+            DriverLock(store, "factory run", settle_s=0.01).acquire()
+    assert not store.exists(LOCK_FILE)
+
+
+def test_run_and_resume_refuse_a_locked_output_and_keep_its_temporaries(tiny_job: Path, tmp_path: Path) -> None:
+    from conftest import TINY_JOB
+
+    from factory.scheduler import run_job
+    from factory.spec import parse_spec
+    from factory.storage import TMP_DIR
+
+    store = OutputStore(str(tiny_job))
+    store.write_bytes_atomic(f"{TMP_DIR}/in-flight.partial", b"a running task's shard")
+    try:
+        with DriverLock(store, "factory run"):
+            with pytest.raises(OutputLocked, match="in use by another driver"):
+                run_job(parse_spec(TINY_JOB), str(tiny_job), progress=False)
+            result = CliRunner().invoke(cli, ["resume", str(tiny_job)])
+            assert result.exit_code == 1 and "in use by another driver" in result.output
+            assert store.exists(f"{TMP_DIR}/in-flight.partial")  # not cleaned: it is the running driver's
+            status = CliRunner().invoke(cli, ["status", str(tiny_job)])
+            assert "running: pid" in status.output
+            as_json = json.loads(CliRunner().invoke(cli, ["status", str(tiny_job), "--json"]).output)
+            assert as_json["driver"]["alive"] is True
+    finally:
+        store.remove(f"{TMP_DIR}/in-flight.partial")
+    assert "finished" in CliRunner().invoke(cli, ["status", str(tiny_job)]).output
+
+
+def test_status_tells_a_stopped_job_from_a_running_one(tmp_path: Path) -> None:
+    out = tmp_path / "job"
+    store = OutputStore(str(out))
+    now = time.time()
+    store.check_writable()
+    store.write_json_atomic(
+        "ledger.json",
+        {
+            "job": "j",
+            "config_hash": "c" * 64,
+            "started": now - 10,
+            "updated": now,
+            "finished": None,
+            "note": "",
+            "totals": {"objects": {"done": 1}, "shards": {"done": 1}, "datapoints": 10, "positives": 2},
+            "objects": {},
+            "shards": {},
+        },
+    )
+    write_lock(store, pid=dead_pid())
+    result = CliRunner().invoke(cli, ["status", str(out)])
+    assert "stopped: its driver" in result.output and "is gone" in result.output, result.output
+    assert lock_state(store)["alive"] is False
+
+
+def test_merge_refuses_a_running_job_and_a_dataset_folder_being_merged(tiny_job: Path, tmp_path: Path) -> None:
+    from factory.merge import MergeError, merge_job
+
+    with DriverLock(OutputStore(str(tiny_job)), "factory run"):
+        with pytest.raises(MergeError, match="still running"):
+            merge_job(str(tiny_job), tmp_path / "ds", progress=False)
+    with target_lock(tmp_path / "ds", "factory merge"):
+        with pytest.raises(OutputLocked, match="'factory merge'"):
+            merge_job(str(tiny_job), tmp_path / "ds", progress=False)
+    assert not (tmp_path / "ds").exists()
+
+
+def test_a_training_run_has_one_driver(separable_dataset: Path, tmp_path: Path) -> None:
+    from factory.training.loop import train
+    from factory.training.spec import default_train_spec
+
+    run = tmp_path / "run"
+    with folder_lock(run, "factory train"):
+        with pytest.raises(OutputLocked, match="'factory train'"):
+            train(separable_dataset, run, default_train_spec(max_steps=1, num_workers=0), progress=False)
