@@ -226,7 +226,7 @@ def _reproduce(ds: Dataset, k: int, seed: int, report: AuditReport) -> None:
     """Regenerate k random shards from scratch, object stage included, and compare them byte for byte."""
     from factory.objects import ObjectSource
     from factory.records import record_paths
-    from factory.scheduler import PLAN_FILE
+    from factory.scheduler import PLAN_FILE, PLAN_KEYS
     from factory.spec import parse_spec
     from factory.storage import OutputStore, read_shard
     from factory.tasks import TaskContext, object_task, shard_task
@@ -242,7 +242,7 @@ def _reproduce(ds: Dataset, k: int, seed: int, report: AuditReport) -> None:
     if not job.exists(PLAN_FILE):
         report.add(check, f"{source}: no {PLAN_FILE} to regenerate from")
         return
-    sources = {o["object_id"]: ObjectSource(**o) for o in job.read_json(PLAN_FILE)["objects"]}
+    sources = {o["object_id"]: ObjectSource(**o) for o in job.read_json(PLAN_FILE, PLAN_KEYS)["objects"]}
     spec_json = dict(spec_json)
     rng = np.random.default_rng(seed)
     picks = rng.choice(len(ds.meta["shards"]), size=min(k, len(ds.meta["shards"])), replace=False)

@@ -200,14 +200,14 @@ def run(job, out, address, dataset_dir, train_config, train_out, device, no_prog
 
 
 def _job_spec(uri: str) -> JobSpec:
-    from factory.scheduler import JOB_FILE, absolute_uri
+    from factory.scheduler import JOB_FILE, JOB_KEYS, absolute_uri
     from factory.storage import OutputError, OutputStore
 
     try:
         store = OutputStore(absolute_uri(uri))
         if not store.exists(JOB_FILE):
             raise OutputError(uri, f"no {JOB_FILE}: not a job output")
-        return parse_spec(store.read_json(JOB_FILE)["spec"], f"{uri}/{JOB_FILE}")
+        return parse_spec(store.read_json(JOB_FILE, JOB_KEYS)["spec"], f"{uri}/{JOB_FILE}")
     except (OutputError, SpecError, ValueError, KeyError) as exc:
         click.echo(f"error: {exc}", err=True)
         sys.exit(EXIT_REFUSED)
@@ -332,9 +332,12 @@ def objects(
     overrides = {k: v for k, v in {"count": count, "source": source, "path": mesh_dir}.items() if v is not None}
     if overrides or seed is not None:
         spec = _with_object_overrides(path, spec, overrides, seed)
+    from factory.storage import OutputError, OutputStore
+
     try:
+        OutputStore(str(out.resolve())).check_writable()  # an unwritable --out before any mesh is prepared
         catalog = build_catalog(spec, out, progress=not no_progress)
-    except SourceError as exc:
+    except (SourceError, OutputError) as exc:
         click.echo(f"error: {exc}", err=True)
         sys.exit(EXIT_REFUSED)
     families = Counter(entry.family or "(imported)" for entry in catalog.entries)
@@ -445,7 +448,13 @@ def _open(path: str):
 
 @cli.command()
 @click.argument("dataset")
-@click.option("--reproduce", default=0, show_default=True, help="Regenerate this many random shards and compare.")
+@click.option(
+    "--reproduce",
+    default=0,
+    show_default=True,
+    type=click.IntRange(min=0),
+    help="Regenerate this many random shards and compare.",
+)
 @click.option("--seed", default=0, show_default=True, help="Which shards --reproduce picks.")
 def audit(dataset: str, reproduce: int, seed: int) -> None:
     """Verify a dataset: schema, counts, continuity, duplicates, checksums, manifests, statistics."""

@@ -82,6 +82,9 @@ class Ledger:
             self._last_flush = now
 
 
+LEDGER_KEYS = ("job", "config_hash", "started", "updated", "finished", "note", "totals", "objects", "shards")
+
+
 def read_ledger(store: OutputStore) -> dict[str, Any] | None:
-    """The last ledger snapshot of a job output, or None if there is none."""
-    return store.read_json(LEDGER_FILE) if store.exists(LEDGER_FILE) else None
+    """The last ledger snapshot of a job output, or None if there is none; DamagedFile when it is damaged."""
+    return store.read_json(LEDGER_FILE, LEDGER_KEYS) if store.exists(LEDGER_FILE) else None

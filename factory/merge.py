@@ -41,7 +41,7 @@ from factory.ledger import read_ledger
 from factory.locking import lock_state, target_lock
 from factory.provenance import code_version, package_versions
 from factory.records import record_paths
-from factory.scheduler import JOB_FILE, PLAN_FILE, absolute_uri
+from factory.scheduler import JOB_FILE, JOB_KEYS, PLAN_FILE, PLAN_KEYS, absolute_uri
 from factory.seeding import rng_for
 from factory.spec import parse_spec
 from factory.storage import OutputStore, array_sha256, read_shard, shard_path
@@ -69,7 +69,7 @@ class MergeResult:
 
 def _committed(store: OutputStore, config_hash: str) -> tuple[list[dict[str, Any]], list[str], list[str]]:
     """(manifests of committed shards, missing shard or object descriptions, quarantined objects)."""
-    plan = store.read_json(PLAN_FILE)
+    plan = store.read_json(PLAN_FILE, PLAN_KEYS)
     ledger = read_ledger(store) or {"objects": {}}
     manifests, missing, quarantined = [], [], []
     for obj in plan["objects"]:
@@ -182,7 +182,7 @@ def merge_job(
     store = OutputStore(absolute_uri(output_uri))
     if not store.exists(JOB_FILE):
         raise MergeError(f"{store.uri}: no {JOB_FILE}; not a job output")
-    job = store.read_json(JOB_FILE)
+    job = store.read_json(JOB_FILE, JOB_KEYS)
     spec = parse_spec(job["spec"], f"{store.uri}/{JOB_FILE}")
     target = Path(dataset_dir)
     if target.exists():

@@ -41,6 +41,8 @@ from workers.rendering import choose_backend
 
 JOB_FILE = "job.json"
 PLAN_FILE = "plan.json"
+JOB_KEYS = ("job", "config_hash", "spec")
+PLAN_KEYS = ("objects",)
 # Exceptions worth another attempt: the same input may succeed when the storage or network recovers.
 TRANSIENT = (ConnectionError, TimeoutError, BlockingIOError, InterruptedError)
 
@@ -99,7 +101,7 @@ def check_output(spec: JobSpec, store: OutputStore) -> Plan:
     """The plan, after refusing a different job already in the output (read-only; the writability probe aside)."""
     plan = make_plan(spec)
     if store.exists(JOB_FILE):
-        existing = store.read_json(JOB_FILE)
+        existing = store.read_json(JOB_FILE, JOB_KEYS)
         old = parse_spec(existing["spec"], f"{store.uri}/{JOB_FILE}")
         # Storage settings do not change the arrays but must not be mixed within one output either.
         layout = ("format", "compression", "compression_level", "datapoints_per_chunk")
@@ -130,7 +132,7 @@ def prepare_output(spec: JobSpec, store: OutputStore) -> Plan:
         )
     if not store.exists(PLAN_FILE):
         store.write_json_atomic(PLAN_FILE, plan.to_json())
-    elif canonical_json(store.read_json(PLAN_FILE)["objects"]) != canonical_json(plan.to_json()["objects"]):
+    elif canonical_json(store.read_json(PLAN_FILE, PLAN_KEYS)["objects"]) != canonical_json(plan.to_json()["objects"]):
         raise JobMismatch(
             f"{store.uri}/{PLAN_FILE} lists other objects than this spec makes (the mesh folder changed?)"
         )

@@ -67,6 +67,11 @@ class OutputError(RuntimeError):
         return f"output {self.uri}: {self.reason}"
 
 
+class DamagedFile(OutputError, ValueError):
+    """A record file that is not what the factory wrote: not JSON, not an object, or without a required field.
+    Also a ValueError, so code that treats an unreadable manifest as missing keeps doing so."""
+
+
 def _os_reason(exc: BaseException) -> str:
     return getattr(exc, "strerror", None) or str(exc) or type(exc).__name__
 
@@ -177,9 +182,27 @@ class OutputStore:
         except OSError as exc:
             raise OutputError(self.url(rel), f"cannot write: {_os_reason(exc)}") from exc
 
-    def read_json(self, rel: str) -> Any:
-        """The parsed JSON document at ``rel``."""
-        return json.loads(self.read_bytes(rel))
+    def read_json(self, rel: str, keys: tuple[str, ...] = ()) -> Any:
+        """The parsed JSON document at ``rel``; with ``keys``, an object that has each of them.
+
+        Raises
+        ------
+        DamagedFile
+            Naming the file and what is wrong (not UTF-8 JSON, not an object, a missing field).
+        FileNotFoundError
+            If there is no file.
+        """
+        try:
+            data = json.loads(self.read_bytes(rel))
+        except (ValueError, UnicodeDecodeError) as exc:
+            raise DamagedFile(self.url(rel), f"damaged: not valid JSON ({exc})") from None
+        if keys:
+            if not isinstance(data, dict):
+                raise DamagedFile(self.url(rel), f"damaged: expected a JSON object, found {type(data).__name__}")
+            absent = [k for k in keys if k not in data]
+            if absent:
+                raise DamagedFile(self.url(rel), f"damaged: missing field(s) {', '.join(map(repr, absent))}")
+        return data
 
     def write_json_atomic(self, rel: str, obj: Any) -> None:
         """Write ``obj`` as JSON (sorted keys, indent 2, no NaN, trailing newline) with :meth:`write_bytes_atomic`."""

@@ -41,6 +41,11 @@ MAX_RIM_DIRECTIONS = 64
 SKEW_TOLERANCE = 1e-6
 
 
+# Below this largest extent (in the file's unit) a mesh is refused: oriented bounds, hulls and repairs lose all
+# precision on it (a 1e-12-sized box fails inside trimesh). 1e-6 is a micrometre in metres, a nanometre in mm.
+MIN_EXTENT = 1e-6
+
+
 class MeshError(ValueError):
     """A mesh that cannot be used: ``object_id`` names the object, ``reason`` says why."""
 
@@ -146,11 +151,20 @@ def prepare_mesh(mesh: trimesh.Trimesh, object_id: str, spec: ObjectsSpec) -> Pr
     """
     vertices, faces = _checked_arrays(mesh, object_id, spec.max_faces)
     repairs: list[str] = []
-    solid = _solid(trimesh.Trimesh(vertices, faces, process=False), object_id, repairs)
-    volume = float(solid.volume)
-    if not volume > MIN_RELATIVE_VOLUME * float(solid.extents.max()) ** 3:
-        raise MeshError(object_id, f"zero or near-zero volume ({volume:.3g} for extents {solid.extents.tolist()})")
-    digest, canonical_vertices, canonical_faces = _canonical_pose(solid, spec)
+    try:
+        solid = _solid(trimesh.Trimesh(vertices, faces, process=False), object_id, repairs)
+        volume = float(solid.volume)
+        if not volume > MIN_RELATIVE_VOLUME * float(solid.extents.max()) ** 3:
+            raise MeshError(object_id, f"zero or near-zero volume ({volume:.3g} for extents {solid.extents.tolist()})")
+        digest, canonical_vertices, canonical_faces = _canonical_pose(solid, spec)
+    except MeshError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - the geometry libraries fail on degenerate input in many ways
+        raise MeshError(
+            object_id,
+            f"degenerate geometry the mesh tools cannot process (slivers, duplicate or collinear faces?): "
+            f"{type(exc).__name__}: {exc}",
+        ) from None
     return PreparedMesh(
         object_id=object_id,
         mesh=trimesh.Trimesh(canonical_vertices, canonical_faces, process=False),
@@ -229,6 +243,13 @@ def _checked_arrays(mesh: trimesh.Trimesh, object_id: str, max_faces: int) -> tu
         raise MeshError(object_id, f"too few faces: {len(faces)} (a closed surface needs at least 4)")
     if len(faces) > max_faces:
         raise MeshError(object_id, f"too many faces: {len(faces)} > max_faces {max_faces}")
+    extent = float(np.ptp(vertices, axis=0).max())
+    if extent < MIN_EXTENT:
+        raise MeshError(
+            object_id,
+            f"too small to measure: its largest extent is {extent:.3g} (below {MIN_EXTENT:g} in the file's unit; "
+            "a wrong unit?), where floating-point geometry breaks down",
+        )
     return vertices, faces
 
 

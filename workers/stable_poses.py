@@ -70,8 +70,8 @@ def compute_stable_poses(
     """
     com = mesh.bounds.mean(axis=0) if center_of_mass is None else np.asarray(center_of_mass, dtype=np.float64)
     transforms, probs = trimesh.poses.compute_stable_poses(mesh, center_mass=com, sigma=0.0)
-    transforms = np.asarray(transforms, dtype=np.float64)
-    probs = np.asarray(probs, dtype=np.float64)
+    transforms = np.asarray(transforms, dtype=np.float64).reshape(-1, 4, 4)
+    probs = np.asarray(probs, dtype=np.float64).reshape(-1)
     # Stable sort by descending probability so ties keep trimesh's deterministic order.
     order = np.argsort(-probs, kind="stable")
     transforms, probs = transforms[order], probs[order]
@@ -90,7 +90,7 @@ def compute_stable_poses(
 
     merged = np.asarray(merged_probs)
     reorder = np.argsort(-merged, kind="stable")
-    idx = np.asarray(kept)[reorder]
+    idx = np.asarray(kept, dtype=np.int64)[reorder]  # int even when empty: no pose survives
     merged = merged[reorder]
     keep = merged > spec.min_probability
     idx, merged = idx[keep][: spec.max_per_object], merged[keep][: spec.max_per_object]

@@ -1,0 +1,81 @@
+"""Damaged records, bad arguments and degenerate meshes give clear errors, never tracebacks."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+from click.testing import CliRunner
+
+from factory.cli import cli
+from factory.spec import parse_spec
+from workers.mesh_prep import MeshError, prepare_mesh
+from workers.stable_poses import compute_stable_poses
+
+
+@pytest.fixture
+def job_copy(tiny_job: Path, tmp_path: Path) -> Path:
+    out = tmp_path / "job"
+    shutil.copytree(tiny_job, out)
+    return out
+
+
+@pytest.mark.parametrize(
+    ("damage", "command", "message"),
+    [
+        ("ledger.json", ["status"], "ledger.json: damaged: not valid JSON"),
+        ("plan.json", ["merge", "{job}", "--dataset", "{tmp}/ds"], "plan.json: damaged: not valid JSON"),
+        ("plan.json", ["resume"], "plan.json: damaged: not valid JSON"),
+        ("job.json", ["merge", "{job}", "--dataset", "{tmp}/ds"], "job.json: damaged: not valid JSON"),
+        ("job.json", ["resume"], "job.json: damaged: not valid JSON"),
+    ],
+)
+def test_damaged_records_are_named(job_copy: Path, tmp_path: Path, damage: str, command: list, message: str) -> None:
+    path = job_copy / damage
+    path.write_bytes(path.read_bytes()[:40])  # truncated mid-file, as by a full disk
+    args = [a.format(job=job_copy, tmp=tmp_path) for a in command]
+    if len(args) == 1:
+        args.append(str(job_copy))
+    result = CliRunner().invoke(cli, args)
+    assert result.exit_code == 1, result.output
+    assert message in result.output and "Traceback" not in result.output
+
+
+def test_records_without_their_fields_are_named(job_copy: Path) -> None:
+    (job_copy / "job.json").write_text('{"x": 1}')
+    result = CliRunner().invoke(cli, ["resume", str(job_copy)])
+    assert result.exit_code == 1 and "job.json: damaged: missing field(s) 'job', 'config_hash', 'spec'" in result.output
+
+
+def test_bad_arguments(tmp_path: Path) -> None:
+    result = CliRunner().invoke(cli, ["audit", str(tmp_path), "--reproduce", "-3"])
+    assert result.exit_code == 2 and "-3 is not in the range x>=0" in result.output
+    blocker = tmp_path / "file"
+    blocker.write_text("a file, not a folder")
+    result = CliRunner().invoke(cli, ["objects", "smoke", "--count", "1", "--out", str(blocker / "sub")])
+    assert result.exit_code == 1 and "not writable" in result.output and "Traceback" not in result.output
+
+
+def test_degenerate_meshes_are_quarantined_with_a_reason_in_words() -> None:
+    spec = parse_spec({"name": "x", "seed": 1}).objects
+    with pytest.raises(MeshError, match="too small to measure: its largest extent is 1e-12"):
+        prepare_mesh(trimesh.creation.box((1e-12, 1e-12, 1e-12)), "tiny", spec)
+    rng = np.random.default_rng(0)
+    soup = trimesh.Trimesh(rng.random((30, 3)) * [1, 1, 0], rng.integers(0, 30, (20, 3)), process=False)
+    with pytest.raises(MeshError, match="flat mesh"):
+        prepare_mesh(soup, "soup", spec)
+
+
+def test_no_stable_pose_is_an_empty_result_and_a_quarantine(tmp_path: Path) -> None:
+    job = parse_spec({"name": "x", "seed": 1, "stable_poses": {"min_probability": 0.95}})
+    prepared = prepare_mesh(trimesh.creation.box((1.0, 2.0, 3.0)), "box", job.objects)
+    poses = compute_stable_poses(prepared.mesh, job.stable_poses, prepared.center_of_mass)
+    assert len(poses) == 0 and poses.transforms.shape == (0, 4, 4)
+    spec = tmp_path / "job.yaml"
+    spec.write_text("name: x\nseed: 1\nobjects: {count: 2, families: [box]}\nstable_poses: {min_probability: 0.95}\n")
+    result = CliRunner().invoke(cli, ["objects", str(spec), "--out", str(tmp_path / "objs"), "--no-progress"])
+    assert result.exit_code == 0, result.output
+    assert "quarantined  2" in result.output and "no stable pose with probability above 0.95" in result.output
