@@ -105,6 +105,7 @@ def _rows(ds: Dataset, report: AuditReport) -> None:
 
 def _blocks(ds: Dataset, report: AuditReport) -> None:
     report.add("checksums")
+    report.add("finite values")
     path = ds.root / CHECKSUMS_FILE
     if not path.is_file():
         report.add("checksums", f"{CHECKSUMS_FILE} missing")
@@ -122,10 +123,14 @@ def _blocks(ds: Dataset, report: AuditReport) -> None:
         for b in range(expected_blocks):
             start, stop = b * rows, min((b + 1) * rows, ds.num_datapoints)
             try:
-                digest = block_sha256(ds.read(name, start, stop))
+                block = ds.read(name, start, stop)
+                digest = block_sha256(block)
             except Exception as exc:  # noqa: BLE001 - a truncated or corrupt chunk raises in the codec
                 report.add("checksums", f"{name!r} rows {start}–{stop}: unreadable ({type(exc).__name__}: {exc})")
                 continue
+            if block.dtype.kind == "f" and not np.isfinite(block).all():
+                bad = int(np.count_nonzero(~np.isfinite(block)))
+                report.add("finite values", f"{name!r} rows {start}–{stop}: {bad} NaN or infinite value(s)")
             if b < len(want) and digest != want[b]:
                 report.add("checksums", f"{name!r} rows {start}–{stop}: sha256 mismatch")
 

@@ -652,6 +652,9 @@ def _write_arrays(work, fields, rows, per_file, progress, workers) -> dict[str, 
             if a.shape != (rows[i], *f.shape) or a.dtype.newbyteorder("=") != f.dtype:
                 raise GqcnnFormatError(f"{path}: arr_0 is {a.dtype} {a.shape}, its header said {f.dtype}")
             a = np.ascontiguousarray(a, dtype=f.dtype)
+            if a.dtype.kind == "f" and not np.isfinite(a).all():
+                bad = int(np.count_nonzero(~np.isfinite(a)))
+                raise GqcnnFormatError(f"{path}: {bad} NaN or infinite value(s) in {f.name}; refusing to import them")
             checksums[f.name][i] = block_sha256(a)
             handles[f.name][start : start + len(a)] = a
 

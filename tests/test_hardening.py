@@ -79,3 +79,29 @@ def test_no_stable_pose_is_an_empty_result_and_a_quarantine(tmp_path: Path) -> N
     result = CliRunner().invoke(cli, ["objects", str(spec), "--out", str(tmp_path / "objs"), "--no-progress"])
     assert result.exit_code == 0, result.output
     assert "quarantined  2" in result.output and "no stable pose with probability above 0.95" in result.output
+
+
+def test_nan_or_inf_is_refused_by_import_and_flagged_by_audit(tiny_dataset: Path, tmp_path: Path) -> None:
+    import zarr
+
+    from factory.audit import audit_dataset
+    from factory.gqcnn_io import GqcnnFormatError, export_gqcnn, import_gqcnn
+
+    export = tmp_path / "export"
+    export_gqcnn(tiny_dataset, export, datapoints_per_file=100, progress=False)
+    target = export / "tensors" / "robust_ferrari_canny_00001.npz"
+    with np.load(target, allow_pickle=False) as npz:
+        labels = npz["arr_0"].copy()
+    labels[[3, 7]] = [np.nan, np.inf]
+    np.savez_compressed(target, labels)
+    with pytest.raises(GqcnnFormatError, match="2 NaN or infinite value"):
+        import_gqcnn(export, tmp_path / "imported", progress=False)
+    assert not (tmp_path / "imported").exists()
+
+    damaged = tmp_path / "ds"
+    shutil.copytree(tiny_dataset, damaged)
+    eps = zarr.open_array(str(damaged / "data.zarr" / "robust_ferrari_canny"), mode="r+")
+    eps[5] = np.nan
+    report = audit_dataset(damaged)
+    assert not report.ok
+    assert any("NaN or infinite" in p for p in report.render().splitlines())
