@@ -423,10 +423,36 @@ class _Field:
     files: list[Path]
 
 
+def file_budget() -> int:
+    """Bytes one tensor file may decompress to: a quarter of the memory available now, at most 2 GiB (import holds a
+    few files at once, one per copying thread)."""
+    try:
+        available = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_AVPHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        available = 8 << 30
+    return int(min(2 << 30, available // 4))
+
+
+def _check_budget(path: Path, shape: tuple[int, ...], dtype: np.dtype, budget: int) -> None:
+    """Refuse a file whose header declares more than ``budget`` bytes (a decompression bomb, or a wrong shape)."""
+    declared = int(np.prod(shape, dtype=np.float64)) * dtype.itemsize
+    if declared > budget:
+        raise GqcnnFormatError(
+            f"{path}: arr_0 declares {dtype} {shape}, {declared / 2**30:.2f} GiB uncompressed, from a "
+            f"{path.stat().st_size / 2**20:.1f} MiB file; more than the {budget / 2**30:.2f} GiB a tensor file may "
+            "take in memory here (a damaged or hostile header?)"
+        )
+
+
 def _validate(layout: _Layout) -> tuple[list[_Field], list[int], int]:
     """The fields (renamed), the row count of every file number and the datapoints per file; refuses
-    inconsistent dtypes, shapes and row counts, naming the file."""
+    inconsistent dtypes, shapes and row counts, and files that would decompress past :func:`file_budget`, naming
+    the file."""
     headers = {name: [_npz_header(p) for p in paths] for name, paths in layout.files.items()}
+    budget = file_budget()
+    for name, paths in layout.files.items():
+        for (shape, dtype), path in zip(headers[name], paths, strict=True):
+            _check_budget(path, shape, dtype, budget)
     fields = []
     for name, paths in layout.files.items():
         (shape0, dtype0), path0 = headers[name][0], paths[0]
@@ -649,6 +675,8 @@ def _write_arrays(work, fields, rows, per_file, progress, workers) -> dict[str, 
                     a = npz["arr_0"]
             except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
                 raise GqcnnFormatError(f"{path}: unreadable ({exc})") from None
+            except MemoryError:
+                raise GqcnnFormatError(f"{path}: not enough memory to decompress it") from None
             if a.shape != (rows[i], *f.shape) or a.dtype.newbyteorder("=") != f.dtype:
                 raise GqcnnFormatError(f"{path}: arr_0 is {a.dtype} {a.shape}, its header said {f.dtype}")
             a = np.ascontiguousarray(a, dtype=f.dtype)

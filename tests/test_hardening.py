@@ -105,3 +105,28 @@ def test_nan_or_inf_is_refused_by_import_and_flagged_by_audit(tiny_dataset: Path
     report = audit_dataset(damaged)
     assert not report.ok
     assert any("NaN or infinite" in p for p in report.render().splitlines())
+
+
+def test_import_refuses_a_decompression_bomb_before_allocating(tiny_dataset: Path, tmp_path: Path) -> None:
+    import tracemalloc
+
+    from factory.gqcnn_io import GqcnnFormatError, export_gqcnn, import_gqcnn
+
+    export = tmp_path / "export"
+    export_gqcnn(tiny_dataset, export, datapoints_per_file=100, progress=False)
+    # A file whose header declares 100 rows of 4096 x 4096 float32 (6.25 GiB) made of zeros: a few MiB on disk.
+    import zipfile
+
+    bomb = export / "tensors" / "depth_ims_tf_table_00000.npz"
+    header = {"descr": "<f4", "fortran_order": False, "shape": (100, 4096, 4096, 1)}
+    with zipfile.ZipFile(bomb, "w", compression=zipfile.ZIP_DEFLATED) as z, z.open("arr_0.npy", "w") as f:
+        np.lib.format.write_array_header_1_0(f, header)
+        zeros = bytes(1 << 20)
+        for _ in range(8):  # only a little of the declared data: the header is what is checked
+            f.write(zeros)
+    tracemalloc.start()
+    with pytest.raises(GqcnnFormatError, match=r"declares float32 \(100, 4096, 4096, 1\), 6.25 GiB uncompressed"):
+        import_gqcnn(export, tmp_path / "imported", progress=False)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert peak < 200 << 20 and not (tmp_path / "imported").exists()
