@@ -5,9 +5,9 @@
 * ``loader``: the training loader (:func:`factory.reader.make_train_loader`) over a synthetic 50,000-datapoint merged
   dataset (bench_reader's), with the training augmentation (Gamma + correlated noise, the d4 symmetries), no model;
   0 and 2 spawned workers.
-* ``train``: :func:`factory.training.loop.train` for ``--steps`` steps on that dataset (2 loader workers; the
-  evaluation at the end is excluded from the rate), and its ratio to ``model`` (the target: ≥ 0.8, the loader
-  never the bottleneck).
+* ``train``: :func:`factory.training.loop.train` for ``--steps`` steps on that dataset (0 and 2 loader workers;
+  the evaluation and checkpoint writes at the end are excluded from the rate), and its ratio to ``model`` (the
+  target: ≥ 0.8, the loader never the bottleneck).
 
 ``--learn DATASET --run RUN`` instead reports what a finished (or resumable) training run learned: validation
 accuracy, AUC and the majority baseline of RUN's split, and of DATASET's object-wise split for a run trained on
@@ -81,14 +81,14 @@ def loader_rate(root: Path, workers: int) -> float:
     return seen / (time.perf_counter() - start)
 
 
-def train_rate(root: Path, run: Path, steps: int, device: str) -> float:
+def train_rate(root: Path, run: Path, steps: int, device: str, workers: int) -> float:
     from factory.training.loop import train
     from factory.training.spec import default_train_spec
 
-    spec = default_train_spec(max_steps=steps, num_workers=2, eval_every_epochs=1000, eval_max_datapoints=1000)
+    spec = default_train_spec(max_steps=steps, num_workers=workers, eval_every_epochs=1000, eval_max_datapoints=1000)
     result = train(root, run, spec, device=device, progress=False)
-    emit("train", "train_total_seconds", result.seconds, "s", steps=steps)
-    return result.images_per_s  # evaluation time excluded
+    emit("train", "train_total_seconds", result.seconds, "s", steps=steps, workers=workers)
+    return result.images_per_s  # evaluation and checkpoint time excluded
 
 
 def learn(dataset: str, run: str) -> None:
@@ -131,9 +131,11 @@ def main() -> None:
         build(root)
         for workers in (0, 2):
             emit("train", "loader_images_per_s", loader_rate(root, workers), "images/s", workers=workers)
-        rate = train_rate(root, Path(tmp) / "run", args.steps, args.device)
-    emit("train", "train_images_per_s", rate, "images/s", steps=args.steps, device=args.device)
-    emit("train", "train_vs_model", rate / model, "ratio", target=0.8)
+        for workers in (0, 2):
+            rate = train_rate(root, Path(tmp) / f"run{workers}", args.steps, args.device, workers)
+            tags = {"steps": args.steps, "device": args.device, "workers": workers}
+            emit("train", "train_images_per_s", rate, "images/s", **tags)
+            emit("train", "train_vs_model", rate / model, "ratio", target=0.8, **tags)
 
 
 if __name__ == "__main__":

@@ -66,7 +66,7 @@ class World:
 @dataclass
 class TrainResult:
     """What a call of :func:`train` did: steps in all, the last and best evaluation rows, its wall time and its
-    training rate (images per second over all ranks, evaluation time excluded)."""
+    training rate (images per second over all ranks; the time of evaluations, checkpoints and plots excluded)."""
 
     run: Path
     steps: int
@@ -297,11 +297,10 @@ def train(
         val_positions = np.arange(len(val_set))
         last_eval: tuple[dict[str, Any], np.ndarray, np.ndarray] | None = None
 
-        eval_seconds = 0.0
+        overhead_seconds = 0.0  # evaluations, checkpoints and plots: left out of the training rate
 
         def evaluate(final: bool) -> dict[str, Any]:
-            nonlocal last_eval, eval_seconds
-            begun = time.perf_counter()
+            nonlocal last_eval
             positions = val_positions
             if not final and spec.eval_max_datapoints is not None:
                 # Chunks drawn for this step alone, so that a resumed run evaluates on the same subsets.
@@ -311,7 +310,6 @@ def train(
             metrics, labels, probs = evaluate_model(model, val_set, positions, spec.eval_batch_size, dev)
             last_eval = (metrics, labels, probs)
             model.train()
-            eval_seconds += time.perf_counter() - begun
             return metrics
 
         started = time.perf_counter()
@@ -365,6 +363,7 @@ def train(
                     if state["batch"] >= per_epoch:
                         state["epoch"] += 1
                         state["batch"] = 0
+                    begun = time.perf_counter()
                     if state["step"] % eval_every == 0 or done:
                         _barrier(world)
                         if world.main:
@@ -384,6 +383,7 @@ def train(
                         _barrier(world)
                     elif state["step"] % spec.checkpoint_every_steps == 0 and world.main:
                         save_checkpoint(rf.last_checkpoint(run), model, _ckpt_state(spec, ds, state), optimizer)
+                    overhead_seconds += time.perf_counter() - begun
                     if state["batch"] == 0:
                         break  # the epoch is over: the next set_epoch starts the next one
         seconds = time.perf_counter() - started
@@ -393,7 +393,7 @@ def train(
         final = metrics_rows[-1] if metrics_rows else {}
         if world.main:
             write_card(run, rf.read_record(run), metrics_rows, state["best"])
-        rate = images / max(seconds - eval_seconds, 1e-9)
+        rate = images / max(seconds - overhead_seconds, 1e-9)
         return TrainResult(run, state["step"], state["step"] / per_epoch, final, state["best"], seconds, rate)
 
 
