@@ -32,7 +32,8 @@ def _load(job: str | None) -> tuple[Path, JobSpec]:
         sys.exit(EXIT_REFUSED)
 
 
-def _summary(path: Path, spec: JobSpec) -> str:
+def _summary(path: Path, spec: JobSpec, out: str | None = None) -> str:
+    """What a job will do, in a few lines; ``out``: where it writes (default: the spec's storage.uri)."""
     o, g, c = spec.objects, spec.grasps, spec.camera
     return "\n".join(
         [
@@ -44,7 +45,7 @@ def _summary(path: Path, spec: JobSpec) -> str:
             f"positive when ε > {spec.quality.label_threshold}",
             f"images     {c.images_per_stable_pose} per stable pose, {c.width_px}×{c.height_px} px, "
             f"{spec.patch.final_px}×{spec.patch.final_px} grasp images",
-            f"storage    {spec.storage.format} → {spec.output_uri()}",
+            f"storage    {spec.storage.format} → {out or spec.output_uri()}",
         ]
     )
 
@@ -58,7 +59,9 @@ def cli() -> None:
 @cli.command()
 @click.argument("jobs", nargs=-1, required=True)
 @click.option("--quiet", "-q", is_flag=True, help="Print nothing on success.")
-@click.option("--resolved", is_flag=True, help="Also print the fully resolved spec as JSON.")
+@click.option(
+    "--resolved", is_flag=True, help="Print the fully resolved spec as JSON on stdout (the summary goes to stderr)."
+)
 def validate(jobs: tuple[str, ...], quiet: bool, resolved: bool) -> None:
     """Check job specs and training specs (files or built-in names). Exits 1 if any is invalid; writes nothing."""
     from factory.objects import SourceError, object_sources
@@ -75,9 +78,9 @@ def validate(jobs: tuple[str, ...], quiet: bool, resolved: bool) -> None:
             if spec_kind(path) == "train":
                 train_spec = load_train_spec(path)
                 if not quiet:
-                    click.echo(f"valid: {path} (training spec {train_spec.name})")
-                    if resolved:
-                        click.echo(json.dumps(train_spec.model_dump(mode="json"), indent=2))
+                    click.echo(f"valid: {path} (training spec {train_spec.name})", err=resolved)
+                if resolved:
+                    click.echo(json.dumps(train_spec.model_dump(mode="json"), indent=2))
                 continue
             spec = load_spec(path)
             try:
@@ -89,9 +92,10 @@ def validate(jobs: tuple[str, ...], quiet: bool, resolved: bool) -> None:
             failed = True
             continue
         if not quiet:
-            click.echo(f"valid: {path}\n{_summary(path, spec)}")
-            if resolved:
-                click.echo(json.dumps(spec.model_dump(mode="json"), indent=2))
+            # With --resolved, stdout is the JSON alone, so that it can be piped.
+            click.echo(f"valid: {path}\n{_summary(path, spec)}", err=resolved)
+        if resolved:
+            click.echo(json.dumps(spec.model_dump(mode="json"), indent=2))
     sys.exit(EXIT_REFUSED if failed else 0)
 
 
@@ -191,8 +195,8 @@ def run(job, out, address, dataset_dir, train_config, train_out, device, no_prog
         if dataset_dir is None:
             raise click.UsageError("--train needs --dataset (the folder to merge into and train on)")
         _train_spec(train_config, Path("."), False, {})  # a bad training spec fails before anything runs
-    click.echo(_summary(path, spec))
     out = out or spec.output_uri()
+    click.echo(_summary(path, spec, out))
     _run(spec, out, address, not no_progress)
     if dataset_dir is not None:
         _merge(out, dataset_dir, "zarr", False, 0.8, not no_progress)

@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 import trimesh
 from PIL import Image, ImageDraw
+from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from factory.seeding import rng_for
@@ -387,7 +388,7 @@ def build_catalog(spec: JobSpec, out_dir: str | Path, progress: bool = True) -> 
         TimeElapsedColumn(),
         TextColumn("{task.description}"),
     )
-    with Progress(*columns, disable=not progress) as bar:
+    with Progress(*columns, disable=not progress, console=Console(stderr=True)) as bar:  # stdout stays the report
         task = bar.add_task("", total=len(pending))
         for item in pending:
             bar.update(task, description=item.object_id)

@@ -130,3 +130,17 @@ def test_import_refuses_a_decompression_bomb_before_allocating(tiny_dataset: Pat
     peak = tracemalloc.get_traced_memory()[1]
     tracemalloc.stop()
     assert peak < 200 << 20 and not (tmp_path / "imported").exists()
+
+
+def test_validate_resolved_prints_only_json_and_run_names_its_real_output(tmp_path: Path) -> None:
+    import json
+
+    result = CliRunner().invoke(cli, ["validate", "smoke", "--resolved"])
+    assert result.exit_code == 0 and json.loads(result.stdout)["name"] == "smoke"
+    assert "valid:" in result.stderr
+    # The summary names --out, not the spec's storage.uri (an unwritable one: refused before Ray starts).
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    out = blocker / "elsewhere"
+    run = CliRunner().invoke(cli, ["run", "smoke", "--out", str(out), "--no-progress"])
+    assert run.exit_code == 1 and f"storage    zarr → {out}" in run.output and "not writable" in run.output
