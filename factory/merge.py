@@ -45,7 +45,7 @@ from factory.scheduler import JOB_FILE, JOB_KEYS, PLAN_FILE, PLAN_KEYS, absolute
 from factory.seeding import rng_for
 from factory.spec import parse_spec
 from factory.storage import OutputStore, array_sha256, read_shard, shard_path
-from factory.tasks import MANIFEST_DIR, manifest_path
+from factory.tasks import MANIFEST_DIR, manifest_datapoints, manifest_path
 from workers.datapoints import field_specs
 
 # Merged data is written once and read many times: Blosc with zstd at a low level and bit-shuffle compresses
@@ -88,6 +88,10 @@ def _committed(store: OutputStore, config_hash: str) -> tuple[list[dict[str, Any
                 missing.append(f"shard {shard['shard_id']} (object {oid}, pose {shard['pose_index']})")
                 continue
             meta = store.read_json(path)
+            try:
+                manifest_datapoints(meta, store.url(path))  # every count merge uses is the verified arrays' length
+            except (ValueError, KeyError, TypeError) as exc:
+                raise MergeError(f"damaged manifest: {exc}") from None
             if meta["config_hash"] != config_hash:
                 raise MergeError(f"{store.uri}/{path}: made under config {meta['config_hash'][:16]}…, not this job's")
             manifests.append(meta)

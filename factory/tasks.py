@@ -163,9 +163,22 @@ def valid_shard(store: OutputStore, shard: str, fmt: str) -> dict[str, Any] | No
     try:
         meta = store.read_json(path)
         expected = {k: ArrayInfo.from_json(v) for k, v in meta["arrays"].items()}
+        manifest_datapoints(meta, store.url(path))
     except (OSError, ValueError, KeyError, TypeError):
         return None
     return None if verify_shard(store, shard, fmt, expected) else meta
+
+
+def manifest_datapoints(meta: dict[str, Any], where: str) -> int:
+    """A shard manifest's datapoint count, checked against the length of every array it records (whose shapes and
+    checksums the shard's data are verified against); ValueError naming ``where`` and both numbers otherwise."""
+    claimed = meta["datapoints"]
+    lengths = {name: ArrayInfo.from_json(info).shape[0] for name, info in meta["arrays"].items()}
+    wrong = {name: n for name, n in lengths.items() if n != claimed}
+    if not isinstance(claimed, int) or isinstance(claimed, bool) or wrong or not lengths:
+        shown = ", ".join(f"{k} {v}" for k, v in sorted(wrong.items())) or "no arrays"
+        raise ValueError(f"{where}: says {claimed!r} datapoints, but its arrays hold {shown}")
+    return claimed
 
 
 def shard_task(ctx: TaskContext, object_id: str, shard: str, pose_index: int, object_label: int) -> ShardOutcome:

@@ -144,3 +144,22 @@ def test_validate_resolved_prints_only_json_and_run_names_its_real_output(tmp_pa
     out = blocker / "elsewhere"
     run = CliRunner().invoke(cli, ["run", "smoke", "--out", str(out), "--no-progress"])
     assert run.exit_code == 1 and f"storage    zarr → {out}" in run.output and "not writable" in run.output
+
+
+def test_a_manifest_count_that_its_arrays_do_not_hold_is_refused(job_copy: Path, tmp_path: Path) -> None:
+    import json
+
+    from factory.merge import MergeError, merge_job
+    from factory.spec import parse_spec as parse
+    from factory.storage import OutputStore
+    from factory.tasks import valid_shard
+
+    manifest = sorted((job_copy / "manifests").glob("*.json"))[0]
+    meta = json.loads(manifest.read_text())
+    true_count = meta["datapoints"]
+    meta["datapoints"] = true_count + 5
+    manifest.write_text(json.dumps(meta))
+    with pytest.raises(MergeError, match=rf"says {true_count + 5} datapoints, but its arrays hold .*{true_count}"):
+        merge_job(str(job_copy), tmp_path / "ds", progress=False)
+    spec = parse(json.loads((job_copy / "job.json").read_text())["spec"])
+    assert valid_shard(OutputStore(str(job_copy)), manifest.stem, spec.storage.format) is None  # resume redoes it
