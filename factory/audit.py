@@ -16,8 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
-from factory.dataset import CHECKSUMS_FILE, Dataset, block_sha256, split_checksum, version_id
+from factory.dataset import CHECKSUMS_FILE, DATASET_FILE, Dataset, block_sha256, split_checksum, version_id
 from factory.hashing import canonical_json
+from factory.spec import SpecError, parse_spec
 from factory.tasks import MANIFEST_DIR
 
 
@@ -188,6 +189,55 @@ def _manifests(ds: Dataset, report: AuditReport) -> None:
             report.add("one code version", f"{code} in {len(shards)} shard(s)")
 
 
+def _config(ds: Dataset, report: AuditReport) -> None:
+    """The dataset's job spec must hash to the config its shards were made under, and (where the objects can be
+    listed again) make the plan the shards cover: an edited seed or a plan with an object removed is found here."""
+    config, source = ds.meta.get("config"), ds.meta.get("source") or {}
+    if not isinstance(config, dict) or not source.get("config_hash"):
+        return  # an import: no job config to check
+    from factory.objects import SourceError
+    from factory.plan import make_plan
+
+    report.add("config hash")
+    try:
+        spec = parse_spec(config, f"{ds.root}/{DATASET_FILE} config")
+    except SpecError as exc:
+        report.add("config hash", f"the dataset's config is not a valid job spec: {exc.problems[0]}")
+        return
+    if spec.config_hash() != source["config_hash"]:
+        report.add(
+            "config hash",
+            f"the config in {DATASET_FILE} hashes to {spec.config_hash()[:16]}…, but the dataset records "
+            f"{source['config_hash'][:16]}… (its shards' config): the config was edited after the merge",
+        )
+        return
+    report.add("plan")
+    try:
+        planned = [o.object_id for o in make_plan(spec).objects]
+    except SourceError:
+        return  # the objects cannot be listed here (a mesh folder elsewhere): nothing to compare
+    present = {s["object_id"] for s in ds.meta["shards"]}
+    accounted = present | set(ds.meta.get("quarantined") or [])
+    missing_objects = {_object_of(entry) for entry in ds.meta.get("missing") or []}
+    absent = [o for o in planned if o not in accounted and o not in missing_objects]
+    foreign = sorted(present - set(planned))
+    if absent:
+        report.add(
+            "plan",
+            f"{len(absent)} planned object(s) neither in the dataset nor recorded as missing or "
+            f"quarantined: {', '.join(absent[:10])}",
+        )
+    if foreign:
+        report.add("plan", f"{len(foreign)} object(s) not in the plan of its config: {', '.join(foreign[:10])}")
+
+
+def _object_of(missing: str) -> str:
+    """The object a merge's 'missing' entry names: 'object X (…)' or 'shard S (object X, pose P)'."""
+    if missing.startswith("object "):
+        return missing.split()[1]
+    return missing.rsplit("(object ", 1)[-1].split(",")[0]
+
+
 def _version(ds: Dataset, report: AuditReport) -> None:
     report.add("version id")
     config_hash = ds.meta.get("source", {}).get("config_hash")
@@ -232,7 +282,6 @@ def _reproduce(ds: Dataset, k: int, seed: int, report: AuditReport) -> None:
     from factory.objects import ObjectSource
     from factory.records import record_paths
     from factory.scheduler import PLAN_FILE, PLAN_KEYS
-    from factory.spec import parse_spec
     from factory.storage import OutputStore, read_shard
     from factory.tasks import TaskContext, object_task, shard_task
 
@@ -290,6 +339,7 @@ def audit_dataset(root: str | Path, reproduce: int = 0, seed: int = 0) -> AuditR
             _blocks(ds, report)
             _keys(ds, report)
         _manifests(ds, report)
+        _config(ds, report)
         _version(ds, report)
         if schema_ok:
             _stats(ds, report)

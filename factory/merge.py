@@ -41,9 +41,8 @@ from factory.ledger import read_ledger
 from factory.locking import lock_state, target_lock
 from factory.provenance import code_version, package_versions
 from factory.records import record_paths
-from factory.scheduler import JOB_FILE, JOB_KEYS, PLAN_FILE, PLAN_KEYS, absolute_uri
+from factory.scheduler import JOB_FILE, PLAN_FILE, PLAN_KEYS, JobMismatch, absolute_uri, read_job, verify_plan
 from factory.seeding import rng_for
-from factory.spec import parse_spec
 from factory.storage import OutputStore, array_sha256, read_shard, shard_path
 from factory.tasks import MANIFEST_DIR, manifest_datapoints, manifest_path
 from workers.datapoints import field_specs
@@ -186,8 +185,10 @@ def merge_job(
     store = OutputStore(absolute_uri(output_uri))
     if not store.exists(JOB_FILE):
         raise MergeError(f"{store.uri}: no {JOB_FILE}; not a job output")
-    job = store.read_json(JOB_FILE, JOB_KEYS)
-    spec = parse_spec(job["spec"], f"{store.uri}/{JOB_FILE}")
+    try:
+        job, spec = read_job(store)  # the stored spec must still hash to the config its shards were made under
+    except JobMismatch as exc:
+        raise MergeError(str(exc)) from None
     target = Path(dataset_dir)
     if target.exists():
         raise MergeError(f"{target} already exists; datasets are never overwritten (choose a new folder)")
@@ -197,6 +198,10 @@ def merge_job(
         raise MergeError(f"{store.uri}: HDF5 virtual datasets need the job's shards on a local filesystem")
     if not store.exists(PLAN_FILE):
         raise MergeError(f"{store.uri}: no {PLAN_FILE}; the job never started")
+    try:
+        _, plan_verified = verify_plan(store, spec)
+    except JobMismatch as exc:
+        raise MergeError(str(exc)) from None
     running = lock_state(store)
     if running is not None and running["alive"] and not allow_partial:
         raise MergeError(
@@ -234,7 +239,12 @@ def merge_job(
                 "format_version": FORMAT_VERSION,
                 "version_id": version,
                 "name": spec.name,
-                "source": {"job": spec.name, "output_uri": store.uri, "config_hash": job["config_hash"]},
+                "source": {
+                    "job": spec.name,
+                    "output_uri": store.uri,
+                    "config_hash": job["config_hash"],
+                    "plan_verified": plan_verified,
+                },
                 "parent_version": None,
                 "config": job["spec"],
                 "num_datapoints": total,

@@ -97,12 +97,50 @@ def absolute_uri(uri: str) -> str:
     return uri if "://" in uri else os.path.abspath(uri)
 
 
+def read_job(store: OutputStore) -> tuple[dict[str, Any], JobSpec]:
+    """job.json and its spec, refused (:class:`JobMismatch`) when the spec no longer hashes to the config hash the
+    file records: then it does not say how the output's shards were made (a hand-edited seed, say)."""
+    job = store.read_json(JOB_FILE, JOB_KEYS)
+    spec = parse_spec(job["spec"], store.url(JOB_FILE))
+    if spec.config_hash() != job["config_hash"]:
+        raise JobMismatch(
+            f"{store.url(JOB_FILE)}: its spec hashes to config {spec.config_hash()[:16]}…, but the file records "
+            f"{str(job['config_hash'])[:16]}…, the config its shards were made under; was it edited by hand?"
+        )
+    return job, spec
+
+
+def verify_plan(store: OutputStore, spec: JobSpec) -> tuple[dict[str, Any], bool]:
+    """plan.json, checked against the plan ``spec`` makes (the plan is derived from the spec): a mismatch raises
+    :class:`JobMismatch` naming what differs. Returns (plan, verified); verified is False when the objects cannot be
+    listed again (a mesh folder that has moved), and the stored plan is then all there is."""
+    from factory.objects import SourceError
+
+    stored = store.read_json(PLAN_FILE, PLAN_KEYS)
+    try:
+        expected = make_plan(spec).to_json()["objects"]
+    except SourceError:
+        return stored, False
+    if canonical_json(stored["objects"]) != canonical_json(expected):
+        ids = [o.get("object_id") for o in stored["objects"] if isinstance(o, dict)]
+        want = [o["object_id"] for o in expected]
+        gone, extra = sorted(set(want) - set(ids)), sorted(set(ids) - set(want))
+        detail = f"{len(ids)} objects where the spec makes {len(want)}"
+        if gone:
+            detail += f"; missing {', '.join(gone[:10])}" + (" …" if len(gone) > 10 else "")
+        if extra:
+            detail += f"; not in the spec {', '.join(extra[:10])}" + (" …" if len(extra) > 10 else "")
+        if not gone and not extra:
+            detail += "; the same ids with other sources, order or content"
+        raise JobMismatch(f"{store.url(PLAN_FILE)} is not the plan of its job's spec: {detail}")
+    return stored, True
+
+
 def check_output(spec: JobSpec, store: OutputStore) -> Plan:
     """The plan, after refusing a different job already in the output (read-only; the writability probe aside)."""
     plan = make_plan(spec)
     if store.exists(JOB_FILE):
-        existing = store.read_json(JOB_FILE, JOB_KEYS)
-        old = parse_spec(existing["spec"], f"{store.uri}/{JOB_FILE}")
+        existing, old = read_job(store)
         # Storage settings do not change the arrays but must not be mixed within one output either.
         layout = ("format", "compression", "compression_level", "datapoints_per_chunk")
         old_storage = {k: getattr(old.storage, k) for k in layout}

@@ -163,3 +163,61 @@ def test_a_manifest_count_that_its_arrays_do_not_hold_is_refused(job_copy: Path,
         merge_job(str(job_copy), tmp_path / "ds", progress=False)
     spec = parse(json.loads((job_copy / "job.json").read_text())["spec"])
     assert valid_shard(OutputStore(str(job_copy)), manifest.stem, spec.storage.format) is None  # resume redoes it
+
+
+def _edit_json(path: Path, edit) -> None:
+    import json
+
+    data = json.loads(path.read_text())
+    edit(data)
+    path.write_text(json.dumps(data))
+
+
+def test_merge_and_resume_refuse_a_job_json_edited_by_hand(job_copy: Path, tmp_path: Path) -> None:
+    from factory.merge import MergeError, merge_job
+
+    _edit_json(job_copy / "job.json", lambda d: d["spec"].update(seed=d["spec"]["seed"] + 1))
+    with pytest.raises(MergeError, match=r"its spec hashes to config [0-9a-f]{16}…, but the file records"):
+        merge_job(str(job_copy), tmp_path / "ds", progress=False)
+    result = CliRunner().invoke(cli, ["resume", str(job_copy)])
+    assert result.exit_code == 1 and "edited by hand" in result.output and "Differences:\n\n" not in result.output
+
+
+def test_merge_refuses_a_plan_that_its_spec_does_not_make(job_copy: Path, tmp_path: Path) -> None:
+    from factory.merge import MergeError, merge_job
+
+    removed = {}
+    _edit_json(job_copy / "plan.json", lambda d: removed.update(d["objects"].pop()))
+    with pytest.raises(
+        MergeError,
+        match=rf"not the plan of its job's spec: 2 objects where the spec makes 3; missing "
+        rf"{removed['object_id']}",
+    ):
+        merge_job(str(job_copy), tmp_path / "ds", progress=False)
+
+
+def test_audit_finds_an_edited_config_and_an_unaccounted_object(job_copy: Path, tmp_path: Path) -> None:
+    import json
+
+    from factory.audit import audit_dataset
+    from factory.merge import merge_job
+
+    first = json.loads((job_copy / "plan.json").read_text())["objects"][0]["object_id"]
+    (job_copy / "objects" / f"{first}.json").unlink()  # never analysed: merged as missing with --allow-partial
+    merge_job(str(job_copy), tmp_path / "ds", allow_partial=True, progress=False)
+    report = audit_dataset(tmp_path / "ds")
+    assert report.ok, report.render()  # the missing object is accounted for
+
+    hidden = tmp_path / "hidden"
+    shutil.copytree(tmp_path / "ds", hidden)
+    _edit_json(hidden / "dataset.json", lambda d: d.update(missing=[]))
+    report = audit_dataset(hidden)
+    assert (
+        not report.ok and f"neither in the dataset nor recorded as missing or quarantined: {first}" in report.render()
+    )
+
+    edited = tmp_path / "edited"
+    shutil.copytree(tmp_path / "ds", edited)
+    _edit_json(edited / "dataset.json", lambda d: d["config"].update(seed=d["config"]["seed"] + 1))
+    report = audit_dataset(edited)
+    assert not report.ok and "the config was edited after the merge" in report.render()
