@@ -10,8 +10,9 @@
   target: ≥ 0.8, the loader never the bottleneck).
 
 ``--learn DATASET --run RUN`` instead reports what a finished (or resumable) training run learned: validation
-accuracy, AUC and the majority baseline of RUN's split, and of DATASET's object-wise split for a run trained on
-it, read from ``factory evaluate``. Usage::
+accuracy, AUC and the majority baseline of RUN's split (train one run per split for object-wise figures), read
+from ``factory evaluate``; beside them a logistic regression on the same split (pixels' depth minus the
+gripper depth, 30,000 training samples), the floor a GQ-CNN should clear. Usage::
 
     .venv/bin/python bench/bench_train.py [--steps 40] [--device cpu|cuda]
     .venv/bin/python bench/bench_train.py --learn DATASET --run RUN
@@ -91,6 +92,41 @@ def train_rate(root: Path, run: Path, steps: int, device: str, workers: int) -> 
     return result.images_per_s  # evaluation and checkpoint time excluded
 
 
+def linear_baseline(dataset: str, split: str, train_rows: int = 30_000, val_rows: int = 10_000) -> dict[str, float]:
+    """A logistic regression on the pixels' depth minus the gripper depth (the relation a grasp's success hangs on),
+    from seeded samples of the split's parts: what a GQ-CNN should at least reach on the same split."""
+    import numpy as np
+    from sklearn.linear_model import LogisticRegression
+    from sklearn.metrics import roc_auc_score
+
+    from factory.dataset import Dataset
+    from factory.training.data import labels_of
+
+    ds = Dataset(dataset)
+    train, val = ds.split(split)
+    rng = np.random.default_rng(0)
+    labels = labels_of(ds, float((ds.meta.get("config") or {}).get("quality", {}).get("label_threshold", 0.002)))
+
+    def features(rows: np.ndarray) -> np.ndarray:
+        rows = np.sort(rows)
+        chunks = rows // ds.chunk
+        parts = []
+        for c in np.unique(chunks):
+            start = int(c) * ds.chunk
+            stop = min(start + ds.chunk, ds.num_datapoints)
+            sel = rows[chunks == c] - start
+            image = ds.read("depth_ims_tf_table", start, stop)[sel][..., 0]
+            depth = ds.read("hand_poses", start, stop)[sel][:, 2]
+            parts.append((image - depth[:, None, None]).reshape(len(sel), -1))
+        return np.concatenate(parts)
+
+    tr = np.sort(rng.choice(train, min(train_rows, len(train)), replace=False))
+    va = np.sort(rng.choice(val, min(val_rows, len(val)), replace=False))
+    model = LogisticRegression(max_iter=300).fit(features(tr), labels[tr])
+    p = model.predict_proba(features(va))[:, 1]
+    return {"auc": float(roc_auc_score(labels[va], p)), "accuracy": float(((p >= 0.5) == labels[va]).mean())}
+
+
 def learn(dataset: str, run: str) -> None:
     from factory.training import run_files as rf
     from factory.training.evaluate import evaluate_run
@@ -100,13 +136,17 @@ def learn(dataset: str, run: str) -> None:
     if rows:
         last = rows[-1]
         emit("train", "learn_steps", last["step"], "steps", epochs=last["epoch"], split=record["spec"]["split"])
-    for split in dict.fromkeys([record["spec"]["split"], "object_wise"]):
+    # Only the run's own split: another split's validation part may hold datapoints (or objects) it trained on.
+    for split in (record["spec"]["split"],):
         result = evaluate_run(run, dataset, split=split)
         m = result["metrics"]
         tag = {"split": split, "trained_on": record["spec"]["split"], "datapoints": m["count"]}
         emit("train", "learn_val_accuracy", m["accuracy"], "fraction", **tag)
         emit("train", "learn_val_baseline_accuracy", m["baseline_accuracy"], "fraction", **tag)
         emit("train", "learn_val_auc", m["auc"] if m["auc"] is not None else float("nan"), "auc", **tag)
+        linear = linear_baseline(dataset, split)
+        emit("train", "linear_baseline_val_auc", linear["auc"], "auc", split=split, features="depth - gripper depth")
+        emit("train", "linear_baseline_val_accuracy", linear["accuracy"], "fraction", split=split)
 
 
 def main() -> None:
