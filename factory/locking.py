@@ -10,8 +10,9 @@ owner's details (:class:`OutputLocked`), unless the lock is stale: its owner ran
 gone (or the pid now belongs to a process started later), or its heartbeat is older than ``stale_after_s`` (an owner
 on another host that died). A stale lock is taken over.
 
-Locally the lock is created with ``O_CREAT | O_EXCL`` (one creator wins), and a stale one is taken over by renaming
-it aside first (one renamer wins), so two drivers never both hold it. An object store has no exclusive create: there
+Locally the lock is created with ``O_CREAT | O_EXCL`` (one creator wins), and a stale one is removed only by the
+driver that holds ``<lock>.takeover`` (also created exclusively), after judging it stale again, so two drivers never
+both hold it. An object store has no exclusive create: there
 the lock object is written when absent, read back after ``settle_s`` and kept only if it still holds our token (the
 last writer wins and the loser is refused); two drivers starting within the same fraction of a second on one
 object store are not fully excluded, which the cluster guide says.
@@ -34,6 +35,7 @@ from factory.storage import OutputError, OutputStore
 LOCK_FILE = ".lock.json"
 HEARTBEAT_S = 15.0
 STALE_AFTER_S = 120.0
+TAKEOVER_WAIT_S = 10.0  # how long a driver waits for another one's takeover of a stale lock
 
 
 class OutputLocked(OutputError):
@@ -148,7 +150,8 @@ class DriverLock:
         pid = os.getpid()
         mine = LockOwner(uuid.uuid4().hex, self.command, socket.gethostname(), pid, _pid_start(pid), now, now)
         self.store.check_writable()
-        for _ in range(3):
+        deadline = time.monotonic() + TAKEOVER_WAIT_S
+        while True:
             if self._create(mine):
                 self.owner = mine
                 break
@@ -160,9 +163,14 @@ class DriverLock:
                     f"a lock whose driver died is taken over (at once on this host, after {self.stale_after_s:.0f} s "
                     "without a heartbeat elsewhere)",
                 )
-            self._set_aside(current)
-        else:
-            raise OutputLocked(self.store.uri, "could not take over its stale lock (another driver keeps taking it)")
+            if self._take_over(mine):
+                self.owner = mine
+                break
+            if time.monotonic() > deadline:
+                raise OutputLocked(
+                    self.store.uri, "could not take over its stale lock (another driver keeps taking it)"
+                )
+            time.sleep(0.02)
         self._thread = threading.Thread(target=self._beat, name=f"lock-heartbeat {self.store.uri}", daemon=True)
         self._thread.start()
         return self
@@ -187,18 +195,42 @@ class DriverLock:
         current = read_owner(self.store, self.name)
         return current is not None and current.token == owner.token
 
-    def _set_aside(self, stale: LockOwner | None) -> None:
-        """Move a stale (or unreadable) lock out of the way; only one of several drivers doing this succeeds."""
-        if self.store.is_local:
-            aside = self.store.local_path(f"{self.name}.stale-{uuid.uuid4().hex[:8]}")
-            try:
-                os.rename(self.store.local_path(self.name), aside)
-            except FileNotFoundError:
-                return  # another driver moved it first; retry the create
-            os.remove(aside)
-        else:
+    def _take_over(self, mine: LockOwner) -> bool:
+        """Replace a stale lock with ours; False when another driver is doing so, or took the lock first.
+
+        Locally only the driver that creates ``<lock>.takeover`` exclusively may remove the stale lock, and it judges
+        the lock again after creating it, so a fresh lock that another taker has just written is never removed. A
+        takeover file older than :data:`TAKEOVER_WAIT_S` (its driver died mid-takeover) is cleared.
+        """
+        if not self.store.is_local:
+            current = read_owner(self.store, self.name)
+            if current is not None and not is_stale(current, self.stale_after_s):
+                return False
             self.store.remove(self.name)
-        self.took_over = stale
+            self.took_over = current
+            return self._create(mine)
+        mutex = self.store.local_path(f"{self.name}.takeover")
+        try:
+            os.close(os.open(mutex, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644))
+        except FileExistsError:
+            try:
+                if time.time() - os.path.getmtime(mutex) > TAKEOVER_WAIT_S:
+                    os.remove(mutex)
+            except FileNotFoundError:
+                pass
+            return False
+        try:
+            current = read_owner(self.store, self.name)
+            if current is not None and not is_stale(current, self.stale_after_s):
+                return False  # taken meanwhile by a live driver: the caller refuses
+            try:
+                os.remove(self.store.local_path(self.name))
+            except FileNotFoundError:
+                pass
+            self.took_over = current
+            return self._create(mine)
+        finally:
+            os.remove(mutex)
 
     # -- holding ---------------------------------------------------------------------------------------------
 

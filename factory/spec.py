@@ -13,6 +13,7 @@ Unknown keys, wrong types and out-of-range values are refused: :func:`load_spec`
 from __future__ import annotations
 
 import math
+import re
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -544,6 +545,11 @@ def _construct_mapping(loader: _UniqueKeySafeLoader, node: yaml.MappingNode, dee
 
 
 _UniqueKeySafeLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_mapping)
+# PyYAML follows YAML 1.1, where a float needs a dot: `1e-10` would be the string '1e-10' (and refused by the strict
+# number fields). Read exponent forms without a dot as floats too, as YAML 1.2 and JSON do.
+_UniqueKeySafeLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float", re.compile(r"^[-+]?[0-9][0-9_]*[eE][-+]?[0-9]+$"), list("-+0123456789")
+)
 
 
 def _field_path(loc: tuple[Any, ...]) -> str:

@@ -314,3 +314,11 @@ def test_validate_refuses_what_run_would_refuse(tmp_path: Path) -> None:
     result = CliRunner().invoke(cli, ["validate", str(path)])
     assert result.exit_code == 1
     assert "objects (directory): object directory not found" in result.output
+
+
+def test_exponent_floats_without_a_dot_are_numbers(tmp_path: Path) -> None:
+    spec = load_spec(_write(tmp_path, "name: j\nseed: 1\nquality: {wrench_regularizer: 1e-10, torque_scaling: 1E3}\n"))
+    assert spec.quality.wrench_regularizer == 1e-10 and spec.quality.torque_scaling == 1000.0
+    # A spec written as JSON (json.dumps writes 1e-10) reads back as itself.
+    full = parse_spec({"name": "j", "seed": 1})
+    assert load_spec(_write(tmp_path, json.dumps(full.model_dump(mode="json")))) == full
