@@ -91,6 +91,17 @@ _UNITS = {"index": "datapoint", "pose_labels": "stable pose", "obj_labels": "obj
 _SHAPE_KEYS = ("height", "width", "channels")
 _TENSOR_FILE = re.compile(r"^(?P<field>.+)_(?P<index>\d+)\.npz$")
 _NUMERIC_KINDS = "biufc"
+# Field names become array names in the dataset's Zarr group: letters, digits and '_' only (every gqcnn field is so).
+_FIELD_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]{0,127}$")
+
+
+def _check_field_name(name: object, where: Path) -> None:
+    if not isinstance(name, str) or not _FIELD_NAME.match(name):
+        raise GqcnnFormatError(
+            f"{where}: field name {name!r} is not allowed (letters, digits and '_', starting with a letter or '_')"
+        )
+
+
 _REPORT_FIELDS = {"robust_ferrari_canny", "collision_free"}  # what factory.stats needs to write the report
 
 
@@ -341,12 +352,16 @@ def _scan(src: Path) -> _Layout:
         if not tensors.is_dir():
             raise GqcnnFormatError(f"{src}: has {CONFIG_FILE} but no {TENSORS_DIR}/ folder")
         found = _tensor_files(tensors)
+        for name in config["fields"]:
+            _check_field_name(name, config_path)
         declared = {name: _config_shape(name, spec, config_path) for name, spec in config["fields"].items()}
         for name in declared:
             if name not in found:
                 raise GqcnnFormatError(f"{config_path}: declares field {name!r}, but {tensors} has no {name}_*.npz")
         return _Layout(src, "tensor", _ordered(tensors, {k: found[k] for k in declared}), declared, per_file)
     found = _tensor_files(src)
+    for name, files in found.items():
+        _check_field_name(name, next(iter(files.values()))[1])
     if not found:
         raise GqcnnFormatError(
             f"{src}: not a gqcnn dataset (no {CONFIG_FILE} with {TENSORS_DIR}/, and no <field>_NNNNN.npz files)"

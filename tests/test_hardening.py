@@ -221,3 +221,17 @@ def test_audit_finds_an_edited_config_and_an_unaccounted_object(job_copy: Path, 
     _edit_json(edited / "dataset.json", lambda d: d["config"].update(seed=d["config"]["seed"] + 1))
     report = audit_dataset(edited)
     assert not report.ok and "the config was edited after the merge" in report.render()
+
+
+@pytest.mark.parametrize("name", ["..", "a/b", "x.y", "1abc"])
+def test_import_refuses_field_names_that_are_not_array_names(tmp_path: Path, name: str) -> None:
+    import json
+
+    from factory.gqcnn_io import GqcnnFormatError, import_gqcnn
+
+    src = tmp_path / "src"
+    (src / "tensors").mkdir(parents=True)
+    (src / "config.json").write_text(json.dumps({"datapoints_per_file": 2, "fields": {name: {"dtype": "float32"}}}))
+    with pytest.raises(GqcnnFormatError, match=r"field name .* is not allowed"):
+        import_gqcnn(src, tmp_path / "ds", progress=False)
+    assert not (tmp_path / "ds").exists()
