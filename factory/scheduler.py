@@ -12,9 +12,13 @@ runs again, and since every seed derives from stable ids the result is byte-iden
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
+import signal
+import threading
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -362,14 +366,17 @@ class _Runner:
         with self.progress:
             bar = self.progress.add_task("", phase=self.spec.name, detail="", total=1)
             try:
-                while self.inflight or self.queue_objects or self.queue_shards:
-                    self._fill()
-                    ready, _ = self.ray.wait(list(self.inflight), num_returns=1, timeout=1.0)
-                    for ref in ready:
-                        self._collect(ref)
-                    self._watchdog()
-                    self.progress.update(bar, **self._describe())
-                    self.ledger.flush()
+                with _deferred_sigint() as interrupted:
+                    while self.inflight or self.queue_objects or self.queue_shards:
+                        if interrupted.is_set():
+                            raise KeyboardInterrupt  # here, between tasks, not inside whatever Ray was importing
+                        self._fill()
+                        ready, _ = self.ray.wait(list(self.inflight), num_returns=1, timeout=1.0)
+                        for ref in ready:
+                            self._collect(ref)
+                        self._watchdog()
+                        self.progress.update(bar, **self._describe())
+                        self.ledger.flush()
             except KeyboardInterrupt:
                 # A polite cancel: forcing worker exits while the core worker is still completing tasks can
                 # crash Ray's C++ core on the way out. A local Ray ends its workers at shutdown anyway.
@@ -387,6 +394,29 @@ class _Runner:
             self.progress.update(bar, **self._describe())
         self.ledger.finished = time.time()
         self.ledger.flush(force=True)
+
+
+@contextlib.contextmanager
+def _deferred_sigint() -> Iterator[threading.Event]:
+    """While the driver loop runs, a first Ctrl-C only sets the yielded event, which the loop checks between
+    iterations (at most a second later), so that KeyboardInterrupt never lands inside an import or a Ray call that
+    would mangle it; a second Ctrl-C interrupts at once. Outside the main thread signals cannot be handled: nothing
+    changes there."""
+    event = threading.Event()
+    if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        yield event  # no handler possible, or Ctrl-C ignored on purpose (a background job of a shell): keep it so
+        return
+
+    def handler(signum, frame) -> None:
+        if event.is_set():
+            raise KeyboardInterrupt
+        event.set()
+
+    previous = signal.signal(signal.SIGINT, handler)
+    try:
+        yield event
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def run_job(spec: JobSpec, output_uri: str, address: str | None = None, progress: bool = True) -> JobResult:
