@@ -7,7 +7,7 @@ from typing import Any
 
 from factory.dataset import Dataset
 from factory.hashing import canonical_json
-from factory.scheduler import spec_differences
+from factory.spec import spec_differences
 from factory.tasks import MANIFEST_DIR
 
 

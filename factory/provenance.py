@@ -45,11 +45,11 @@ def code_version() -> dict[str, object]:
     return {"package": __version__, "git_commit": commit, "git_dirty": None if status is None else bool(status)}
 
 
-@lru_cache(maxsize=1)
-def package_versions() -> dict[str, str | None]:
-    """Installed versions of the packages that can change the generated data."""
+@lru_cache(maxsize=4)
+def package_versions(extra: tuple[str, ...] = ()) -> dict[str, str | None]:
+    """Installed versions of the packages that can change the generated data, and of ``extra`` ones."""
     found: dict[str, str | None] = {}
-    for name in KEY_PACKAGES:
+    for name in (*KEY_PACKAGES, *extra):
         try:
             found[name] = version(name)
         except PackageNotFoundError:

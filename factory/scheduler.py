@@ -29,7 +29,8 @@ from factory.hashing import canonical_json
 from factory.ledger import Entry, Ledger
 from factory.locking import DriverLock
 from factory.plan import Plan, make_plan
-from factory.spec import JobSpec, parse_spec
+from factory.ray_connect import RayUnavailable, connect_ray
+from factory.spec import JobSpec, parse_spec, spec_differences
 from factory.storage import OutputError, OutputStore, clean_temporaries
 from factory.tasks import (
     ObjectOutcome,
@@ -55,10 +56,6 @@ class JobMismatch(ValueError):
     """The output already holds a job with a different spec; the message lists the differences."""
 
 
-class RayUnavailable(RuntimeError):
-    """Ray could not be started or reached; the message names the address."""
-
-
 class JobInterrupted(RuntimeError):
     """Ctrl-C: in-flight tasks were cancelled and the ledger saved; ``factory resume`` continues."""
 
@@ -79,21 +76,6 @@ class JobResult:
     @property
     def ok(self) -> bool:
         return not self.failed
-
-
-def _flatten(d: Any, prefix: str = "") -> dict[str, Any]:
-    if isinstance(d, dict):
-        out: dict[str, Any] = {}
-        for k, v in d.items():
-            out.update(_flatten(v, f"{prefix}{k}."))
-        return out
-    return {prefix[:-1]: d}
-
-
-def spec_differences(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
-    """Dotted paths whose values differ between two resolved data configs, as 'path: old → new'."""
-    a, b = _flatten(old), _flatten(new)
-    return [f"{k}: {a.get(k)!r} → {b.get(k)!r}" for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
 
 
 def absolute_uri(uri: str) -> str:
@@ -179,31 +161,6 @@ def prepare_output(spec: JobSpec, store: OutputStore) -> Plan:
             f"{store.uri}/{PLAN_FILE} lists other objects than this spec makes (the mesh folder changed?)"
         )
     return plan
-
-
-def _start_ray(spec: JobSpec, address: str | None):
-    import ray
-
-    if ray.is_initialized():
-        return ray, False
-    kwargs: dict[str, Any] = {"log_to_driver": False, "configure_logging": False}
-    if address:
-        try:
-            ray.init(address=address, **kwargs)
-        except (ConnectionError, RuntimeError, ValueError) as exc:
-            raise RayUnavailable(f"cannot join the Ray cluster at {address!r}: {exc}") from None
-    else:
-        # address="local": always a new in-process cluster, never one a `ray start` left registered.
-        # Bound to the loopback interface: a local Ray serves nobody else.
-        ray.init(
-            address="local",
-            num_cpus=spec.scheduler.num_cpus,
-            include_dashboard=False,
-            dashboard_host="127.0.0.1",
-            _node_ip_address="127.0.0.1",
-            **kwargs,
-        )
-    return ray, True
 
 
 class _Runner:
@@ -434,7 +391,7 @@ def run_job(spec: JobSpec, output_uri: str, address: str | None = None, progress
         start = time.time()
         started = False
         try:
-            ray, started = _start_ray(spec, address or spec.scheduler.address)
+            ray, started = connect_ray(address or spec.scheduler.address, spec.scheduler.num_cpus)
             runner = _Runner(spec, store, plan, ray, progress)
             runner.run()
         except KeyboardInterrupt:  # before or after the loop (Ray start-up, shutdown)

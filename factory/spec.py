@@ -661,6 +661,21 @@ def load_spec(path: str | Path) -> JobSpec:
     return parse_spec(read_yaml(path), str(path))
 
 
+def _flatten(d: Any, prefix: str = "") -> dict[str, Any]:
+    if isinstance(d, dict):
+        out: dict[str, Any] = {}
+        for k, v in d.items():
+            out.update(_flatten(v, f"{prefix}{k}."))
+        return out
+    return {prefix[:-1]: d}
+
+
+def spec_differences(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
+    """Dotted paths whose values differ between two resolved configs (job or training), as 'path: old → new'."""
+    a, b = _flatten(old), _flatten(new)
+    return [f"{k}: {a.get(k)!r} → {b.get(k)!r}" for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
+
+
 def json_schema() -> dict[str, Any]:
     """The JSON Schema of a job spec."""
     return JobSpec.model_json_schema()

@@ -235,3 +235,19 @@ def test_import_refuses_field_names_that_are_not_array_names(tmp_path: Path, nam
     with pytest.raises(GqcnnFormatError, match=r"field name .* is not allowed"):
         import_gqcnn(src, tmp_path / "ds", progress=False)
     assert not (tmp_path / "ds").exists()
+
+
+def test_run_refuses_an_unreachable_cluster_at_once(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+    import time
+
+    start = time.monotonic()
+    proc = subprocess.run(
+        [sys.executable, "-m", "factory", "run", "smoke", "--out", str(tmp_path / "o"), "--address", "127.0.0.1:1"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 1 and "nothing answers at 127.0.0.1:1" in proc.stderr, proc.stderr[-2000:]
+    assert time.monotonic() - start < 60  # ray.init alone would retry for about a quarter of an hour

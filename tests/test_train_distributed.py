@@ -7,9 +7,10 @@ from pathlib import Path
 
 import pytest
 
+from factory.ray_connect import RayUnavailable, check_reachable
 from factory.training import run_files as rf
 from factory.training.checkpoint import load_model, read_checkpoint
-from factory.training.distributed import RAY_TRAIN, TrainClusterError, _check_reachable, train_distributed
+from factory.training.distributed import RAY_TRAIN, train_distributed
 from factory.training.spec import default_train_spec
 
 ROW_KEYS = {
@@ -87,6 +88,5 @@ def test_refusals_come_before_ray(tmp_path: Path, separable_dataset) -> None:
 )
 def test_an_unreachable_address_is_refused_at_once(address: str, message: str) -> None:
     # ray.init itself would retry an unreachable host:port for about a quarter of an hour.
-    with pytest.raises(TrainClusterError, match=message) as caught:
-        _check_reachable(address)
-    assert isinstance(caught.value, rf.RunError)  # the CLI prints it as a refusal
+    with pytest.raises(RayUnavailable, match=message):
+        check_reachable(address)

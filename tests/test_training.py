@@ -121,6 +121,12 @@ def test_resume_refuses_another_spec_or_dataset(separable_dataset, tmp_path):
         train(separable_dataset, run, quick(max_steps=2, optimizer={"base_lr": 0.02}), resume=True, progress=False)
     with pytest.raises(rf.RunError, match="already holds a training run"):
         train(separable_dataset, run, quick(max_steps=2), progress=False)
+    record = json.loads((run / "train.json").read_text())
+    edited = {**record, "normalization": {**record["normalization"], "im_mean": 0.5}}
+    (run / "train.json").write_text(json.dumps(edited))
+    with pytest.raises(rf.RunError, match=r"not this run's checkpoint: normalisation"):
+        train(separable_dataset, run, quick(max_steps=2), resume=True, progress=False)
+    (run / "train.json").write_text(json.dumps(record))
     other = tmp_path / "other"
     shutil.copytree(separable_dataset, other)
     meta = json.loads((other / DATASET_FILE).read_text())

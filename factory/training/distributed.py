@@ -27,19 +27,17 @@ from __future__ import annotations
 
 import os
 import shutil
-import socket
 import tempfile
 from pathlib import Path
 from typing import Any
 
 from factory.dataset import Dataset
-from factory.scheduler import RayUnavailable
+from factory.ray_connect import RayUnavailable, connect_ray
 from factory.training import run_files as rf
 from factory.training.loop import TrainResult, World
 from factory.training.spec import TrainSpec
 
 RAY_TRAIN = "ray_train"
-CONNECT_TIMEOUT_S = 10.0  # to reach a cluster's address before Ray is asked to join it
 
 
 class TrainClusterError(rf.RunError, RayUnavailable):
@@ -102,51 +100,12 @@ def _preflight(dataset: Path, run: Path, resume: bool) -> None:
 
 
 def _connect(address: str | None, cpus_needed: int):
-    """Ray: the one already joined, a cluster at ``address``, or a new local one; and whether we started it."""
-    import ray
-
-    if ray.is_initialized():
-        return ray, False
-    kwargs: dict[str, Any] = {"log_to_driver": False, "configure_logging": False}
-    if address:
-        _check_reachable(address)
-        try:
-            ray.init(address=address, **kwargs)
-        except (ConnectionError, RuntimeError, ValueError) as exc:
-            raise TrainClusterError(f"cannot join the Ray cluster at {address!r}: {exc}") from None
-        return ray, True
-    # As the scheduler does: always a new in-process Ray (never one a `ray start` left registered), serving only
-    # the loopback interface; with at least the CPUs the workers ask for, so that they never wait for each other.
+    """Ray as the scheduler joins it (:func:`factory.ray_connect.connect_ray`), a local one with at least the CPUs
+    the workers ask for, so that they never wait for each other; its refusals as :class:`TrainClusterError`."""
     try:
-        ray.init(
-            address="local",
-            num_cpus=max(os.cpu_count() or 1, cpus_needed),
-            include_dashboard=False,
-            dashboard_host="127.0.0.1",
-            _node_ip_address="127.0.0.1",
-            **kwargs,
-        )
-    except (ConnectionError, RuntimeError, ValueError) as exc:
-        raise TrainClusterError(f"cannot start a local Ray: {exc}") from None
-    return ray, True
-
-
-def _check_reachable(address: str) -> None:
-    """Refuse at once a ``host:port`` or ``ray://host:port`` where nothing listens: ``ray.init`` would retry for
-    about a quarter of an hour. ``auto`` (and any other form) is left to Ray, which fails quickly."""
-    target = address.removeprefix("ray://")
-    if (target == address and "://" in address) or ":" not in target:
-        return
-    host, _, port = target.rpartition(":")
-    if not port.isdigit() or not host:
-        raise TrainClusterError(f"{address!r} is not a Ray address: expected auto, ray://host:10001 or host:port")
-    try:
-        with socket.create_connection((host.strip("[]"), int(port)), timeout=CONNECT_TIMEOUT_S):
-            pass
-    except OSError as exc:
-        raise TrainClusterError(
-            f"cannot join the Ray cluster at {address!r}: nothing answers at {host}:{port} ({exc.strerror or exc})"
-        ) from None
+        return connect_ray(address, max(os.cpu_count() or 1, cpus_needed))
+    except RayUnavailable as exc:
+        raise TrainClusterError(str(exc)) from None
 
 
 def _use_gpu(device: str, gpus: float, num_workers: int) -> bool:

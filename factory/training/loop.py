@@ -32,6 +32,7 @@ from factory.locking import folder_lock
 from factory.provenance import code_version, package_versions
 from factory.reader import GraspDataset, iter_batches, make_train_loader
 from factory.seeding import derive_seed, rng_for
+from factory.spec import spec_differences
 from factory.training import run_files as rf
 from factory.training.checkpoint import (
     load_optimizer,
@@ -93,14 +94,7 @@ def _torch_seed(seed: int, *parts: str) -> torch.Generator:
 
 
 def _record(spec: TrainSpec, ds: Dataset, split, norm: dict[str, Any], noise, device: str, world: World) -> dict:
-    packages = package_versions()
-    from importlib.metadata import PackageNotFoundError, version
-
-    for name in TRAINING_PACKAGES:
-        try:
-            packages[name] = version(name)
-        except PackageNotFoundError:
-            packages[name] = None
+    packages = package_versions(TRAINING_PACKAGES)
     return {
         "format_version": rf.FORMAT_VERSION,
         "spec": spec.model_dump(mode="json"),
@@ -132,7 +126,7 @@ def _check_resume(run: Path, spec: TrainSpec, ds: Dataset, write: bool) -> dict[
     record = rf.read_record(run)
     stored = parse_train_spec(record["spec"], str(run / rf.TRAIN_FILE)).model_dump(mode="json")
     given = spec.model_dump(mode="json")
-    diffs = rf.differences(
+    diffs = spec_differences(
         {**stored, **{k: None for k in RESUME_MUTABLE}}, {**given, **{k: None for k in RESUME_MUTABLE}}
     )
     if diffs:
@@ -269,6 +263,7 @@ def train(
             load_state(model, tensors, rf.last_checkpoint(run))
             load_optimizer(optimizer, tensors, rf.last_checkpoint(run))
             state.update({k: saved[k] for k in state if k in saved})
+            _check_checkpoint(rf.last_checkpoint(run), saved, model, norm, spec, ds)
         trainable: torch.nn.Module = model
         if world.size > 1:
             ids = [dev.index if dev.index is not None else torch.cuda.current_device()] if dev.type == "cuda" else None
@@ -288,6 +283,11 @@ def train(
         )
         sampler = loader.sampler  # the TrainBatchSampler (batch_size=None: the DataLoader sees it as its sampler)
         per_epoch = sampler.batches_per_epoch
+        if not (0 <= state["batch"] < per_epoch and state["step"] == state["epoch"] * per_epoch + state["batch"]):
+            raise rf.RunError(
+                f"{rf.last_checkpoint(run)}: step {state['step']} is not epoch {state['epoch']} batch "
+                f"{state['batch']} at {per_epoch} batches an epoch; the checkpoint does not fit this split and batch"
+            )
         total = spec.epochs * per_epoch if spec.max_steps is None else min(spec.max_steps, spec.epochs * per_epoch)
         eval_every = max(1, round(spec.eval_every_epochs * per_epoch))
         num_train = len(split.train)
@@ -395,6 +395,19 @@ def train(
             write_card(run, rf.read_record(run), metrics_rows, state["best"])
         rate = images / max(seconds - overhead_seconds, 1e-9)
         return TrainResult(run, state["step"], state["step"] / per_epoch, final, state["best"], seconds, rate)
+
+
+def _check_checkpoint(path: Path, saved: dict, model: GQCNN, norm: dict, spec: TrainSpec, ds: Dataset) -> None:
+    """Refuse a last.safetensors that does not belong to this run: another dataset version, split or variant, or
+    normalisation buffers other than train.json's (the statistics of the training split)."""
+    want = {"dataset_version": ds.version, "split": spec.split, "variant": spec.model.variant}
+    wrong = [f"{k} {saved.get(k)!r} (the run: {v!r})" for k, v in want.items() if saved.get(k) != v]
+    stored = [float(model.im_mean), float(model.im_std), *model.pose_mean.tolist(), *model.pose_std.tolist()]
+    recorded = [norm["im_mean"], norm["im_std"], *norm["pose_mean"], *norm["pose_std"]]
+    if not np.allclose(stored, recorded, rtol=1e-6, atol=0):
+        wrong.append(f"normalisation {stored} (train.json: {recorded})")
+    if wrong:
+        raise rf.RunError(f"{path}: not this run's checkpoint: " + "; ".join(wrong))
 
 
 def _barrier(world: World) -> None:

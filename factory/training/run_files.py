@@ -87,13 +87,3 @@ def write_metrics(run: Path, rows: list[dict[str, Any]]) -> None:
     """Rewrite ``metrics.jsonl`` whole, atomically (it is small: one line per evaluation)."""
     text = "".join(json.dumps(r, sort_keys=True, allow_nan=False) + "\n" for r in rows)
     write_file_atomic(run / METRICS_FILE, text.encode("utf-8"))
-
-
-def differences(a: Any, b: Any, path: str = "") -> list[str]:
-    """Paths where two JSON values differ, as 'path: a → b' lines."""
-    if isinstance(a, dict) and isinstance(b, dict):
-        out = []
-        for k in sorted(set(a) | set(b)):
-            out += differences(a.get(k), b.get(k), f"{path}.{k}" if path else str(k))
-        return out
-    return [] if a == b else [f"{path or '(value)'}: {a!r} → {b!r}"]
