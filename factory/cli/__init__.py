@@ -1,0 +1,11 @@
+"""The `factory` command line, one module per command group: specs, objects, generation, datasets, training.
+
+Exit codes (:mod:`factory.errors`): 0 success; 1 refused (the output or the data does not allow it: a failed
+audit, failed tasks, a config mismatch); 2 a usage error; 3 bad input (an invalid spec, a damaged file); 4 not
+found; 5 unavailable (no Ray cluster at the address); 130 interrupted.
+"""
+
+from factory.cli import datasets, generation, objects, specs, training
+from factory.cli.app import cli, main
+
+__all__ = ["cli", "datasets", "generation", "main", "objects", "specs", "training"]

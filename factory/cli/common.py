@@ -1,0 +1,63 @@
+"""What several commands share: loading a job argument, its summary, the closing report and common options."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import click
+
+from factory.presets import resolve_job
+from factory.spec import JobSpec, load_spec
+
+DEVICE = click.Choice(["cpu", "cuda", "auto"])
+
+
+def load_job(job: str | None) -> tuple[Path, JobSpec]:
+    """Resolve and validate a job argument (a missing one or an invalid spec raises, which the group reports)."""
+    path = resolve_job(job)
+    return path, load_spec(path)
+
+
+def job_summary(path: Path, spec: JobSpec, out: str | None = None) -> str:
+    """What a job will do, in a few lines; ``out``: where it writes (default: the spec's storage.uri)."""
+    o, g, c = spec.objects, spec.grasps, spec.camera
+    return "\n".join(
+        [
+            f"job        {spec.name} ({path})",
+            f"config     sha256 {spec.config_hash()[:16]}…  seed {spec.seed}",
+            f"objects    {o.count} from {o.source}, smallest extent scaled to {o.target_scale_m * 100:g} cm",
+            f"grasps     up to {g.target_num_grasps} per {g.per.replace('_', ' ')}, sampling µ {g.friction_coef}",
+            f"quality    robust Ferrari-Canny, {spec.quality.num_quality_samples} samples, "
+            f"positive when ε > {spec.quality.label_threshold}",
+            f"images     {c.images_per_stable_pose} per stable pose, {c.width_px}×{c.height_px} px, "
+            f"{spec.patch.final_px}×{spec.patch.final_px} grasp images",
+            f"storage    {spec.storage.format} → {out or spec.output_uri()}",
+        ]
+    )
+
+
+def report(lines: list[str], summary: dict[str, Any], as_json: bool) -> None:
+    """A command's closing summary: its lines on stdout, or with --json the lines on stderr and ``summary`` as
+    JSON on stdout (so that stdout can be piped)."""
+    for line in lines:
+        click.echo(line, err=as_json)
+    if as_json:
+        click.echo(json.dumps(summary, indent=2, sort_keys=True))
+
+
+JSON_OPTION = click.option(
+    "--json", "as_json", is_flag=True, help="Also print a summary as JSON on stdout (the text goes to stderr)."
+)
+
+
+def train_options(command):
+    """--train, --train-out and --device: train a GQ-CNN once the dataset is complete."""
+    command = click.option("--device", type=DEVICE, default="cpu", show_default=True, help="Training device.")(command)
+    command = click.option(
+        "--train-out", type=click.Path(file_okay=False, path_type=Path), help="Run folder (default: DATASET-NAME)."
+    )(command)
+    return click.option(
+        "--train", "train_config", help="Then train: a training spec file or built-in name (e.g. gqcnn-2017)."
+    )(command)

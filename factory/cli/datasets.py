@@ -1,0 +1,224 @@
+"""Datasets: `merge`, `audit`, `diff`, `stats`, `export` and `import`."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import click
+
+from factory.cli.app import cli
+from factory.cli.common import JSON_OPTION, report, train_options
+from factory.cli.training import then_train, train_spec
+from factory.errors import EXIT_REFUSED, BadInput
+
+
+@cli.command()
+@click.argument("uri")
+@click.option("--dataset", "dataset_dir", required=True, type=click.Path(path_type=Path), help="New dataset folder.")
+@click.option(
+    "--format",
+    "fmt",
+    type=click.Choice(["zarr", "hdf5"]),
+    default="zarr",
+    show_default=True,
+    help="zarr: one Zarr v3 group; hdf5: virtual datasets over the job's HDF5 shards (no copy).",
+)
+@click.option("--allow-partial", is_flag=True, help="Merge even if planned shards are missing; record which.")
+@click.option(
+    "--train-pct",
+    default=0.8,
+    show_default=True,
+    type=click.FloatRange(0.0, 1.0, min_open=True, max_open=True),
+    help="Training share of each split.",
+)
+@train_options
+@click.option("--no-progress", is_flag=True, help="Do not show the progress bar.")
+@JSON_OPTION
+def merge(
+    uri, dataset_dir, fmt, allow_partial, train_pct, train_config, train_out, device, no_progress, as_json
+) -> None:
+    """Merge a job's committed shards into one versioned dataset, with splits, statistics and a card.
+
+    With --train, then train a GQ-CNN on the new dataset (the spec is checked before merging)."""
+    if train_config is not None:
+        train_spec(train_config, Path("."), False, {})
+    merge_into(uri, dataset_dir, fmt, allow_partial, train_pct, not no_progress, as_json)
+    then_train(dataset_dir, train_config, train_out, device, not no_progress)
+
+
+def merge_into(
+    uri: str, dataset_dir: Path, fmt: str, allow_partial: bool, train_pct: float, progress: bool, as_json: bool = False
+) -> None:
+    from factory.merge import merge_job
+
+    result = merge_job(uri, dataset_dir, fmt, allow_partial, train_pct, progress=progress)
+    lines = [
+        f"dataset    {result.dataset} (version {result.version_id})",
+        f"merged     {result.datapoints:,} datapoints from {result.shards} shards",
+    ]
+    if result.missing:
+        lines.append(f"partial    {len(result.missing)} planned part(s) missing, recorded in dataset.json")
+    summary = {
+        "dataset": str(result.dataset),
+        "version_id": result.version_id,
+        "datapoints": result.datapoints,
+        "shards": result.shards,
+        "missing": list(result.missing),
+    }
+    report(lines, summary, as_json)
+
+
+def open_dataset_checked(path: str):
+    from factory.dataset import open_dataset
+
+    return open_dataset(path)
+
+
+@cli.command()
+@click.argument("dataset")
+@click.option(
+    "--reproduce",
+    default=0,
+    show_default=True,
+    type=click.IntRange(min=0),
+    help="Regenerate this many random shards and compare.",
+)
+@click.option("--seed", default=0, show_default=True, help="Which shards --reproduce picks.")
+@click.option("--no-progress", is_flag=True, help="Do not show the progress bar.")
+@JSON_OPTION
+def audit(dataset: str, reproduce: int, seed: int, no_progress: bool, as_json: bool) -> None:
+    """Verify a dataset: schema, counts, continuity, duplicates, checksums, manifests, statistics."""
+    from factory.audit import audit_dataset
+
+    open_dataset_checked(dataset).close()
+    result = audit_dataset(dataset, reproduce=reproduce, seed=seed, progress=not no_progress)
+    summary = {"dataset": result.dataset, "ok": result.ok, "checks": result.checks}
+    report(result.render().splitlines(), summary, as_json)
+    sys.exit(0 if result.ok else EXIT_REFUSED)
+
+
+@cli.command()
+@click.argument("a")
+@click.argument("b")
+@click.option("--json", "as_json", is_flag=True, help="Print the differences as JSON.")
+def diff(a: str, b: str, as_json: bool) -> None:
+    """Differences of config, code and package versions, objects, counts and label statistics."""
+    from factory.diff import diff_datasets, render
+
+    da, db = open_dataset_checked(a), open_dataset_checked(b)
+    diffs = diff_datasets(da, db)
+    click.echo(json.dumps(diffs, indent=2) if as_json else render(da, db, diffs))
+
+
+@cli.command()
+@click.argument("dataset", type=click.Path(path_type=Path))
+@click.option("--json", "as_json", is_flag=True, help="Print the full statistics as JSON.")
+@click.option(
+    "--band",
+    nargs=2,
+    type=click.FloatRange(0.0, 1.0),
+    default=(0.10, 0.35),
+    show_default=True,
+    metavar="LOW HIGH",
+    help="Expected band of the positive fraction; outside it a warning goes to stderr (the exit code stays 0).",
+)
+@click.option(
+    "--threshold",
+    type=click.FloatRange(min=0.0),
+    help="δ: positive when robust ε > δ (default: the dataset config's quality.label_threshold).",
+)
+def stats(dataset: Path, as_json: bool, band: tuple[float, float], threshold: float | None) -> None:
+    """Label statistics of a merged dataset: positive fraction (vs Dex-Net 2.0's 21.2%), collision-free rate,
+    per-family table and datapoints per object. Reads the label fields only; writes nothing."""
+    from factory.dataset import open_dataset
+    from factory.statistics import check_band, compute_stats, format_summary
+
+    low, high = band
+    if low > high:
+        raise click.BadParameter(f"LOW ({low}) is above HIGH ({high})", param_hint="--band")
+    try:
+        with open_dataset(dataset) as ds:
+            result = compute_stats(ds, threshold)
+    except (KeyError, TypeError) as exc:  # until dataset.json is a typed record (issue 11)
+        raise BadInput(f"{dataset}: dataset.json is malformed (missing or bad entry {exc})") from None
+    click.echo(json.dumps(result, sort_keys=True, indent=2) if as_json else format_summary(result))
+    warning = check_band(result, low, high)
+    if warning:
+        click.echo(f"warning: {warning}", err=True)
+
+
+def size_text(n: int) -> str:
+    return f"{n / 1e9:.2f} GB" if n >= 1e9 else f"{n / 1e6:.1f} MB"
+
+
+@cli.command()
+@click.argument("dataset", type=click.Path(file_okay=False, path_type=Path))
+@click.argument("out", type=click.Path(path_type=Path))
+@click.option(
+    "--format", "fmt", type=click.Choice(["gqcnn"]), default="gqcnn", show_default=True, help="Layout to write."
+)
+@click.option("--datapoints-per-file", default=1000, show_default=True, help="Rows per tensor file.")
+@click.option("--no-progress", is_flag=True, help="Do not show the progress bar.")
+@JSON_OPTION
+def export(dataset: Path, out: Path, fmt: str, datapoints_per_file: int, no_progress: bool, as_json: bool) -> None:
+    """Export DATASET into a new folder OUT in gqcnn's tensor layout (config.json, tensors/, splits/)."""
+    from factory.dataset import open_dataset
+    from factory.gqcnn.export import export_gqcnn
+    from factory.gqcnn.importer import describe
+
+    export_gqcnn(dataset, out, datapoints_per_file=datapoints_per_file, progress=not no_progress)
+    info = describe(out)
+    version = open_dataset(dataset).version
+    n = info["datapoints"]
+    lines = [
+        f"exported   {n:,} datapoints of dataset {version} ({dataset}) → {out} ({fmt})",
+        f"fields     {len(info['fields'])}, {info['files_per_field']} file(s) each of "
+        f"{info['datapoints_per_file']} datapoints: {', '.join(info['fields'])}",
+        f"splits     {', '.join(info['splits']) or 'none'}",
+        f"size       {size_text(info['bytes'])} ({info['bytes'] / max(n, 1):,.0f} bytes per datapoint)",
+    ]
+    report(lines, {"dataset": str(dataset), "version_id": version, "out": str(out), "format": fmt, **info}, as_json)
+
+
+@cli.command(name="import")
+@click.argument("src", type=click.Path(file_okay=False, path_type=Path))
+@click.option(
+    "--format", "fmt", type=click.Choice(["gqcnn"]), default="gqcnn", show_default=True, help="Layout of SRC."
+)
+@click.option("--dataset", "dataset", required=True, type=click.Path(path_type=Path), help="Dataset folder to create.")
+@click.option("--seed", default=0, show_default=True, help="Seed of the 80/20 splits made when SRC has none.")
+@click.option("--no-progress", is_flag=True, help="Do not show the progress bar.")
+@JSON_OPTION
+def import_(src: Path, fmt: str, dataset: Path, seed: int, no_progress: bool, as_json: bool) -> None:
+    """Import a gqcnn tensor dataset (or the flat 2017 layout) at SRC as a new dataset folder."""
+    from factory.dataset import open_dataset
+    from factory.gqcnn.importer import import_gqcnn
+    from workers.images.datapoints import field_specs
+
+    import_gqcnn(src, dataset, progress=not no_progress, seed=seed)
+    ds = open_dataset(dataset)
+    meta = ds.meta
+    renamed = ", ".join(f"{a} → {b}" for a, b in meta["source"]["renamed"].items())
+    absent = [k for k in field_specs(32) if k not in ds.fields]
+    lines = [
+        f"imported   {ds.num_datapoints:,} datapoints from {src} ({meta['source']['layout']} {fmt} layout)",
+        f"dataset    {dataset}  version {ds.version}",
+        f"fields     {', '.join(ds.fields)}" + (f" (renamed {renamed})" if renamed else ""),
+    ]
+    if absent:
+        lines.append(f"absent     {', '.join(absent)} (not in the source)")
+    how = "imported" if meta["source"]["split_seed"] is None else f"made, seed {seed}"
+    splits = ", ".join(f"{k} {v['train']:,}/{v['val']:,}" for k, v in meta["splits"].items())
+    lines.append(f"splits     {splits or 'none'} ({how})")
+    summary = {
+        "source": str(src),
+        "dataset": str(dataset),
+        "version_id": ds.version,
+        "datapoints": ds.num_datapoints,
+        "fields": list(ds.fields),
+        "absent": absent,
+        "splits": meta["splits"],
+    }
+    report(lines, summary, as_json)

@@ -1,0 +1,82 @@
+"""Job specs: `validate`, `schema`, `jobs`."""
+
+from __future__ import annotations
+
+import json
+import sys
+
+import click
+
+from factory.cli.app import cli
+from factory.cli.common import job_summary
+from factory.errors import FactoryError, exit_code
+from factory.presets import preset_names, resolve_job
+from factory.spec import SpecError, json_schema, load_spec
+
+
+@cli.command()
+@click.argument("jobs", nargs=-1, required=True)
+@click.option("--quiet", "-q", is_flag=True, help="Print nothing on success.")
+@click.option(
+    "--resolved", is_flag=True, help="Print the fully resolved spec as JSON on stdout (the summary goes to stderr)."
+)
+def validate(jobs: tuple[str, ...], quiet: bool, resolved: bool) -> None:
+    """Check job specs and training specs (files or built-in names); writes nothing. Every problem is reported; the
+    exit code is that of the first (3 an invalid spec, 4 a missing one)."""
+    from factory.gripper_mesh import gripper_collision_mesh
+    from factory.objects import SourceError, object_sources
+    from factory.presets import resolve_train, spec_kind
+    from factory.training.spec import load_train_spec
+
+    codes = []
+    for job in jobs:
+        try:
+            try:
+                path = resolve_job(job)
+            except FileNotFoundError:
+                path = resolve_train(job)
+            if spec_kind(path) == "train":
+                train_spec = load_train_spec(path)
+                if not quiet:
+                    click.echo(f"valid: {path} (training spec {train_spec.name})", err=resolved)
+                if resolved:
+                    click.echo(json.dumps(train_spec.model_dump(mode="json"), indent=2))
+                continue
+            spec = load_spec(path)
+            try:
+                object_sources(spec)  # what `run` refuses: a missing mesh folder, no meshes in it, no pybullet_data
+            except SourceError as exc:
+                raise SpecError(str(path), [f"objects ({spec.objects.source}): {exc}"]) from None
+            try:
+                gripper_collision_mesh(spec)  # and a gripper mesh that is missing or not the spec's file
+            except SourceError as exc:
+                raise SpecError(str(path), [str(exc)]) from None
+        except FactoryError as exc:
+            click.echo(f"error: {exc}", err=True)
+            codes.append(exit_code(exc))
+            continue
+        if not quiet:
+            # With --resolved, stdout is the JSON alone, so that it can be piped.
+            click.echo(f"valid: {path}\n{job_summary(path, spec)}", err=resolved)
+        if resolved:
+            click.echo(json.dumps(spec.model_dump(mode="json"), indent=2))
+    sys.exit(codes[0] if codes else 0)
+
+
+@cli.command()
+@click.option("--indent", default=2, show_default=True, help="JSON indentation.")
+@click.option("--train", "train_schema", is_flag=True, help="The schema of a training spec instead.")
+def schema(indent: int, train_schema: bool) -> None:
+    """Print the JSON Schema of a job spec (or, with --train, of a training spec)."""
+    from factory.training.spec import TrainSpec
+
+    click.echo(json.dumps(TrainSpec.model_json_schema() if train_schema else json_schema(), indent=indent))
+
+
+@cli.command()
+def jobs() -> None:
+    """List the built-in job specs and training specs."""
+    for name in preset_names():
+        click.echo(name)
+    for name in preset_names("train"):
+        click.echo(f"{name} (training)")

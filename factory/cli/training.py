@@ -1,0 +1,131 @@
+"""Training: `train` and `evaluate`, and the training step that `run` and `merge` can end with."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import click
+
+from factory.cli.app import cli
+from factory.cli.common import DEVICE
+from factory.errors import EXIT_INTERRUPTED
+
+if TYPE_CHECKING:
+    from factory.training.spec import TrainSpec
+
+
+def then_train(dataset: Path, train_config: str | None, train_out: Path | None, device: str, progress: bool) -> None:
+    """The training step after a merge: resolve the run folder and train (spec validated beforehand)."""
+    if train_config is None:
+        return
+    spec = train_spec(train_config, Path("."), False, {})
+    run = train_out or dataset.with_name(f"{dataset.name}-{spec.name}")
+    click.echo(f"training   {spec.name} on {dataset} → {run}")
+    train_run(str(dataset), run, spec, device, False, None, 1, progress)
+
+
+def train_spec(config: str | None, run: Path, resume: bool, overrides: dict[str, object]) -> TrainSpec:
+    """The training spec: --config (a file or built-in name), else on --resume the run's stored one, else the
+    default gqcnn-2017; with the command line's overrides, validated like a file (a bad one raises)."""
+    from factory.presets import resolve_train
+    from factory.training import run_files as rf
+    from factory.training.spec import load_train_spec, parse_train_spec
+
+    if config is None and resume:
+        spec = parse_train_spec(rf.read_record(run)["spec"], str(run / rf.TRAIN_FILE))
+    else:
+        spec = load_train_spec(resolve_train(config))
+    given = {k: v for k, v in overrides.items() if v is not None}
+    if given:
+        spec = parse_train_spec({**spec.model_dump(mode="json"), **given}, "the spec with command-line overrides")
+    return spec
+
+
+def print_training(result: Any) -> None:
+    """The closing lines of a training run: steps, final and best validation figures, speed."""
+    f, b = result.final, result.best
+    click.echo(f"run        {result.run}  ({result.steps:,} steps, {result.epochs_done:.2f} epochs)")
+    if f:
+        auc = "–" if f["val_auc"] is None else f"{f['val_auc']:.3f}"
+        click.echo(
+            f"final      val accuracy {f['val_accuracy']:.2%} (baseline {f['val_baseline_accuracy']:.2%}), "
+            f"AUC {auc}, loss {f['val_loss']:.4f}"
+        )
+    if b:
+        click.echo(f"best       val accuracy {b['val_accuracy']:.2%} at step {b['step']:,}")
+    click.echo(f"time       {result.seconds:.0f} s ({result.images_per_s:,.0f} training images/s)")
+
+
+def train_run(
+    dataset: str,
+    out: Path,
+    spec: TrainSpec,
+    device: str,
+    resume: bool,
+    address: str | None,
+    workers: int,
+    progress: bool,
+) -> Any:
+    """Train ``spec`` on ``dataset`` into the run folder ``out`` (with Ray Train when an address or several workers
+    are asked for, else in this process) and print the result; Ctrl-C exits 130 with the resume command."""
+    try:
+        if address is not None or workers > 1:
+            from factory.training.distributed import train_distributed
+
+            result = train_distributed(
+                dataset, out, spec, address=address, num_workers=workers, device=device, resume=resume
+            )
+        else:
+            from factory.training.loop import train
+
+            result = train(dataset, out, spec, device=device, resume=resume, progress=progress)
+    except KeyboardInterrupt:
+        click.echo(
+            f"\nstopped: interrupted (Ctrl-C); continue with: factory train {dataset} --out {out} --resume", err=True
+        )
+        sys.exit(EXIT_INTERRUPTED)
+    print_training(result)
+    return result
+
+
+@cli.command()
+@click.argument("dataset")
+@click.option("--out", "out", required=True, type=click.Path(file_okay=False, path_type=Path), help="Run folder.")
+@click.option("--config", help="Training spec: a YAML file or a built-in name (default: gqcnn-2017).")
+@click.option("--split", type=click.Choice(["image_wise", "stable_pose_wise", "object_wise"]), help="Overrides split.")
+@click.option("--epochs", type=int, help="Overrides epochs.")
+@click.option("--max-steps", type=int, help="Overrides max_steps.")
+@click.option("--device", type=DEVICE, default="cpu", show_default=True, help="cuda: bf16 autocast, channels-last.")
+@click.option("--resume", is_flag=True, help="Continue RUN from checkpoints/last.safetensors.")
+@click.option("--address", help="Ray cluster for Ray Train (auto, ray://host:10001, host:port); see --workers.")
+@click.option("--workers", default=1, show_default=True, help="Ray Train workers (DDP); > 1 starts a local Ray.")
+@click.option("--no-progress", is_flag=True, help="Do not show the progress bar.")
+def train(dataset, out, config, split, epochs, max_steps, device, resume, address, workers, no_progress) -> None:
+    """Train a GQ-CNN on a merged (or imported) DATASET into the run folder OUT."""
+    spec = train_spec(config, out, resume, {"split": split, "epochs": epochs, "max_steps": max_steps})
+    train_run(dataset, out, spec, device, resume, address, workers, not no_progress)
+
+
+@cli.command()
+@click.argument("run", type=click.Path(file_okay=False, path_type=Path))
+@click.argument("dataset")
+@click.option("--split", type=click.Choice(["image_wise", "stable_pose_wise", "object_wise"]), help="Default: RUN's.")
+@click.option(
+    "--part",
+    type=click.Choice(["val", "train", "all"]),
+    default="val",
+    show_default=True,
+    help="all: both parts (a dataset of objects never trained on).",
+)
+@click.option("--checkpoint", type=click.Choice(["best", "last"]), default="best", show_default=True)
+@click.option("--device", type=DEVICE, default="cpu", show_default=True)
+@click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
+def evaluate(run, dataset, split, part, checkpoint, device, as_json) -> None:
+    """Evaluate a trained RUN on a DATASET: accuracy, ROC AUC, precision, recall, baseline, confusion, per family."""
+    from factory.training.evaluate import evaluate_run, format_evaluation
+
+    result = evaluate_run(run, dataset, split, part, checkpoint, device)
+    click.echo(json.dumps(result, indent=2, sort_keys=True) if as_json else format_evaluation(result))
