@@ -9,7 +9,6 @@ job that made them.
 
 from __future__ import annotations
 
-import json
 import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -19,9 +18,10 @@ import numpy as np
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-from factory.dataset import Dataset, block_sha256, split_checksum, version_id
+from factory.dataset import Dataset, DatasetError, split_checksum, version_id
+from factory.formats import MergeSource, ShardManifest
 from factory.hashing import canonical_json
-from factory.layout import CHECKSUMS_FILE, DATASET_FILE, MANIFEST_DIR
+from factory.layout import CHECKSUMS_FILE, DATASET_FILE, STATS_FILE
 from factory.spec import SpecError, parse_spec
 
 
@@ -61,64 +61,71 @@ def _schema(ds: Dataset, report: AuditReport) -> bool:
     for name in sorted(set(handles) - set(ds.fields)):
         report.add("schema", f"unexpected array {name!r}")
     ok = True
-    for name, info in ds.fields.items():
+    for name, info in ds.record.fields.items():
         if name not in handles:
             report.add("schema", f"array {name!r} missing")
             ok = False
             continue
         h = handles[name]
-        want_shape = (ds.num_datapoints, *info["shape"])
-        if np.dtype(h.dtype) != np.dtype(info["dtype"]) or tuple(h.shape) != want_shape:
+        want_shape = (ds.num_datapoints, *info.shape)
+        if np.dtype(h.dtype) != np.dtype(info.dtype) or tuple(h.shape) != want_shape:
             report.add(
                 "schema",
-                f"array {name!r} is {np.dtype(h.dtype)} {tuple(h.shape)}, expected {info['dtype']} {want_shape}",
+                f"array {name!r} is {np.dtype(h.dtype)} {tuple(h.shape)}, expected {info.dtype} {want_shape}",
             )
             ok = False
     return ok
 
 
 def _rows(ds: Dataset, report: AuditReport) -> None:
-    shards = ds.meta["shards"]
+    shards = ds.record.shards
     report.add("counts")
-    total = sum(s["count"] for s in shards)
+    total = sum(s.count for s in shards)
     if shards and total != ds.num_datapoints:
         report.add("counts", f"shards hold {total} datapoints, dataset.json says {ds.num_datapoints}")
     report.add("index continuity")
     expected_start, previous_pose = 0, -1
     for s in shards:
-        if s["start"] != expected_start:
-            report.add(
-                "index continuity", f"shard {s['shard_id']} starts at row {s['start']}, expected {expected_start}"
-            )
-        pose = s.get("pose_label", previous_pose + 1)
+        if s.start != expected_start:
+            report.add("index continuity", f"shard {s.shard_id} starts at row {s.start}, expected {expected_start}")
+        pose = previous_pose + 1 if s.pose_label is None else s.pose_label
         # A merge numbers every stable pose, empty ones too; an import only sees poses that have rows.
-        if pose != previous_pose + 1 and not (s.get("pseudo") and pose > previous_pose):
-            report.add("index continuity", f"shard {s['shard_id']} has pose label {pose}, expected {previous_pose + 1}")
-        expected_start, previous_pose = s["start"] + s["count"], pose
+        if pose != previous_pose + 1 and not (s.pseudo and pose > previous_pose):
+            report.add("index continuity", f"shard {s.shard_id} has pose label {pose}, expected {previous_pose + 1}")
+        expected_start, previous_pose = s.start + s.count, pose
     report.add("duplicates")
-    ids = [s["shard_id"] for s in shards]
+    ids = [s.shard_id for s in shards]
     for sid in sorted({x for x in ids if ids.count(x) > 1}):
         report.add("duplicates", f"shard {sid} is listed {ids.count(sid)} times")
     contents: dict[str, str] = {}
     for s in shards:
-        key = canonical_json(s["arrays"])
-        if s["count"] and key in contents:
-            report.add("duplicates", f"shard {s['shard_id']} has the same arrays as shard {contents[key]}")
-        contents.setdefault(key, s["shard_id"])
+        key = canonical_json(s.arrays)
+        if s.count and key in contents:
+            report.add("duplicates", f"shard {s.shard_id} has the same arrays as shard {contents[key]}")
+        contents.setdefault(key, s.shard_id)
 
 
 def _blocks(ds: Dataset, report: AuditReport, tick: Callable[[], None]) -> None:
     """Every block of every array against its recorded sha256, and floats finite; ``tick`` after each block."""
     report.add("checksums")
     report.add("finite values")
-    path = ds.root / CHECKSUMS_FILE
-    if not path.is_file():
+    try:
+        recorded = ds.checksums()
+    except DatasetError as exc:
+        report.add("checksums", str(exc))
+        return
+    if recorded is None:
         report.add("checksums", f"{CHECKSUMS_FILE} missing")
         return
-    recorded = json.loads(path.read_text())
-    rows = int(recorded["block_rows"])
+    if recorded.format_version != ds.record.format_version:
+        report.add(
+            "checksums",
+            f"{CHECKSUMS_FILE} is format {recorded.format_version}, {DATASET_FILE} {ds.record.format_version}",
+        )
+        return
+    rows = recorded.block_rows
     for name in ds.fields:
-        want = recorded["blocks"].get(name)
+        want = recorded.blocks.get(name)
         expected_blocks = -(-ds.num_datapoints // rows)
         if want is None:
             if expected_blocks:  # an empty dataset has no blocks to sum
@@ -130,7 +137,7 @@ def _blocks(ds: Dataset, report: AuditReport, tick: Callable[[], None]) -> None:
             start, stop = b * rows, min((b + 1) * rows, ds.num_datapoints)
             try:
                 block = ds.read(name, start, stop)
-                digest = block_sha256(block)
+                digest = ds.digest(block)
             except Exception as exc:  # noqa: BLE001 - a truncated or corrupt chunk raises in the codec
                 report.add("checksums", f"{name!r} rows {start}–{stop}: unreadable ({type(exc).__name__}: {exc})")
                 continue
@@ -155,37 +162,35 @@ def _keys(ds: Dataset, report: AuditReport) -> None:
     unique = np.unique(keys, axis=0)
     if len(unique) != len(keys):
         report.add("duplicates", f"{len(keys) - len(unique)} datapoints repeat another's (object, pose, image, grasp)")
-    for s in ds.meta["shards"]:
-        block = slice(s["start"], s["start"] + s["count"])
-        if s["count"] and (
-            np.any(cols[0][block] != s["object_label"]) or np.any(cols[1][block] != s.get("pose_label", -1))
-        ):
-            report.add("index continuity", f"rows of shard {s['shard_id']} carry other object or pose labels")
+    for s in ds.record.shards:
+        block = slice(s.start, s.start + s.count)
+        pose = -1 if s.pose_label is None else s.pose_label
+        if s.count and (np.any(cols[0][block] != s.object_label) or np.any(cols[1][block] != pose)):
+            report.add("index continuity", f"rows of shard {s.shard_id} carry other object or pose labels")
 
 
 def _manifests(ds: Dataset, report: AuditReport) -> None:
     report.add("manifests")
     configs: dict[str, list[str]] = {}
     codes: dict[str, list[str]] = {}
-    for s in ds.meta["shards"]:
-        if s.get("pseudo"):  # row ranges of an imported dataset: no job made them, so no manifest
-            continue
-        path = ds.root / MANIFEST_DIR / f"{s['shard_id']}.json"
-        if not path.is_file():
-            report.add("manifests", f"manifest of shard {s['shard_id']} missing")
+    for s in ds.record.shards:
+        if s.pseudo:  # row ranges of an imported dataset: no job made them, so no manifest
             continue
         try:
-            m = json.loads(path.read_text())
-        except ValueError as exc:
-            report.add("manifests", f"{path.name}: unreadable ({exc})")
+            m = ds.manifest(s.shard_id)
+        except DatasetError as exc:
+            report.add("manifests", str(exc))
             continue
-        recorded = {k: v["sha256"] for k, v in m.get("arrays", {}).items()}
-        if recorded != s["arrays"] or m.get("datapoints") != s["count"] or m.get("shard_id") != s["shard_id"]:
-            report.add("manifests", f"manifest of shard {s['shard_id']} does not match the dataset's record of it")
-        configs.setdefault(m.get("config_hash", "?"), []).append(s["shard_id"])
-        codes.setdefault(canonical_json(m.get("code_version")), []).append(s["shard_id"])
+        if m is None:
+            report.add("manifests", f"manifest of shard {s.shard_id} missing")
+            continue
+        recorded = {k: v.sha256 for k, v in m.arrays.items()}
+        if recorded != s.arrays or m.datapoints != s.count or m.shard_id != s.shard_id:
+            report.add("manifests", f"manifest of shard {s.shard_id} does not match the dataset's record of it")
+        configs.setdefault(m.config_hash, []).append(s.shard_id)
+        codes.setdefault(canonical_json(m.code_version), []).append(s.shard_id)
     report.add("one config")
-    source = ds.meta.get("source", {}).get("config_hash")
+    source = ds.record.config_hash
     if len(configs) > 1 or (source and configs and set(configs) != {source}):
         for h, shards in sorted(configs.items()):
             report.add("one config", f"config {h[:16]}… in {len(shards)} shard(s), e.g. {shards[0]}")
@@ -198,33 +203,36 @@ def _manifests(ds: Dataset, report: AuditReport) -> None:
 def _config(ds: Dataset, report: AuditReport) -> None:
     """The dataset's job spec must hash to the config its shards were made under, and (where the objects can be
     listed again) make the plan the shards cover: an edited seed or a plan with an object removed is found here."""
-    config, source = ds.meta.get("config"), ds.meta.get("source") or {}
-    if not isinstance(config, dict) or not source.get("config_hash"):
+    config, source = ds.record.config, ds.record.source
+    if config is None or not isinstance(source, MergeSource):
         return  # an import: no job config to check
     from factory.objects import SourceError
     from factory.plan import make_plan
 
+    # A merged dataset has its job's format, and so hashes its config that format's way.
+    job_format = ds.record.format_version
     report.add("config hash")
     try:
         spec = parse_spec(config, f"{ds.root}/{DATASET_FILE} config")
     except SpecError as exc:
         report.add("config hash", f"the dataset's config is not a valid job spec: {exc.problems[0]}")
         return
-    if spec.config_hash() != source["config_hash"]:
+    actual = spec.config_hash(job_format)
+    if actual != source.config_hash:
         report.add(
             "config hash",
-            f"the config in {DATASET_FILE} hashes to {spec.config_hash()[:16]}…, but the dataset records "
-            f"{source['config_hash'][:16]}… (its shards' config): the config was edited after the merge",
+            f"the config in {DATASET_FILE} hashes to {actual[:16]}…, but the dataset records "
+            f"{source.config_hash[:16]}… (its shards' config): the config was edited after the merge",
         )
         return
     report.add("plan")
     try:
-        planned = [o.object_id for o in make_plan(spec).objects]
+        planned = [o.object_id for o in make_plan(spec, job_format).objects]
     except SourceError:
         return  # the objects cannot be listed here (a mesh folder elsewhere): nothing to compare
-    present = {s["object_id"] for s in ds.meta["shards"]}
-    accounted = present | set(ds.meta.get("quarantined") or [])
-    missing_objects = {_object_of(entry) for entry in ds.meta.get("missing") or []}
+    present = {s.object_id for s in ds.record.shards}
+    accounted = present | set(ds.record.quarantined)
+    missing_objects = {_object_of(entry) for entry in ds.record.missing}
     absent = [o for o in planned if o not in accounted and o not in missing_objects]
     foreign = sorted(present - set(planned))
     if absent:
@@ -246,19 +254,19 @@ def _object_of(missing: str) -> str:
 
 def _version(ds: Dataset, report: AuditReport) -> None:
     report.add("version id")
-    config_hash = ds.meta.get("source", {}).get("config_hash")
-    if not ds.meta["shards"] or config_hash is None:
+    config_hash = ds.record.config_hash
+    if not ds.record.shards or config_hash is None:
         return
-    if version_id(config_hash, ds.meta["shards"], ds.meta.get("splits", {})) != ds.version:
+    if version_id(config_hash, ds.record.shards, ds.record.splits) != ds.version:
         report.add("version id", f"version id {ds.version} does not match the shards and splits it lists")
     report.add("splits")
-    for name, info in ds.meta.get("splits", {}).items():
+    for name, info in ds.record.splits.items():
         try:
             train, val = ds.split(name)
         except Exception as exc:  # noqa: BLE001 - a missing or unreadable split file is the finding
             report.add("splits", f"split {name!r} unreadable: {exc}")
             continue
-        if info.get("sha256") and split_checksum(train, val) != info["sha256"]:
+        if split_checksum(train, val, ds.record.format_version) != info.sha256:
             report.add("splits", f"split {name!r} does not match its checksum")
         if len(np.intersect1d(train, val)) or len(train) + len(val) != ds.num_datapoints:
             report.add("splits", f"split {name!r} does not partition the {ds.num_datapoints} datapoints")
@@ -267,21 +275,24 @@ def _version(ds: Dataset, report: AuditReport) -> None:
 def _stats(ds: Dataset, report: AuditReport) -> None:
     from factory.statistics import compute_stats
 
-    path = ds.root / "stats.json"
     report.add("statistics")
-    if not path.is_file():
-        report.add("statistics", "stats.json missing")
+    try:
+        stored = ds.stats()
+    except DatasetError as exc:
+        report.add("statistics", str(exc))
+        return
+    if stored is None:
+        report.add("statistics", f"{STATS_FILE} missing")
         return
     try:
         fresh = compute_stats(ds)
     except Exception as exc:  # noqa: BLE001 - unreadable data is reported elsewhere
         report.add("statistics", f"cannot recompute: {type(exc).__name__}: {exc}")
         return
-    stored = json.loads(path.read_text())
     for key in ("num_datapoints", "positive_fraction", "collision_free_rate", "repairs"):
-        if stored.get(key) != fresh.get(key):
-            report.add("statistics", f"{key}: stored {stored.get(key)!r}, recomputed {fresh.get(key)!r}")
-    strangers = sorted(set(ds.meta.get("repaired") or {}) - set(fresh["objects"]))
+        if getattr(stored, key) != fresh.get(key):
+            report.add("statistics", f"{key}: stored {getattr(stored, key)!r}, recomputed {fresh.get(key)!r}")
+    strangers = sorted(set(ds.record.repaired) - set(fresh["objects"]))
     if strangers:
         report.add(
             "statistics", f"dataset.json records repairs of objects it does not hold: {', '.join(strangers[:10])}"
@@ -290,63 +301,67 @@ def _stats(ds: Dataset, report: AuditReport) -> None:
 
 def _reproduce(ds: Dataset, k: int, seed: int, report: AuditReport) -> None:
     """Regenerate k random shards from scratch, object stage included, and compare them byte for byte."""
-    from factory.layout import PLAN_FILE, PLAN_KEYS, record_paths
-    from factory.objects import ObjectSource
+    from factory.formats import ObjectManifest, read_record
+    from factory.job_output import read_plan
+    from factory.layout import PLAN_FILE, record_paths
+    from factory.plan import object_sources_of
     from factory.shards import read_shard
     from factory.storage import OutputStore
     from factory.tasks import TaskContext, object_task, shard_task  # regenerating is running the tasks again
 
     check = f"reproduce {k} shard(s)"
     report.add(check)
-    source = ds.meta.get("source", {}).get("output_uri")
-    spec_json = ds.meta.get("config")
-    if not source or spec_json is None:
+    source = ds.record.source
+    if not isinstance(source, MergeSource) or ds.record.config is None:
         report.add(check, "the dataset records no source job to regenerate from")
         return
-    job = OutputStore(source)
+    job = OutputStore(source.output_uri)
     if not job.exists(PLAN_FILE):
-        report.add(check, f"{source}: no {PLAN_FILE} to regenerate from")
+        report.add(check, f"{source.output_uri}: no {PLAN_FILE} to regenerate from")
         return
-    sources = {o["object_id"]: ObjectSource(**o) for o in job.read_json(PLAN_FILE, PLAN_KEYS)["objects"]}
-    spec_json = dict(spec_json)
+    sources = {o.object_id: o for o in object_sources_of(read_plan(job))}
+    spec_json = dict(ds.record.config)
+    shards = ds.record.shards
     rng = np.random.default_rng(seed)
-    picks = rng.choice(len(ds.meta["shards"]), size=min(k, len(ds.meta["shards"])), replace=False)
+    picks = rng.choice(len(shards), size=min(k, len(shards)), replace=False)
     with tempfile.TemporaryDirectory(prefix="audit-reproduce-") as tmp:
         scratch = OutputStore(tmp)
         for i in sorted(picks):
-            s = ds.meta["shards"][i]
-            manifest = json.loads((ds.root / MANIFEST_DIR / f"{s['shard_id']}.json").read_text())
-            # Render with the backend that made the shard: backends differ in the last bits of depth.
-            spec_json["render"] = {**spec_json["render"], "backend": manifest["renderer"]["backend"]}
-            ctx = TaskContext(
-                parse_spec(spec_json).model_dump(mode="json"), tmp, config_hash=ds.meta["source"]["config_hash"]
-            )
-            try:
-                object_task(ctx, sources[s["object_id"]])
-                _, record_manifest = record_paths(s["object_id"])
-                if scratch.read_json(record_manifest)["sha256"] != job.read_json(record_manifest)["sha256"]:
-                    report.add(check, f"object {s['object_id']}: the regenerated grasp record differs")
-                shard_task(ctx, s["object_id"], s["shard_id"], s["pose_index"], s["object_label"])
-            except Exception as exc:  # noqa: BLE001 - a failure to regenerate is the finding
-                report.add(check, f"shard {s['shard_id']}: cannot regenerate ({type(exc).__name__}: {exc})")
+            s = shards[i]
+            manifest: ShardManifest | None = ds.manifest(s.shard_id)
+            if manifest is None:
+                report.add(check, f"shard {s.shard_id}: no manifest to regenerate it from")
                 continue
-            fresh = read_shard(scratch, s["shard_id"], manifest["format"])
-            rows = slice(s["start"], s["start"] + s["count"])
+            # Render with the backend that made the shard: backends differ in the last bits of depth.
+            spec_json["render"] = {**spec_json["render"], "backend": manifest.renderer.backend}
+            ctx = TaskContext(parse_spec(spec_json).model_dump(mode="json"), tmp, config_hash=source.config_hash)
+            try:
+                object_task(ctx, sources[s.object_id])
+                _, record_manifest = record_paths(s.object_id)
+                fresh_record = read_record(ObjectManifest, scratch, record_manifest)
+                if fresh_record.sha256 != read_record(ObjectManifest, job, record_manifest).sha256:
+                    report.add(check, f"object {s.object_id}: the regenerated grasp record differs")
+                assert s.pose_index is not None and s.object_label is not None  # a merged row has both
+                shard_task(ctx, s.object_id, s.shard_id, s.pose_index, s.object_label)
+            except Exception as exc:  # noqa: BLE001 - a failure to regenerate is the finding
+                report.add(check, f"shard {s.shard_id}: cannot regenerate ({type(exc).__name__}: {exc})")
+                continue
+            fresh = read_shard(scratch, s.shard_id, manifest.format)
             for name in ds.fields:
                 if name in ("pose_labels", "image_labels"):  # renumbered by the merge
                     continue
-                if fresh[name].tobytes() != ds.read(name, rows.start, rows.stop).tobytes():
-                    report.add(check, f"shard {s['shard_id']}: {name!r} differs when regenerated")
+                if fresh[name].tobytes() != ds.read(name, s.start, s.start + s.count).tobytes():
+                    report.add(check, f"shard {s.shard_id}: {name!r} differs when regenerated")
 
 
 def _block_count(ds: Dataset) -> int:
     """Blocks the checksum pass reads (for the progress bar): 0 where checksums.json is missing or damaged, which
     the pass itself reports."""
     try:
-        rows = int(json.loads((ds.root / CHECKSUMS_FILE).read_text())["block_rows"])
-    except (OSError, ValueError, KeyError, TypeError):
+        sums = ds.checksums()
+    except DatasetError:
         return 0
-    return -(-ds.num_datapoints // max(rows, 1)) * len(ds.fields)
+    return 0 if sums is None else -(-ds.num_datapoints // sums.block_rows) * len(ds.fields)
 
 
 def audit_dataset(root: str | Path, reproduce: int = 0, seed: int = 0, progress: bool = False) -> AuditReport:

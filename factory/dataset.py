@@ -3,21 +3,28 @@
 Layout of a dataset folder::
 
     dataset.json      what it is: version id, counts, fields, shards and their row ranges, splits, lineage
-    checksums.json    sha256 of every block of ``chunk`` rows of every field, to localise damage
+    checksums.json    the digest of every block of ``chunk`` rows of every field, to localise damage
     data.zarr/        Zarr v3 group, one array per field over all datapoints (consolidated metadata)
       or data.h5      HDF5 with virtual datasets over the job's shard files (no copy)
     splits/<name>/    train_indices.npy, val_indices.npy (sorted int64 datapoint indices)
     manifests/        the shard manifests the dataset was merged from
     stats.json, plots/*.png, README.md    label statistics and the dataset card
 
-Datapoints are in Dex-Net's generation order: object, stable pose, image, grasp.
+Datapoints are in Dex-Net's generation order: object, stable pose, image, grasp. The JSON files are the models of
+:mod:`factory.formats`; the folder is built by :mod:`factory.dataset_builder`.
+
+Format versions (``dataset.json``'s ``format_version``; none means 1). Format 2 digests blocks and splits with
+:func:`factory.hashing.array_digest`, the digest of shard manifests; format 1 with :func:`legacy_block_sha256`,
+which hashes the same dtype, shape and bytes in another framing. A merged dataset has its job's format (a format-1
+job keeps the config hash, the digests and so the version id it always had); an import has the current one.
 """
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
-import uuid
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -26,12 +33,24 @@ import numpy as np
 import zarr
 
 from factory.errors import BadInput, NotFound
-from factory.hashing import canonical_json, sha256_hex
-from factory.layout import DATASET_FILE, HDF5_DATA, SPLITS_DIR, ZARR_DATA
+from factory.formats import (
+    DATASET_FORMAT,
+    ChecksumsRecord,
+    DamagedRecord,
+    DatasetRecord,
+    ShardManifest,
+    ShardRow,
+    SplitInfo,
+    StatsRecord,
+    dump,
+    read_file,
+)
+from factory.hashing import array_digest, canonical_json, sha256_hex
+from factory.layout import CHECKSUMS_FILE, DATASET_FILE, HDF5_DATA, MANIFEST_DIR, SPLITS_DIR, STATS_FILE, ZARR_DATA
 from factory.storage import write_file_atomic
 
 SPLIT_NAMES = ("image_wise", "stable_pose_wise", "object_wise")
-FORMAT_VERSION = 1
+FORMAT_VERSION = DATASET_FORMAT  # what merge and import write (a merge of a format-1 job: 1)
 
 
 class DatasetError(BadInput, ValueError):
@@ -42,10 +61,13 @@ class DatasetNotFound(NotFound, DatasetError):
     """No dataset at that path (no folder, or no dataset.json)."""
 
 
-def block_sha256(a: np.ndarray) -> str:
-    """sha256 of a block of rows: dtype, shape and C-order little-endian bytes."""
-    import hashlib
+class DamagedDataset(DamagedRecord, DatasetError):
+    """A record of a dataset folder (dataset.json, checksums.json, stats.json, a manifest) that does not parse."""
 
+
+def legacy_block_sha256(a: np.ndarray) -> str:
+    """The block digest of format-1 datasets only (checksums.json blocks and split checksums written before format
+    2): sha256 of ``[dtype, shape]`` as JSON, then the C-order little-endian bytes. Kept to verify them."""
     a = np.ascontiguousarray(a)
     a = a.astype(a.dtype.newbyteorder("<"), copy=False)
     h = hashlib.sha256(json.dumps([a.dtype.str, list(a.shape)]).encode())
@@ -53,16 +75,22 @@ def block_sha256(a: np.ndarray) -> str:
     return h.hexdigest()
 
 
-def split_checksum(train: np.ndarray, val: np.ndarray) -> str:
-    """sha256 of a split's sorted train and val indices."""
-    return block_sha256(np.sort(np.asarray(train, np.int64))) + block_sha256(np.sort(np.asarray(val, np.int64)))
+def block_digest(format_version: int) -> Callable[[np.ndarray], str]:
+    """The digest of blocks and split indices in a dataset of ``format_version``."""
+    return legacy_block_sha256 if format_version == 1 else array_digest
 
 
-def version_id(config_hash: str, shards: list[dict[str, Any]], splits: dict[str, Any]) -> str:
+def split_checksum(train: np.ndarray, val: np.ndarray, format_version: int = FORMAT_VERSION) -> str:
+    """The checksum of a split: the digests of its sorted train and val indices (int64), concatenated."""
+    digest = block_digest(format_version)
+    return digest(np.sort(np.asarray(train, np.int64))) + digest(np.sort(np.asarray(val, np.int64)))
+
+
+def version_id(config_hash: str, shards: Sequence[ShardRow], splits: Mapping[str, SplitInfo]) -> str:
     """A merged dataset's version: a hash of its content (each shard's id and array checksums, in order), the
     config it was made under and its splits, never of times or places."""
-    content = [[s["shard_id"], s["arrays"]] for s in shards]
-    split_sums = {name: info.get("sha256") for name, info in sorted(splits.items())}
+    content = [[s.shard_id, s.arrays] for s in shards]
+    split_sums = {name: info.sha256 for name, info in sorted(splits.items())}
     return sha256_hex(canonical_json([config_hash, content, split_sums]))[:16]
 
 
@@ -80,13 +108,6 @@ def save_split(root: Path, name: str, train: np.ndarray, val: np.ndarray) -> Non
         write_file_atomic(folder / f"{part}_indices.npy", buffer.getvalue())
 
 
-def partial_folder(target: Path) -> Path:
-    """A new, empty sibling of ``target`` to build a dataset folder in, renamed onto ``target`` when complete."""
-    work = target.with_name(f".{target.name}.partial-{uuid.uuid4().hex[:8]}")
-    work.mkdir(parents=True)
-    return work
-
-
 class Dataset:
     """A read-only view of a merged dataset folder. Arrays are opened lazily, once per process."""
 
@@ -95,20 +116,41 @@ class Dataset:
         meta_path = self.root / DATASET_FILE
         if not meta_path.is_file():
             raise DatasetNotFound(f"{self.root}: no {DATASET_FILE} (not a dataset, or its merge did not finish)")
-        try:
-            self.meta: dict[str, Any] = json.loads(meta_path.read_text())
-        except ValueError as exc:
-            raise DatasetError(f"{meta_path}: unreadable ({exc})") from None
-        self.format: str = self.meta["storage"]["format"]
-        self.num_datapoints: int = int(self.meta["num_datapoints"])
-        self.chunk: int = int(self.meta["storage"]["chunk"])
-        self.fields: dict[str, dict[str, Any]] = self.meta["fields"]
+        self.record: DatasetRecord = read_file(DatasetRecord, meta_path, DamagedDataset)
+        # The validated document, for code that reads it by key (the reader, training, the CLI).
+        self.meta: dict[str, Any] = dump(self.record)
+        self.format: str = self.record.storage.format
+        self.num_datapoints: int = self.record.num_datapoints
+        self.chunk: int = self.record.storage.chunk
+        self.fields: dict[str, dict[str, Any]] = {k: v.model_dump(mode="json") for k, v in self.record.fields.items()}
+        self.digest = block_digest(self.record.format_version)
         self._handles: dict[str, Any] | None = None
         self._h5: h5py.File | None = None
 
     @property
     def version(self) -> str:
-        return self.meta["version_id"]
+        return self.record.version_id
+
+    def checksums(self) -> ChecksumsRecord | None:
+        """checksums.json, or None when the folder has none; :class:`DamagedDataset` when damaged."""
+        path = self.root / CHECKSUMS_FILE
+        return read_file(ChecksumsRecord, path, DamagedDataset) if path.is_file() else None
+
+    def stats(self) -> StatsRecord | None:
+        """stats.json, or None when the folder has none; :class:`DamagedDataset` when damaged."""
+        path = self.root / STATS_FILE
+        return read_file(StatsRecord, path, DamagedDataset) if path.is_file() else None
+
+    def manifest(self, shard_id: str) -> ShardManifest | None:
+        """The manifest of a shard the dataset was merged from, or None when it has none (an import's pseudo-shards,
+        or a deleted file); :class:`DamagedDataset` when damaged."""
+        path = self.root / MANIFEST_DIR / f"{shard_id}.json"
+        return read_file(ShardManifest, path, DamagedDataset) if path.is_file() else None
+
+    def manifests(self) -> Iterator[tuple[ShardRow, ShardManifest | None]]:
+        """Every shard row with its manifest (None for pseudo-shards and absent files), in row order."""
+        for row in self.record.shards:
+            yield row, None if row.pseudo else self.manifest(row.shard_id)
 
     def _open(self) -> dict[str, Any]:
         if self._handles is None:

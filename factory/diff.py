@@ -7,34 +7,31 @@ from typing import Any
 
 from factory.dataset import Dataset
 from factory.hashing import canonical_json
-from factory.layout import MANIFEST_DIR
 from factory.spec import spec_differences
 
 
 def summarize(ds: Dataset) -> dict[str, Any]:
     """What `factory diff` compares of one dataset."""
-    stats_path = ds.root / "stats.json"
-    stats = json.loads(stats_path.read_text()) if stats_path.is_file() else {}
+    stats = ds.stats()
     codes, packages = set(), set()
-    for s in ds.meta["shards"]:
-        path = ds.root / MANIFEST_DIR / f"{s['shard_id']}.json"
-        if path.is_file():
-            m = json.loads(path.read_text())
-            codes.add(canonical_json(m.get("code_version")))
-            packages.add(canonical_json(m.get("packages")))
+    for _, m in ds.manifests():
+        if m is not None:
+            codes.add(canonical_json(m.code_version))
+            packages.add(canonical_json(m.packages))
+    families = stats.families if stats is not None else {}
+    objects = {s.object_id for s in ds.record.shards}
     return {
         "version": ds.version,
-        "config": ds.meta.get("config") or {},
+        "config": ds.record.config or {},
         "code_versions": sorted(codes),
         "packages": [json.loads(p) for p in sorted(packages)],
-        "objects": sorted({s["object_id"] for s in ds.meta["shards"]}),
-        "counts": {
-            "datapoints": ds.num_datapoints,
-            "shards": len(ds.meta["shards"]),
-            "objects": len({s["object_id"] for s in ds.meta["shards"]}),
+        "objects": sorted(objects),
+        "counts": {"datapoints": ds.num_datapoints, "shards": len(ds.record.shards), "objects": len(objects)},
+        "stats": {
+            "positive_fraction": stats.positive_fraction if stats is not None else None,
+            "collision_free_rate": stats.collision_free_rate if stats is not None else None,
         },
-        "stats": {k: stats.get(k) for k in ("positive_fraction", "collision_free_rate")},
-        "families": {k: v.get("positive_fraction") for k, v in (stats.get("per_family") or {}).items()},
+        "families": {k: v.get("positive_fraction") for k, v in families.items()},
     }
 
 

@@ -62,8 +62,14 @@ class AlreadyExists(Refused):
     """A folder or file that the request would overwrite; datasets, exports and runs never are."""
 
 
-_CODES = {Refused: EXIT_REFUSED, BadInput: EXIT_BAD_INPUT, NotFound: EXIT_NOT_FOUND, Unavailable: EXIT_UNAVAILABLE}
-_CODES[Interrupted] = EXIT_INTERRUPTED
+# Keyed by `type`, not `type[FactoryError]`: `exit_code` looks up every class of an error's MRO, `object` included.
+_CODES: dict[type, int] = {
+    Refused: EXIT_REFUSED,
+    BadInput: EXIT_BAD_INPUT,
+    NotFound: EXIT_NOT_FOUND,
+    Unavailable: EXIT_UNAVAILABLE,
+    Interrupted: EXIT_INTERRUPTED,
+}
 
 
 def exit_code(error: FactoryError) -> int:

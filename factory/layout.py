@@ -19,9 +19,7 @@ import re
 # -- a job output ------------------------------------------------------------------------------------------------
 
 JOB_FILE = "job.json"
-JOB_KEYS = ("job", "config_hash", "spec")
 PLAN_FILE = "plan.json"
-PLAN_KEYS = ("objects",)
 LEDGER_FILE = "ledger.json"
 LOCK_FILE = ".lock.json"
 OBJECTS_DIR = "objects"

@@ -8,12 +8,13 @@ from __future__ import annotations
 
 import time
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import Any, get_args
 
+from factory.formats import LedgerEntry, LedgerRecord, LedgerState, LedgerTotals, dump, read_record, write_record
 from factory.layout import LEDGER_FILE
 from factory.storage import OutputStore
 
-STATES = ("planned", "running", "retrying", "done", "failed", "quarantined")
+STATES: tuple[str, ...] = get_args(LedgerState)  # planned, running, retrying, done, failed, quarantined
 
 
 @dataclass
@@ -57,34 +58,39 @@ class Ledger:
     def positives(self) -> int:
         return sum(e.positives or 0 for e in self.shards.values() if e.state == "done")
 
-    def to_json(self) -> dict[str, Any]:
-        return {
-            "job": self.job,
-            "config_hash": self.config_hash,
-            "started": self.started,
-            "updated": time.time(),
-            "finished": self.finished,
-            "note": self.note,
-            "totals": {
-                "objects": self.counts(self.objects),
-                "shards": self.counts(self.shards),
-                "datapoints": self.datapoints(),
-                "positives": self.positives(),
-            },
-            "objects": {k: asdict(v) for k, v in sorted(self.objects.items())},
-            "shards": {k: asdict(v) for k, v in sorted(self.shards.items())},
-        }
+    def record(self) -> LedgerRecord:
+        """The snapshot ``ledger.json`` holds."""
+        return LedgerRecord(
+            format_version=1,
+            job=self.job,
+            config_hash=self.config_hash,
+            started=self.started,
+            updated=time.time(),
+            finished=self.finished,
+            note=self.note,
+            totals=LedgerTotals(
+                objects=self.counts(self.objects),
+                shards=self.counts(self.shards),
+                datapoints=self.datapoints(),
+                positives=self.positives(),
+            ),
+            objects={k: LedgerEntry(**asdict(v)) for k, v in sorted(self.objects.items())},
+            shards={k: LedgerEntry(**asdict(v)) for k, v in sorted(self.shards.items())},
+        )
 
     def flush(self, force: bool = False) -> None:
         now = time.monotonic()
         if force or now - self._last_flush >= self._interval:
-            self.store.write_json_atomic(LEDGER_FILE, self.to_json())
+            write_record(self.store, LEDGER_FILE, self.record())
             self._last_flush = now
 
 
-LEDGER_KEYS = ("job", "config_hash", "started", "updated", "finished", "note", "totals", "objects", "shards")
+def read_ledger_record(store: OutputStore) -> LedgerRecord | None:
+    """The last ledger snapshot of a job output, or None if there is none; DamagedRecord when it is damaged."""
+    return read_record(LedgerRecord, store, LEDGER_FILE) if store.exists(LEDGER_FILE) else None
 
 
 def read_ledger(store: OutputStore) -> dict[str, Any] | None:
-    """The last ledger snapshot of a job output, or None if there is none; DamagedFile when it is damaged."""
-    return store.read_json(LEDGER_FILE, LEDGER_KEYS) if store.exists(LEDGER_FILE) else None
+    """:func:`read_ledger_record` as its JSON document (validated), for `factory status`."""
+    record = read_ledger_record(store)
+    return None if record is None else dump(record)

@@ -11,55 +11,41 @@ so the same data always gets the same version.
 from __future__ import annotations
 
 import os
-import shutil
-import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import h5py
 import numpy as np
-import zarr
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-from factory.dataset import (
-    FORMAT_VERSION,
-    SPLIT_NAMES,
-    block_sha256,
-    partial_folder,
-    save_split,
-    split_checksum,
-    version_id,
-    write_json,
-)
+from factory.dataset import version_id
+from factory.dataset_builder import MERGED_CODEC as MERGED_CODEC  # re-exported: what merged arrays are written with
+from factory.dataset_builder import DatasetBuilder
 from factory.errors import AlreadyExists, Refused
-from factory.job_output import JobMismatch, absolute_uri, manifest_datapoints, read_job, verify_plan
-from factory.layout import (
-    CHECKSUMS_FILE,
-    DATASET_FILE,
-    HDF5_DATA,
-    JOB_FILE,
-    MANIFEST_DIR,
-    PLAN_FILE,
-    PLAN_KEYS,
-    ZARR_DATA,
-    manifest_path,
-    record_paths,
-    shard_path,
+from factory.formats import (
+    DatasetRecord,
+    FieldInfo,
+    MergeSource,
+    ObjectManifest,
+    RepairRecord,
+    ShardManifest,
+    ShardRow,
+    StorageInfo,
+    read_record,
 )
-from factory.ledger import read_ledger
+from factory.hashing import array_digest
+from factory.job_output import JobMismatch, absolute_uri, read_job, read_plan, verify_plan
+from factory.layout import HDF5_DATA, JOB_FILE, PLAN_FILE, ZARR_DATA, manifest_path, record_paths, shard_path
+from factory.ledger import read_ledger_record
 from factory.locking import lock_state, target_lock
 from factory.plan import duplicate_ids
 from factory.provenance import code_version, package_versions
-from factory.seeding import rng_for
-from factory.shards import array_sha256, read_shard
+from factory.shards import read_shard
 from factory.storage import DamagedFile, OutputStore
 from workers.images.datapoints import field_specs
 
-# Merged data is written once and read many times: Blosc with zstd at a low level and bit-shuffle compresses
-# 32×32 float depth patches about as well as plain zstd and decompresses several times faster.
-MERGED_CODEC = zarr.codecs.BloscCodec(cname="zstd", clevel=1, shuffle="bitshuffle")
 RELABELLED = ("pose_labels", "image_labels")
 
 
@@ -80,20 +66,29 @@ class MergeResult:
     missing: tuple[str, ...]
 
 
-def _committed(
-    store: OutputStore, config_hash: str
-) -> tuple[list[dict[str, Any]], list[str], list[str], dict[str, dict[str, Any]]]:
-    """(manifests of committed shards, missing shard or object descriptions, quarantined objects, and the mesh
-    repairs of every repaired object: family, repairs, repair_hausdorff_m)."""
-    plan = store.read_json(PLAN_FILE, PLAN_KEYS)
-    repeated = duplicate_ids(str(o.get("object_id")) for o in plan["objects"])
+@dataclass(frozen=True)
+class _Committed:
+    manifests: list[ShardManifest]  # of the committed shards, in generation order
+    missing: list[str]  # planned shards or objects not committed, in words
+    quarantined: list[str]
+    repaired: dict[str, RepairRecord]  # object id → its mesh repairs, for the objects that reach the dataset
+
+
+def _committed(store: OutputStore, config_hash: str) -> _Committed:
+    """What a merge takes from the job output: each planned object's committed shards, checked against it."""
+    plan = read_plan(store)
+    repeated = duplicate_ids(o.object_id for o in plan.objects)
     if repeated:
         raise MergeError(f"{store.url(PLAN_FILE)} names objects twice: {', '.join(repeated[:10])}")
-    ledger = read_ledger(store) or {"objects": {}}
-    manifests, missing, quarantined, repaired = [], [], [], {}
-    for obj in plan["objects"]:
-        oid = obj["object_id"]
-        state = ledger["objects"].get(oid, {}).get("state")
+    ledger = read_ledger_record(store)
+    states = {oid: e.state for oid, e in ledger.objects.items()} if ledger is not None else {}
+    manifests: list[ShardManifest] = []
+    missing: list[str] = []
+    quarantined: list[str] = []
+    repaired: dict[str, RepairRecord] = {}
+    for obj in plan.objects:
+        oid = obj.object_id
+        state = states.get(oid)
         if state == "quarantined":
             quarantined.append(oid)
             continue
@@ -101,58 +96,33 @@ def _committed(
         if not store.exists(record_manifest):
             missing.append(f"object {oid} (never analysed: state {state or 'unknown'})")
             continue
-        record = store.read_json(record_manifest, ("shards",))
+        record = read_record(ObjectManifest, store, record_manifest)
         merged_before = len(manifests)
-        for shard in record["shards"]:
-            if not isinstance(shard, dict) or not isinstance(shard.get("shard_id"), str):
-                raise DamagedFile(store.url(record_manifest), f"a shard entry without a shard id: {shard!r}")
-            path = manifest_path(shard["shard_id"])
+        for shard in record.shards:
+            path = manifest_path(shard.shard_id)
             if not store.exists(path):
-                missing.append(f"shard {shard['shard_id']} (object {oid}, pose {shard.get('pose_index')})")
+                missing.append(f"shard {shard.shard_id} (object {oid}, pose {shard.pose_index})")
                 continue
-            meta = store.read_json(path, ("config_hash", "object_id"))
+            meta = read_record(ShardManifest, store, path)
             try:
-                manifest_datapoints(meta, store.url(path))  # every count merge uses is the verified arrays' length
-            except (ValueError, KeyError, TypeError) as exc:
-                raise MergeError(f"damaged manifest: {exc}") from None
-            if meta["config_hash"] != config_hash:
-                raise MergeError(f"{store.uri}/{path}: made under config {meta['config_hash'][:16]}…, not this job's")
-            if meta["object_id"] != oid:
-                raise MergeError(f"{store.url(path)} is object {meta['object_id']!r}'s, but {oid}'s record lists it")
+                meta.checked_datapoints()  # every count merge uses is the verified arrays' length
+            except ValueError as exc:
+                raise MergeError(f"damaged manifest: {store.url(path)}: {exc}") from None
+            if meta.config_hash != config_hash:
+                raise MergeError(f"{store.uri}/{path}: made under config {meta.config_hash[:16]}…, not this job's")
+            if meta.object_id != oid:
+                raise MergeError(f"{store.url(path)} is object {meta.object_id!r}'s, but {oid}'s record lists it")
             manifests.append(meta)
         # Only objects that reach the dataset: a partial merge leaves some out.
-        if record.get("repairs") and len(manifests) > merged_before:
-            repaired[oid] = {
-                "family": record.get("family"),
-                "repairs": list(record["repairs"]),
-                "repair_hausdorff_m": record.get("repair_hausdorff_m"),
-            }
-    repeated = duplicate_ids(m["shard_id"] for m in manifests)
+        if record.repairs and len(manifests) > merged_before:
+            repaired[oid] = RepairRecord(
+                family=record.family, repairs=record.repairs, repair_hausdorff_m=record.repair_hausdorff_m
+            )
+    repeated = duplicate_ids(m.shard_id for m in manifests)
     if repeated:
         raise MergeError(f"{store.uri}: object records list shards twice: {', '.join(repeated[:10])}")
-    manifests.sort(key=lambda m: (m["object_label"], m["stable_pose"]["index"]))
-    return manifests, missing, quarantined, repaired
-
-
-def seeded_splits(root: Path, seed: int, obj: np.ndarray, pose: np.ndarray, train_pct: float) -> dict[str, Any]:
-    """Seeded 80/20 splits by datapoint, by (object, stable pose) and by object; stored sorted."""
-    n = len(obj)
-    out = {}
-    for name, groups in zip(SPLIT_NAMES, (np.arange(n), pose, obj), strict=True):
-        unique = np.unique(groups)
-        order = rng_for(seed, "split", name).permutation(len(unique))
-        train_groups = unique[order[: int(train_pct * len(unique))]]
-        in_train = np.isin(groups, train_groups)
-        train, val = np.flatnonzero(in_train), np.flatnonzero(~in_train)
-        save_split(root, name, train, val)
-        out[name] = {
-            "train": len(train),
-            "val": len(val),
-            "train_pct": train_pct,
-            "unit": ("datapoint", "stable pose", "object")[SPLIT_NAMES.index(name)],
-            "sha256": split_checksum(train, val),
-        }
-    return out
+    manifests.sort(key=lambda m: (m.object_label, m.stable_pose.index))
+    return _Committed(manifests, missing, quarantined, repaired)
 
 
 # Rows handed to the array per write: whole chunks, many at a time, so zarr encodes them concurrently and
@@ -161,10 +131,10 @@ _CHUNKS_PER_WRITE = 16
 
 
 class _Blocks:
-    """Streams rows into writes of whole ``chunk``-row blocks; each block is hashed once, in order."""
+    """Streams rows into writes of whole ``chunk``-row blocks; each block is digested once, in order."""
 
-    def __init__(self, sink, chunk: int) -> None:
-        self.sink, self.chunk = sink, chunk
+    def __init__(self, sink, chunk: int, digest) -> None:
+        self.sink, self.chunk, self.digest = sink, chunk, digest
         self.parts: dict[str, list[np.ndarray]] = {}
         self.buffered = 0
         self.written = 0
@@ -187,21 +157,21 @@ class _Blocks:
             joined = np.concatenate(parts) if len(parts) > 1 else parts[0]
             block, rest = joined[:rows], joined[rows:]
             sums = self.checksums.setdefault(k, [])
-            sums += [block_sha256(block[i : i + self.chunk]) for i in range(0, rows, self.chunk)]
+            sums += [self.digest(block[i : i + self.chunk]) for i in range(0, rows, self.chunk)]
             self.sink(k, self.written, block)
             self.parts[k] = [rest]
         self.written += rows
         self.buffered -= rows
 
 
-def _read_verified(store: OutputStore, manifest: dict[str, Any]) -> dict[str, np.ndarray]:
-    """A shard's arrays, each checked against its manifest's sha256."""
-    sid = manifest["shard_id"]
-    arrays = read_shard(store, sid, manifest["format"])  # DamagedFile when it cannot be decoded
-    for name, info in manifest["arrays"].items():
-        if name not in arrays or array_sha256(arrays[name]) != info["sha256"]:
+def _read_verified(store: OutputStore, manifest: ShardManifest) -> dict[str, np.ndarray]:
+    """A shard's arrays, each checked against its manifest's digest."""
+    sid = manifest.shard_id
+    arrays = read_shard(store, sid, manifest.format)  # DamagedFile when it cannot be decoded
+    for name, info in manifest.arrays.items():
+        if name not in arrays or array_digest(arrays[name]) != info.sha256:
             raise DamagedFile(
-                store.url(shard_path(sid, manifest["format"])),
+                store.url(shard_path(sid, manifest.format)),
                 f"array {name!r} does not match its manifest; `factory resume` regenerates it",
             )
     return arrays
@@ -215,7 +185,8 @@ def merge_job(
     train_pct: float = 0.8,
     progress: bool = True,
 ) -> MergeResult:
-    """Merge a job's committed shards into ``dataset_dir`` (which must not exist yet)."""
+    """Merge a job's committed shards into ``dataset_dir`` (which must not exist yet). The dataset has its job's
+    format version (:mod:`factory.dataset`)."""
     store = OutputStore(absolute_uri(output_uri))
     if not store.exists(JOB_FILE):
         raise MergeError(f"{store.uri}: no {JOB_FILE}; not a job output")
@@ -233,7 +204,7 @@ def merge_job(
     if not store.exists(PLAN_FILE):
         raise MergeError(f"{store.uri}: no {PLAN_FILE}; the job never started")
     try:
-        _, plan_verified = verify_plan(store, spec)
+        _, plan_verified = verify_plan(store, spec, job.format_version)
     except JobMismatch as exc:
         raise MergeError(str(exc)) from None
     running = lock_state(store)
@@ -246,85 +217,73 @@ def merge_job(
     with target_lock(target, "factory merge"):
         if target.exists():
             raise DatasetExists(f"{target} already exists; datasets are never overwritten (choose a new folder)")
-        manifests, missing, quarantined, repaired = _committed(store, job["config_hash"])
+        committed = _committed(store, job.config_hash)
+        missing = committed.missing
         if missing and not allow_partial:
             listed = "\n  ".join(missing[:20]) + (f"\n  … and {len(missing) - 20} more" if len(missing) > 20 else "")
             raise MergeError(
                 f"{store.uri}: {len(missing)} planned part(s) are not committed; run `factory resume {output_uri}` "
                 f"or merge with --allow-partial:\n  {listed}"
             )
+        manifests = committed.manifests
         if not manifests:
             raise MergeError(f"{store.uri}: no committed shard to merge")
 
         fields = field_specs(spec.patch.final_px)
-        total = sum(m["datapoints"] for m in manifests)
+        total = sum(m.datapoints for m in manifests)
         chunk = spec.storage.datapoints_per_chunk
-        work = partial_folder(target)
-        try:
-            shard_rows, labels = _write_data(
-                store, manifests, fields, total, chunk, fmt, work, spec.storage.format, progress
+        with DatasetBuilder(target, job.format_version) as builder:
+            shard_rows, obj, pose, checksums = _write_data(
+                store, manifests, fields, total, chunk, fmt, builder, spec.storage.format, progress
             )
-            (work / MANIFEST_DIR).mkdir()
-            for m in manifests:
-                write_json(work / MANIFEST_DIR / f"{m['shard_id']}.json", m)
-            splits = seeded_splits(work, spec.seed, labels["obj_labels"], labels["pose_labels"], train_pct)
-            version = version_id(job["config_hash"], shard_rows, splits)
-            meta = {
-                "format_version": FORMAT_VERSION,
-                "version_id": version,
-                "name": spec.name,
-                "source": {
-                    "job": spec.name,
-                    "output_uri": store.uri,
-                    "config_hash": job["config_hash"],
-                    "plan_verified": plan_verified,
-                },
-                "parent_version": None,
-                "config": job["spec"],
-                "num_datapoints": total,
-                "fields": {k: {"dtype": dt, "shape": list(shape)} for k, (dt, shape) in fields.items()},
-                "storage": {
-                    "format": fmt,
-                    "path": ZARR_DATA if fmt == "zarr" else HDF5_DATA,
-                    "chunk": chunk,
-                    "virtual": fmt == "hdf5" and spec.storage.format == "hdf5",
-                },
-                "shards": shard_rows,
-                "splits": splits,
-                "missing": missing,
-                "quarantined": quarantined,
-                "repaired": dict(sorted(repaired.items())),
-                "merged_with": {"code_version": code_version(), "packages": package_versions()},
-            }
-            write_json(work / CHECKSUMS_FILE, {"block_rows": chunk, "blocks": labels["checksums"]})
-            write_json(work / DATASET_FILE, meta)
-            from factory.report.writer import write_report
-
-            write_report(work)
-            work.rename(target)
-        except BaseException:
-            shutil.rmtree(work, ignore_errors=True)
-            raise
-        return MergeResult(target, version, total, len(manifests), tuple(missing))
+            builder.write_manifests(manifests)
+            splits = builder.seeded_splits(spec.seed, train_pct, total, obj, pose)
+            record = DatasetRecord(
+                format_version=job.format_version,
+                version_id=version_id(job.config_hash, shard_rows, splits),
+                name=spec.name,
+                source=MergeSource(
+                    job=spec.name, output_uri=store.uri, config_hash=job.config_hash, plan_verified=plan_verified
+                ),
+                parent_version=None,
+                config=job.spec,
+                num_datapoints=total,
+                fields={k: FieldInfo(dtype=dt, shape=tuple(shape)) for k, (dt, shape) in fields.items()},
+                storage=StorageInfo(
+                    format=fmt,
+                    path=ZARR_DATA if fmt == "zarr" else HDF5_DATA,
+                    chunk=chunk,
+                    virtual=fmt == "hdf5" and spec.storage.format == "hdf5",
+                ),
+                shards=tuple(shard_rows),
+                splits=splits,
+                missing=tuple(missing),
+                quarantined=tuple(committed.quarantined),
+                repaired=dict(sorted(committed.repaired.items())),
+                merged_with={"code_version": code_version(), "packages": package_versions()},
+            )
+            builder.finish(record, checksums)
+        return MergeResult(target, record.version_id, total, len(manifests), tuple(missing))
 
 
-def _write_data(store, manifests, fields, total, chunk, fmt, work: Path, shard_fmt: str, progress: bool):
-    """Write the merged arrays; returns (per-shard row table, {obj_labels, pose_labels, checksums})."""
+def _write_data(
+    store: OutputStore,
+    manifests: list[ShardManifest],
+    fields: dict[str, tuple[str, tuple[int, ...]]],
+    total: int,
+    chunk: int,
+    fmt: str,
+    builder: DatasetBuilder,
+    shard_fmt: str,
+    progress: bool,
+) -> tuple[list[ShardRow], np.ndarray, np.ndarray, dict[str, list[str]]]:
+    """Write the merged arrays; returns (shard rows, obj_labels (N,), pose_labels (N,), block checksums)."""
+    work = builder.work
     virtual = fmt == "hdf5" and shard_fmt == "hdf5"
     h5file = h5py.File(work / HDF5_DATA, "w") if fmt == "hdf5" else None
-    if fmt == "zarr":
-        group = zarr.open_group(str(work / ZARR_DATA), mode="w")
-        handles = {
-            k: group.create_array(
-                k,
-                shape=(total, *shape),
-                dtype=dt,
-                chunks=(chunk, *(max(1, d) for d in shape)),
-                compressors=MERGED_CODEC,
-                fill_value=0,
-            )
-            for k, (dt, shape) in fields.items()
-        }
+    handles: dict[str, Any]
+    if h5file is None:
+        handles = builder.zarr_arrays(fields, total, chunk)
     else:
         real = RELABELLED if virtual else tuple(fields)
         handles = {
@@ -342,7 +301,7 @@ def _write_data(store, manifests, fields, total, chunk, fmt, work: Path, shard_f
         if name in handles:
             handles[name][start : start + len(block)] = block
 
-    blocks = _Blocks(sink, chunk)
+    blocks = _Blocks(sink, chunk, builder.digest)
     layouts = (
         {
             k: h5py.VirtualLayout(shape=(total, *shape), dtype=dt)
@@ -352,17 +311,18 @@ def _write_data(store, manifests, fields, total, chunk, fmt, work: Path, shard_f
         if virtual
         else {}
     )
-    rows, obj_all, pose_all = [], [], []
+    rows: list[ShardRow] = []
+    obj_all, pose_all = [], []
     start, pose_counter, image_counter = 0, 0, 0
     columns = (TextColumn("merge"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
     with Progress(*columns, disable=not progress, console=Console(stderr=True)) as bar:
         task = bar.add_task("", total=len(manifests))
         for m in manifests:
-            sid = m["shard_id"]
+            sid = m.shard_id
             # Reading is bound by zarr-python's per-array overhead (~2 ms an array, 13 arrays a shard):
             # neither threads nor asyncio.gather over shards sped it up measurably (1.47 s → 1.2–1.4 s).
             arrays = _read_verified(store, m)
-            n = m["datapoints"]
+            n = m.datapoints
             arrays["pose_labels"] = np.full(n, pose_counter, dtype=np.uint32)
             arrays["image_labels"] = (arrays["image_labels"].astype(np.int64) + image_counter).astype(np.uint32)
             blocks.add({k: arrays[k] for k in fields})
@@ -374,17 +334,17 @@ def _write_data(store, manifests, fields, total, chunk, fmt, work: Path, shard_f
                     source = os.path.relpath(store.local_path(shard_path(sid, "hdf5")), work)
                     layout[start : start + n] = h5py.VirtualSource(source, k, shape=(n, *fields[k][1]))
             rows.append(
-                {
-                    "shard_id": sid,
-                    "object_id": m["object_id"],
-                    "object_label": m["object_label"],
-                    "family": m.get("family"),
-                    "pose_index": m["stable_pose"]["index"],
-                    "pose_label": pose_counter,
-                    "start": start,
-                    "count": n,
-                    "arrays": {k: v["sha256"] for k, v in m["arrays"].items()},
-                }
+                ShardRow(
+                    shard_id=sid,
+                    object_id=m.object_id,
+                    object_label=m.object_label,
+                    family=m.family,
+                    pose_index=m.stable_pose.index,
+                    pose_label=pose_counter,
+                    start=start,
+                    count=n,
+                    arrays={k: v.sha256 for k, v in m.arrays.items()},
+                )
             )
             obj_all.append(arrays["obj_labels"])
             pose_all.append(arrays["pose_labels"])
@@ -393,23 +353,15 @@ def _write_data(store, manifests, fields, total, chunk, fmt, work: Path, shard_f
             image_counter += spec_images(m)
             bar.advance(task)
         blocks.finish()
-    for k, layout in layouts.items():
-        h5file.create_virtual_dataset(k, layout, fillvalue=0)
     if h5file is not None:
+        for k, layout in layouts.items():
+            h5file.create_virtual_dataset(k, layout, fillvalue=0)
         h5file.close()
-    if fmt == "zarr":
-        with warnings.catch_warnings():
-            # zarr warns that consolidated metadata is not in the v3 spec yet; it is written once, here, by design.
-            warnings.simplefilter("ignore", UserWarning)
-            zarr.consolidate_metadata(str(work / ZARR_DATA))
-    labels = {
-        "obj_labels": np.concatenate(obj_all) if obj_all else np.zeros(0, np.uint32),
-        "pose_labels": np.concatenate(pose_all) if pose_all else np.zeros(0, np.uint32),
-        "checksums": blocks.checksums,
-    }
-    return rows, labels
+    obj = np.concatenate(obj_all) if obj_all else np.zeros(0, np.uint32)
+    pose = np.concatenate(pose_all) if pose_all else np.zeros(0, np.uint32)
+    return rows, obj, pose, blocks.checksums
 
 
-def spec_images(manifest: dict[str, Any]) -> int:
+def spec_images(manifest: ShardManifest) -> int:
     """Images rendered for a shard (its image labels run 0 … images − 1)."""
-    return int(manifest["config"]["camera"]["images_per_stable_pose"])
+    return int(manifest.config["camera"]["images_per_stable_pose"])

@@ -38,7 +38,7 @@ from factory.errors import BadInput
 from factory.seeding import rng_for
 from factory.spec import JobSpec
 from factory.storage import write_file_atomic
-from workers.objects.mesh_prep import MeshError, PreparedMesh, mesh_from_bytes, prepare_mesh
+from workers.objects.mesh_prep import MeshError, PreparedMesh, concatenate, mesh_from_bytes, prepare_mesh
 from workers.objects.procedural import FAMILIES, ObjectRecipe, build_mesh, sample_recipe
 from workers.objects.stable_poses import StablePoses, compute_stable_poses
 from workers.objects.thumbnail import shaded_thumbnail
@@ -295,7 +295,7 @@ def _load_urdf(path: Path, object_id: str, root: Path) -> trimesh.Trimesh:
             parts.append(part)
     if not parts:
         raise MeshError(object_id, f"URDF has no <visual> geometry ({path})")
-    return trimesh.util.concatenate(parts)
+    return concatenate(parts)
 
 
 def _urdf_mesh_files(path: Path) -> list[Path]:
@@ -415,6 +415,7 @@ def object_sources(spec: JobSpec) -> list[ObjectSource]:
             for r in plan_catalog(o.count, spec.seed, o.families)
         ]
     if o.source == "directory":
+        assert o.path is not None  # noqa: S101 - JobSpec's validator requires objects.path for this source
         root, files = str(o.path), directory_sources(o.path)
     else:
         files = pybullet_sources()
@@ -492,6 +493,7 @@ def catalog_entry(
     item: ObjectSource, prepared: PreparedMesh, pose_count: int, mesh_file: str, spec: JobSpec
 ) -> CatalogEntry:
     """The catalog.json record of a prepared object."""
+    com_x, com_y, com_z = prepared.center_of_mass
     return CatalogEntry(
         object_id=item.object_id,
         family=item.family,
@@ -503,7 +505,7 @@ def catalog_entry(
         volume_m3=prepared.volume_m3,
         num_faces=len(prepared.mesh.faces),
         mass_kg=prepared.mass_kg,
-        center_of_mass_m=tuple(float(c) for c in prepared.center_of_mass),
+        center_of_mass_m=(float(com_x), float(com_y), float(com_z)),
         stable_pose_count=pose_count,
         params=item.params,
         repairs=prepared.repairs,

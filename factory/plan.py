@@ -17,16 +17,15 @@ from __future__ import annotations
 from collections import Counter
 from collections.abc import Iterable
 from dataclasses import asdict, dataclass
-from typing import Any
 
 import numpy as np
 
+from factory.formats import JOB_FORMAT, ObjectSourceRecord, PlanRecord
 from factory.hashing import canonical_json, sha256_hex
 from factory.objects import ObjectSource, SourceError, object_sources
 from factory.seeding import derive_seed
 from factory.spec import JobSpec
 
-PLAN_VERSION = 1
 SHARD_ID_HEX = 20
 
 
@@ -60,19 +59,21 @@ class Plan:
     config_hash: str
     objects: tuple[ObjectSource, ...]
 
-    def to_json(self) -> dict[str, Any]:
-        return {
-            "version": PLAN_VERSION,
-            "job": self.job,
-            "config_hash": self.config_hash,
-            "shard_id_rule": "sha256(['shard', config_hash, object_id, content_hash, pose_index])[:20]",
-            "shard_seed_rule": "derive_seed(job_seed, 'shard', shard_id)",
-            "objects": [asdict(o) for o in self.objects],
-        }
+    def record(self) -> PlanRecord:
+        """What ``plan.json`` holds."""
+        return PlanRecord(
+            format_version=1,
+            job=self.job,
+            config_hash=self.config_hash,
+            shard_id_rule="sha256(['shard', config_hash, object_id, content_hash, pose_index])[:20]",
+            shard_seed_rule="derive_seed(job_seed, 'shard', shard_id)",
+            objects=tuple(ObjectSourceRecord(**asdict(o)) for o in self.objects),
+        )
 
-    @classmethod
-    def from_json(cls, data: dict[str, Any]) -> Plan:
-        return cls(data["job"], data["config_hash"], tuple(ObjectSource(**o) for o in data["objects"]))
+
+def object_sources_of(plan: PlanRecord) -> tuple[ObjectSource, ...]:
+    """The planned objects of a stored plan."""
+    return tuple(ObjectSource(**o.model_dump()) for o in plan.objects)
 
 
 def duplicate_ids(ids: Iterable[str]) -> list[str]:
@@ -80,11 +81,12 @@ def duplicate_ids(ids: Iterable[str]) -> list[str]:
     return sorted(i for i, n in Counter(ids).items() if n > 1)
 
 
-def make_plan(spec: JobSpec) -> Plan:
-    """The plan of ``spec``; raises :class:`factory.objects.SourceError` if the objects cannot be listed or two
-    share an id (every later stage keys objects by id: one would be dropped and the other analysed twice)."""
+def make_plan(spec: JobSpec, format_version: int = JOB_FORMAT) -> Plan:
+    """The plan of ``spec`` in a job of ``format_version`` (job.json's: it decides the config hash, so the shard
+    ids); raises :class:`factory.objects.SourceError` if the objects cannot be listed or two share an id (every
+    later stage keys objects by id: one would be dropped and the other analysed twice)."""
     objects = tuple(object_sources(spec))
     repeated = duplicate_ids(o.object_id for o in objects)
     if repeated:
         raise SourceError(f"object ids must be unique; these name several objects: {', '.join(repeated[:10])}")
-    return Plan(spec.name, spec.config_hash(), objects)
+    return Plan(spec.name, spec.config_hash(format_version), objects)

@@ -51,7 +51,11 @@ def _view(depth: np.ndarray, mask: np.ndarray, d: PoseDatapoints, colours: list)
     crop = depth[top : top + VIEW_PX, left : left + VIEW_PX]
     seen = crop[crop > 0]
     lo, hi = (float(seen.min()), float(seen.max())) if seen.size else (0.0, 1.0)
-    image = Image.fromarray(_grey(crop, lo, hi)).convert("RGB").resize((VIEW_PX * VIEW_SCALE,) * 2, Image.NEAREST)
+    image = (
+        Image.fromarray(_grey(crop, lo, hi))
+        .convert("RGB")
+        .resize((VIEW_PX * VIEW_SCALE,) * 2, Image.Resampling.NEAREST)
+    )
     draw = ImageDraw.Draw(image)
     hp = d.arrays["hand_poses"]
     for i in range(len(d)):
@@ -75,7 +79,7 @@ def _grid(d: PoseDatapoints, colours: list, rows_max: int) -> Image.Image:
         seen = patch[patch > 0]
         lo, hi = (float(seen.min()), float(seen.max())) if seen.size else (0.0, 1.0)
         tile = Image.fromarray(_grey(patch, lo, hi)).convert("RGB")
-        tile = tile.resize((ims.shape[1] * PATCH_SCALE,) * 2, Image.NEAREST)
+        tile = tile.resize((ims.shape[1] * PATCH_SCALE,) * 2, Image.Resampling.NEAREST)
         framed = Image.new("RGB", (side, side), colours[i])
         framed.paste(tile, (2, 2))
         grid.paste(framed, ((i % GRID_COLUMNS) * side, (i // GRID_COLUMNS) * side))

@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 import torch
 from torch.utils.data import DataLoader, Sampler
+from typing_extensions import TypeIs
 
 from factory.dataset import Dataset, DatasetError
 
@@ -54,6 +55,15 @@ class BatchRequest:
 
     key: tuple[int, int, int]
     items: np.ndarray
+
+
+# Item positions in a part, as a sequence of ints or an integer array (N,).
+Items = Sequence[int] | np.ndarray
+
+
+def _is_requests(i: object) -> TypeIs[Sequence[BatchRequest]]:
+    """Whether a ``GraspDataset`` index is a list of :class:`BatchRequest` (what ``TrainBatchSampler`` yields)."""
+    return isinstance(i, (list, tuple)) and bool(i) and isinstance(i[0], BatchRequest)
 
 
 def _label_threshold(meta: dict[str, Any]) -> float:
@@ -161,7 +171,7 @@ class GraspDataset(torch.utils.data.Dataset):
         image = raw[self.fields[0]]
         image = image[:, None] if image.ndim == 3 else np.moveaxis(image, -1, 1)  # (n, C, H, W)
         quality = np.asarray(raw[self.fields[2]], dtype=np.float32)
-        data = {
+        data: dict[str, np.ndarray] = {
             "image": np.ascontiguousarray(image, dtype=np.float32),
             "pose": np.ascontiguousarray(raw[self.fields[1]][:, self.pose_columns], dtype=np.float32),
             "label": (quality > np.float32(self.threshold)).astype(np.int64),  # in float32: ε == δ is negative
@@ -176,14 +186,15 @@ class GraspDataset(torch.utils.data.Dataset):
             self._cache.popitem(last=False)
         return data
 
-    def __getitem__(self, i: int | Sequence[int] | Sequence[BatchRequest]) -> Any:
+    def __getitem__(self, i: int | Items | Sequence[BatchRequest]) -> Any:
         """Item ``i``; given a sequence of items, their collated batch (as :meth:`batch`); given a list of
         :class:`BatchRequest`, the list of their transformed batches (as :meth:`requested`)."""
-        if isinstance(i, (list, tuple)) and i and isinstance(i[0], BatchRequest):
+        if _is_requests(i):
             return self.requested(i)
-        if np.ndim(i) != 0:
-            return self.batch(i)
-        i = int(i)
+        positions = np.asarray(i)
+        if positions.ndim != 0:
+            return self.batch(positions)
+        i = int(positions)
         n = len(self.indices)
         if not -n <= i < n:
             raise IndexError(f"item {i} out of range for {n} datapoints")
@@ -194,7 +205,7 @@ class GraspDataset(torch.utils.data.Dataset):
         item["index"] = torch.tensor(g, dtype=torch.int64)
         return item
 
-    def batch(self, items: Sequence[int]) -> dict[str, torch.Tensor]:
+    def batch(self, items: Items) -> dict[str, torch.Tensor]:
         """The collated batch of ``items`` (each key stacked along a new first axis, as default_collate would).
 
         Rows are gathered chunk by chunk, each chunk touched decoded at most once for the batch. In a DataLoader
@@ -212,7 +223,7 @@ class GraspDataset(torch.utils.data.Dataset):
             out.append(_to_tensors(arrays))
         return out
 
-    def gather(self, items: Sequence[int]) -> dict[str, np.ndarray]:
+    def gather(self, items: Items) -> dict[str, np.ndarray]:
         """The batch of ``items`` as numpy arrays (the arrays behind :meth:`batch`)."""
         pos = np.asarray(items, dtype=np.int64).reshape(-1)
         n = len(self.indices)
@@ -235,7 +246,7 @@ class GraspDataset(torch.utils.data.Dataset):
         out["index"] = glob.copy()
         return out
 
-    def __getitems__(self, items: Sequence[int]) -> list[dict[str, torch.Tensor]]:
+    def __getitems__(self, items: Items) -> list[dict[str, torch.Tensor]]:
         """The items of a batch as a list (what a DataLoader with automatic batching asks for), read chunk-wise.
 
         Used by a plain ``DataLoader(dataset, batch_size=…)``: it collates them with the default collate_fn.
@@ -488,7 +499,7 @@ def _spawn_workers(num_workers: int, loader_kw: dict[str, Any]) -> None:
 def set_epoch(loader: DataLoader, epoch: int) -> None:
     """Tell a loader from :func:`make_loader` (or any loader whose sampler has set_epoch) which epoch starts."""
     for s in (loader.batch_sampler, loader.sampler):
-        if hasattr(s, "set_epoch"):
+        if s is not None and hasattr(s, "set_epoch"):
             s.set_epoch(epoch)
             return
 

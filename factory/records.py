@@ -30,7 +30,7 @@ def encode_record(mesh: trimesh.Trimesh, analysis: ObjectGrasps) -> bytes:
             return np.zeros((0, *shape), dtype=dtype)
         return np.stack([getattr(c, name) for c in p]).astype(dtype)
 
-    arrays = {
+    arrays: dict[str, Any] = {  # Any: numpy's stubs would bind a key to savez's keyword arguments
         "vertices": np.asarray(mesh.vertices, dtype=np.float64),
         "faces": np.asarray(mesh.faces, dtype=np.int64),
         "pose_transforms": analysis.poses.transforms,

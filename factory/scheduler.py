@@ -32,12 +32,13 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from factory.errors import Interrupted
+from factory.formats import JOB_FORMAT, write_record
 from factory.gripper_mesh import gripper_collision_mesh
-from factory.hashing import canonical_json
-from factory.job_output import JobMismatch, absolute_uri, read_job
-from factory.layout import JOB_FILE, PLAN_FILE, PLAN_KEYS
+from factory.job_output import JobMismatch, absolute_uri, job_record, plan_objects_json, read_job, read_plan
+from factory.layout import JOB_FILE, PLAN_FILE
 from factory.ledger import Entry, Ledger
 from factory.locking import DriverLock
+from factory.objects import ObjectSource
 from factory.plan import Plan, make_plan
 from factory.ray_connect import RayUnavailable, connect_ray
 from factory.shards import clean_temporaries
@@ -84,23 +85,29 @@ class JobResult:
 
 
 def check_output(spec: JobSpec, store: OutputStore) -> Plan:
-    """The plan, after refusing a different job already in the output (read-only; the writability probe aside)."""
-    plan = make_plan(spec)
-    gripper_collision_mesh(spec)  # a missing gripper mesh, or one that is not the spec's file, is refused here
+    """The plan, after refusing a different job already in the output (read-only; the writability probe aside).
+
+    A job already there keeps its format (job.json's ``format_version``), so its config hash and shard ids stay
+    those it was made with; a new job gets the current format.
+    """
+    fmt = JOB_FORMAT
     if store.exists(JOB_FILE):
         existing, old = read_job(store)
+        fmt = existing.format_version
         # Storage settings do not change the arrays but must not be mixed within one output either.
         layout = ("format", "compression", "compression_level", "datapoints_per_chunk")
         old_storage = {k: getattr(old.storage, k) for k in layout}
         new_storage = {k: getattr(spec.storage, k) for k in layout}
-        if existing.get("config_hash") != spec.config_hash() or old_storage != new_storage:
+        if existing.config_hash != spec.config_hash(fmt) or old_storage != new_storage:
             diffs = spec_differences(
-                {**old.data_config(), "storage": old_storage}, {**spec.data_config(), "storage": new_storage}
+                {**old.data_config(fmt), "storage": old_storage}, {**spec.data_config(fmt), "storage": new_storage}
             )
             raise JobMismatch(
-                f"{store.uri} holds job {existing.get('job')!r} with a different spec; refusing to mix them. "
+                f"{store.uri} holds job {existing.job!r} with a different spec; refusing to mix them. "
                 "Differences:\n  " + "\n  ".join(diffs)
             )
+    plan = make_plan(spec, fmt)
+    gripper_collision_mesh(spec)  # a missing gripper mesh, or one that is not the spec's file, is refused here
     store.check_writable()
     return plan
 
@@ -113,30 +120,46 @@ def prepare_output(spec: JobSpec, store: OutputStore) -> Plan:
     """
     plan = check_output(spec, store)
     if not store.exists(JOB_FILE):
-        store.write_json_atomic(
-            JOB_FILE, {"job": spec.name, "config_hash": spec.config_hash(), "spec": spec.model_dump(mode="json")}
-        )
+        write_record(store, JOB_FILE, job_record(spec))
     if not store.exists(PLAN_FILE):
-        store.write_json_atomic(PLAN_FILE, plan.to_json())
-    elif canonical_json(store.read_json(PLAN_FILE, PLAN_KEYS)["objects"]) != canonical_json(plan.to_json()["objects"]):
+        write_record(store, PLAN_FILE, plan.record())
+    elif plan_objects_json(read_plan(store)) != plan_objects_json(plan.record()):
         raise JobMismatch(
             f"{store.uri}/{PLAN_FILE} lists other objects than this spec makes (the mesh folder changed?)"
         )
     return plan
 
 
+@dataclass(frozen=True)
+class TaskBodies:
+    """The functions the driver runs as its two Ray task kinds: :func:`factory.tasks.object_task` and
+    :func:`factory.tasks.shard_task` unless a caller gives others with their signatures. The seam for fault
+    injection: a hang or an exception must happen inside a worker, where no patch of the driver's modules reaches
+    (tests/faults.py wraps the real bodies). Ray ships each by pickling it, so its module must be importable by the
+    workers or registered with ``ray.cloudpickle.register_pickle_by_value``."""
+
+    object_body: Callable[[TaskContext, ObjectSource], ObjectOutcome] = object_task
+    shard_body: Callable[[TaskContext, str, str, int, int], ShardOutcome] = shard_task
+
+
+FACTORY_BODIES = TaskBodies()
+
+
 class _Runner:
     """The scheduling loop of one job run."""
 
-    def __init__(self, spec: JobSpec, store: OutputStore, plan: Plan, ray_module, progress: bool) -> None:
+    def __init__(
+        self, spec: JobSpec, store: OutputStore, plan: Plan, ray_module, progress: bool, bodies: TaskBodies
+    ) -> None:
         self.spec, self.store, self.plan, self.ray = spec, store, plan, ray_module
         s = spec.scheduler
         self.ledger = Ledger(store, spec.name, plan.config_hash)
         cpus = int(ray_module.cluster_resources().get("CPU", 1))
         self.max_in_flight = s.max_in_flight or max(2, 2 * cpus)
         common = {"num_cpus": s.cpus_per_task, "memory": s.memory_per_task_mb * 2**20, "max_retries": 0}
-        self.object_remote = ray_module.remote(_announced(object_task)).options(**common)
-        self.shard_remote = ray_module.remote(max_calls=s.worker_max_calls)(_announced(shard_task)).options(**common)
+        self.object_remote = ray_module.remote(_announced(bodies.object_body)).options(**common)
+        shard_remote = ray_module.remote(max_calls=s.worker_max_calls)(_announced(bodies.shard_body))
+        self.shard_remote = shard_remote.options(**common)
         # Restarted by Ray if its process dies (a worker kill); what it held is then lost (see _watchdog).
         self.start_log = ray_module.remote(num_cpus=0, max_restarts=-1, max_task_retries=-1)(StartLog).remote()
         self.start_log_instance: str | None = None
@@ -151,7 +174,7 @@ class _Runner:
         )
         self.labels = {o.object_id: o.index for o in plan.objects}
         self.sources = {o.object_id: o for o in plan.objects}
-        self.inflight: dict[Any, tuple[str, str, float]] = {}  # ref -> (kind, key, submitted)
+        self.inflight: dict[Any, tuple[str, str, str]] = {}  # ref -> (kind, key, attempt token)
         self.queue_objects: list[str] = []
         self.queue_shards: list[str] = []
         self.shards_run = 0
@@ -174,7 +197,7 @@ class _Runner:
             meta = valid_shard(self.store, shard, self.spec.storage.format)
             if meta is not None:
                 entry.state, entry.reused = "done", True
-                entry.datapoints, entry.positives = meta["datapoints"], meta["labels"]["positive"]
+                entry.datapoints, entry.positives = meta.datapoints, meta.labels.positive
             else:
                 entry.state = "planned"
                 self.queue_shards.append(shard)
@@ -184,7 +207,7 @@ class _Runner:
         for source in self.plan.objects:
             entry = self.ledger.objects.setdefault(source.object_id, Entry(object_id=source.object_id))
             meta = valid_object_record(self.store, source.object_id)
-            if meta is not None and meta.get("config_hash") == self.plan.config_hash:
+            if meta is not None and meta.config_hash == self.plan.config_hash:
                 entry.state, entry.reused = "done", True
                 self._add_shards(outcome_from_record(meta))
             else:
@@ -390,8 +413,15 @@ def _deferred_sigint() -> Iterator[threading.Event]:
         signal.signal(signal.SIGINT, previous)
 
 
-def run_job(spec: JobSpec, output_uri: str, address: str | None = None, progress: bool = True) -> JobResult:
-    """Run (or resume) ``spec`` into ``output_uri``; see the module docstring.
+def run_job(
+    spec: JobSpec,
+    output_uri: str,
+    address: str | None = None,
+    progress: bool = True,
+    bodies: TaskBodies = FACTORY_BODIES,
+) -> JobResult:
+    """Run (or resume) ``spec`` into ``output_uri``; see the module docstring. ``bodies``: the task functions
+    (:class:`TaskBodies`; the factory's own by default).
 
     The driver holds the output's lock (:mod:`factory.locking`) from before it writes anything until it returns:
     a second driver on the same output is refused with :class:`factory.locking.OutputLocked`, and the temporaries
@@ -406,7 +436,7 @@ def run_job(spec: JobSpec, output_uri: str, address: str | None = None, progress
         started = False
         try:
             ray, started = connect_ray(address or spec.scheduler.address, spec.scheduler.num_cpus)
-            runner = _Runner(spec, store, plan, ray, progress)
+            runner = _Runner(spec, store, plan, ray, progress, bodies)
             runner.run()
         except KeyboardInterrupt:  # before or after the loop (Ray start-up, shutdown)
             raise JobInterrupted("interrupted (Ctrl-C)") from None

@@ -4,7 +4,6 @@ in :mod:`factory.storage`."""
 
 from __future__ import annotations
 
-import hashlib
 import io
 import json
 import os
@@ -25,6 +24,7 @@ import zarr.codecs
 from zarr.abc.store import Store
 from zarr.storage import FsspecStore, LocalStore
 
+from factory.hashing import array_digest
 from factory.layout import FORMATS, TMP_DIR, shard_path
 from factory.spec import StorageSpec
 from factory.storage import DamagedFile, OutputError, OutputStore, os_reason
@@ -43,19 +43,6 @@ def _canonical(a: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(a, dtype=a.dtype.newbyteorder("<"))
 
 
-def array_sha256(a: np.ndarray) -> str:
-    """Hex sha256 of an array's dtype, shape and C-order little-endian bytes.
-
-    Equal arrays give equal hashes whatever their memory layout or byte order; arrays that differ in dtype
-    or shape (even with the same bytes) do not.
-    """
-    c = _canonical(a)
-    h = hashlib.sha256(json.dumps({"dtype": c.dtype.str, "shape": list(c.shape)}, sort_keys=True).encode())
-    h.update(b"\0")
-    h.update(c.reshape(-1).view(np.uint8))
-    return h.hexdigest()
-
-
 @dataclass(frozen=True)
 class ArrayInfo:
     """What a manifest records about one array of a shard.
@@ -67,7 +54,7 @@ class ArrayInfo:
     dtype : str
         Little-endian numpy dtype string, e.g. ``"<f4"``, ``"|u1"``.
     sha256 : str
-        :func:`array_sha256` of the array.
+        :func:`factory.hashing.array_digest` of the array.
     nbytes : int
         Uncompressed size in bytes.
     """
@@ -81,7 +68,7 @@ class ArrayInfo:
     def of(cls, a: np.ndarray) -> ArrayInfo:
         """The record of array ``a``."""
         c = _canonical(a)
-        return cls(shape=tuple(int(d) for d in c.shape), dtype=c.dtype.str, sha256=array_sha256(c), nbytes=c.nbytes)
+        return cls(shape=tuple(int(d) for d in c.shape), dtype=c.dtype.str, sha256=array_digest(c), nbytes=c.nbytes)
 
     def to_json(self) -> dict[str, Any]:
         """A JSON-serialisable dict with keys shape, dtype, sha256, nbytes."""
@@ -221,7 +208,7 @@ def _problems(store: OutputStore, rel: str, fmt: str, expected: dict[str, ArrayI
                     problems.append(f"{where}: array {name!r} is {dtype} {shape}, expected {want.dtype} {want.shape}")
                     continue
                 try:
-                    digest = array_sha256(h[...])
+                    digest = array_digest(h[...])
                 except Exception as exc:  # any codec or I/O failure means the data is unreadable
                     problems.append(f"{where}: array {name!r} unreadable ({type(exc).__name__}: {exc})")
                     continue

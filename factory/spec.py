@@ -15,10 +15,10 @@ from __future__ import annotations
 import math
 import re
 from pathlib import Path
-from typing import Annotated, Any, Literal, get_args
+from typing import Annotated, Any, Literal, TypeVar, get_args
 
 import numpy as np
-import yaml
+import yaml  # type: ignore[import-untyped]  # PyYAML ships no types; types-PyYAML is not a dependency
 from pydantic import (
     AfterValidator,
     BaseModel,
@@ -47,10 +47,11 @@ def _ordered(value: tuple[float, float]) -> tuple[float, float]:
     return value
 
 
-def _interval(ge: float | None = None, le: float | None = None) -> Any:
-    """A closed interval ``[low, high]`` written as a two-element list, each end within [ge, le]."""
-    end = Annotated[StrictFloat, Field(ge=ge, le=le, allow_inf_nan=False)]
-    return Annotated[tuple[end, end], AfterValidator(_ordered)]
+_End = TypeVar("_End")
+# A closed interval ``[low, high]`` written as a two-element list; the type argument bounds each end, e.g.
+# ``Interval[Annotated[StrictFloat, Field(ge=0.0, le=1.0)]]``. A generic alias rather than a function returning the
+# type, so that type checkers can read the annotation.
+Interval = Annotated[tuple[_End, _End], AfterValidator(_ordered)]
 
 
 Probability = Annotated[StrictFloat, Field(ge=0.0, le=1.0)]
@@ -434,20 +435,24 @@ class CameraSpec(SpecSection):
         le=100_000,
         description="Rendered images per stable pose: 50 in DN-rel (its 6.7 M); DN HEAD's 5 gave ~1 M.",
     )
-    radius_m: _interval(ge=0.01, le=100.0) = Field((0.65, 0.75), description="Camera distance U[0.65, 0.75] m.")
-    azimuth_rad: _interval(ge=-TWO_PI, le=TWO_PI) = Field((0.0, TWO_PI), description="Azimuth U[0, 2π).")
-    polar_rad: _interval(ge=0.0, le=math.pi / 2) = Field(
+    radius_m: Interval[Annotated[StrictFloat, Field(ge=0.01, le=100.0, allow_inf_nan=False)]] = Field(
+        (0.65, 0.75), description="Camera distance U[0.65, 0.75] m."
+    )
+    azimuth_rad: Interval[Annotated[StrictFloat, Field(ge=-TWO_PI, le=TWO_PI, allow_inf_nan=False)]] = Field(
+        (0.0, TWO_PI), description="Azimuth U[0, 2π)."
+    )
+    polar_rad: Interval[Annotated[StrictFloat, Field(ge=0.0, le=math.pi / 2, allow_inf_nan=False)]] = Field(
         (0.057, 0.17),
         description="Polar tilt from the table normal, U[0.057, 0.17] rad (seed overview). DN's yaml had "
         "U[0.1°, 5°] and the RSS supplement [0.05π, 0.1π]: both expressible here.",
     )
-    roll_rad: _interval(ge=-math.pi, le=math.pi) = Field(
+    roll_rad: Interval[Annotated[StrictFloat, Field(ge=-math.pi, le=math.pi, allow_inf_nan=False)]] = Field(
         (-math.radians(0.2), math.radians(0.2)), description="Camera roll U[−0.2°, 0.2°]."
     )
-    object_offset_m: _interval(ge=-10.0, le=10.0) = Field(
+    object_offset_m: Interval[Annotated[StrictFloat, Field(ge=-10.0, le=10.0, allow_inf_nan=False)]] = Field(
         (-0.1, 0.1), description="Planar object offset, x and y each U[−0.1, 0.1] m."
     )
-    focal_px: _interval(ge=1.0, le=100_000.0) = Field(
+    focal_px: Interval[Annotated[StrictFloat, Field(ge=1.0, le=100_000.0, allow_inf_nan=False)]] = Field(
         (520.0, 530.0), description="Focal length fx = fy ~ U[520, 530] px, drawn per image."
     )
     width_px: StrictInt = Field(600, ge=8, le=8192, description="Image width (600).")
@@ -579,6 +584,18 @@ class SchedulerSpec(SpecSection):
     worker_max_calls: StrictInt = Field(50, ge=1, description="Recycle a worker process after this many tasks.")
 
 
+# The job formats whose config hash this factory computes, the one new jobs use, and the settings format 2 leaves
+# out of the hash: recorded for provenance, but no array depends on them (the facet-plane ε needs no QP tolerance
+# or regulariser, and Ferrari-Canny is a unit-force quality).
+CONFIG_HASH_FORMATS = (1, 2)
+CONFIG_HASH_FORMAT = 2
+UNUSED_BY_THE_ARRAYS = (
+    ("quality", "wrench_norm_thresh"),
+    ("quality", "wrench_regularizer"),
+    ("gripper", "force_limit_n"),
+)
+
+
 class JobSpec(SpecSection):
     """One dataset-generation job."""
 
@@ -629,19 +646,29 @@ class JobSpec(SpecSection):
         """The storage URI with '{name}' filled in."""
         return self.storage.uri.replace("{name}", self.name)
 
-    def data_config(self) -> dict[str, Any]:
+    def data_config(self, format_version: int = CONFIG_HASH_FORMAT) -> dict[str, Any]:
         """The part of the config that determines the generated arrays: everything but the job's name and
         description, where and how it runs (scheduler) and stores (storage), and the noise model unless it is
-        applied at generation."""
+        applied at generation.
+
+        ``format_version`` is the job format the hash is for (job.json's ``format_version``): format 1 (jobs
+        written before it existed) also kept the recorded-but-unused settings :data:`UNUSED_BY_THE_ARRAYS`, so its
+        outputs keep the hashes, shard ids and dataset versions they were made with.
+        """
+        if format_version not in CONFIG_HASH_FORMATS:
+            raise ValueError(f"unknown job format_version {format_version!r}; this factory reads {CONFIG_HASH_FORMATS}")
         data = self.model_dump(mode="json")
         del data["scheduler"], data["description"], data["storage"], data["name"]
         if not self.noise.at_generation:
             del data["noise"]  # then a training-time setting: it changes no stored array
+        if format_version >= 2:
+            for section, name in UNUSED_BY_THE_ARRAYS:
+                del data[section][name]
         return data
 
-    def config_hash(self) -> str:
+    def config_hash(self, format_version: int = CONFIG_HASH_FORMAT) -> str:
         """sha256 of the canonical JSON of :meth:`data_config`: equal hashes mean identical arrays."""
-        return sha256_hex(canonical_json(self.data_config()))
+        return sha256_hex(canonical_json(self.data_config(format_version)))
 
 
 class SpecError(BadInput, ValueError):

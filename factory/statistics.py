@@ -24,11 +24,13 @@ The report made from them (plots, gallery, card) is :mod:`factory.report`.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 
 from factory.dataset import Dataset, DatasetError
+from factory.formats import RepairRecord, ShardRow, dump
 from workers.objects.repairs import repair_kind
 
 DEXNET2_POSITIVE_FRACTION = 0.212  # Dex-Net 2.0 at δ = 0.002 (RSS §IV-B2; dexnet2-facts.md §7)
@@ -54,29 +56,32 @@ def fraction(part: int, whole: int) -> float | None:
 
 def dataset_threshold(ds: Dataset) -> float:
     """δ of the dataset's job config (``quality.label_threshold``; the spec default 0.002 when absent)."""
-    quality = (ds.meta.get("config") or {}).get("quality") or {}
+    quality = (ds.record.config or {}).get("quality") or {}
     return float(quality.get("label_threshold", DEXNET2_THRESHOLD))
 
 
-def shard_table(ds: Dataset) -> list[dict[str, Any]]:
+def shard_rows(ds: Dataset) -> tuple[ShardRow, ...]:
     """The shard rows, checked to tile [0, N) in order."""
-    shards = ds.meta.get("shards")
-    if not isinstance(shards, list):
-        raise DatasetError(f"{ds.root}: dataset.json has no shard table")
+    shards = ds.record.shards
     expected = 0
     for i, s in enumerate(shards):
-        if int(s["start"]) != expected or int(s["count"]) < 0:
+        if s.start != expected:
             raise DatasetError(
-                f"{ds.root}: shard row {i} ({s.get('shard_id')}) starts at {s['start']} with {s['count']} rows; "
+                f"{ds.root}: shard row {i} ({s.shard_id}) starts at {s.start} with {s.count} rows; "
                 f"expected a start of {expected} (row ranges must tile the dataset in order)"
             )
-        expected += int(s["count"])
+        expected += s.count
     if expected != ds.num_datapoints:
         raise DatasetError(f"{ds.root}: shard row ranges cover {expected} rows, dataset.json says {ds.num_datapoints}")
     return shards
 
 
-def repair_counts(repaired: dict[str, dict[str, Any]], family_of: dict[str, str]) -> dict[str, Any]:
+def shard_table(ds: Dataset) -> list[dict[str, Any]]:
+    """:func:`shard_rows` as JSON documents (for :mod:`factory.training.data`, which reads them by key)."""
+    return [dump(s) for s in shard_rows(ds)]
+
+
+def repair_counts(repaired: Mapping[str, RepairRecord], family_of: dict[str, str]) -> dict[str, Any]:
     """Objects by repair kind (remeshed, hulled, cleaned: :func:`workers.objects.repairs.repair_kind`), overall and
     per family, and the largest recorded Hausdorff distance, from dataset.json's ``repaired`` (object id → record).
     Only objects of the shard table count, under the family the shard table gives them (``family_of``)."""
@@ -86,19 +91,19 @@ def repair_counts(repaired: dict[str, dict[str, Any]], family_of: dict[str, str]
     for object_id, record in repaired.items():
         if object_id not in family_of:
             continue
-        kinds = {repair_kind(r) for r in record.get("repairs", [])}
+        kinds = {repair_kind(r) for r in record.repairs}
         # An object counts once, under the repair that changed it most.
         kind = "hulled" if "hulled" in kinds else "remeshed" if "remeshed" in kinds else "cleaned"
         totals[kind] += 1
         family = families.setdefault(family_of[object_id], {"remeshed": 0, "hulled": 0, "cleaned": 0})
         family[kind] += 1
-        distance = record.get("repair_hausdorff_m")
+        distance = record.repair_hausdorff_m
         if distance is not None:
             largest = distance if largest is None else max(largest, distance)
     return {**totals, "max_hausdorff_m": largest, "families": families}
 
 
-def _labels(eps: np.ndarray, threshold: float) -> np.ndarray:
+def positive_labels(eps: np.ndarray, threshold: float) -> np.ndarray:
     """Positive labels at the stored precision: ε > δ with δ cast to ε's dtype (as the shard tasks count)."""
     return eps > eps.dtype.type(threshold)
 
@@ -115,8 +120,8 @@ def compute_stats(ds: Dataset, threshold: float | None = None) -> dict[str, Any]
 def compute_with_blocks(ds: Dataset, threshold: float | None) -> tuple[dict[str, Any], np.ndarray]:
     """(statistics, positives per block of ``ds.chunk`` rows), in one pass over the label fields."""
     threshold = dataset_threshold(ds) if threshold is None else float(threshold)
-    shards = shard_table(ds)
-    starts = np.array([int(s["start"]) for s in shards], dtype=np.int64)
+    shards = shard_rows(ds)
+    starts = np.array([s.start for s in shards], dtype=np.int64)
     n_shards = len(shards)
     positives = np.zeros(n_shards, dtype=np.int64)
     collision_free = np.zeros(n_shards, dtype=np.int64)
@@ -130,7 +135,7 @@ def compute_with_blocks(ds: Dataset, threshold: float | None) -> tuple[dict[str,
             raise DatasetError(f"{ds.root}: fields {EPSILON_FIELD} and {COLLISION_FIELD} are not aligned")
         eps = np.asarray(eps).reshape(-1)
         shard_of = np.searchsorted(starts, np.arange(start, start + len(eps)), side="right") - 1
-        labels = _labels(eps, threshold)
+        labels = positive_labels(eps, threshold)
         block_positives.append(int(labels.sum()))
         positives += np.bincount(shard_of[labels], minlength=n_shards)
         collision_free += np.bincount(shard_of[np.asarray(cf).reshape(-1) != 0], minlength=n_shards)
@@ -148,31 +153,31 @@ def compute_with_blocks(ds: Dataset, threshold: float | None) -> tuple[dict[str,
     objects: dict[str, dict[str, Any]] = {}
     poses: dict[str, dict[str, Any]] = {}
     for i, s in enumerate(shards):
-        n, pos, cf = int(s["count"]), int(positives[i]), int(collision_free[i])
-        fam = s.get("family") or NO_FAMILY
+        n, pos, cf = s.count, int(positives[i]), int(collision_free[i])
+        fam = s.family or NO_FAMILY
         f = families.setdefault(
             fam, {"datapoints": 0, "positives": 0, "collision_free": 0, "objects": set(), "stable_poses": 0}
         )
         f["datapoints"] += n
         f["positives"] += pos
         f["collision_free"] += cf
-        f["objects"].add(s["object_id"])
+        f["objects"].add(s.object_id)
         f["stable_poses"] += 1
         o = objects.setdefault(
-            s["object_id"],
-            {"family": fam, "object_label": s.get("object_label"), "datapoints": 0, "positives": 0, "stable_poses": 0},
+            s.object_id,
+            {"family": fam, "object_label": s.object_label, "datapoints": 0, "positives": 0, "stable_poses": 0},
         )
         o["datapoints"] += n
         o["positives"] += pos
         o["stable_poses"] += 1
-        poses[str(s["pose_label"])] = {
-            "object_id": s["object_id"],
-            "pose_index": s.get("pose_index"),
+        poses[str(s.pose_label)] = {
+            "object_id": s.object_id,
+            "pose_index": s.pose_index,
             "datapoints": n,
             "positives": pos,
             "positive_fraction": fraction(pos, n),
         }
-    repairs = repair_counts(ds.meta.get("repaired") or {}, {oid: o["family"] for oid, o in objects.items()})
+    repairs = repair_counts(ds.record.repaired, {oid: o["family"] for oid, o in objects.items()})
     for name, f in families.items():
         f["objects"] = len(f["objects"])
         f["positive_fraction"] = fraction(f["positives"], f["datapoints"])
@@ -185,7 +190,7 @@ def compute_with_blocks(ds: Dataset, threshold: float | None) -> tuple[dict[str,
     total, total_pos, total_cf = ds.num_datapoints, int(positives.sum()), int(collision_free.sum())
     valid_total = total - invalid
     stats = {
-        "version_id": ds.meta.get("version_id"),
+        "version_id": ds.record.version_id,
         "threshold": threshold,
         "num_datapoints": total,
         "num_shards": n_shards,

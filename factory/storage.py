@@ -48,9 +48,9 @@ class OutputError(Refused, RuntimeError):
 
 
 class DamagedFile(CorruptDataError, OutputError, ValueError):
-    """A file that is not what the factory wrote: a record that is not JSON, not an object or without a required
-    field, or a shard that cannot be decoded or does not match its manifest. Also a ValueError, so code that treats
-    an unreadable manifest as missing keeps doing so."""
+    """A file that is not what the factory wrote: a record that does not parse as its model
+    (:class:`factory.formats.DamagedRecord`), or a shard that cannot be decoded or does not match its manifest.
+    Also a ValueError, so code that treats an unreadable manifest as missing keeps doing so."""
 
 
 def os_reason(exc: BaseException) -> str:
@@ -162,28 +162,6 @@ class OutputStore:
             write_file_atomic(path, data)
         except OSError as exc:
             raise OutputError(self.url(rel), f"cannot write: {os_reason(exc)}") from exc
-
-    def read_json(self, rel: str, keys: tuple[str, ...] = ()) -> Any:
-        """The parsed JSON document at ``rel``; with ``keys``, an object that has each of them.
-
-        Raises
-        ------
-        DamagedFile
-            Naming the file and what is wrong (not UTF-8 JSON, not an object, a missing field).
-        FileNotFoundError
-            If there is no file.
-        """
-        try:
-            data = json.loads(self.read_bytes(rel))
-        except (ValueError, UnicodeDecodeError) as exc:
-            raise DamagedFile(self.url(rel), f"damaged: not valid JSON ({exc})") from None
-        if keys:
-            if not isinstance(data, dict):
-                raise DamagedFile(self.url(rel), f"damaged: expected a JSON object, found {type(data).__name__}")
-            absent = [k for k in keys if k not in data]
-            if absent:
-                raise DamagedFile(self.url(rel), f"damaged: missing field(s) {', '.join(map(repr, absent))}")
-        return data
 
     def write_json_atomic(self, rel: str, obj: Any) -> None:
         """Write ``obj`` as JSON (sorted keys, indent 2, no NaN, trailing newline) with :meth:`write_bytes_atomic`."""

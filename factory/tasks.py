@@ -14,8 +14,18 @@ from typing import Any
 
 import numpy as np
 
+from factory.formats import (
+    ArrayRecord,
+    ObjectManifest,
+    RendererRecord,
+    ShardLabels,
+    ShardManifest,
+    ShardRef,
+    StablePoseRecord,
+    read_record,
+    write_record,
+)
 from factory.gripper_mesh import gripper_collision_mesh
-from factory.job_output import manifest_datapoints
 from factory.layout import manifest_path, record_paths, shard_path
 from factory.objects import ObjectSource, prepare_object
 from factory.plan import object_rng, shard_id, shard_seed
@@ -28,8 +38,6 @@ from workers.grasps.analysis import analyse_object
 from workers.images.datapoints import pose_datapoints
 from workers.images.rendering import DepthRenderer, make_renderer
 from workers.objects.mesh_prep import MeshError
-
-MANIFEST_VERSION = 1
 
 
 @dataclass(frozen=True)
@@ -82,15 +90,15 @@ def _node() -> dict[str, Any]:
     return {"hostname": socket.gethostname(), "pid": os.getpid(), "ray_node_id": node_id, "peak_rss_mb": peak_mb}
 
 
-def valid_object_record(store: OutputStore, object_id: str) -> dict[str, Any] | None:
+def valid_object_record(store: OutputStore, object_id: str) -> ObjectManifest | None:
     """The manifest of an object's record when the record is complete and its checksum matches, else None."""
     data_path, manifest = record_paths(object_id)
     if not store.exists(manifest) or not store.exists(data_path):
         return None
     try:
-        meta = store.read_json(manifest)
-        ok = meta.get("sha256") == record_checksum(store.read_bytes(data_path))
-    except (OSError, ValueError):
+        meta = read_record(ObjectManifest, store, manifest)
+        ok = meta.sha256 == record_checksum(store.read_bytes(data_path))
+    except (OSError, ValueError):  # a damaged manifest (DamagedRecord is a ValueError) means: redo the object
         return None
     return meta if ok else None
 
@@ -114,32 +122,33 @@ def object_task(ctx: TaskContext, source: ObjectSource) -> ObjectOutcome:
     config_hash = ctx.job_hash()
     shards = tuple((shard_id(config_hash, source.object_id, prepared.content_hash, k), k) for k in range(len(poses)))
     counts = summary(analysis, spec.quality.label_threshold)
-    store.write_json_atomic(
+    write_record(
+        store,
         manifest,
-        {
-            "version": MANIFEST_VERSION,
-            "object_id": source.object_id,
-            "family": source.family,
-            "source_path": source.source_path,
-            "content_hash": prepared.content_hash,
-            "repairs": list(prepared.repairs),
-            "repair_hausdorff_m": prepared.repair_hausdorff_m,
-            "config_hash": config_hash,
-            "sha256": record_checksum(data),
-            "shards": [{"shard_id": s, "pose_index": k} for s, k in shards],
-            "summary": counts,
-            "timings_s": {**analysis.timings_s, "total": time.perf_counter() - start},
-            "code_version": ctx.code,
-            "node": _node(),
-        },
+        ObjectManifest(
+            format_version=1,
+            object_id=source.object_id,
+            family=source.family,
+            source_path=source.source_path,
+            content_hash=prepared.content_hash,
+            repairs=tuple(prepared.repairs),
+            repair_hausdorff_m=prepared.repair_hausdorff_m,
+            config_hash=config_hash,
+            sha256=record_checksum(data),
+            shards=tuple(ShardRef(shard_id=s, pose_index=k) for s, k in shards),
+            summary=counts,
+            timings_s={**analysis.timings_s, "total": time.perf_counter() - start},
+            code_version=ctx.code,
+            node=_node(),
+        ),
     )
     return ObjectOutcome(source.object_id, prepared.content_hash, shards, summary=counts)
 
 
-def outcome_from_record(meta: dict[str, Any]) -> ObjectOutcome:
+def outcome_from_record(meta: ObjectManifest) -> ObjectOutcome:
     """The outcome of an object task that already ran, read back from its manifest."""
-    shards = tuple((s["shard_id"], s["pose_index"]) for s in meta["shards"])
-    return ObjectOutcome(meta["object_id"], meta["content_hash"], shards, summary=meta["summary"])
+    shards = tuple((s.shard_id, s.pose_index) for s in meta.shards)
+    return ObjectOutcome(meta.object_id, meta.content_hash, shards, summary=meta.summary)
 
 
 # One renderer per worker process, reused across shards: contexts are expensive and leak in some drivers.
@@ -155,16 +164,16 @@ def _renderer(spec: JobSpec) -> DepthRenderer:
     return _RENDERERS[key]
 
 
-def valid_shard(store: OutputStore, shard: str, fmt: str) -> dict[str, Any] | None:
+def valid_shard(store: OutputStore, shard: str, fmt: str) -> ShardManifest | None:
     """A shard's manifest when the shard exists and every array matches its recorded checksum, else None."""
     path = manifest_path(shard)
     if not store.exists(path):
         return None
     try:
-        meta = store.read_json(path)
-        expected = {k: ArrayInfo.from_json(v) for k, v in meta["arrays"].items()}
-        manifest_datapoints(meta, store.url(path))
-    except (OSError, ValueError, KeyError, TypeError):
+        meta = read_record(ShardManifest, store, path)
+        meta.checked_datapoints()
+        expected = {k: ArrayInfo.from_json(v.model_dump()) for k, v in meta.arrays.items()}
+    except (OSError, ValueError):  # a damaged manifest (DamagedRecord is a ValueError) means: redo the shard
         return None
     return None if verify_shard(store, shard, fmt, expected) else meta
 
@@ -175,9 +184,9 @@ def shard_task(ctx: TaskContext, object_id: str, shard: str, pose_index: int, ob
     store = OutputStore(ctx.output_uri)
     start = time.perf_counter()
     data_path, manifest_file = record_paths(object_id)
-    record_meta = store.read_json(manifest_file)
+    record_meta = read_record(ObjectManifest, store, manifest_file)
     data = store.read_bytes(data_path)
-    if record_checksum(data) != record_meta["sha256"]:
+    if record_checksum(data) != record_meta.sha256:
         raise ValueError(f"object record {data_path} does not match its manifest; `factory resume` redoes it")
     mesh, analysis = decode_record(data)
     seed = shard_seed(spec.seed, shard)
@@ -193,40 +202,39 @@ def shard_task(ctx: TaskContext, object_id: str, shard: str, pose_index: int, ob
     threshold = spec.quality.label_threshold
     positives = int((arrays["robust_ferrari_canny"] > threshold).sum())
     n = len(points)
-    store.write_json_atomic(
+    write_record(
+        store,
         manifest_path(shard),
-        {
-            "version": MANIFEST_VERSION,
-            "shard_id": shard,
-            "path": shard_path(shard, spec.storage.format),
-            "format": spec.storage.format,
-            "job": spec.name,
-            "config_hash": ctx.job_hash(),
-            "config": ctx.spec_json,
-            "code_version": ctx.code,
-            "packages": package_versions(),
-            "renderer": {"backend": renderer.backend, "vendor": renderer.vendor},
-            "seed": seed,
-            "object_id": object_id,
-            "object_label": object_label,
-            "family": record_meta.get("family"),
-            "content_hash": record_meta["content_hash"],
-            "stable_pose": {
-                "index": pose_index,
-                "probability": float(analysis.poses.probabilities[pose_index]),
-                "transform": analysis.poses.transforms[pose_index].tolist(),
-            },
-            "datapoints": n,
-            "arrays": {k: v.to_json() for k, v in infos.items()},
-            "labels": {
-                "positive": positives,
-                "collision_free": int(arrays["collision_free"].sum()),
-                "threshold": threshold,
-            },
-            "timings_s": {"render_and_cut": render_s, "total": time.perf_counter() - start},
-            "attempt": ctx.attempt,
-            "node": _node(),
-            "ray_job_id": ctx.ray_job_id,
-        },
+        ShardManifest(
+            format_version=1,
+            shard_id=shard,
+            path=shard_path(shard, spec.storage.format),
+            format=spec.storage.format,
+            job=spec.name,
+            config_hash=ctx.job_hash(),
+            config=ctx.spec_json,
+            code_version=ctx.code,
+            packages=package_versions(),
+            renderer=RendererRecord(backend=renderer.backend, vendor=renderer.vendor),
+            seed=seed,
+            object_id=object_id,
+            object_label=object_label,
+            family=record_meta.family,
+            content_hash=record_meta.content_hash,
+            stable_pose=StablePoseRecord(
+                index=pose_index,
+                probability=float(analysis.poses.probabilities[pose_index]),
+                transform=analysis.poses.transforms[pose_index].tolist(),
+            ),
+            datapoints=n,
+            arrays={k: ArrayRecord(**v.to_json()) for k, v in infos.items()},
+            labels=ShardLabels(
+                positive=positives, collision_free=int(arrays["collision_free"].sum()), threshold=threshold
+            ),
+            timings_s={"render_and_cut": render_s, "total": time.perf_counter() - start},
+            attempt=ctx.attempt,
+            node=_node(),
+            ray_job_id=ctx.ray_job_id,
+        ),
     )
     return ShardOutcome(shard, n, positives, time.perf_counter() - start)

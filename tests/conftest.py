@@ -25,6 +25,7 @@ SLOW = {
     "test_trains_on_an_imported_gqcnn_folder_and_evaluates_across_datasets",
     "test_initialisation_is_truncated_he_and_seeded",
     "test_resume_refuses_another_spec_or_dataset",
+    "test_train_batches_do_not_depend_on_workers_and_resume_mid_epoch",
 }
 
 

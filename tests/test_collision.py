@@ -191,7 +191,7 @@ def test_results_are_deterministic_and_read_only() -> None:
     second = GraspCollisionChecker(capsule, GRIPPER, COLLISION).check(T, centers, axes)
     for name in ("aligned", "collision_free", "approach_angles", "psi", "T_table_grasp"):
         np.testing.assert_array_equal(getattr(first, name), getattr(second, name))
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="assignment destination is read-only"):
         first.collision_free[0] = True
 
 

@@ -11,11 +11,12 @@ import pytest
 from click.testing import CliRunner
 
 from factory.cli import cli
-from factory.dataset import DatasetError, block_sha256, open_dataset
+from factory.dataset import DatasetError, open_dataset
 from factory.errors import EXIT_BAD_INPUT, EXIT_REFUSED
 from factory.gqcnn.export import export_gqcnn
 from factory.gqcnn.importer import import_gqcnn
 from factory.gqcnn.layout import GqcnnFormatError
+from factory.hashing import array_digest
 
 SPLIT_FILES = {"train_indices.npz", "val_indices.npz", "metadata.json"}
 # Our field name → the released Dex-Net 2.0 name an export writes (dexnet2-facts.md §5.2); all others are equal.
@@ -140,7 +141,7 @@ def test_round_trip_is_byte_identical(tiny_dataset: Path, tmp_path: Path, per_fi
     sums = json.loads((back / "checksums.json").read_text())
     assert sums["block_rows"] == per_file
     for name in imported.fields:
-        assert sums["blocks"][name] == [block_sha256(rows) for _, rows in imported.blocks(name)]
+        assert sums["blocks"][name] == [array_digest(rows) for _, rows in imported.blocks(name)]
     # The same content gives the same version; the export's own version id is kept as the parent.
     again = import_gqcnn(out, tmp_path / "again", progress=False, report=False)
     assert open_dataset(again).version == imported.version

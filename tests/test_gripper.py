@@ -58,11 +58,15 @@ def test_approach_angle_rotates_about_the_jaw_axis_by_the_right_hand_rule() -> N
 
 
 @pytest.mark.parametrize(
-    ("axes", "angles"),
-    [(np.zeros((1, 3)), np.zeros(1)), (np.ones((2, 2)), np.zeros(2)), (np.ones((2, 3)), np.zeros(3))],
+    ("axes", "angles", "reason"),
+    [
+        (np.zeros((1, 3)), np.zeros(1), "every jaw axis must be finite and non-zero"),
+        (np.ones((2, 2)), np.zeros(2), r"axes must be \(n, 3\) and approach_angles \(n,\), got \(2, 2\) and \(2,\)"),
+        (np.ones((2, 3)), np.zeros(3), r"axes must be \(n, 3\) and approach_angles \(n,\), got \(2, 3\) and \(3,\)"),
+    ],
 )
-def test_frames_refuse_bad_input(axes: np.ndarray, angles: np.ndarray) -> None:
-    with pytest.raises(ValueError):
+def test_frames_refuse_bad_input(axes: np.ndarray, angles: np.ndarray, reason: str) -> None:
+    with pytest.raises(ValueError, match=reason):
         grasp_frames(axes, angles)
 
 

@@ -50,7 +50,9 @@ def test_records_without_their_fields_are_named(job_copy: Path) -> None:
     (job_copy / "job.json").write_text('{"x": 1}')
     result = CliRunner().invoke(cli, ["resume", str(job_copy)])
     assert result.exit_code == EXIT_BAD_INPUT
-    assert "job.json: damaged: missing field(s) 'job', 'config_hash', 'spec'" in result.output
+    for field in ("job", "config_hash", "spec"):
+        assert f"{field}: Field required" in result.output
+    assert "job.json: damaged: " in result.output and "x: Extra inputs are not permitted" in result.output
 
 
 def test_bad_arguments(tmp_path: Path) -> None:
@@ -219,7 +221,7 @@ def test_merge_refuses_a_plan_that_names_an_object_twice(job_copy: Path, tmp_pat
         merge_job(str(job_copy), tmp_path / "ds", progress=False)
 
 
-def _raise_source_error(spec):
+def _raise_source_error(spec, format_version):
     from factory.objects import SourceError
 
     raise SourceError("the mesh folder moved")
@@ -294,5 +296,5 @@ def test_merge_refuses_a_shard_manifest_of_another_object(job_copy: Path, tmp_pa
     # and a record whose shard entries are not shard entries
     record = job_copy / "objects" / f"{owner}.json"
     _edit_json(record, lambda d: d.update(shards=[{"pose_index": 0}]))
-    with pytest.raises(CorruptDataError, match="a shard entry without a shard id"):
+    with pytest.raises(CorruptDataError, match=rf"objects/{owner}\.json: damaged: shards\.0\.shard_id: Field required"):
         merge_job(str(job_copy), tmp_path / "ds", progress=False)

@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 import trimesh
 
+from factory.formats import ShardManifest, read_record
 from factory.job_output import JobMismatch
 from factory.layout import manifest_path, shard_path
 from factory.scheduler import overdue, run_job
@@ -55,9 +56,9 @@ def job_arrays(out: Path) -> dict[str, dict[str, bytes]]:
     store = OutputStore(str(out))
     result = {}
     for name in store.list_dir("manifests"):
-        meta = store.read_json(f"manifests/{name}")
-        arrays = read_shard(store, meta["shard_id"], meta["format"])
-        result[meta["shard_id"]] = {k: v.tobytes() for k, v in arrays.items()}
+        meta = read_record(ShardManifest, store, f"manifests/{name}")
+        arrays = read_shard(store, meta.shard_id, meta.format)
+        result[meta.shard_id] = {k: v.tobytes() for k, v in arrays.items()}
     return result
 
 
@@ -94,10 +95,21 @@ def test_rerun_reuses_everything(clean_run) -> None:
 
 
 def test_same_arrays_without_ray_and_with_other_worker_counts(clean_run, tmp_path) -> None:
-    """Calling the task bodies directly, in another order, gives the bytes the Ray run committed."""
+    """One Ray worker at a time instead of two, and the task bodies called directly in another order, give the
+    bytes the two-worker Ray run committed."""
     _, arrays = clean_run
+    # The session's Ray has 2 CPUs: with 2 CPUs a task and one task in flight, the tasks run one at a time, on a
+    # single worker slot, where clean_run (1 CPU a task) ran two at once. Scheduler settings are not in the config
+    # hash, so the shard ids, and the bytes, must be the same.
+    serial = _spec(scheduler__cpus_per_task=2.0, scheduler__max_in_flight=1)
+    assert serial.config_hash() == _spec().config_hash()
+    result = run_job(serial, str(tmp_path / "one-worker"), progress=False)
+    assert result.ok, result.failed
+    assert result.shards_run == len(arrays)
+    assert job_arrays(tmp_path / "one-worker") == arrays
+
     spec = _spec()
-    ctx = TaskContext(spec.model_dump(mode="json"), str(tmp_path))
+    ctx = TaskContext(spec.model_dump(mode="json"), str(tmp_path / "no-ray"))
     from factory.plan import make_plan
 
     plan = make_plan(spec)
@@ -106,7 +118,7 @@ def test_same_arrays_without_ray_and_with_other_worker_counts(clean_run, tmp_pat
         label = int(outcome.object_id[1:])
         for shard, pose in reversed(outcome.shards):
             shard_task(ctx, outcome.object_id, shard, pose, label)
-    assert job_arrays(tmp_path) == arrays
+    assert job_arrays(tmp_path / "no-ray") == arrays
 
 
 def test_corrupt_and_missing_shards_are_regenerated(clean_run, tmp_path) -> None:
@@ -327,8 +339,9 @@ def test_unwritable_output_fails_before_anything_is_written(ray_session, tmp_pat
     blocker.write_text("not a directory")
     from factory.storage import OutputError
 
-    with pytest.raises(OutputError):
+    with pytest.raises(OutputError, match="not writable: Not a directory") as info:
         run_job(_spec(), str(blocker / "out"), progress=False)
+    assert str(blocker / "out") in str(info.value)
     assert blocker.read_text() == "not a directory"
 
 

@@ -104,7 +104,7 @@ def test_only_one_of_many_takers_wins_a_stale_lock(tmp_path: Path) -> None:
 def test_object_store_lock(tmp_path: Path) -> None:
     store = OutputStore("memory://locks/job")
     with DriverLock(store, "factory run", settle_s=0.01):
-        with pytest.raises(OutputLocked):
+        with pytest.raises(OutputLocked, match="in use by another driver: 'factory run' on host "):
             DriverLock(store, "factory run", settle_s=0.01).acquire()
     assert not store.exists(LOCK_FILE)
 

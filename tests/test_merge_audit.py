@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import shutil
 from pathlib import Path
 
@@ -69,14 +70,15 @@ def test_same_data_same_version_in_either_format(ray_session, tiny_job, tiny_dat
     job = tmp_path / "h5job"
     result = run_job(parse_spec({**TINY_JOB, "storage": {"format": "hdf5"}}), str(job), progress=False)
     assert result.ok
-    # the config hash differs (storage format), so compare arrays, not versions, across the two jobs
     h5 = merge_job(str(job), tmp_path / "h5ds", fmt="hdf5", progress=False)
     a, b = open_dataset(tiny_dataset), open_dataset(h5.dataset)
     assert b.meta["storage"]["virtual"] is True
     for name in a.fields:
         assert a.read(name).tobytes() == b.read(name).tobytes(), name
     again = merge_job(str(job), tmp_path / "h5ds-again", fmt="zarr", progress=False)
-    assert again.version_id == h5.version_id  # same shards → same version, whatever the dataset format
+    # Storage is not in the config hash, so the shard ids and arrays, and with them the version, are the Zarr job's:
+    # same shards → same version, whatever the job's and the dataset's format.
+    assert again.version_id == h5.version_id == a.version
     assert audit_dataset(h5.dataset).ok
     # The virtual datasets point at the shards by relative path: job and dataset can move together.
     moved = tmp_path / "moved"
@@ -109,6 +111,61 @@ def test_clean_dataset_audits_ok_and_reproduces(tiny_dataset) -> None:
     report = audit_dataset(tiny_dataset, reproduce=2)
     assert report.ok, report.render()
     assert "reproduce 2 shard(s)" in report.checks
+
+
+def test_only_reproduce_catches_altered_data_with_consistent_records(tiny_dataset, tmp_path) -> None:
+    """One depth pixel of every non-empty shard changed, and every record rewritten to match (the block checksums,
+    the shards' digests in dataset.json and in their manifests, the version id): every check of the folder passes,
+    and only regenerating a shard from its job finds the change."""
+    from factory.dataset import version_id
+    from factory.formats import write_file
+    from factory.hashing import array_digest
+    from factory.layout import CHECKSUMS_FILE, DATASET_FILE, MANIFEST_DIR
+
+    field = "depth_ims_tf_table"
+    ds_dir = _copy(tiny_dataset, tmp_path / "ds")
+    with open_dataset(ds_dir) as ds:
+        shards = ds.record.shards
+        altered = [s for s in shards if s.count]
+        # --reproduce picks shards at random; one more than the empty ones (nothing to alter there) is sure to
+        # include an altered one.
+        picks = len(shards) - len(altered) + 1
+        assert altered
+        images = zarr.open_group(str(ds_dir / "data.zarr"), mode="r+", use_consolidated=False)[field]
+        for s in altered:
+            image = np.asarray(images[s.start])
+            image[0, 0, 0] += np.float32(0.001)  # 1 mm: a plausible depth, not a corrupt one
+            images[s.start] = image
+    with open_dataset(ds_dir) as ds:
+        rows = []
+        for s in shards:  # (an empty shard's digest comes out as it was)
+            digest = array_digest(ds.read(field, s.start, s.start + s.count))
+            rows.append(s.model_copy(update={"arrays": {**s.arrays, field: digest}}))
+            manifest = ds.manifest(s.shard_id)
+            arrays = {**manifest.arrays, field: manifest.arrays[field].model_copy(update={"sha256": digest})}
+            write_file(ds_dir / MANIFEST_DIR / f"{s.shard_id}.json", manifest.model_copy(update={"arrays": arrays}))
+        checksums = ds.checksums()
+        n, block = ds.num_datapoints, checksums.block_rows
+        blocks = tuple(ds.digest(ds.read(field, b, min(b + block, n))) for b in range(0, n, block))
+        assert blocks != checksums.blocks[field]
+        write_file(
+            ds_dir / CHECKSUMS_FILE, checksums.model_copy(update={"blocks": {**checksums.blocks, field: blocks}})
+        )
+        version = version_id(ds.record.config_hash, rows, ds.record.splits)
+        write_file(ds_dir / DATASET_FILE, ds.record.model_copy(update={"shards": tuple(rows), "version_id": version}))
+
+    plain = audit_dataset(ds_dir)
+    assert plain.ok, plain.render()
+    assert CliRunner().invoke(cli, ["audit", str(ds_dir)]).exit_code == 0
+    reproduced = audit_dataset(ds_dir, reproduce=picks)
+    check = f"reproduce {picks} shard(s)"
+    assert [name for name, found in reproduced.checks.items() if found] == [check]
+    problems = reproduced.checks[check]
+    altered_ids = {s.shard_id for s in altered}
+    assert 1 <= len(problems) <= picks
+    for problem in problems:
+        found = re.fullmatch(rf"shard (\S+): '{field}' differs when regenerated", problem)
+        assert found and found[1] in altered_ids, problem
 
 
 def _chunk_files(ds_dir: Path, field: str) -> list[Path]:
@@ -193,16 +250,31 @@ def test_audit_catches_damage(tiny_dataset, tmp_path, kind, damage, check) -> No
 
 
 def test_diff_names_config_counts_and_objects(tiny_job, tiny_dataset, tmp_path) -> None:
+    """A partial merge without every shard of one object differs from the full dataset in exactly that object and
+    the counts it takes with it, under the same config."""
+    full = open_dataset(tiny_dataset)
+    shards = full.record.shards
+    victim = shards[-1].object_id
+    gone = [s for s in shards if s.object_id == victim]
     job = _copy(tiny_job, tmp_path / "job")
-    manifests = [json.loads(p.read_text()) for p in sorted((job / "manifests").glob("*.json"))]
-    victim = next(m for m in manifests if m["datapoints"] > 0)
-    (job / "manifests" / f"{victim['shard_id']}.json").unlink()
-    partial = merge_job(str(job), tmp_path / "ds", allow_partial=True, progress=False)
-    diffs = diff_datasets(open_dataset(tiny_dataset), open_dataset(partial.dataset))
-    assert any(d.startswith("datapoints:") for d in diffs["counts"])
+    for s in gone:  # without its manifest a shard is not committed: the merge leaves it out
+        (job / "manifests" / f"{s.shard_id}.json").unlink()
+    partial = open_dataset(merge_job(str(job), tmp_path / "ds", allow_partial=True, progress=False).dataset)
+    objects = len({s.object_id for s in shards})
+    diffs = diff_datasets(full, partial)
+    assert diffs["objects"] == [f"only in A (1): {victim}"]
+    assert diffs["counts"] == [
+        f"datapoints: {full.num_datapoints} → {full.num_datapoints - sum(s.count for s in gone)}",
+        f"shards: {len(shards)} → {len(shards) - len(gone)}",
+        f"objects: {objects} → {objects - 1}",
+    ]
     assert diffs["config"] == []
+    assert diff_datasets(partial, full)["objects"] == [f"only in B (1): {victim}"]
+    result = CliRunner().invoke(cli, ["diff", str(tiny_dataset), str(partial.root)])
+    assert result.exit_code == 0
+    assert f"\nobjects: \n  only in A (1): {victim}\n" in result.output and "identical data" not in result.output
     result = CliRunner().invoke(cli, ["diff", str(tiny_dataset), str(tiny_dataset)])
-    assert result.exit_code == 0 and "identical data" in result.output
+    assert result.exit_code == 0 and "identical data" in result.output and "\nobjects: same\n" in result.output
 
 
 def test_an_imported_gqcnn_dataset_audits_ok(tiny_dataset, tmp_path) -> None:

@@ -102,8 +102,11 @@ def test_objects_command_is_deterministic(nine, tmp_path) -> None:
     out, _ = nine
     again = _objects("--count", "9", "--seed", "1", "--out", str(tmp_path))
     assert again.exit_code == 0, again.output
-    assert (tmp_path / "catalog.json").read_bytes() == (out / "catalog.json").read_bytes()
-    assert (tmp_path / "meshes" / "p00004.obj").read_bytes() == (out / "meshes" / "p00004.obj").read_bytes()
+    files = sorted(p.relative_to(out) for p in out.rglob("*") if p.is_file())
+    assert files == sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*") if p.is_file())
+    assert len(files) == 1 + 9 + 1  # catalog.json, the meshes and the contact sheet: every file, byte for byte
+    for rel in files:
+        assert (tmp_path / rel).read_bytes() == (out / rel).read_bytes(), rel
 
 
 @pytest.mark.parametrize(

@@ -97,7 +97,7 @@ def test_items_match_the_arrays(synthetic):
     batch = ds[[5, 1700, 3, 1999]]  # spans chunks, out of order
     check_batch(batch, arrays, 0.003)
     np.testing.assert_array_equal(batch["index"].numpy(), train[[5, 1700, 3, 1999]])
-    with pytest.raises(IndexError):
+    with pytest.raises(IndexError, match=rf"item {len(ds)} out of range for {len(ds)} datapoints"):
         ds[len(ds)]
 
 
@@ -248,7 +248,7 @@ def test_distributed_shares(synthetic):
                 assert union == set(range(n)) and total == -(-n // replicas) * replicas  # cover, few repeats
             if replicas == 2:
                 assert total == len(union) == n and not set(shares[0]) & set(shares[1])
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"need num_replicas >= 1 and 0 <= rank < num_replicas \(got 2, 2\)"):
         ChunkShuffleSampler(ds, num_replicas=2, rank=2)
 
 

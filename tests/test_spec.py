@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 import yaml
 from click.testing import CliRunner
+from pydantic import ValidationError
 
 from factory.cli import cli
 from factory.errors import EXIT_BAD_INPUT, EXIT_NOT_FOUND
@@ -249,7 +250,7 @@ def test_config_hash_changes_with_data_fields(change: dict) -> None:
 
 def test_specs_are_immutable() -> None:
     spec = parse_spec(MINIMAL)
-    with pytest.raises(Exception):  # noqa: B017 - pydantic raises ValidationError for frozen models
+    with pytest.raises(ValidationError, match=r"width_px\n  Instance is frozen \[type=frozen_instance"):
         spec.camera.width_px = 10  # type: ignore[misc]
 
 

@@ -20,6 +20,7 @@ from PIL import Image
 from factory.cli import cli
 from factory.dataset import Dataset, open_dataset
 from factory.errors import EXIT_NOT_FOUND
+from factory.formats import RendererRecord, ShardLabels, ShardManifest, StablePoseRecord, write_file
 from factory.report.gallery import gallery_indices
 from factory.report.writer import write_report
 from factory.statistics import check_band, compute_stats, compute_with_blocks, histogram_edges
@@ -81,14 +82,19 @@ def make_dataset(
         "format_version": 1,
         "version_id": VERSION,
         "name": "synthetic",
-        "source": {"job": "synthetic", "output_uri": "file:///tmp/synthetic-out", "config_hash": "ab" * 32},
+        "source": {
+            "job": "synthetic",
+            "output_uri": "file:///tmp/synthetic-out",
+            "config_hash": "ab" * 32,
+            "plan_verified": True,
+        },
         "parent_version": None,
         "config": {"name": "synthetic", "seed": 3, "quality": {"label_threshold": threshold}},
         "num_datapoints": n,
         "fields": {k: {"dtype": str(a.dtype), "shape": list(a.shape[1:])} for k, a in arrays.items()},
         "storage": {"format": fmt, "path": "data.zarr" if fmt == "zarr" else "data.h5", "chunk": CHUNK},
         "shards": rows,
-        "splits": {"object_wise": {"train": 20, "val": 8, "train_pct": 0.8, "unit": "object"}},
+        "splits": {"object_wise": {"train": 20, "val": 8, "train_pct": 0.8, "unit": "object", "sha256": "0" * 128}},
         "missing": [],
         "quarantined": [],
         "merged_with": {"code_version": {"package": "0.1.0", "git_commit": "c" * 40, "git_dirty": False}},
@@ -96,9 +102,32 @@ def make_dataset(
     }
     (root / "dataset.json").write_text(json.dumps(meta))
     (root / "manifests").mkdir()
-    (root / "manifests" / "s0.json").write_text(
-        json.dumps({"code_version": {"package": "0.1.0", "git_commit": "d" * 40}, "packages": {"numpy": "9.9.9"}})
+    first = shards[0]
+    manifest = ShardManifest(
+        shard_id="s0",
+        path="shards/s0.zarr",
+        format="zarr",
+        job="synthetic",
+        config_hash="ab" * 32,
+        config=meta["config"],
+        code_version={"package": "0.1.0", "git_commit": "d" * 40},
+        packages={"numpy": "9.9.9"},
+        renderer=RendererRecord(backend="cpu", vendor=None),
+        seed=0,
+        object_id=first[0],
+        object_label=int(first[0][1:]) - 1,
+        family=first[1],
+        content_hash="c" * 64,
+        stable_pose=StablePoseRecord(index=0, probability=1.0, transform=np.eye(4).tolist()),
+        datapoints=len(first[3]),
+        arrays={},
+        labels=ShardLabels(positive=0, collision_free=0, threshold=threshold),
+        timings_s={},
+        attempt=1,
+        node={},
+        ray_job_id=None,
     )
+    write_file(root / "manifests" / "s0.json", manifest)
     return root
 
 
@@ -305,7 +334,8 @@ def test_stats_of_a_merged_dataset_are_consistent(tiny_dataset) -> None:
     assert h["zero"] + h["below_first_edge"] + sum(h["counts"]) + h["above_last_edge"] == s["num_datapoints"]
     # merge wrote the report into the folder before renaming it into place
     written = json.loads((tiny_dataset / "stats.json").read_text())
-    assert {k: v for k, v in written.items() if k != "band"} == json.loads(json.dumps(s))
+    assert written["format_version"] == 1
+    assert {k: v for k, v in written.items() if k not in ("band", "format_version")} == json.loads(json.dumps(s))
     assert (tiny_dataset / "gallery.png").is_file() and len(list((tiny_dataset / "plots").glob("*.png"))) == 3
     assert s["version_id"] in (tiny_dataset / "README.md").read_text()
 
@@ -385,12 +415,15 @@ def test_a_dataset_without_datapoints_merges_and_audits_clean(ray_session, tmp_p
 
 
 def test_repairs_count_only_objects_of_the_shard_table_under_its_family() -> None:
+    from factory.formats import RepairRecord
     from factory.statistics import repair_counts
 
     repaired = {
-        "a": {"family": "claimed", "repairs": ["remeshed the mesh watertight …"], "repair_hausdorff_m": 0.003},
-        "b": {"family": "bottle", "repairs": ["convex hull fallback for piece 1 of 2 …"], "repair_hausdorff_m": 0.02},
-        "c": {"family": "mug", "repairs": ["merged 3 duplicate vertices"]},
+        "a": RepairRecord(family="claimed", repairs=("remeshed the mesh watertight …",), repair_hausdorff_m=0.003),
+        "b": RepairRecord(
+            family="bottle", repairs=("convex hull fallback for piece 1 of 2 …",), repair_hausdorff_m=0.02
+        ),
+        "c": RepairRecord(family="mug", repairs=("merged 3 duplicate vertices",), repair_hausdorff_m=None),
     }
     counts = repair_counts(repaired, {"a": "can", "c": "mug"})  # b is not in the dataset (a partial merge)
     assert (counts["remeshed"], counts["hulled"], counts["cleaned"]) == (1, 0, 1)

@@ -16,10 +16,10 @@ import zarr
 
 from factory import shards
 from factory.errors import CorruptDataError
+from factory.hashing import array_digest
 from factory.layout import shard_path
 from factory.shards import (
     ArrayInfo,
-    array_sha256,
     clean_temporaries,
     read_shard,
     read_shard_attrs,
@@ -89,7 +89,7 @@ def test_realistic_shard_round_trips_byte_identical(out: OutputStore, fmt: str) 
     assert_identical(read_shard(out, "obj-0007.pose-03", fmt), arrays)
     assert read_shard_attrs(out, "obj-0007.pose-03", fmt) == ATTRS
     for name, a in arrays.items():
-        assert infos[name] == ArrayInfo(a.shape, a.dtype.str, array_sha256(a), a.nbytes)
+        assert infos[name] == ArrayInfo(a.shape, a.dtype.str, array_digest(a), a.nbytes)
     assert verify_shard(out, "obj-0007.pose-03", fmt, infos) == []
     assert out.list_dir("shards") == [".tmp", shard_path("obj-0007.pose-03", fmt).split("/")[1]]
     assert out.list_dir("shards/.tmp") == []
@@ -312,15 +312,6 @@ def test_verify_catches_damaged_hdf5(out: OutputStore, cut: str) -> None:
 # -- array records --------------------------------------------------------------------------------------------
 
 
-def test_array_sha256_is_canonical() -> None:
-    a = np.arange(24, dtype=np.float32).reshape(4, 6)
-    assert array_sha256(a) == array_sha256(np.asfortranarray(a)) == array_sha256(a.astype(">f4"))
-    assert array_sha256(a) == array_sha256(a.copy())
-    assert array_sha256(a) != array_sha256(a.reshape(6, 4))
-    assert array_sha256(a) != array_sha256(a.view(np.int32))
-    assert array_sha256(a[:0]) != array_sha256(a[:0].reshape(0, 4))
-
-
 def test_array_info_json_round_trip() -> None:
     info = ArrayInfo.of(np.zeros((3, 7), np.float32))
     assert info.shape == (3, 7) and info.dtype == "<f4" and info.nbytes == 84
@@ -349,7 +340,6 @@ def test_write_bytes_atomic_leaves_no_partial_file(monkeypatch, out: OutputStore
 def test_json_is_written_canonically(out: OutputStore) -> None:
     out.write_json_atomic("m.json", {"b": 1, "a": [1, 2]})
     assert out.read_bytes("m.json").decode() == '{\n  "a": [\n    1,\n    2\n  ],\n  "b": 1\n}\n'
-    assert out.read_json("m.json") == {"a": [1, 2], "b": 1}
     with pytest.raises(ValueError):
         out.write_json_atomic("m.json", {"x": float("inf")})
 
@@ -373,7 +363,7 @@ def test_memory_store_files(memory_url: str) -> None:
     store = OutputStore(memory_url)
     store.check_writable()
     store.write_json_atomic("manifests/x.json", {"k": 1})
-    assert store.read_json("manifests/x.json") == {"k": 1}
+    assert json.loads(store.read_bytes("manifests/x.json")) == {"k": 1}
     assert store.list_dir("manifests") == ["x.json"] and store.list_dir("nothing") == []
     assert store.url("manifests/x.json") == f"{memory_url}/manifests/x.json"
     store.remove("manifests")

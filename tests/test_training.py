@@ -16,13 +16,14 @@ from factory.cli import cli
 from factory.dataset import Dataset, save_split
 from factory.errors import EXIT_BAD_INPUT, EXIT_NOT_FOUND
 from factory.layout import DATASET_FILE
-from factory.reader import ChunkShuffleSampler, GraspDataset, TrainBatchSampler
-from factory.spec import SpecError
+from factory.reader import ChunkShuffleSampler, GraspDataset, TrainBatchSampler, iter_batches, make_train_loader
+from factory.spec import NoiseSpec, SpecError
 from factory.training import run_files as rf
 from factory.training.checkpoint import CheckpointError, load_model, read_checkpoint
 from factory.training.data import TrainingDataError, normalization
 from factory.training.loop import train
 from factory.training.spec import default_train_spec, load_train_spec
+from workers.learning.augment import Augmentation
 
 REQUIRED = ("epoch", "step", "train_loss", "val_loss", "val_accuracy", "val_auc", "val_precision", "val_recall")
 
@@ -187,6 +188,20 @@ def test_train_batches_do_not_depend_on_workers_and_resume_mid_epoch(separable_d
     tail = [r for group in sampler for r in group]
     assert [r.key for r in tail] == [r.key for r in whole[6:]]
     assert all(np.array_equal(a.items, b.items) for a, b in zip(tail, whole[6:], strict=True))
+    # Through the training loader, noise and symmetries included: the same bytes in the main process (0 workers)
+    # and from two spawned loader workers, resumed at the same batch.
+    augmented = GraspDataset(separable_dataset, "image_wise", "train", transform=Augmentation(NoiseSpec(), "d4", 9))
+    runs = []
+    for workers in (0, 2):
+        loader = make_train_loader(augmented, 64, workers, seed=9, group=4)
+        loader.sampler.set_epoch(2, 6)
+        runs.append(list(iter_batches(loader)))
+    assert len(runs[0]) == len(runs[1]) == len(tail)
+    for main, spawned, request in zip(*runs, tail, strict=True):
+        np.testing.assert_array_equal(main["index"].numpy(), data.indices[request.items])
+        assert main.keys() == spawned.keys() and all(torch.equal(main[k], spawned[k]) for k in main)
+    plain = data.batch(tail[0].items)["image"]
+    assert not torch.equal(runs[0][0]["image"], plain)  # the transform did change the images
 
 
 def test_cli_train_and_evaluate(trained, separable_dataset, tmp_path):

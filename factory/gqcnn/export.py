@@ -13,23 +13,16 @@ Nothing is pickled; the target is built under a temporary name and renamed into 
 
 from __future__ import annotations
 
-import json
 import shutil
 from collections import deque
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
-from factory.dataset import (
-    Dataset,
-    DatasetError,
-    block_sha256,
-    open_dataset,
-    partial_folder,
-    write_json,
-)
+from factory.dataset import Dataset, DatasetError, open_dataset, write_json
+from factory.dataset_builder import partial_folder
+from factory.formats import ExportedFrom, ExportedObject, ExportMetadata, dump, write_file
 from factory.gqcnn.layout import (
     CONFIG_FILE,
     DATAPOINTS_PER_FILE,
@@ -96,7 +89,7 @@ def export_gqcnn(
                 raise
         for name in ds.split_names():
             _export_split(ds, name, work, names)
-        write_json(work / METADATA_FILE, _export_metadata(ds, names))
+        write_file(work / METADATA_FILE, _export_metadata(ds, names))
         ds.close()
         work.rename(target)
     except BaseException:
@@ -106,15 +99,10 @@ def export_gqcnn(
     return target
 
 
-def _expected_checksums(ds: Dataset) -> dict[str, list[str]]:
-    path = ds.root / CHECKSUMS_FILE
-    if not path.is_file():
-        return {}
-    try:
-        sums = json.loads(path.read_text())
-    except ValueError as exc:
-        raise DatasetError(f"{path}: unreadable ({exc})") from None
-    return sums["blocks"] if int(sums.get("block_rows", -1)) == ds.chunk else {}
+def _expected_checksums(ds: Dataset) -> dict[str, tuple[str, ...]]:
+    """The recorded block digests of every field, when they are blocks of the dataset's chunks."""
+    sums = ds.checksums()  # DamagedDataset, a DatasetError, when damaged
+    return dict(sums.blocks) if sums is not None and sums.block_rows == ds.chunk else {}
 
 
 class _FileSink:
@@ -138,7 +126,7 @@ class _FileSink:
             self.in_flight.popleft().result()
 
 
-def _export_field(ds: Dataset, name: str, per_file: int, sink: _FileSink, expected: list[str] | None) -> None:
+def _export_field(ds: Dataset, name: str, per_file: int, sink: _FileSink, expected: tuple[str, ...] | None) -> None:
     """Stream one field chunk by chunk (each read once, checked) into files of ``per_file`` rows."""
     dtype, shape = np.dtype(ds.fields[name]["dtype"]), tuple(ds.fields[name]["shape"])
     rest: np.ndarray | None = None
@@ -150,7 +138,7 @@ def _export_field(ds: Dataset, name: str, per_file: int, sink: _FileSink, expect
                 f"{ds.root}: field {name!r} rows {start}–{stop} are {block.dtype} {block.shape}, but dataset.json "
                 f"declares {dtype} {shape}"
             )
-        if expected is not None and j < len(expected) and block_sha256(block) != expected[j]:
+        if expected is not None and j < len(expected) and ds.digest(block) != expected[j]:
             raise DatasetError(
                 f"{ds.root}: field {name!r} rows {start}–{stop} do not match {CHECKSUMS_FILE}; "
                 "the dataset is damaged (run `factory audit`)"
@@ -168,12 +156,13 @@ def _export_field(ds: Dataset, name: str, per_file: int, sink: _FileSink, expect
 def _export_split(ds: Dataset, name: str, work: Path, names: dict[str, str]) -> None:
     """One split as autolab_core stores it; its ``field_name`` is the grouping field's name in the export."""
     train, val = ds.split(name)
-    info = ds.meta.get("splits", {}).get(name, {})
+    info = ds.record.splits.get(name)
     unit_fields = {unit: field for field, unit in UNITS.items() if field not in RELEASED_NAMES}  # unit → ours
-    field_name = info.get("field_name") or unit_fields.get(info.get("unit"), SPLIT_FIELDS.get(name, "index"))
+    recorded = (info.field_name or unit_fields.get(info.unit)) if info is not None else None
+    field_name = recorded or SPLIT_FIELDS.get(name, "index")
     field_name = names.get(field_name, field_name)
     total = len(train) + len(val)
-    train_pct = info.get("train_pct", round(len(train) / total, 6) if total else 0.0)
+    train_pct = info.train_pct if info is not None else (round(len(train) / total, 6) if total else 0.0)
     folder = work / SPLITS_DIR / name
     folder.mkdir(parents=True)
     for part, idx in (("train", train), ("val", val)):
@@ -181,31 +170,30 @@ def _export_split(ds: Dataset, name: str, work: Path, names: dict[str, str]) -> 
     write_json(folder / METADATA_FILE, {"field_name": field_name, "train_pct": train_pct})
 
 
-def _export_metadata(ds: Dataset, names: dict[str, str]) -> dict[str, Any]:
+def _export_metadata(ds: Dataset, names: dict[str, str]) -> ExportMetadata:
     from factory.provenance import code_version
 
-    meta = ds.meta
-    return {
+    meta = ds.record
+    return ExportMetadata(
+        format_version=1,
         # Our field name → its name in tensors/, where they differ; an import maps them back by RELEASED_NAMES.
-        "renamed": {ours: theirs for ours, theirs in names.items() if ours != theirs},
-        "exported_from": {
-            "format": "grasp-factory",
-            "format_version": meta.get("format_version"),
-            "version_id": meta["version_id"],
-            "name": meta.get("name"),
-            "source": meta.get("source"),
-            "parent_version": meta.get("parent_version"),
-            "num_datapoints": ds.num_datapoints,
-            "path": str(ds.root.resolve()),
-        },
-        "exported_with": code_version(),
+        renamed={ours: theirs for ours, theirs in names.items() if ours != theirs},
+        exported_from=ExportedFrom(
+            format="grasp-factory",
+            format_version=meta.format_version,
+            version_id=meta.version_id,
+            name=meta.name,
+            source=dump(meta.source) if meta.source is not None else None,
+            parent_version=meta.parent_version,
+            num_datapoints=ds.num_datapoints,
+            path=str(ds.root.resolve()),
+        ),
+        exported_with=code_version(),
         # What the tensors cannot say, so that an import can name objects and poses again (see _pseudo_shards).
-        "objects": {
-            str(r["object_label"]): {"object_id": r.get("object_id"), "family": r.get("family")}
-            for r in meta.get("shards", [])
-            if r.get("object_label") is not None
+        objects={
+            str(r.object_label): ExportedObject(object_id=r.object_id, family=r.family)
+            for r in meta.shards
+            if r.object_label is not None
         },
-        "poses": {
-            str(r["pose_label"]): r.get("pose_index") for r in meta.get("shards", []) if r.get("pose_label") is not None
-        },
-    }
+        poses={str(r.pose_label): r.pose_index for r in meta.shards if r.pose_label is not None},
+    )

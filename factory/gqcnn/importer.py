@@ -28,9 +28,8 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
-import warnings
 import zipfile
+from collections.abc import Collection
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,13 +38,19 @@ from typing import Any
 import numpy as np
 import zarr
 
-from factory.dataset import (
-    FORMAT_VERSION,
-    block_sha256,
-    partial_folder,
-    save_split,
-    split_checksum,
-    write_json,
+from factory.dataset_builder import DatasetBuilder
+from factory.formats import (
+    DATASET_FORMAT,
+    DamagedRecord,
+    DatasetRecord,
+    ExportMetadata,
+    FieldInfo,
+    ImportSource,
+    ShardRow,
+    SplitInfo,
+    StorageInfo,
+    dump,
+    read_file,
 )
 from factory.gqcnn.layout import (
     CONFIG_FILE,
@@ -65,7 +70,7 @@ from factory.gqcnn.layout import (
     worker_count,
 )
 from factory.hashing import canonical_json, sha256_hex
-from factory.layout import CHECKSUMS_FILE, DATASET_FILE, SPLITS_DIR, ZARR_DATA
+from factory.layout import SPLITS_DIR, ZARR_DATA
 
 
 @dataclass(frozen=True)
@@ -128,7 +133,9 @@ def _tensor_files(folder: Path) -> dict[str, dict[int, tuple[str, Path]]]:
 def _ordered(folder: Path, found: dict[str, dict[int, tuple[str, Path]]]) -> dict[str, list[Path]]:
     """Files of every field as a list by index; refuses gaps, unequal file counts and mixed digit counts."""
     first = min((digits, path) for by_index in found.values() for digits, path in by_index.values())[1]
-    width = len(TENSOR_FILE.match(first.name)["index"])  # the number of digits, from the first file
+    match = TENSOR_FILE.match(first.name)
+    assert match is not None  # every file in ``found`` was found by this pattern
+    width = len(match["index"])  # the number of digits, from the first file
     count = max(len(by_index) for by_index in found.values())
     out = {}
     for name, by_index in sorted(found.items()):
@@ -277,72 +284,60 @@ def import_gqcnn(
     total = int(sum(rows))
     renamed = {f.source: f.name for f in fields if f.source != f.name}
     source_splits = _read_splits(src, total, renamed)
-    work = partial_folder(target)
-    try:
-        checksums = _write_arrays(work, fields, rows, per_file, progress, workers)
+    with DatasetBuilder(target, DATASET_FORMAT) as builder:
+        checksums = _write_arrays(builder, fields, rows, per_file, progress, workers)
         if source_splits is not None:
-            splits = {}
-            for name, (train, val, info) in source_splits.items():
-                save_split(work, name, train, val)
-                splits[name] = {"train": len(train), "val": len(val), **info, "sha256": split_checksum(train, val)}
+            splits = {
+                name: builder.store_split(name, train, val, **info)
+                for name, (train, val, info) in source_splits.items()
+            }
         else:
-            splits = _make_splits(work, seed, train_pct, {f.name for f in fields}, total)
-        (work / "manifests").mkdir()
-        split_sums = {name: [block_sha256(a) for a in _stored_split(work, name)] for name in sorted(splits)}
-        field_meta = {f.name: {"dtype": f.dtype.name, "shape": list(f.shape)} for f in fields}
-        version = sha256_hex(canonical_json({"fields": field_meta, "blocks": checksums, "splits": split_sums}))[:16]
-        source_meta = _source_metadata(src)
-        exported_from = source_meta.get("exported_from")
-        shards = _pseudo_shards(work, [f.name for f in fields], total, per_file, source_meta)
-        meta = {
-            "format_version": FORMAT_VERSION,
-            "version_id": version,
-            "name": src.resolve().name,
-            "source": {
-                "format": "gqcnn",
-                "path": str(src.resolve()),
-                "layout": layout.kind,
-                "renamed": renamed,
-                "split_seed": None if source_splits is not None else seed,
-                "exported_from": exported_from if isinstance(exported_from, dict) else None,
-            },
-            "parent_version": exported_from.get("version_id") if isinstance(exported_from, dict) else None,
-            "config": None,
-            "num_datapoints": total,
-            "fields": field_meta,
-            "storage": {"format": "zarr", "path": ZARR_DATA, "chunk": per_file, "virtual": False},
-            "shards": shards,
-            "splits": splits,
-            "missing": [],
-            "quarantined": [],
-            "imported_with": _provenance(),
-        }
-        write_json(work / CHECKSUMS_FILE, {"block_rows": per_file, "blocks": checksums})
-        write_json(work / DATASET_FILE, meta)
-        if report and REPORT_FIELDS <= set(field_meta):
-            from factory.report.writer import write_report
-
-            write_report(work)
-        work.rename(target)
-    except BaseException:
-        shutil.rmtree(work, ignore_errors=True)
-        raise
-    return target
+            splits = _make_splits(builder, seed, train_pct, {f.name for f in fields}, total)
+        builder.write_manifests(())
+        split_sums = {name: [builder.digest(a) for a in _stored_split(builder.work, name)] for name in sorted(splits)}
+        field_meta = {f.name: FieldInfo(dtype=f.dtype.name, shape=f.shape) for f in fields}
+        content = {"fields": {k: dump(v) for k, v in field_meta.items()}, "blocks": checksums, "splits": split_sums}
+        exported = _export_metadata(src)
+        exported_from = dump(exported.exported_from) if exported is not None else None
+        record = DatasetRecord(
+            format_version=DATASET_FORMAT,
+            version_id=sha256_hex(canonical_json(content))[:16],
+            name=src.resolve().name,
+            source=ImportSource(
+                format="gqcnn",
+                path=str(src.resolve()),
+                layout=layout.kind,
+                renamed=renamed,
+                split_seed=None if source_splits is not None else seed,
+                exported_from=exported_from,
+            ),
+            parent_version=exported.exported_from.version_id if exported is not None else None,
+            config=None,
+            num_datapoints=total,
+            fields=field_meta,
+            storage=StorageInfo(format="zarr", path=ZARR_DATA, chunk=per_file, virtual=False),
+            shards=tuple(_pseudo_shards(builder.work, [f.name for f in fields], total, per_file, exported)),
+            splits=splits,
+            missing=(),
+            quarantined=(),
+            imported_with=_provenance(),
+        )
+        return builder.finish(record, checksums, report=report and REPORT_FIELDS <= set(field_meta))
 
 
-def _pseudo_shards(work: Path, names: list[str], total: int, per_file: int, hints: dict[str, Any]) -> list[dict]:
+def _pseudo_shards(
+    work: Path, names: list[str], total: int, per_file: int, hints: ExportMetadata | None
+) -> list[ShardRow]:
     """One shard row per run of equal (obj_labels, pose_labels), in the shape merge writes, so that row-range
     tools (stats, the card) work: the layout records no shards, so these rows have no manifests (``pseudo``).
 
-    ``arrays`` holds the sha256 of each field's rows in the run (as a shard manifest would); object ids,
-    families and pose indices come from the source's metadata.json when an export of ours wrote them, else
+    ``arrays`` holds the digest of each field's rows in the run (as a shard manifest would); object ids,
+    families and pose indices come from the source's metadata.json when an export of ours wrote it, else
     the object id is ``label-<obj_labels>`` and the family and pose index are null.
     """
-    from factory.shards import array_sha256
+    from factory.hashing import array_digest
 
-    group = zarr.open_group(str(work / ZARR_DATA), mode="r", use_consolidated=False)
-    obj = np.asarray(group["obj_labels"][:]) if "obj_labels" in names else None
-    pose = np.asarray(group["pose_labels"][:]) if "pose_labels" in names else None
+    obj, pose = _labels(work, "obj_labels", names), _labels(work, "pose_labels", names)
     change = np.zeros(total, dtype=bool)
     change[0] = True
     for labels in (obj, pose):
@@ -352,7 +347,7 @@ def _pseudo_shards(work: Path, names: list[str], total: int, per_file: int, hint
     stops = np.append(starts[1:], total)
     hashes: list[dict[str, str]] = [{} for _ in starts]
     for name in names:  # each field read once, in chunks; a run may span chunks
-        array, run, parts = group[name], 0, []
+        array, run, parts = _stored(work, name), 0, []
         for block_start in range(0, total, per_file):
             block = np.asarray(array[block_start : min(block_start + per_file, total)])
             at = block_start
@@ -361,30 +356,41 @@ def _pseudo_shards(work: Path, names: list[str], total: int, per_file: int, hint
                 parts.append(block[at - block_start : at - block_start + take])
                 at += take
                 if at == stops[run]:
-                    hashes[run][name] = array_sha256(np.concatenate(parts) if len(parts) > 1 else parts[0])
+                    hashes[run][name] = array_digest(np.concatenate(parts) if len(parts) > 1 else parts[0])
                     run, parts = run + 1, []
-    objects = hints.get("objects") if isinstance(hints.get("objects"), dict) else {}
-    poses = hints.get("poses") if isinstance(hints.get("poses"), dict) else {}
+    objects = hints.objects if hints is not None else {}
+    poses = hints.poses if hints is not None else {}
     rows = []
     for i, (start, stop) in enumerate(zip(starts.tolist(), stops.tolist(), strict=True)):
         label = None if obj is None else int(obj[start])
         pose_label = i if pose is None else int(pose[start])
-        known = objects.get(str(label)) if isinstance(objects.get(str(label)), dict) else {}
+        known = objects.get(str(label))
+        fallback = f"label-{label}" if label is not None else "unknown"
         rows.append(
-            {
-                "shard_id": f"gqcnn-{i:06d}",
-                "pseudo": True,
-                "object_id": known.get("object_id") or (f"label-{label}" if label is not None else "unknown"),
-                "object_label": label,
-                "family": known.get("family"),
-                "pose_index": poses.get(str(pose_label)),
-                "pose_label": pose_label,
-                "start": start,
-                "count": stop - start,
-                "arrays": hashes[i],
-            }
+            ShardRow(
+                shard_id=f"gqcnn-{i:06d}",
+                pseudo=True,
+                object_id=(known.object_id if known else None) or fallback,
+                object_label=label,
+                family=known.family if known else None,
+                pose_index=poses.get(str(pose_label)),
+                pose_label=pose_label,
+                start=start,
+                count=stop - start,
+                arrays=hashes[i],
+            )
         )
     return rows
+
+
+def _stored(work: Path, name: str) -> zarr.Array:
+    """A field of the dataset being built, to read back."""
+    return zarr.open_array(str(work / ZARR_DATA / name), mode="r")
+
+
+def _labels(work: Path, name: str, names: Collection[str]) -> np.ndarray | None:
+    """A label field of the dataset being built, whole, or None when the dataset has no such field."""
+    return np.asarray(_stored(work, name)[:]) if name in names else None
 
 
 def _stored_split(root: Path, name: str) -> tuple[np.ndarray, np.ndarray]:
@@ -398,8 +404,21 @@ def _provenance() -> dict[str, Any]:
     return {"code_version": code_version(), "packages": package_versions()}
 
 
-def _source_metadata(src: Path) -> dict[str, Any]:
+def _export_metadata(src: Path) -> ExportMetadata | None:
+    """The metadata.json an export of ours wrote, or None: the layout leaves the file free-form, so another tool's
+    (or a damaged one) only means there is nothing to name objects and poses by."""
     path = src / METADATA_FILE
+    if not path.is_file():
+        return None
+    try:
+        return read_file(ExportMetadata, path)
+    except DamagedRecord:
+        return None
+
+
+def _split_metadata(folder: Path) -> dict[str, Any]:
+    """A source split's metadata.json (autolab_core's, free-form: ``field_name``, ``train_pct``), or {}."""
+    path = folder / METADATA_FILE
     try:
         meta = json.loads(path.read_text()) if path.is_file() else {}
     except ValueError:
@@ -407,23 +426,11 @@ def _source_metadata(src: Path) -> dict[str, Any]:
     return meta if isinstance(meta, dict) else {}
 
 
-def _write_arrays(work, fields, rows, per_file, progress, workers) -> dict[str, list[str]]:
-    """Copy every file into its chunk of a Zarr array (merge's codec), hashing each block; returns the checksums."""
-    from factory.merge import MERGED_CODEC
-
-    total = int(sum(rows))
-    group = zarr.open_group(str(work / ZARR_DATA), mode="w")
-    handles = {
-        f.name: group.create_array(
-            f.name,
-            shape=(total, *f.shape),
-            dtype=f.dtype,
-            chunks=(per_file, *(max(1, d) for d in f.shape)),
-            compressors=MERGED_CODEC,
-            fill_value=0,
-        )
-        for f in fields
-    }
+def _write_arrays(
+    builder: DatasetBuilder, fields: list[_Field], rows: list[int], per_file: int, progress: bool, workers: int | None
+) -> dict[str, list[str]]:
+    """Copy every file into its chunk of the dataset's Zarr arrays, digesting each block; returns the checksums."""
+    handles = builder.zarr_arrays({f.name: (f.dtype, f.shape) for f in fields}, int(sum(rows)), per_file)
     checksums = {f.name: [""] * len(rows) for f in fields}
 
     def copy(i: int) -> None:
@@ -443,7 +450,7 @@ def _write_arrays(work, fields, rows, per_file, progress, workers) -> dict[str, 
             if a.dtype.kind == "f" and not np.isfinite(a).all():
                 bad = int(np.count_nonzero(~np.isfinite(a)))
                 raise GqcnnFormatError(f"{path}: {bad} NaN or infinite value(s) in {f.name}; refusing to import them")
-            checksums[f.name][i] = block_sha256(a)
+            checksums[f.name][i] = builder.digest(a)
             handles[f.name][start : start + len(a)] = a
 
     with ThreadPoolExecutor(worker_count(workers)) as pool, progress_bar("import", progress) as bar:
@@ -456,10 +463,6 @@ def _write_arrays(work, fields, rows, per_file, progress, workers) -> dict[str, 
         except BaseException:
             pool.shutdown(wait=True, cancel_futures=True)
             raise
-    with warnings.catch_warnings():
-        # zarr warns that consolidated metadata is not in the v3 spec yet; merge writes it too.
-        warnings.simplefilter("ignore", UserWarning)
-        zarr.consolidate_metadata(str(work / ZARR_DATA))
     return checksums
 
 
@@ -497,7 +500,7 @@ def _read_splits(
         train, val = (_load_indices(folder / name / f"{p}_indices.npz", total) for p in ("train", "val"))
         if np.intersect1d(train, val).size:
             raise GqcnnFormatError(f"{folder / name}: train and val indices overlap")
-        meta = _source_metadata(folder / name)
+        meta = _split_metadata(folder / name)
         field_name = meta.get("field_name", "index")
         field_name = renamed.get(field_name, field_name) if isinstance(field_name, str) else "index"
         pct = meta.get("train_pct")
@@ -510,22 +513,12 @@ def _read_splits(
     return out
 
 
-def _make_splits(work: Path, seed: int, train_pct: float, names: set[str], total: int) -> dict[str, Any]:
-    """merge's seeded splits; those whose grouping field the source lacks are dropped rather than faked."""
-    from factory.merge import seeded_splits
-
-    group = zarr.open_group(str(work / ZARR_DATA), mode="r", use_consolidated=False)
-    placeholder = np.arange(total)
-    obj = np.asarray(group["obj_labels"][:]) if "obj_labels" in names else placeholder
-    pose = np.asarray(group["pose_labels"][:]) if "pose_labels" in names else placeholder
-    splits = seeded_splits(work, seed, obj, pose, train_pct)
-    for name, field in SPLIT_FIELDS.items():
-        if field != "index" and field not in names:
-            shutil.rmtree(work / SPLITS_DIR / name)
-            del splits[name]
-        elif name in splits:
-            splits[name]["field_name"] = field
-    return splits
+def _make_splits(
+    builder: DatasetBuilder, seed: int, train_pct: float, names: set[str], total: int
+) -> dict[str, SplitInfo]:
+    """merge's seeded splits; those whose grouping field the source lacks are not made rather than faked."""
+    obj, pose = _labels(builder.work, "obj_labels", names), _labels(builder.work, "pose_labels", names)
+    return builder.seeded_splits(seed, train_pct, total, obj, pose, field_names=SPLIT_FIELDS)
 
 
 def describe(path: str | Path) -> dict[str, Any]:

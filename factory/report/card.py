@@ -2,25 +2,19 @@
 
 from __future__ import annotations
 
-import json
-from pathlib import Path
 from typing import Any
 
 from factory.dataset import Dataset
+from factory.formats import MergeSource, RepairRecord, ShardManifest
 from factory.layout import GALLERY_FILE, PLOTS_DIR
 from factory.report.gallery import GALLERY_PER_CLASS, GALLERY_SEED, IMAGE_FIELD
 from factory.report.plots import PLOT_FILES
 from factory.statistics import DEXNET2_POSITIVE_FRACTION, DEXNET2_THRESHOLD, NO_FAMILY, num, pct
 
 
-def dataset_manifests(root: Path, ds: Dataset) -> list[dict[str, Any]]:
+def dataset_manifests(ds: Dataset) -> list[ShardManifest]:
     """The shard manifests stored with the dataset, in dataset order (files that are absent are skipped)."""
-    out = []
-    for s in ds.meta.get("shards", []):
-        path = root / "manifests" / f"{s['shard_id']}.json"
-        if path.is_file():
-            out.append(json.loads(path.read_text()))
-    return out
+    return [m for _, m in ds.manifests() if m is not None]
 
 
 def _code(code: dict[str, Any] | None) -> str:
@@ -72,13 +66,13 @@ def _listing(title: str, items: list[str], limit: int = 50) -> list[str]:
     return lines
 
 
-def _repair_lines(repaired: dict[str, dict[str, Any]], counts: dict[str, Any]) -> list[str]:
+def _repair_lines(repaired: dict[str, RepairRecord], counts: dict[str, Any]) -> list[str]:
     """The card's account of meshes whose shape a repair changed (remeshed watertight, or hulled)."""
     changed = [
-        f"`{oid}` ({r.get('family') or NO_FAMILY}): {'; '.join(r['repairs'])}; Hausdorff distance to the original "
-        f"{r['repair_hausdorff_m'] * 1000:.1f} mm"
+        f"`{oid}` ({r.family or NO_FAMILY}): {'; '.join(r.repairs)}; Hausdorff distance to the original "
+        f"{r.repair_hausdorff_m * 1000:.1f} mm"
         for oid, r in repaired.items()
-        if r.get("repair_hausdorff_m") is not None
+        if r.repair_hausdorff_m is not None
     ]
     if not changed and not counts["cleaned"]:
         return []
@@ -92,13 +86,13 @@ def _repair_lines(repaired: dict[str, dict[str, Any]], counts: dict[str, Any]) -
     return lines + _listing("Meshes whose shape a repair changed", changed)
 
 
-def dataset_card(ds: Dataset, stats: dict[str, Any], warning: str | None, manifests: list[dict[str, Any]]) -> str:
+def dataset_card(ds: Dataset, stats: dict[str, Any], warning: str | None, manifests: list[ShardManifest]) -> str:
     """The dataset card (README.md) as Markdown."""
-    meta = ds.meta
-    src = meta.get("source") or {}
+    meta = ds.record
+    src = meta.source if isinstance(meta.source, MergeSource) else None  # an import has no job
     dpo = stats["datapoints_per_object"]
     lines = [
-        f"# {meta.get('name', 'dataset')} — version `{ds.version}`",
+        f"# {meta.name if meta.name is not None else 'dataset'} — version `{ds.version}`",
         "",
         "A Dex-Net 2.0-style grasp dataset made by the grasp dataset factory. This card is generated at merge "
         "time from `dataset.json`, `stats.json` and the shard manifests.",
@@ -108,10 +102,10 @@ def dataset_card(ds: Dataset, stats: dict[str, Any], warning: str | None, manife
         "| | |",
         "|---|---|",
         f"| version id | `{ds.version}` |",
-        f"| source job | {src.get('job')} |",
-        f"| config hash | `{src.get('config_hash')}` |",
-        f"| job output | `{src.get('output_uri')}` |",
-        f"| parent version | {('`' + meta['parent_version'] + '`') if meta.get('parent_version') else 'none'} |",
+        f"| source job | {src.job if src else None} |",
+        f"| config hash | `{src.config_hash if src else None}` |",
+        f"| job output | `{src.output_uri if src else None}` |",
+        f"| parent version | {('`' + meta.parent_version + '`') if meta.parent_version else 'none'} |",
         f"| storage | {ds.format}, {ds.chunk:,} rows per block |",
         "",
         "## Counts",
@@ -125,11 +119,10 @@ def dataset_card(ds: Dataset, stats: dict[str, Any], warning: str | None, manife
         "## Splits",
         "",
     ]
-    splits = meta.get("splits") or {}
-    if splits:
+    if meta.splits:
         lines += ["| split | unit | train | val | train fraction |", "|---|---|---|---|---|"]
-        for name, s in sorted(splits.items()):
-            lines.append(f"| {name} | {s.get('unit')} | {s.get('train'):,} | {s.get('val'):,} | {s.get('train_pct')} |")
+        for name, s in sorted(meta.splits.items()):
+            lines.append(f"| {name} | {s.unit} | {s.train:,} | {s.val:,} | {s.train_pct} |")
     else:
         lines.append("none")
     lines += [
@@ -156,7 +149,7 @@ def dataset_card(ds: Dataset, stats: dict[str, Any], warning: str | None, manife
             f"| {name} | {f['objects']} | {f['stable_poses']} | {f['datapoints']:,} | {f['positives']:,} | "
             f"{pct(f['positive_fraction'])} | {pct(f['collision_free_rate'])} | {f['remeshed']} / {f['hulled']} |"
         )
-    lines += _repair_lines(meta.get("repaired") or {}, stats["repairs"])
+    lines += _repair_lines(meta.repaired, stats["repairs"])
     lines += [
         "",
         f"![robust ε histogram]({PLOTS_DIR}/{PLOT_FILES['robust_epsilon_hist']})",
@@ -171,17 +164,17 @@ def dataset_card(ds: Dataset, stats: dict[str, Any], warning: str | None, manife
         "",
         "## Configuration",
         "",
-        *_config_lines(meta.get("config") or {}),
+        *_config_lines(meta.config or {}),
         "",
         "## Provenance",
         "",
     ]
-    merged = meta.get("merged_with") or {}
-    first = manifests[0] if manifests else {}
-    codes = sorted({_code(m.get("code_version")) for m in manifests})
-    renderers = sorted({str((m.get("renderer") or {}).get("backend") or "unknown") for m in manifests})
+    merged = meta.merged_with or {}
+    first = manifests[0] if manifests else None
+    codes = sorted({_code(m.code_version) for m in manifests})
+    renderers = sorted({m.renderer.backend or "unknown" for m in manifests})
     lines += [
-        f"- shards made with: {_code(first.get('code_version')) if first else 'unknown (no manifests stored)'}"
+        f"- shards made with: {_code(first.code_version) if first else 'unknown (no manifests stored)'}"
         + (f" ({len(codes)} distinct code versions over the shards)" if len(codes) > 1 else ""),
         f"- renderer: {', '.join(renderers) if manifests else 'unknown'}",
         f"- merged with: {_code(merged.get('code_version'))}",
@@ -189,10 +182,10 @@ def dataset_card(ds: Dataset, stats: dict[str, Any], warning: str | None, manife
         "| package | shards (first manifest) | merge |",
         "|---|---|---|",
     ]
-    shard_pk, merge_pk = first.get("packages") or {}, merged.get("packages") or {}
+    shard_pk, merge_pk = (first.packages if first else {}), merged.get("packages") or {}
     for name in sorted(set(shard_pk) | set(merge_pk)):
         lines.append(f"| {name} | {shard_pk.get(name, '—')} | {merge_pk.get(name, '—')} |")
-    missing, quarantined = list(meta.get("missing") or []), list(meta.get("quarantined") or [])
+    missing, quarantined = list(meta.missing), list(meta.quarantined)
     if missing or quarantined:
         lines += ["", "## Incomplete parts"]
         lines += _listing("Missing (planned, not merged)", missing)

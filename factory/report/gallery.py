@@ -7,7 +7,7 @@ import math
 import numpy as np
 
 from factory.dataset import Dataset
-from factory.statistics import EPSILON_FIELD, _labels
+from factory.statistics import EPSILON_FIELD, positive_labels
 
 GALLERY_PER_CLASS = 32
 GALLERY_SEED = 0
@@ -28,7 +28,7 @@ def gallery_indices(
     block_n = [min(ds.chunk, ds.num_datapoints - start) for start in block_starts]
     if block_positives is None:
         block_positives = np.array(
-            [int(_labels(np.asarray(eps).reshape(-1), threshold).sum()) for _, eps in ds.blocks(EPSILON_FIELD)]
+            [int(positive_labels(np.asarray(eps).reshape(-1), threshold).sum()) for _, eps in ds.blocks(EPSILON_FIELD)]
         )
     block_pos_a, block_n_a = np.asarray(block_positives, dtype=np.int64), np.array(block_n, dtype=np.int64)
     rng = np.random.default_rng(seed)
@@ -46,7 +46,7 @@ def gallery_indices(
         }
         if not any(len(w) for w in wanted.values()):
             continue
-        labels = _labels(ds.read(EPSILON_FIELD, start, start + block_n[b]).reshape(-1), threshold)
+        labels = positive_labels(ds.read(EPSILON_FIELD, start, start + block_n[b]).reshape(-1), threshold)
         for cls, local in wanted.items():
             picked[cls].extend(int(start + i) for i in np.flatnonzero(labels == cls)[local.astype(np.int64)])
     return np.array(picked[True], dtype=np.int64), np.array(picked[False], dtype=np.int64)

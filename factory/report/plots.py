@@ -15,7 +15,7 @@ PLOT_FILES = {
 }
 
 
-def _plot_epsilon(stats: dict[str, Any], path: Path) -> None:
+def plot_epsilon(stats: dict[str, Any], path: Path) -> None:
     plt = pyplot()
     h = stats["robust_epsilon"]["histogram"]
     delta = stats["threshold"]
@@ -35,7 +35,7 @@ def _plot_epsilon(stats: dict[str, Any], path: Path) -> None:
     save_figure(fig, path)
 
 
-def _plot_families(stats: dict[str, Any], path: Path) -> None:
+def plot_families(stats: dict[str, Any], path: Path) -> None:
     plt = pyplot()
     names = list(stats["families"])
     fams = [stats["families"][n] for n in names]
@@ -64,7 +64,7 @@ def _plot_families(stats: dict[str, Any], path: Path) -> None:
     save_figure(fig, path)
 
 
-def _plot_per_object(stats: dict[str, Any], path: Path) -> None:
+def plot_per_object(stats: dict[str, Any], path: Path) -> None:
     plt = pyplot()
     objects = stats["objects"]
     fig, ax = plt.subplots(figsize=(8, 4.5))

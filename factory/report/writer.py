@@ -7,11 +7,12 @@ import io
 from pathlib import Path
 from typing import Any
 
-from factory.dataset import open_dataset, write_json
+from factory.dataset import open_dataset
+from factory.formats import StatsRecord, dump, write_file
 from factory.layout import CARD_FILE, GALLERY_FILE, PLOTS_DIR, STATS_FILE
 from factory.report.card import dataset_card, dataset_manifests
 from factory.report.gallery import gallery_image
-from factory.report.plots import PLOT_FILES, _plot_epsilon, _plot_families, _plot_per_object
+from factory.report.plots import PLOT_FILES, plot_epsilon, plot_families, plot_per_object
 from factory.statistics import DEFAULT_BAND, check_band, compute_with_blocks
 from factory.storage import write_file_atomic
 
@@ -29,14 +30,15 @@ def write_report(root: Path, band: tuple[float, float] = DEFAULT_BAND) -> dict[s
         stats["band"] = {"low": band[0], "high": band[1], "warning": warning}
         plots = root / PLOTS_DIR
         plots.mkdir(exist_ok=True)
-        _plot_epsilon(stats, plots / PLOT_FILES["robust_epsilon_hist"])
-        _plot_families(stats, plots / PLOT_FILES["positive_fraction_by_family"])
-        _plot_per_object(stats, plots / PLOT_FILES["datapoints_per_object"])
+        plot_epsilon(stats, plots / PLOT_FILES["robust_epsilon_hist"])
+        plot_families(stats, plots / PLOT_FILES["positive_fraction_by_family"])
+        plot_per_object(stats, plots / PLOT_FILES["datapoints_per_object"])
         gallery = gallery_image(ds, stats["threshold"], block_positives=block_positives)
         buffer = io.BytesIO()
         gallery.save(buffer, format="PNG")
         write_file_atomic(root / GALLERY_FILE, buffer.getvalue())
-        card = dataset_card(ds, stats, warning, dataset_manifests(root, ds))
+        card = dataset_card(ds, stats, warning, dataset_manifests(ds))
     write_file_atomic(root / CARD_FILE, card.encode("utf-8"))
-    write_json(root / STATS_FILE, stats)
-    return stats
+    record = StatsRecord.model_validate({"format_version": 1, **stats})
+    write_file(root / STATS_FILE, record)
+    return dump(record)

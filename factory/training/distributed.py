@@ -28,6 +28,7 @@ from __future__ import annotations
 import os
 import shutil
 import tempfile
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -161,7 +162,7 @@ def _fit(dataset: Path, run: Path, spec_json: dict, num_workers: int, use_gpu: b
         ) from exc
 
 
-def _refusal(failures: dict[int, BaseException]) -> BaseException | None:
+def _refusal(failures: Mapping[int, BaseException]) -> BaseException | None:
     """The lowest rank's failure when it is one of the loop's refusals (Ray Train hands back the exceptions)."""
     from factory.dataset import DatasetError
     from factory.spec import SpecError

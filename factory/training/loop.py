@@ -30,7 +30,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from factory.dataset import Dataset
 from factory.locking import folder_lock
 from factory.provenance import code_version, package_versions
-from factory.reader import GraspDataset, iter_batches, make_train_loader
+from factory.reader import GraspDataset, TrainBatchSampler, iter_batches, make_train_loader
 from factory.seeding import derive_seed, rng_for
 from factory.spec import spec_differences
 from factory.training import run_files as rf
@@ -252,12 +252,13 @@ def train(
         model.set_normalization(norm["im_mean"], norm["im_std"], norm["pose_mean"], norm["pose_std"])
         model.to(dev)
         if dev.type == "cuda":
-            model = model.to(memory_format=torch.channels_last)
+            # Module.to takes memory_format at run time; torch's overloads of it leave the keyword out.
+            model = model.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
         opt = spec.optimizer
         optimizer = torch.optim.SGD(
             model.parameters(), lr=opt.base_lr, momentum=opt.momentum, weight_decay=opt.l2_regularizer
         )
-        state = {"step": 0, "epoch": 0, "batch": 0, "best": None, "loss_sum": 0.0, "loss_count": 0}
+        state: dict[str, Any] = {"step": 0, "epoch": 0, "batch": 0, "best": None, "loss_sum": 0.0, "loss_count": 0}
         if resume:
             tensors, saved = read_checkpoint(rf.last_checkpoint(run))
             load_state(model, tensors, rf.last_checkpoint(run))
@@ -282,6 +283,7 @@ def train(
             pin_memory=dev.type == "cuda",
         )
         sampler = loader.sampler  # the TrainBatchSampler (batch_size=None: the DataLoader sees it as its sampler)
+        assert isinstance(sampler, TrainBatchSampler)  # noqa: S101 - narrows the type: make_train_loader set it
         per_epoch = sampler.batches_per_epoch
         if not (0 <= state["batch"] < per_epoch and state["step"] == state["epoch"] * per_epoch + state["batch"]):
             raise rf.RunError(
@@ -295,12 +297,12 @@ def train(
         metrics_rows = [r for r in rf.read_metrics(run) if r.get("step", 0) <= state["step"]] if world.main else []
         writer = _tensorboard(run, state["step"]) if world.main else None
         val_positions = np.arange(len(val_set))
-        last_eval: tuple[dict[str, Any], np.ndarray, np.ndarray] | None = None
 
         overhead_seconds = 0.0  # evaluations, checkpoints and plots: left out of the training rate
 
-        def evaluate(final: bool) -> dict[str, Any]:
-            nonlocal last_eval
+        def evaluate(final: bool) -> tuple[dict[str, Any], np.ndarray, np.ndarray]:
+            """The metrics, labels (n,) and robust probabilities (n,) on the validation part (a subset unless
+            ``final``)."""
             positions = val_positions
             if not final and spec.eval_max_datapoints is not None:
                 # Chunks drawn for this step alone, so that a resumed run evaluates on the same subsets.
@@ -308,9 +310,8 @@ def train(
                 chosen = sample_chunks(val_set.indices, ds.chunk, spec.eval_max_datapoints, rng)
                 positions = np.flatnonzero(np.isin(val_set.indices, chosen))
             metrics, labels, probs = evaluate_model(model, val_set, positions, spec.eval_batch_size, dev)
-            last_eval = (metrics, labels, probs)
             model.train()
-            return metrics
+            return metrics, labels, probs
 
         started = time.perf_counter()
         step_at_start = state["step"]
@@ -367,7 +368,7 @@ def train(
                     if state["step"] % eval_every == 0 or done:
                         _barrier(world)
                         if world.main:
-                            metrics = evaluate(final=done)
+                            metrics, labels, probs = evaluate(final=done)
                             row = _metrics_row(state, per_epoch, spec.batch_size, lr, metrics, world)
                             metrics_rows.append(row)
                             state["loss_sum"], state["loss_count"] = 0.0, 0
@@ -377,7 +378,7 @@ def train(
                             save_checkpoint(rf.last_checkpoint(run), model, _ckpt_state(spec, ds, state), optimizer)
                             rf.write_metrics(run, metrics_rows)
                             _log_eval(writer, row)
-                            write_plots(run, metrics_rows, last_eval[1], last_eval[2])
+                            write_plots(run, metrics_rows, labels, probs)
                         if on_checkpoint is not None:
                             on_checkpoint(rf.last_checkpoint(run) if world.main else None, row if world.main else {})
                         _barrier(world)

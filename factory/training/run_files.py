@@ -17,7 +17,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-import yaml
+import yaml  # type: ignore[import-untyped]  # PyYAML ships no types; types-PyYAML is not a dependency
 
 from factory.dataset import write_json
 from factory.errors import CorruptDataError, NotFound, Refused

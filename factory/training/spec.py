@@ -10,7 +10,7 @@ it apart from a job spec in ``jobs/``. Numbers and switches are strict: ``epochs
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, get_args
 
 from pydantic import Field, StrictBool, StrictFloat, StrictInt, ValidationError, model_validator
 
@@ -19,7 +19,7 @@ from factory.spec import NoiseSpec, SpecError, SpecSection, describe_errors, rea
 
 KIND = "train"
 SplitName = Literal["image_wise", "stable_pose_wise", "object_wise"]
-assert set(SplitName.__args__) == set(SPLIT_NAMES)  # noqa: S101 - a definition check, not input validation
+assert set(get_args(SplitName)) == set(SPLIT_NAMES)  # noqa: S101 - a definition check, not input validation
 
 
 class ModelSpec(SpecSection):

@@ -263,10 +263,10 @@ class GraspCollisionChecker:
         blocked = on_table | inside.any(axis=2) | self._object_inside_gripper(centers, rotations)
 
         free = np.zeros(m, dtype=bool)
-        for g in range(m):
-            for o in range(f):
-                if not blocked[g, o] and not self._touches_surface(rotations[g, o], centers[g], near[g, o]):
-                    free[g] = True
+        for gi in range(m):
+            for oi in range(f):
+                if not blocked[gi, oi] and not self._touches_surface(rotations[gi, oi], centers[gi], near[gi, oi]):
+                    free[gi] = True
                     break
         return free
 
@@ -277,7 +277,8 @@ class GraspCollisionChecker:
         # The object vertex in each grasp frame, then relative to the gripper as it steps back along −x.
         local = np.einsum("mfji,mj->mfi", rotations, self._object_probe - centers)
         points = local[:, :, None, :] + self._steps[:, None] * np.array([1.0, 0.0, 0.0])
-        return self._gripper_solid.contains(points.reshape(-1, 3)).reshape(points.shape[:3]).any(axis=2)
+        inside = self._gripper_solid.contains(points.reshape(-1, 3)).reshape(points.shape[:3])
+        return np.any(inside, axis=2)
 
     def _touches_surface(self, rotation: np.ndarray, center: np.ndarray, near: np.ndarray) -> bool:
         """fcl test of the path pieces marked ``near`` (p,) for one grasp centre (3,) and rotation (3, 3), metres."""

@@ -75,6 +75,13 @@ class GQCNN(nn.Module):
         Width of the pose input (1: the gripper depth).
     """
 
+    # The normalisation buffers (registered in __init__), declared so that type checkers see tensors, not the
+    # ``Tensor | Module`` of ``nn.Module.__getattr__``.
+    im_mean: torch.Tensor
+    im_std: torch.Tensor
+    pose_mean: torch.Tensor
+    pose_std: torch.Tensor
+
     def __init__(self, variant: Variant = "2017", image_size: int = 32, pose_dim: int = 1) -> None:
         super().__init__()
         if variant not in ("2017", "head"):
@@ -164,7 +171,8 @@ class GQCNN(nn.Module):
 
     def l2_penalty(self) -> torch.Tensor:
         """Σ ½‖w‖² over every weight and bias (TF ``l2_loss``), what gqcnn scales by ``train_l2_regularizer``."""
-        return 0.5 * sum(p.pow(2).sum() for p in self.parameters())
+        # A tensor start (zero, the weights' device and dtype) rather than sum's int 0 keeps the result a tensor.
+        return 0.5 * sum((p.pow(2).sum() for p in self.parameters()), self.fc5.weight.new_zeros(()))
 
     def quality(self, image: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:
         """p(robust) (N,) = softmax(logits)[:, 1]."""

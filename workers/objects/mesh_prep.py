@@ -13,7 +13,7 @@ import hashlib
 import io
 import itertools
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, cast
 
 import igl
 import manifold3d
@@ -100,12 +100,19 @@ class PreparedMesh:
     @property
     def extents_m(self) -> tuple[float, float, float]:
         """Bounding-box size along x, y, z in metres, on the 1 nm vertex grid."""
-        return tuple(round(float(e), 9) for e in self.mesh.extents)
+        x, y, z = (round(float(e), 9) for e in self.mesh.extents)
+        return x, y, z
 
     @property
     def volume_m3(self) -> float:
         """Enclosed volume in cubic metres."""
         return float(self.mesh.volume)
+
+
+def concatenate(meshes: list[trimesh.Trimesh]) -> trimesh.Trimesh:
+    """The meshes as one mesh, vertices and faces in order (``trimesh.util.concatenate``, narrowed: trimesh
+    annotates it as returning any ``Geometry``, but meshes in give a mesh out)."""
+    return cast(trimesh.Trimesh, trimesh.util.concatenate(meshes))
 
 
 def mesh_from_bytes(data: bytes, file_type: str, object_id: str) -> trimesh.Trimesh:
@@ -127,7 +134,7 @@ def mesh_from_bytes(data: bytes, file_type: str, object_id: str) -> trimesh.Trim
         meshes = [g for g in loaded.dump() if isinstance(g, trimesh.Trimesh) and len(g.faces)]
         if not meshes:
             raise MeshError(object_id, f"{file_type} file contains no mesh geometry (empty scene or unreadable)")
-        return trimesh.util.concatenate(meshes)
+        return concatenate(meshes)
     if not isinstance(loaded, trimesh.Trimesh):
         raise MeshError(object_id, f"not a mesh: the {file_type} file holds a {type(loaded).__name__}")
     return loaded
@@ -424,7 +431,7 @@ def winding_remesh(piece: trimesh.Trimesh, spacing: float) -> trimesh.Trimesh | 
         return None
     bodies = trimesh.Trimesh(level_vertices, level_faces, process=False).split(only_watertight=False)
     kept = [body for body in bodies if abs(body.volume) >= spacing**3]
-    return trimesh.util.concatenate(kept) if kept else None
+    return concatenate(kept) if kept else None
 
 
 def _grid_nodes(vertices: np.ndarray, spacing: float) -> tuple[np.ndarray, tuple[int, int, int]]:
@@ -436,7 +443,8 @@ def _grid_nodes(vertices: np.ndarray, spacing: float) -> tuple[np.ndarray, tuple
     low = vertices.min(axis=0) - 1.5 * spacing
     counts = np.floor((vertices.max(axis=0) - low) / spacing).astype(np.int64) + 3
     z, y, x = np.meshgrid(*(low[k] + spacing * np.arange(counts[k]) for k in (2, 1, 0)), indexing="ij")
-    return np.column_stack([x.ravel(), y.ravel(), z.ravel()]), tuple(int(c) for c in counts)
+    nx, ny, nz = (int(c) for c in counts)
+    return np.column_stack([x.ravel(), y.ravel(), z.ravel()]), (nx, ny, nz)
 
 
 def hausdorff_distance(a: trimesh.Trimesh, b: trimesh.Trimesh, spacing: float) -> float:

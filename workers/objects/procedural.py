@@ -51,7 +51,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, TypeAlias
 
 import manifold3d
 import numpy as np
@@ -71,7 +71,7 @@ DIGITS = 4
 BENT_TRIANGLES = 500
 SCAN_TRIANGLES = 900
 
-Solid = Manifold | trimesh.Trimesh
+Solid: TypeAlias = Manifold | trimesh.Trimesh
 
 
 @dataclass(frozen=True)
