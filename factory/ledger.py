@@ -8,9 +8,9 @@ from __future__ import annotations
 
 import time
 from dataclasses import asdict, dataclass
-from typing import Any, get_args
+from typing import get_args
 
-from factory.formats import LedgerEntry, LedgerRecord, LedgerState, LedgerTotals, dump, read_record, write_record
+from factory.formats import LedgerEntry, LedgerRecord, LedgerState, LedgerTotals, read_record, write_record
 from factory.layout import LEDGER_FILE
 from factory.storage import OutputStore
 
@@ -88,9 +88,3 @@ class Ledger:
 def read_ledger_record(store: OutputStore) -> LedgerRecord | None:
     """The last ledger snapshot of a job output, or None if there is none; DamagedRecord when it is damaged."""
     return read_record(LedgerRecord, store, LEDGER_FILE) if store.exists(LEDGER_FILE) else None
-
-
-def read_ledger(store: OutputStore) -> dict[str, Any] | None:
-    """:func:`read_ledger_record` as its JSON document (validated), for `factory status`."""
-    record = read_ledger_record(store)
-    return None if record is None else dump(record)

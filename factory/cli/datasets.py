@@ -11,7 +11,7 @@ import click
 from factory.cli.app import cli
 from factory.cli.common import JSON_OPTION, report, train_options
 from factory.cli.training import then_train, train_spec
-from factory.errors import EXIT_REFUSED, BadInput
+from factory.errors import EXIT_REFUSED
 
 
 @cli.command()
@@ -138,11 +138,8 @@ def stats(dataset: Path, as_json: bool, band: tuple[float, float], threshold: fl
     low, high = band
     if low > high:
         raise click.BadParameter(f"LOW ({low}) is above HIGH ({high})", param_hint="--band")
-    try:
-        with open_dataset(dataset) as ds:
-            result = compute_stats(ds, threshold)
-    except (KeyError, TypeError) as exc:  # until dataset.json is a typed record (issue 11)
-        raise BadInput(f"{dataset}: dataset.json is malformed (missing or bad entry {exc})") from None
+    with open_dataset(dataset) as ds:  # dataset.json is validated as it is opened
+        result = compute_stats(ds, threshold)
     click.echo(json.dumps(result, sort_keys=True, indent=2) if as_json else format_summary(result))
     warning = check_band(result, low, high)
     if warning:

@@ -121,53 +121,46 @@ def resume(uri: str, address: str | None, no_progress: bool, as_json: bool) -> N
 @click.option("--json", "as_json", is_flag=True, help="Print the ledger's totals and problems as JSON.")
 def status(uri: str, as_json: bool) -> None:
     """Show a job's progress from its ledger; works while the job runs."""
+    from factory.formats import dump
     from factory.job_output import absolute_uri
-    from factory.ledger import read_ledger
+    from factory.ledger import read_ledger_record
     from factory.locking import lock_state
     from factory.storage import OutputStore
 
     store = OutputStore(absolute_uri(uri))
-    ledger = read_ledger(store)
+    ledger = read_ledger_record(store)
     driver = lock_state(store)
     if ledger is None:
         raise NotFound(f"{uri} has no ledger.json (no job has started there)")
     problems = {
-        kind: {k: e for k, e in ledger[kind].items() if e["state"] in ("failed", "quarantined")}
+        kind: {k: e for k, e in getattr(ledger, kind).items() if e.state in ("failed", "quarantined")}
         for kind in ("objects", "shards")
     }
     if as_json:
-        click.echo(
-            json.dumps(
-                {
-                    **{
-                        k: ledger[k] for k in ("job", "config_hash", "started", "updated", "finished", "note", "totals")
-                    },
-                    "problems": problems,
-                    "driver": driver,
-                },
-                indent=2,
-            )
-        )
+        document = dump(ledger)
+        summary = {k: document[k] for k in ("job", "config_hash", "started", "updated", "finished", "note", "totals")}
+        summary["problems"] = {kind: {k: dump(e) for k, e in entries.items()} for kind, entries in problems.items()}
+        click.echo(json.dumps({**summary, "driver": driver}, indent=2))
         return
-    t = ledger["totals"]
-    elapsed = (ledger["finished"] or ledger["updated"]) - ledger["started"]
+    t = ledger.totals
+    elapsed = (ledger.finished or ledger.updated) - ledger.started
     if driver is not None and driver["alive"]:
         beat = max(time.time() - driver["heartbeat"], 0)
         state = f"running: pid {driver['pid']} on {driver['host']}, heartbeat {beat:.0f} s ago"
-    elif ledger["finished"]:
+    elif ledger.finished:
         state = "finished"
     elif driver is not None:
         state = f"stopped: its driver (pid {driver['pid']} on {driver['host']}) is gone; factory resume continues"
     else:
         state = "stopped; factory resume continues"
-    click.echo(f"job        {ledger['job']} ({state}, {elapsed:.0f} s)  config {ledger['config_hash'][:16]}…")
-    for kind in ("objects", "shards"):
-        counts = ", ".join(f"{v} {k}" for k, v in t[kind].items() if v)
-        click.echo(f"{kind:<10} {sum(t[kind].values())}: {counts or 'none'}")
-    frac = t["positives"] / max(t["datapoints"], 1)
-    click.echo(f"datapoints {t['datapoints']:,} ({frac:.1%} positive), {t['datapoints'] / max(elapsed, 1e-9):,.0f}/s")
-    if ledger["note"]:
-        click.echo(f"note       {ledger['note']}")
+    click.echo(f"job        {ledger.job} ({state}, {elapsed:.0f} s)  config {ledger.config_hash[:16]}…")
+    for kind, counts in (("objects", t.objects), ("shards", t.shards)):
+        listed = ", ".join(f"{v} {k}" for k, v in counts.items() if v)
+        click.echo(f"{kind:<10} {sum(counts.values())}: {listed or 'none'}")
+    frac = t.positives / max(t.datapoints, 1)
+    click.echo(f"datapoints {t.datapoints:,} ({frac:.1%} positive), {t.datapoints / max(elapsed, 1e-9):,.0f}/s")
+    if ledger.note:
+        click.echo(f"note       {ledger.note}")
     for kind, entries in problems.items():
         for key, e in list(entries.items())[:20]:
-            click.echo(f"{e['state']:<11} {kind[:-1]} {key}: {e['reason']}")
+            click.echo(f"{e.state:<11} {kind[:-1]} {key}: {e.reason}")
