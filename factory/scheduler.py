@@ -430,12 +430,14 @@ def run_job(
     store = OutputStore(absolute_uri(output_uri))
     check_output(spec, store)  # refusals (another job's output, a bad source) before the lock is written
     with DriverLock(store, "factory run/resume"):
-        plan = prepare_output(spec, store)
-        clean_temporaries(store)
         start = time.time()
         started = False
         try:
+            # Ray first: an unreachable or malformed address is refused before job.json and plan.json exist, so
+            # that a corrected spec is not then refused as "a different job" in an output where nothing ran.
             ray, started = connect_ray(address or spec.scheduler.address, spec.scheduler.num_cpus)
+            plan = prepare_output(spec, store)
+            clean_temporaries(store)
             runner = _Runner(spec, store, plan, ray, progress, bodies)
             runner.run()
         except KeyboardInterrupt:  # before or after the loop (Ray start-up, shutdown)

@@ -31,7 +31,7 @@ from faults import HANG_S, calls, faulty, ship_by_value
 import factory.scheduler
 from factory.cli import cli
 from factory.errors import EXIT_REFUSED, EXIT_UNAVAILABLE
-from factory.layout import LEDGER_FILE, LOCK_FILE, manifest_path, record_paths
+from factory.layout import JOB_FILE, LEDGER_FILE, LOCK_FILE, PLAN_FILE, manifest_path, record_paths
 from factory.scheduler import TaskBodies, run_job
 from factory.spec import JobSpec, parse_spec
 from factory.storage import OutputStore
@@ -252,8 +252,10 @@ def test_run_job_raises_ray_unavailable_for_an_unreachable_or_malformed_address(
         assert found[address]["message"].startswith(message), found[address]
         assert found[address]["code"] == EXIT_UNAVAILABLE
         assert found[address]["seconds"] < 30  # refused at once, not after ray.init's retries
-    # No job started there, and the output is not left locked.
+    # No job started there, nothing of one was written (a corrected spec may still use the output), and the output
+    # is not left locked.
     assert not (out / LEDGER_FILE).exists() and not (out / LOCK_FILE).exists()
+    assert not (out / JOB_FILE).exists() and not (out / PLAN_FILE).exists()
 
 
 @pytest.mark.parametrize(
