@@ -1,5 +1,11 @@
 """Joining Ray: the one this process already joined, a cluster at an address, or a new local Ray on loopback.
 
+**Which Ray (Ray's own convention).** An explicit address (``--address``, or the job spec's ``scheduler.address``)
+comes first, then the environment variable ``RAY_ADDRESS``, then a new local Ray. Ray sets ``RAY_ADDRESS`` in
+the environment of a Ray Job's entrypoint (``ray job submit``) to the GCS address of the job's cluster, so a
+submitted ``factory run`` joins that cluster with no flag instead of starting a second, single-node Ray beside
+it. Errors name the source of the address (:func:`resolve_address`).
+
 **What a local Ray listens on (Ray 2.60).** ``ray.init(_node_ip_address="127.0.0.1")`` alone does not keep Ray on
 loopback: ``ray.init`` and ``ray start`` pass the node address through ``services.resolve_ip_for_localhost``, which
 replaces 127.0.0.1 / localhost / ::1 by the machine's routable address on purpose, unless
@@ -56,6 +62,7 @@ from factory.errors import Unavailable
 
 CONNECT_TIMEOUT_S = 10.0  # to reach a cluster's address before Ray is asked to join it
 LOOPBACK = "127.0.0.1"
+ADDRESS_ENV = "RAY_ADDRESS"  # Ray's own variable: set by Ray inside a Ray Job, or by the user
 
 logger = logging.getLogger(__name__)
 
@@ -64,21 +71,41 @@ class RayUnavailable(Unavailable, RuntimeError):
     """Ray could not be started or reached; the message names the address."""
 
 
-def check_reachable(address: str) -> None:
+def resolve_address(address: str | None) -> tuple[str | None, str]:
+    """(the address to join, where it came from): ``address`` when given (source ``"address"``), else a non-empty
+    ``RAY_ADDRESS`` (source ``"RAY_ADDRESS"``), else (None, ``"local"``): start a local Ray."""
+    if address:
+        return address, "address"
+    from_env = os.environ.get(ADDRESS_ENV, "").strip()
+    if from_env:
+        return from_env, ADDRESS_ENV
+    return None, "local"
+
+
+def _named(address: str, source: str) -> str:
+    """How errors name an address: quoted, with the variable it came from when it was not given explicitly."""
+    return f"{address!r}" + (f" (from {source})" if source == ADDRESS_ENV else "")
+
+
+def check_reachable(address: str, source: str = "address") -> None:
     """Refuse at once a ``host:port`` or ``ray://host:port`` where nothing listens: ``ray.init`` would retry for
-    about a quarter of an hour. ``auto`` (and any other form) is left to Ray, which fails quickly."""
+    about a quarter of an hour. ``auto`` (and any other form) is left to Ray, which fails quickly. ``source``
+    (see :func:`resolve_address`) is named in the error."""
     target = address.removeprefix("ray://")
     if (target == address and "://" in address) or ":" not in target:
         return
     host, _, port = target.rpartition(":")
     if not port.isdigit() or not host:
-        raise RayUnavailable(f"{address!r} is not a Ray address: expected auto, ray://host:10001 or host:port")
+        raise RayUnavailable(
+            f"{_named(address, source)} is not a Ray address: expected auto, ray://host:10001 or host:port"
+        )
     try:
         with socket.create_connection((host.strip("[]"), int(port)), timeout=CONNECT_TIMEOUT_S):
             pass
     except OSError as exc:
         raise RayUnavailable(
-            f"cannot join the Ray cluster at {address!r}: nothing answers at {host}:{port} ({exc.strerror or exc})"
+            f"cannot join the Ray cluster at {_named(address, source)}: "
+            f"nothing answers at {host}:{port} ({exc.strerror or exc})"
         ) from None
 
 
@@ -141,21 +168,23 @@ def _reason(exc: BaseException) -> str:
 
 
 def connect_ray(address: str | None, num_cpus: int | None):
-    """(the ray module, whether this call started Ray). Reuses a Ray this process already joined; with ``address``
-    joins that cluster (checked reachable first); else starts a new in-process Ray with ``num_cpus`` (None: all),
-    never one a `ray start` left registered, serving only the loopback interface, token authentication on.
+    """(the ray module, whether this call started or joined Ray: the caller shuts it down). Reuses a Ray this
+    process already joined; joins the cluster at ``address``, or else at ``RAY_ADDRESS`` (checked reachable
+    first; :func:`resolve_address`); else starts a new in-process Ray with ``num_cpus`` (None: all), never one a
+    `ray start` left registered, serving only the loopback interface, token authentication on.
     Raises :class:`RayUnavailable`."""
     import ray
 
     if ray.is_initialized():
         return ray, False
     kwargs: dict[str, Any] = {"log_to_driver": False, "configure_logging": False}
+    address, source = resolve_address(address)
     if address:
-        check_reachable(address)
+        check_reachable(address, source)
         try:
             ray.init(address=address, **kwargs)
         except (ConnectionError, RuntimeError, ValueError, ray.exceptions.AuthenticationError) as exc:
-            raise RayUnavailable(f"cannot join the Ray cluster at {address!r}: {_reason(exc)}") from None
+            raise RayUnavailable(f"cannot join the Ray cluster at {_named(address, source)}: {_reason(exc)}") from None
         return ray, True
     try:
         private_token_file()

@@ -2,11 +2,30 @@
 # Sets up a fresh machine for the grasp dataset factory: system packages, a virtual environment in
 # .venv, the project (editable) and its dependencies, including the two traps of
 # dependency-notes.md (pyrender's PyOpenGL pin; torch==2.13.0, the CPU build).
+#
+# Every dependency comes from requirements.lock (exact versions and sha256 hashes of the base install and all
+# extras), so a workstation, the image and every node of a cluster get the same Ray and the same libraries.
+# `bash scripts/setup.sh --lock` regenerates it from pyproject.toml (pip-tools, in a throw-away environment) against
+# the configured package index: run it after editing the dependencies, and commit the result.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 PYTHON=${PYTHON:-python3}
 VENV=${VENV:-.venv}
+LOCK=requirements.lock
+PIP_TOOLS="pip-tools==7.7.0"
+
+if [ "${1:-}" = "--lock" ]; then
+  tools=$(mktemp -d)
+  trap 'rm -rf "$tools"' EXIT
+  "$PYTHON" -m venv "$tools"
+  "$tools/bin/python" -m pip --disable-pip-version-check -q install "$PIP_TOOLS"
+  # --strip-extras: every package on a line of its own; --allow-unsafe: setuptools (a dependency of some) is locked too.
+  CUSTOM_COMPILE_COMMAND="bash scripts/setup.sh --lock" "$tools/bin/pip-compile" --quiet --all-extras \
+    --generate-hashes --strip-extras --allow-unsafe --no-emit-index-url --no-emit-find-links -o "$LOCK" pyproject.toml
+  echo "setup: wrote $LOCK"
+  exit 0
+fi
 
 need_apt=()
 # libosmesa6: pyrender's CPU off-screen renderer; libegl1, libegl-mesa0, libgbm1, libgl1-mesa-dri: the EGL path
@@ -27,10 +46,13 @@ if [ ! -x "$VENV/bin/python" ]; then
 fi
 PIP=("$VENV/bin/python" -m pip --disable-pip-version-check -q)
 "${PIP[@]}" install --upgrade "pip>=24"
-echo "setup: installing the project and its dependencies"
-"${PIP[@]}" install -e ".[dev,pybullet]"  # pybullet: the tests read its real random_urdfs
-# pyrender last, without its dependencies, then the PyOpenGL that works with OSMesa and EGL.
+echo "setup: installing the dependencies from $LOCK, then the project"
+# All extras (dev, pybullet: the tests read its real random_urdfs; objectstore; render: the PyOpenGL that works
+# with OSMesa and EGL). --require-hashes: a package missing from the lock, or a file other than the locked one,
+# is an error rather than a silent download.
+"${PIP[@]}" install --require-hashes -r "$LOCK"
+"${PIP[@]}" install --no-deps -e .
+# pyrender last, without its dependencies (they are in the lock: the render extra).
 "${PIP[@]}" install --no-deps "pyrender==0.1.45"
-"${PIP[@]}" install "PyOpenGL==3.1.10" freetype-py imageio "pyglet<2" six
 touch "$VENV/.installed"
 echo "setup: done ($VENV)"

@@ -71,7 +71,10 @@ def run_generation(spec: JobSpec, out: str, address: str | None, progress: bool,
 @cli.command()
 @click.argument("job", required=False)
 @click.option("--out", "out", help="Output URI: a folder or an fsspec URL (default: the spec's storage.uri).")
-@click.option("--address", help="Ray cluster to join: auto, ray://host:10001 or host:port (default: local Ray).")
+@click.option(
+    "--address",
+    help="Ray cluster to join: auto, ray://host:10001 or host:port (default: $RAY_ADDRESS, else a local Ray).",
+)
 @click.option("--dataset", "dataset_dir", type=click.Path(path_type=Path), help="Then merge into this dataset folder.")
 @train_options
 @click.option("--no-progress", is_flag=True, help="Do not show the progress bar.")
@@ -107,7 +110,7 @@ def job_spec(uri: str) -> JobSpec:
 
 @cli.command()
 @click.argument("uri")
-@click.option("--address", help="Ray cluster to join (default: local Ray).")
+@click.option("--address", help="Ray cluster to join (default: $RAY_ADDRESS, else a local Ray).")
 @click.option("--no-progress", is_flag=True, help="Do not show the progress bar.")
 @JSON_OPTION
 def resume(uri: str, address: str | None, no_progress: bool, as_json: bool) -> None:

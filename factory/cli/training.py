@@ -101,7 +101,12 @@ def train_run(
 @click.option("--device", type=DEVICE, default="cpu", show_default=True, help="cuda: bf16 autocast, channels-last.")
 @click.option("--resume", is_flag=True, help="Continue RUN from checkpoints/last.safetensors.")
 @click.option("--address", help="Ray cluster for Ray Train (auto, ray://host:10001, host:port); see --workers.")
-@click.option("--workers", default=1, show_default=True, help="Ray Train workers (DDP); > 1 starts a local Ray.")
+@click.option(
+    "--workers",
+    default=1,
+    show_default=True,
+    help="Ray Train workers (DDP); > 1 joins $RAY_ADDRESS or starts a local Ray.",
+)
 @click.option("--no-progress", is_flag=True, help="Do not show the progress bar.")
 def train(dataset, out, config, split, epochs, max_steps, device, resume, address, workers, no_progress) -> None:
     """Train a GQ-CNN on a merged (or imported) DATASET into the run folder OUT."""

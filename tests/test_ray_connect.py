@@ -1,0 +1,80 @@
+"""Which Ray the factory joins (factory/ray_connect.py): an explicit address, else ``RAY_ADDRESS`` (what Ray sets
+inside a Ray Job), else a new local Ray; and errors that name where a bad address came from. The command-line
+checks run `factory run` in a subprocess, whose Ray is its own (a pytest process may hold the session's Ray, which
+connect_ray would reuse); the addresses are loopback ports where nothing listens, refused before Ray starts."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from conftest import TINY_JOB
+from ray_nodes import free_ports
+
+from factory.errors import EXIT_UNAVAILABLE
+from factory.ray_connect import ADDRESS_ENV, RayUnavailable, check_reachable, resolve_address
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def test_an_explicit_address_wins_over_ray_address(monkeypatch):
+    monkeypatch.setenv(ADDRESS_ENV, "10.0.0.9:6379")
+    assert resolve_address("auto") == ("auto", "address")
+
+
+def test_ray_address_is_used_when_no_address_is_given(monkeypatch):
+    monkeypatch.setenv(ADDRESS_ENV, " 10.0.0.9:6379 ")
+    assert resolve_address(None) == ("10.0.0.9:6379", "RAY_ADDRESS")
+    assert resolve_address("") == ("10.0.0.9:6379", "RAY_ADDRESS")
+
+
+@pytest.mark.parametrize("value", [None, "", "  "])
+def test_without_either_the_factory_starts_a_local_ray(monkeypatch, value):
+    if value is None:
+        monkeypatch.delenv(ADDRESS_ENV, raising=False)
+    else:
+        monkeypatch.setenv(ADDRESS_ENV, value)
+    assert resolve_address(None) == (None, "local")
+
+
+def test_errors_name_ray_address_as_the_source():
+    (port,) = free_ports(1)
+    with pytest.raises(RayUnavailable, match=rf"at '127.0.0.1:{port}' \(from RAY_ADDRESS\): nothing answers"):
+        check_reachable(f"127.0.0.1:{port}", "RAY_ADDRESS")
+    with pytest.raises(RayUnavailable, match=r"^'nohost:x' \(from RAY_ADDRESS\) is not a Ray address"):
+        check_reachable("nohost:x", "RAY_ADDRESS")
+    with pytest.raises(RayUnavailable, match=rf"^cannot join the Ray cluster at '127.0.0.1:{port}': nothing"):
+        check_reachable(f"127.0.0.1:{port}")
+
+
+def _factory_run(tmp_path: Path, env_address: str, *options: str) -> subprocess.CompletedProcess:
+    spec = tmp_path / "tiny.yaml"
+    spec.write_text(json.dumps(TINY_JOB))  # JSON is YAML
+    env = {k: v for k, v in os.environ.items() if k != ADDRESS_ENV} | {ADDRESS_ENV: env_address}
+    return subprocess.run(
+        [sys.executable, "-m", "factory", "run", str(spec), "--out", str(tmp_path / "out"), "--no-progress", *options],
+        cwd=REPO,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+
+
+def test_factory_run_joins_ray_address_and_names_it_when_unreachable(tmp_path):
+    (port,) = free_ports(1)
+    proc = _factory_run(tmp_path, f"127.0.0.1:{port}")
+    assert proc.returncode == EXIT_UNAVAILABLE, proc.stderr[-3000:]
+    assert f"cannot join the Ray cluster at '127.0.0.1:{port}' (from RAY_ADDRESS): nothing answers" in proc.stderr
+
+
+def test_factory_run_address_wins_over_ray_address(tmp_path):
+    from_env, given = free_ports(2)
+    proc = _factory_run(tmp_path, f"127.0.0.1:{from_env}", "--address", f"127.0.0.1:{given}")
+    assert proc.returncode == EXIT_UNAVAILABLE, proc.stderr[-3000:]
+    assert f"cannot join the Ray cluster at '127.0.0.1:{given}': nothing answers" in proc.stderr
+    assert str(from_env) not in proc.stderr and "RAY_ADDRESS" not in proc.stderr
