@@ -167,15 +167,30 @@ def _reason(exc: BaseException) -> str:
     return str(exc)
 
 
+def _check_same_cluster(ray: Any, address: str | None) -> None:
+    """Refuse an explicit ``host:port`` other than the GCS of the Ray this process has already joined: Ray cannot
+    join a second cluster, and quietly running on the first would put the work where it was not asked to go.
+    ``auto`` and ``ray://`` addresses name no GCS to compare with and are taken to mean the joined one."""
+    if not address or address == "auto" or "://" in address:
+        return
+    current = ray.get_runtime_context().gcs_address
+    if current and address != current:
+        raise RayUnavailable(
+            f"this process has already joined the Ray cluster at {current}; it cannot also join {address!r}"
+        )
+
+
 def connect_ray(address: str | None, num_cpus: int | None):
     """(the ray module, whether this call started or joined Ray: the caller shuts it down). Reuses a Ray this
-    process already joined; joins the cluster at ``address``, or else at ``RAY_ADDRESS`` (checked reachable
-    first; :func:`resolve_address`); else starts a new in-process Ray with ``num_cpus`` (None: all), never one a
-    `ray start` left registered, serving only the loopback interface, token authentication on.
+    process already joined (an explicit host:port of another cluster is refused); joins the cluster at
+    ``address``, or else at ``RAY_ADDRESS`` (checked reachable first; :func:`resolve_address`); else starts a new
+    in-process Ray with ``num_cpus`` (None: all), never one a `ray start` left registered, serving only the
+    loopback interface, token authentication on.
     Raises :class:`RayUnavailable`."""
     import ray
 
     if ray.is_initialized():
+        _check_same_cluster(ray, address)
         return ray, False
     kwargs: dict[str, Any] = {"log_to_driver": False, "configure_logging": False}
     address, source = resolve_address(address)

@@ -78,3 +78,41 @@ def test_factory_run_address_wins_over_ray_address(tmp_path):
     assert proc.returncode == EXIT_UNAVAILABLE, proc.stderr[-3000:]
     assert f"cannot join the Ray cluster at '127.0.0.1:{given}': nothing answers" in proc.stderr
     assert str(from_env) not in proc.stderr and "RAY_ADDRESS" not in proc.stderr
+
+
+_JOIN_TWICE = """
+import json, sys
+from factory.ray_connect import RayUnavailable, connect_ray
+ray, _ = connect_ray(None, 1)
+gcs = ray.get_runtime_context().gcs_address
+outcome = {"same": connect_ray(gcs, 1)[1], "auto": connect_ray("auto", 1)[1]}
+try:
+    connect_ray(sys.argv[1], 1)
+except RayUnavailable as exc:
+    outcome["other"] = str(exc)
+outcome["gcs"] = gcs
+ray.shutdown()
+print(json.dumps(outcome))
+"""
+
+
+@pytest.mark.ray
+def test_a_process_in_one_ray_refuses_an_address_of_another():
+    """Ray cannot join a second cluster: an explicit host:port other than the joined GCS is refused, not quietly
+    run on the first; the joined GCS itself and ``auto`` reuse it (started: False, so the caller keeps it)."""
+    (port,) = free_ports(1)
+    env = {k: v for k, v in os.environ.items() if k != ADDRESS_ENV}
+    proc = subprocess.run(
+        [sys.executable, "-c", _JOIN_TWICE, f"127.0.0.1:{port}"],
+        cwd=REPO,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    outcome = json.loads(proc.stdout.splitlines()[-1])
+    assert outcome["same"] is False and outcome["auto"] is False
+    assert outcome["other"] == (
+        f"this process has already joined the Ray cluster at {outcome['gcs']}; it cannot also join '127.0.0.1:{port}'"
+    )
