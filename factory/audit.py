@@ -12,13 +12,12 @@ from __future__ import annotations
 import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-from factory.dataset import Dataset, DatasetError, split_checksum, version_id
+from factory.dataset import Dataset, DatasetError, DatasetLocation, split_checksum, version_id
 from factory.formats import MergeSource, ShardManifest
 from factory.hashing import canonical_json
 from factory.layout import CHECKSUMS_FILE, DATASET_FILE, STATS_FILE
@@ -213,7 +212,7 @@ def _config(ds: Dataset, report: AuditReport) -> None:
     job_format = ds.record.format_version
     report.add("config hash")
     try:
-        spec = parse_spec(config, f"{ds.root}/{DATASET_FILE} config")
+        spec = parse_spec(config, f"{ds.uri}/{DATASET_FILE} config")
     except SpecError as exc:
         report.add("config hash", f"the dataset's config is not a valid job spec: {exc.problems[0]}")
         return
@@ -364,10 +363,10 @@ def _block_count(ds: Dataset) -> int:
     return 0 if sums is None else -(-ds.num_datapoints // sums.block_rows) * len(ds.fields)
 
 
-def audit_dataset(root: str | Path, reproduce: int = 0, seed: int = 0, progress: bool = False) -> AuditReport:
+def audit_dataset(root: DatasetLocation, reproduce: int = 0, seed: int = 0, progress: bool = False) -> AuditReport:
     """Run every check on a dataset folder (see the module docstring); ``progress`` shows a bar on stderr."""
     ds = Dataset(root)
-    report = AuditReport(str(ds.root))
+    report = AuditReport(ds.uri)
     columns = (TextColumn("audit {task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
     try:
         with Progress(*columns, disable=not progress, console=Console(stderr=True)) as bar:

@@ -1,6 +1,9 @@
-"""Merged datasets on disk: one folder, read by stats, audit, export and training.
+"""Merged datasets: one folder, read by stats, audit, export and training.
 
-Layout of a dataset folder::
+A dataset lives in a local folder or under an fsspec URL (``s3://bucket/ds``, ``gs://…``; a
+:data:`DatasetLocation`); paths inside it are the same either way. A URL never goes through ``pathlib`` (which
+would make ``s3://b`` the local ``s3:/b``). Only Zarr datasets can be remote: HDF5 ones are virtual datasets over
+local shard files. Layout of a dataset folder::
 
     dataset.json      what it is: version id, counts, fields, shards and their row ranges, splits, lineage
     checksums.json    the digest of every block of ``chunk`` rows of every field, to localise damage
@@ -24,9 +27,10 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import os
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import h5py
 import numpy as np
@@ -43,14 +47,15 @@ from factory.formats import (
     SplitInfo,
     StatsRecord,
     dump,
-    read_file,
+    parse,
 )
 from factory.hashing import array_digest, canonical_json, sha256_hex
 from factory.layout import CHECKSUMS_FILE, DATASET_FILE, HDF5_DATA, MANIFEST_DIR, SPLITS_DIR, STATS_FILE, ZARR_DATA
-from factory.storage import write_file_atomic
+from factory.storage import OutputStore, write_file_atomic
 
 SPLIT_NAMES = ("image_wise", "stable_pose_wise", "object_wise")
 FORMAT_VERSION = DATASET_FORMAT  # what merge and import write (a merge of a format-1 job: 1)
+R = TypeVar("R", ChecksumsRecord, StatsRecord, ShardManifest)
 
 
 class DatasetError(BadInput, ValueError):
@@ -94,32 +99,99 @@ def version_id(config_hash: str, shards: Sequence[ShardRow], splits: Mapping[str
     return sha256_hex(canonical_json([config_hash, content, split_sums]))[:16]
 
 
+DatasetLocation = str | Path | OutputStore
+"""Where a dataset is: a local folder (``str`` or ``Path``), an fsspec URL (``s3://bucket/ds``) or a store of one."""
+
+
+def is_url(location: DatasetLocation) -> bool:
+    """Whether ``location`` is an fsspec URL rather than a local path (a URL never goes through ``pathlib``)."""
+    return not isinstance(location, Path) and "://" in str(location)
+
+
+def dataset_store(location: DatasetLocation) -> OutputStore:
+    """The store of a dataset location; :class:`~factory.storage.OutputError` for an unknown protocol."""
+    if isinstance(location, OutputStore):
+        return location
+    return OutputStore(str(location) if is_url(location) else os.fspath(location))
+
+
+def as_target(location: DatasetLocation) -> Path | str:
+    """A location as the commands that create one keep it: a ``Path`` when local, else the URL."""
+    if isinstance(location, OutputStore):
+        return Path(location.local_path("")) if location.is_local else location.uri
+    return str(location) if is_url(location) else Path(location)
+
+
+def location_text(location: DatasetLocation, rel: str = "") -> str:
+    """A location (and a path inside it) as messages name it: the path as given, or the URL."""
+    if isinstance(location, OutputStore):
+        return location.url(rel)
+    if is_url(location):
+        return str(location).rstrip("/") + (f"/{rel}" if rel else "")
+    return str(Path(location) / rel) if rel else str(Path(location))
+
+
+def default_cache_dir() -> Path:
+    """Where remote datasets' chunks are cached by default: ``$GRASP_FACTORY_CACHE``, else
+    ``$XDG_CACHE_HOME/grasp-factory`` (``~/.cache/grasp-factory``)."""
+    explicit = os.environ.get("GRASP_FACTORY_CACHE")
+    if explicit:
+        return Path(explicit)
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "grasp-factory"
+
+
 def write_json(path: Path, obj: Any) -> None:
     """Write JSON atomically (temporary name, then rename), sorted keys."""
     write_file_atomic(path, (json.dumps(obj, sort_keys=True, indent=2, allow_nan=False) + "\n").encode("utf-8"))
 
 
-def save_split(root: Path, name: str, train: np.ndarray, val: np.ndarray) -> None:
+def save_split(root: DatasetLocation, name: str, train: np.ndarray, val: np.ndarray) -> None:
     """Store a split as sorted int64 index arrays (``np.save``, no pickles)."""
-    folder = root / SPLITS_DIR / name
+    store = dataset_store(root)
     for part, idx in (("train", train), ("val", val)):
         buffer = io.BytesIO()
         np.save(buffer, np.sort(np.asarray(idx, dtype=np.int64)), allow_pickle=False)
-        write_file_atomic(folder / f"{part}_indices.npy", buffer.getvalue())
+        store.write_bytes_atomic(f"{SPLITS_DIR}/{name}/{part}_indices.npy", buffer.getvalue())
 
 
 class Dataset:
-    """A read-only view of a merged dataset folder. Arrays are opened lazily, once per process."""
+    """A read-only view of a merged dataset, in a local folder or at an fsspec URL. Arrays are opened lazily, once
+    per process.
 
-    def __init__(self, root: str | Path) -> None:
-        self.root = Path(root)
-        meta_path = self.root / DATASET_FILE
-        if not meta_path.is_file():
-            raise DatasetNotFound(f"{self.root}: no {DATASET_FILE} (not a dataset, or its merge did not finish)")
-        self.record: DatasetRecord = read_file(DatasetRecord, meta_path, DamagedDataset)
+    Parameters
+    ----------
+    root : DatasetLocation
+        The dataset's folder or URL.
+    cache_dir : str | Path | None
+        For a remote dataset: a local folder to cache its chunks in (the reader passes :func:`default_cache_dir`),
+        under ``<cache_dir>/<version id>/``. A chunk is fetched once and then read from there, by every process; the
+        version id is a content hash, so a cached chunk is never stale. None: every read goes to the store (audit
+        must see the stored bytes). Ignored for a local dataset.
+    record : DatasetRecord | None
+        The dataset.json to use instead of reading it: only for the builder, which writes it last.
+    """
+
+    def __init__(
+        self, root: DatasetLocation, cache_dir: str | Path | None = None, record: DatasetRecord | None = None
+    ) -> None:
+        self.store = dataset_store(root)
+        self.uri = location_text(root)
+        self.is_local = self.store.is_local
+        self.cache_dir = None if self.is_local or cache_dir is None else Path(cache_dir)
+        if record is None:
+            try:
+                raw = self.store.read_bytes(DATASET_FILE)
+            except (FileNotFoundError, NotADirectoryError, IsADirectoryError):
+                raise DatasetNotFound(
+                    f"{self.uri}: no {DATASET_FILE} (not a dataset, or its merge did not finish)"
+                ) from None
+            record = parse(DatasetRecord, raw, self.url(DATASET_FILE), DamagedDataset)
+        self.record: DatasetRecord = record
         # The validated document, for code that reads it by key (the reader, training, the CLI).
         self.meta: dict[str, Any] = dump(self.record)
         self.format: str = self.record.storage.format
+        if self.format == "hdf5" and not self.is_local:
+            raise DatasetError(f"{self.uri}: an HDF5 dataset must be in a local folder (virtual datasets are local)")
         self.num_datapoints: int = self.record.num_datapoints
         self.chunk: int = self.record.storage.chunk
         self.fields: dict[str, dict[str, Any]] = {k: v.model_dump(mode="json") for k, v in self.record.fields.items()}
@@ -128,34 +200,59 @@ class Dataset:
         self._h5: h5py.File | None = None
 
     @property
+    def root(self) -> Path:
+        """The local folder of the dataset; :class:`DatasetError` for a remote one (use :attr:`uri`)."""
+        if not self.is_local:
+            raise DatasetError(f"{self.uri}: a remote dataset has no local folder")
+        return Path(self.uri)
+
+    @property
+    def absolute_uri(self) -> str:
+        """The dataset's absolute local path (symlinks resolved) or its URL, as records name where data came from."""
+        return str(self.root.resolve()) if self.is_local else self.uri
+
+    @property
     def version(self) -> str:
         return self.record.version_id
 
+    def url(self, rel: str) -> str:
+        """Where ``rel`` (a path inside the dataset) is, as messages name it."""
+        return location_text(self.uri, rel)
+
+    def _record(self, model: type[R], rel: str) -> R | None:
+        try:
+            raw = self.store.read_bytes(rel)
+        except (FileNotFoundError, NotADirectoryError, IsADirectoryError):
+            return None
+        return parse(model, raw, self.url(rel), DamagedDataset)
+
     def checksums(self) -> ChecksumsRecord | None:
         """checksums.json, or None when the folder has none; :class:`DamagedDataset` when damaged."""
-        path = self.root / CHECKSUMS_FILE
-        return read_file(ChecksumsRecord, path, DamagedDataset) if path.is_file() else None
+        return self._record(ChecksumsRecord, CHECKSUMS_FILE)
 
     def stats(self) -> StatsRecord | None:
         """stats.json, or None when the folder has none; :class:`DamagedDataset` when damaged."""
-        path = self.root / STATS_FILE
-        return read_file(StatsRecord, path, DamagedDataset) if path.is_file() else None
+        return self._record(StatsRecord, STATS_FILE)
 
     def manifest(self, shard_id: str) -> ShardManifest | None:
         """The manifest of a shard the dataset was merged from, or None when it has none (an import's pseudo-shards,
         or a deleted file); :class:`DamagedDataset` when damaged."""
-        path = self.root / MANIFEST_DIR / f"{shard_id}.json"
-        return read_file(ShardManifest, path, DamagedDataset) if path.is_file() else None
+        return self._record(ShardManifest, f"{MANIFEST_DIR}/{shard_id}.json")
 
     def manifests(self) -> Iterator[tuple[ShardRow, ShardManifest | None]]:
         """Every shard row with its manifest (None for pseudo-shards and absent files), in row order."""
         for row in self.record.shards:
             yield row, None if row.pseudo else self.manifest(row.shard_id)
 
+    def _zarr_store(self) -> Any:
+        cache = None if self.cache_dir is None else self.cache_dir / self.version
+        return self.store.zarr_store(ZARR_DATA, read_only=True, cache_dir=cache)
+
     def _open(self) -> dict[str, Any]:
         if self._handles is None:
             if self.format == "zarr":
-                group = zarr.open_group(str(self.root / ZARR_DATA), mode="r", use_consolidated=False)
+                # zarr_format=3: every dataset is v3, and probing for v2 metadata would ask the store each time.
+                group = zarr.open_group(store=self._zarr_store(), mode="r", use_consolidated=False, zarr_format=3)
                 self._handles = dict(group.arrays())
             else:
                 self._h5 = h5py.File(self.root / HDF5_DATA, "r")
@@ -163,10 +260,10 @@ class Dataset:
         return self._handles
 
     def array(self, field: str):
-        """The on-disk array of ``field`` (zarr array or h5py dataset), shape (N, ...)."""
+        """The stored array of ``field`` (zarr array or h5py dataset), shape (N, ...)."""
         handles = self._open()
         if field not in handles:
-            raise DatasetError(f"{self.root}: no field {field!r} (fields: {', '.join(sorted(handles))})")
+            raise DatasetError(f"{self.uri}: no field {field!r} (fields: {', '.join(sorted(handles))})")
         return handles[field]
 
     def read(self, field: str, start: int = 0, stop: int | None = None) -> np.ndarray:
@@ -179,15 +276,17 @@ class Dataset:
             yield start, self.read(field, start, min(start + self.chunk, self.num_datapoints))
 
     def split_names(self) -> list[str]:
-        folder = self.root / SPLITS_DIR
-        return sorted(p.name for p in folder.iterdir() if p.is_dir()) if folder.is_dir() else []
+        return [n for n in self.store.list_dir(SPLITS_DIR) if self.store.is_dir(f"{SPLITS_DIR}/{n}")]
 
     def split(self, name: str) -> tuple[np.ndarray, np.ndarray]:
         """(train, val) sorted int64 datapoint indices of a stored split."""
-        folder = self.root / SPLITS_DIR / name
-        if not folder.is_dir():
-            raise DatasetError(f"{self.root}: no split {name!r} (splits: {', '.join(self.split_names()) or 'none'})")
-        return tuple(np.load(folder / f"{p}_indices.npy", allow_pickle=False) for p in ("train", "val"))
+        folder = f"{SPLITS_DIR}/{name}"
+        if not self.store.is_dir(folder):
+            raise DatasetError(f"{self.uri}: no split {name!r} (splits: {', '.join(self.split_names()) or 'none'})")
+        return tuple(
+            np.load(io.BytesIO(self.store.read_bytes(f"{folder}/{p}_indices.npy")), allow_pickle=False)
+            for p in ("train", "val")
+        )
 
     def close(self) -> None:
         if self._h5 is not None:
@@ -207,6 +306,7 @@ class Dataset:
         return state
 
 
-def open_dataset(root: str | Path) -> Dataset:
-    """Open a dataset folder; raises :class:`DatasetError` naming the folder and the reason."""
-    return Dataset(root)
+def open_dataset(root: DatasetLocation, cache_dir: str | Path | None = None) -> Dataset:
+    """Open a dataset (a folder or an fsspec URL, see :class:`Dataset`); raises :class:`DatasetError` naming it
+    and the reason."""
+    return Dataset(root, cache_dir)

@@ -1,17 +1,19 @@
 """Building a dataset folder (:mod:`factory.dataset`), for ``factory merge`` and ``factory import`` alike.
 
-A :class:`DatasetBuilder` works in a new sibling of the target, ``.<name>.partial-<random>``, and in this order:
-the arrays (:meth:`~DatasetBuilder.zarr_arrays`, with :data:`MERGED_CODEC`; merge's HDF5 files are its own), the
-shard manifests and rows, the block checksums, the splits (:meth:`~DatasetBuilder.seeded_splits` or
-:meth:`~DatasetBuilder.store_split`), then :meth:`~DatasetBuilder.finish`: ``checksums.json``, ``dataset.json``
-last of the records, the Zarr metadata consolidated once, the report, and the rename into place. Used as a
-context manager, it removes the partial folder when anything fails before the rename, so a dataset folder either
-exists whole or not at all.
+A :class:`DatasetBuilder` writes, in this order: the arrays (:meth:`~DatasetBuilder.zarr_arrays`, with
+:data:`MERGED_CODEC`; merge's HDF5 files are its own), the shard manifests and rows, the block checksums, the
+splits (:meth:`~DatasetBuilder.seeded_splits` or :meth:`~DatasetBuilder.store_split`), then
+:meth:`~DatasetBuilder.finish`: ``checksums.json``, the Zarr metadata consolidated once, the report and
+``dataset.json`` last, the commit: a folder without it is not a dataset (:class:`factory.dataset.DatasetNotFound`).
+
+Where. A local target is built in a new sibling, ``.<name>.partial-<random>``, renamed into place when complete.
+An object store cannot rename a prefix, so a remote target (an fsspec URL) is built at its final prefix, which
+must be empty; only the dataset.json-last rule keeps a half-built one from counting. Used as a context manager, the
+builder removes what it wrote when anything fails before the commit, so a dataset exists whole or not at all.
 """
 
 from __future__ import annotations
 
-import shutil
 import uuid
 import warnings
 from collections.abc import Iterable, Mapping, Sequence
@@ -23,16 +25,30 @@ import numpy as np
 import zarr
 import zarr.codecs
 
-from factory.dataset import SPLIT_NAMES, block_digest, save_split, split_checksum
+from factory.dataset import (
+    SPLIT_NAMES,
+    Dataset,
+    DatasetLocation,
+    as_target,
+    block_digest,
+    dataset_store,
+    save_split,
+    split_checksum,
+)
 from factory.errors import AlreadyExists
-from factory.formats import ChecksumsRecord, DatasetRecord, ShardManifest, SplitInfo, write_file
+from factory.formats import ChecksumsRecord, DatasetRecord, ShardManifest, SplitInfo, encode_file
 from factory.layout import CHECKSUMS_FILE, DATASET_FILE, MANIFEST_DIR, ZARR_DATA
 from factory.seeding import rng_for
+from factory.storage import OutputError, OutputStore, os_reason
 
 # Merged data is written once and read many times: Blosc with zstd at a low level and bit-shuffle compresses
 # 32×32 float depth patches about as well as plain zstd and decompresses several times faster.
 MERGED_CODEC = zarr.codecs.BloscCodec(cname="zstd", clevel=1, shuffle="bitshuffle")
 SPLIT_UNITS = {"image_wise": "datapoint", "stable_pose_wise": "stable pose", "object_wise": "object"}
+
+
+class TargetExists(AlreadyExists):
+    """The dataset (or export) location already holds something; datasets are never overwritten."""
 
 
 def partial_folder(target: Path) -> Path:
@@ -42,36 +58,75 @@ def partial_folder(target: Path) -> Path:
     return work
 
 
+def check_new_target(
+    location: DatasetLocation, what: str = "datasets", exists: type[AlreadyExists] = TargetExists
+) -> OutputStore:
+    """The store of a location a dataset (or an export) is about to be written to, refused before anything is
+    written: ``exists`` (:class:`TargetExists`) when it holds anything, :class:`~factory.storage.OutputError` for
+    an unknown protocol or a remote location that cannot be written (no bucket, no credentials, read-only). A local
+    folder's writability is left to the build itself, which fails before anything is visible."""
+    store = dataset_store(location)
+    if store.is_local:
+        occupied = store.exists("")
+    else:
+        try:
+            occupied = bool(store.list_dir(""))
+        # Not only OSError: botocore's NoCredentialsError is not one.
+        except Exception as exc:
+            raise OutputError(store.uri, f"cannot be read: {os_reason(exc)}") from exc
+    if occupied:
+        raise exists(f"{store.url('')} already exists; {what} are never overwritten (choose a new location)")
+    if not store.is_local:
+        store.check_writable()
+    return store
+
+
 class DatasetBuilder:
-    """One dataset folder under construction (module docstring).
+    """One dataset under construction (module docstring).
 
     Parameters
     ----------
-    target : Path
-        The folder to create; it must not exist when :meth:`finish` renames the partial folder onto it.
+    target : DatasetLocation
+        The folder or URL to create; a local folder must not exist when :meth:`finish` renames the partial folder
+        onto it, a remote prefix must be empty from the start.
     format_version : int
         The dataset format (``dataset.json``'s): it chooses the block and split digest (:attr:`digest`).
+
+    Attributes
+    ----------
+    target, work : Path | str
+        The final location and where it is built: local paths (the partial folder), or both the URL.
+    store : OutputStore
+        The store of ``work``, which every write goes through.
     """
 
-    def __init__(self, target: Path, format_version: int) -> None:
-        self.target = Path(target)
+    def __init__(self, target: DatasetLocation, format_version: int) -> None:
+        target_store = check_new_target(target)
         self.format_version = format_version
         self.digest = block_digest(format_version)
-        self.work = partial_folder(self.target)
+        self.target: Path | str = as_target(target)
+        self.work: Path | str
+        if isinstance(self.target, Path):
+            self.work = partial_folder(self.target)
+            self.store = OutputStore(str(self.work))
+        else:
+            self.work = self.target
+            self.store = target_store
         self._zarr = False
 
     def __enter__(self) -> DatasetBuilder:
         return self
 
     def __exit__(self, kind: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None) -> None:
+        # Remotely nothing can fail after the commit (dataset.json, the last write), so this never removes one.
         if kind is not None:
-            shutil.rmtree(self.work, ignore_errors=True)
+            self.store.remove("")
 
     def zarr_arrays(self, fields: Mapping[str, tuple[Any, Sequence[int]]], total: int, chunk: int) -> dict[str, Any]:
         """Create ``data.zarr`` with one array per field, shape ``(total, *shape)``, in chunks of ``chunk`` rows,
         compressed with :data:`MERGED_CODEC`; ``fields`` maps a name to (dtype, per-datapoint shape)."""
         self._zarr = True
-        group = zarr.open_group(str(self.work / ZARR_DATA), mode="w")
+        group = zarr.open_group(store=self.store.zarr_store(ZARR_DATA, read_only=False), mode="w")
         return {
             name: group.create_array(
                 name,
@@ -86,16 +141,17 @@ class DatasetBuilder:
         }
 
     def write_manifests(self, manifests: Iterable[ShardManifest]) -> None:
-        """Copy the shard manifests into ``manifests/`` (created even when there are none, as for an import)."""
-        folder = self.work / MANIFEST_DIR
-        folder.mkdir()
+        """Copy the shard manifests into ``manifests/`` (locally created even when there are none, as for an
+        import; an object store has no empty folders)."""
+        if self.store.is_local:
+            Path(self.store.local_path(MANIFEST_DIR)).mkdir()
         for m in manifests:
-            write_file(folder / f"{m.shard_id}.json", m)
+            self.store.write_bytes_atomic(f"{MANIFEST_DIR}/{m.shard_id}.json", encode_file(m))
 
     def store_split(self, name: str, train: np.ndarray, val: np.ndarray, **info: Any) -> SplitInfo:
         """Store one split (sorted int64 indices) and return its record: sizes, ``info`` (train_pct, unit and
         perhaps field_name) and its checksum in this format."""
-        save_split(self.work, name, train, val)
+        save_split(self.store, name, train, val)
         return SplitInfo(train=len(train), val=len(val), **info, sha256=split_checksum(train, val, self.format_version))
 
     def seeded_splits(
@@ -126,10 +182,10 @@ class DatasetBuilder:
             out[name] = self.store_split(name, np.flatnonzero(in_train), np.flatnonzero(~in_train), **info)
         return out
 
-    def finish(self, record: DatasetRecord, blocks: Mapping[str, Sequence[str]], report: bool = True) -> Path:
-        """Write ``checksums.json`` (``blocks``: field → digest of each ``record.storage.chunk``-row block) and
-        ``dataset.json``, consolidate the Zarr metadata, write the report (stats, plots, card) when ``report``,
-        and rename the folder into place; returns the target."""
+    def finish(self, record: DatasetRecord, blocks: Mapping[str, Sequence[str]], report: bool = True) -> Path | str:
+        """Write ``checksums.json`` (``blocks``: field → digest of each ``record.storage.chunk``-row block),
+        ``dataset.json``, consolidate the Zarr metadata, write the report (stats, plots, card) when ``report``, and
+        rename the folder into place; remotely ``dataset.json`` comes last instead. Returns :attr:`target`."""
         if record.format_version != self.format_version:
             raise ValueError(f"dataset.json says format {record.format_version}, built as {self.format_version}")
         checksums = ChecksumsRecord(
@@ -137,18 +193,25 @@ class DatasetBuilder:
             block_rows=record.storage.chunk,
             blocks={k: tuple(v) for k, v in blocks.items()},
         )
-        write_file(self.work / CHECKSUMS_FILE, checksums)
-        write_file(self.work / DATASET_FILE, record)
+        self.store.write_bytes_atomic(CHECKSUMS_FILE, encode_file(checksums))
+        # Locally the rename commits, so dataset.json goes first and the report reads the folder as it will be;
+        # remotely dataset.json is the commit and goes last, and the report reads the record it is given.
+        remote = not self.store.is_local
+        if not remote:
+            self.store.write_bytes_atomic(DATASET_FILE, encode_file(record))
         if self._zarr:
             with warnings.catch_warnings():
                 # zarr warns that consolidated metadata is not in the v3 spec yet; it is written once, here.
                 warnings.simplefilter("ignore", UserWarning)
-                zarr.consolidate_metadata(str(self.work / ZARR_DATA))
+                zarr.consolidate_metadata(self.store.zarr_store(ZARR_DATA, read_only=False))
         if report:
             from factory.report.writer import write_report  # the report reads the finished folder
 
-            write_report(self.work)
-        if self.target.exists():
-            raise AlreadyExists(f"{self.target} already exists; datasets are never overwritten (choose a new folder)")
-        self.work.rename(self.target)
+            write_report(Dataset(self.store, record=record) if remote else self.work)
+        if remote:
+            self.store.write_bytes_atomic(DATASET_FILE, encode_file(record))
+        if isinstance(self.target, Path) and isinstance(self.work, Path):
+            if self.target.exists():
+                raise TargetExists(f"{self.target} already exists; datasets are never overwritten (choose another)")
+            self.work.rename(self.target)
         return self.target

@@ -67,7 +67,7 @@ def diff_datasets(a: Dataset, b: Dataset) -> dict[str, list[str]]:
 
 
 def render(a: Dataset, b: Dataset, diffs: dict[str, list[str]]) -> str:
-    lines = [f"A {a.root} (version {a.version})", f"B {b.root} (version {b.version})"]
+    lines = [f"A {a.uri} (version {a.version})", f"B {b.uri} (version {b.version})"]
     if a.version == b.version:
         lines.append("same version id: identical data")
     for section, items in diffs.items():

@@ -109,10 +109,14 @@ def read_file(model: type[R], path: Path, error: type[DamagedRecord] = DamagedRe
     return parse(model, Path(path).read_bytes(), str(path), error)
 
 
+def encode_file(record: BaseModel) -> bytes:
+    """The bytes :func:`write_file` writes: sorted keys, indent 2, ASCII, no NaN, a trailing newline."""
+    return (json.dumps(dump(record), sort_keys=True, indent=2, allow_nan=False) + "\n").encode("utf-8")
+
+
 def write_file(path: Path, record: BaseModel) -> None:
-    """Write ``record`` to the local file ``path`` atomically: sorted keys, indent 2, ASCII, no NaN."""
-    text = json.dumps(dump(record), sort_keys=True, indent=2, allow_nan=False) + "\n"
-    write_file_atomic(path, text.encode("utf-8"))
+    """Write ``record`` to the local file ``path`` atomically (:func:`encode_file`)."""
+    write_file_atomic(path, encode_file(record))
 
 
 # -- a job output ------------------------------------------------------------------------------------------------

@@ -20,9 +20,9 @@ import numpy as np
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-from factory.dataset import version_id
+from factory.dataset import DatasetLocation, as_target, dataset_store, version_id
 from factory.dataset_builder import MERGED_CODEC as MERGED_CODEC  # re-exported: what merged arrays are written with
-from factory.dataset_builder import DatasetBuilder
+from factory.dataset_builder import DatasetBuilder, check_new_target
 from factory.errors import AlreadyExists, Refused
 from factory.formats import (
     DatasetRecord,
@@ -39,7 +39,7 @@ from factory.hashing import array_digest
 from factory.job_output import JobMismatch, absolute_uri, read_job, read_plan, verify_plan
 from factory.layout import HDF5_DATA, JOB_FILE, PLAN_FILE, ZARR_DATA, manifest_path, record_paths, shard_path
 from factory.ledger import read_ledger_record
-from factory.locking import lock_state, target_lock
+from factory.locking import DriverLock, lock_state
 from factory.plan import duplicate_ids
 from factory.provenance import code_version, package_versions
 from factory.shards import read_shard
@@ -59,7 +59,7 @@ class DatasetExists(AlreadyExists, MergeError):
 
 @dataclass(frozen=True)
 class MergeResult:
-    dataset: Path
+    dataset: Path | str  # the folder, or the URL
     version_id: str
     datapoints: int
     shards: int
@@ -179,14 +179,14 @@ def _read_verified(store: OutputStore, manifest: ShardManifest) -> dict[str, np.
 
 def merge_job(
     output_uri: str,
-    dataset_dir: str | Path,
+    dataset_dir: DatasetLocation,
     fmt: str = "zarr",
     allow_partial: bool = False,
     train_pct: float = 0.8,
     progress: bool = True,
 ) -> MergeResult:
-    """Merge a job's committed shards into ``dataset_dir`` (which must not exist yet). The dataset has its job's
-    format version (:mod:`factory.dataset`)."""
+    """Merge a job's committed shards into ``dataset_dir`` (a folder or an fsspec URL, which must not exist yet,
+    or be an empty prefix). The dataset has its job's format version (:mod:`factory.dataset`)."""
     store = OutputStore(absolute_uri(output_uri))
     if not store.exists(JOB_FILE):
         raise MergeError(f"{store.uri}: no {JOB_FILE}; not a job output")
@@ -194,11 +194,19 @@ def merge_job(
         job, spec = read_job(store)  # the stored spec must still hash to the config its shards were made under
     except JobMismatch as exc:
         raise MergeError(str(exc)) from None
-    target = Path(dataset_dir)
-    if target.exists():
-        raise DatasetExists(f"{target} already exists; datasets are never overwritten (choose a new folder)")
     if fmt not in ("zarr", "hdf5"):
         raise MergeError(f"unknown dataset format {fmt!r}; expected zarr or hdf5")
+    target = as_target(dataset_dir)
+    remote = isinstance(target, str)
+    if fmt == "hdf5" and remote:
+        raise MergeError(
+            f"{dataset_dir}: an HDF5 dataset (virtual datasets over local shard files) must be a local folder; "
+            "merge --format zarr to a URL"
+        )
+    if isinstance(target, Path) and target.exists():
+        raise DatasetExists(f"{target} already exists; datasets are never overwritten (choose a new folder)")
+    if remote:  # an unknown protocol, no bucket, no credentials or a used prefix: refused before the lock is written
+        check_new_target(target, exists=DatasetExists)
     if fmt == "hdf5" and spec.storage.format == "hdf5" and not store.is_local:
         raise MergeError(f"{store.uri}: HDF5 virtual datasets need the job's shards on a local filesystem")
     if not store.exists(PLAN_FILE):
@@ -214,8 +222,9 @@ def merge_job(
             f"{running['pid']}); merge when it has finished, or snapshot what is committed with --allow-partial"
         )
     # One merge per dataset folder: a second one into the same folder is refused while the first runs.
-    with target_lock(target, "factory merge"):
-        if target.exists():
+    parent, name = dataset_store(target).parent()
+    with DriverLock(parent, "factory merge", name=f".{name}.lock.json"):
+        if isinstance(target, Path) and target.exists():
             raise DatasetExists(f"{target} already exists; datasets are never overwritten (choose a new folder)")
         committed = _committed(store, job.config_hash)
         missing = committed.missing
@@ -232,7 +241,7 @@ def merge_job(
         fields = field_specs(spec.patch.final_px)
         total = sum(m.datapoints for m in manifests)
         chunk = spec.storage.datapoints_per_chunk
-        with DatasetBuilder(target, job.format_version) as builder:
+        with DatasetBuilder(target, job.format_version) as builder:  # refuses a remote prefix used meanwhile
             shard_rows, obj, pose, checksums = _write_data(
                 store, manifests, fields, total, chunk, fmt, builder, spec.storage.format, progress
             )
@@ -278,8 +287,8 @@ def _write_data(
     progress: bool,
 ) -> tuple[list[ShardRow], np.ndarray, np.ndarray, dict[str, list[str]]]:
     """Write the merged arrays; returns (shard rows, obj_labels (N,), pose_labels (N,), block checksums)."""
-    work = builder.work
     virtual = fmt == "hdf5" and shard_fmt == "hdf5"
+    work = Path(builder.work)  # only used for HDF5, which is local-only
     h5file = h5py.File(work / HDF5_DATA, "w") if fmt == "hdf5" else None
     handles: dict[str, Any]
     if h5file is None:

@@ -37,7 +37,7 @@ import torch
 from torch.utils.data import DataLoader, Sampler
 from typing_extensions import TypeIs
 
-from factory.dataset import Dataset, DatasetError
+from factory.dataset import Dataset, DatasetError, DatasetLocation, default_cache_dir
 
 DEFAULT_FIELDS = ("depth_ims_tf_table", "hand_poses", "robust_ferrari_canny")
 DEFAULT_THRESHOLD = 0.002  # δ of Dex-Net 2.0 (GQ metric_thresh), used when the dataset carries no config
@@ -90,6 +90,11 @@ class GraspDataset(torch.utils.data.Dataset):
     ``transform`` (a picklable callable, see :data:`Transform`) is applied to the batches of :class:`BatchRequest`
     lists (what :class:`TrainBatchSampler` yields), never to plain items or batches.
 
+    ``dataset_dir`` may be an fsspec URL (``s3://bucket/ds``): its chunks are then cached on local disk under
+    ``cache_dir`` (default :func:`factory.dataset.default_cache_dir`: ``$GRASP_FACTORY_CACHE``, else
+    ``~/.cache/grasp-factory``), keyed by version id and shared by every process, so only the first epoch reads
+    them from the store.
+
     Rows are read whole chunks at a time: the first request that touches a chunk decodes all of its rows of every
     field and keeps them in an LRU cache of ``cache_chunks`` chunks (per process; :attr:`chunk_loads` counts the
     decodes). The on-disk arrays are opened lazily, in the process that reads them: a pickled copy (what a spawned
@@ -98,7 +103,7 @@ class GraspDataset(torch.utils.data.Dataset):
 
     def __init__(
         self,
-        dataset_dir: str | Path,
+        dataset_dir: DatasetLocation,
         split: str = "image_wise",
         part: str = "train",
         fields: Sequence[str] = DEFAULT_FIELDS,
@@ -106,6 +111,7 @@ class GraspDataset(torch.utils.data.Dataset):
         pose_column: int | Sequence[int] = 2,
         cache_chunks: int = 2,
         transform: Transform | None = None,
+        cache_dir: str | Path | None = None,
     ) -> None:
         if part not in PARTS:
             raise ValueError(f"part must be one of {PARTS}, not {part!r}")
@@ -114,8 +120,9 @@ class GraspDataset(torch.utils.data.Dataset):
             raise ValueError(f"fields must name image, pose and quality fields (distinct), got {fields!r}")
         if cache_chunks < 1:
             raise ValueError(f"cache_chunks must be >= 1, got {cache_chunks}")
-        self._ds = Dataset(dataset_dir)  # reads dataset.json only; arrays open on first read, per process
-        self.root = self._ds.root
+        # Reads dataset.json only; arrays open on first read, per process, a remote one's through the chunk cache.
+        self._ds = Dataset(dataset_dir, cache_dir=cache_dir or default_cache_dir())
+        self.root = self._ds.uri
         self.split, self.part, self.fields = split, part, fields
         self.chunk = self._ds.chunk
         self.cache_chunks = int(cache_chunks)
@@ -505,7 +512,7 @@ def set_epoch(loader: DataLoader, epoch: int) -> None:
 
 
 def make_loader(
-    dataset_dir: str | Path,
+    dataset_dir: DatasetLocation,
     split: str = "image_wise",
     part: str = "train",
     batch_size: int = 128,
@@ -520,6 +527,7 @@ def make_loader(
     threshold: float | None = None,
     pose_column: int | Sequence[int] = 2,
     cache_chunks: int = 2,
+    cache_dir: str | Path | None = None,
     **loader_kw: Any,
 ) -> DataLoader:
     """A DataLoader over ``part`` of ``split``: chunk-shuffled, chunk-local batches, spawned persistent workers.
@@ -529,7 +537,8 @@ def make_loader(
     part and False for val. Call :func:`set_epoch` (or ``loader.sampler.set_epoch``) before each epoch for a new
     order; ``len(loader)`` is the number of batches. ``num_replicas``/``rank`` give this rank's share for distributed
     training (padded, or dropped with ``drop_last``: see :class:`ChunkShuffleSampler`). Other keyword arguments go to
-    ``DataLoader`` (pin_memory, prefetch_factor, timeout, …).
+    ``DataLoader`` (pin_memory, prefetch_factor, timeout, …). ``cache_dir``: a remote dataset's local chunk cache
+    (:class:`GraspDataset`).
 
     Workers are started with ``spawn``, never ``fork``: zarr 3 runs its I/O on an asyncio event loop in a background
     thread, and a forked child inherits the loop object but not the thread, so its reads can hang; h5py/HDF5 state
@@ -538,7 +547,7 @@ def make_loader(
     torch), so the workers are persistent: started once, kept across epochs (the sampler runs in this process, so
     ``set_epoch`` still takes effect).
     """
-    dataset = GraspDataset(dataset_dir, split, part, fields, threshold, pose_column, cache_chunks)
+    dataset = GraspDataset(dataset_dir, split, part, fields, threshold, pose_column, cache_chunks, cache_dir=cache_dir)
     sampler = ChunkShuffleSampler(
         dataset, part == "train" if shuffle is None else shuffle, seed, num_replicas, rank, drop_last
     )

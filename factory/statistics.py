@@ -67,12 +67,12 @@ def shard_rows(ds: Dataset) -> tuple[ShardRow, ...]:
     for i, s in enumerate(shards):
         if s.start != expected:
             raise DatasetError(
-                f"{ds.root}: shard row {i} ({s.shard_id}) starts at {s.start} with {s.count} rows; "
+                f"{ds.uri}: shard row {i} ({s.shard_id}) starts at {s.start} with {s.count} rows; "
                 f"expected a start of {expected} (row ranges must tile the dataset in order)"
             )
         expected += s.count
     if expected != ds.num_datapoints:
-        raise DatasetError(f"{ds.root}: shard row ranges cover {expected} rows, dataset.json says {ds.num_datapoints}")
+        raise DatasetError(f"{ds.uri}: shard row ranges cover {expected} rows, dataset.json says {ds.num_datapoints}")
     return shards
 
 
@@ -132,7 +132,7 @@ def compute_with_blocks(ds: Dataset, threshold: float | None) -> tuple[dict[str,
     eps_max, eps_sum = None, 0.0
     for (start, eps), (start_cf, cf) in zip(ds.blocks(EPSILON_FIELD), ds.blocks(COLLISION_FIELD), strict=True):
         if start != start_cf:
-            raise DatasetError(f"{ds.root}: fields {EPSILON_FIELD} and {COLLISION_FIELD} are not aligned")
+            raise DatasetError(f"{ds.uri}: fields {EPSILON_FIELD} and {COLLISION_FIELD} are not aligned")
         eps = np.asarray(eps).reshape(-1)
         shard_of = np.searchsorted(starts, np.arange(start, start + len(eps)), side="right") - 1
         labels = positive_labels(eps, threshold)

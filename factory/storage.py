@@ -203,29 +203,96 @@ class OutputStore:
         return sum(os.path.getsize(os.path.join(d, f)) for d, _, files in os.walk(path) for f in files)
 
     def check_writable(self) -> None:
-        """Create the root if needed, then write and remove a probe file.
+        """Create the root if needed (locally), then write and remove a probe file.
+
+        An object store has no directories to create: the probe is written straight under the root, so a missing
+        bucket is refused rather than created (s3fs's ``makedirs`` would create it).
 
         Raises
         ------
         OutputError
-            With the OS reason (permission denied, no space left on device, a path component that is a file).
+            With the reason: permission denied, no space left on device, a path component that is a file; on an
+            object store also a missing bucket, no credentials, or a read-only protocol.
         """
         probe = f".write-probe.{uuid.uuid4().hex}"
-        try:
-            if self.is_local:
-                os.makedirs(self._root, exist_ok=True)
-                fd = os.open(self._path(probe), os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
-                try:
-                    os.write(fd, b"probe")
-                    os.fsync(fd)
-                finally:
-                    os.close(fd)
-            else:
-                self._fs.makedirs(self._root, exist_ok=True)
+        if not self.is_local:
+            try:
                 self._fs.pipe_file(self._path(probe), b"probe")
+                self._fs.rm_file(self._path(probe))
+            # Not only OSError: botocore's NoCredentialsError and a read-only protocol's NotImplementedError are
+            # not, and every failure of the probe means the same thing here.
+            except Exception as exc:
+                raise OutputError(self.uri, f"not writable: {os_reason(exc)}") from exc
+            return
+        try:
+            os.makedirs(self._root, exist_ok=True)
+            fd = os.open(self._path(probe), os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+            try:
+                os.write(fd, b"probe")
+                os.fsync(fd)
+            finally:
+                os.close(fd)
             self.remove(probe)
         except OSError as exc:
             raise OutputError(self.uri, f"not writable: {os_reason(exc)}") from exc
+
+    # -- for dataset locations (factory.dataset) -----------------------------------------------------------------
+
+    def is_dir(self, rel: str) -> bool:
+        """Whether ``rel`` is a directory (on an object store: a prefix with objects under it)."""
+        path = self._path(rel)
+        return os.path.isdir(path) if self.is_local else self._fs.isdir(path)
+
+    def parent(self) -> tuple[OutputStore, str]:
+        """The store of the folder that holds the root, and the root's name in it (for a lock beside the root)."""
+        if self.is_local:
+            return OutputStore(os.path.dirname(self._root)), os.path.basename(self._root)
+        base, _, name = self.uri.rstrip("/").rpartition("/")
+        if not name or base.endswith(":/"):
+            raise OutputError(self.uri, "a bucket's root cannot be a dataset; name a prefix inside the bucket")
+        return OutputStore(base), name
+
+    def zarr_store(self, rel: str, read_only: bool, cache_dir: str | Path | None = None) -> Any:
+        """A zarr v3 store over ``rel``: ``LocalStore`` locally, else ``FsspecStore``. ``cache_dir`` (remote only):
+        every object read is fetched whole into that local folder once and read from there after (fsspec's
+        ``simplecache``, which never asks the store again: only for data that never changes)."""
+        from zarr.storage import FsspecStore, LocalStore
+
+        if self.is_local:
+            return LocalStore(self.local_path(rel), read_only=read_only)
+        if cache_dir is None:
+            return FsspecStore.from_url(self.url(rel), read_only=read_only)
+        # zarr drives the filesystem from its own event loop: both layers must be asynchronous instances.
+        remote, _ = fsspec.core.url_to_fs(self.uri, asynchronous=True)
+        cached = fsspec.filesystem("simplecache", fs=remote, cache_storage=os.fspath(cache_dir), asynchronous=True)
+        return FsspecStore(cached, path=self._path(rel), read_only=read_only)
+
+    def put_tree(self, local_dir: str | Path, rel: str, last: str | None = None) -> None:
+        """Copy the local folder ``local_dir`` to ``rel`` file by file, ``last`` (a path inside it) at the end: the
+        file whose presence says the copy is whole.
+
+        Raises
+        ------
+        OutputError
+            If a file cannot be written.
+        """
+        local_dir = os.fspath(local_dir)
+        files = sorted(
+            os.path.relpath(os.path.join(d, f), local_dir).replace(os.sep, "/")
+            for d, _, names in os.walk(local_dir)
+            for f in names
+        )
+        if last is not None:
+            files = [f for f in files if f != last] + [last]
+        for f in files:
+            with open(os.path.join(local_dir, f), "rb") as handle:
+                self.write_bytes_atomic(f"{rel}/{f}" if rel else f, handle.read())
+
+    def get_tree(self, rel: str, local_dir: str | Path) -> None:
+        """Copy the folder ``rel`` into the local folder ``local_dir`` (created). FileNotFoundError if absent."""
+        if not self.is_dir(rel):
+            raise FileNotFoundError(f"no folder at {self.url(rel)}")
+        self._fs.get(self._path(rel).rstrip("/") + "/", os.fspath(local_dir).rstrip("/") + "/", recursive=True)
 
 
 @contextmanager

@@ -14,6 +14,18 @@ from factory.spec import JobSpec, load_spec
 DEVICE = click.Choice(["cpu", "cuda", "auto"])
 
 
+class LocalPath(click.Path):
+    """``click.Path`` for what must be local (a run folder, a picture): a URL is refused (OutputError) rather than
+    made a local path (``Path("s3://b/x")`` is ``s3:/b/x``, and writing it makes a local folder ``s3:``)."""
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Any:
+        if isinstance(value, str) and "://" in value:
+            from factory.storage import OutputError
+
+            raise OutputError(value, f"{param.opts[0] if param else 'this'} must be a local path, not a URL")
+        return super().convert(value, param, ctx)
+
+
 def load_job(job: str | None) -> tuple[Path, JobSpec]:
     """Resolve and validate a job argument (a missing one or an invalid spec raises, which the group reports)."""
     path = resolve_job(job)
@@ -56,7 +68,7 @@ def train_options(command):
     """--train, --train-out and --device: train a GQ-CNN once the dataset is complete."""
     command = click.option("--device", type=DEVICE, default="cpu", show_default=True, help="Training device.")(command)
     command = click.option(
-        "--train-out", type=click.Path(file_okay=False, path_type=Path), help="Run folder (default: DATASET-NAME)."
+        "--train-out", type=LocalPath(file_okay=False, path_type=Path), help="Run folder (default: DATASET-NAME)."
     )(command)
     return click.option(
         "--train", "train_config", help="Then train: a training spec file or built-in name (e.g. gqcnn-2017)."

@@ -16,7 +16,9 @@ from factory.errors import EXIT_REFUSED
 
 @cli.command()
 @click.argument("uri")
-@click.option("--dataset", "dataset_dir", required=True, type=click.Path(path_type=Path), help="New dataset folder.")
+@click.option(
+    "--dataset", "dataset_dir", required=True, help="New dataset: a folder, or an fsspec URL (s3://bucket/ds, gs://…)."
+)
 @click.option(
     "--format",
     "fmt",
@@ -49,7 +51,7 @@ def merge(
 
 
 def merge_into(
-    uri: str, dataset_dir: Path, fmt: str, allow_partial: bool, train_pct: float, progress: bool, as_json: bool = False
+    uri: str, dataset_dir: str, fmt: str, allow_partial: bool, train_pct: float, progress: bool, as_json: bool = False
 ) -> None:
     from factory.merge import merge_job
 
@@ -113,7 +115,7 @@ def diff(a: str, b: str, as_json: bool) -> None:
 
 
 @cli.command()
-@click.argument("dataset", type=click.Path(path_type=Path))
+@click.argument("dataset")
 @click.option("--json", "as_json", is_flag=True, help="Print the full statistics as JSON.")
 @click.option(
     "--band",
@@ -129,7 +131,7 @@ def diff(a: str, b: str, as_json: bool) -> None:
     type=click.FloatRange(min=0.0),
     help="δ: positive when robust ε > δ (default: the dataset config's quality.label_threshold).",
 )
-def stats(dataset: Path, as_json: bool, band: tuple[float, float], threshold: float | None) -> None:
+def stats(dataset: str, as_json: bool, band: tuple[float, float], threshold: float | None) -> None:
     """Label statistics of a merged dataset: positive fraction (vs Dex-Net 2.0's 21.2%), collision-free rate,
     per-family table and datapoints per object. Reads the label fields only; writes nothing."""
     from factory.dataset import open_dataset
@@ -151,16 +153,17 @@ def size_text(n: int) -> str:
 
 
 @cli.command()
-@click.argument("dataset", type=click.Path(file_okay=False, path_type=Path))
-@click.argument("out", type=click.Path(path_type=Path))
+@click.argument("dataset")
+@click.argument("out")
 @click.option(
     "--format", "fmt", type=click.Choice(["gqcnn"]), default="gqcnn", show_default=True, help="Layout to write."
 )
 @click.option("--datapoints-per-file", default=1000, show_default=True, help="Rows per tensor file.")
 @click.option("--no-progress", is_flag=True, help="Do not show the progress bar.")
 @JSON_OPTION
-def export(dataset: Path, out: Path, fmt: str, datapoints_per_file: int, no_progress: bool, as_json: bool) -> None:
-    """Export DATASET into a new folder OUT in gqcnn's tensor layout (config.json, tensors/, splits/)."""
+def export(dataset: str, out: str, fmt: str, datapoints_per_file: int, no_progress: bool, as_json: bool) -> None:
+    """Export DATASET into a new folder OUT in gqcnn's tensor layout (config.json, tensors/, splits/). Either may be
+    an fsspec URL (s3://bucket/prefix); OUT is refused before anything is written if it exists or cannot be written."""
     from factory.dataset import open_dataset
     from factory.gqcnn.export import export_gqcnn
     from factory.gqcnn.importer import describe
@@ -176,20 +179,20 @@ def export(dataset: Path, out: Path, fmt: str, datapoints_per_file: int, no_prog
         f"splits     {', '.join(info['splits']) or 'none'}",
         f"size       {size_text(info['bytes'])} ({info['bytes'] / max(n, 1):,.0f} bytes per datapoint)",
     ]
-    report(lines, {"dataset": str(dataset), "version_id": version, "out": str(out), "format": fmt, **info}, as_json)
+    report(lines, {"dataset": dataset, "version_id": version, "out": out, "format": fmt, **info}, as_json)
 
 
 @cli.command(name="import")
-@click.argument("src", type=click.Path(file_okay=False, path_type=Path))
+@click.argument("src")
 @click.option(
     "--format", "fmt", type=click.Choice(["gqcnn"]), default="gqcnn", show_default=True, help="Layout of SRC."
 )
-@click.option("--dataset", "dataset", required=True, type=click.Path(path_type=Path), help="Dataset folder to create.")
+@click.option("--dataset", "dataset", required=True, help="Dataset to create: a folder or an fsspec URL.")
 @click.option("--seed", default=0, show_default=True, help="Seed of the 80/20 splits made when SRC has none.")
 @click.option("--no-progress", is_flag=True, help="Do not show the progress bar.")
 @JSON_OPTION
-def import_(src: Path, fmt: str, dataset: Path, seed: int, no_progress: bool, as_json: bool) -> None:
-    """Import a gqcnn tensor dataset (or the flat 2017 layout) at SRC as a new dataset folder."""
+def import_(src: str, fmt: str, dataset: str, seed: int, no_progress: bool, as_json: bool) -> None:
+    """Import a gqcnn tensor dataset (or the flat 2017 layout) at SRC (a folder or an fsspec URL) as a new dataset."""
     from factory.dataset import open_dataset
     from factory.gqcnn.importer import import_gqcnn
     from workers.images.datapoints import field_specs
@@ -210,8 +213,8 @@ def import_(src: Path, fmt: str, dataset: Path, seed: int, no_progress: bool, as
     splits = ", ".join(f"{k} {v['train']:,}/{v['val']:,}" for k, v in meta["splits"].items())
     lines.append(f"splits     {splits or 'none'} ({how})")
     summary = {
-        "source": str(src),
-        "dataset": str(dataset),
+        "source": src,
+        "dataset": dataset,
         "version_id": ds.version,
         "datapoints": ds.num_datapoints,
         "fields": list(ds.fields),

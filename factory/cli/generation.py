@@ -75,7 +75,7 @@ def run_generation(spec: JobSpec, out: str, address: str | None, progress: bool,
     "--address",
     help="Ray cluster to join: auto, ray://host:10001 or host:port (default: $RAY_ADDRESS, else a local Ray).",
 )
-@click.option("--dataset", "dataset_dir", type=click.Path(path_type=Path), help="Then merge into this dataset folder.")
+@click.option("--dataset", "dataset_dir", help="Then merge into this dataset (a folder or an fsspec URL).")
 @train_options
 @click.option("--no-progress", is_flag=True, help="Do not show the progress bar.")
 @JSON_OPTION

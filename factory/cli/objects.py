@@ -9,7 +9,7 @@ from pathlib import Path
 import click
 
 from factory.cli.app import cli
-from factory.cli.common import load_job
+from factory.cli.common import LocalPath, load_job
 from factory.errors import BadInput, NotFound
 from factory.spec import JobSpec, parse_spec
 
@@ -38,7 +38,7 @@ def with_object_overrides(path: Path, spec: JobSpec, overrides: dict[str, object
     help="Object source (overrides objects.source).",
 )
 @click.option("--path", "mesh_dir", help="Mesh directory for --source directory (overrides objects.path).")
-@click.option("--out", "out", required=True, type=click.Path(file_okay=False, path_type=Path), help="Output folder.")
+@click.option("--out", "out", required=True, type=LocalPath(file_okay=False, path_type=Path), help="Output folder.")
 @click.option("--no-progress", is_flag=True, help="Do not show a progress bar.")
 def objects(
     job: str | None,
@@ -76,7 +76,7 @@ def objects(
 @cli.command()
 @click.argument("job", required=False)
 @click.option("--object", "object_id", required=True, help="Object id, e.g. p00042 (see catalog.json).")
-@click.option("--out", "out", required=True, type=click.Path(dir_okay=False, path_type=Path), help="PNG to write.")
+@click.option("--out", "out", required=True, type=LocalPath(dir_okay=False, path_type=Path), help="PNG to write.")
 @click.option("--poses", default=4, show_default=True, help="Most stable poses to show.")
 def preview(job: str | None, object_id: str, out: Path, poses: int) -> None:
     """Render one object's stable poses with its grasps drawn, beside its grasp images, into a PNG."""

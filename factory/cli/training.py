@@ -10,19 +10,21 @@ from typing import TYPE_CHECKING, Any
 import click
 
 from factory.cli.app import cli
-from factory.cli.common import DEVICE
+from factory.cli.common import DEVICE, LocalPath
 from factory.errors import EXIT_INTERRUPTED
 
 if TYPE_CHECKING:
     from factory.training.spec import TrainSpec
 
 
-def then_train(dataset: Path, train_config: str | None, train_out: Path | None, device: str, progress: bool) -> None:
-    """The training step after a merge: resolve the run folder and train (spec validated beforehand)."""
+def then_train(dataset: str, train_config: str | None, train_out: Path | None, device: str, progress: bool) -> None:
+    """The training step after a merge: resolve the run folder and train (spec validated beforehand). The run
+    folder defaults to ``DATASET-NAME`` beside a local dataset, or in the working directory for a URL."""
     if train_config is None:
         return
     spec = train_spec(train_config, Path("."), False, {})
-    run = train_out or dataset.with_name(f"{dataset.name}-{spec.name}")
+    name = f"{dataset.rstrip('/').rsplit('/', 1)[-1]}-{spec.name}"
+    run = train_out or (Path(name) if "://" in dataset else Path(dataset).with_name(name))
     click.echo(f"training   {spec.name} on {dataset} → {run}")
     train_run(str(dataset), run, spec, device, False, None, 1, progress)
 
@@ -93,7 +95,7 @@ def train_run(
 
 @cli.command()
 @click.argument("dataset")
-@click.option("--out", "out", required=True, type=click.Path(file_okay=False, path_type=Path), help="Run folder.")
+@click.option("--out", "out", required=True, type=LocalPath(file_okay=False, path_type=Path), help="Run folder.")
 @click.option("--config", help="Training spec: a YAML file or a built-in name (default: gqcnn-2017).")
 @click.option("--split", type=click.Choice(["image_wise", "stable_pose_wise", "object_wise"]), help="Overrides split.")
 @click.option("--epochs", type=int, help="Overrides epochs.")
@@ -109,7 +111,8 @@ def train_run(
 )
 @click.option("--no-progress", is_flag=True, help="Do not show the progress bar.")
 def train(dataset, out, config, split, epochs, max_steps, device, resume, address, workers, no_progress) -> None:
-    """Train a GQ-CNN on a merged (or imported) DATASET into the run folder OUT."""
+    """Train a GQ-CNN on a merged (or imported) DATASET (a folder or an fsspec URL, read through a local chunk
+    cache) into the run folder OUT."""
     spec = train_spec(config, out, resume, {"split": split, "epochs": epochs, "max_steps": max_steps})
     train_run(dataset, out, spec, device, resume, address, workers, not no_progress)
 

@@ -8,20 +8,22 @@ released name (``depth_ims_tf_table``, ``hand_poses``, ``robust_ferrari_canny``,
 has none (``grasp_ids``, which the trainer ignores). A dataset that already holds a released name next to ours
 (an import of a source that had both) keeps both names as they are. metadata.json records the renaming.
 
-Nothing is pickled; the target is built under a temporary name and renamed into place when complete.
+Nothing is pickled; the target is built under a temporary name and renamed into place when complete (a remote
+target: built in a local temporary folder, then copied, metadata.json last).
 """
 
 from __future__ import annotations
 
 import shutil
+import tempfile
 from collections import deque
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
-from factory.dataset import Dataset, DatasetError, open_dataset, write_json
-from factory.dataset_builder import partial_folder
+from factory.dataset import Dataset, DatasetError, DatasetLocation, as_target, open_dataset, write_json
+from factory.dataset_builder import check_new_target, partial_folder
 from factory.formats import ExportedFrom, ExportedObject, ExportMetadata, dump, write_file
 from factory.gqcnn.layout import (
     CONFIG_FILE,
@@ -43,27 +45,31 @@ from factory.layout import CHECKSUMS_FILE, SPLITS_DIR
 
 
 def export_gqcnn(
-    dataset_dir: str | Path,
-    out_dir: str | Path,
+    dataset_dir: DatasetLocation,
+    out_dir: DatasetLocation,
     datapoints_per_file: int = DATAPOINTS_PER_FILE,
     progress: bool = True,
     workers: int | None = None,
     verify: bool = True,
-) -> Path:
+) -> Path | str:
     """Write the dataset at ``dataset_dir`` as a gqcnn tensor dataset in ``out_dir`` (which must not exist).
 
-    The dataset is read in whole chunks, one field after another, each chunk once; the files are compressed on
-    ``workers`` threads. With ``verify``, every chunk is checked against ``checksums.json`` as it is read.
-    Raises :class:`DatasetError` for an unreadable or damaged dataset, :class:`GqcnnFormatError` otherwise.
+    Either may be an fsspec URL. A remote ``out_dir`` is refused before anything is written if it holds anything
+    or cannot be written; the export is built in a local temporary folder, then copied there with
+    ``metadata.json`` last (an export without it is incomplete). The dataset is read in whole chunks, one field
+    after another, each chunk once; the files are compressed on ``workers`` threads. With ``verify``, every chunk
+    is checked against ``checksums.json`` as it is read. Raises :class:`DatasetError` for an unreadable or damaged
+    dataset, :class:`GqcnnFormatError` otherwise. Returns ``out_dir`` (a ``Path``, or the URL).
     """
-    ds = open_dataset(dataset_dir)
-    target = Path(out_dir)
-    if target.exists():
+    target = as_target(out_dir)
+    if isinstance(target, Path) and target.exists():
         raise GqcnnTargetExists(f"{target} already exists; exports are never overwritten (choose a new folder)")
+    remote = None if isinstance(target, Path) else check_new_target(target, "exports", GqcnnTargetExists)
+    ds = open_dataset(dataset_dir)
     if datapoints_per_file < 1:
         raise GqcnnFormatError(f"datapoints per file must be at least 1, got {datapoints_per_file}")
     if ds.num_datapoints == 0:
-        raise GqcnnFormatError(f"{ds.root}: the dataset has no datapoints; gqcnn cannot read an empty layout")
+        raise GqcnnFormatError(f"{ds.uri}: the dataset has no datapoints; gqcnn cannot read an empty layout")
     names = export_names(ds.fields)  # ours → the name gqcnn's trainer and the released data use
     fields = {names[name]: field_config(name, f["dtype"], f["shape"]) for name, f in ds.fields.items()}
     expected = _expected_checksums(ds) if verify else {}
@@ -73,7 +79,7 @@ def export_gqcnn(
             f"{files:,} files per field: autolab_core reads 5-digit file numbers (at most 100,000 files); "
             "raise the datapoints per file"
         )
-    work = partial_folder(target)
+    work = partial_folder(target) if isinstance(target, Path) else Path(tempfile.mkdtemp(prefix="export-"))
     try:
         (work / TENSORS_DIR).mkdir()
         write_json(work / CONFIG_FILE, {"datapoints_per_file": datapoints_per_file, "fields": fields})
@@ -91,7 +97,15 @@ def export_gqcnn(
             _export_split(ds, name, work, names)
         write_file(work / METADATA_FILE, _export_metadata(ds, names))
         ds.close()
-        work.rename(target)
+        if remote is None:
+            work.rename(target)
+        else:
+            try:
+                remote.put_tree(work, "", last=METADATA_FILE)
+            except BaseException:
+                remote.remove("")  # the prefix was empty: everything under it is this copy's
+                raise
+            shutil.rmtree(work, ignore_errors=True)
     except BaseException:
         ds.close()
         shutil.rmtree(work, ignore_errors=True)
@@ -135,12 +149,12 @@ def _export_field(ds: Dataset, name: str, per_file: int, sink: _FileSink, expect
         block = ds.read(name, start, stop)
         if block.dtype != dtype or block.shape[1:] != shape or len(block) != stop - start:
             raise DatasetError(
-                f"{ds.root}: field {name!r} rows {start}–{stop} are {block.dtype} {block.shape}, but dataset.json "
+                f"{ds.uri}: field {name!r} rows {start}–{stop} are {block.dtype} {block.shape}, but dataset.json "
                 f"declares {dtype} {shape}"
             )
         if expected is not None and j < len(expected) and ds.digest(block) != expected[j]:
             raise DatasetError(
-                f"{ds.root}: field {name!r} rows {start}–{stop} do not match {CHECKSUMS_FILE}; "
+                f"{ds.uri}: field {name!r} rows {start}–{stop} do not match {CHECKSUMS_FILE}; "
                 "the dataset is damaged (run `factory audit`)"
             )
         rows = block if rest is None or not len(rest) else np.concatenate([rest, block])
@@ -186,7 +200,7 @@ def _export_metadata(ds: Dataset, names: dict[str, str]) -> ExportMetadata:
             source=dump(meta.source) if meta.source is not None else None,
             parent_version=meta.parent_version,
             num_datapoints=ds.num_datapoints,
-            path=str(ds.root.resolve()),
+            path=ds.absolute_uri,
         ),
         exported_with=code_version(),
         # What the tensors cannot say, so that an import can name objects and poses again (see _pseudo_shards).

@@ -26,11 +26,14 @@ header. Both directions build the target under a temporary name and rename it in
 
 from __future__ import annotations
 
+import io
 import json
 import os
+import tempfile
 import zipfile
-from collections.abc import Collection
+from collections.abc import Collection, Iterator
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -38,7 +41,8 @@ from typing import Any
 import numpy as np
 import zarr
 
-from factory.dataset_builder import DatasetBuilder
+from factory.dataset import DatasetLocation, as_target, dataset_store
+from factory.dataset_builder import DatasetBuilder, check_new_target
 from factory.formats import (
     DATASET_FORMAT,
     DamagedRecord,
@@ -71,6 +75,7 @@ from factory.gqcnn.layout import (
 )
 from factory.hashing import canonical_json, sha256_hex
 from factory.layout import SPLITS_DIR, ZARR_DATA
+from factory.storage import OutputStore
 
 
 @dataclass(frozen=True)
@@ -262,23 +267,42 @@ def _validate(layout: _Layout) -> tuple[list[_Field], list[int], int]:
 
 
 def import_gqcnn(
-    src_dir: str | Path,
-    dataset_dir: str | Path,
+    src_dir: DatasetLocation,
+    dataset_dir: DatasetLocation,
     progress: bool = True,
     seed: int = 0,
     train_pct: float = 0.8,
     workers: int | None = None,
     report: bool = True,
-) -> Path:
-    """Read a gqcnn tensor dataset (or the flat legacy layout) at ``src_dir`` into a new Zarr dataset folder
-    ``dataset_dir`` (which must not exist). ``seed`` and ``train_pct`` make the splits when the source has none.
+) -> Path | str:
+    """Read a gqcnn tensor dataset (or the flat legacy layout) at ``src_dir`` into a new Zarr dataset
+    ``dataset_dir`` (which must not exist). Either may be an fsspec URL: a remote source is first copied into a
+    local temporary folder; a remote target is refused before anything is written if it holds anything or cannot
+    be written. ``seed`` and ``train_pct`` make the splits when the source has none.
     With ``report``, the stats report and dataset card are written as ``merge`` writes them (when the dataset has
     the label fields they need). Raises :class:`GqcnnFormatError` naming the offending file; writes nothing
-    unless everything checks out.
+    unless everything checks out. Returns the dataset's location (a ``Path``, or the URL).
     """
-    src, target = Path(src_dir), Path(dataset_dir)
-    if target.exists():
+    target = as_target(dataset_dir)
+    if isinstance(target, Path) and target.exists():
         raise GqcnnTargetExists(f"{target} already exists; datasets are never overwritten (choose a new folder)")
+    if isinstance(target, str):
+        check_new_target(target, exists=GqcnnTargetExists)
+    with local_copy(src_dir) as (src, where):
+        return _import(src, where, target, progress, seed, train_pct, workers, report)
+
+
+def _import(
+    src: Path,
+    where: str,
+    target: Path | str,
+    progress: bool,
+    seed: int,
+    train_pct: float,
+    workers: int | None,
+    report: bool,
+) -> Path | str:
+    """:func:`import_gqcnn` from the local folder ``src``, which came from ``where`` (a path or a URL)."""
     layout = _scan(src)
     fields, rows, per_file = _validate(layout)
     total = int(sum(rows))
@@ -294,7 +318,7 @@ def import_gqcnn(
         else:
             splits = _make_splits(builder, seed, train_pct, {f.name for f in fields}, total)
         builder.write_manifests(())
-        split_sums = {name: [builder.digest(a) for a in _stored_split(builder.work, name)] for name in sorted(splits)}
+        split_sums = {name: [builder.digest(a) for a in _stored_split(builder.store, name)] for name in sorted(splits)}
         field_meta = {f.name: FieldInfo(dtype=f.dtype.name, shape=f.shape) for f in fields}
         content = {"fields": {k: dump(v) for k, v in field_meta.items()}, "blocks": checksums, "splits": split_sums}
         exported = _export_metadata(src)
@@ -302,10 +326,10 @@ def import_gqcnn(
         record = DatasetRecord(
             format_version=DATASET_FORMAT,
             version_id=sha256_hex(canonical_json(content))[:16],
-            name=src.resolve().name,
+            name=where.rstrip("/").rsplit("/", 1)[-1],
             source=ImportSource(
                 format="gqcnn",
-                path=str(src.resolve()),
+                path=where,
                 layout=layout.kind,
                 renamed=renamed,
                 split_seed=None if source_splits is not None else seed,
@@ -316,7 +340,7 @@ def import_gqcnn(
             num_datapoints=total,
             fields=field_meta,
             storage=StorageInfo(format="zarr", path=ZARR_DATA, chunk=per_file, virtual=False),
-            shards=tuple(_pseudo_shards(builder.work, [f.name for f in fields], total, per_file, exported)),
+            shards=tuple(_pseudo_shards(builder.store, [f.name for f in fields], total, per_file, exported)),
             splits=splits,
             missing=(),
             quarantined=(),
@@ -326,7 +350,7 @@ def import_gqcnn(
 
 
 def _pseudo_shards(
-    work: Path, names: list[str], total: int, per_file: int, hints: ExportMetadata | None
+    work: OutputStore, names: list[str], total: int, per_file: int, hints: ExportMetadata | None
 ) -> list[ShardRow]:
     """One shard row per run of equal (obj_labels, pose_labels), in the shape merge writes, so that row-range
     tools (stats, the card) work: the layout records no shards, so these rows have no manifests (``pseudo``).
@@ -383,19 +407,21 @@ def _pseudo_shards(
     return rows
 
 
-def _stored(work: Path, name: str) -> zarr.Array:
+def _stored(work: OutputStore, name: str) -> zarr.Array:
     """A field of the dataset being built, to read back."""
-    return zarr.open_array(str(work / ZARR_DATA / name), mode="r")
+    return zarr.open_array(store=work.zarr_store(f"{ZARR_DATA}/{name}", read_only=True), mode="r")
 
 
-def _labels(work: Path, name: str, names: Collection[str]) -> np.ndarray | None:
+def _labels(work: OutputStore, name: str, names: Collection[str]) -> np.ndarray | None:
     """A label field of the dataset being built, whole, or None when the dataset has no such field."""
     return np.asarray(_stored(work, name)[:]) if name in names else None
 
 
-def _stored_split(root: Path, name: str) -> tuple[np.ndarray, np.ndarray]:
-    folder = root / SPLITS_DIR / name
-    return tuple(np.load(folder / f"{p}_indices.npy", allow_pickle=False) for p in ("train", "val"))
+def _stored_split(work: OutputStore, name: str) -> tuple[np.ndarray, np.ndarray]:
+    folder = f"{SPLITS_DIR}/{name}"
+    return tuple(
+        np.load(io.BytesIO(work.read_bytes(f"{folder}/{p}_indices.npy")), allow_pickle=False) for p in ("train", "val")
+    )
 
 
 def _provenance() -> dict[str, Any]:
@@ -517,25 +543,43 @@ def _make_splits(
     builder: DatasetBuilder, seed: int, train_pct: float, names: set[str], total: int
 ) -> dict[str, SplitInfo]:
     """merge's seeded splits; those whose grouping field the source lacks are not made rather than faked."""
-    obj, pose = _labels(builder.work, "obj_labels", names), _labels(builder.work, "pose_labels", names)
+    obj, pose = _labels(builder.store, "obj_labels", names), _labels(builder.store, "pose_labels", names)
     return builder.seeded_splits(seed, train_pct, total, obj, pose, field_names=SPLIT_FIELDS)
 
 
-def describe(path: str | Path) -> dict[str, Any]:
+def describe(path: DatasetLocation) -> dict[str, Any]:
     """Counts of a gqcnn layout for summaries, read as autolab_core does (config.json, file names and the last
-    file's header): datapoints, fields, files per field, splits and bytes on disk. Does not validate."""
-    root = Path(path)
-    layout = _scan(root)
-    files = next(iter(layout.files.values()))
-    per_file = layout.datapoints_per_file or _npz_header(files[0])[0][0]
-    last = _npz_header(files[-1])[0][0]
-    folder = root / SPLITS_DIR
-    return {
-        "datapoints": int(per_file * (len(files) - 1) + last),
-        "fields": sorted(layout.files),
-        "files_per_field": len(files),
-        "datapoints_per_file": int(per_file),
-        "splits": sorted(p.name for p in folder.iterdir() if p.is_dir()) if folder.is_dir() else [],
-        "bytes": sum(p.stat().st_size for p in root.rglob("*") if p.is_file()),
-        "layout": layout.kind,
-    }
+    file's header): datapoints, fields, files per field, splits and bytes on disk. Does not validate. A remote
+    layout is copied into a temporary folder first."""
+    with local_copy(path) as (root, _):
+        layout = _scan(root)
+        files = next(iter(layout.files.values()))
+        per_file = layout.datapoints_per_file or _npz_header(files[0])[0][0]
+        last = _npz_header(files[-1])[0][0]
+        folder = root / SPLITS_DIR
+        return {
+            "datapoints": int(per_file * (len(files) - 1) + last),
+            "fields": sorted(layout.files),
+            "files_per_field": len(files),
+            "datapoints_per_file": int(per_file),
+            "splits": sorted(p.name for p in folder.iterdir() if p.is_dir()) if folder.is_dir() else [],
+            "bytes": sum(p.stat().st_size for p in root.rglob("*") if p.is_file()),
+            "layout": layout.kind,
+        }
+
+
+@contextmanager
+def local_copy(location: DatasetLocation) -> Iterator[tuple[Path, str]]:
+    """(a local folder holding ``location``, how to name it): a local folder itself; a URL copied into a temporary
+    folder, removed afterwards. :class:`GqcnnFormatError` when there is no folder at the URL."""
+    target = as_target(location)
+    if isinstance(target, Path):
+        yield target, str(target.resolve())
+        return
+    store = dataset_store(target)
+    with tempfile.TemporaryDirectory(prefix="gqcnn-src-") as tmp:
+        try:
+            store.get_tree("", tmp)
+        except FileNotFoundError:
+            raise GqcnnFormatError(f"{target}: no such folder") from None
+        yield Path(tmp), target

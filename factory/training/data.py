@@ -39,7 +39,7 @@ def labels_of(ds: Dataset, threshold: float) -> np.ndarray:
     """Labels (N,) int64 of every datapoint: robust ε > δ at the stored precision (as the reader and stats)."""
     eps = ds.read(QUALITY_FIELD)
     if not np.isfinite(eps).all():
-        raise TrainingDataError(f"{ds.root}: {QUALITY_FIELD} holds NaN or infinite values")
+        raise TrainingDataError(f"{ds.uri}: {QUALITY_FIELD} holds NaN or infinite values")
     return (eps > eps.dtype.type(threshold)).astype(np.int64)
 
 
@@ -47,22 +47,22 @@ def load_split(ds: Dataset, split: str, *, require_train: bool = True) -> SplitD
     """The split's train and val parts and labels, refused when a part needed is empty or single-class."""
     for name in (IMAGE_FIELD, POSE_FIELD, QUALITY_FIELD):
         if name not in ds.fields:
-            raise TrainingDataError(f"{ds.root}: no field {name!r}, needed for training")
+            raise TrainingDataError(f"{ds.uri}: no field {name!r}, needed for training")
     train, val = ds.split(split)
     threshold = dataset_threshold(ds)
     labels = labels_of(ds, threshold)
     data = SplitData(train, val, labels[train], labels[val], threshold)
     if require_train:
         if not len(train):
-            raise TrainingDataError(f"{ds.root}: split {split!r} has no training datapoints")
+            raise TrainingDataError(f"{ds.uri}: split {split!r} has no training datapoints")
         if len(np.unique(data.train_labels)) < 2:
             only = "positive" if data.train_labels[0] else "negative"
             raise TrainingDataError(
-                f"{ds.root}: the training part of split {split!r} is single-class (all {len(train):,} {only} at "
+                f"{ds.uri}: the training part of split {split!r} is single-class (all {len(train):,} {only} at "
                 f"δ = {threshold}); a classifier cannot be trained on it"
             )
     if not len(val):
-        raise TrainingDataError(f"{ds.root}: split {split!r} has no validation datapoints")
+        raise TrainingDataError(f"{ds.uri}: split {split!r} has no validation datapoints")
     return data
 
 
@@ -88,7 +88,7 @@ def normalization(ds: Dataset, indices: np.ndarray) -> dict[str, Any]:
     Returns ``{"im_mean", "im_std" (metres), "pose_mean", "pose_std" (lists of one value, metres), "count"}``.
     """
     if not len(indices):
-        raise TrainingDataError(f"{ds.root}: no datapoints to compute normalisation statistics from")
+        raise TrainingDataError(f"{ds.uri}: no datapoints to compute normalisation statistics from")
     n_pix = int(np.prod(ds.fields[IMAGE_FIELD]["shape"]))
     sums = np.zeros(2)
     pose_sums = np.zeros((2, 1))
@@ -109,7 +109,7 @@ def normalization(ds: Dataset, indices: np.ndarray) -> dict[str, Any]:
     pose_std[pose_std == 0] = 1.0
     im_std = float(np.sqrt(im_var)) or 1.0
     if not all(np.isfinite([im_mean, im_std, *pose_mean, *pose_std])):
-        raise TrainingDataError(f"{ds.root}: {IMAGE_FIELD} or {POSE_FIELD} holds NaN or infinite values")
+        raise TrainingDataError(f"{ds.uri}: {IMAGE_FIELD} or {POSE_FIELD} holds NaN or infinite values")
     return {
         "im_mean": float(im_mean),
         "im_std": im_std,
@@ -129,7 +129,7 @@ def dataset_noise(ds: Dataset) -> tuple[NoiseSpec, bool]:
     try:
         spec = NoiseSpec.model_validate(section)
     except ValueError as exc:
-        raise SpecError(f"{ds.root}/dataset.json", [f"config.noise: {exc}"]) from None
+        raise SpecError(f"{ds.uri}/dataset.json", [f"config.noise: {exc}"]) from None
     return spec, spec.at_generation
 
 

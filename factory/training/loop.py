@@ -27,7 +27,7 @@ import torch.nn.functional as F
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-from factory.dataset import Dataset
+from factory.dataset import Dataset, default_cache_dir
 from factory.locking import folder_lock
 from factory.provenance import code_version, package_versions
 from factory.reader import GraspDataset, TrainBatchSampler, iter_batches, make_train_loader
@@ -99,7 +99,7 @@ def _record(spec: TrainSpec, ds: Dataset, split, norm: dict[str, Any], noise, de
         "format_version": rf.FORMAT_VERSION,
         "spec": spec.model_dump(mode="json"),
         "dataset": {
-            "path": str(ds.root.resolve()),
+            "path": ds.absolute_uri,
             "version_id": ds.version,
             "split": spec.split,
             "train": len(split.train),
@@ -134,7 +134,7 @@ def _check_resume(run: Path, spec: TrainSpec, ds: Dataset, write: bool) -> dict[
     if record["dataset"].get("version_id") != ds.version:
         raise rf.RunError(
             f"{run}: trained on dataset version {record['dataset'].get('version_id')}, "
-            f"but {ds.root} is version {ds.version}"
+            f"but {ds.uri} is version {ds.version}"
         )
     if given != stored:
         record = {**record, "spec": given}
@@ -221,7 +221,7 @@ def train(
     world = world or World()
     run = Path(run_dir)
     dev = resolve_device(device)
-    ds = Dataset(dataset_dir)
+    ds = Dataset(dataset_dir, cache_dir=default_cache_dir())  # a remote one: its chunks cached for every epoch
     if world.main and not resume and (run / rf.TRAIN_FILE).exists():
         how = "continue it with --resume" if rf.last_checkpoint(run).exists() else "it has no checkpoint yet: remove it"
         raise rf.RunError(f"{run}: already holds a training run; {how} or choose another --out")
@@ -271,8 +271,8 @@ def train(
             trainable = torch.nn.parallel.DistributedDataParallel(model, device_ids=ids)
 
         augmentation = Augmentation(noise, spec.augment.symmetry, derive_seed(spec.seed, "aug"))
-        train_set = GraspDataset(ds.root, spec.split, "train", transform=augmentation)
-        val_set = GraspDataset(ds.root, spec.split, "val")
+        train_set = GraspDataset(ds.uri, spec.split, "train", transform=augmentation)
+        val_set = GraspDataset(ds.uri, spec.split, "val")
         loader = make_train_loader(
             train_set,
             spec.batch_size,
