@@ -172,7 +172,9 @@ def test_reader_batches_equal_the_local_ones_and_a_second_epoch_reads_nothing_re
 
 
 @pytest.mark.slow
-def test_a_short_training_run_reads_the_remote_dataset(remote, tmp_path: Path, monkeypatch) -> None:
+def test_a_short_training_run_reads_the_remote_dataset_and_evaluates_on_it(
+    remote, tiny_dataset: Path, tmp_path: Path, monkeypatch
+) -> None:
     from factory.training.loop import train
     from factory.training.spec import default_train_spec
 
@@ -184,6 +186,13 @@ def test_a_short_training_run_reads_the_remote_dataset(remote, tmp_path: Path, m
     assert record["dataset"]["path"] == remote["ds"]
     assert record["dataset"]["version_id"] == open_dataset(remote["ds"]).version
     assert any((tmp_path / "cache").iterdir())  # read through the default cache folder
+    # and evaluated on it: the same figures as on the local copy of the same data
+    from factory.training.evaluate import evaluate_run
+
+    remote_eval = evaluate_run(tmp_path / "run", remote["ds"], checkpoint="last")
+    local_eval = evaluate_run(tmp_path / "run", tiny_dataset, checkpoint="last")  # the same version id
+    assert remote_eval["dataset"] == remote["ds"] and remote_eval["same_dataset"]
+    assert remote_eval["metrics"] == local_eval["metrics"]
 
 
 # -- refusals: before anything is written, and never a local "s3:" folder ----------------------------------------

@@ -19,8 +19,9 @@ the spec's loader processes get a CPU each; otherwise (a small machine) each wor
 batches itself (``num_workers`` 0 in the worker's spec, and so in ``train.json``; the batches, and so the weights,
 do not depend on it; a resumed run may change it).
 
-Paths: the dataset and the run folder are made absolute; on a cluster of several machines they must be on storage
-every node (and this driver) sees at the same path, such as NFS.
+Locations: the dataset (a folder or an fsspec URL) and the run folder are made absolute; on a cluster of several
+machines the run folder, and a dataset given as a folder, must be on storage every node (and this driver) sees at
+the same path, such as NFS; a dataset at a URL is read from there by every worker.
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ from pathlib import Path
 from typing import Any
 
 from factory.dataset import Dataset
+from factory.job_output import absolute_uri
 from factory.ray_connect import RayUnavailable, connect_ray
 from factory.training import run_files as rf
 from factory.training.loop import TrainResult, World
@@ -73,7 +75,7 @@ def train_distributed(
     if cpus_per_worker is not None and cpus_per_worker < 1:
         raise rf.RunError(f"cpus_per_worker must be at least 1, not {cpus_per_worker}")
     run = Path(run_dir).resolve()
-    dataset = Path(dataset_dir).resolve()
+    dataset = absolute_uri(str(dataset_dir))
     _preflight(dataset, run, resume)
 
     ray, started = _connect(address, num_workers * (cpus_per_worker or 1))
@@ -91,7 +93,7 @@ def train_distributed(
     return _result(run, result.metrics or {})
 
 
-def _preflight(dataset: Path, run: Path, resume: bool) -> None:
+def _preflight(dataset: str, run: Path, resume: bool) -> None:
     """The loop's refusals that need no worker, so that they come before Ray starts and read plainly."""
     Dataset(dataset)  # DatasetError when it is not a readable dataset
     if not resume and (run / rf.TRAIN_FILE).exists():
@@ -125,7 +127,7 @@ def _worker_spec(spec: TrainSpec, cpus_per_worker: int) -> dict[str, Any]:
     return data
 
 
-def _fit(dataset: Path, run: Path, spec_json: dict, num_workers: int, use_gpu: bool, cpus: int, resume: bool):
+def _fit(dataset: str, run: Path, spec_json: dict, num_workers: int, use_gpu: bool, cpus: int, resume: bool):
     from ray.train import CheckpointConfig, RunConfig, ScalingConfig, WorkerGroupError
     from ray.train.torch import TorchTrainer
 

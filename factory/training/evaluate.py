@@ -7,7 +7,8 @@ from typing import Any
 
 import numpy as np
 
-from factory.dataset import Dataset
+from factory.dataset import Dataset, default_cache_dir
+from factory.job_output import absolute_uri
 from factory.reader import GraspDataset
 from factory.training import run_files as rf
 from factory.training.checkpoint import load_model
@@ -44,12 +45,12 @@ def evaluate_run(
         raise rf.RunError(f"{run}: no {rf.CHECKPOINTS}/{path.name} (has training written a checkpoint yet?)")
     dev = resolve_device(device)
     model, state = load_model(path, dev)
-    ds = Dataset(dataset_dir)
+    ds = Dataset(dataset_dir, cache_dir=default_cache_dir())
     split = split or record["spec"]["split"]
     load_split(ds, split, require_train=part == "train")
     labels, probs, indices = [], [], []
     for name in ("train", "val") if part == "all" else (part,):
-        data = GraspDataset(ds.root, split, name)
+        data = GraspDataset(ds.uri, split, name)
         if not len(data):
             continue
         lab, prob, _ = predict(model, data, np.arange(len(data)), batch_size, dev)
@@ -62,7 +63,7 @@ def evaluate_run(
         "checkpoint": path.name,
         "checkpoint_step": state.get("step"),
         "trained_on": record["dataset"]["version_id"],
-        "dataset": str(ds.root.resolve()),
+        "dataset": absolute_uri(ds.uri),
         "dataset_version": ds.version,
         "same_dataset": ds.version == record["dataset"]["version_id"],
         "split": split,
