@@ -10,7 +10,8 @@ import os
 import re
 import tempfile
 import uuid
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -117,13 +118,34 @@ def _zarr_store(store: OutputStore, rel: str, read_only: bool) -> Store:
     return FsspecStore.from_url(store.url(rel), read_only=read_only)
 
 
-def _write_zarr(store: OutputStore, rel: str, arrays: dict[str, np.ndarray], storage: StorageSpec, attrs: dict) -> None:
+# The chunk encoders of zarr-python's ZstdCodec and GzipCodec (numcodecs, with the configuration they write
+# into zarr.json): chunks this module encodes are byte for byte the ones zarr would store.
+_ENCODERS: dict[str, Callable[[int], Callable[[bytes], bytes]]] = {
+    "zstd": lambda level: numcodecs.Zstd(level=level, checksum=False).encode,
+    "gzip": lambda level: numcodecs.GZip(level=level).encode,
+    "none": lambda level: bytes,
+}
+
+
+def _write_zarr(
+    store: OutputStore, rel: str, arrays: dict[str, np.ndarray], storage: StorageSpec, attrs: dict
+) -> dict[str, bytes]:
+    """Write the shard as a Zarr group; returns, for a local store, every chunk file written (its path under
+    the shard → its bytes), else {} (zarr wrote the chunks).
+
+    zarr-python writes the metadata; on a local store the chunks are encoded and written here, as zarr
+    would (default "/" chunk keys, edge chunks padded with the fill value 0, all-zero chunks not stored): its
+    write path costs several milliseconds of Python an array, and the encoded bytes kept here let
+    :func:`_written_chunk_problems` verify the files without decoding them.
+    """
     compressors = {
         "zstd": zarr.codecs.ZstdCodec(level=storage.compression_level),
         "gzip": zarr.codecs.GzipCodec(level=storage.compression_level),
         "none": None,
     }[storage.codec]
+    encode = _ENCODERS[storage.codec](storage.compression_level)
     zstore = _zarr_store(store, rel, read_only=False)
+    written: dict[str, bytes] = {}
     try:
         group = zarr.open_group(store=zstore, mode="w", attributes=attrs)
         for name, a in arrays.items():
@@ -132,9 +154,93 @@ def _write_zarr(store: OutputStore, rel: str, arrays: dict[str, np.ndarray], sto
             z = group.create_array(
                 name, shape=a.shape, dtype=a.dtype, chunks=chunks, compressors=compressors, fill_value=0
             )
-            z[...] = a
+            if store.is_local:
+                written.update(_write_chunk_files(store.local_path(rel), name, a, chunks[0], encode))
+            else:
+                z[...] = a
     finally:
         zstore.close()
+    return written
+
+
+def _write_chunk_files(
+    path: str, name: str, a: np.ndarray, rows: int, encode: Callable[[bytes], bytes]
+) -> dict[str, bytes]:
+    """Encode and write the chunks of array ``name`` (canonical ``a``, ``rows`` datapoints a chunk) under the
+    local shard ``path``; returns chunk file path relative to ``path`` → bytes written."""
+    written: dict[str, bytes] = {}
+    if a.size == 0:  # no chunk of an empty array is stored
+        return written
+    tail = ["0"] * (a.ndim - 1)
+    for i, start in enumerate(range(0, len(a), rows)):
+        block = a[start : start + rows]
+        if len(block) < rows:
+            block = np.concatenate([block, np.zeros((rows - len(block), *a.shape[1:]), dtype=a.dtype)])
+        raw = block.tobytes()
+        if not np.frombuffer(raw, dtype=np.uint8).any():  # zarr leaves out a chunk of fill values
+            continue
+        key = os.path.join(name, "c", str(i), *tail)
+        os.makedirs(os.path.dirname(os.path.join(path, key)), exist_ok=True)
+        data = encode(raw)
+        with open(os.path.join(path, key), "wb") as f:
+            f.write(data)
+        written[key] = data
+    return written
+
+
+def _written_chunk_problems(
+    path: str, where: str, arrays: dict[str, np.ndarray], written: dict[str, bytes]
+) -> list[str]:
+    """The ways the local Zarr shard at ``path`` just written by :func:`_write_zarr` differs from what was
+    meant: each array's metadata (shape, dtype and this module's chunk layout, as :func:`_read_local_zarr`
+    reads it), and its chunk files, which must be exactly the encoded bytes of ``written``, no more, no fewer.
+
+    The digests of the manifest are those of the canonical arrays these bytes were encoded from, so comparing
+    stored bytes with encoded bytes verifies the shard in one pass without decoding it.
+    """
+    problems = []
+    on_disk: set[str] = set()
+    for name in sorted(os.listdir(path)):
+        if os.path.isdir(os.path.join(path, name)):
+            for d, _, files in os.walk(os.path.join(path, name, "c")):
+                on_disk.update(os.path.relpath(os.path.join(d, f), path) for f in files)
+            if name not in arrays:
+                problems.append(f"{where}: unexpected array {name!r}")
+    for name, a in arrays.items():
+        try:
+            meta = _local_array_meta(path, name)
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            problems.append(f"{where}: array {name!r} unreadable ({type(exc).__name__}: {exc})")
+            continue
+        if meta is None:
+            problems.append(f"{where}: array {name!r} is not in this module's chunk layout")
+        elif tuple(meta["shape"]) != a.shape or np.dtype(meta["data_type"]).newbyteorder("<") != a.dtype:
+            problems.append(
+                f"{where}: array {name!r} is {meta['data_type']} {meta['shape']}, expected {a.dtype.str} {a.shape}"
+            )
+    for key in sorted(on_disk - set(written)):
+        problems.append(f"{where}: array {_array_of(key)!r} has an unexpected chunk {key}")
+    for key, data in sorted(written.items()):
+        try:
+            with open(os.path.join(path, key), "rb") as f:
+                stored = f.read()
+        except FileNotFoundError:
+            problems.append(f"{where}: array {_array_of(key)!r} chunk {key} missing")
+            continue
+        except OSError as exc:
+            problems.append(f"{where}: array {_array_of(key)!r} chunk {key} unreadable ({os_reason(exc)})")
+            continue
+        if stored != data:
+            problems.append(
+                f"{where}: array {_array_of(key)!r} chunk {key} differs from the bytes written "
+                f"({len(stored)} bytes stored, {len(data)} written)"
+            )
+    return problems
+
+
+def _array_of(chunk_key: str) -> str:
+    """The array a chunk file path (relative to the shard) belongs to."""
+    return chunk_key.split(os.sep, 1)[0]
 
 
 def _write_hdf5_file(path: str, arrays: dict[str, np.ndarray], storage: StorageSpec, attrs: dict) -> None:
@@ -188,37 +294,54 @@ def _open_arrays(store: OutputStore, rel: str, fmt: str) -> Iterator[tuple[dict[
             yield handles, json.loads(f.attrs.get("attrs", "{}"))
 
 
+def _compare(where: str, handles: dict[str, Any], expected: dict[str, ArrayInfo]) -> list[str]:
+    """The ways the arrays ``handles`` (zarr arrays, h5py datasets or numpy arrays: ``shape``, ``dtype`` and
+    ``[...]``) differ from ``expected``; empty when they match exactly."""
+    problems = []
+    for name in sorted(set(handles) - set(expected)):
+        problems.append(f"{where}: unexpected array {name!r}")
+    for name, want in sorted(expected.items()):
+        if name not in handles:
+            problems.append(f"{where}: array {name!r} missing")
+            continue
+        h = handles[name]
+        shape, dtype = tuple(h.shape), np.dtype(h.dtype).newbyteorder("<").str
+        if shape != want.shape or dtype != np.dtype(want.dtype).str:
+            problems.append(f"{where}: array {name!r} is {dtype} {shape}, expected {want.dtype} {want.shape}")
+            continue
+        try:
+            digest = array_digest(h[...])
+        except Exception as exc:  # any codec or I/O failure means the data is unreadable
+            problems.append(f"{where}: array {name!r} unreadable ({type(exc).__name__}: {exc})")
+            continue
+        if digest != want.sha256:
+            problems.append(f"{where}: array {name!r} checksum mismatch (sha256 {digest}, expected {want.sha256})")
+    return problems
+
+
 def _problems(store: OutputStore, rel: str, fmt: str, expected: dict[str, ArrayInfo]) -> list[str]:
     """The ways the shard at ``rel`` differs from ``expected``; empty when it matches exactly."""
     where = store.url(rel)
     if not store.exists(rel):
         return [f"{where}: shard missing"]
-    problems = []
     try:
         with _open_arrays(store, rel, fmt) as (handles, _):
-            for name in sorted(set(handles) - set(expected)):
-                problems.append(f"{where}: unexpected array {name!r}")
-            for name, want in sorted(expected.items()):
-                if name not in handles:
-                    problems.append(f"{where}: array {name!r} missing")
-                    continue
-                h = handles[name]
-                shape, dtype = tuple(h.shape), np.dtype(h.dtype).newbyteorder("<").str
-                if shape != want.shape or dtype != np.dtype(want.dtype).str:
-                    problems.append(f"{where}: array {name!r} is {dtype} {shape}, expected {want.dtype} {want.shape}")
-                    continue
-                try:
-                    digest = array_digest(h[...])
-                except Exception as exc:  # any codec or I/O failure means the data is unreadable
-                    problems.append(f"{where}: array {name!r} unreadable ({type(exc).__name__}: {exc})")
-                    continue
-                if digest != want.sha256:
-                    problems.append(
-                        f"{where}: array {name!r} checksum mismatch (sha256 {digest}, expected {want.sha256})"
-                    )
+            return _compare(where, handles, expected)
     except Exception as exc:  # zarr and h5py raise many types for corrupt metadata or truncated files
-        problems.append(f"{where}: unreadable ({type(exc).__name__}: {exc})")
-    return problems
+        return [f"{where}: unreadable ({type(exc).__name__}: {exc})"]
+
+
+def _fsync(path: str) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+# fsync waits on the disk, not the CPU: issued together, the file system commits them in fewer journal
+# transactions (a shard's 86 files and directories: 29 ms one after another, 14 ms from 16 threads, ext4).
+_FSYNC_THREADS = 16
 
 
 def _fsync_tree(path: str) -> None:
@@ -227,18 +350,17 @@ def _fsync_tree(path: str) -> None:
     if os.path.isdir(path):
         for d, _, files in os.walk(path):
             paths += [d] + [os.path.join(d, f) for f in files]
-    for p in paths:
-        fd = os.open(p, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
+    with ThreadPoolExecutor(min(_FSYNC_THREADS, len(paths))) as pool:
+        list(pool.map(_fsync, paths))  # list() re-raises the first OSError
 
 
 def write_shard(
     store: OutputStore, shard_id: str, arrays: dict[str, np.ndarray], storage: StorageSpec, attrs: dict[str, Any]
 ) -> dict[str, ArrayInfo]:
     """Write one shard, verify it by reading it back, and put it at :func:`shard_path`.
+
+    A local Zarr shard is verified in one pass over what was just encoded: its metadata, and its chunk files
+    against the encoded bytes (:func:`_written_chunk_problems`); any other is decoded and hashed again.
 
     Parameters
     ----------
@@ -280,8 +402,12 @@ def write_shard(
     if not store.is_local:
         store.remove(final)
     try:
-        (_write_zarr if fmt == "zarr" else _write_hdf5)(store, rel, arrays, storage, attrs)
-        problems = _problems(store, rel, fmt, infos)
+        if fmt == "zarr" and store.is_local:
+            written = _write_zarr(store, rel, arrays, storage, attrs)
+            problems = _written_chunk_problems(store.local_path(rel), store.url(rel), arrays, written)
+        else:
+            (_write_zarr if fmt == "zarr" else _write_hdf5)(store, rel, arrays, storage, attrs)
+            problems = _problems(store, rel, fmt, infos)
         if problems:
             raise OutputError(store.url(final), "read-back verification failed: " + "; ".join(problems))
         if store.is_local:
@@ -319,6 +445,25 @@ _FAST_CODECS = {("bytes",), ("bytes", "zstd"), ("bytes", "gzip")}
 _DECODERS = {"zstd": numcodecs.Zstd().decode, "gzip": numcodecs.GZip().decode}
 
 
+def _local_array_meta(path: str, name: str) -> dict[str, Any] | None:
+    """The zarr.json of array ``name`` of the local shard ``path`` when its layout is the one this module
+    writes (regular chunks split along the first axis only, default "/" chunk keys, little-endian bytes, then
+    zstd or gzip or nothing), else None. Raises OSError or ValueError when it cannot be read."""
+    with open(os.path.join(path, name, "zarr.json"), encoding="utf-8") as f:
+        meta = json.load(f)
+    codecs = tuple(c["name"] for c in meta.get("codecs", ()))
+    chunks = meta["chunk_grid"]["configuration"]["chunk_shape"]
+    if (
+        meta.get("node_type") != "array"
+        or codecs not in _FAST_CODECS
+        or meta["codecs"][0].get("configuration", {}).get("endian", "little") != "little"
+        or meta["chunk_key_encoding"].get("configuration", {}).get("separator", "/") != "/"
+        or list(chunks[1:]) != [max(1, d) for d in meta["shape"][1:]]
+    ):
+        return None
+    return meta
+
+
 def _read_local_zarr(path: str) -> dict[str, np.ndarray] | None:
     """Read a local shard written by :func:`write_shard` straight from its chunk files, or None when its layout
     is not the one this module writes (then zarr reads it).
@@ -329,22 +474,14 @@ def _read_local_zarr(path: str) -> dict[str, np.ndarray] | None:
     """
     out: dict[str, np.ndarray] = {}
     for name in sorted(os.listdir(path)):
-        meta_path = os.path.join(path, name, "zarr.json")
-        if not os.path.isfile(meta_path):
+        if not os.path.isfile(os.path.join(path, name, "zarr.json")):
             continue
-        with open(meta_path, encoding="utf-8") as f:
-            meta = json.load(f)
-        codecs = tuple(c["name"] for c in meta.get("codecs", ()))
+        meta = _local_array_meta(path, name)
+        if meta is None:
+            return None
+        codecs = tuple(c["name"] for c in meta["codecs"])
         chunks = meta["chunk_grid"]["configuration"]["chunk_shape"]
         shape = meta["shape"]
-        if (
-            meta.get("node_type") != "array"
-            or codecs not in _FAST_CODECS
-            or meta["codecs"][0].get("configuration", {}).get("endian", "little") != "little"
-            or meta["chunk_key_encoding"].get("configuration", {}).get("separator", "/") != "/"
-            or list(chunks[1:]) != [max(1, d) for d in shape[1:]]
-        ):
-            return None
         dtype = np.dtype(meta["data_type"]).newbyteorder("<")
         array = np.full(shape, meta["fill_value"], dtype=dtype)
         rows = chunks[0]

@@ -109,8 +109,11 @@ def test_reproducible_from_the_seed_with_either_backend(analysis) -> None:
         r.set_object(mesh, a.poses.transforms[k])
         x = pose_datapoints(a, k, 0, SPEC, r, np.random.default_rng(9))
         y = pose_datapoints(a, k, 0, SPEC, r, np.random.default_rng(9))
+        # keeping the renders renders and cuts from whole frames instead of the crops' windows: same bytes
+        z = pose_datapoints(a, k, 0, SPEC, r, np.random.default_rng(9), keep_renders=True)
         for name in x.arrays:
             assert x.arrays[name].tobytes() == y.arrays[name].tobytes(), (backend, name)
+            assert x.arrays[name].tobytes() == z.arrays[name].tobytes(), (backend, name)
         r.close()
 
 

@@ -7,7 +7,7 @@ import pytest
 from PIL import Image
 
 from workers.images.camera import Camera, look_at_poses
-from workers.images.patches import bilinear_weights, grasp_images, nearest_indices
+from workers.images.patches import bilinear_weights, crop_margin, crop_window, grasp_images, nearest_indices
 from workers.images.projection import project_grasps
 
 K = np.array([[525.0, 0, 299.5], [0, 525.0, 299.5], [0, 0, 1]])
@@ -124,3 +124,29 @@ def test_outside_the_image_reads_zero_and_centres_must_be_inside() -> None:
 def test_empty_batch() -> None:
     d, m = grasp_images(np.ones((600, 600), np.float32), np.ones((600, 600), bool), np.zeros((0, 2), int), np.zeros(0))
     assert d.shape == (0, 32, 32, 1) and m.shape == (0, 32, 32, 1)
+
+
+def test_a_block_of_the_image_cuts_what_the_whole_image_cuts() -> None:
+    """grasp_images on crop_window's block, with its origin, equals grasp_images on the whole image, byte for
+    byte, for centres in the middle and at every edge (where crops reach outside the image: zeros)."""
+    rng = np.random.default_rng(5)
+    depth = rng.random((600, 600)).astype(np.float32)
+    mask = depth > 0.5
+    for centers in (
+        np.array([[300, 310], [280, 350], [330, 290]]),
+        np.array([[0, 0], [5, 590]]),
+        np.array([[599, 599], [590, 3]]),
+    ):
+        angles = rng.uniform(0, 2 * np.pi, len(centers))
+        whole_d, whole_m = grasp_images(depth, mask, centers, angles)
+        rows, cols = crop_window(centers, 96, 600, 600)
+        assert rows.start == max(centers[:, 0].min() - crop_margin(96), 0)
+        assert cols.stop == min(centers[:, 1].max() + crop_margin(96) + 1, 600)
+        block_d, block_m = grasp_images(
+            depth[rows, cols], mask[rows, cols], centers, angles, 96, 32, (rows.start, cols.start)
+        )
+        assert block_d.tobytes() == whole_d.tobytes() and block_m.tobytes() == whole_m.tobytes()
+    with pytest.raises(ValueError, match="inside the image"):
+        grasp_images(
+            depth[100:200, 100:200], mask[100:200, 100:200], np.array([[50, 50]]), np.zeros(1), origin=(100, 100)
+        )

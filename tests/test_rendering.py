@@ -11,7 +11,7 @@ from scipy.ndimage import binary_erosion
 
 from factory.spec import CameraSpec
 from workers.images.camera import Camera, look_at_poses, project, sample_cameras
-from workers.images.rendering import EmbreeRenderer, choose_backend, make_renderer, table_depth
+from workers.images.rendering import EmbreeRenderer, choose_backend, crop_camera, make_renderer, table_depth
 
 W = H = 600
 K = np.array([[525.0, 0, 299.5], [0, 525.0, 299.5], [0, 0, 1]])
@@ -164,3 +164,37 @@ def test_egl_agrees_with_embree(tmp_path) -> None:
         inner = binary_erosion(b.mask & (egl[i] < b.table_depth - 1e-4), iterations=2)
         assert inner.sum() > 1000
         assert np.abs(egl[i] - b.depth)[inner].max() < 1e-3
+
+
+def test_a_window_renders_what_the_whole_frame_has_there(renderer) -> None:
+    box, T = _resting_box()
+    renderer.set_object(box, T)
+    cam = sample_cameras(CameraSpec(), 1, np.random.default_rng(4))[0]
+    whole = renderer.render(cam)
+    rows, cols = np.flatnonzero(whole.mask.any(axis=1)), np.flatnonzero(whole.mask.any(axis=0))
+    middle = (slice(int(rows.mean()) - 20, int(rows.mean()) + 20), slice(int(cols.mean()) - 90, int(cols.mean())))
+    for window in (middle, (slice(0, 600), slice(0, 30)), (slice(rows[0] - 5, 600), slice(0, 600))):
+        part = renderer.render(cam, window)
+        for field in ("depth", "object_depth", "table_depth", "mask"):
+            assert getattr(part, field).tobytes() == getattr(whole, field)[window].tobytes(), (field, window)
+    assert renderer.render(cam, middle).mask.any()  # the window cuts through the object
+    with pytest.raises(ValueError, match="not a pixel block"):
+        renderer.render(cam, (slice(590, 610), slice(0, 10)))
+
+
+def test_osmesa_size_changes_render_as_in_a_new_context() -> None:
+    """One OSMesa renderer resized from block to block renders each block as a renderer made at that size."""
+    box, T = _resting_box()
+    reused = make_renderer("osmesa", W, H, 0.05, 100.0)
+    reused.set_object(box, T)
+    cam = sample_cameras(CameraSpec(), 1, np.random.default_rng(6))[0]
+    blocks = [(slice(172, 428), slice(172, 428)), (slice(44, 556), slice(172, 428)), (slice(0, 600), slice(0, 600))]
+    for rows, cols in blocks * 2:
+        block = crop_camera(cam, rows, cols)
+        fresh = make_renderer("osmesa", block.width_px, block.height_px, 0.05, 100.0)
+        fresh.set_object(box, T)
+        want = fresh.object_depth(block)
+        fresh.close()
+        assert (want > 0).any()
+        assert reused.object_depth(block).tobytes() == want.tobytes(), (rows, cols)
+    reused.close()

@@ -183,18 +183,66 @@ def test_failed_remote_write_leaves_nothing(monkeypatch, memory_url: str) -> Non
     assert store.list_dir("shards") == []
 
 
-def test_failed_read_back_commits_nothing(monkeypatch, out: OutputStore) -> None:
+@pytest.mark.parametrize(
+    ("damage", "reported"),
+    [
+        (lambda path: os.remove(path), "array 'pose' chunk pose/c/0/0 missing"),
+        (
+            lambda path: Path(path).write_bytes(Path(path).read_bytes()[:-1] + b"\0"),
+            "array 'pose' chunk pose/c/0/0 differs",
+        ),
+        (lambda path: Path(path + "x").write_bytes(b"1"), "array 'pose' has an unexpected chunk pose/c/0/0x"),
+    ],
+)
+def test_failed_read_back_commits_nothing(monkeypatch, out: OutputStore, damage, reported: str) -> None:
     original = shards._write_zarr
 
     def lossy_write(store, rel, *args):
-        # Storage that acknowledges a write and then loses a chunk.
-        original(store, rel, *args)
-        os.remove(os.path.join(store.local_path(rel), "pose", "c", "0", "0"))
+        # Storage that acknowledges a write and then loses, alters or adds a chunk.
+        written = original(store, rel, *args)
+        damage(os.path.join(store.local_path(rel), "pose", "c", "0", "0"))
+        return written
 
     monkeypatch.setattr(shards, "_write_zarr", lossy_write)
-    with pytest.raises(OutputError, match="read-back verification failed.*'pose' checksum mismatch"):
+    with pytest.raises(OutputError, match=f"read-back verification failed.*{reported}"):
         write_shard(out, "s", make_shard(20), spec("zarr"), {})
     assert committed(out) == []
+
+
+@pytest.mark.parametrize("codec", ["zstd", "gzip", "none"])
+def test_local_zarr_chunks_are_the_files_zarr_writes(tmp_path: Path, codec: str) -> None:
+    # 2,500 rows in chunks of 1,000: a padded edge chunk; an all-zero middle chunk of "label", which zarr leaves out.
+    arrays = make_shard(2500)
+    arrays["label"][1000:2000] = 0
+    arrays["flag"] = np.zeros(2500, dtype=bool)  # no chunk at all
+    arrays["empty"] = np.zeros((2500, 0), dtype=np.float32)
+    storage = spec("zarr", compression=codec, datapoints_per_chunk=1000)
+    ours = OutputStore(str(tmp_path / "ours"))
+    write_shard(ours, "s", arrays, storage, ATTRS)
+    # zarr-python writing the same arrays with the same metadata, through a store it does not know is local
+    group = zarr.open_group(str(tmp_path / "zarr.zarr"), mode="w", attributes=ATTRS)
+    level = storage.compression_level
+    codecs = {"zstd": zarr.codecs.ZstdCodec(level=level), "gzip": zarr.codecs.GzipCodec(level=level), "none": None}
+    for name, a in sorted(arrays.items()):
+        z = group.create_array(
+            name,
+            shape=a.shape,
+            dtype=a.dtype,
+            chunks=(1000, *(max(1, d) for d in a.shape[1:])),
+            compressors=codecs[codec],
+            fill_value=0,
+        )
+        z[...] = a
+
+    def files(root: Path) -> dict[str, bytes]:
+        out = {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+        if codec == "gzip":  # a gzip member's bytes 4-7 are its writing time (numcodecs' GZip, in zarr too)
+            out = {k: v if k.endswith("zarr.json") else v[:4] + v[8:] for k, v in out.items()}
+        return out
+
+    theirs = files(tmp_path / "zarr.zarr")
+    assert "label/c/1" not in theirs and not any(k.startswith("flag/c") for k in theirs)
+    assert files(Path(ours.local_path(shard_path("s", "zarr")))) == theirs
 
 
 @pytest.mark.parametrize("fmt", FORMATS)

@@ -15,7 +15,7 @@ from factory.spec import JobSpec
 from workers.grasps.analysis import ObjectGrasps
 from workers.images.camera import Cameras, sample_cameras
 from workers.images.noise import apply_noise
-from workers.images.patches import grasp_images
+from workers.images.patches import crop_window, grasp_images
 from workers.images.projection import project_grasps
 from workers.images.rendering import DepthRenderer
 
@@ -90,16 +90,27 @@ def pose_datapoints(
     specs = field_specs(spec.patch.final_px)
     parts: dict[str, list[np.ndarray]] = {k: [] for k in specs}
     renders = []
+    crop_px, final_px = spec.patch.crop_px, spec.patch.final_px
     for image_index in range(len(cameras)):
         camera = cameras[image_index]
-        images = renderer.render(camera)
-        if keep_renders:
-            renders.append(images.depth)
         seen = project_grasps(T_grasps, camera, spec.gripper.max_width_m)
         keep = np.flatnonzero(seen.in_image)
-        depth_ims, masks = grasp_images(
-            images.depth, images.mask, seen.center_rc[keep], seen.angle[keep], spec.patch.crop_px, spec.patch.final_px
-        )
+        centers = seen.center_rc[keep]
+        if keep_renders or len(keep):
+            # Only the block the crops read comes out of the render (the object is rendered in its whole
+            # footprint either way), unless the whole frame is kept.
+            h, w = camera.height_px, camera.width_px
+            window = (slice(0, h), slice(0, w)) if keep_renders else crop_window(centers, crop_px, h, w)
+            images = renderer.render(camera, window)
+            origin = (window[0].start, window[1].start)
+            depth_ims, masks = grasp_images(
+                images.depth, images.mask, centers, seen.angle[keep], crop_px, final_px, origin
+            )
+            if keep_renders:
+                renders.append(images.depth)
+        else:  # no grasp in view: nothing to render or cut
+            depth_ims = np.zeros((0, final_px, final_px, 1), dtype=np.float32)
+            masks = np.zeros((0, final_px, final_px, 1), dtype=np.uint8)
         grasp = aligned[keep]
         cf = free[keep].astype(np.float32)
         K = camera.K

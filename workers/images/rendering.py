@@ -62,18 +62,20 @@ def crop_camera(camera: Camera, rows: slice, cols: slice) -> Camera:
     return Camera(camera.T_table_camera, K, cols.stop - cols.start, rows.stop - rows.start)
 
 
-def table_depth(camera: Camera, z_far: float) -> np.ndarray:
+def table_depth(camera: Camera, z_far: float, window: tuple[slice, slice] | None = None) -> np.ndarray:
     """(H, W) float32 camera z of the table plane z = 0 at every pixel; 0 where it is behind or past z_far.
+    With ``window`` (rows, cols), only that pixel block of the image, with the same values as there.
 
     For a plane, 1/depth is affine in the pixel coordinates: the ray through (u, v) with camera z = 1 has
     table-frame z component a·u + b·v + d, so depth = −c_z / (a·u + b·v + d) with c the camera centre.
     """
+    rows, cols = window or (slice(0, camera.height_px), slice(0, camera.width_px))
     K, R, c = camera.K, camera.T_table_camera[:3, :3], camera.T_table_camera[:3, 3]
     g = R[2]  # table z component of a camera-frame direction
     a, b = g[0] / K[0, 0], g[1] / K[1, 1]
     d = g[2] - a * K[0, 2] - b * K[1, 2]
-    u = np.arange(camera.width_px, dtype=np.float32)[None, :]
-    v = np.arange(camera.height_px, dtype=np.float32)[:, None]
+    u = np.arange(cols.start, cols.stop, dtype=np.float32)[None, :]
+    v = np.arange(rows.start, rows.stop, dtype=np.float32)[:, None]
     dz = np.float32(a) * u + (np.float32(b) * v + np.float32(d))
     z = np.zeros(dz.shape, dtype=np.float32)
     np.divide(np.float32(-c[2]), dz, out=z, where=dz < 0)
@@ -88,6 +90,16 @@ def compose(object_depth: np.ndarray, table: np.ndarray) -> DepthImages:
     seen &= (table == 0) | (object_depth <= table)
     depth = np.where(seen, object_depth, table)
     return DepthImages(depth=depth, object_depth=object_depth, table_depth=table, mask=seen)
+
+
+def _overlap(a: slice, b: slice) -> slice:
+    """The pixel range two ranges share (empty when start ≥ stop)."""
+    return slice(max(a.start, b.start), min(a.stop, b.stop))
+
+
+def _shift(a: slice, origin: int) -> slice:
+    """The pixel range ``a`` counted from ``origin``."""
+    return slice(a.start - origin, a.stop - origin)
 
 
 class DepthRenderer(ABC):
@@ -136,19 +148,33 @@ class DepthRenderer(ABC):
         lo = np.clip(lo, 0, size - span)
         return slice(lo[1], lo[1] + span[1]), slice(lo[0], lo[0] + span[0])
 
-    def render(self, camera: Camera) -> DepthImages:
-        """Render the current object on the table from ``camera``."""
+    def render(self, camera: Camera, window: tuple[slice, slice] | None = None) -> DepthImages:
+        """Render the current object on the table from ``camera``: the whole image, or with ``window``
+        (rows, cols: a pixel block of the image) only that block, with the values the whole image has there.
+
+        The object is rendered in its footprint block either way (its size and place decide the rendered
+        bytes); a window spares the full-frame table, composition and copies, for callers that read a part.
+        """
         if (camera.width_px, camera.height_px) != (self.width_px, self.height_px):
             raise ValueError(
                 f"camera is {camera.width_px}×{camera.height_px} px, renderer {self.width_px}×{self.height_px}"
             )
         if not hasattr(self, "_corners"):
             raise RuntimeError("set_object() first")
-        depth = np.zeros((self.height_px, self.width_px), dtype=np.float32)
+        rows, cols = window or (slice(0, self.height_px), slice(0, self.width_px))
+        if not (0 <= rows.start < rows.stop <= self.height_px and 0 <= cols.start < cols.stop <= self.width_px):
+            raise ValueError(
+                f"window rows {rows}, cols {cols} is not a pixel block of the {self.width_px}×{self.height_px} image"
+            )
+        depth = np.zeros((rows.stop - rows.start, cols.stop - cols.start), dtype=np.float32)
         block = self._footprint(camera)
         if block is not None:
-            depth[block] = self.object_depth(crop_camera(camera, *block))
-        return compose(depth, table_depth(camera, self.z_far))
+            seen_rows, seen_cols = _overlap(block[0], rows), _overlap(block[1], cols)
+            if seen_rows.start < seen_rows.stop and seen_cols.start < seen_cols.stop:
+                rendered = self.object_depth(crop_camera(camera, *block))
+                into = _shift(seen_rows, rows.start), _shift(seen_cols, cols.start)
+                depth[into] = rendered[_shift(seen_rows, block[0].start), _shift(seen_cols, block[1].start)]
+        return compose(depth, table_depth(camera, self.z_far, (rows, cols)))
 
     def close(self) -> None:  # noqa: B027 - only GL backends hold something to release
         """Release the context or scene."""
@@ -230,9 +256,10 @@ def _single_context_program_cache(pyrender_module):
 class PyrenderRenderer(DepthRenderer):
     """pyrender off-screen depth rendering through OSMesa (CPU) or EGL (GPU driver or Mesa)."""
 
-    # OSMesa cannot resize its framebuffer: pyrender destroys and recreates the whole context (with a
-    # gc.collect, ~70 ms) whenever the viewport size changes, so blocks come in few, large sizes. 256 px
-    # holds a 30 cm object at the closest camera.
+    # pyrender destroys and recreates an OSMesa context (with a gc.collect) whenever the viewport size
+    # changes; :meth:`_fit_viewport` rebinds the one context instead. Blocks still come in few, large sizes
+    # (256 px holds a 30 cm object at the closest camera): the size and place of a block decide the bytes of
+    # its depth, which stay those of earlier jobs.
     block_quantum = 256
 
     def __init__(self, width_px: int, height_px: int, z_near: float, z_far: float, platform: str) -> None:
@@ -256,6 +283,8 @@ class PyrenderRenderer(DepthRenderer):
         self._camera_node = self._scene.add(self._camera)
         self._object_node = None
         self._vendor = self._read_vendor()
+        # OSMesa colour buffers by (width, height), reused across renders of the same block size.
+        self._osmesa_buffers: dict[tuple[int, int], object] = {}
 
     def _read_vendor(self) -> str:
         from OpenGL import GL
@@ -278,8 +307,30 @@ class PyrenderRenderer(DepthRenderer):
         self._object_node = self._scene.add(node_mesh, pose=np.asarray(T_table_obj, dtype=np.float64))
         self._set_bounds(mesh, T_table_obj)
 
+    def _fit_viewport(self, width: int, height: int) -> None:
+        """Size the viewport to ``width`` × ``height`` px without a new context.
+
+        pyrender's OffscreenRenderer, for a platform without framebuffer objects (OSMesa), deletes the
+        context, runs gc.collect and creates a new context and inner renderer (shaders, mesh buffers) on every
+        size change: measured 100-300 ms a change in a Ray worker, three quarters of a shard's render time.
+        OSMesa binds a context to a buffer of any size at each OSMesaMakeCurrent, so the platform is handed a
+        buffer of the new size, which the next make_current binds; the depth buffer is Mesa's, sized with it.
+        The frame then rasterises exactly as in a new context of that size (tests/test_rendering.py).
+        """
+        self._renderer.viewport_width, self._renderer.viewport_height = width, height
+        platform = self._renderer._platform
+        if platform.supports_framebuffers() or (platform.viewport_width, platform.viewport_height) == (width, height):
+            return
+        from OpenGL import arrays
+
+        key = (width, height)
+        if key not in self._osmesa_buffers:
+            self._osmesa_buffers[key] = arrays.GLubyteArray.zeros((height, width, 4))
+        platform._buffer = self._osmesa_buffers[key]
+        platform.viewport_width, platform.viewport_height = width, height
+
     def object_depth(self, camera: Camera) -> np.ndarray:
-        self._renderer.viewport_width, self._renderer.viewport_height = camera.width_px, camera.height_px
+        self._fit_viewport(camera.width_px, camera.height_px)
         K = camera.K
         # OpenGL pixel centres sit at half-integers: shift the principal point by half a pixel so that
         # pixel (i, j) samples the OpenCV point (u, v) = (j, i).
@@ -289,8 +340,7 @@ class PyrenderRenderer(DepthRenderer):
         pose = camera.T_table_camera @ np.diag([1.0, -1.0, -1.0, 1.0])
         self._scene.set_pose(self._camera_node, pose)
         flags = self._pyrender.RenderFlags.DEPTH_ONLY
-        # A size change makes pyrender build a new inner Renderer (and OSMesa a new context) during render();
-        # that one frame compiles with pyrender's own cache, and ours is installed again before the next.
+        # The first frame's inner Renderer comes with pyrender's own program cache: ours replaces it.
         inner = self._renderer._renderer
         if not getattr(inner._program_cache, "single_context", False):
             inner._program_cache = _single_context_program_cache(self._pyrender)
