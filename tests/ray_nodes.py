@@ -25,11 +25,15 @@ import json
 import os
 import re
 import secrets
+import shutil
 import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -205,6 +209,22 @@ class LocalCluster:
         temp_dirs = sorted(p for p in nodes.iterdir() if p.is_dir()) if nodes.is_dir() else []
         for temp_dir in sorted(temp_dirs, key=lambda p: p.name == "head"):
             self._end(temp_dir)
+
+
+@contextmanager
+def running_cluster(prefix: str, loopback: bool, workers: int = 0) -> Iterator[LocalCluster]:
+    """A head and ``workers`` worker nodes of one CPU each, in a new short temp dir (Ray's socket paths must stay
+    short), stopped by pid and removed however the caller ends."""
+    root = Path(tempfile.mkdtemp(prefix=prefix, dir="/tmp"))
+    cluster = LocalCluster(root, loopback=loopback)
+    try:
+        cluster.start_head(num_cpus=1)
+        for _ in range(workers):
+            cluster.add_worker(num_cpus=1)
+        yield cluster
+    finally:
+        cluster.stop()
+        shutil.rmtree(root, ignore_errors=True)
 
 
 def _node_id(temp_dir: Path, timeout_s: float = 30.0) -> str:

@@ -11,16 +11,14 @@ records made on the two surviving nodes, and byte-identical to the session's sin
 from __future__ import annotations
 
 import json
-import shutil
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 import pytest
 from conftest import TINY_JOB
-from ray_nodes import LocalCluster, output_digests, output_nodes
+from ray_nodes import output_digests, output_nodes, running_cluster
 
 REPO = Path(__file__).resolve().parent.parent
 HELD_WAIT_S = 300  # for a task to start on the doomed node (cluster joined, plan made, tasks spread)
@@ -67,16 +65,8 @@ print(json.dumps({"ok": result.ok, "datapoints": result.datapoints, "failed": re
 @pytest.fixture
 def cluster():
     """Head and two worker nodes, one CPU each, all stopped (by pid) however the test ends."""
-    root = Path(tempfile.mkdtemp(prefix="rmn", dir="/tmp"))  # short: Ray's socket paths
-    nodes = LocalCluster(root, loopback=False)
-    try:
-        nodes.start_head(num_cpus=1)
-        nodes.add_worker(num_cpus=1)
-        nodes.add_worker(num_cpus=1)
+    with running_cluster("rmn", loopback=False, workers=2) as nodes:
         yield nodes
-    finally:
-        nodes.stop()
-        shutil.rmtree(root, ignore_errors=True)
 
 
 def test_a_killed_worker_node_costs_retries_not_bytes(cluster, tiny_job, tmp_path):

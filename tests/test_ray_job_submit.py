@@ -11,15 +11,13 @@ on loopback."""
 from __future__ import annotations
 
 import json
-import shutil
 import subprocess
 import sys
-import tempfile
 from pathlib import Path
 
 import pytest
 from conftest import TINY_JOB
-from ray_nodes import RAY, LocalCluster, node_processes, output_digests, output_nodes
+from ray_nodes import RAY, node_processes, output_digests, output_nodes, running_cluster
 from test_ray_security import listeners
 
 from factory.ray_connect import is_loopback
@@ -33,14 +31,8 @@ pytestmark = [pytest.mark.ray, pytest.mark.slow]
 @pytest.fixture
 def head():
     """A one-CPU head on loopback with the dashboard and the Jobs API, stopped (by pid) however the test ends."""
-    root = Path(tempfile.mkdtemp(prefix="rjs", dir="/tmp"))  # short: Ray's socket paths
-    cluster = LocalCluster(root, loopback=True)
-    try:
-        cluster.start_head(num_cpus=1)
+    with running_cluster("rjs", loopback=True) as cluster:
         yield cluster
-    finally:
-        cluster.stop()
-        shutil.rmtree(root, ignore_errors=True)
 
 
 def test_ray_job_submit_runs_factory_on_the_jobs_cluster(head, tiny_job, tmp_path):
