@@ -64,6 +64,7 @@ def test_resume_and_status_refuse_a_folder_that_is_not_a_job(tmp_path) -> None:
 def test_jobs_lists_presets() -> None:
     result = CliRunner().invoke(cli, ["jobs"])
     assert result.output.splitlines() == [
+        "benchmark-heldout",
         "dexnet2",
         "dexnet2-small",
         "smoke",

@@ -5,7 +5,7 @@ audit, failed tasks, a config mismatch); 2 a usage error; 3 bad input (an invali
 found; 5 unavailable (no Ray cluster at the address); 130 interrupted.
 """
 
-from factory.cli import datasets, generation, objects, specs, training
+from factory.cli import datasets, generation, objects, planning, specs, training
 from factory.cli.app import cli, main
 
-__all__ = ["cli", "datasets", "generation", "main", "objects", "specs", "training"]
+__all__ = ["cli", "datasets", "generation", "main", "objects", "planning", "specs", "training"]

@@ -6,6 +6,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
 from factory.dataset import Dataset, default_cache_dir
 from factory.job_output import absolute_uri
@@ -14,9 +15,27 @@ from factory.training import run_files as rf
 from factory.training.checkpoint import load_model
 from factory.training.data import load_split, row_families
 from factory.training.loop import predict, resolve_device
+from workers.learning.gqcnn import GQCNN
 from workers.learning.metrics import classification_metrics
 
 PARTS = ("val", "train", "all")
+
+
+def load_run_checkpoint(
+    run: Path, checkpoint: str, device: str
+) -> tuple[dict[str, Any], Path, GQCNN, dict[str, Any], torch.device]:
+    """(train.json's record, the checkpoint file, the model on the device, its training state, the device) of the
+    run folder ``run``: ``checkpoint`` 'best' or 'last', ``device`` cpu, cuda or auto. RunError naming what is
+    missing."""
+    record = rf.read_record(run)
+    path = {"best": rf.best_checkpoint(run), "last": rf.last_checkpoint(run)}.get(checkpoint)
+    if path is None:
+        raise rf.RunError(f"checkpoint must be 'best' or 'last', not {checkpoint!r}")
+    if not path.exists():
+        raise rf.RunError(f"{run}: no {rf.CHECKPOINTS}/{path.name} (has training written a checkpoint yet?)")
+    dev = resolve_device(device)
+    model, state = load_model(path, dev)
+    return record, path, model, state, dev
 
 
 def evaluate_run(
@@ -37,14 +56,7 @@ def evaluate_run(
     if part not in PARTS:
         raise rf.RunError(f"part must be one of {PARTS}, not {part!r}")
     run = Path(run_dir)
-    record = rf.read_record(run)
-    path = {"best": rf.best_checkpoint(run), "last": rf.last_checkpoint(run)}.get(checkpoint)
-    if path is None:
-        raise rf.RunError(f"checkpoint must be 'best' or 'last', not {checkpoint!r}")
-    if not path.exists():
-        raise rf.RunError(f"{run}: no {rf.CHECKPOINTS}/{path.name} (has training written a checkpoint yet?)")
-    dev = resolve_device(device)
-    model, state = load_model(path, dev)
+    record, path, model, state, dev = load_run_checkpoint(run, checkpoint, device)
     ds = Dataset(dataset_dir, cache_dir=default_cache_dir())
     split = split or record["spec"]["split"]
     load_split(ds, split, require_train=part == "train")

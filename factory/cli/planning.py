@@ -1,0 +1,164 @@
+"""Planning: `plan` (a trained GQ-CNN's grasp in one depth image) and `benchmark` (planning on held-out objects,
+scored with the factory's own labels)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import click
+
+from factory.cli.app import cli
+from factory.cli.common import DEVICE
+
+RUN = click.argument("run", type=click.Path(file_okay=False, path_type=Path))
+CHECKPOINT = click.option("--checkpoint", type=click.Choice(["best", "last"]), default="best", show_default=True)
+PRECISION = click.option(
+    "--precision",
+    type=click.Choice(["auto", "fp32", "bf16"]),
+    default="auto",
+    show_default=True,
+    help="GQ-CNN arithmetic: auto is bf16 autocast on CUDA, float32 on the CPU.",
+)
+BF16 = {"auto": None, "fp32": False, "bf16": True}
+CANDIDATES = click.option(
+    "--candidates",
+    "num_candidates",
+    type=click.IntRange(1),
+    default=400,
+    show_default=True,
+    help="Antipodal candidates sampled per image.",
+)
+
+
+@cli.command()
+@RUN
+@click.option(
+    "--depth",
+    "depth_path",
+    required=True,
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="Depth image: an (H, W) .npy array, metres (0 = no measurement).",
+)
+@click.option(
+    "--intrinsics",
+    "intrinsics_path",
+    required=True,
+    type=click.Path(dir_okay=False, path_type=Path),
+    help='Camera intrinsics JSON: {"fx": …, "fy": …, "cx": …, "cy": …}, pixels.',
+)
+@click.option(
+    "--segmask",
+    "segmask_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="Object mask: an (H, W) .npy, non-zero on the object; edges elsewhere are ignored.",
+)
+@click.option("--policy", type=click.Choice(["greedy", "cem"]), default="greedy", show_default=True)
+@click.option("--png", type=click.Path(dir_okay=False, path_type=Path), help="Picture (default: DEPTH.plan.png).")
+@CHECKPOINT
+@click.option("--device", type=DEVICE, default="auto", show_default=True)
+@click.option("--seed", type=click.IntRange(0), default=0, show_default=True, help="Seed of the sampler and the CEM.")
+@CANDIDATES
+@PRECISION
+@click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
+def plan(
+    run,
+    depth_path,
+    intrinsics_path,
+    segmask_path,
+    policy,
+    png,
+    checkpoint,
+    device,
+    seed,
+    num_candidates,
+    precision,
+    as_json,
+) -> None:
+    """Plan a grasp in a depth image with RUN's GQ-CNN: image centre, angle, depth, camera-frame pose, quality."""
+    from factory.planning.plan import plan_command
+
+    result = plan_command(
+        run,
+        depth_path,
+        intrinsics_path,
+        policy,
+        png,
+        segmask_path,
+        checkpoint,
+        device,
+        seed,
+        num_candidates,
+        BF16[precision],
+    )
+    if as_json:
+        click.echo(json.dumps(result, indent=2, sort_keys=True))
+        return
+    g = result["grasp"]
+    click.echo(f"candidates {result['candidates']} in {result['planning_time_s']:.3f} s ({result['policy']})")
+    if g is None:
+        click.echo("grasp      none: no antipodal candidate in the image")
+    else:
+        x, y, z = g["center_camera_m"]
+        click.echo(
+            f"grasp      centre (row {g['center_rc'][0]}, col {g['center_rc'][1]}), angle {g['angle_rad']:.3f} rad, "
+            f"depth {g['depth_m']:.4f} m, predicted quality {g['predicted_quality']:.3f}"
+        )
+        click.echo(
+            f"camera     centre ({x:.4f}, {y:.4f}, {z:.4f}) m, jaw axis {[round(v, 4) for v in g['jaw_axis_camera']]}"
+        )
+    click.echo(f"picture    {result['png']}")
+
+
+@cli.command()
+@RUN
+@click.option(
+    "--objects",
+    "spec_path",
+    required=True,
+    help="Job spec of the held-out objects, a file or a built-in name (e.g. benchmark-heldout): another seed, or "
+    "families left out of training.",
+)
+@click.option(
+    "--from-job",
+    help="Take the objects from a job output's records instead (the training job's: known objects); SPEC then gives "
+    "the settings and objects.count how many.",
+)
+@click.option("--trials", type=click.IntRange(1), default=2, show_default=True, help="Trials per stable pose.")
+@click.option("--max-poses", type=click.IntRange(1), help="Stable poses per object, most probable first (default all).")
+@click.option("--out", type=click.Path(file_okay=False, path_type=Path), help="Report folder (RUN/benchmarks/JOB).")
+@CHECKPOINT
+@click.option("--device", type=DEVICE, default="auto", show_default=True)
+@CANDIDATES
+@PRECISION
+@click.option("--gallery", type=click.IntRange(0), default=16, show_default=True, help="Trials in gallery.png.")
+@click.option("--no-progress", is_flag=True, help="Do not show the progress bar.")
+@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON (the table goes to stderr).")
+def benchmark(
+    run,
+    spec_path,
+    from_job,
+    trials,
+    max_poses,
+    out,
+    checkpoint,
+    device,
+    num_candidates,
+    precision,
+    gallery,
+    no_progress,
+    as_json,
+) -> None:
+    """Plan with RUN's GQ-CNN on held-out objects and score every plan with the job's own label, beside random
+    antipodal and oracle baselines: success rate (95 % interval), precision, planning time; table and gallery."""
+    from factory.planning.benchmark import BenchmarkSettings
+    from factory.planning.report import benchmark_command, format_table
+
+    settings = BenchmarkSettings(
+        trials=trials, num_candidates=num_candidates, max_poses=max_poses, gallery=gallery, bf16=BF16[precision]
+    )
+    summary, folder = benchmark_command(run, spec_path, settings, out, device, checkpoint, not no_progress, from_job)
+    click.echo(format_table(summary), err=as_json)
+    click.echo(f"\nreport     {folder}", err=as_json)
+    if as_json:
+        click.echo(json.dumps(summary, indent=2, sort_keys=True))

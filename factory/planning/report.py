@@ -1,0 +1,143 @@
+"""The benchmark's outputs: ``benchmark.json`` (the summary, settings and model), ``trials.jsonl`` (one line per trial),
+``table.md`` (the policies side by side) and ``gallery.png`` (the first trials with every policy's grasp), all
+written atomically into one folder."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from factory.dataset import write_json
+from factory.planning.benchmark import (
+    POLICY_NAMES,
+    BenchmarkResult,
+    BenchmarkSettings,
+    job_output_objects,
+    run_benchmark,
+)
+from factory.planning.figures import DrawnGrasp, GalleryTile, gallery_figure
+from factory.planning.model import load_planner
+from factory.presets import resolve_job
+from factory.spec import load_spec
+from factory.storage import write_file_atomic
+
+SUMMARY_FILE = "benchmark.json"
+TRIALS_FILE = "trials.jsonl"
+TABLE_FILE = "table.md"
+GALLERY_FILE = "gallery.png"
+COLORS = {"gqcnn_greedy": "tab:red", "gqcnn_cem": "tab:orange", "random": "tab:blue", "oracle": "tab:green"}
+SHORT = {"gqcnn_greedy": "greedy", "gqcnn_cem": "cem", "random": "random", "oracle": "oracle"}
+
+
+def _pct(x: float | None) -> str:
+    return "–" if x is None else f"{100 * x:.1f} %"
+
+
+def _seconds(x: float | None) -> str:
+    return "–" if x is None else f"{x:.3f} s"
+
+
+def _ranking(c: dict[str, Any]) -> str:
+    if not c["count"]:
+        return "No candidates were found."
+    auc = "–" if c["auc"] is None else f"{c['auc']:.3f}"
+    return (
+        f"GQ-CNN on all {c['count']:,} candidates against their labels: ROC AUC {auc}, "
+        f"precision {_pct(c['precision'])}, recall {_pct(c['recall'])} at q ≥ 0.5."
+    )
+
+
+def format_table(summary: dict[str, Any]) -> str:
+    """A Markdown table of the policies: success rate with its 95 % interval, precision, planning time."""
+    lines = [
+        f"{summary['trials']} trials on {summary['objects']} objects; "
+        f"{_pct(summary['pool_success_rate'])} of all candidates are successes.",
+        _ranking(summary["candidates"]),
+        "",
+        "| policy | success | 95 % interval | precision (q ≥ 0.5) | planning time median | p90 |",
+        "|---|---|---|---|---|---|",
+    ]
+    for name in POLICY_NAMES:
+        p = summary["policies"][name]
+        t = p["planning_time_s"]
+        lines.append(
+            f"| {name} | {_pct(p['success_rate'])} ({p['successes']}/{p['trials']}) "
+            f"| {_pct(p['ci95'][0])} – {_pct(p['ci95'][1])} "
+            f"| {_pct(p['precision'])} ({p['predicted_positive']}) "
+            f"| {_seconds(t['median'])} | {_seconds(t['p90'])} |"
+        )
+    if len(summary["per_family"]) > 1:
+        lines += ["", "| family | " + " | ".join(POLICY_NAMES) + " |", "|---" * (len(POLICY_NAMES) + 1) + "|"]
+        for family, rates in summary["per_family"].items():
+            lines.append(f"| {family} | " + " | ".join(_pct(rates[name]) for name in POLICY_NAMES) + " |")
+    for key, label in (("gap_greedy_vs_random", "greedy − random"), ("gap_cem_vs_random", "CEM − random")):
+        g = summary[key]
+        lines.append(
+            f"\n{label}: {100 * g['difference']:+.1f} points "
+            f"(95 % interval {100 * g['ci95'][0]:+.1f} to {100 * g['ci95'][1]:+.1f})"
+        )
+    return "\n".join(lines)
+
+
+def write_report(out: Path, result: BenchmarkResult, header: dict[str, Any], width_m: float) -> None:
+    """Write the four files of the module docstring into ``out`` (created if needed)."""
+    out.mkdir(parents=True, exist_ok=True)
+    write_json(out / SUMMARY_FILE, {**header, **result.summary, "skipped": result.skipped})
+    lines = "".join(json.dumps(t, sort_keys=True, allow_nan=False) + "\n" for t in result.trials)
+    write_file_atomic(out / TRIALS_FILE, lines.encode("utf-8"))
+    write_file_atomic(out / TABLE_FILE, (format_table(result.summary) + "\n").encode("utf-8"))
+    tiles = [
+        GalleryTile(
+            t.depth,
+            tuple(
+                DrawnGrasp(np.asarray(c), a, d, COLORS[name], SHORT[name]) for name, (c, a, d, ok) in t.grasps.items()
+            ),
+            t.fx,
+            t.title + "\n" + "  ".join(f"{SHORT[name]} {'✓' if ok else '✗'}" for name, (*_, ok) in t.grasps.items()),
+        )
+        for t in result.tiles
+    ]
+    if tiles:
+        gallery_figure(out / GALLERY_FILE, tiles, width_m)
+
+
+def benchmark_command(
+    run: Path,
+    job: str,
+    settings: BenchmarkSettings,
+    out: Path | None = None,
+    device: str = "cpu",
+    checkpoint: str = "best",
+    progress: bool = False,
+    from_job: str | None = None,
+) -> tuple[dict[str, Any], Path]:
+    """`factory benchmark`: load RUN's planner and the held-out job, run the benchmark and write its report into
+    ``out`` (default ``RUN/benchmarks/<job name>``); ``job`` a spec file or a built-in name. With ``from_job`` (a job
+    output) the objects are the first ``objects.count`` of its records and the spec gives the settings. Returns the
+    summary (the JSON of ``--json``) and the folder."""
+    spec_path = resolve_job(job)
+    spec = load_spec(spec_path)
+    planner = load_planner(run, checkpoint, device)
+    objects = None if from_job is None else job_output_objects(from_job, spec.objects.count)
+    name = spec.name if from_job is None else f"{spec.name}-{Path(from_job).name}"
+    out = out or Path(run) / "benchmarks" / name
+    result = run_benchmark(planner, spec, settings, progress=progress, objects=objects)
+    header = {
+        "job": {"name": spec.name, "seed": spec.seed, "config_hash": spec.config_hash(), "spec": str(spec_path)},
+        "objects_from": from_job or str(spec_path),
+        "model": planner.info,
+        "settings": {
+            "trials_per_pose": settings.trials,
+            "num_candidates": settings.num_candidates,
+            "max_poses": settings.max_poses,
+            "bf16": settings.bf16 if settings.bf16 is not None else planner.device.type == "cuda",
+            "cem": asdict(settings.cem),
+            "patch": planner.patch.model_dump(mode="json"),
+        },
+    }
+    write_report(out, result, header, spec.gripper.max_width_m)
+    return result.summary, out

@@ -1,0 +1,197 @@
+"""`factory benchmark`: policies scored with the factory's own label on held-out objects, the statistics, the scene
+noise, reproducibility and the command; checked against the generation's labels, textbook intervals and the
+properties any correct benchmark has (the oracle is never beaten from the same candidates)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from click.testing import CliRunner
+from test_planning import depth_preferring_model, expected_quality, write_fixed_run
+
+from factory.cli import cli
+from factory.errors import CorruptDataError, NotFound
+from factory.layout import OBJECTS_DIR, record_paths
+from factory.objects import object_sources, prepare_object
+from factory.planning.benchmark import (
+    POLICY_NAMES,
+    BenchmarkSettings,
+    difference_interval,
+    job_output_objects,
+    run_benchmark,
+    scene_noise,
+    wilson_interval,
+)
+from factory.planning.model import Planner
+from factory.records import encode_record, record_checksum
+from factory.spec import GripperSpec, NoiseSpec, PatchSpec, parse_spec
+from workers.grasps.analysis import analyse_object
+from workers.grasps.collision import GraspCollisionChecker
+from workers.images.camera import sample_cameras
+from workers.images.projection import project_grasps
+from workers.planning.labels import label_grasps
+from workers.planning.mapping import camera_grasp_poses, table_normal_in_camera
+from workers.planning.policies import CEMParams
+
+HELD_OUT = {
+    "name": "held-out-test",
+    "seed": 41,
+    "objects": {"source": "procedural", "count": 1, "families": ["bottle"]},
+    "quality": {"num_quality_samples": 5},
+    "camera": {"radius_m": [0.65, 0.75], "polar_rad": [0.057, 0.17]},
+}
+
+
+def fixed_planner() -> Planner:
+    return Planner(depth_preferring_model(), torch.device("cpu"), PatchSpec(), GripperSpec(), {"run": "fixed"})
+
+
+def without_times(summary: dict) -> dict:
+    """The summary minus wall-clock figures, which no seed fixes."""
+    out = json.loads(json.dumps(summary))
+    for policy in out["policies"].values():
+        policy.pop("planning_time_s")
+    return out
+
+
+def test_wilson_and_newcombe_intervals_match_published_values():
+    assert wilson_interval(0, 10) == pytest.approx((0.0, 0.2775), abs=1e-4)
+    assert wilson_interval(5, 10) == pytest.approx((0.2366, 0.7634), abs=1e-4)
+    # Newcombe (1998), Statistics in Medicine 17:873, example (a), method 10: 56/70 − 48/80.
+    gap = difference_interval((56, 70), (48, 80))
+    assert gap["difference"] == pytest.approx(0.2) and gap["ci95"] == pytest.approx([0.0524, 0.3339], abs=1e-4)
+    assert wilson_interval(0, 0) == (0.0, 1.0)
+
+
+def test_scene_noise_scales_the_image_and_keeps_missing_pixels():
+    depth = np.full((50, 50), 0.7, dtype=np.float32)
+    depth[:5] = 0.0
+    gamma_only = scene_noise(depth, NoiseSpec(gp_rate=0.0), PatchSpec(), np.random.default_rng(0))
+    ratio = gamma_only[5:] / depth[5:]
+    assert gamma_only.shape == depth.shape and np.all(gamma_only[:5] == 0)
+    assert np.allclose(ratio, ratio[0, 0]) and abs(ratio[0, 0] - 1) < 0.15
+    noisy = scene_noise(depth, NoiseSpec(gp_rate=1.0), PatchSpec(), np.random.default_rng(0))
+    field = noisy[5:] - ratio[0, 0] * depth[5:]
+    assert np.all(noisy[:5] == 0) and field.std() > 1e-4
+    # The grid is 4 × 96/32 = 12 px: neighbouring pixels are far more alike than pixels a grid step apart.
+    assert np.abs(np.diff(field, axis=1)).mean() < 0.5 * np.abs(field[:, 12:] - field[:, :-12]).mean()
+
+
+def test_mapped_generation_grasps_keep_their_labels():
+    """Grasps the job labelled, projected into a camera the benchmark would draw and mapped back, land where they
+    were (to a pixel) and get the same label from the benchmark's labeller for most of them."""
+    spec = parse_spec(HELD_OUT, "test")
+    prepared, poses = prepare_object(object_sources(spec)[0], spec)
+    analysis = analyse_object(prepared.mesh, spec, np.random.default_rng(0), poses=poses)
+    checker = GraspCollisionChecker(prepared.mesh, spec.gripper, spec.collision)
+    agree, total = 0, 0
+    for k in range(len(poses)):
+        pc = analysis.per_pose[k]
+        aligned = np.flatnonzero(pc.aligned)
+        camera = sample_cameras(spec.camera, 1, np.random.default_rng(k))[0]
+        seen = project_grasps(pc.T_table_grasp[aligned], camera, spec.gripper.max_width_m)
+        T = camera_grasp_poses(
+            seen.center_rc, seen.angle, seen.depth, camera.K, table_normal_in_camera(camera.T_table_camera)
+        )
+        T_table = camera.T_table_camera[None] @ T
+        pixel_m = seen.depth.max() / camera.K[0, 0]
+        assert np.linalg.norm(T_table[:, :3, 3] - pc.T_table_grasp[aligned, :3, 3], axis=1).max() < pixel_m
+        cos = np.abs(np.einsum("ij,ij->i", T_table[:, :3, 1], pc.T_table_grasp[aligned, :3, 1]))
+        assert cos.min() > np.cos(np.radians(spec.collision.max_approach_table_angle_deg + 0.5))
+        labels = label_grasps(prepared.mesh, poses.transforms[k], T_table, checker, spec, np.random.default_rng(1))
+        agree += int((labels.success == analysis.labels(k, spec.quality.label_threshold)[aligned]).sum())
+        total += len(aligned)
+    assert total > 10 and agree / total > 0.75
+
+
+def write_job_output(root: Path, spec) -> Path:
+    """A job output folder holding the object records of ``spec``'s objects, as object tasks write them."""
+    (root / OBJECTS_DIR).mkdir(parents=True)
+    for source in object_sources(spec):
+        prepared, poses = prepare_object(source, spec)
+        analysis = analyse_object(prepared.mesh, spec, np.random.default_rng(0), poses=poses)
+        data = encode_record(prepared.mesh, analysis)
+        data_path, manifest = record_paths(source.object_id)
+        (root / data_path).write_bytes(data)
+        meta = {"sha256": record_checksum(data), "content_hash": prepared.content_hash, "family": source.family}
+        (root / manifest).write_text(json.dumps(meta))
+    return root
+
+
+def test_job_output_objects_are_checked_against_their_manifests(tmp_path):
+    spec = parse_spec(HELD_OUT, "test")
+    root = write_job_output(tmp_path / "job", spec)
+    [(object_id, load)] = job_output_objects(str(root))
+    item = load()
+    prepared, poses = prepare_object(object_sources(spec)[0], spec)
+    assert object_id == "p00000" and item.content_hash == prepared.content_hash and item.family == "bottle"
+    assert np.allclose(item.poses.transforms, poses.transforms)
+    data_path, _ = record_paths(object_id)
+    (root / data_path).write_bytes((root / data_path).read_bytes()[:-1] + b"x")
+    with pytest.raises(CorruptDataError, match="does not match its manifest"):
+        load()
+    with pytest.raises(NotFound, match="no object records"):
+        job_output_objects(str(tmp_path))
+
+
+@pytest.mark.slow
+def test_benchmark_policies_oracle_and_reproducibility(tmp_path):
+    spec = parse_spec(HELD_OUT, "test")
+    settings = BenchmarkSettings(
+        trials=2, num_candidates=40, max_poses=1, cem=CEMParams(num_seed_samples=40, num_gmm_samples=20), gallery=2
+    )
+    result = run_benchmark(fixed_planner(), spec, settings)
+    summary = result.summary
+    assert summary["trials"] == len(result.trials) == 2 and set(summary["policies"]) == set(POLICY_NAMES)
+    for trial in result.trials:
+        p = trial["policies"]
+        assert trial["candidates"] > 0
+        # Greedy and random choose among the candidates, and the oracle takes a success whenever there is one.
+        assert p["oracle"]["success"] == (trial["pool_success_rate"] > 0)
+        assert (
+            p["oracle"]["success"] >= p["gqcnn_greedy"]["success"] and p["oracle"]["success"] >= p["random"]["success"]
+        )
+        assert p["gqcnn_greedy"]["predicted_quality"] >= p["random"]["predicted_quality"]
+        assert p["gqcnn_greedy"]["predicted_quality"] == pytest.approx(
+            float(expected_quality(p["gqcnn_greedy"]["depth_m"])), abs=1e-6
+        )
+        for choice in p.values():
+            assert choice["success"] <= choice["collision_free"]
+            assert not choice["success"] or choice["robust_ferrari_canny"] > spec.quality.label_threshold
+    for name, policy in summary["policies"].items():
+        wins = sum(t["policies"][name]["success"] for t in result.trials)
+        assert policy["success_rate"] == wins / 2 and policy["ci95"] == list(wilson_interval(wins, 2))
+        assert policy["planning_time_s"]["median"] > 0
+    assert len(result.tiles) == 1  # one per (object, pose)
+    # Again, with the same objects read from a job output's records: the trials are keyed by the objects' content,
+    # so the results are the same.
+    objects = job_output_objects(str(write_job_output(tmp_path / "job", spec)))
+    again = run_benchmark(fixed_planner(), spec, settings, objects=objects)
+    assert without_times(again.summary) == without_times(summary)
+
+
+@pytest.mark.slow
+def test_benchmark_command_writes_its_report(tmp_path):
+    run = write_fixed_run(tmp_path)
+    spec_file = tmp_path / "held-out.json"
+    spec_file.write_text(json.dumps(HELD_OUT))  # JSON is YAML
+    out = tmp_path / "report"
+    args = ["benchmark", str(run), "--objects", str(spec_file), "--trials", "1", "--max-poses", "1"]
+    args += ["--candidates", "30", "--device", "cpu", "--no-progress", "--out", str(out), "--json"]
+    result = CliRunner().invoke(cli, args)
+    assert result.exit_code == 0, result.output
+    summary = json.loads(result.stdout)
+    assert summary["trials"] == 1 and set(summary["policies"]) == set(POLICY_NAMES)
+    for policy in summary["policies"].values():
+        assert {"success_rate", "ci95", "precision", "planning_time_s"} <= set(policy)
+        assert set(policy["planning_time_s"]) == {"median", "p90"}
+    for name in ("benchmark.json", "trials.jsonl", "table.md", "gallery.png"):
+        assert (out / name).is_file(), name
+    assert json.loads((out / "benchmark.json").read_text())["policies"] == summary["policies"]
+    assert "| gqcnn_greedy |" in (out / "table.md").read_text()
+    missing = CliRunner().invoke(cli, ["benchmark", str(tmp_path / "nope"), "--objects", str(spec_file)])
+    assert missing.exit_code == 4 and "train.json" in missing.output
