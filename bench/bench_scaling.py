@@ -12,7 +12,9 @@ contention, not the scheduler. So is a machine that other work loads: each line 
 the scheduling leaves idle, less sensitive to contention than the rate, which also slows the tasks themselves.
 Every run's output is compared with the one-node run's, byte for byte.
 
-Usage: ``python bench/bench_scaling.py [--objects 4] [--images 8] [--nodes 3]``; about two minutes here.
+Usage: ``python bench/bench_scaling.py [--objects 40] [--images 50] [--nodes 3]``; about three minutes here. The job
+must be large enough to measure throughput rather than start-up and the idle tail: 4 objects of 8 images (312
+datapoints, 4.5 s) gave 51 % at 2 nodes, 40 objects of 50 (18,397 datapoints) 88 %, both on an idle machine.
 """
 
 from __future__ import annotations
@@ -82,8 +84,8 @@ def run_on(nodes: int, spec: dict, work: Path) -> tuple[dict, Path]:
 
 def main() -> None:
     parser = argparse.ArgumentParser()
-    parser.add_argument("--objects", type=int, default=4)
-    parser.add_argument("--images", type=int, default=8, help="images per stable pose")
+    parser.add_argument("--objects", type=int, default=40)
+    parser.add_argument("--images", type=int, default=50, help="images per stable pose")
     parser.add_argument("--nodes", type=int, default=3, help="up to this many nodes (1, 2, …)")
     args = parser.parse_args()
     spec = {
