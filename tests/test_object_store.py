@@ -23,6 +23,7 @@ from s3_server import s3_bucket, s3_server  # noqa: F401 - fixtures
 from factory.cli import cli
 from factory.dataset import open_dataset
 from factory.errors import EXIT_REFUSED
+from factory.gqcnn.importer import describe
 from factory.layout import DATASET_FILE, MANIFEST_DIR, ZARR_DATA
 
 BAD = "s3://no-such-bucket-for-factory-tests"
@@ -123,6 +124,12 @@ def test_export_to_s3_and_import_from_it_round_trip(remote, tiny_dataset: Path, 
     assert CliRunner().invoke(cli, ["export", str(tiny_dataset), str(local), "--no-progress"]).exit_code == 0
     for path in sorted((local / "tensors").iterdir()):
         assert _fs().cat_file(f"{bucket}/gq/tensors/{path.name}") == path.read_bytes(), path.name
+    # The summary describes what was uploaded (counted on the build, not read back): the local export's counts, and
+    # the bytes now in the bucket (metadata.json names its own source, so the two exports differ there).
+    summary = json.loads(exported.stdout)
+    counted = ("datapoints", "fields", "files_per_field", "splits")
+    assert {k: summary[k] for k in counted} == {k: v for k, v in describe(local).items() if k in counted}
+    assert summary["bytes"] == _fs().du(f"{bucket}/gq")
     back = f"s3://{bucket}/back"
     imported = CliRunner().invoke(cli, ["import", f"s3://{bucket}/gq", "--dataset", back, "--no-progress"])
     assert imported.exit_code == 0, imported.output

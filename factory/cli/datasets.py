@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
+from typing import Any
 
 import click
 
@@ -168,8 +169,15 @@ def export(dataset: str, out: str, fmt: str, datapoints_per_file: int, no_progre
     from factory.gqcnn.export import export_gqcnn
     from factory.gqcnn.importer import describe
 
-    export_gqcnn(dataset, out, datapoints_per_file=datapoints_per_file, progress=not no_progress)
-    info = describe(out)
+    info: dict[str, Any] = {}
+    # Described as built, before it is renamed or uploaded: a remote export is not read back for its summary.
+    export_gqcnn(
+        dataset,
+        out,
+        datapoints_per_file=datapoints_per_file,
+        progress=not no_progress,
+        on_built=lambda folder: info.update(describe(folder)),
+    )
     version = open_dataset(dataset).version
     n = info["datapoints"]
     lines = [

@@ -17,6 +17,7 @@ from __future__ import annotations
 import shutil
 import tempfile
 from collections import deque
+from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
@@ -51,6 +52,7 @@ def export_gqcnn(
     progress: bool = True,
     workers: int | None = None,
     verify: bool = True,
+    on_built: Callable[[Path], None] | None = None,
 ) -> Path | str:
     """Write the dataset at ``dataset_dir`` as a gqcnn tensor dataset in ``out_dir`` (which must not exist).
 
@@ -59,7 +61,9 @@ def export_gqcnn(
     ``metadata.json`` last (an export without it is incomplete). The dataset is read in whole chunks, one field
     after another, each chunk once; the files are compressed on ``workers`` threads. With ``verify``, every chunk
     is checked against ``checksums.json`` as it is read. Raises :class:`DatasetError` for an unreadable or damaged
-    dataset, :class:`GqcnnFormatError` otherwise. Returns ``out_dir`` (a ``Path``, or the URL).
+    dataset, :class:`GqcnnFormatError` otherwise. Returns ``out_dir`` (a ``Path``, or the URL). ``on_built`` is
+    called with the complete local build folder before it is renamed into place or uploaded (e.g. to describe it
+    without reading a remote export back).
     """
     target = as_target(out_dir)
     if isinstance(target, Path) and target.exists():
@@ -97,6 +101,8 @@ def export_gqcnn(
             _export_split(ds, name, work, names)
         write_file(work / METADATA_FILE, _export_metadata(ds, names))
         ds.close()
+        if on_built is not None:
+            on_built(work)
         if remote is None:
             work.rename(target)
         else:
