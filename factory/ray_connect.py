@@ -167,6 +167,16 @@ def _reason(exc: BaseException) -> str:
     return str(exc)
 
 
+def _endpoint(address: str) -> tuple[str, str]:
+    """(IP address, port) of a ``host:port``, the host resolved when it can be (``localhost:6379`` and
+    ``127.0.0.1:6379`` are one endpoint)."""
+    host, _, port = address.rpartition(":")
+    try:
+        return socket.gethostbyname(host.strip("[]")), port
+    except OSError:
+        return host, port
+
+
 def _check_same_cluster(ray: Any, address: str | None) -> None:
     """Refuse an explicit ``host:port`` other than the GCS of the Ray this process has already joined: Ray cannot
     join a second cluster, and quietly running on the first would put the work where it was not asked to go.
@@ -174,7 +184,7 @@ def _check_same_cluster(ray: Any, address: str | None) -> None:
     if not address or address == "auto" or "://" in address:
         return
     current = ray.get_runtime_context().gcs_address
-    if current and address != current:
+    if current and _endpoint(address) != _endpoint(current):
         raise RayUnavailable(
             f"this process has already joined the Ray cluster at {current}; it cannot also join {address!r}"
         )

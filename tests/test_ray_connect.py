@@ -85,7 +85,9 @@ import json, sys
 from factory.ray_connect import RayUnavailable, connect_ray
 ray, _ = connect_ray(None, 1)
 gcs = ray.get_runtime_context().gcs_address
-outcome = {"same": connect_ray(gcs, 1)[1], "auto": connect_ray("auto", 1)[1]}
+same_by_name = "localhost:" + gcs.rpartition(":")[2]
+outcome = {"same": connect_ray(gcs, 1)[1], "by_name": connect_ray(same_by_name, 1)[1]}
+outcome["auto"] = connect_ray("auto", 1)[1]
 try:
     connect_ray(sys.argv[1], 1)
 except RayUnavailable as exc:
@@ -112,7 +114,7 @@ def test_a_process_in_one_ray_refuses_an_address_of_another():
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     outcome = json.loads(proc.stdout.splitlines()[-1])
-    assert outcome["same"] is False and outcome["auto"] is False
+    assert outcome["same"] is False and outcome["by_name"] is False and outcome["auto"] is False
     assert outcome["other"] == (
         f"this process has already joined the Ray cluster at {outcome['gcs']}; it cannot also join '127.0.0.1:{port}'"
     )
