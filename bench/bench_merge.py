@@ -1,93 +1,143 @@
-"""Merge, audit and export on real job outputs: merge datapoints/s and bytes per datapoint for Zarr, HDF5
-(virtual datasets over HDF5 shards) and the gqcnn npz layout; audit seconds per million datapoints.
+"""Merge and audit on real job outputs: datapoints/s of the merge (everything, and without the fixed-cost report),
+new bytes on disk per datapoint, and the audit's datapoints per minute, for each way a dataset can be built:
+Zarr in the shard layout (hard links, or copies), Zarr concatenated, and HDF5 (virtual datasets over HDF5 shards).
+The gqcnn export is bench/bench_export.py's.
 
-Runs two small jobs at the Dex-Net 2.0 settings first (one with Zarr shards, one with HDF5), unless they are
-already in --work. Usage: ``python bench/bench_merge.py [--objects 12] [--work /tmp/bench-merge]``.
+Targets (issue 14, 2 cores): merge 200,000 datapoints/s, audit 5,000,000 datapoints/minute, with every byte
+verified. ``--cold`` drops the page cache before each merge and audit (root only), so that the disk is measured
+too. Runs two small jobs at the Dex-Net 2.0 settings first (one with Zarr shards, one with HDF5), unless they are
+already in --work, or takes an existing Zarr job with ``--job``. Usage::
+
+    python bench/bench_merge.py [--objects 12] [--work /tmp/bench-merge] [--job OUT] [--cold] [--only shards]
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import shutil
+import subprocess
 import time
 from pathlib import Path
 
 from common import emit
 
 from factory.audit import audit_dataset
-from factory.dataset import open_dataset
-from factory.gqcnn.export import export_gqcnn
 from factory.merge import merge_job
 from factory.report.writer import write_report
 from factory.scheduler import run_job
 from factory.spec import parse_spec
 
+MERGE_TARGET = 200_000  # datapoints/s
+AUDIT_TARGET = 5_000_000  # datapoints/minute
+# name → (dataset format, layout, hard links, shard format of the job)
+VARIANTS = {
+    "shards": ("zarr", "shards", True, "zarr"),
+    "shards-copy": ("zarr", "shards", False, "zarr"),
+    "concatenated": ("zarr", "concatenated", True, "zarr"),
+    "hdf5-virtual": ("hdf5", "concatenated", True, "hdf5"),
+}
 
-def _size(path: Path) -> int:
-    return path.stat().st_size if path.is_file() else sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
+
+def _new_bytes(path: Path) -> int:
+    """Bytes of the files under ``path`` that no other name shares (a hard-linked shard file costs nothing)."""
+    return sum(p.stat().st_size for p in path.rglob("*") if p.is_file() and p.stat().st_nlink == 1)
+
+
+def _drop_caches() -> None:
+    subprocess.run(["sync"], check=True)
+    Path("/proc/sys/vm/drop_caches").write_text("3\n")
+
+
+def _load() -> float:
+    return os.getloadavg()[0]
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser()
+    parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--objects", type=int, default=12)
     parser.add_argument("--work", default="/tmp/bench-merge")
+    parser.add_argument("--job", help="An existing Zarr job output to merge (then no HDF5 variant).")
+    parser.add_argument("--cold", action="store_true", help="Drop the page cache before each merge and audit.")
+    parser.add_argument("--only", nargs="*", choices=sorted(VARIANTS), help="Variants to run (default: all).")
     args = parser.parse_args()
     work = Path(args.work)
     work.mkdir(parents=True, exist_ok=True)
-    for fmt in ("zarr", "hdf5"):
-        job = work / f"job-{fmt}"
+    jobs = {}
+    for shard_fmt in ("zarr", "hdf5"):
+        if args.job:
+            jobs[shard_fmt] = Path(args.job) if shard_fmt == "zarr" else None
+            continue
+        job = work / f"job-{shard_fmt}"
         if not (job / "ledger.json").exists():
             spec = parse_spec(
-                {"name": "bench", "seed": 7, "objects": {"count": args.objects}, "storage": {"format": fmt}}
+                {"name": "bench", "seed": 7, "objects": {"count": args.objects}, "storage": {"format": shard_fmt}}
             )
             run_job(spec, str(job), progress=False)
-        target = work / f"dataset-{fmt}"
+        jobs[shard_fmt] = job
+    for name in args.only or VARIANTS:
+        fmt, layout, links, shard_fmt = VARIANTS[name]
+        job = jobs[shard_fmt]
+        if job is None:
+            continue
+        target = work / f"dataset-{name}"
         shutil.rmtree(target, ignore_errors=True)
+        if args.cold:
+            _drop_caches()
+        load = _load()
         start = time.perf_counter()
-        result = merge_job(str(job), target, fmt=fmt, progress=False)
-        seconds = time.perf_counter() - start
-        data = target / ("data.zarr" if fmt == "zarr" else "data.h5")
+        cpu = time.process_time()
+        result = merge_job(str(job), target, fmt=fmt, progress=False, layout=layout, links=links)
+        seconds, cpu = time.perf_counter() - start, time.process_time() - cpu
         start = time.perf_counter()
         write_report(target)  # the report alone, to separate its fixed cost from the per-datapoint work
         report_s = time.perf_counter() - start
+        common = {"variant": name, "datapoints": result.datapoints, "cold": args.cold, "load_before": load}
         emit(
             "merge",
             "merge_datapoints_per_s",
             result.datapoints / seconds,
             "datapoints/s",
-            format=fmt,
-            datapoints=result.datapoints,
+            target=MERGE_TARGET,
+            seconds=seconds,
+            cpu_seconds=cpu,
             note="everything: verifying every shard, splits, statistics, plots",
+            **common,
         )
         emit(
             "merge",
             "merge_data_datapoints_per_s",
             result.datapoints / max(seconds - report_s, 1e-9),
             "datapoints/s",
-            format=fmt,
+            target=MERGE_TARGET,
             report_seconds=report_s,
             note="without the statistics report",
+            **common,
         )
         emit(
             "merge",
-            "bytes_per_datapoint",
-            _size(data) / result.datapoints,
+            "new_bytes_per_datapoint",
+            _new_bytes(target) / result.datapoints,
             "bytes",
-            format=fmt,
-            virtual=fmt == "hdf5",
-            note="hdf5: virtual datasets, the data stays in the job's shards",
+            note="files no other name shares: hard-linked shard files cost nothing",
+            **common,
         )
+        if args.cold:
+            _drop_caches()
+        load = _load()
         start = time.perf_counter()
         report = audit_dataset(target)
         seconds = time.perf_counter() - start
-        emit("merge", "audit_seconds_per_million", seconds / result.datapoints * 1e6, "s", format=fmt, ok=report.ok)
-    dataset = work / "dataset-zarr"
-    gq = work / "gqcnn"
-    shutil.rmtree(gq, ignore_errors=True)
-    export_gqcnn(dataset, gq, progress=False)
-    n = open_dataset(dataset).num_datapoints
-    emit("merge", "bytes_per_datapoint", _size(gq / "tensors") / n, "bytes", format="gqcnn-npz")
-    emit("merge", "bytes_per_datapoint_shards", _size(work / "job-zarr" / "shards") / n, "bytes", format="zarr-shards")
+        emit(
+            "merge",
+            "audit_datapoints_per_minute",
+            result.datapoints / seconds * 60,
+            "datapoints/minute",
+            target=AUDIT_TARGET,
+            seconds=seconds,
+            ok=report.ok,
+            **{**common, "load_before": load},
+        )
 
 
 if __name__ == "__main__":

@@ -9,18 +9,30 @@ job that made them.
 
 from __future__ import annotations
 
+import os
 import tempfile
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
+from functools import partial
 
 import numpy as np
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-from factory.dataset import Dataset, DatasetError, DatasetLocation, split_checksum, version_id
+from factory.dataset import (
+    DamagedData,
+    Dataset,
+    DatasetError,
+    DatasetLocation,
+    split_checksum,
+    version_id,
+)
+from factory.dataset import job_format as job_format_of
 from factory.formats import MergeSource, ShardManifest
 from factory.hashing import canonical_json
 from factory.layout import CHECKSUMS_FILE, DATASET_FILE, STATS_FILE
+from factory.shard_layout import RELABELLED
 from factory.spec import SpecError, parse_spec
 
 
@@ -104,47 +116,80 @@ def _rows(ds: Dataset, report: AuditReport) -> None:
         contents.setdefault(key, s.shard_id)
 
 
-def _blocks(ds: Dataset, report: AuditReport, tick: Callable[[], None]) -> None:
-    """Every block of every array against its recorded sha256, and floats finite; ``tick`` after each block."""
-    report.add("checksums")
-    report.add("finite values")
+def _checked(what: str, read: Callable[[], np.ndarray], want: str | None, digest: Callable) -> list[tuple[str, str]]:
+    """(check, problem) pairs of one stored piece: unreadable, not finite, or not matching digest ``want``
+    (None: the piece verifies itself as it is read)."""
+    try:
+        block = read()
+        actual = digest(block) if want is not None else None
+    except DamagedData as exc:  # a shard that verifies itself as it is read
+        return [(exc.check, str(exc))]
+    except Exception as exc:  # noqa: BLE001 - a truncated or corrupt chunk raises in the codec
+        return [("checksums", f"{what}: unreadable ({type(exc).__name__}: {exc})")]
+    problems = []
+    if block.dtype.kind == "f" and not np.isfinite(block).all():
+        bad = int(np.count_nonzero(~np.isfinite(block)))
+        problems.append(("finite values", f"{what}: {bad} NaN or infinite value(s)"))
+    if want is not None and actual != want:
+        problems.append(("checksums", f"{what}: sha256 mismatch"))
+    return problems
+
+
+def _pieces(ds: Dataset, report: AuditReport) -> list[tuple[str, Callable[[], np.ndarray], str | None]] | None:
+    """What the checksum pass reads, as (what, read, expected digest): every block of ``block_rows`` rows of each
+    field checksums.json lists and, in the shard layout, every shard's array of every other field (checked
+    against its shard row's digest as it is read). None when checksums.json is missing or damaged (reported)."""
     try:
         recorded = ds.checksums()
     except DatasetError as exc:
         report.add("checksums", str(exc))
-        return
+        return None
     if recorded is None:
         report.add("checksums", f"{CHECKSUMS_FILE} missing")
-        return
+        return None
     if recorded.format_version != ds.record.format_version:
         report.add(
             "checksums",
             f"{CHECKSUMS_FILE} is format {recorded.format_version}, {DATASET_FILE} {ds.record.format_version}",
         )
-        return
+        return None
     rows = recorded.block_rows
+    expected_blocks = -(-ds.num_datapoints // rows)
+    pieces: list[tuple[str, Callable[[], np.ndarray], str | None]] = []
+    sharded = [] if ds.layout == "concatenated" else [n for n in ds.fields if n not in RELABELLED]
     for name in ds.fields:
+        if name in sharded:
+            continue
         want = recorded.blocks.get(name)
-        expected_blocks = -(-ds.num_datapoints // rows)
         if want is None:
             if expected_blocks:  # an empty dataset has no blocks to sum
                 report.add("checksums", f"no checksums for {name!r}")
             continue
         if len(want) != expected_blocks:
             report.add("checksums", f"{name!r}: {len(want)} block checksums for {expected_blocks} blocks")
-        for b in range(expected_blocks):
+        for b in range(min(expected_blocks, len(want))):
             start, stop = b * rows, min((b + 1) * rows, ds.num_datapoints)
-            try:
-                block = ds.read(name, start, stop)
-                digest = ds.digest(block)
-            except Exception as exc:  # noqa: BLE001 - a truncated or corrupt chunk raises in the codec
-                report.add("checksums", f"{name!r} rows {start}–{stop}: unreadable ({type(exc).__name__}: {exc})")
-                continue
-            if block.dtype.kind == "f" and not np.isfinite(block).all():
-                bad = int(np.count_nonzero(~np.isfinite(block)))
-                report.add("finite values", f"{name!r} rows {start}–{stop}: {bad} NaN or infinite value(s)")
-            if b < len(want) and digest != want[b]:
-                report.add("checksums", f"{name!r} rows {start}–{stop}: sha256 mismatch")
+            pieces.append((f"{name!r} rows {start}–{stop}", partial(ds.read, name, start, stop), want[b]))
+    for row in ds.record.shards:
+        for name in sharded if row.count else ():
+            pieces.append((f"{name!r} of shard {row.shard_id}", partial(ds.shard_rows, name, row), None))
+    return pieces
+
+
+def _blocks(ds: Dataset, report: AuditReport, tick: Callable[[], None]) -> None:
+    """Every stored block of every array against its recorded sha256, and floats finite (:func:`_pieces`), read
+    on a few threads (decompression and hashing release the GIL); ``tick`` after each piece."""
+    report.add("checksums")
+    report.add("finite values")
+    pieces = _pieces(ds, report)
+    if not pieces:
+        return
+    threads = max(2, os.cpu_count() or 1)
+    with ThreadPoolExecutor(threads) as pool:
+        checks = pool.map(lambda p: _checked(p[0], p[1], p[2], ds.digest), pieces)
+        for problems in checks:
+            for check, problem in problems:
+                report.add(check, problem)
             tick()
 
 
@@ -208,8 +253,8 @@ def _config(ds: Dataset, report: AuditReport) -> None:
     from factory.objects import SourceError
     from factory.plan import make_plan
 
-    # A merged dataset has its job's format, and so hashes its config that format's way.
-    job_format = ds.record.format_version
+    # A merged dataset hashes its config the way its job's format does.
+    job_format = job_format_of(ds.record.format_version)
     report.add("config hash")
     try:
         spec = parse_spec(config, f"{ds.uri}/{DATASET_FILE} config")
@@ -347,20 +392,17 @@ def _reproduce(ds: Dataset, k: int, seed: int, report: AuditReport) -> None:
                 continue
             fresh = read_shard(scratch, s.shard_id, manifest.format)
             for name in ds.fields:
-                if name in ("pose_labels", "image_labels"):  # renumbered by the merge
+                if name in RELABELLED:  # renumbered by the merge
                     continue
                 if fresh[name].tobytes() != ds.read(name, s.start, s.start + s.count).tobytes():
                     report.add(check, f"shard {s.shard_id}: {name!r} differs when regenerated")
 
 
 def _block_count(ds: Dataset) -> int:
-    """Blocks the checksum pass reads (for the progress bar): 0 where checksums.json is missing or damaged, which
+    """Pieces the checksum pass reads (for the progress bar): 0 where checksums.json is missing or damaged, which
     the pass itself reports."""
-    try:
-        sums = ds.checksums()
-    except DatasetError:
-        return 0
-    return 0 if sums is None else -(-ds.num_datapoints // sums.block_rows) * len(ds.fields)
+    pieces = _pieces(ds, AuditReport(ds.uri))
+    return len(pieces) if pieces else 0
 
 
 def audit_dataset(root: DatasetLocation, reproduce: int = 0, seed: int = 0, progress: bool = False) -> AuditReport:

@@ -8,6 +8,7 @@ local shard files. Layout of a dataset folder::
     dataset.json      what it is: version id, counts, fields, shards and their row ranges, splits, lineage
     checksums.json    the digest of every block of ``chunk`` rows of every field, to localise damage
     data.zarr/        Zarr v3 group, one array per field over all datapoints (consolidated metadata)
+      or data.zarr/   in the shard layout: each shard's arrays as the job wrote them (factory.shard_layout)
       or data.h5      HDF5 with virtual datasets over the job's shard files (no copy)
     splits/<name>/    train_indices.npy, val_indices.npy (sorted int64 datapoint indices)
     manifests/        the shard manifests the dataset was merged from
@@ -18,8 +19,10 @@ Datapoints are in Dex-Net's generation order: object, stable pose, image, grasp.
 
 Format versions (``dataset.json``'s ``format_version``; none means 1). Format 2 digests blocks and splits with
 :func:`factory.hashing.array_digest`, the digest of shard manifests; format 1 with :func:`legacy_block_sha256`,
-which hashes the same dtype, shape and bytes in another framing. A merged dataset has its job's format (a format-1
-job keeps the config hash, the digests and so the version id it always had); an import has the current one.
+which hashes the same dtype, shape and bytes in another framing. Format 3 adds the shard layout
+(``storage.layout``), which merge writes from Zarr shards. A merge of a format-1 job is format 1 (it keeps the
+config hash, the digests and so the version id it always had); any other merge or import is the current format.
+The version id does not depend on the format or layout: the same shards and splits give the same version.
 """
 
 from __future__ import annotations
@@ -51,6 +54,8 @@ from factory.formats import (
 )
 from factory.hashing import array_digest, canonical_json, sha256_hex
 from factory.layout import CHECKSUMS_FILE, DATASET_FILE, HDF5_DATA, MANIFEST_DIR, SPLITS_DIR, STATS_FILE, ZARR_DATA
+from factory.shard_layout import RELABELLED, ShardedField, shard_folder
+from factory.shards import read_local_array
 from factory.storage import OutputStore, write_file_atomic
 
 SPLIT_NAMES = ("image_wise", "stable_pose_wise", "object_wise")
@@ -70,6 +75,15 @@ class DamagedDataset(DamagedRecord, DatasetError):
     """A record of a dataset folder (dataset.json, checksums.json, stats.json, a manifest) that does not parse."""
 
 
+class DamagedData(DatasetError):
+    """Stored arrays that cannot be read or do not match what dataset.json records of them; ``check`` is the audit
+    check that finds it ("schema" or "checksums")."""
+
+    def __init__(self, check: str, message: str) -> None:
+        super().__init__(message)
+        self.check = check
+
+
 def legacy_block_sha256(a: np.ndarray) -> str:
     """The block digest of format-1 datasets only (checksums.json blocks and split checksums written before format
     2): sha256 of ``[dtype, shape]`` as JSON, then the C-order little-endian bytes. Kept to verify them."""
@@ -78,6 +92,12 @@ def legacy_block_sha256(a: np.ndarray) -> str:
     h = hashlib.sha256(json.dumps([a.dtype.str, list(a.shape)]).encode())
     h.update(a.tobytes())
     return h.hexdigest()
+
+
+def job_format(dataset_format: int) -> int:
+    """The job format (its config hash's) of a merged dataset of ``dataset_format``: a format-1 dataset is a
+    format-1 job's; formats 2 and 3 come from format-2 jobs."""
+    return 1 if dataset_format == 1 else 2
 
 
 def block_digest(format_version: int) -> Callable[[np.ndarray], str]:
@@ -248,16 +268,41 @@ class Dataset:
         cache = None if self.cache_dir is None else self.cache_dir / self.version
         return self.store.zarr_store(ZARR_DATA, read_only=True, cache_dir=cache)
 
+    @property
+    def layout(self) -> str:
+        """'concatenated' (one array per field) or 'shards' (:mod:`factory.shard_layout`)."""
+        return self.record.storage.layout
+
     def _open(self) -> dict[str, Any]:
         if self._handles is None:
             if self.format == "zarr":
                 # zarr_format=3: every dataset is v3, and probing for v2 metadata would ask the store each time.
                 group = zarr.open_group(store=self._zarr_store(), mode="r", use_consolidated=False, zarr_format=3)
                 self._handles = dict(group.arrays())
+                if self.layout == "shards":
+                    self._handles.update(
+                        {
+                            name: ShardedField(
+                                name, f.dtype, f.shape, self.record.shards, self._shard_array, DamagedData, self.uri
+                            )
+                            for name, f in self.record.fields.items()
+                            if name not in RELABELLED
+                        }
+                    )
             else:
                 self._h5 = h5py.File(self.root / HDF5_DATA, "r")
                 self._handles = {k: v for k, v in self._h5.items() if isinstance(v, h5py.Dataset)}
         return self._handles
+
+    def _shard_array(self, shard_id: str, field: str) -> np.ndarray:
+        """A shard's stored array of ``field`` in the shard layout, decoded (unverified: :class:`ShardedField`
+        checks it)."""
+        rel = f"{shard_folder(shard_id)}/{field}"
+        if self.is_local:
+            fast = read_local_array(os.path.join(self.store.local_path(ZARR_DATA), *rel.split("/")))
+            if fast is not None:
+                return fast
+        return np.asarray(zarr.open_array(store=self._zarr_store(), path=rel, mode="r", zarr_format=3)[...])
 
     def array(self, field: str):
         """The stored array of ``field`` (zarr array or h5py dataset), shape (N, ...)."""
@@ -269,6 +314,14 @@ class Dataset:
     def read(self, field: str, start: int = 0, stop: int | None = None) -> np.ndarray:
         """Rows [start, stop) of ``field`` as a numpy array."""
         return np.asarray(self.array(field)[start : self.num_datapoints if stop is None else stop])
+
+    def shard_rows(self, field: str, row: ShardRow) -> np.ndarray:
+        """The rows of one shard of a field in the shard layout, verified against the row's digest and not cached
+        (:class:`DamagedData` otherwise); in the concatenated layout simply rows [start, start + count)."""
+        handle = self.array(field)
+        if isinstance(handle, ShardedField):
+            return handle.shard(row, cache=False)
+        return self.read(field, row.start, row.start + row.count)
 
     def blocks(self, field: str):
         """Yield (start, rows) over ``field`` in blocks of ``chunk`` rows (whole chunks: cheap to read)."""

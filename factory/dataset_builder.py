@@ -199,7 +199,9 @@ class DatasetBuilder:
         remote = not self.store.is_local
         if not remote:
             self.store.write_bytes_atomic(DATASET_FILE, encode_file(record))
-        if self._zarr:
+        # The shard layout is read shard by shard from known paths: consolidating thousands of shard groups
+        # would only make one large JSON file that nothing reads.
+        if self._zarr and record.storage.layout == "concatenated":
             with warnings.catch_warnings():
                 # zarr warns that consolidated metadata is not in the v3 spec yet; it is written once, here.
                 warnings.simplefilter("ignore", UserWarning)

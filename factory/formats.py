@@ -38,7 +38,7 @@ from factory.spec import CONFIG_HASH_FORMAT
 from factory.storage import DamagedFile, OutputStore, write_file_atomic
 
 JOB_FORMAT = CONFIG_HASH_FORMAT  # what new jobs write: the format of their config hash
-DATASET_FORMAT = 2
+DATASET_FORMAT = 3
 
 
 class DamagedRecord(DamagedFile):
@@ -296,6 +296,9 @@ class StorageInfo(Record):
     path: str
     chunk: StrictInt = Field(gt=0)  # rows per chunk, and per checksum block
     virtual: StrictBool = False  # HDF5 virtual datasets over the job's shards
+    # Format 3: "shards" keeps every shard's Zarr arrays as the job wrote them (factory.shard_layout);
+    # "concatenated" is one array per field over all datapoints, the only layout of formats 1 and 2.
+    layout: Literal["concatenated", "shards"] = "concatenated"
 
 
 class MergeSource(Record):
@@ -355,7 +358,7 @@ class DatasetRecord(Record):
     """dataset.json: what a dataset folder is (see :mod:`factory.dataset`). Written last, so a folder with it is
     complete. Only the fields a reader of the arrays needs are required (a hand-made folder may hold no more)."""
 
-    format_version: Literal[1, 2] = 1
+    format_version: Literal[1, 2, 3] = 1
     version_id: str
     name: str | None = None
     source: MergeSource | ImportSource | None = None
@@ -379,10 +382,12 @@ class DatasetRecord(Record):
 
 
 class ChecksumsRecord(Record):
-    """checksums.json: the digest of every block of ``block_rows`` rows of every field, in row order. Format 2
-    digests are :func:`factory.hashing.array_digest`; format 1 the legacy block digest."""
+    """checksums.json: the digest of every block of ``block_rows`` rows of every field, in row order. Formats 2
+    and 3 digest with :func:`factory.hashing.array_digest`, format 1 with the legacy block digest. In the shard
+    layout only the fields merge rewrites (the relabelled counters) have blocks: every other field is checked
+    shard by shard against the digests of ``dataset.json``'s shard rows."""
 
-    format_version: Literal[1, 2] = 1
+    format_version: Literal[1, 2, 3] = 1
     block_rows: StrictInt = Field(gt=0)
     blocks: dict[str, tuple[str, ...]]
 

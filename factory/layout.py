@@ -60,6 +60,7 @@ def manifest_path(shard: str) -> str:
 DATASET_FILE = "dataset.json"
 CHECKSUMS_FILE = "checksums.json"
 ZARR_DATA = "data.zarr"
+DATASET_SHARDS = "shards"  # inside data.zarr, in the shard layout (factory.shard_layout)
 HDF5_DATA = "data.h5"
 SPLITS_DIR = "splits"
 STATS_FILE = "stats.json"

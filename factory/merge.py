@@ -11,6 +11,9 @@ so the same data always gets the same version.
 from __future__ import annotations
 
 import os
+import time
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -20,7 +23,7 @@ import numpy as np
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-from factory.dataset import DatasetLocation, as_target, dataset_store, version_id
+from factory.dataset import FORMAT_VERSION, DatasetLocation, as_target, dataset_store, version_id
 from factory.dataset_builder import MERGED_CODEC as MERGED_CODEC  # re-exported: what merged arrays are written with
 from factory.dataset_builder import DatasetBuilder, check_new_target
 from factory.errors import AlreadyExists, Refused
@@ -37,16 +40,26 @@ from factory.formats import (
 )
 from factory.hashing import array_digest
 from factory.job_output import JobMismatch, absolute_uri, read_job, read_plan, verify_plan
-from factory.layout import HDF5_DATA, JOB_FILE, PLAN_FILE, ZARR_DATA, manifest_path, record_paths, shard_path
+from factory.layout import (
+    DATASET_SHARDS,
+    HDF5_DATA,
+    JOB_FILE,
+    PLAN_FILE,
+    ZARR_DATA,
+    manifest_path,
+    record_paths,
+    shard_path,
+)
 from factory.ledger import read_ledger_record
 from factory.locking import DriverLock, lock_state
 from factory.plan import duplicate_ids
 from factory.provenance import code_version, package_versions
+from factory.shard_layout import RELABELLED, StoredShard, place_shard, read_stored_shard, shard_folder, write_group
 from factory.shards import read_shard
 from factory.storage import DamagedFile, OutputStore
 from workers.images.datapoints import field_specs
 
-RELABELLED = ("pose_labels", "image_labels")
+LAYOUTS = ("auto", "shards", "concatenated")
 
 
 class MergeError(Refused, ValueError):
@@ -64,6 +77,8 @@ class MergeResult:
     datapoints: int
     shards: int
     missing: tuple[str, ...]
+    layout: str  # "shards" or "concatenated" (HDF5: concatenated, or virtual)
+    seconds: float  # wall time of the merge, report included
 
 
 @dataclass(frozen=True)
@@ -164,17 +179,107 @@ class _Blocks:
         self.buffered -= rows
 
 
-def _read_verified(store: OutputStore, manifest: ShardManifest) -> dict[str, np.ndarray]:
-    """A shard's arrays, each checked against its manifest's digest."""
-    sid = manifest.shard_id
-    arrays = read_shard(store, sid, manifest.format)  # DamagedFile when it cannot be decoded
+def _check_arrays(store: OutputStore, manifest: ShardManifest, arrays: dict[str, np.ndarray]) -> None:
+    """DamagedFile unless a shard's decoded ``arrays`` are exactly those its manifest records (names, digests)."""
     for name, info in manifest.arrays.items():
         if name not in arrays or array_digest(arrays[name]) != info.sha256:
             raise DamagedFile(
-                store.url(shard_path(sid, manifest.format)),
+                store.url(shard_path(manifest.shard_id, manifest.format)),
                 f"array {name!r} does not match its manifest; `factory resume` regenerates it",
             )
+
+
+def _read_verified(store: OutputStore, manifest: ShardManifest) -> dict[str, np.ndarray]:
+    """A shard's arrays, each checked against its manifest's digest."""
+    arrays = read_shard(store, manifest.shard_id, manifest.format)  # DamagedFile when it cannot be decoded
+    _check_arrays(store, manifest, arrays)
     return arrays
+
+
+def _stored_verified(store: OutputStore, manifest: ShardManifest) -> StoredShard:
+    """A local Zarr shard's files, read once, with its arrays checked against its manifest's digests."""
+    rel = shard_path(manifest.shard_id, "zarr")
+    try:
+        stored = read_stored_shard(store.local_path(rel), manifest.arrays)
+    except Exception as exc:  # noqa: BLE001 - decoders raise anything on damaged bytes; this is where they end
+        raise DamagedFile(
+            store.url(rel), f"unreadable ({type(exc).__name__}: {exc}); `factory resume` regenerates it"
+        ) from None
+    _check_arrays(store, manifest, stored.arrays)
+    return stored
+
+
+class _Numbering:
+    """Dex-Net's running counters over the shards in generation order, and the dataset's row of each shard."""
+
+    def __init__(self) -> None:
+        self.rows: list[ShardRow] = []
+        self.obj: list[np.ndarray] = []
+        self.pose: list[np.ndarray] = []
+        self.start = self.pose_counter = self.image_counter = 0
+
+    def add(self, m: ShardManifest, obj_labels: np.ndarray, image_labels: np.ndarray) -> dict[str, np.ndarray]:
+        """Number shard ``m`` (its obj_labels and image_labels (n,)); returns its renumbered pose_labels and
+        image_labels (n,) uint32."""
+        n = m.datapoints
+        pose = np.full(n, self.pose_counter, dtype=np.uint32)
+        image = (image_labels.astype(np.int64) + self.image_counter).astype(np.uint32)
+        self.rows.append(
+            ShardRow(
+                shard_id=m.shard_id,
+                object_id=m.object_id,
+                object_label=m.object_label,
+                family=m.family,
+                pose_index=m.stable_pose.index,
+                pose_label=self.pose_counter,
+                start=self.start,
+                count=n,
+                arrays={k: v.sha256 for k, v in m.arrays.items()},
+            )
+        )
+        self.obj.append(obj_labels)
+        self.pose.append(pose)
+        self.start += n
+        self.pose_counter += 1
+        self.image_counter += spec_images(m)
+        return {"pose_labels": pose, "image_labels": image}
+
+    def labels(self) -> tuple[np.ndarray, np.ndarray]:
+        """(obj_labels, pose_labels) of every datapoint, (N,) each."""
+        empty = np.zeros(0, np.uint32)
+        return (np.concatenate(self.obj) if self.obj else empty, np.concatenate(self.pose) if self.pose else empty)
+
+
+def _in_order(pool: ThreadPoolExecutor, fn: Callable, items: Iterable, window: int) -> Iterator:
+    """``fn`` over ``items`` on ``pool``, results in order, at most ``window`` in flight."""
+    pending: list[Future] = []
+    for item in items:
+        pending.append(pool.submit(fn, item))
+        if len(pending) >= window:
+            yield pending.pop(0).result()
+    for future in pending:
+        yield future.result()
+
+
+def _merge_layout(layout: str, fmt: str, shard_fmt: str, store: OutputStore, job_format: int) -> str:
+    """The layout a merge writes: ``layout`` as asked ('auto': the shard layout wherever it can be made)."""
+    if layout not in LAYOUTS:
+        raise MergeError(f"unknown layout {layout!r}; expected one of {', '.join(LAYOUTS)}")
+    reasons = [
+        why
+        for why, bad in (
+            (f"the dataset format is {fmt}, not zarr", fmt != "zarr"),
+            (f"the job's shards are {shard_fmt}, not zarr", shard_fmt != "zarr"),
+            (f"the job's shards are not on a local file system ({store.uri})", not store.is_local),
+            ("the job is format 1 (its datasets are format 1, which has no shard layout)", job_format < 2),
+        )
+        if bad
+    ]
+    if layout == "shards" and reasons:
+        raise MergeError(f"{store.uri}: cannot merge in the shard layout: {'; '.join(reasons)}")
+    if layout == "auto":
+        return "concatenated" if reasons else "shards"
+    return layout
 
 
 def merge_job(
@@ -184,9 +289,16 @@ def merge_job(
     allow_partial: bool = False,
     train_pct: float = 0.8,
     progress: bool = True,
+    layout: str = "auto",
+    links: bool = True,
 ) -> MergeResult:
     """Merge a job's committed shards into ``dataset_dir`` (a folder or an fsspec URL, which must not exist yet,
-    or be an empty prefix). The dataset has its job's format version (:mod:`factory.dataset`)."""
+    or be an empty prefix). ``layout``: 'shards' keeps each shard's Zarr arrays (:mod:`factory.shard_layout`;
+    local Zarr shards into a Zarr dataset), 'concatenated' writes one array per field, 'auto' the shard layout
+    wherever it can be made; with ``links`` the shard layout hard-links the shards' files where it can (see
+    :mod:`factory.shard_layout`), else writes copies. A format-1 job's dataset is format 1, any other the current format
+    (:mod:`factory.dataset`); the version id is the same in every layout and format."""
+    started = time.perf_counter()
     store = OutputStore(absolute_uri(output_uri))
     if not store.exists(JOB_FILE):
         raise MergeError(f"{store.uri}: no {JOB_FILE}; not a job output")
@@ -211,6 +323,8 @@ def merge_job(
         raise MergeError(f"{store.uri}: HDF5 virtual datasets need the job's shards on a local filesystem")
     if not store.exists(PLAN_FILE):
         raise MergeError(f"{store.uri}: no {PLAN_FILE}; the job never started")
+    layout = _merge_layout(layout, fmt, spec.storage.format, store, job.format_version)
+    dataset_format = 1 if job.format_version == 1 else FORMAT_VERSION
     try:
         _, plan_verified = verify_plan(store, spec, job.format_version)
     except JobMismatch as exc:
@@ -241,14 +355,19 @@ def merge_job(
         fields = field_specs(spec.patch.final_px)
         total = sum(m.datapoints for m in manifests)
         chunk = spec.storage.datapoints_per_chunk
-        with DatasetBuilder(target, job.format_version) as builder:  # refuses a remote prefix used meanwhile
-            shard_rows, obj, pose, checksums = _write_data(
-                store, manifests, fields, total, chunk, fmt, builder, spec.storage.format, progress
-            )
+        with DatasetBuilder(target, dataset_format) as builder:  # refuses a remote prefix used meanwhile
+            if layout == "shards":
+                shard_rows, obj, pose, checksums = _place_data(
+                    store, manifests, fields, total, chunk, builder, progress, links
+                )
+            else:
+                shard_rows, obj, pose, checksums = _write_data(
+                    store, manifests, fields, total, chunk, fmt, builder, spec.storage.format, progress
+                )
             builder.write_manifests(manifests)
             splits = builder.seeded_splits(spec.seed, train_pct, total, obj, pose)
             record = DatasetRecord(
-                format_version=job.format_version,
+                format_version=dataset_format,
                 version_id=version_id(job.config_hash, shard_rows, splits),
                 name=spec.name,
                 source=MergeSource(
@@ -263,6 +382,7 @@ def merge_job(
                     path=ZARR_DATA if fmt == "zarr" else HDF5_DATA,
                     chunk=chunk,
                     virtual=fmt == "hdf5" and spec.storage.format == "hdf5",
+                    **({"layout": "shards"} if layout == "shards" else {}),
                 ),
                 shards=tuple(shard_rows),
                 splits=splits,
@@ -272,7 +392,14 @@ def merge_job(
                 merged_with={"code_version": code_version(), "packages": package_versions()},
             )
             builder.finish(record, checksums)
-        return MergeResult(target, record.version_id, total, len(manifests), tuple(missing))
+        return MergeResult(
+            target, record.version_id, total, len(manifests), tuple(missing), layout, time.perf_counter() - started
+        )
+
+
+def _progress(progress: bool) -> Progress:
+    columns = (TextColumn("merge"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
+    return Progress(*columns, disable=not progress, console=Console(stderr=True))
 
 
 def _write_data(
@@ -286,7 +413,8 @@ def _write_data(
     shard_fmt: str,
     progress: bool,
 ) -> tuple[list[ShardRow], np.ndarray, np.ndarray, dict[str, list[str]]]:
-    """Write the merged arrays; returns (shard rows, obj_labels (N,), pose_labels (N,), block checksums)."""
+    """Write the merged arrays, one per field; returns (shard rows, obj_labels (N,), pose_labels (N,), block
+    checksums)."""
     virtual = fmt == "hdf5" and shard_fmt == "hdf5"
     work = Path(builder.work)  # only used for HDF5, which is local-only
     h5file = h5py.File(work / HDF5_DATA, "w") if fmt == "hdf5" else None
@@ -320,55 +448,81 @@ def _write_data(
         if virtual
         else {}
     )
-    rows: list[ShardRow] = []
-    obj_all, pose_all = [], []
-    start, pose_counter, image_counter = 0, 0, 0
-    columns = (TextColumn("merge"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
-    with Progress(*columns, disable=not progress, console=Console(stderr=True)) as bar:
+    numbering = _Numbering()
+    with _progress(progress) as bar:
         task = bar.add_task("", total=len(manifests))
         for m in manifests:
-            sid = m.shard_id
             # Reading is bound by zarr-python's per-array overhead (~2 ms an array, 13 arrays a shard):
             # neither threads nor asyncio.gather over shards sped it up measurably (1.47 s → 1.2–1.4 s).
             arrays = _read_verified(store, m)
-            n = m.datapoints
-            arrays["pose_labels"] = np.full(n, pose_counter, dtype=np.uint32)
-            arrays["image_labels"] = (arrays["image_labels"].astype(np.int64) + image_counter).astype(np.uint32)
+            start, n = numbering.start, m.datapoints
+            arrays.update(numbering.add(m, arrays["obj_labels"], arrays["image_labels"]))
             blocks.add({k: arrays[k] for k in fields})
             if n:
                 for k, layout in layouts.items():
                     # Relative to the dataset folder (HDF5 resolves it from the file's own directory), so the
                     # job output and the dataset can move together; the temporary folder is a sibling of the
                     # final one, so the path is the same from both.
-                    source = os.path.relpath(store.local_path(shard_path(sid, "hdf5")), work)
+                    source = os.path.relpath(store.local_path(shard_path(m.shard_id, "hdf5")), work)
                     layout[start : start + n] = h5py.VirtualSource(source, k, shape=(n, *fields[k][1]))
-            rows.append(
-                ShardRow(
-                    shard_id=sid,
-                    object_id=m.object_id,
-                    object_label=m.object_label,
-                    family=m.family,
-                    pose_index=m.stable_pose.index,
-                    pose_label=pose_counter,
-                    start=start,
-                    count=n,
-                    arrays={k: v.sha256 for k, v in m.arrays.items()},
-                )
-            )
-            obj_all.append(arrays["obj_labels"])
-            pose_all.append(arrays["pose_labels"])
-            start += n
-            pose_counter += 1
-            image_counter += spec_images(m)
             bar.advance(task)
         blocks.finish()
     if h5file is not None:
         for k, layout in layouts.items():
             h5file.create_virtual_dataset(k, layout, fillvalue=0)
         h5file.close()
-    obj = np.concatenate(obj_all) if obj_all else np.zeros(0, np.uint32)
-    pose = np.concatenate(pose_all) if pose_all else np.zeros(0, np.uint32)
-    return rows, obj, pose, blocks.checksums
+    return (numbering.rows, *numbering.labels(), blocks.checksums)
+
+
+def _place_data(
+    store: OutputStore,
+    manifests: list[ShardManifest],
+    fields: dict[str, tuple[str, tuple[int, ...]]],
+    total: int,
+    chunk: int,
+    builder: DatasetBuilder,
+    progress: bool,
+    links: bool,
+) -> tuple[list[ShardRow], np.ndarray, np.ndarray, dict[str, list[str]]]:
+    """The shard layout (:mod:`factory.shard_layout`): each verified shard placed under ``data.zarr/shards/``,
+    the renumbered counters written over all datapoints; returns what :func:`_write_data` returns (blocks of
+    the counters only). Shards are read, verified and placed on a few threads (decompression, hashing and file
+    I/O release the GIL), numbered in order."""
+    for m in manifests:
+        for name, (dtype, shape) in fields.items():
+            info = m.arrays.get(name)
+            if info is None or np.dtype(info.dtype) != np.dtype(dtype) or tuple(info.shape[1:]) != tuple(shape):
+                raise MergeError(
+                    f"{store.url(manifest_path(m.shard_id))}: array {name!r} is "
+                    f"{'missing' if info is None else f'{info.dtype} {info.shape}'}, the dataset's field is "
+                    f"{np.dtype(dtype).str} (n, {', '.join(map(str, shape))})"
+                )
+    handles = builder.zarr_arrays({k: fields[k] for k in RELABELLED}, total, chunk)
+    write_group(builder.store, f"{ZARR_DATA}/{DATASET_SHARDS}")
+
+    def place(m: ShardManifest) -> tuple[np.ndarray, np.ndarray]:
+        stored = _stored_verified(store, m)
+        place_shard(stored, builder.store, f"{ZARR_DATA}/{shard_folder(m.shard_id)}", links)
+        return stored.arrays["obj_labels"], stored.arrays["image_labels"]
+
+    blocks = _Blocks(
+        lambda name, start, block: handles[name].__setitem__(slice(start, start + len(block)), block),
+        chunk,
+        builder.digest,
+    )
+    numbering = _Numbering()
+    threads = max(2, os.cpu_count() or 1)
+    with ThreadPoolExecutor(threads) as pool, _progress(progress) as bar:
+        task = bar.add_task("", total=len(manifests))
+        try:
+            for m, (obj, image) in zip(manifests, _in_order(pool, place, manifests, 2 * threads), strict=True):
+                blocks.add(numbering.add(m, obj, image))
+                bar.advance(task)
+        except BaseException:
+            pool.shutdown(wait=True, cancel_futures=True)
+            raise
+        blocks.finish()
+    return (numbering.rows, *numbering.labels(), blocks.checksums)
 
 
 def spec_images(manifest: ShardManifest) -> int:

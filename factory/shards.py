@@ -10,7 +10,7 @@ import os
 import re
 import tempfile
 import uuid
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -445,23 +445,74 @@ _FAST_CODECS = {("bytes",), ("bytes", "zstd"), ("bytes", "gzip")}
 _DECODERS = {"zstd": numcodecs.Zstd().decode, "gzip": numcodecs.GZip().decode}
 
 
-def _local_array_meta(path: str, name: str) -> dict[str, Any] | None:
-    """The zarr.json of array ``name`` of the local shard ``path`` when its layout is the one this module
-    writes (regular chunks split along the first axis only, default "/" chunk keys, little-endian bytes, then
-    zstd or gzip or nothing), else None. Raises OSError or ValueError when it cannot be read."""
-    with open(os.path.join(path, name, "zarr.json"), encoding="utf-8") as f:
-        meta = json.load(f)
+def fast_layout(meta: dict[str, Any]) -> bool:
+    """Whether a zarr.json (parsed) describes an array in the layout this module writes: regular chunks split
+    along the first axis only, default "/" chunk keys, little-endian bytes, then zstd or gzip or nothing."""
     codecs = tuple(c["name"] for c in meta.get("codecs", ()))
     chunks = meta["chunk_grid"]["configuration"]["chunk_shape"]
-    if (
-        meta.get("node_type") != "array"
-        or codecs not in _FAST_CODECS
-        or meta["codecs"][0].get("configuration", {}).get("endian", "little") != "little"
-        or meta["chunk_key_encoding"].get("configuration", {}).get("separator", "/") != "/"
-        or list(chunks[1:]) != [max(1, d) for d in meta["shape"][1:]]
-    ):
+    return (
+        meta.get("node_type") == "array"
+        and codecs in _FAST_CODECS
+        and meta["codecs"][0].get("configuration", {}).get("endian", "little") == "little"
+        and meta["chunk_key_encoding"].get("configuration", {}).get("separator", "/") == "/"
+        and list(chunks[1:]) == [max(1, d) for d in meta["shape"][1:]]
+    )
+
+
+def chunk_keys(meta: dict[str, Any]) -> list[str]:
+    """The chunk file of every chunk of an array in :func:`fast_layout`, relative to the array folder, in order."""
+    rows = meta["chunk_grid"]["configuration"]["chunk_shape"][0]
+    tail = "".join("/0" for _ in meta["shape"][1:])
+    return [f"c/{i}{tail}" for i in range(-(-meta["shape"][0] // rows))]
+
+
+def decode_array(meta: dict[str, Any], chunks: Sequence[bytes | None]) -> np.ndarray:
+    """The array of a zarr.json in :func:`fast_layout` from its stored chunks (in :func:`chunk_keys` order; None
+    for a chunk that is not stored, which reads as the fill value). Raises ValueError on damaged bytes. A
+    one-chunk array is a read-only view of the decoded bytes."""
+    codecs = tuple(c["name"] for c in meta["codecs"])
+    chunk_shape = meta["chunk_grid"]["configuration"]["chunk_shape"]
+    shape = meta["shape"]
+    dtype = np.dtype(meta["data_type"]).newbyteorder("<")
+    if len(chunks) == 1 and chunks[0] is not None:  # the usual shard: one chunk, decoded without a copy
+        raw = _DECODERS[codecs[1]](chunks[0]) if len(codecs) == 2 else chunks[0]
+        return np.frombuffer(raw, dtype=dtype).reshape(chunk_shape)[: shape[0]]
+    array = np.full(shape, meta["fill_value"], dtype=dtype)
+    rows = chunk_shape[0]
+    for i, raw in enumerate(chunks):
+        if raw is None:
+            continue
+        if len(codecs) == 2:
+            raw = _DECODERS[codecs[1]](raw)
+        block = np.frombuffer(raw, dtype=dtype).reshape(chunk_shape)
+        start = i * rows
+        stop = min(start + rows, shape[0])
+        array[start:stop] = block[: stop - start]
+    return array
+
+
+def _local_array_meta(path: str, name: str) -> dict[str, Any] | None:
+    """The zarr.json of array ``name`` of the local shard ``path`` when it is in :func:`fast_layout`, else None.
+    Raises OSError or ValueError when it cannot be read."""
+    with open(os.path.join(path, name, "zarr.json"), encoding="utf-8") as f:
+        meta = json.load(f)
+    return meta if fast_layout(meta) else None
+
+
+def read_local_array(folder: str) -> np.ndarray | None:
+    """The array of a local Zarr array folder in :func:`fast_layout`, read straight from its chunk files; None
+    when its layout is another (then zarr reads it). Raises OSError or ValueError when it cannot be read."""
+    meta = _local_array_meta(os.path.dirname(folder), os.path.basename(folder))
+    if meta is None:
         return None
-    return meta
+    chunks: list[bytes | None] = []
+    for key in chunk_keys(meta):
+        try:
+            with open(os.path.join(folder, key), "rb") as f:
+                chunks.append(f.read())
+        except FileNotFoundError:  # an all-fill chunk is not stored
+            chunks.append(None)
+    return decode_array(meta, chunks)
 
 
 def _read_local_zarr(path: str) -> dict[str, np.ndarray] | None:
@@ -476,27 +527,9 @@ def _read_local_zarr(path: str) -> dict[str, np.ndarray] | None:
     for name in sorted(os.listdir(path)):
         if not os.path.isfile(os.path.join(path, name, "zarr.json")):
             continue
-        meta = _local_array_meta(path, name)
-        if meta is None:
+        array = read_local_array(os.path.join(path, name))
+        if array is None:
             return None
-        codecs = tuple(c["name"] for c in meta["codecs"])
-        chunks = meta["chunk_grid"]["configuration"]["chunk_shape"]
-        shape = meta["shape"]
-        dtype = np.dtype(meta["data_type"]).newbyteorder("<")
-        array = np.full(shape, meta["fill_value"], dtype=dtype)
-        rows = chunks[0]
-        tail = "/".join("0" for _ in shape[1:])
-        for i, start in enumerate(range(0, shape[0], rows)):
-            chunk_file = os.path.join(path, name, "c", str(i), *(tail.split("/") if tail else []))
-            if not os.path.isfile(chunk_file):  # an all-fill chunk is not stored
-                continue
-            with open(chunk_file, "rb") as f:
-                raw = f.read()
-            if len(codecs) == 2:
-                raw = _DECODERS[codecs[1]](raw)
-            block = np.frombuffer(raw, dtype=dtype).reshape(chunks)
-            stop = min(start + rows, shape[0])
-            array[start:stop] = block[: stop - start]
         out[name] = array
     return out or None
 

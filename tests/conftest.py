@@ -79,11 +79,22 @@ def tiny_job(ray_session, tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="session")
 def tiny_dataset(tiny_job, tmp_path_factory) -> Path:
-    """``tiny_job`` merged into a Zarr dataset folder (treat as read-only; copy before damaging it)."""
+    """``tiny_job`` merged into a Zarr dataset folder, in the default (shard) layout, its files hard links to the
+    job's (treat as read-only; copy before damaging it: shutil.copytree makes real copies)."""
     from factory.merge import merge_job
 
     target = tmp_path_factory.mktemp("tiny-ds") / "ds"
-    merge_job(str(tiny_job), target, progress=False)
+    assert merge_job(str(tiny_job), target, progress=False).layout == "shards"
+    return target
+
+
+@pytest.fixture(scope="session")
+def tiny_dataset_concatenated(tiny_job, tmp_path_factory) -> Path:
+    """``tiny_job`` merged into a Zarr dataset folder with one array per field (treat as read-only)."""
+    from factory.merge import merge_job
+
+    target = tmp_path_factory.mktemp("tiny-ds-concatenated") / "ds"
+    merge_job(str(tiny_job), target, progress=False, layout="concatenated")
     return target
 
 

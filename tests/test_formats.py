@@ -89,7 +89,7 @@ def test_every_record_of_a_dataset_folder_reads_back_and_writes_the_same_bytes(
         write_file(tmp_path / rel, record)
         assert (tmp_path / rel).read_bytes() == (tiny_dataset / rel).read_bytes(), rel
     with open_dataset(tiny_dataset) as ds:
-        assert ds.record.format_version == formats.DATASET_FORMAT == 2
+        assert ds.record.format_version == formats.DATASET_FORMAT == 3
         assert ds.meta == json.loads((tiny_dataset / "dataset.json").read_text())
         assert [m.shard_id for _, m in ds.manifests() if m is not None] == [s.shard_id for s in ds.record.shards]
 
@@ -102,7 +102,7 @@ def test_an_export_metadata_reads_back_and_writes_the_same_bytes(tiny_dataset: P
     write_file(tmp_path / "again.json", meta)
     assert (tmp_path / "again.json").read_bytes() == (out / "metadata.json").read_bytes()
     with open_dataset(tiny_dataset) as ds:
-        assert meta.exported_from.version_id == ds.version and meta.exported_from.format_version == 2
+        assert meta.exported_from.version_id == ds.version and meta.exported_from.format_version == 3
         assert {int(k) for k in meta.objects} == {s.object_label for s in ds.record.shards}
 
 
@@ -174,7 +174,7 @@ def test_a_damaged_dataset_json_is_a_dataset_error_naming_the_field(tiny_dataset
     meta["storage"]["chunk"] = 1000
     meta["format_version"] = 9
     (copy / "dataset.json").write_text(json.dumps(meta))
-    with pytest.raises(DatasetError, match=r"dataset\.json: damaged: format_version: Input should be 1 or 2"):
+    with pytest.raises(DatasetError, match=r"dataset\.json: damaged: format_version: Input should be 1, 2 or 3"):
         open_dataset(copy)
 
 
@@ -339,7 +339,7 @@ def test_merge_and_import_build_through_the_one_builder_and_leave_nothing_on_fai
     with pytest.raises(Injected):
         import_gqcnn(export, out / "imported", progress=False)
     assert [target.name for target, _ in built] == ["merged", "imported"]
-    assert [record.format_version for _, record in built] == [2, 2]
+    assert [record.format_version for _, record in built] == [3, 3]
     assert sorted(p.name for p in out.iterdir() if not p.name.endswith(".lock.json")) == []
 
 

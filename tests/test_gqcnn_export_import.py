@@ -470,3 +470,74 @@ def test_hdf5_dataset_exports_like_zarr(tiny_job: Path, tiny_dataset: Path, tmp_
     assert open_dataset(h5).format == "hdf5"
     out = export_gqcnn(h5, tmp_path / "gqcnn", progress=False)
     assert_same_dataset(tiny_dataset, import_gqcnn(out, tmp_path / "back", progress=False, report=False))
+
+
+def tensor_files(export: Path, field: str) -> list[Path]:
+    return sorted((export / "tensors").glob(f"{field}_*.npz"))
+
+
+def zip_methods(export: Path, field: str) -> set[int]:
+    """The zip compression methods of every tensor file of ``field``."""
+    methods = set()
+    for path in tensor_files(export, field):
+        with zipfile.ZipFile(path) as z:
+            assert z.namelist() == ["arr_0.npy"] and z.testzip() is None  # one member, its CRC correct
+            methods |= {info.compress_type for info in z.infolist()}
+    return methods
+
+
+@pytest.mark.parametrize("compression", ["auto", "none", "deflate-1", "deflate-9"])
+def test_every_compression_round_trips_and_numpy_reads_it(tiny_dataset: Path, tmp_path: Path, compression) -> None:
+    out = export_gqcnn(
+        tiny_dataset, tmp_path / "gqcnn", datapoints_per_file=64, progress=False, compression=compression
+    )
+    assert_same_dataset(tiny_dataset, import_gqcnn(out, tmp_path / "back", progress=False, report=False))
+    original = open_dataset(tiny_dataset)
+    for name in original.fields:
+        released = RELEASED.get(name, name)
+        # Plain numpy, none of our code: the files are ordinary .npz files of the dataset's rows.
+        arrays = []
+        for path in tensor_files(out, released):
+            with np.load(path, allow_pickle=False) as npz:
+                arrays.append(npz["arr_0"])
+        assert np.concatenate(arrays).tobytes() == original.read(name).tobytes(), name
+        methods = zip_methods(out, released)
+        if compression == "none":
+            assert methods == {zipfile.ZIP_STORED}
+        elif compression.startswith("deflate"):
+            assert methods == {zipfile.ZIP_DEFLATED}
+        else:
+            assert len(methods) == 1, name  # auto decides per field, not per file
+    if compression == "none":  # stored: every member is exactly its .npy bytes
+        for path in (out / "tensors").iterdir():
+            with zipfile.ZipFile(path) as z:
+                assert all(i.compress_size == i.file_size for i in z.infolist())
+
+
+def test_auto_deflates_the_fields_it_halves_and_stores_noise(legacy_dataset, tmp_path: Path) -> None:
+    _, ds_dir, arrays = legacy_dataset
+    out = export_gqcnn(ds_dir, tmp_path / "gqcnn", progress=False)  # auto is the default
+    # Uniform random float32 (hand_poses) and 1 % noise on a constant depth keep most of their bits; 0/255 masks at
+    # p = 0.3 hold under 0.9 bits a byte and the label fields are long runs of equal values.
+    for name in ("depth_ims_tf_table", "hand_poses"):
+        assert zip_methods(out, name) == {zipfile.ZIP_STORED}, name
+    for name in ("binary_ims_tf", "object_labels", "pose_labels", "collision_free"):
+        assert zip_methods(out, name) == {zipfile.ZIP_DEFLATED}, name
+    for name, a in arrays.items():
+        with np.load(tensor_files(out, name)[-1], allow_pickle=False) as npz:
+            assert np.array_equal(npz["arr_0"], a[2000:]), name
+
+
+def test_unknown_compression_is_refused_naming_the_choices(legacy_dataset, tmp_path: Path) -> None:
+    _, ds_dir, _ = legacy_dataset
+    with pytest.raises(GqcnnFormatError, match=r"unknown compression 'zstd'; choose one of auto, none, deflate-1, .*"):
+        export_gqcnn(ds_dir, tmp_path / "out", progress=False, compression="zstd")
+    assert not (tmp_path / "out").exists()
+    runner = CliRunner()
+    result = runner.invoke(cli, ["export", str(ds_dir), str(tmp_path / "out"), "--compression", "zstd"])
+    assert result.exit_code == 2 and "deflate-9" in result.output and "none" in result.output
+    assert not (tmp_path / "out").exists()
+    args = ["export", str(ds_dir), str(tmp_path / "out"), "--compression", "none", "--no-progress"]
+    result = runner.invoke(cli, args)
+    assert result.exit_code == 0, result.output
+    assert zip_methods(tmp_path / "out", "depth_ims_tf_table") == {zipfile.ZIP_STORED}

@@ -113,17 +113,18 @@ def test_clean_dataset_audits_ok_and_reproduces(tiny_dataset) -> None:
     assert "reproduce 2 shard(s)" in report.checks
 
 
-def test_only_reproduce_catches_altered_data_with_consistent_records(tiny_dataset, tmp_path) -> None:
+def test_only_reproduce_catches_altered_data_with_consistent_records(tiny_dataset_concatenated, tmp_path) -> None:
     """One depth pixel of every non-empty shard changed, and every record rewritten to match (the block checksums,
     the shards' digests in dataset.json and in their manifests, the version id): every check of the folder passes,
-    and only regenerating a shard from its job finds the change."""
+    and only regenerating a shard from its job finds the change. (The concatenated layout, where the change is one
+    write; the comparison with the regenerated shard reads through the same `Dataset.read` in either layout.)"""
     from factory.dataset import version_id
     from factory.formats import write_file
     from factory.hashing import array_digest
     from factory.layout import CHECKSUMS_FILE, DATASET_FILE, MANIFEST_DIR
 
     field = "depth_ims_tf_table"
-    ds_dir = _copy(tiny_dataset, tmp_path / "ds")
+    ds_dir = _copy(tiny_dataset_concatenated, tmp_path / "ds")
     with open_dataset(ds_dir) as ds:
         shards = ds.record.shards
         altered = [s for s in shards if s.count]
@@ -169,7 +170,11 @@ def test_only_reproduce_catches_altered_data_with_consistent_records(tiny_datase
 
 
 def _chunk_files(ds_dir: Path, field: str) -> list[Path]:
-    return sorted(p for p in (ds_dir / "data.zarr" / field).rglob("*") if p.is_file() and p.name != "zarr.json")
+    """The chunk files of ``field``: the concatenated array's, or (in the shard layout) every shard's."""
+    data = ds_dir / "data.zarr"
+    return sorted(
+        p for p in data.rglob("*") if p.is_file() and p.name != "zarr.json" and field in p.relative_to(data).parts
+    )
 
 
 def _flip_byte(ds: Path) -> None:
@@ -207,6 +212,9 @@ def _duplicated_shard(ds: Path) -> None:
 
 def _wrong_dtype(ds: Path) -> None:
     group = zarr.open_group(str(ds / "data.zarr"), mode="r+", use_consolidated=False)
+    if "collision_free" not in group:  # the shard layout: one (non-empty) shard's array
+        first = next(s["shard_id"] for s in json.loads((ds / "dataset.json").read_text())["shards"] if s["count"])
+        group = group["shards"][first]
     values = np.asarray(group["collision_free"][...]).astype(np.float32)
     del group["collision_free"]
     group.create_array("collision_free", data=values, chunks=(1000,))
@@ -238,9 +246,11 @@ DAMAGE = [
 ]
 
 
+@pytest.mark.parametrize("layout", ["shards", "concatenated"])
 @pytest.mark.parametrize(("kind", "damage", "check"), DAMAGE, ids=[d[0] for d in DAMAGE])
-def test_audit_catches_damage(tiny_dataset, tmp_path, kind, damage, check) -> None:
-    ds = _copy(tiny_dataset, tmp_path / "ds")
+def test_audit_catches_damage(request, tmp_path, kind, damage, check, layout) -> None:
+    source = request.getfixturevalue("tiny_dataset" if layout == "shards" else "tiny_dataset_concatenated")
+    ds = _copy(source, tmp_path / "ds")
     damage(ds)
     report = audit_dataset(ds)
     assert not report.ok

@@ -13,6 +13,7 @@ from factory.cli.app import cli
 from factory.cli.common import JSON_OPTION, report, train_options
 from factory.cli.training import then_train, train_spec
 from factory.errors import EXIT_REFUSED
+from factory.gqcnn.layout import COMPRESSIONS, DEFAULT_COMPRESSION
 
 
 @cli.command()
@@ -28,6 +29,22 @@ from factory.errors import EXIT_REFUSED
     show_default=True,
     help="zarr: one Zarr v3 group; hdf5: virtual datasets over the job's HDF5 shards (no copy).",
 )
+@click.option(
+    "--layout",
+    type=click.Choice(["auto", "shards", "concatenated"]),
+    default="auto",
+    show_default=True,
+    help="Zarr only. shards: keep each shard's arrays as the job wrote them, hard-linked where the job output is "
+    "on the same file system (fast, no second copy); concatenated: one array per field, re-encoded; auto: shards "
+    "when the job's shards are local Zarr.",
+)
+@click.option(
+    "--copy",
+    "copy_files",
+    is_flag=True,
+    help="In the shard layout, write copies of the shards' files instead of hard links (links share the job "
+    "output's immutable files: no second copy on disk, but damage to one file shows in both).",
+)
 @click.option("--allow-partial", is_flag=True, help="Merge even if planned shards are missing; record which.")
 @click.option(
     "--train-pct",
@@ -40,26 +57,45 @@ from factory.errors import EXIT_REFUSED
 @click.option("--no-progress", is_flag=True, help="Do not show the progress bar.")
 @JSON_OPTION
 def merge(
-    uri, dataset_dir, fmt, allow_partial, train_pct, train_config, train_out, device, no_progress, as_json
+    uri,
+    dataset_dir,
+    fmt,
+    layout,
+    copy_files,
+    allow_partial,
+    train_pct,
+    train_config,
+    train_out,
+    device,
+    no_progress,
+    as_json,
 ) -> None:
     """Merge a job's committed shards into one versioned dataset, with splits, statistics and a card.
 
     With --train, then train a GQ-CNN on the new dataset (the spec is checked before merging)."""
     if train_config is not None:
         train_spec(train_config, Path("."), False, {})
-    merge_into(uri, dataset_dir, fmt, allow_partial, train_pct, not no_progress, as_json)
+    merge_into(uri, dataset_dir, fmt, allow_partial, train_pct, not no_progress, as_json, layout, not copy_files)
     then_train(dataset_dir, train_config, train_out, device, not no_progress)
 
 
 def merge_into(
-    uri: str, dataset_dir: str, fmt: str, allow_partial: bool, train_pct: float, progress: bool, as_json: bool = False
+    uri: str,
+    dataset_dir: str,
+    fmt: str,
+    allow_partial: bool,
+    train_pct: float,
+    progress: bool,
+    as_json: bool = False,
+    layout: str = "auto",
+    links: bool = True,
 ) -> None:
     from factory.merge import merge_job
 
-    result = merge_job(uri, dataset_dir, fmt, allow_partial, train_pct, progress=progress)
+    result = merge_job(uri, dataset_dir, fmt, allow_partial, train_pct, progress=progress, layout=layout, links=links)
     lines = [
-        f"dataset    {result.dataset} (version {result.version_id})",
-        f"merged     {result.datapoints:,} datapoints from {result.shards} shards",
+        f"dataset    {result.dataset} (version {result.version_id}, {result.layout} layout)",
+        f"merged     {result.datapoints:,} datapoints from {result.shards} shards in {result.seconds:.1f} s",
     ]
     if result.missing:
         lines.append(f"partial    {len(result.missing)} planned part(s) missing, recorded in dataset.json")
@@ -68,6 +104,8 @@ def merge_into(
         "version_id": result.version_id,
         "datapoints": result.datapoints,
         "shards": result.shards,
+        "layout": result.layout,
+        "seconds": round(result.seconds, 3),
         "missing": list(result.missing),
     }
     report(lines, summary, as_json)
@@ -160,9 +198,20 @@ def size_text(n: int) -> str:
     "--format", "fmt", type=click.Choice(["gqcnn"]), default="gqcnn", show_default=True, help="Layout to write."
 )
 @click.option("--datapoints-per-file", default=1000, show_default=True, help="Rows per tensor file.")
+@click.option(
+    "--compression",
+    type=click.Choice(COMPRESSIONS),
+    default=DEFAULT_COMPRESSION,
+    show_default=True,
+    help="Tensor files: 'none' (stored), 'deflate-N' (zlib level N; np.savez_compressed is deflate-6) or 'auto' "
+    "(deflate-1 for the fields it at least halves, the rest stored: on the m14 data 4.2 kB per datapoint, against "
+    "5.2 for 'none' and 3.1 for deflate-6, which takes 8 times the CPU). np.load reads every one.",
+)
 @click.option("--no-progress", is_flag=True, help="Do not show the progress bar.")
 @JSON_OPTION
-def export(dataset: str, out: str, fmt: str, datapoints_per_file: int, no_progress: bool, as_json: bool) -> None:
+def export(
+    dataset: str, out: str, fmt: str, datapoints_per_file: int, compression: str, no_progress: bool, as_json: bool
+) -> None:
     """Export DATASET into a new folder OUT in gqcnn's tensor layout (config.json, tensors/, splits/). Either may be
     an fsspec URL (s3://bucket/prefix); OUT is refused before anything is written if it exists or cannot be written."""
     from factory.dataset import open_dataset
@@ -175,6 +224,7 @@ def export(dataset: str, out: str, fmt: str, datapoints_per_file: int, no_progre
         dataset,
         out,
         datapoints_per_file=datapoints_per_file,
+        compression=compression,
         progress=not no_progress,
         on_built=lambda folder: info.update(describe(folder)),
     )

@@ -22,13 +22,16 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
+from rich.progress import Progress, TaskID
 
 from factory.dataset import Dataset, DatasetError, DatasetLocation, as_target, open_dataset, write_json
 from factory.dataset_builder import check_new_target, partial_folder
 from factory.formats import ExportedFrom, ExportedObject, ExportMetadata, dump, write_file
 from factory.gqcnn.layout import (
+    BLOCK_BYTES,
     CONFIG_FILE,
     DATAPOINTS_PER_FILE,
+    DEFAULT_COMPRESSION,
     METADATA_FILE,
     RELEASED_NAMES,
     SPLIT_FIELDS,
@@ -36,6 +39,8 @@ from factory.gqcnn.layout import (
     UNITS,
     GqcnnFormatError,
     GqcnnTargetExists,
+    auto_compression,
+    check_compression,
     export_names,
     field_config,
     progress_bar,
@@ -53,21 +58,32 @@ def export_gqcnn(
     workers: int | None = None,
     verify: bool = True,
     on_built: Callable[[Path], None] | None = None,
+    compression: str = DEFAULT_COMPRESSION,
 ) -> Path | str:
     """Write the dataset at ``dataset_dir`` as a gqcnn tensor dataset in ``out_dir`` (which must not exist).
 
     Either may be an fsspec URL. A remote ``out_dir`` is refused before anything is written if it holds anything
     or cannot be written; the export is built in a local temporary folder, then copied there with
-    ``metadata.json`` last (an export without it is incomplete). The dataset is read in whole chunks, one field
-    after another, each chunk once; the files are compressed on ``workers`` threads. With ``verify``, every chunk
-    is checked against ``checksums.json`` as it is read. Raises :class:`DatasetError` for an unreadable or damaged
-    dataset, :class:`GqcnnFormatError` otherwise. Returns ``out_dir`` (a ``Path``, or the URL). ``on_built`` is
-    called with the complete local build folder before it is renamed into place or uploaded (e.g. to describe it
+    ``metadata.json`` last (an export without it is incomplete). The dataset is read one field after another,
+    each chunk once, in runs of whole chunks of about :data:`~factory.gqcnn.layout.BLOCK_BYTES`; the files are
+    written, and the chunks verified, on ``workers`` threads while the next run is read. With ``verify``, every
+    chunk is checked against ``checksums.json``.
+
+    ``compression`` is one of :data:`~factory.gqcnn.layout.COMPRESSIONS`: "none" (stored), "deflate-1" …
+    "deflate-9" (zlib levels; np.savez_compressed writes deflate-6), or "auto", the default: each field deflated at
+    level 1 where that at least halves its first file, else stored (on the m14 dataset 4.2 kB per datapoint for 1.2
+    times the CPU time of "none", which writes 5.2 kB; deflate-6 writes 3.1 kB for 8 times that of "auto"; figures
+    in :data:`~factory.gqcnn.layout.DEFAULT_COMPRESSION`). Every choice is a plain .npz that np.load reads.
+
+    Raises :class:`DatasetError` for an unreadable or damaged dataset, :class:`GqcnnFormatError` otherwise (an
+    unknown ``compression`` among them). Returns ``out_dir`` (a ``Path``, or the URL). ``on_built`` is called with
+    the complete local build folder before it is renamed into place or uploaded (e.g. to describe it
     without reading a remote export back).
     """
     target = as_target(out_dir)
     if isinstance(target, Path) and target.exists():
         raise GqcnnTargetExists(f"{target} already exists; exports are never overwritten (choose a new folder)")
+    check_compression(compression)
     remote = None if isinstance(target, Path) else check_new_target(target, "exports", GqcnnTargetExists)
     ds = open_dataset(dataset_dir)
     if datapoints_per_file < 1:
@@ -92,7 +108,7 @@ def export_gqcnn(
             task = bar.add_task("", total=files * len(fields))
             try:
                 for name, out_name in names.items():
-                    sink = _FileSink(pool, 2 * threads, work / TENSORS_DIR, out_name, lambda: bar.advance(task))
+                    sink = _FileSink(pool, 2 * threads, work / TENSORS_DIR, out_name, compression, bar, task)
                     _export_field(ds, name, datapoints_per_file, sink, expected.get(name))
             except BaseException:
                 pool.shutdown(wait=True, cancel_futures=True)
@@ -126,19 +142,36 @@ def _expected_checksums(ds: Dataset) -> dict[str, tuple[str, ...]]:
 
 
 class _FileSink:
-    """Writes ``<field>_<NNNNN>.npz`` files in order on a thread pool, with at most ``limit`` in flight."""
+    """Writes ``<field>_<NNNNN>.npz`` files in order, and runs chunk checks, on a thread pool, with at most ``limit``
+    tasks in flight; the first file of a field resolves "auto" compression for all of them."""
 
-    def __init__(self, pool: ThreadPoolExecutor, limit: int, folder: Path, name: str, done) -> None:
-        self.pool, self.limit, self.folder, self.name, self.done = pool, limit, folder, name, done
+    def __init__(
+        self,
+        pool: ThreadPoolExecutor,
+        limit: int,
+        folder: Path,
+        name: str,
+        compression: str,
+        bar: Progress,
+        task: TaskID,
+    ) -> None:
+        self.pool, self.limit, self.folder, self.name, self.compression = pool, limit, folder, name, compression
+        self.bar, self.task = bar, task
         self.in_flight: deque[Future] = deque()
         self.index = 0
 
-    def write(self, rows: np.ndarray) -> None:
+    def submit(self, fn: Callable[..., object], *args: object) -> Future:
         while len(self.in_flight) >= self.limit:
             self.in_flight.popleft().result()
-        future = self.pool.submit(save_npz, self.folder / f"{self.name}_{self.index:05d}.npz", rows)
-        future.add_done_callback(lambda _: self.done())
+        future = self.pool.submit(fn, *args)
         self.in_flight.append(future)
+        return future
+
+    def write(self, rows: np.ndarray) -> None:
+        if self.compression == "auto":
+            self.compression = auto_compression(rows)
+        path = self.folder / f"{self.name}_{self.index:05d}.npz"
+        self.submit(save_npz, path, rows, self.compression).add_done_callback(lambda _: self.bar.advance(self.task))
         self.index += 1
 
     def finish(self) -> None:
@@ -147,22 +180,24 @@ class _FileSink:
 
 
 def _export_field(ds: Dataset, name: str, per_file: int, sink: _FileSink, expected: tuple[str, ...] | None) -> None:
-    """Stream one field chunk by chunk (each read once, checked) into files of ``per_file`` rows."""
+    """Stream one field in runs of whole chunks (each chunk read once, checked) into files of ``per_file`` rows."""
     dtype, shape = np.dtype(ds.fields[name]["dtype"]), tuple(ds.fields[name]["shape"])
+    row_bytes = dtype.itemsize * int(np.prod(shape, dtype=np.int64))
+    step = ds.chunk * max(1, BLOCK_BYTES // max(1, ds.chunk * row_bytes))
     rest: np.ndarray | None = None
-    for j, start in enumerate(range(0, ds.num_datapoints, ds.chunk)):
-        stop = min(start + ds.chunk, ds.num_datapoints)
+    for start in range(0, ds.num_datapoints, step):
+        stop = min(start + step, ds.num_datapoints)
         block = ds.read(name, start, stop)
         if block.dtype != dtype or block.shape[1:] != shape or len(block) != stop - start:
             raise DatasetError(
                 f"{ds.uri}: field {name!r} rows {start}–{stop} are {block.dtype} {block.shape}, but dataset.json "
                 f"declares {dtype} {shape}"
             )
-        if expected is not None and j < len(expected) and ds.digest(block) != expected[j]:
-            raise DatasetError(
-                f"{ds.uri}: field {name!r} rows {start}–{stop} do not match {CHECKSUMS_FILE}; "
-                "the dataset is damaged (run `factory audit`)"
-            )
+        if expected is not None:
+            for at in range(start, stop, ds.chunk):
+                j = at // ds.chunk
+                if j < len(expected):
+                    sink.submit(_check_chunk, ds, name, at, block[at - start : at - start + ds.chunk], expected[j])
         rows = block if rest is None or not len(rest) else np.concatenate([rest, block])
         while len(rows) >= per_file:
             sink.write(rows[:per_file])
@@ -171,6 +206,15 @@ def _export_field(ds: Dataset, name: str, per_file: int, sink: _FileSink, expect
     if rest is not None and len(rest):
         sink.write(rest)
     sink.finish()
+
+
+def _check_chunk(ds: Dataset, name: str, start: int, rows: np.ndarray, expected: str) -> None:
+    """:class:`DatasetError` unless the chunk of ``rows`` from ``start`` has the digest checksums.json records."""
+    if ds.digest(rows) != expected:
+        raise DatasetError(
+            f"{ds.uri}: field {name!r} rows {start}–{start + len(rows)} do not match {CHECKSUMS_FILE}; "
+            "the dataset is damaged (run `factory audit`)"
+        )
 
 
 def _export_split(ds: Dataset, name: str, work: Path, names: dict[str, str]) -> None:

@@ -31,15 +31,15 @@ import json
 import os
 import tempfile
 import zipfile
-from collections.abc import Collection, Iterator
-from concurrent.futures import ThreadPoolExecutor
+from collections import deque
+from collections.abc import Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import zarr
 
 from factory.dataset import DatasetLocation, as_target, dataset_store
 from factory.dataset_builder import DatasetBuilder, check_new_target
@@ -51,12 +51,12 @@ from factory.formats import (
     FieldInfo,
     ImportSource,
     ShardRow,
-    SplitInfo,
     StorageInfo,
     dump,
     read_file,
 )
 from factory.gqcnn.layout import (
+    BLOCK_BYTES,
     CONFIG_FILE,
     METADATA_FILE,
     NUMERIC_KINDS,
@@ -308,15 +308,19 @@ def _import(
     total = int(sum(rows))
     renamed = {f.source: f.name for f in fields if f.source != f.name}
     source_splits = _read_splits(src, total, renamed)
+    by_name = {f.name: f for f in fields}
+    # The label fields first (4 bytes a datapoint): their runs are the pseudo-shards, digested as the data is copied.
+    obj, pose = (_read_field(by_name[n], rows) if n in by_name else None for n in ("obj_labels", "pose_labels"))
+    runs = _RunDigests(obj, pose, total)
     with DatasetBuilder(target, DATASET_FORMAT) as builder:
-        checksums = _write_arrays(builder, fields, rows, per_file, progress, workers)
+        checksums = _write_arrays(builder, fields, rows, per_file, progress, workers, runs)
         if source_splits is not None:
             splits = {
                 name: builder.store_split(name, train, val, **info)
                 for name, (train, val, info) in source_splits.items()
             }
         else:
-            splits = _make_splits(builder, seed, train_pct, {f.name for f in fields}, total)
+            splits = builder.seeded_splits(seed, train_pct, total, obj, pose, field_names=SPLIT_FIELDS)
         builder.write_manifests(())
         split_sums = {name: [builder.digest(a) for a in _stored_split(builder.store, name)] for name in sorted(splits)}
         field_meta = {f.name: FieldInfo(dtype=f.dtype.name, shape=f.shape) for f in fields}
@@ -340,7 +344,7 @@ def _import(
             num_datapoints=total,
             fields=field_meta,
             storage=StorageInfo(format="zarr", path=ZARR_DATA, chunk=per_file, virtual=False),
-            shards=tuple(_pseudo_shards(builder.store, [f.name for f in fields], total, per_file, exported)),
+            shards=tuple(_pseudo_shards(runs, obj, pose, exported)),
             splits=splits,
             missing=(),
             quarantined=(),
@@ -349,8 +353,41 @@ def _import(
         return builder.finish(record, checksums, report=report and REPORT_FIELDS <= set(field_meta))
 
 
+class _RunDigests:
+    """The runs of equal (obj_labels, pose_labels) of a dataset of ``total`` datapoints (one run when it has neither
+    label), and the digest of every field's rows in each run (as a shard manifest's ``arrays`` holds them),
+    computed from each field's rows fed in order by :meth:`feed`."""
+
+    def __init__(self, obj: np.ndarray | None, pose: np.ndarray | None, total: int) -> None:
+        change = np.zeros(total, dtype=bool)
+        change[0] = True
+        for labels in (obj, pose):
+            if labels is not None:
+                change[1:] |= labels[1:] != labels[:-1]
+        self.starts = np.flatnonzero(change)
+        self.stops = np.append(self.starts[1:], total)
+        self.hashes: list[dict[str, str]] = [{} for _ in self.starts]
+        self._state: dict[str, tuple[int, list[np.ndarray]]] = {}  # field → (its current run, its rows so far)
+
+    def feed(self, name: str, start: int, block: np.ndarray) -> None:
+        """Rows [start, start + len(block)) of field ``name``, which continue the rows fed before (a run may span
+        blocks)."""
+        from factory.hashing import array_digest
+
+        run, parts = self._state.get(name, (0, []))
+        at, end = start, start + len(block)
+        while at < end:
+            take = min(int(self.stops[run]), end) - at
+            parts.append(block[at - start : at - start + take])
+            at += take
+            if at == self.stops[run]:
+                self.hashes[run][name] = array_digest(np.concatenate(parts) if len(parts) > 1 else parts[0])
+                run, parts = run + 1, []
+        self._state[name] = (run, parts)
+
+
 def _pseudo_shards(
-    work: OutputStore, names: list[str], total: int, per_file: int, hints: ExportMetadata | None
+    runs: _RunDigests, obj: np.ndarray | None, pose: np.ndarray | None, hints: ExportMetadata | None
 ) -> list[ShardRow]:
     """One shard row per run of equal (obj_labels, pose_labels), in the shape merge writes, so that row-range
     tools (stats, the card) work: the layout records no shards, so these rows have no manifests (``pseudo``).
@@ -359,33 +396,10 @@ def _pseudo_shards(
     families and pose indices come from the source's metadata.json when an export of ours wrote it, else
     the object id is ``label-<obj_labels>`` and the family and pose index are null.
     """
-    from factory.hashing import array_digest
-
-    obj, pose = _labels(work, "obj_labels", names), _labels(work, "pose_labels", names)
-    change = np.zeros(total, dtype=bool)
-    change[0] = True
-    for labels in (obj, pose):
-        if labels is not None:
-            change[1:] |= labels[1:] != labels[:-1]
-    starts = np.flatnonzero(change)
-    stops = np.append(starts[1:], total)
-    hashes: list[dict[str, str]] = [{} for _ in starts]
-    for name in names:  # each field read once, in chunks; a run may span chunks
-        array, run, parts = _stored(work, name), 0, []
-        for block_start in range(0, total, per_file):
-            block = np.asarray(array[block_start : min(block_start + per_file, total)])
-            at = block_start
-            while at < block_start + len(block):
-                take = min(stops[run], block_start + len(block)) - at
-                parts.append(block[at - block_start : at - block_start + take])
-                at += take
-                if at == stops[run]:
-                    hashes[run][name] = array_digest(np.concatenate(parts) if len(parts) > 1 else parts[0])
-                    run, parts = run + 1, []
     objects = hints.objects if hints is not None else {}
     poses = hints.poses if hints is not None else {}
     rows = []
-    for i, (start, stop) in enumerate(zip(starts.tolist(), stops.tolist(), strict=True)):
+    for i, (start, stop) in enumerate(zip(runs.starts.tolist(), runs.stops.tolist(), strict=True)):
         label = None if obj is None else int(obj[start])
         pose_label = i if pose is None else int(pose[start])
         known = objects.get(str(label))
@@ -401,20 +415,10 @@ def _pseudo_shards(
                 pose_label=pose_label,
                 start=start,
                 count=stop - start,
-                arrays=hashes[i],
+                arrays=runs.hashes[i],
             )
         )
     return rows
-
-
-def _stored(work: OutputStore, name: str) -> zarr.Array:
-    """A field of the dataset being built, to read back."""
-    return zarr.open_array(store=work.zarr_store(f"{ZARR_DATA}/{name}", read_only=True), mode="r")
-
-
-def _labels(work: OutputStore, name: str, names: Collection[str]) -> np.ndarray | None:
-    """A label field of the dataset being built, whole, or None when the dataset has no such field."""
-    return np.asarray(_stored(work, name)[:]) if name in names else None
 
 
 def _stored_split(work: OutputStore, name: str) -> tuple[np.ndarray, np.ndarray]:
@@ -452,40 +456,82 @@ def _split_metadata(folder: Path) -> dict[str, Any]:
     return meta if isinstance(meta, dict) else {}
 
 
+def _load_file(f: _Field, i: int, rows: int) -> np.ndarray:
+    """File ``i`` of field ``f``, checked: ``rows`` rows of the field's dtype (native byte order, C order) and
+    shape, finite where floating; :class:`GqcnnFormatError` naming the file otherwise."""
+    path = f.files[i]
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            a = npz["arr_0"]
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+        raise GqcnnFormatError(f"{path}: unreadable ({exc})") from None
+    except MemoryError:
+        raise GqcnnFormatError(f"{path}: not enough memory to decompress it") from None
+    if a.shape != (rows, *f.shape) or a.dtype.newbyteorder("=") != f.dtype:
+        raise GqcnnFormatError(f"{path}: arr_0 is {a.dtype} {a.shape}, its header said {f.dtype}")
+    a = np.ascontiguousarray(a, dtype=f.dtype)
+    if a.dtype.kind == "f" and not np.isfinite(a).all():
+        bad = int(np.count_nonzero(~np.isfinite(a)))
+        raise GqcnnFormatError(f"{path}: {bad} NaN or infinite value(s) in {f.name}; refusing to import them")
+    return a
+
+
+def _read_field(f: _Field, rows: list[int]) -> np.ndarray:
+    """All of field ``f``, every file checked by :func:`_load_file` (for the small label fields)."""
+    return np.concatenate([_load_file(f, i, n) for i, n in enumerate(rows)])
+
+
 def _write_arrays(
-    builder: DatasetBuilder, fields: list[_Field], rows: list[int], per_file: int, progress: bool, workers: int | None
+    builder: DatasetBuilder,
+    fields: list[_Field],
+    rows: list[int],
+    per_file: int,
+    progress: bool,
+    workers: int | None,
+    runs: _RunDigests,
 ) -> dict[str, list[str]]:
-    """Copy every file into its chunk of the dataset's Zarr arrays, digesting each block; returns the checksums."""
+    """Copy every file into its chunk of the dataset's Zarr arrays, digesting each block; returns the checksums.
+
+    Each field is copied in runs of consecutive files of about :data:`BLOCK_BYTES`, one Zarr write each (a write
+    costs milliseconds whatever its size), on ``workers`` threads; the runs are fed to ``runs`` in order as they
+    complete, so the pseudo-shards' digests need no second read.
+    """
     handles = builder.zarr_arrays({f.name: (f.dtype, f.shape) for f in fields}, int(sum(rows)), per_file)
     checksums = {f.name: [""] * len(rows) for f in fields}
 
-    def copy(i: int) -> None:
-        start = i * per_file
-        for f in fields:
-            path = f.files[i]
-            try:
-                with np.load(path, allow_pickle=False) as npz:
-                    a = npz["arr_0"]
-            except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
-                raise GqcnnFormatError(f"{path}: unreadable ({exc})") from None
-            except MemoryError:
-                raise GqcnnFormatError(f"{path}: not enough memory to decompress it") from None
-            if a.shape != (rows[i], *f.shape) or a.dtype.newbyteorder("=") != f.dtype:
-                raise GqcnnFormatError(f"{path}: arr_0 is {a.dtype} {a.shape}, its header said {f.dtype}")
-            a = np.ascontiguousarray(a, dtype=f.dtype)
-            if a.dtype.kind == "f" and not np.isfinite(a).all():
-                bad = int(np.count_nonzero(~np.isfinite(a)))
-                raise GqcnnFormatError(f"{path}: {bad} NaN or infinite value(s) in {f.name}; refusing to import them")
+    def copy(f: _Field, first: int, last: int) -> np.ndarray:
+        """Files [first, last) of ``f`` into the dataset; returns their rows."""
+        parts = []
+        for i in range(first, last):
+            a = _load_file(f, i, rows[i])
             checksums[f.name][i] = builder.digest(a)
-            handles[f.name][start : start + len(a)] = a
+            parts.append(a)
+        block = np.concatenate(parts) if len(parts) > 1 else parts[0]
+        handles[f.name][first * per_file : first * per_file + len(block)] = block
+        return block
 
-    with ThreadPoolExecutor(worker_count(workers)) as pool, progress_bar("import", progress) as bar:
-        task = bar.add_task("", total=len(rows))
-        futures = [pool.submit(copy, i) for i in range(len(rows))]
+    tasks = []
+    for f in fields:
+        row_bytes = f.dtype.itemsize * int(np.prod(f.shape, dtype=np.int64))
+        step = max(1, BLOCK_BYTES // max(1, per_file * row_bytes))
+        tasks += [(f, first, min(first + step, len(rows))) for first in range(0, len(rows), step)]
+    threads = worker_count(workers)
+    in_flight: deque[tuple[_Field, int, int, Future]] = deque()
+    with ThreadPoolExecutor(threads) as pool, progress_bar("import", progress) as bar:
+        task = bar.add_task("", total=len(rows) * len(fields))
+
+        def collect() -> None:
+            f, first, last, future = in_flight.popleft()
+            runs.feed(f.name, first * per_file, future.result())
+            bar.advance(task, last - first)
+
         try:
-            for future in futures:
-                future.result()
-                bar.advance(task)
+            for f, first, last in tasks:  # in order within each field, as runs.feed needs them
+                while len(in_flight) >= 2 * threads:
+                    collect()
+                in_flight.append((f, first, last, pool.submit(copy, f, first, last)))
+            while in_flight:
+                collect()
         except BaseException:
             pool.shutdown(wait=True, cancel_futures=True)
             raise
@@ -537,14 +583,6 @@ def _read_splits(
         }
         out[name] = (train, val, info)
     return out
-
-
-def _make_splits(
-    builder: DatasetBuilder, seed: int, train_pct: float, names: set[str], total: int
-) -> dict[str, SplitInfo]:
-    """merge's seeded splits; those whose grouping field the source lacks are not made rather than faked."""
-    obj, pose = _labels(builder.store, "obj_labels", names), _labels(builder.store, "pose_labels", names)
-    return builder.seeded_splits(seed, train_pct, total, obj, pose, field_names=SPLIT_FIELDS)
 
 
 def describe(path: DatasetLocation) -> dict[str, Any]:

@@ -4,7 +4,7 @@ The gqcnn layout (autolab_core ``TensorDataset``; dexnet2-facts.md §5)::
 
     config.json                     {"datapoints_per_file": 1000, "fields": {name: {"dtype", "height"?, ...}}}
     metadata.json                   free-form; ours names the dataset version the export came from
-    tensors/<field>_<NNNNN>.npz     np.savez_compressed, one array under key arr_0, 1000 rows (the last fewer)
+    tensors/<field>_<NNNNN>.npz     an .npz (a zip of arr_0.npy, deflated or stored), 1000 rows (the last fewer)
     splits/<name>/train_indices.npz, val_indices.npz (sorted int64, key arr_0), metadata.json
                                     {"field_name": "index" | <label field>, "train_pct": 0.8}
 
@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import os
 import re
+import zipfile
+import zlib
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +31,10 @@ CONFIG_FILE = "config.json"
 METADATA_FILE = "metadata.json"
 TENSORS_DIR = "tensors"
 DATAPOINTS_PER_FILE = 1000
+# Export reads, and import writes, each field in runs of whole chunks (files) of up to this many bytes: one Zarr read
+# or write costs milliseconds whatever its size (its event loop), which per 1000-row chunk of a scalar field would
+# cost more than the data itself; a chunk of 1000 depth images (4 MB) is one run, not copied into a larger one.
+BLOCK_BYTES = 4 << 20
 # The released Dex-Net 2.0 name → ours, for the fields whose names differ (dexnet2-facts.md §5.2); export maps back.
 RELEASED_NAMES = {"binary_ims_tf": "obj_masks", "object_labels": "obj_labels"}
 # Our split names and the field of our dataset each groups by ("index": datapoints); an export writes the field's
@@ -101,6 +107,54 @@ def export_names(fields) -> dict[str, str]:
     return {n: released[n] if n in released and released[n] not in names else n for n in fields}
 
 
-def save_npz(path: Path, array: np.ndarray) -> None:
-    with open(path, "wb") as f:
-        np.savez_compressed(f, np.ascontiguousarray(array))
+# How an export stores its tensor files. Every choice is a plain .npz that np.load(allow_pickle=False) reads: a zip
+# holding arr_0.npy, stored ("none") or deflated at zlib level N ("deflate-N"; np.savez_compressed is deflate-6).
+# "auto" deflates a field at level 1 only where a probe of its first file shows that deflate at least halves it.
+DEFLATE_LEVELS = tuple(range(1, 10))
+COMPRESSIONS = ("auto", "none", *(f"deflate-{n}" for n in DEFLATE_LEVELS))
+# Measured on the m14 dataset (58,396 datapoints; bench/bench_export.py, CPU seconds of the whole export): "none"
+# 5.23 kB per datapoint, 1.8 s; "auto" 4.18 kB, 2.2 s; "deflate-1" 3.16 kB, 7.9 s; "deflate-6" 3.13 kB, 17.4 s.
+# depth_ims_tf_table (float32 with sensor noise, 79 % of the bytes) deflates only to 74 % of its size at ~30 MB/s
+# per core, and hand_poses to 71 %, while obj_masks and the label fields deflate to under 5 % at over 300 MB/s:
+# "auto" stores the two and deflates the rest, a third more bytes than deflate-6 for an eighth of its CPU time.
+DEFAULT_COMPRESSION = "auto"
+AUTO_PROBE_BYTES = 1 << 16  # the probe deflates this much of a field's first file: a sample, not the whole file
+AUTO_MAX_RATIO = 0.5  # "auto" deflates a field whose probe deflates to at most this fraction of its size
+
+
+def check_compression(compression: str) -> str:
+    """``compression`` itself when it is one of :data:`COMPRESSIONS`, else :class:`GqcnnFormatError` naming them."""
+    if compression not in COMPRESSIONS:
+        raise GqcnnFormatError(f"unknown compression {compression!r}; choose one of {', '.join(COMPRESSIONS)}")
+    return compression
+
+
+def auto_compression(rows: np.ndarray) -> str:
+    """What "auto" writes a field as, from its first file's ``rows``: "deflate-1" where deflating the first
+    :data:`AUTO_PROBE_BYTES` bytes gives at most :data:`AUTO_MAX_RATIO` of them, else "none". Deterministic: the same
+    rows give the same choice."""
+    sample = np.ascontiguousarray(rows).reshape(-1).view(np.uint8)[:AUTO_PROBE_BYTES]
+    if not len(sample):
+        return "none"
+    return "deflate-1" if len(zlib.compress(sample.data, 1)) <= AUTO_MAX_RATIO * len(sample) else "none"
+
+
+def save_npz(path: Path, array: np.ndarray, compression: str = "deflate-6") -> None:
+    """Write ``array`` as ``path``, an .npz holding it as arr_0 (what np.savez_compressed writes at "deflate-6"),
+    stored ("none") or deflated at a level ("deflate-N"); "auto" is resolved per field by :func:`auto_compression`
+    before this. zlib and the zip CRC release the GIL, so files can be written on several threads at once."""
+    if compression == "none":
+        method, level = zipfile.ZIP_STORED, None
+    elif compression.startswith("deflate-") and compression in COMPRESSIONS:
+        method, level = zipfile.ZIP_DEFLATED, int(compression.removeprefix("deflate-"))
+    else:
+        raise GqcnnFormatError(f"{path}: compression {compression!r} cannot be written (resolve 'auto' first)")
+    a = np.ascontiguousarray(array)
+    if a.dtype.hasobject:
+        raise GqcnnFormatError(f"{path}: {a.dtype} arrays cannot be written without pickles")
+    with zipfile.ZipFile(path, "w", compression=method, compresslevel=level, allowZip64=True) as z:
+        # force_zip64 as numpy writes it: the entry's size is unknown until it is written.
+        with z.open("arr_0.npy", "w", force_zip64=True) as f:
+            # The .npy header, then the array's own buffer: np.lib.format.write_array would copy it first.
+            np.lib.format.write_array_header_1_0(f, np.lib.format.header_data_from_array_1_0(a))
+            f.write(a.reshape(-1).view(np.uint8).data)
