@@ -76,6 +76,7 @@ class JobResult:
     datapoints: int
     positives: int
     seconds: float
+    datapoints_run: int  # made by this run (not kept from an earlier one): what ``seconds`` produced
     failed: tuple[tuple[str, str], ...]  # (id, reason)
     quarantined: tuple[tuple[str, str], ...]
 
@@ -462,6 +463,7 @@ def run_job(
         datapoints=ledger.datapoints(),
         positives=ledger.positives(),
         seconds=time.time() - start,
+        datapoints_run=sum(e.datapoints or 0 for e in ledger.shards.values() if e.state == "done" and not e.reused),
         failed=failed,
         quarantined=quarantined,
     )

@@ -91,6 +91,7 @@ def test_rerun_reuses_everything(clean_run) -> None:
     out, arrays = clean_run
     again = run_job(_spec(), str(out), progress=False)
     assert again.shards_run == 0 and again.shards_reused == len(arrays)
+    assert again.datapoints_run == 0 and again.datapoints > 0  # nothing made now: no rate to claim
     assert job_arrays(out) == arrays
 
 
@@ -146,6 +147,8 @@ def test_corrupt_and_missing_shards_are_regenerated(clean_run, tmp_path) -> None
     (work / "manifests" / f"{filled[2]}.json").unlink()
     result = run_job(_spec(), str(work), progress=False)
     assert result.ok and result.shards_run == 3 and result.shards_reused == len(ids) - 3
+    # What this run made: the three regenerated shards' rows, not the whole job's.
+    assert result.datapoints_run == sum(len(arrays[i]["obj_labels"]) // 4 for i in filled[:3])  # uint32 labels
     assert job_arrays(work) == arrays
 
 

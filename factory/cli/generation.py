@@ -19,7 +19,8 @@ from factory.spec import JobSpec
 
 
 def print_result(result, as_json: bool) -> None:
-    rate = result.datapoints / max(result.seconds, 1e-9)
+    # The rate of what this run made: a resume that kept most shards would otherwise look fast.
+    rate = result.datapoints_run / max(result.seconds, 1e-9)
     frac = result.positives / max(result.datapoints, 1)
     o, s = result.objects, result.shards
     lines = [
@@ -28,7 +29,7 @@ def print_result(result, as_json: bool) -> None:
         f"shards     {s['done']} committed ({result.shards_run} run now, {result.shards_reused} kept), "
         f"{s['failed']} failed",
         f"datapoints {result.datapoints:,} ({frac:.1%} positive; Dex-Net 2.0: 21.2%)",
-        f"time       {result.seconds:.1f} s ({rate:,.0f} datapoints/s)",
+        f"time       {result.seconds:.1f} s ({result.datapoints_run:,} datapoints made now, {rate:,.0f}/s)",
     ]
     lines += [f"quarantined {oid}: {reason}" for oid, reason in result.quarantined[:10]]
     for key, reason in result.failed[:10]:
@@ -43,6 +44,7 @@ def print_result(result, as_json: bool) -> None:
         "datapoints": result.datapoints,
         "positives": result.positives,
         "seconds": round(result.seconds, 3),
+        "datapoints_run": result.datapoints_run,
         "quarantined": dict(result.quarantined),
         "failed": dict(result.failed),
     }
