@@ -116,13 +116,13 @@ def _rows(ds: Dataset, report: AuditReport) -> None:
         contents.setdefault(key, s.shard_id)
 
 
-def _checked(what: str, read: Callable[[], np.ndarray], want: str | None, digest: Callable) -> list[tuple[str, str]]:
-    """(check, problem) pairs of one stored piece: unreadable, not finite, or not matching digest ``want``
-    (None: the piece verifies itself as it is read)."""
+def _checked(what: str, read: Callable[[], np.ndarray], want: str, digest: Callable) -> list[tuple[str, str]]:
+    """(check, problem) pairs of one stored piece: unreadable, stored with another dtype or shape, not finite, or
+    not matching digest ``want``."""
     try:
         block = read()
-        actual = digest(block) if want is not None else None
-    except DamagedData as exc:  # a shard that verifies itself as it is read
+        actual = digest(block)
+    except DamagedData as exc:  # a shard's array of another dtype or shape than dataset.json's
         return [(exc.check, str(exc))]
     except Exception as exc:  # noqa: BLE001 - a truncated or corrupt chunk raises in the codec
         return [("checksums", f"{what}: unreadable ({type(exc).__name__}: {exc})")]
@@ -130,15 +130,15 @@ def _checked(what: str, read: Callable[[], np.ndarray], want: str | None, digest
     if block.dtype.kind == "f" and not np.isfinite(block).all():
         bad = int(np.count_nonzero(~np.isfinite(block)))
         problems.append(("finite values", f"{what}: {bad} NaN or infinite value(s)"))
-    if want is not None and actual != want:
+    if actual != want:
         problems.append(("checksums", f"{what}: sha256 mismatch"))
     return problems
 
 
-def _pieces(ds: Dataset, report: AuditReport) -> list[tuple[str, Callable[[], np.ndarray], str | None]] | None:
+def _pieces(ds: Dataset, report: AuditReport) -> list[tuple[str, Callable[[], np.ndarray], str]] | None:
     """What the checksum pass reads, as (what, read, expected digest): every block of ``block_rows`` rows of each
-    field checksums.json lists and, in the shard layout, every shard's array of every other field (checked
-    against its shard row's digest as it is read). None when checksums.json is missing or damaged (reported)."""
+    field checksums.json lists and, in the shard layout, every shard's array of every other field (against its
+    shard row's digest). None when checksums.json is missing or damaged (reported)."""
     try:
         recorded = ds.checksums()
     except DatasetError as exc:
@@ -155,7 +155,7 @@ def _pieces(ds: Dataset, report: AuditReport) -> list[tuple[str, Callable[[], np
         return None
     rows = recorded.block_rows
     expected_blocks = -(-ds.num_datapoints // rows)
-    pieces: list[tuple[str, Callable[[], np.ndarray], str | None]] = []
+    pieces: list[tuple[str, Callable[[], np.ndarray], str]] = []
     sharded = [] if ds.layout == "concatenated" else [n for n in ds.fields if n not in RELABELLED]
     for name in ds.fields:
         if name in sharded:
@@ -172,7 +172,8 @@ def _pieces(ds: Dataset, report: AuditReport) -> list[tuple[str, Callable[[], np
             pieces.append((f"{name!r} rows {start}–{stop}", partial(ds.read, name, start, stop), want[b]))
     for row in ds.record.shards:
         for name in sharded if row.count else ():
-            pieces.append((f"{name!r} of shard {row.shard_id}", partial(ds.shard_rows, name, row), None))
+            what = f"{ds.uri}: shard {row.shard_id} field {name!r}"
+            pieces.append((what, partial(ds.shard_rows, name, row), row.arrays.get(name, "(no digest recorded)")))
     return pieces
 
 

@@ -316,11 +316,12 @@ class Dataset:
         return np.asarray(self.array(field)[start : self.num_datapoints if stop is None else stop])
 
     def shard_rows(self, field: str, row: ShardRow) -> np.ndarray:
-        """The rows of one shard of a field in the shard layout, verified against the row's digest and not cached
-        (:class:`DamagedData` otherwise); in the concatenated layout simply rows [start, start + count)."""
+        """The rows of one shard of a field, not cached: in the shard layout its stored array, checked against the
+        row's dtype and shape (:class:`DamagedData` otherwise) but not its digest (the caller's to check); in the
+        concatenated layout simply rows [start, start + count)."""
         handle = self.array(field)
         if isinstance(handle, ShardedField):
-            return handle.shard(row, cache=False)
+            return handle.shard(row, cache=False, verify=False)
         return self.read(field, row.start, row.start + row.count)
 
     def blocks(self, field: str):

@@ -190,9 +190,10 @@ class ShardedField:
         self._cache: OrderedDict[str, np.ndarray] = OrderedDict()
         self._lock = threading.Lock()  # audit reads shards on several threads
 
-    def shard(self, row: ShardRow, cache: bool = True) -> np.ndarray:
-        """The verified rows of shard ``row``, (count, *shape): its stored array checked against the row's dtype,
-        shape and digest. Raises ``error`` naming the shard and the field otherwise."""
+    def shard(self, row: ShardRow, cache: bool = True, verify: bool = True) -> np.ndarray:
+        """The rows of shard ``row``, (count, *shape): its stored array checked against the row's dtype, shape and
+        (with ``verify``; audit checks the digest itself) digest. Raises ``error`` naming the shard and the field
+        otherwise."""
         with self._lock:
             hit = self._cache.get(row.shard_id)
             if hit is not None:
@@ -206,7 +207,7 @@ class ShardedField:
         want = (row.count, *self.row_shape)
         if a.dtype != self.dtype or a.shape != want:
             raise self._error("schema", f"{what}: stored as {a.dtype} {a.shape}, dataset.json says {self.dtype} {want}")
-        if array_digest(a) != row.arrays.get(self.name):
+        if verify and array_digest(a) != row.arrays.get(self.name):
             raise self._error("checksums", f"{what}: does not match its digest in dataset.json (run `factory audit`)")
         if cache:
             with self._lock:

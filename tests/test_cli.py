@@ -65,10 +65,12 @@ def test_jobs_lists_presets() -> None:
     result = CliRunner().invoke(cli, ["jobs"])
     assert result.output.splitlines() == [
         "benchmark-heldout",
+        "benchmark-heldout-families",
         "dexnet2",
         "dexnet2-small",
         "smoke",
         "gqcnn-2017 (training)",
+        "gqcnn-heldout (training)",
         "gqcnn-quick (training)",
     ]
 

@@ -86,7 +86,9 @@ def test_no_stable_pose_is_an_empty_result_and_a_quarantine(tmp_path: Path) -> N
     assert "quarantined  2" in result.output and "no stable pose with probability above 0.95" in result.output
 
 
-def test_nan_or_inf_is_refused_by_import_and_flagged_by_audit(tiny_dataset: Path, tmp_path: Path) -> None:
+def test_nan_or_inf_is_refused_by_import_and_flagged_by_audit(
+    tiny_dataset: Path, tiny_dataset_concatenated: Path, tmp_path: Path
+) -> None:
     import zarr
 
     from factory.audit import audit_dataset
@@ -105,13 +107,18 @@ def test_nan_or_inf_is_refused_by_import_and_flagged_by_audit(tiny_dataset: Path
         import_gqcnn(export, tmp_path / "imported", progress=False)
     assert not (tmp_path / "imported").exists()
 
-    damaged = tmp_path / "ds"
-    shutil.copytree(tiny_dataset, damaged)
-    eps = zarr.open_array(str(damaged / "data.zarr" / "robust_ferrari_canny"), mode="r+")
-    eps[5] = np.nan
-    report = audit_dataset(damaged)
-    assert not report.ok
-    assert any("NaN or infinite" in p for p in report.render().splitlines())
+    for source in (tiny_dataset, tiny_dataset_concatenated):
+        damaged = tmp_path / f"ds-{source.parent.name}"
+        shutil.copytree(source, damaged)  # real copies: the job's files stay intact
+        shard = next(s["shard_id"] for s in json.loads((damaged / "dataset.json").read_text())["shards"] if s["count"])
+        array = damaged / "data.zarr" / "robust_ferrari_canny"
+        array = array if array.exists() else damaged / "data.zarr" / "shards" / shard / "robust_ferrari_canny"
+        eps = zarr.open_array(str(array), mode="r+")
+        eps[0] = np.nan
+        report = audit_dataset(damaged)
+        assert not report.ok
+        assert report.checks["finite values"] and report.checks["checksums"], report.render()
+        assert "1 NaN or infinite value(s)" in report.checks["finite values"][0]
 
 
 def test_import_refuses_a_decompression_bomb_before_allocating(tiny_dataset: Path, tmp_path: Path) -> None:

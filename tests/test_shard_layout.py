@@ -102,7 +102,7 @@ def test_a_read_returns_only_verified_rows(tiny_dataset, tmp_path) -> None:
         ds.read("hand_poses")
     assert len(ds.read("depth_ims_tf_table", row.start, row.start + row.count)) == row.count  # other fields read
     report = audit_dataset(ds_dir)
-    assert [p for p in report.checks["checksums"] if row.shard_id in p and "hand_poses" in p], report.render()
+    assert [p for p in report.checks["checksums"] if row.shard_id in p and "'hand_poses'" in p], report.render()
 
 
 def test_the_shard_layout_is_refused_where_it_cannot_be_made(tiny_job, tmp_path) -> None:
