@@ -32,7 +32,7 @@ import json
 from pathlib import Path
 from typing import Any, Literal, TypeVar
 
-from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictInt, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictInt, ValidationError, model_validator
 
 from factory.spec import CONFIG_HASH_FORMAT
 from factory.storage import DamagedFile, OutputStore, write_file_atomic
@@ -374,6 +374,15 @@ class DatasetRecord(Record):
     repaired: dict[str, RepairRecord] = {}
     merged_with: dict[str, Any] | None = None
     imported_with: dict[str, Any] | None = None
+
+    @model_validator(mode="after")
+    def _layout(self) -> DatasetRecord:
+        if self.storage.layout == "shards" and (self.format_version < 3 or self.storage.format != "zarr"):
+            raise ValueError(
+                f"storage.layout 'shards' needs format_version 3 or later and zarr storage (this one: format "
+                f"{self.format_version}, {self.storage.format})"
+            )
+        return self
 
     @property
     def config_hash(self) -> str | None:

@@ -127,3 +127,21 @@ def test_cli_merge_names_the_layout(tiny_job, tmp_path) -> None:
     result = CliRunner().invoke(cli, ["merge", str(tiny_job), "--dataset", str(tmp_path / "ds2")])
     assert result.exit_code == 0 and "shards layout" in result.output
     assert json.loads((tmp_path / "ds2" / "dataset.json").read_text())["storage"]["layout"] == "shards"
+
+
+def _edited(tiny_dataset: Path, folder: Path, edit) -> Path:
+    shutil.copytree(tiny_dataset, folder)
+    meta = json.loads((folder / "dataset.json").read_text())
+    edit(meta)
+    (folder / "dataset.json").write_text(json.dumps(meta))
+    return folder
+
+
+def test_a_shard_layout_record_needs_format_3_and_zarr(tiny_dataset, tmp_path) -> None:
+    from factory.dataset import DatasetError
+
+    older = _edited(tiny_dataset, tmp_path / "v2", lambda m: m.update(format_version=2))
+    hdf5 = _edited(tiny_dataset, tmp_path / "h5", lambda m: m["storage"].update(format="hdf5"))
+    for folder, said in ((older, "format 2, zarr"), (hdf5, "format 3, hdf5")):
+        with pytest.raises(DatasetError, match=rf"layout 'shards' needs format_version 3 .*\(this one: {said}\)"):
+            open_dataset(folder)
