@@ -1,6 +1,7 @@
 """Planning time per depth image: the antipodal image sampler, the grasp images of its candidates, the GQ-CNN over
 them, the greedy policy (all three) and the cross-entropy policy (sampler + 250 seeds + 3 × 50 mixture draws), with
-the GQ-CNN in float32 and under bf16 autocast.
+the GQ-CNN in float32 and with bf16 layers (channels-last); also the scorer's one-time set-up (the bf16 copy of the
+weights).
 
 Scenes are real renders: the first ``--objects`` objects of jobs/benchmark-heldout.yaml, each in its most probable
 stable pose, one camera from the job's camera model and the job's noise, the sampler restricted to the object's
@@ -69,7 +70,9 @@ def main() -> None:
     params = sampler_params(spec.gripper.max_width_m, args.candidates)
     cem = CEMParams()
     for bf16 in (False, True):
+        setup = time.perf_counter()
         scorer = GQCNNQuality(model, device, spec.patch, bf16=bf16)
+        setup = time.perf_counter() - setup
         times: dict[str, list[float]] = {k: [] for k in ("sampler", "grasp_images", "gqcnn", "greedy", "cem")}
         counts = []
         # One warm-up plan: first calls pay for library initialisation (oneDNN kernels, CUDA context).
@@ -105,6 +108,7 @@ def main() -> None:
             "threads": torch.get_num_threads(),
             "target_s": 0.3,
         }
+        emit("planning", "scorer_setup", setup, "s", **extra)
         for name, values in times.items():
             emit("planning", f"{name}_per_image", float(np.median(values)), "s", **extra)
 

@@ -1,7 +1,8 @@
 """GQ-CNN training throughput: the model alone, the loader alone, and the two together.
 
 * ``model``: forward + backward + SGD step of the 2017 GQ-CNN (18.0 M parameters) on random tensors already in
-  memory, batch 128: the ceiling the loader must keep up with.
+  memory, batch 128, in ``--precision`` (bf16: autocast, channels-last, as the training loop): the ceiling the loader
+  must keep up with. ``--model-only`` stops after it.
 * ``loader``: the training loader (:func:`factory.reader.make_train_loader`) over a synthetic 50,000-datapoint merged
   dataset (bench_reader's), with the training augmentation (Gamma + correlated noise, the d4 symmetries), no model;
   0 and 2 spawned workers.
@@ -14,7 +15,7 @@ accuracy, AUC and the majority baseline of RUN's split (train one run per split 
 from ``factory evaluate``; beside them a logistic regression on the same split (pixels' depth minus the
 gripper depth, 30,000 training samples), the floor a GQ-CNN should clear. Usage::
 
-    .venv/bin/python bench/bench_train.py [--steps 40] [--device cpu|cuda]
+    .venv/bin/python bench/bench_train.py [--steps 40] [--device cpu|cuda] [--precision fp32|bf16] [--model-only]
     .venv/bin/python bench/bench_train.py --learn DATASET --run RUN
 """
 
@@ -30,24 +31,25 @@ from common import emit
 BATCH = 128
 
 
-def model_rate(device: str, steps: int) -> float:
+def model_rate(device: str, steps: int, precision: str) -> float:
     import torch
 
+    from factory.training.loop import autocast_for, channels_last_for
     from workers.learning.gqcnn import GQCNN
 
     dev = torch.device(device)
     model = GQCNN().to(dev)
-    opt = torch.optim.SGD(model.parameters(), lr=0.001, momentum=0.9)
     image = torch.rand(BATCH, 1, 32, 32, device=dev) * 0.1 + 0.65
+    if channels_last_for(dev, precision):
+        # Module.to takes memory_format at run time; torch's overloads of it leave the keyword out.
+        model = model.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
+        image = image.contiguous(memory_format=torch.channels_last)
+    opt = torch.optim.SGD(model.parameters(), lr=0.001, momentum=0.9)
     pose = torch.rand(BATCH, 1, device=dev) * 0.1 + 0.65
     label = torch.randint(0, 2, (BATCH,), device=dev)
-    autocast = torch.autocast("cuda", dtype=torch.bfloat16) if dev.type == "cuda" else None
 
     def step() -> None:
-        if autocast is not None:
-            with autocast:
-                logits = model(image.contiguous(memory_format=torch.channels_last), pose)
-        else:
+        with autocast_for(dev, precision):
             logits = model(image, pose)
         loss = torch.nn.functional.cross_entropy(logits.float(), label)
         opt.zero_grad()
@@ -67,13 +69,15 @@ def model_rate(device: str, steps: int) -> float:
 
 
 def loader_rate(root: Path, workers: int) -> float:
-    from factory.reader import GraspDataset, iter_batches, make_train_loader
+    from factory.reader import GraspDataset, TrainBatchSampler, iter_batches, make_train_loader
     from factory.spec import NoiseSpec
     from workers.learning.augment import Augmentation
 
     data = GraspDataset(root, "image_wise", "train", transform=Augmentation(NoiseSpec(), "d4", 1))
     loader = make_train_loader(data, BATCH, workers, seed=1)
-    loader.sampler.set_epoch(0)
+    sampler = loader.sampler
+    assert isinstance(sampler, TrainBatchSampler)  # noqa: S101 - narrows the type: make_train_loader set it
+    sampler.set_epoch(0)
     it = iter_batches(loader)
     next(it)  # workers started
     start, seen = time.perf_counter(), 0
@@ -82,11 +86,13 @@ def loader_rate(root: Path, workers: int) -> float:
     return seen / (time.perf_counter() - start)
 
 
-def train_rate(root: Path, run: Path, steps: int, device: str, workers: int) -> float:
+def train_rate(root: Path, run: Path, steps: int, device: str, workers: int, precision: str) -> float:
     from factory.training.loop import train
     from factory.training.spec import default_train_spec
 
-    spec = default_train_spec(max_steps=steps, num_workers=workers, eval_every_epochs=1000, eval_max_datapoints=1000)
+    spec = default_train_spec(
+        max_steps=steps, num_workers=workers, eval_every_epochs=1000, eval_max_datapoints=1000, precision=precision
+    )
     result = train(root, run, spec, device=device, progress=False)
     emit("train", "train_total_seconds", result.seconds, "s", steps=steps, workers=workers)
     return result.images_per_s  # evaluation and checkpoint time excluded
@@ -153,6 +159,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--steps", type=int, default=40, help="Steps for the model and train figures.")
     parser.add_argument("--device", default="cpu", choices=("cpu", "cuda"))
+    parser.add_argument(
+        "--precision", default="fp32", choices=("fp32", "bf16"), help="The training spec's precision (CPU only)."
+    )
+    parser.add_argument("--model-only", action="store_true", help="Only the model figure (no dataset, no loader).")
     parser.add_argument("--learn", metavar="DATASET", help="Report what RUN learned on DATASET instead.")
     parser.add_argument("--run", help="The training run folder for --learn.")
     args = parser.parse_args()
@@ -164,16 +174,18 @@ def main() -> None:
 
     from bench_reader import build
 
-    model = model_rate(args.device, args.steps)
-    emit("train", "model_images_per_s", model, "images/s", batch=BATCH, device=args.device)
+    model = model_rate(args.device, args.steps, args.precision)
+    emit("train", "model_images_per_s", model, "images/s", batch=BATCH, device=args.device, precision=args.precision)
+    if args.model_only:
+        return
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp) / "ds"
         build(root)
         for workers in (0, 2):
             emit("train", "loader_images_per_s", loader_rate(root, workers), "images/s", workers=workers)
         for workers in (0, 2):
-            rate = train_rate(root, Path(tmp) / f"run{workers}", args.steps, args.device, workers)
-            tags = {"steps": args.steps, "device": args.device, "workers": workers}
+            rate = train_rate(root, Path(tmp) / f"run{workers}", args.steps, args.device, workers, args.precision)
+            tags = {"steps": args.steps, "device": args.device, "workers": workers, "precision": args.precision}
             emit("train", "train_images_per_s", rate, "images/s", **tags)
             emit("train", "train_vs_model", rate / model, "ratio", target=0.8, **tags)
 

@@ -203,15 +203,30 @@ def _keys(ds: Dataset, report: AuditReport) -> None:
         cols = [ds.read(n).astype(np.int64) for n in names]
     except Exception:  # noqa: BLE001 - unreadable data is reported by the checksum check
         return
-    keys = np.stack(cols, axis=1)
-    unique = np.unique(keys, axis=0)
-    if len(unique) != len(keys):
-        report.add("duplicates", f"{len(keys) - len(unique)} datapoints repeat another's (object, pose, image, grasp)")
+    repeats = len(cols[0]) - _distinct_rows(cols)
+    if repeats:
+        report.add("duplicates", f"{repeats} datapoints repeat another's (object, pose, image, grasp)")
     for s in ds.record.shards:
         block = slice(s.start, s.start + s.count)
         pose = -1 if s.pose_label is None else s.pose_label
         if s.count and (np.any(cols[0][block] != s.object_label) or np.any(cols[1][block] != pose)):
             report.add("index continuity", f"rows of shard {s.shard_id} carry other object or pose labels")
+
+
+def _distinct_rows(cols: list[np.ndarray]) -> int:
+    """How many distinct rows the equal-length non-negative int64 columns make together. Packed into one int64 key
+    where their ranges fit in 63 bits (one 1-D sort of millions of keys instead of a row-wise one, several times
+    faster), else row-wise."""
+    if not len(cols[0]):
+        return 0
+    if min(int(c.min()) for c in cols) >= 0:
+        bits = [max(1, int(c.max()).bit_length()) for c in cols]
+        if sum(bits) <= 63:
+            key = np.zeros(len(cols[0]), dtype=np.int64)
+            for c, b in zip(cols, bits, strict=True):
+                key = (key << b) | c
+            return len(np.unique(key))
+    return len(np.unique(np.stack(cols, axis=1), axis=0))
 
 
 def _manifests(ds: Dataset, report: AuditReport) -> None:
@@ -313,8 +328,17 @@ def _version(ds: Dataset, report: AuditReport) -> None:
             continue
         if split_checksum(train, val, ds.record.format_version) != info.sha256:
             report.add("splits", f"split {name!r} does not match its checksum")
-        if len(np.intersect1d(train, val)) or len(train) + len(val) != ds.num_datapoints:
+        if not _partitions(train, val, ds.num_datapoints):
             report.add("splits", f"split {name!r} does not partition the {ds.num_datapoints} datapoints")
+
+
+def _partitions(train: np.ndarray, val: np.ndarray, n: int) -> bool:
+    """Whether index arrays ``train`` and ``val`` hold every datapoint 0 … n − 1 exactly once between them (a count,
+    not a sort: there are millions)."""
+    both = np.concatenate([train, val]).astype(np.int64, copy=False)
+    if len(both) != n or (n and (both.min() < 0 or both.max() >= n)):
+        return False
+    return bool((np.bincount(both, minlength=n) == 1).all())
 
 
 def _stats(ds: Dataset, report: AuditReport) -> None:

@@ -107,3 +107,44 @@ def test_classification_metrics_by_hand():
     assert m["auc"] == pytest.approx(5 / 6)
     single = classification_metrics(np.zeros(3, int), np.array([0.1, 0.2, 0.7]))
     assert single["auc"] is None and single["recall"] is None
+
+
+@pytest.mark.parametrize("beta", [0.75, 0.5])  # 0.75 takes the two-root path, other exponents pow
+def test_lrn_matches_torch_local_response_norm(beta):
+    # torch's LocalResponseNorm averages the squares over `size` channels: TF's alpha times size gives TF's sum.
+    radius, alpha, bias = 2, 2e-5, 1.0
+    reference = torch.nn.LocalResponseNorm(2 * radius + 1, alpha=alpha * (2 * radius + 1), beta=beta, k=bias)
+    lrn = TFLocalResponseNorm(radius, alpha, beta, bias)
+    x64 = torch.relu(torch.randn(3, 64, 5, 5, generator=torch.Generator().manual_seed(0), dtype=torch.float64) * 80)
+    x64.requires_grad_(True)
+    expected = reference(x64)
+    (grad_expected,) = torch.autograd.grad(expected.square().sum(), x64)
+    for layout in (torch.contiguous_format, torch.channels_last):
+        x = x64.detach().float().contiguous(memory_format=layout).requires_grad_(True)
+        got = lrn(x)
+        assert got.dtype == torch.float32 and got.is_contiguous(memory_format=layout)
+        # float32 rounding: a few ulp of the largest output (activations up to ~300 give outputs up to ~10).
+        np.testing.assert_allclose(got.detach().double(), expected.detach(), rtol=1e-6, atol=1e-6)
+        (grad,) = torch.autograd.grad(got.square().sum(), x)
+        # The gradient sums terms of both signs: float32 leaves ~1e-6 of its largest entry (torch's own LRN, run in
+        # float32, is off from its float64 gradient by the same amount).
+        np.testing.assert_allclose(
+            grad.double(), grad_expected, rtol=1e-5, atol=1e-6 * float(grad_expected.abs().max())
+        )
+
+
+def test_bf16_layers_stay_close_to_float32_and_normalise_in_float32():
+    m = GQCNN().eval()
+    m.reset_parameters(torch.Generator().manual_seed(2))
+    m.set_normalization(0.65, 0.02, np.array([0.64]), np.array([0.02]))
+    g = torch.Generator().manual_seed(3)
+    image, pose = 0.65 + 0.02 * torch.randn(64, 1, 32, 32, generator=g), 0.64 + 0.02 * torch.randn(64, 1, generator=g)
+    with torch.no_grad():
+        full = m(image, pose)
+        half = m.cast_layers(torch.bfloat16)(image, pose)
+    assert m.fc3.weight.dtype == torch.bfloat16 and m.im_mean.dtype == torch.float32 and half.dtype == torch.bfloat16
+    # bf16 rounds every layer's inputs and weights to 8 significant bits (relative 2^-9) and accumulates in float32;
+    # over the 7 layers between image and logits the relative errors add up to about 7 · 2 · 2^-9 ≈ 3 % of the
+    # logits' scale. Normalising in bf16 instead would round 0.65 m to 2^-8 m (4 mm = 0.2 std): errors of order 1.
+    scale = float(full.abs().max())
+    assert float((half.float() - full).abs().max()) < 0.03 * scale

@@ -310,3 +310,21 @@ def test_merge_names_a_damaged_shard_as_corrupt_data(tiny_job, tmp_path) -> None
         merge_job(str(job), tmp_path / "ds", progress=False)
     result = CliRunner().invoke(cli, ["merge", str(job), "--dataset", str(tmp_path / "ds2"), "--no-progress"])
     assert result.exit_code == EXIT_BAD_INPUT and shard in result.output and not (tmp_path / "ds2").exists()
+
+
+def test_the_audits_key_and_split_checks_agree_with_their_definitions() -> None:
+    """The packed-key distinct count against numpy's row-wise unique, for ranges that pack (or not) into 63 bits;
+    the partition check against a split that repeats, drops or strays outside the datapoints."""
+    from factory.audit import _distinct_rows, _partitions
+
+    rng = np.random.default_rng(0)
+    for high in (3, 50, 2**20, 2**40):  # 2**40 × 4 columns does not pack: the row-wise path
+        for n in (0, 1, 17, 400):
+            cols = [rng.integers(0, high, n) for _ in range(4)]
+            want = len(np.unique(np.stack(cols, axis=1), axis=0)) if n else 0
+            assert _distinct_rows(cols) == want, (high, n)
+    perm = rng.permutation(100)
+    assert _partitions(np.sort(perm[:70]), np.sort(perm[70:]), 100)
+    assert not _partitions(perm[:70], perm[69:], 100)  # one index twice
+    assert not _partitions(perm[:70], np.r_[perm[71:], perm[0]], 100)  # one missing, one repeated
+    assert not _partitions(perm[:70], np.r_[perm[70:99], 100], 100)  # one outside 0 … n − 1

@@ -232,6 +232,17 @@ def test_gqcnn_quality_matches_the_fixed_weights():
     assert np.allclose(fast(found.center_rc, found.angle, found.depth), q, atol=0.02)
 
 
+def test_gqcnn_quality_bf16_scores_a_converted_copy():
+    model = depth_preferring_model()
+    fast = GQCNNQuality(model, torch.device("cpu"), PatchSpec(), bf16=True)
+    assert fast.model is not model and fast.model.fc3.weight.dtype == torch.bfloat16
+    assert fast.model.conv1_2.weight.is_contiguous(memory_format=torch.channels_last)
+    # The caller's model is untouched: float32, NCHW (factory evaluate and the fp32 scorer use it as it was).
+    assert all(p.dtype == torch.float32 for p in model.parameters()) and model.conv1_2.weight.is_contiguous()
+    plain = GQCNNQuality(model, torch.device("cpu"), PatchSpec())
+    assert plain.model is model and not plain.bf16 and plain.batch_size == 64
+
+
 # -- policies -------------------------------------------------------------------------------------------------
 
 

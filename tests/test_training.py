@@ -259,3 +259,26 @@ def test_trains_on_an_imported_gqcnn_folder_and_evaluates_across_datasets(tiny_d
     other = evaluate_run(trained[0], tiny_dataset, split="object_wise", part="all")
     assert not other["same_dataset"] and other["metrics"]["count"] == Dataset(tiny_dataset).num_datapoints
     assert other["per_family"] and set(other["per_family"]) <= {"can", "bottle", "mug"}
+
+
+def test_precision_is_fp32_unless_bf16_is_asked_for(tmp_path):
+    assert default_train_spec().precision == "fp32"
+    assert default_train_spec(precision="bf16").precision == "bf16"
+    path = tmp_path / "train.yaml"
+    path.write_text("kind: train\nprecision: fp16\n")
+    with pytest.raises(SpecError, match="precision: Input should be 'fp32' or 'bf16'"):
+        load_train_spec(path)
+
+
+def test_bf16_training_learns_repeats_and_stores_float32(separable_dataset, tmp_path):
+    spec = quick(precision="bf16")
+    first = train(separable_dataset, tmp_path / "a", spec, progress=False)
+    train(separable_dataset, tmp_path / "b", spec, progress=False)
+    assert first.final["val_auc"] > 0.9 and first.final["val_accuracy"] > first.final["val_baseline_accuracy"] + 0.1
+    a = weights(tmp_path / "a" / "checkpoints" / "last.safetensors")
+    b = weights(tmp_path / "b" / "checkpoints" / "last.safetensors")
+    # Same thread count (this process's), same spec: the same weights, bit for bit; stored as float32.
+    for k in a:
+        assert a[k].dtype == torch.float32 and torch.equal(a[k], b[k]), k
+    model, _ = load_model(tmp_path / "a" / "checkpoints" / "best.safetensors", torch.device("cpu"))
+    assert model.fc3.weight.dtype == torch.float32

@@ -70,7 +70,8 @@ GALLERY_CROP_PX = 160
 class BenchmarkSettings:
     """trials : per stable pose; num_candidates : the sampler's target; max_poses : per object (None: all);
     cem : the CEM's settings; gallery : trials drawn in the gallery (the first trial of each pose, in order);
-    bf16 : the GQ-CNN under bf16 autocast (None: on CUDA only; :class:`workers.planning.policies.GQCNNQuality`)."""
+    bf16 : the GQ-CNN in bf16 (a converted copy, channels-last; None: on CUDA only;
+        :class:`workers.planning.policies.GQCNNQuality`)."""
 
     trials: int = 2
     num_candidates: int = 400

@@ -6,6 +6,7 @@ Everything is read in whole chunks (``Dataset.blocks`` or chunk reads), never a 
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -43,12 +44,27 @@ def labels_of(ds: Dataset, threshold: float) -> np.ndarray:
     return (eps > eps.dtype.type(threshold)).astype(np.int64)
 
 
-def load_split(ds: Dataset, split: str, *, require_train: bool = True) -> SplitData:
-    """The split's train and val parts and labels, refused when a part needed is empty or single-class."""
+def load_split(
+    ds: Dataset, split: str, *, require_train: bool = True, exclude_families: Sequence[str] = ()
+) -> SplitData:
+    """The split's train and val parts and labels, without the datapoints of ``exclude_families`` (each must be
+    in the dataset), refused when a part needed is empty or single-class."""
     for name in (IMAGE_FIELD, POSE_FIELD, QUALITY_FIELD):
         if name not in ds.fields:
             raise TrainingDataError(f"{ds.uri}: no field {name!r}, needed for training")
     train, val = ds.split(split)
+    if exclude_families:
+        families = row_families(ds)
+        present = sorted(set(families)) if families is not None else []
+        unknown = sorted(set(exclude_families) - set(present))
+        if unknown:
+            raise TrainingDataError(
+                f"{ds.uri}: cannot exclude families {', '.join(unknown)}: not in the dataset "
+                f"(its families: {', '.join(present) or 'none recorded'})"
+            )
+        assert families is not None  # every excluded family was found in it
+        kept = ~np.isin(families, list(exclude_families))
+        train, val = train[kept[train]], val[kept[val]]
     threshold = dataset_threshold(ds)
     labels = labels_of(ds, threshold)
     data = SplitData(train, val, labels[train], labels[val], threshold)

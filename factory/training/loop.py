@@ -150,10 +150,10 @@ def predict(
     cross-entropy (nats). Inputs are the stored images, without noise or symmetries."""
     model.eval()
     labels, probs, loss = [], [], 0.0
-    with torch.no_grad(), _autocast(device):
+    with torch.no_grad(), autocast_for(device):
         for i in range(0, len(positions), batch_size):
             batch = dataset.batch(positions[i : i + batch_size])
-            image, pose = _inputs(batch, device)
+            image, pose = _inputs(batch, device, channels_last_for(device))
             logits = model(image, pose).float()
             loss += float(F.cross_entropy(logits, batch["label"].to(device), reduction="sum"))
             probs.append(torch.softmax(logits, 1)[:, 1].double().cpu().numpy())
@@ -163,17 +163,25 @@ def predict(
     return np.concatenate(labels), np.concatenate(probs), loss
 
 
-def _inputs(batch: dict[str, torch.Tensor], device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
+def _inputs(
+    batch: dict[str, torch.Tensor], device: torch.device, channels_last: bool
+) -> tuple[torch.Tensor, torch.Tensor]:
     image = batch["image"].to(device, non_blocking=True)
-    if device.type == "cuda":
+    if channels_last:
         image = image.contiguous(memory_format=torch.channels_last)
     return image, batch["pose"].to(device, non_blocking=True)
 
 
-def _autocast(device: torch.device):
-    """bf16 autocast on a GPU; nothing on the CPU (where training stays float32 and deterministic)."""
-    if device.type == "cuda":
-        return torch.autocast("cuda", dtype=torch.bfloat16)
+def channels_last_for(device: torch.device, precision: str = "fp32") -> bool:
+    """Whether the network runs channels-last: on a GPU, and on the CPU under bf16 (oneDNN's AMX kernels are NHWC)."""
+    return device.type == "cuda" or precision == "bf16"
+
+
+def autocast_for(device: torch.device, precision: str = "fp32") -> contextlib.AbstractContextManager:
+    """bf16 autocast on a GPU, and on the CPU with ``precision`` bf16 (the training spec's); otherwise nothing: CPU
+    float32, deterministic. The weights stay float32 either way (autocast casts them per operation)."""
+    if device.type == "cuda" or precision == "bf16":
+        return torch.autocast(device.type, dtype=torch.bfloat16)
     return contextlib.nullcontext()
 
 
@@ -227,7 +235,7 @@ def train(
         raise rf.RunError(f"{run}: already holds a training run; {how} or choose another --out")
     if resume and not rf.last_checkpoint(run).exists():
         raise rf.RunError(f"{run}: nothing to resume (no {rf.CHECKPOINTS}/{rf.LAST})")
-    split = load_split(ds, spec.split)
+    split = load_split(ds, spec.split, exclude_families=spec.exclude_families)
     noise = training_noise(ds, spec.augment.noise, spec.augment.noise_model)
 
     # One driver per run folder (rank 0 holds it for the whole DDP run): a second `factory train` or a --resume
@@ -251,7 +259,7 @@ def train(
         model.reset_parameters(_torch_seed(spec.seed, "init"))
         model.set_normalization(norm["im_mean"], norm["im_std"], norm["pose_mean"], norm["pose_std"])
         model.to(dev)
-        if dev.type == "cuda":
+        if channels_last_for(dev, spec.precision):
             # Module.to takes memory_format at run time; torch's overloads of it leave the keyword out.
             model = model.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
         opt = spec.optimizer
@@ -332,8 +340,8 @@ def train(
                     )
                     for group in optimizer.param_groups:
                         group["lr"] = lr
-                    image, pose = _inputs(batch, dev)
-                    with _autocast(dev):
+                    image, pose = _inputs(batch, dev, channels_last_for(dev, spec.precision))
+                    with autocast_for(dev, spec.precision):
                         logits = trainable(image, pose)
                     loss = F.cross_entropy(logits.float(), batch["label"].to(dev, non_blocking=True))
                     optimizer.zero_grad(set_to_none=True)

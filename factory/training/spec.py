@@ -95,6 +95,12 @@ class TrainSpec(SpecSection):
         24098, ge=0, le=2**63 - 1, description="Training seed (gqcnn HEAD 24098): init, order, noise."
     )
     split: SplitName = Field("image_wise", description="Dataset split to train and validate on (RSS: image-wise).")
+    exclude_families: tuple[str, ...] = Field(
+        (),
+        description="Object families left out of both parts of the split (their datapoints are never seen), so "
+        "that `factory benchmark` can test on families the network has never seen; each must be in the dataset. "
+        "Not in Dex-Net: our addition for held-out-family benchmarks.",
+    )
     epochs: StrictInt = Field(5, ge=1, le=10_000, description="Epochs (RSS: 5 on Dex-Net-Large; gqcnn HEAD 50).")
     max_steps: StrictInt | None = Field(
         None, ge=1, description="Stop after this many optimiser steps in all (null: after `epochs`)."
@@ -132,6 +138,15 @@ class TrainSpec(SpecSection):
     optimizer: OptimizerSpec = OptimizerSpec()
     augment: AugmentSpec = AugmentSpec()
     num_workers: StrictInt = Field(2, ge=0, le=256, description="Loader processes (results do not depend on it).")
+    precision: Literal["fp32", "bf16"] = Field(
+        "fp32",
+        description="CPU training arithmetic. fp32: float32 as Dex-Net, deterministic. bf16: bf16 autocast, "
+        "channels-last, on oneDNN's AMX kernels (weights, momentum and checkpoints stay float32): the network's step "
+        "ran 3-6x as many images/s as fp32 on this repository's 2-core AMX CPU (bench/bench_train.py --model-only), "
+        "but the whole loop, loader included, was not measured faster yet (on a loaded machine); the same loss over "
+        "200 steps; the same weights bit for bit for a fixed thread count (verified), not across "
+        "thread counts or CPUs. A GPU always trains under bf16 autocast.",
+    )
 
     @model_validator(mode="after")
     def _cross_section(self) -> TrainSpec:

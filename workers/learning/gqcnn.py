@@ -41,9 +41,12 @@ LRN_BIAS = 1.0
 class TFLocalResponseNorm(nn.Module):
     """Local response normalisation with TensorFlow's semantics, over channels of (N, C, H, W) tensors.
 
-    TF: ``out = x / (bias + alpha · Σ_{c' = c−r}^{c+r} x_{c'}²) ** beta``. torch's ``LocalResponseNorm(size, alpha)``
-    divides alpha by ``size`` (it averages the squares), so TF's alpha equals torch's alpha / (2r + 1); this module
-    passes ``alpha · (2r + 1)`` to the torch kernel to get TF's sum.
+    TF: ``out = x / (bias + alpha · Σ_{c' = c−r}^{c+r} x_{c'}²) ** beta``, the window clipped at the first and last
+    channel. The windowed sum is a 1×1 convolution of x² with the (C, C) band matrix ``alpha · [|c − c'| ≤ r]`` and
+    bias ``bias``: one matmul over channels that stays in the input's dtype and memory format, so a bf16
+    channels-last network runs it on oneDNN's bf16 kernels. (torch's ``nn.LocalResponseNorm`` averages through
+    ``avg_pool3d``, which has no bf16 CPU kernel and copies to NCHW float32: under bf16 it took ~60 % of a forward.)
+    The two agree to float rounding (tests/test_gqcnn_model.py).
     """
 
     def __init__(
@@ -51,11 +54,22 @@ class TFLocalResponseNorm(nn.Module):
     ) -> None:
         super().__init__()
         self.radius, self.alpha, self.beta, self.bias = int(radius), float(alpha), float(beta), float(bias)
-        size = 2 * self.radius + 1
-        self._lrn = nn.LocalResponseNorm(size, alpha=self.alpha * size, beta=self.beta, k=self.bias)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self._lrn(x)
+        """(N, C, H, W) → (N, C, H, W), same dtype and memory format."""
+        channels = x.shape[1]
+        c = torch.arange(channels, device=x.device)
+        # Built per call (C² values, microseconds) so that the module holds no state and fits any channel count.
+        band = ((c[:, None] - c[None, :]).abs() <= self.radius).to(x.dtype) * self.alpha
+        offset = torch.full((channels,), self.bias, dtype=x.dtype, device=x.device)
+        denominator = nn.functional.conv2d(x * x, band.view(channels, channels, 1, 1), offset)
+        if self.beta == 0.75:
+            # d^(−3/4) = d^(−1/2) · d^(−1/4): two vectorised roots, about twice as fast as pow's exp and log on the
+            # CPU (in bf16 pow was a fifth of the forward). Within 2e-7 of pow in float32; in-place rsqrt_ is
+            # differentiable (its gradient uses its result).
+            root = denominator.rsqrt_()
+            return x * (root * root.sqrt())
+        return x * denominator.pow(-self.beta)
 
     def extra_repr(self) -> str:
         return f"radius={self.radius}, alpha={self.alpha}, beta={self.beta}, bias={self.bias}"
@@ -155,19 +169,34 @@ class GQCNN(nn.Module):
             self.pose_std.copy_(torch.from_numpy(pose_std))
 
     def forward(self, image: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:
-        """Logits (N, 2) for raw depth images (N, 1, S, S) in metres and raw poses (N, pose_dim) in metres."""
-        x = (image - self.im_mean) / self.im_std
-        z = (pose - self.pose_mean) / self.pose_std
-        x = torch.relu(self.conv1_1(x))
-        x = self.pool(self.lrn(torch.relu(self.conv1_2(x))))
-        x = torch.relu(self.conv2_1(x))
-        x = self.lrn(torch.relu(self.conv2_2(x)))
+        """Logits (N, 2) for raw depth images (N, 1, S, S) in metres and raw poses (N, pose_dim) in metres.
+
+        The normalisation runs in the inputs' and buffers' float32, then the result is cast to the layers' dtype (a
+        no-op unless :meth:`cast_layers` made them bf16): bf16 resolves only ~3 mm at 0.7 m, too coarse for raw
+        depths, but ample for the normalised values around 0. The logits have the layers' dtype.
+        """
+        dtype = self.conv1_1.weight.dtype
+        x = ((image - self.im_mean) / self.im_std).to(dtype)
+        z = ((pose - self.pose_mean) / self.pose_std).to(dtype)
+        # In-place ReLUs on the convolutions' fresh outputs: one allocation less each (the gradient uses the result).
+        x = self.conv1_1(x).relu_()
+        x = self.pool(self.lrn(self.conv1_2(x).relu_()))
+        x = self.conv2_1(x).relu_()
+        x = self.lrn(self.conv2_2(x).relu_())
         if self.variant == "head":
             x = self.pool(x)
         x = torch.relu(self.fc3(torch.flatten(x, 1)))
         z = torch.relu(self.pc1(z))
         x = torch.relu(self.fc4_im(x) + self.fc4_pose(z))
         return self.fc5(x)
+
+    def cast_layers(self, dtype: torch.dtype) -> GQCNN:
+        """Cast the weights and biases to ``dtype`` in place, leaving the normalisation buffers float32 (see
+        :meth:`forward`); returns self. For inference: bf16 layers run on the CPU's AMX / the GPU's tensor cores
+        without autocast's per-call weight casts. Training keeps float32 weights (bf16 runs under autocast)."""
+        for child in self.children():
+            child.to(dtype)
+        return self
 
     def l2_penalty(self) -> torch.Tensor:
         """Σ ½‖w‖² over every weight and bias (TF ``l2_loss``), what gqcnn scales by ``train_l2_regularizer``."""

@@ -15,6 +15,7 @@ Everything here is plain numpy and torch; the quality function is any callable f
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -24,6 +25,7 @@ import torch
 from sklearn.mixture import GaussianMixture
 
 from factory.spec import PatchSpec
+from workers.learning.gqcnn import GQCNN
 from workers.planning.candidates import candidate_inputs
 from workers.planning.image_sampler import ImageGraspCandidates
 
@@ -55,24 +57,32 @@ class CEMResult:
 class GQCNNQuality:
     """The GQ-CNN as a quality function over the candidates of one depth image, batched on ``device``.
 
-    ``model`` is a :class:`workers.learning.gqcnn.GQCNN` in eval mode (weights and normalisation). With ``bf16`` (the
-    default on CUDA, as in training) the batch runs channels-last under bf16 autocast, and the model is moved to
-    channels-last in place; otherwise in float32 (the CPU default: the scores of ``factory evaluate``). On this
-    repository's 2-core CPU bf16 is about 1.6 times faster (AMX convolutions) and moves p(robust) by up to ~0.006.
+    ``model`` is a :class:`workers.learning.gqcnn.GQCNN` in eval mode (weights and normalisation); it is not
+    modified. With ``bf16`` (the default on CUDA) the scorer runs a copy whose layers are bf16 and channels-last
+    (:meth:`GQCNN.cast_layers`, converted once here, no autocast), the normalisation still float32; otherwise the
+    model itself in float32 (the CPU default: the scores of ``factory evaluate``). ``batch_size`` None: 64 on the
+    CPU, where a batch's activations (8 MB in bf16) stay in cache and so run faster than bigger batches, 512 on a
+    GPU. On this repository's AMX CPU bf16 scores 400 candidates in about a quarter of float32's CPU time
+    (bench/bench_planning.py) and moved p(robust) of a trained network by at most 0.0009 over the bench scenes.
     """
 
     def __init__(
         self,
-        model: torch.nn.Module,
+        model: GQCNN,
         device: torch.device,
         patch: PatchSpec,
-        batch_size: int = 512,
+        batch_size: int | None = None,
         bf16: bool | None = None,
     ) -> None:
-        self.device, self.patch, self.batch_size = device, patch, int(batch_size)
+        self.device, self.patch = device, patch
+        self.batch_size = int(batch_size) if batch_size is not None else (512 if device.type == "cuda" else 64)
         self.bf16 = device.type == "cuda" if bf16 is None else bool(bf16)
-        # torch's stubs lack Module.to's memory_format keyword (the training loop has the same ignore).
-        self.model = model.to(memory_format=torch.channels_last) if self.bf16 else model  # type: ignore[call-overload]
+        if self.bf16:
+            layers = copy.deepcopy(model).cast_layers(torch.bfloat16)
+            # torch's stubs lack Module.to's memory_format keyword (the training loop has the same ignore).
+            self.model = layers.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
+        else:
+            self.model = model
         self.depth: np.ndarray | None = None
 
     def set_image(self, depth: np.ndarray) -> None:
@@ -87,7 +97,7 @@ class GQCNNQuality:
             return np.zeros(0)
         images, poses = candidate_inputs(self.depth, center_rc, angle, depth, self.patch)
         out = []
-        with torch.inference_mode(), torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.bf16):
+        with torch.inference_mode():
             for start in range(0, len(poses), self.batch_size):
                 image = torch.from_numpy(images[start : start + self.batch_size]).to(self.device)
                 if self.bf16:
