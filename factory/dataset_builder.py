@@ -81,6 +81,24 @@ def check_new_target(
     return store
 
 
+def _groups(labels: np.ndarray) -> np.ndarray:
+    """The distinct values of ``labels`` (N,), sorted, as ``np.unique`` gives them; without a sort when they are
+    already in order, as a merge's labels are (generation order)."""
+    if len(labels) > 1 and labels.dtype.kind in "iu" and bool((labels[1:] >= labels[:-1]).all()):
+        return labels[np.r_[True, labels[1:] != labels[:-1]]]
+    return np.unique(labels)
+
+
+def _members(labels: np.ndarray, chosen: np.ndarray) -> np.ndarray:
+    """Whether each of ``labels`` (N,) is one of ``chosen``, as ``np.isin``; by a lookup table where the labels are
+    small non-negative integers (no sort)."""
+    if len(labels) and labels.dtype.kind in "iu" and int(labels.min()) >= 0 and int(labels.max()) < 4 * len(labels):
+        table = np.zeros(int(labels.max()) + 1, dtype=bool)
+        table[chosen] = True
+        return table[labels]
+    return np.isin(labels, chosen)
+
+
 class DatasetBuilder:
     """One dataset under construction (module docstring).
 
@@ -140,13 +158,22 @@ class DatasetBuilder:
             for name, (dtype, shape) in fields.items()
         }
 
-    def write_manifests(self, manifests: Iterable[ShardManifest]) -> None:
+    def write_manifests(self, manifests: Iterable[ShardManifest], raw: Mapping[str, bytes] | None = None) -> None:
         """Copy the shard manifests into ``manifests/`` (locally created even when there are none, as for an
-        import; an object store has no empty folders)."""
-        if self.store.is_local:
+        import; an object store has no empty folders): the bytes in ``raw`` (shard id → the job's file) where
+        given, else each encoded. Locally each is a plain write into the partial folder, which nobody sees before
+        its rename (an fsync and a rename per file cost ~1 ms each, seconds for thousands of shards)."""
+        local = self.store.is_local
+        if local:
             Path(self.store.local_path(MANIFEST_DIR)).mkdir()
         for m in manifests:
-            self.store.write_bytes_atomic(f"{MANIFEST_DIR}/{m.shard_id}.json", encode_file(m))
+            rel = f"{MANIFEST_DIR}/{m.shard_id}.json"
+            data = raw[m.shard_id] if raw is not None and m.shard_id in raw else encode_file(m)
+            if local:
+                with open(self.store.local_path(rel), "xb") as f:
+                    f.write(data)
+            else:
+                self.store.write_bytes_atomic(rel, data)
 
     def store_split(self, name: str, train: np.ndarray, val: np.ndarray, **info: Any) -> SplitInfo:
         """Store one split (sorted int64 indices) and return its record: sizes, ``info`` (train_pct, unit and
@@ -173,9 +200,9 @@ class DatasetBuilder:
             labels = groups[name]
             if labels is None:
                 continue
-            unique = np.unique(labels)
+            unique = _groups(labels)
             order = rng_for(seed, "split", name).permutation(len(unique))
-            in_train = np.isin(labels, unique[order[: int(train_pct * len(unique))]])
+            in_train = _members(labels, unique[order[: int(train_pct * len(unique))]])
             info: dict[str, Any] = {"train_pct": train_pct, "unit": SPLIT_UNITS[name]}
             if field_names is not None:
                 info["field_name"] = field_names[name]

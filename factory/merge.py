@@ -11,6 +11,7 @@ so the same data always gets the same version.
 from __future__ import annotations
 
 import os
+import threading
 import time
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -36,6 +37,7 @@ from factory.formats import (
     ShardManifest,
     ShardRow,
     StorageInfo,
+    parse,
     read_record,
 )
 from factory.hashing import array_digest
@@ -84,6 +86,7 @@ class MergeResult:
 @dataclass(frozen=True)
 class _Committed:
     manifests: list[ShardManifest]  # of the committed shards, in generation order
+    raw: dict[str, bytes]  # shard id → its manifest file's bytes, which the dataset keeps as they are
     missing: list[str]  # planned shards or objects not committed, in words
     quarantined: list[str]
     repaired: dict[str, RepairRecord]  # object id → its mesh repairs, for the objects that reach the dataset
@@ -98,6 +101,7 @@ def _committed(store: OutputStore, config_hash: str) -> _Committed:
     ledger = read_ledger_record(store)
     states = {oid: e.state for oid, e in ledger.objects.items()} if ledger is not None else {}
     manifests: list[ShardManifest] = []
+    raw: dict[str, bytes] = {}
     missing: list[str] = []
     quarantined: list[str] = []
     repaired: dict[str, RepairRecord] = {}
@@ -118,7 +122,8 @@ def _committed(store: OutputStore, config_hash: str) -> _Committed:
             if not store.exists(path):
                 missing.append(f"shard {shard.shard_id} (object {oid}, pose {shard.pose_index})")
                 continue
-            meta = read_record(ShardManifest, store, path)
+            raw[shard.shard_id] = store.read_bytes(path)
+            meta = parse(ShardManifest, raw[shard.shard_id], store.url(path))
             try:
                 meta.checked_datapoints()  # every count merge uses is the verified arrays' length
             except ValueError as exc:
@@ -137,7 +142,7 @@ def _committed(store: OutputStore, config_hash: str) -> _Committed:
     if repeated:
         raise MergeError(f"{store.uri}: object records list shards twice: {', '.join(repeated[:10])}")
     manifests.sort(key=lambda m: (m.object_label, m.stable_pose.index))
-    return _Committed(manifests, missing, quarantined, repaired)
+    return _Committed(manifests, {m.shard_id: raw[m.shard_id] for m in manifests}, missing, quarantined, repaired)
 
 
 # Rows handed to the array per write: whole chunks, many at a time, so zarr encodes them concurrently and
@@ -196,11 +201,14 @@ def _read_verified(store: OutputStore, manifest: ShardManifest) -> dict[str, np.
     return arrays
 
 
-def _stored_verified(store: OutputStore, manifest: ShardManifest) -> StoredShard:
-    """A local Zarr shard's files, read once, with its arrays checked against its manifest's digests."""
+def _stored_verified(
+    store: OutputStore, manifest: ShardManifest, scratch: dict[str, np.ndarray] | None = None
+) -> StoredShard:
+    """A local Zarr shard's files, read once, with its arrays checked against its manifest's digests (decoded
+    into ``scratch``'s buffers where given: see :func:`factory.shard_layout.read_stored_shard`)."""
     rel = shard_path(manifest.shard_id, "zarr")
     try:
-        stored = read_stored_shard(store.local_path(rel), manifest.arrays)
+        stored = read_stored_shard(store.local_path(rel), manifest.arrays, scratch)
     except Exception as exc:  # noqa: BLE001 - decoders raise anything on damaged bytes; this is where they end
         raise DamagedFile(
             store.url(rel), f"unreadable ({type(exc).__name__}: {exc}); `factory resume` regenerates it"
@@ -364,7 +372,7 @@ def merge_job(
                 shard_rows, obj, pose, checksums = _write_data(
                     store, manifests, fields, total, chunk, fmt, builder, spec.storage.format, progress
                 )
-            builder.write_manifests(manifests)
+            builder.write_manifests(manifests, committed.raw)
             splits = builder.seeded_splits(spec.seed, train_pct, total, obj, pose)
             record = DatasetRecord(
                 format_version=dataset_format,
@@ -500,10 +508,14 @@ def _place_data(
     handles = builder.zarr_arrays({k: fields[k] for k in RELABELLED}, total, chunk)
     write_group(builder.store, f"{ZARR_DATA}/{DATASET_SHARDS}")
 
+    local = threading.local()  # each thread's decode buffers, reused shard after shard
+
     def place(m: ShardManifest) -> tuple[np.ndarray, np.ndarray]:
-        stored = _stored_verified(store, m)
+        if not hasattr(local, "scratch"):
+            local.scratch = {}
+        stored = _stored_verified(store, m, local.scratch)
         place_shard(stored, builder.store, f"{ZARR_DATA}/{shard_folder(m.shard_id)}", links)
-        return stored.arrays["obj_labels"], stored.arrays["image_labels"]
+        return stored.arrays["obj_labels"].copy(), stored.arrays["image_labels"].copy()  # the buffers are reused
 
     blocks = _Blocks(
         lambda name, start, block: handles[name].__setitem__(slice(start, start + len(block)), block),

@@ -71,9 +71,11 @@ class StoredShard:
     arrays: dict[str, np.ndarray]
 
 
-def read_stored_shard(folder: str, names: Iterable[str]) -> StoredShard:
+def read_stored_shard(folder: str, names: Iterable[str], scratch: dict[str, np.ndarray] | None = None) -> StoredShard:
     """Read the files of arrays ``names`` of the local Zarr shard ``folder`` once (the group's zarr.json, each
     array's zarr.json and the chunk files it names; nothing else is kept) and decode the arrays from those bytes.
+    With ``scratch`` (array name → a buffer it may grow; one per thread) the arrays are decoded into those
+    buffers and are valid until the next call with the same scratch.
 
     Raises ValueError when an array is not in the layout :mod:`factory.shards` writes (then the shard cannot be
     kept as it is) or its bytes do not decode, OSError when a file cannot be read."""
@@ -98,7 +100,16 @@ def read_stored_shard(folder: str, names: Iterable[str]) -> StoredShard:
         meta = json.loads(read(f"{name}/zarr.json") or b"")
         if not fast_layout(meta):
             raise ValueError(f"{folder}: array {name!r} is not in the layout the factory writes")
-        arrays[name] = decode_array(meta, [read(f"{name}/{key}", missing_ok=True) for key in chunk_keys(meta)])
+        chunks = [read(f"{name}/{key}", missing_ok=True) for key in chunk_keys(meta)]
+        buffer = None
+        if scratch is not None:
+            size = (
+                int(np.prod(meta["chunk_grid"]["configuration"]["chunk_shape"])) * np.dtype(meta["data_type"]).itemsize
+            )
+            if name not in scratch or len(scratch[name]) < size:
+                scratch[name] = np.empty(size, dtype=np.uint8)
+            buffer = scratch[name]
+        arrays[name] = decode_array(meta, chunks, buffer)
     return StoredShard(folder, files, inodes, arrays)
 
 
@@ -112,13 +123,15 @@ def place_shard(shard: StoredShard, store: OutputStore, rel: str, links: bool = 
         return 0
     root = store.local_path(rel)
     linked = 0
-    made: set[str] = set()
+    # Every folder the files need, parents first: one mkdir each (``rel`` is new), no existence checks.
+    folders = {os.path.dirname(name) for name in shard.files}
+    for part in {"/".join(f.split("/")[: i + 1]) for f in folders if f for i in range(f.count("/") + 1)}:
+        folders.add(part)
+    os.makedirs(root)
+    for folder in sorted(f for f in folders if f):
+        os.mkdir(os.path.join(root, *folder.split("/")))
     for name, data in sorted(shard.files.items()):
         target = os.path.join(root, *name.split("/"))
-        folder = os.path.dirname(target)
-        if folder not in made:
-            os.makedirs(folder, exist_ok=True)
-            made.add(folder)
         if links and _link(os.path.join(shard.folder, *name.split("/")), target, shard.inodes[name]):
             linked += 1
             continue

@@ -442,7 +442,7 @@ def read_shard(store: OutputStore, shard_id: str, fmt: str) -> dict[str, np.ndar
 # The Zarr v3 arrays this module writes: regular chunks split along the first axis only, default "/" chunk
 # keys, little-endian bytes, then zstd or gzip or nothing.
 _FAST_CODECS = {("bytes",), ("bytes", "zstd"), ("bytes", "gzip")}
-_DECODERS = {"zstd": numcodecs.Zstd().decode, "gzip": numcodecs.GZip().decode}
+_DECODERS: dict[str, Callable[..., Any]] = {"zstd": numcodecs.Zstd().decode, "gzip": numcodecs.GZip().decode}
 
 
 def fast_layout(meta: dict[str, Any]) -> bool:
@@ -466,16 +466,23 @@ def chunk_keys(meta: dict[str, Any]) -> list[str]:
     return [f"c/{i}{tail}" for i in range(-(-meta["shape"][0] // rows))]
 
 
-def decode_array(meta: dict[str, Any], chunks: Sequence[bytes | None]) -> np.ndarray:
+def decode_array(meta: dict[str, Any], chunks: Sequence[bytes | None], scratch: np.ndarray | None = None) -> np.ndarray:
     """The array of a zarr.json in :func:`fast_layout` from its stored chunks (in :func:`chunk_keys` order; None
     for a chunk that is not stored, which reads as the fill value). Raises ValueError on damaged bytes. A
-    one-chunk array is a read-only view of the decoded bytes."""
+    one-chunk array is a read-only view of the decoded bytes: with ``scratch`` (a uint8 buffer of at least one
+    chunk's bytes) a view into it, valid until the buffer is reused. (Decoding into a buffer that is reused
+    lets zstd run in parallel on several threads: a new multi-megabyte output per call serialises them on page
+    faults and allocation, 1.3x on two threads against 1.8x.)"""
     codecs = tuple(c["name"] for c in meta["codecs"])
     chunk_shape = meta["chunk_grid"]["configuration"]["chunk_shape"]
     shape = meta["shape"]
     dtype = np.dtype(meta["data_type"]).newbyteorder("<")
     if len(chunks) == 1 and chunks[0] is not None:  # the usual shard: one chunk, decoded without a copy
-        raw = _DECODERS[codecs[1]](chunks[0]) if len(codecs) == 2 else chunks[0]
+        raw: Any = chunks[0]
+        if len(codecs) == 2:
+            size = int(np.prod(chunk_shape)) * dtype.itemsize
+            out = scratch[:size] if scratch is not None and codecs[1] == "zstd" and len(scratch) >= size else None
+            raw = _DECODERS[codecs[1]](raw, out) if out is not None else _DECODERS[codecs[1]](raw)
         return np.frombuffer(raw, dtype=dtype).reshape(chunk_shape)[: shape[0]]
     array = np.full(shape, meta["fill_value"], dtype=dtype)
     rows = chunk_shape[0]
