@@ -47,14 +47,20 @@ def test_training_presets_validate_and_follow_the_paper(jobs_dir: Path) -> None:
     from factory.presets import preset_names
     from factory.training.spec import default_train_spec, load_train_spec
 
-    assert preset_names("train") == ["gqcnn-2017", "gqcnn-quick"]
+    assert preset_names("train") == ["gqcnn-2017", "gqcnn-heldout", "gqcnn-quick"]
     assert "gqcnn-2017" not in preset_names()  # not offered as a job
-    result = CliRunner().invoke(cli, ["validate", "gqcnn-2017", "gqcnn-quick"])
+    result = CliRunner().invoke(cli, ["validate", "gqcnn-2017", "gqcnn-heldout", "gqcnn-quick"])
     assert result.exit_code == 0 and "training spec gqcnn-quick" in result.output, result.output
     paper = load_train_spec(jobs_dir / "gqcnn-2017.yaml")
     # The file writes the defaults out: it equals the default spec but for its name.
     assert paper.model_dump() == default_train_spec(name="gqcnn-2017").model_dump()
     assert (paper.batch_size, paper.epochs, paper.optimizer.momentum, paper.split) == (128, 5, 0.9, "image_wise")
+    # The held-out run is the paper's recipe without two families, evaluated and checkpointed more often on a CPU.
+    heldout = load_train_spec(jobs_dir / "gqcnn-heldout.yaml")
+    assert heldout.exclude_families == ("mug", "toy")
+    cpu_cadence = {"eval_every_epochs", "eval_max_datapoints", "normalization_max_datapoints", "checkpoint_every_steps"}
+    differ = {"name", "exclude_families", *cpu_cadence}
+    assert heldout.model_dump(exclude=differ) == paper.model_dump(exclude=differ)
 
 
 def test_preset_scales(jobs_dir: Path) -> None:
