@@ -7,6 +7,7 @@ any process can read a consistent snapshot while the job runs (`factory status`)
 from __future__ import annotations
 
 import time
+from collections.abc import Iterable
 from dataclasses import asdict, dataclass
 from typing import get_args
 
@@ -29,6 +30,12 @@ class Entry:
     datapoints: int | None = None
     positives: int | None = None
     reused: bool = False
+
+
+def made_now(shards: Iterable[Entry | LedgerEntry]) -> int:
+    """Datapoints of the committed shards among ``shards`` that the recording run made itself (not ``reused``):
+    a resume's rate is of these, not of the whole job."""
+    return sum(e.datapoints or 0 for e in shards if e.state == "done" and not e.reused)
 
 
 class Ledger:
@@ -54,6 +61,10 @@ class Ledger:
 
     def datapoints(self) -> int:
         return sum(e.datapoints or 0 for e in self.shards.values() if e.state == "done")
+
+    def datapoints_made(self) -> int:
+        """Datapoints of the shards this driver made (not kept from an earlier run): what its time produced."""
+        return made_now(self.shards.values())
 
     def positives(self) -> int:
         return sum(e.positives or 0 for e in self.shards.values() if e.state == "done")

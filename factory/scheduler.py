@@ -24,6 +24,7 @@ import signal
 import threading
 import time
 import uuid
+from collections import Counter
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
@@ -34,12 +35,14 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from factory.errors import Interrupted
 from factory.formats import JOB_FORMAT, write_record
 from factory.gripper_mesh import gripper_collision_mesh
+from factory.hashing import canonical_json
 from factory.job_output import JobMismatch, absolute_uri, job_record, plan_objects_json, read_job, read_plan
 from factory.layout import JOB_FILE, PLAN_FILE
 from factory.ledger import Entry, Ledger
 from factory.locking import DriverLock
 from factory.objects import ObjectSource
 from factory.plan import Plan, make_plan
+from factory.provenance import code_version
 from factory.ray_connect import RayUnavailable, connect_ray
 from factory.shards import clean_temporaries
 from factory.spec import JobSpec, spec_differences
@@ -179,6 +182,7 @@ class _Runner:
         self.queue_objects: list[str] = []
         self.queue_shards: list[str] = []
         self.shards_run = 0
+        self.kept_code: Counter[str] = Counter()  # code version (canonical JSON) → committed shards kept
         self.progress = Progress(
             TextColumn("[bold]{task.fields[phase]}"),
             BarColumn(),
@@ -199,6 +203,7 @@ class _Runner:
             if meta is not None:
                 entry.state, entry.reused = "done", True
                 entry.datapoints, entry.positives = meta.datapoints, meta.labels.positive
+                self.kept_code[canonical_json(meta.code_version)] += 1
             else:
                 entry.state = "planned"
                 self.queue_shards.append(shard)
@@ -311,7 +316,7 @@ class _Runner:
 
     def _describe(self) -> dict[str, Any]:
         o, s = self.ledger.counts(self.ledger.objects), self.ledger.counts(self.ledger.shards)
-        rate = self.ledger.datapoints() / max(time.time() - self.ledger.started, 1e-9)
+        rate = self.ledger.datapoints_made() / max(time.time() - self.ledger.started, 1e-9)  # of this run
         detail = (
             f"objects {o['done']}/{len(self.ledger.objects)} ({o['quarantined']} quarantined)  "
             f"shards failed {s['failed']} retrying {s['retrying']}  "
@@ -321,8 +326,26 @@ class _Runner:
         done = sum(o[k] for k in ("done", "failed", "quarantined")) + s["done"] + s["failed"]
         return {"total": total, "completed": done, "detail": detail}
 
+    def other_code(self) -> str | None:
+        """A note when committed shards kept by this run were made by other code than this run's (the config is
+        the same, or they would not be kept): their arrays are what that code made, and an audit of the merged
+        dataset reports more than one code version. None when every kept shard was made by this code."""
+        here = canonical_json(code_version())
+        others = {code: n for code, n in self.kept_code.items() if code != here}
+        if not others:
+            return None
+        listed = "; ".join(f"{n:,} by {code}" for code, n in sorted(others.items(), key=lambda kv: -kv[1])[:3])
+        return (
+            f"note: {sum(others.values()):,} committed shard(s) kept were made by other code ({listed}); this run "
+            f"is {here}. The config is the same, so they are kept; `factory audit` of a merge will list the code "
+            "versions, and `factory audit --reproduce K` regenerates K shards to compare them byte for byte."
+        )
+
     def run(self) -> None:
         self.scan()
+        note = self.other_code()
+        if note is not None:
+            self.progress.console.print(note, markup=False, highlight=False)
         self.ledger.flush(force=True)
         with self.progress:
             bar = self.progress.add_task("", phase=self.spec.name, detail="", total=1)
@@ -463,7 +486,7 @@ def run_job(
         datapoints=ledger.datapoints(),
         positives=ledger.positives(),
         seconds=time.time() - start,
-        datapoints_run=sum(e.datapoints or 0 for e in ledger.shards.values() if e.state == "done" and not e.reused),
+        datapoints_run=ledger.datapoints_made(),
         failed=failed,
         quarantined=quarantined,
     )

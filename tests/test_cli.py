@@ -99,3 +99,7 @@ def test_json_summaries_are_alone_on_stdout(tiny_job, tmp_path) -> None:
     job = shutil.copytree(tiny_job, tmp_path / "job")  # resume rewrites the ledger: not the shared fixture's
     resumed = invoke("resume", str(job))
     assert resumed["ok"] and resumed["shards_run"] == 0 and resumed["shards_reused"] == merged["shards"]
+    assert resumed["datapoints_run"] == 0  # everything kept: nothing made now
+    status = CliRunner().invoke(cli, ["status", str(job)])
+    assert f"datapoints {meta['num_datapoints']:,} (" in status.output
+    assert "the latest run made 0, 0/s" in status.output, status.output

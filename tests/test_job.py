@@ -497,3 +497,24 @@ def test_the_watchdog_times_attempts_from_their_start_and_survives_a_lost_start_
     # (not at 20 through the first attempt's late start). s4: timed from the restart seen at 33, late at 44.
     assert cancelled_at == {"r1": 20.0, "r2": 32.0, "r3": 32.0, "r4": 44.0}
     assert runner.ray.replies == []
+
+
+def test_resume_says_when_kept_shards_were_made_by_other_code(tiny_job, tmp_path) -> None:
+    import json
+    import shutil
+
+    from click.testing import CliRunner
+
+    from factory.cli import cli
+
+    job = shutil.copytree(tiny_job, tmp_path / "job")  # resume rewrites the ledger: not the shared fixture's
+    same = CliRunner().invoke(cli, ["resume", str(job), "--no-progress"])
+    assert same.exit_code == 0 and "made by other code" not in same.stderr, same.stderr
+    manifest = sorted((job / "manifests").glob("*.json"))[0]
+    record = json.loads(manifest.read_text())
+    record["code_version"] = {**record["code_version"], "git_commit": "0" * 40}  # as if made by another commit
+    manifest.write_text(json.dumps(record, indent=2, sort_keys=True) + "\n")
+    other = CliRunner().invoke(cli, ["resume", str(job), "--no-progress"])
+    assert other.exit_code == 0, other.output
+    assert "note: 1 committed shard(s) kept were made by other code" in other.stderr
+    assert "0" * 40 in other.stderr and "factory audit --reproduce K" in other.stderr

@@ -128,7 +128,7 @@ def status(uri: str, as_json: bool) -> None:
     """Show a job's progress from its ledger; works while the job runs."""
     from factory.formats import dump
     from factory.job_output import absolute_uri
-    from factory.ledger import read_ledger_record
+    from factory.ledger import made_now, read_ledger_record
     from factory.locking import lock_state
     from factory.storage import OutputStore
 
@@ -163,7 +163,11 @@ def status(uri: str, as_json: bool) -> None:
         listed = ", ".join(f"{v} {k}" for k, v in counts.items() if v)
         click.echo(f"{kind:<10} {sum(counts.values())}: {listed or 'none'}")
     frac = t.positives / max(t.datapoints, 1)
-    click.echo(f"datapoints {t.datapoints:,} ({frac:.1%} positive), {t.datapoints / max(elapsed, 1e-9):,.0f}/s")
+    made = made_now(ledger.shards.values())  # the rate is the latest run's: a resume keeps what was there
+    click.echo(
+        f"datapoints {t.datapoints:,} ({frac:.1%} positive); the latest run made {made:,}, "
+        f"{made / max(elapsed, 1e-9):,.0f}/s"
+    )
     if ledger.note:
         click.echo(f"note       {ledger.note}")
     for kind, entries in problems.items():
