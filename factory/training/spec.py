@@ -144,8 +144,9 @@ class TrainSpec(SpecSection):
         "channels-last, on oneDNN's AMX kernels (weights, momentum and checkpoints stay float32): the network's step "
         "ran 3-6x as many images/s as fp32 on this repository's 2-core AMX CPU, and the whole loop on an idle one "
         "415 images/s with num_workers 0 (320 with 2, whose processes take the cores the network needs; fp32 about "
-        "120: bench/bench_train.py --precision bf16); the same loss over 200 steps; the same weights bit for bit for a fixed thread count (verified), not across "
-        "thread counts or CPUs. A GPU always trains under bf16 autocast.",
+        "120: bench/bench_train.py --precision bf16); the same loss over 200 steps; the same weights bit for bit "
+        "for a fixed thread count (verified), not across thread counts or CPUs. A GPU always trains under bf16 "
+        "autocast.",
     )
 
     @model_validator(mode="after")
