@@ -135,28 +135,33 @@ def _checked(what: str, read: Callable[[], np.ndarray], want: str, digest: Calla
     return problems
 
 
-def _pieces(ds: Dataset, report: AuditReport) -> list[tuple[str, Callable[[], np.ndarray], str]] | None:
+def _pieces(ds: Dataset, report: AuditReport) -> list[tuple[str, Callable[[], np.ndarray], str]]:
     """What the checksum pass reads, as (what, read, expected digest): every block of ``block_rows`` rows of each
-    field checksums.json lists and, in the shard layout, every shard's array of every other field (against its
-    shard row's digest). None when checksums.json is missing or damaged (reported)."""
+    field checksums.json lists and, in the shard layout, every shard's array of every other field against its
+    shard row's digest (in dataset.json: checked even when checksums.json is missing or damaged, which is
+    reported)."""
+    sharded = [] if ds.layout == "concatenated" else [n for n in ds.fields if n not in RELABELLED]
+    pieces: list[tuple[str, Callable[[], np.ndarray], str]] = []
+    for row in ds.record.shards:
+        for name in sharded if row.count else ():
+            what = f"{ds.uri}: shard {row.shard_id} field {name!r}"
+            pieces.append((what, partial(ds.shard_rows, name, row), row.arrays.get(name, "(no digest recorded)")))
     try:
         recorded = ds.checksums()
     except DatasetError as exc:
         report.add("checksums", str(exc))
-        return None
+        return pieces
     if recorded is None:
         report.add("checksums", f"{CHECKSUMS_FILE} missing")
-        return None
+        return pieces
     if recorded.format_version != ds.record.format_version:
         report.add(
             "checksums",
             f"{CHECKSUMS_FILE} is format {recorded.format_version}, {DATASET_FILE} {ds.record.format_version}",
         )
-        return None
+        return pieces
     rows = recorded.block_rows
     expected_blocks = -(-ds.num_datapoints // rows)
-    pieces: list[tuple[str, Callable[[], np.ndarray], str]] = []
-    sharded = [] if ds.layout == "concatenated" else [n for n in ds.fields if n not in RELABELLED]
     for name in ds.fields:
         if name in sharded:
             continue
@@ -170,10 +175,6 @@ def _pieces(ds: Dataset, report: AuditReport) -> list[tuple[str, Callable[[], np
         for b in range(min(expected_blocks, len(want))):
             start, stop = b * rows, min((b + 1) * rows, ds.num_datapoints)
             pieces.append((f"{name!r} rows {start}–{stop}", partial(ds.read, name, start, stop), want[b]))
-    for row in ds.record.shards:
-        for name in sharded if row.count else ():
-            what = f"{ds.uri}: shard {row.shard_id} field {name!r}"
-            pieces.append((what, partial(ds.shard_rows, name, row), row.arrays.get(name, "(no digest recorded)")))
     return pieces
 
 
@@ -426,8 +427,7 @@ def _reproduce(ds: Dataset, k: int, seed: int, report: AuditReport) -> None:
 def _block_count(ds: Dataset) -> int:
     """Pieces the checksum pass reads (for the progress bar): 0 where checksums.json is missing or damaged, which
     the pass itself reports."""
-    pieces = _pieces(ds, AuditReport(ds.uri))
-    return len(pieces) if pieces else 0
+    return len(_pieces(ds, AuditReport(ds.uri)))
 
 
 def audit_dataset(root: DatasetLocation, reproduce: int = 0, seed: int = 0, progress: bool = False) -> AuditReport:

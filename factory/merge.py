@@ -514,7 +514,10 @@ def _place_data(
         if not hasattr(local, "scratch"):
             local.scratch = {}
         stored = _stored_verified(store, m, local.scratch)
-        place_shard(stored, builder.store, f"{ZARR_DATA}/{shard_folder(m.shard_id)}", links)
+        try:
+            place_shard(stored, builder.store, f"{ZARR_DATA}/{shard_folder(m.shard_id)}", links)
+        except ValueError as exc:  # a shard file replaced between its verification and its link
+            raise MergeError(f"{store.url(shard_path(m.shard_id, 'zarr'))}: {exc}; merge again") from None
         return stored.arrays["obj_labels"].copy(), stored.arrays["image_labels"].copy()  # the buffers are reused
 
     blocks = _Blocks(

@@ -123,12 +123,11 @@ def place_shard(shard: StoredShard, store: OutputStore, rel: str, links: bool = 
         return 0
     root = store.local_path(rel)
     linked = 0
-    # Every folder the files need, parents first: one mkdir each (``rel`` is new), no existence checks.
-    folders = {os.path.dirname(name) for name in shard.files}
-    for part in {"/".join(f.split("/")[: i + 1]) for f in folders if f for i in range(f.count("/") + 1)}:
-        folders.add(part)
+    # Every folder the files need, parents first (sorted: a parent is a prefix): one mkdir each, no existence
+    # checks (``rel`` is new).
+    folders = {name.rsplit("/", k)[0] for name in shard.files for k in range(1, name.count("/") + 1)}
     os.makedirs(root)
-    for folder in sorted(f for f in folders if f):
+    for folder in sorted(folders):
         os.mkdir(os.path.join(root, *folder.split("/")))
     for name, data in sorted(shard.files.items()):
         target = os.path.join(root, *name.split("/"))

@@ -145,3 +145,41 @@ def test_a_shard_layout_record_needs_format_3_and_zarr(tiny_dataset, tmp_path) -
     for folder, said in ((older, "format 2, zarr"), (hdf5, "format 3, hdf5")):
         with pytest.raises(DatasetError, match=rf"layout 'shards' needs format_version 3 .*\(this one: {said}\)"):
             open_dataset(folder)
+
+
+def test_shards_are_verified_even_without_checksums_json(tiny_dataset, tmp_path) -> None:
+    """The shard digests are in dataset.json: a missing checksums.json is reported, and a damaged shard still is."""
+    ds_dir = tmp_path / "ds"
+    shutil.copytree(tiny_dataset, ds_dir)
+    (ds_dir / "checksums.json").unlink()
+    row = next(r for r in open_dataset(ds_dir).record.shards if r.count)
+    chunk = next(
+        p for p in _files(ds_dir / "data.zarr" / "shards" / row.shard_id / "hand_poses") if p.name != "zarr.json"
+    )
+    data = bytearray(chunk.read_bytes())
+    data[len(data) // 2] ^= 0x01
+    chunk.write_bytes(bytes(data))
+    problems = audit_dataset(ds_dir).checks["checksums"]
+    assert "checksums.json missing" in " ".join(problems)
+    assert [p for p in problems if row.shard_id in p and "'hand_poses'" in p], problems
+
+
+def test_a_shard_replaced_during_the_merge_is_refused_naming_it(tiny_job, tmp_path, monkeypatch) -> None:
+    import factory.shard_layout as layout
+
+    real_link = os.link
+    replaced = []
+
+    def replace_then_link(src, dst, *args, **kwargs):  # another writer renames a new file over the source first
+        if "/data.zarr/shards/" in str(dst) and not replaced:
+            fresh = f"{src}.new"
+            Path(fresh).write_bytes(Path(src).read_bytes())
+            os.replace(fresh, src)
+            replaced.append(src)
+        return real_link(src, dst, *args, **kwargs)
+
+    job = Path(shutil.copytree(tiny_job, tmp_path / "job"))
+    monkeypatch.setattr(layout.os, "link", replace_then_link)
+    with pytest.raises(MergeError, match=r"shards/\S+\.zarr: .* was replaced while the merge read it; merge again"):
+        merge_job(str(job), tmp_path / "ds", progress=False)
+    assert replaced and not (tmp_path / "ds").exists()
