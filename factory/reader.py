@@ -297,6 +297,11 @@ class ChunkShuffleSampler(Sampler[int]):
     from ``(seed, epoch)``; call :meth:`set_epoch` before each epoch (as with ``DistributedSampler``) to get a new
     order. The same (seed, epoch) always gives the same order. ``shuffle=False`` gives the items in storage order.
 
+    ``mix_chunks`` > 1 shuffles the items of each run of that many consecutive chunks (in the shuffled chunk order)
+    together, a shuffle buffer: rows are stored in generation order (object, stable pose, image), so with 1 every
+    stretch of a chunk's items (every batch) is a few images of one object, and with k a batch mixes about k chunks.
+    A reader then needs about 2k chunks in memory to decode each chunk once. 1 gives the order of earlier versions.
+
     ``data_source`` is a :class:`GraspDataset` or, for other datasets, the chunk number of each item.
 
     Distributed training (``num_replicas`` > 1): every rank computes the same epoch order and takes a contiguous
@@ -315,6 +320,7 @@ class ChunkShuffleSampler(Sampler[int]):
         num_replicas: int | None = None,
         rank: int | None = None,
         drop_last: bool = False,
+        mix_chunks: int = 1,
     ) -> None:
         ids = data_source.chunk_ids if hasattr(data_source, "chunk_ids") else data_source
         self.chunk_ids = np.asarray(ids, dtype=np.int64)
@@ -326,7 +332,10 @@ class ChunkShuffleSampler(Sampler[int]):
             raise ValueError(f"need num_replicas >= 1 and 0 <= rank < num_replicas (got {num_replicas}, {rank})")
         if int(seed) < 0:
             raise ValueError(f"seed must be >= 0, got {seed}")
+        if int(mix_chunks) < 1:
+            raise ValueError(f"mix_chunks must be >= 1, got {mix_chunks}")
         self.shuffle, self.seed, self.drop_last = bool(shuffle), int(seed), bool(drop_last)
+        self.mix_chunks = int(mix_chunks)
         self.num_replicas, self.rank = num_replicas, rank
         self.epoch = 0
         _, self._chunk_of = np.unique(self.chunk_ids, return_inverse=True)  # dense chunk number of each item
@@ -345,9 +354,9 @@ class ChunkShuffleSampler(Sampler[int]):
         if not self.shuffle:
             return np.argsort(self._chunk_of, kind="stable")
         rng = np.random.default_rng([self.seed, self.epoch])
-        chunk_rank = rng.permutation(self._num_chunks)
-        # Sort by (shuffled chunk rank, random key): chunks in random order, items shuffled within each chunk.
-        return np.lexsort((rng.random(n), chunk_rank[self._chunk_of]))
+        window = rng.permutation(self._num_chunks) // self.mix_chunks
+        # Sort by (window of the shuffled chunk order, random key): windows in random order, items shuffled within.
+        return np.lexsort((rng.random(n), window[self._chunk_of]))
 
     def order(self) -> np.ndarray:
         """This rank's items for the current epoch, in order (int64 positions)."""
@@ -469,17 +478,21 @@ def make_train_loader(
     num_replicas: int | None = None,
     rank: int | None = None,
     group: int | None = None,
+    mix_chunks: int = 1,
     **loader_kw: Any,
 ) -> DataLoader:
     """A DataLoader for training over ``dataset`` that yields LISTS of batches (flatten them with
     :func:`iter_batches`): :class:`TrainBatchSampler` order, each batch through ``dataset.transform``.
 
-    ``group`` defaults to the number of batches in about one chunk, ``ceil(chunk / batch_size)``. Call
+    ``mix_chunks`` is the :class:`ChunkShuffleSampler`'s shuffle window; ``dataset.cache_chunks`` is raised to two
+    windows, so that each chunk is decoded about once. ``group`` defaults to the number of batches in about one
+    window, ``ceil(mix_chunks · chunk / batch_size)``, so that one worker gathers a window. Call
     ``loader.sampler.set_epoch(epoch, start)`` before each epoch. Workers are spawned and persistent as in
     :func:`make_loader`. The batches, and so training, are the same whatever ``num_workers``.
     """
-    sampler = ChunkShuffleSampler(dataset, shuffle, seed, num_replicas, rank, drop_last)
-    group = max(1, math.ceil(dataset.chunk / batch_size)) if group is None else group
+    sampler = ChunkShuffleSampler(dataset, shuffle, seed, num_replicas, rank, drop_last, mix_chunks)
+    dataset.cache_chunks = max(dataset.cache_chunks, 2 * sampler.mix_chunks)
+    group = max(1, math.ceil(sampler.mix_chunks * dataset.chunk / batch_size)) if group is None else group
     batches = TrainBatchSampler(sampler, batch_size, drop_last, group)
     _spawn_workers(num_workers, loader_kw)
     return DataLoader(dataset, sampler=batches, batch_size=None, num_workers=num_workers, **loader_kw)
@@ -528,6 +541,7 @@ def make_loader(
     pose_column: int | Sequence[int] = 2,
     cache_chunks: int = 2,
     cache_dir: str | Path | None = None,
+    mix_chunks: int = 1,
     **loader_kw: Any,
 ) -> DataLoader:
     """A DataLoader over ``part`` of ``split``: chunk-shuffled, chunk-local batches, spawned persistent workers.
@@ -538,7 +552,8 @@ def make_loader(
     order; ``len(loader)`` is the number of batches. ``num_replicas``/``rank`` give this rank's share for distributed
     training (padded, or dropped with ``drop_last``: see :class:`ChunkShuffleSampler`). Other keyword arguments go to
     ``DataLoader`` (pin_memory, prefetch_factor, timeout, …). ``cache_dir``: a remote dataset's local chunk cache
-    (:class:`GraspDataset`).
+    (:class:`GraspDataset`). ``mix_chunks``: the shuffle window in chunks (:class:`ChunkShuffleSampler`; the cache
+    is raised to two windows).
 
     Workers are started with ``spawn``, never ``fork``: zarr 3 runs its I/O on an asyncio event loop in a background
     thread, and a forked child inherits the loop object but not the thread, so its reads can hang; h5py/HDF5 state
@@ -547,9 +562,10 @@ def make_loader(
     torch), so the workers are persistent: started once, kept across epochs (the sampler runs in this process, so
     ``set_epoch`` still takes effect).
     """
+    cache_chunks = max(cache_chunks, 2 * mix_chunks)
     dataset = GraspDataset(dataset_dir, split, part, fields, threshold, pose_column, cache_chunks, cache_dir=cache_dir)
     sampler = ChunkShuffleSampler(
-        dataset, part == "train" if shuffle is None else shuffle, seed, num_replicas, rank, drop_last
+        dataset, part == "train" if shuffle is None else shuffle, seed, num_replicas, rank, drop_last, mix_chunks
     )
     # Batches and workers. A map-style DataLoader hands batch k to worker k % num_workers (round-robin, in order).
     # Cutting the chunk-grouped order into consecutive batches keeps every batch within one or two chunks, but dealt

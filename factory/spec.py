@@ -707,10 +707,13 @@ def _construct_mapping(loader: _UniqueKeySafeLoader, node: yaml.MappingNode, dee
 
 
 _UniqueKeySafeLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_mapping)
-# PyYAML follows YAML 1.1, where a float needs a dot: `1e-10` would be the string '1e-10' (and refused by the strict
-# number fields). Read exponent forms without a dot as floats too, as YAML 1.2 and JSON do.
+# PyYAML follows YAML 1.1, where a float with an exponent needs a dot and a signed exponent: `1e-10` and `1.0e9`
+# would be strings (and refused by the strict number fields). Read every exponent form as a float, as YAML 1.2 and
+# JSON do.
 _UniqueKeySafeLoader.add_implicit_resolver(
-    "tag:yaml.org,2002:float", re.compile(r"^[-+]?[0-9][0-9_]*[eE][-+]?[0-9]+$"), list("-+0123456789")
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)[eE][-+]?[0-9]+$"),
+    list("-+0123456789."),
 )
 
 

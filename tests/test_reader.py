@@ -197,6 +197,51 @@ def test_epoch_orders(synthetic):
     assert len({int(chunks[i]) for i in starts}) > 1  # the chunk order changes between epochs
 
 
+def test_mixed_chunks_are_shuffled_together_in_windows(synthetic):
+    root, _ = synthetic
+    ds = GraspDataset(root)
+    chunks = ds.chunk_ids  # 2,500 rows: chunks of 1000, 1000 and 500
+
+    def order(mix, seed=0):
+        return ChunkShuffleSampler(ds, seed=seed, mix_chunks=mix).order()
+
+    plain = order(1)
+    assert np.array_equal(plain, ChunkShuffleSampler(ds, seed=0).order())  # 1 is the order of earlier versions
+    for mix in (2, 3, 50):
+        o = order(mix)
+        assert sorted(o.tolist()) == list(range(len(ds))) and np.array_equal(o, order(mix))
+        assert not np.array_equal(o, order(mix, seed=1))
+    # Two-chunk windows: the chunk that comes first in the shuffled order shares its window with the next, the last
+    # is alone; inside the window the two chunks' items are interleaved.
+    o = order(2)
+    first = chunks[o[0]]
+    rest = [c for c in np.unique(chunks) if c != first]
+    sizes = {c: int(np.count_nonzero(chunks == c)) for c in np.unique(chunks)}
+    for pair in ([first, rest[0]], [first, rest[1]]):
+        n = sizes[pair[0]] + sizes[pair[1]]
+        if set(chunks[o[:n]].tolist()) == set(pair):
+            break
+    else:
+        raise AssertionError("the first window is not two whole chunks")
+    assert np.count_nonzero(np.diff(chunks[o[:n]])) > 100  # interleaved, not one chunk after the other
+    assert len(set(chunks[o[n:]].tolist())) == 1
+    # One window over all: any 100 consecutive items touch every chunk.
+    assert len(set(chunks[order(3)[:100]].tolist())) == 3
+    with pytest.raises(ValueError, match="mix_chunks"):
+        ChunkShuffleSampler(ds, mix_chunks=0)
+    # The loader keeps two windows decoded (here all three chunks, so over two epochs each is decoded once), and
+    # every batch mixes the chunks; with windows of one chunk the cache is the caller's and the batches do not mix.
+    loader = make_loader(root, batch_size=100, num_workers=0, mix_chunks=3)
+    for e in range(2):
+        set_epoch(loader, e)
+        for batch in loader:
+            assert len(np.unique(batch["index"].numpy() // 1000)) == 3
+    assert loader.dataset.cache_chunks == 6 and loader.dataset.chunk_loads == 3
+    loader = make_loader(root, batch_size=100, num_workers=0)
+    assert loader.dataset.cache_chunks == 2
+    assert max(len(np.unique(b["index"].numpy() // 1000)) for b in loader) == 2
+
+
 def test_batches_give_each_worker_a_contiguous_stretch(synthetic):
     root, _ = synthetic
     ds = GraspDataset(root)

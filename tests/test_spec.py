@@ -327,6 +327,10 @@ def test_validate_refuses_what_run_would_refuse(tmp_path: Path) -> None:
 def test_exponent_floats_without_a_dot_are_numbers(tmp_path: Path) -> None:
     spec = load_spec(_write(tmp_path, "name: j\nseed: 1\nquality: {wrench_regularizer: 1e-10, torque_scaling: 1E3}\n"))
     assert spec.quality.wrench_regularizer == 1e-10 and spec.quality.torque_scaling == 1000.0
+    # With a dot but an unsigned exponent (YAML 1.1 wants `1.0e+9`), and with no digit before the dot.
+    text = "name: j\nseed: 1\nnoise: {gamma_shape: 1.0e9, gamma_scale: .5E-9}\n"
+    spec = load_spec(_write(tmp_path, text))
+    assert spec.noise.gamma_shape == 1.0e9 and spec.noise.gamma_scale == 0.5e-9
     # A spec written as JSON (json.dumps writes 1e-10) reads back as itself.
     full = parse_spec({"name": "j", "seed": 1})
     assert load_spec(_write(tmp_path, json.dumps(full.model_dump(mode="json")))) == full

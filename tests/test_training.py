@@ -137,6 +137,15 @@ def test_resume_refuses_another_spec_or_dataset(separable_dataset, tmp_path):
     (other / DATASET_FILE).write_text(json.dumps(meta))
     with pytest.raises(rf.RunError, match="edited"):
         train(other, run, quick(max_steps=2), resume=True, progress=False)
+    # A run recorded before mix_chunks existed batched one chunk at a time: resuming it needs mix_chunks 1, and
+    # the record then says so.
+    record = json.loads((run / "train.json").read_text())
+    del record["spec"]["mix_chunks"]
+    (run / "train.json").write_text(json.dumps(record))
+    with pytest.raises(rf.RunError, match=r"mix_chunks: 1 → 32"):
+        train(separable_dataset, run, quick(max_steps=2), resume=True, progress=False)
+    assert train(separable_dataset, run, quick(max_steps=2, mix_chunks=1), resume=True, progress=False).steps == 2
+    assert json.loads((run / "train.json").read_text())["spec"]["mix_chunks"] == 1
 
 
 def test_empty_or_single_class_splits_are_refused(separable_dataset, tmp_path):

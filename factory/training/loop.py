@@ -125,6 +125,8 @@ RESUME_MUTABLE = ("epochs", "max_steps", "num_workers", "eval_batch_size", "chec
 def _check_resume(run: Path, spec: TrainSpec, ds: Dataset, write: bool) -> dict[str, Any]:
     record = rf.read_record(run)
     stored = parse_train_spec(record["spec"], str(run / rf.TRAIN_FILE)).model_dump(mode="json")
+    if "mix_chunks" not in record["spec"]:
+        stored["mix_chunks"] = 1  # a run from before the field batched one chunk at a time
     given = spec.model_dump(mode="json")
     diffs = spec_differences(
         {**stored, **{k: None for k in RESUME_MUTABLE}}, {**given, **{k: None for k in RESUME_MUTABLE}}
@@ -136,7 +138,7 @@ def _check_resume(run: Path, spec: TrainSpec, ds: Dataset, write: bool) -> dict[
             f"{run}: trained on dataset version {record['dataset'].get('version_id')}, "
             f"but {ds.uri} is version {ds.version}"
         )
-    if given != stored:
+    if given != record["spec"]:  # a changed mutable field, or a field the stored record predates
         record = {**record, "spec": given}
         if write:
             rf.write_record(run, record)
@@ -288,6 +290,7 @@ def train(
             derive_seed(spec.seed, "order"),
             num_replicas=world.size,
             rank=world.rank,
+            mix_chunks=spec.mix_chunks,
             pin_memory=dev.type == "cuda",
         )
         sampler = loader.sampler  # the TrainBatchSampler (batch_size=None: the DataLoader sees it as its sampler)

@@ -18,6 +18,8 @@ from factory.dataset import SPLIT_NAMES
 from factory.spec import NoiseSpec, SpecError, SpecSection, describe_errors, read_yaml
 
 KIND = "train"
+# Chunks shuffled together into batches (TrainSpec.mix_chunks): a batch of 128 then holds rows of ~32 chunks.
+MIX_CHUNKS = 32
 SplitName = Literal["image_wise", "stable_pose_wise", "object_wise"]
 assert set(get_args(SplitName)) == set(SPLIT_NAMES)  # noqa: S101 - a definition check, not input validation
 
@@ -106,6 +108,18 @@ class TrainSpec(SpecSection):
         None, ge=1, description="Stop after this many optimiser steps in all (null: after `epochs`)."
     )
     batch_size: StrictInt = Field(128, ge=1, le=65_536, description="Training batch (RSS and the seed: 128; gqcnn 64).")
+    mix_chunks: StrictInt = Field(
+        MIX_CHUNKS,
+        ge=1,
+        le=4096,
+        description="Training rows of this many chunks (of storage.chunk rows) are shuffled together before they are "
+        "cut into batches, a shuffle buffer. Rows are stored in generation order (object, stable pose, image), as "
+        "Dex-Net wrote its files, and gqcnn fills a batch from one random file (dexnet2-facts.md §6.3), so with 1 "
+        "every batch is a few images of one object: on the 1,500-object dexnet2 dataset the network then chased each "
+        "batch's positive rate and, after 384k images, ranked grasps no better than chance (ROC AUC 0.51). Whether "
+        "Dex-Net's released dataset was shuffled is unknown (autolab_core ships a shuffle tool). Our choice; costs "
+        "about 2 × mix_chunks decoded chunks of memory per loader process (~4 MB each at 32×32).",
+    )
     eval_batch_size: StrictInt = Field(
         256,
         ge=1,
