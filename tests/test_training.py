@@ -236,19 +236,37 @@ def test_cli_train_and_evaluate(trained, separable_dataset, tmp_path):
         cli, ["evaluate", str(trained[0]), str(separable_dataset), "--split", "object_wise", "--json"]
     )
     assert result.exit_code == 0, result.output
-    report = json.loads(result.output)
+    report = json.loads(result.stdout)  # the progress bar goes to stderr
     assert report["split"] == "object_wise" and report["same_dataset"]
     m = report["metrics"]
     assert m["count"] == len(Dataset(separable_dataset).split("object_wise")[1])
     assert set(m) >= {"accuracy", "auc", "precision", "recall", "baseline_accuracy", "confusion"}
     assert set(report["per_family"]) == {"pit", "bump"}
     assert sum(f["count"] for f in report["per_family"].values()) == m["count"]
+    assert report["precision"] == "fp32"  # the run's own
+    args = ["evaluate", str(trained[0]), str(separable_dataset), "--split", "object_wise", "--no-progress", "--json"]
+    result = runner.invoke(cli, [*args, "--precision", "bf16"])
+    assert result.exit_code == 0, result.output
+    bf16 = json.loads(result.stdout)
+    assert bf16["precision"] == "bf16" and bf16["metrics"]["count"] == m["count"]
+    assert abs(bf16["metrics"]["auc"] - m["auc"]) < 0.02
     text = runner.invoke(cli, ["evaluate", str(trained[0]), str(separable_dataset), "--part", "all"])
     assert text.exit_code == 0 and "ROC AUC" in text.output and "1,200 datapoints" in text.output
     bad = runner.invoke(cli, ["train", str(separable_dataset), "--out", str(run), "--epochs", "0"])
     assert bad.exit_code == EXIT_BAD_INPUT and "epochs" in bad.output
     missing = runner.invoke(cli, ["evaluate", str(tmp_path / "nowhere"), str(separable_dataset)])
     assert missing.exit_code == EXIT_NOT_FOUND and "train.json" in missing.output
+
+
+def test_evaluations_show_progress_in_a_log(separable_dataset, tmp_path, monkeypatch, capsys):
+    import factory.training.loop as loop
+
+    monkeypatch.setattr(loop, "LOG_EVERY_S", 1e-9)  # a line at every batch
+    train(separable_dataset, tmp_path / "run", quick(max_steps=2, eval_batch_size=64), progress=True)
+    err = capsys.readouterr().err
+    assert "step 1/2" in err and "step 2/2" in err
+    val = len(Dataset(separable_dataset).split("image_wise")[1])
+    assert f"evaluate step 2: {val:,}/{val:,} validation datapoints" in err
 
 
 def test_trains_on_an_imported_gqcnn_folder_and_evaluates_across_datasets(tiny_dataset, trained, tmp_path):

@@ -130,10 +130,28 @@ def train(dataset, out, config, split, epochs, max_steps, device, resume, addres
 )
 @click.option("--checkpoint", type=click.Choice(["best", "last"]), default="best", show_default=True)
 @click.option("--device", type=DEVICE, default="cpu", show_default=True)
+@click.option(
+    "--precision",
+    type=click.Choice(["run", "fp32", "bf16"]),
+    default="run",
+    show_default=True,
+    help="Network arithmetic: run is the run's training precision (as its own evaluations); bf16 on a CPU with AMX "
+    "runs several times as fast as fp32.",
+)
+@click.option("--no-progress", is_flag=True, help="Do not show the progress bar.")
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
-def evaluate(run, dataset, split, part, checkpoint, device, as_json) -> None:
+def evaluate(run, dataset, split, part, checkpoint, device, precision, no_progress, as_json) -> None:
     """Evaluate a trained RUN on a DATASET: accuracy, ROC AUC, precision, recall, baseline, confusion, per family."""
     from factory.training.evaluate import evaluate_run, format_evaluation
 
-    result = evaluate_run(run, dataset, split, part, checkpoint, device)
+    result = evaluate_run(
+        run,
+        dataset,
+        split,
+        part,
+        checkpoint,
+        device,
+        precision=None if precision == "run" else precision,
+        progress=not no_progress,
+    )
     click.echo(json.dumps(result, indent=2, sort_keys=True) if as_json else format_evaluation(result))

@@ -7,6 +7,8 @@ from typing import Any
 
 import numpy as np
 import torch
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
 from factory.dataset import Dataset, default_cache_dir
 from factory.job_output import absolute_uri
@@ -46,12 +48,16 @@ def evaluate_run(
     checkpoint: str = "best",
     device: str = "cpu",
     batch_size: int = 256,
+    precision: str | None = None,
+    progress: bool = False,
 ) -> dict[str, Any]:
     """Metrics of RUN's ``checkpoint`` ('best' or 'last') on ``part`` of ``split`` of a dataset.
 
     ``split`` defaults to the run's own; ``part`` 'all' takes both parts (a dataset of objects never seen in
-    training, e.g. other families). Returns the overall metrics (accuracy, ROC AUC, precision, recall, majority
-    baseline, confusion matrix), per family where the dataset records families, and what was evaluated.
+    training, e.g. other families). ``precision`` 'fp32' or 'bf16' (:func:`factory.training.loop.autocast_for`),
+    None: the run's training precision, as its own evaluations. ``progress`` shows a bar on stderr (on a CPU a
+    dataset of millions takes many minutes). Returns the overall metrics (accuracy, ROC AUC, precision, recall,
+    majority baseline, confusion matrix), per family where the dataset records families, and what was evaluated.
     """
     if part not in PARTS:
         raise rf.RunError(f"part must be one of {PARTS}, not {part!r}")
@@ -60,15 +66,24 @@ def evaluate_run(
     ds = Dataset(dataset_dir, cache_dir=default_cache_dir())
     split = split or record["spec"]["split"]
     load_split(ds, split, require_train=part == "train")
+    precision = precision or record["spec"].get("precision", "fp32")
     labels, probs, indices = [], [], []
-    for name in ("train", "val") if part == "all" else (part,):
-        data = GraspDataset(ds.uri, split, name)
-        if not len(data):
-            continue
-        lab, prob, _ = predict(model, data, np.arange(len(data)), batch_size, dev)
-        labels.append(lab)
-        probs.append(prob)
-        indices.append(data.indices)
+    parts = [GraspDataset(ds.uri, split, name) for name in (("train", "val") if part == "all" else (part,))]
+    columns = (TextColumn("evaluate"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
+    with Progress(*columns, disable=not progress, console=Console(stderr=True)) as bar:
+        task = bar.add_task("", total=sum(len(d) for d in parts))
+        for data in parts:
+            if not len(data):
+                continue
+            first = bar.tasks[0].completed
+
+            def on_batch(done: int, first: float = first) -> None:
+                bar.update(task, completed=first + done)
+
+            lab, prob, _ = predict(model, data, np.arange(len(data)), batch_size, dev, precision, on_batch)
+            labels.append(lab)
+            probs.append(prob)
+            indices.append(data.indices)
     labels_all, probs_all, rows = np.concatenate(labels), np.concatenate(probs), np.concatenate(indices)
     result: dict[str, Any] = {
         "run": str(run.resolve()),
@@ -80,6 +95,7 @@ def evaluate_run(
         "same_dataset": ds.version == record["dataset"]["version_id"],
         "split": split,
         "part": part,
+        "precision": precision,
         "metrics": classification_metrics(labels_all, probs_all),
         "per_family": None,
     }
@@ -102,7 +118,8 @@ def format_evaluation(result: dict[str, Any]) -> str:
     c = m["confusion"]
     auc = "–" if m["auc"] is None else f"{m['auc']:.3f}"
     lines = [
-        f"run        {result['run']} ({result['checkpoint']}, step {result['checkpoint_step']})",
+        f"run        {result['run']} ({result['checkpoint']}, step {result['checkpoint_step']}, "
+        f"{result.get('precision', 'fp32')})",
         f"dataset    {result['dataset']} version {result['dataset_version']}"
         + ("" if result["same_dataset"] else f" (trained on {result['trained_on']})"),
         f"split      {result['split']}, part {result['part']}: {m['count']:,} datapoints, "

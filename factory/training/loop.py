@@ -146,20 +146,29 @@ def _check_resume(run: Path, spec: TrainSpec, ds: Dataset, write: bool) -> dict[
 
 
 def predict(
-    model: torch.nn.Module, dataset: GraspDataset, positions: np.ndarray, batch_size: int, device: torch.device
+    model: torch.nn.Module,
+    dataset: GraspDataset,
+    positions: np.ndarray,
+    batch_size: int,
+    device: torch.device,
+    precision: str = "fp32",
+    on_batch: Callable[[int], None] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, float]:
     """Labels (n,) int64 and p(robust) (n,) float64 of items ``positions`` of ``dataset``, and the summed
-    cross-entropy (nats). Inputs are the stored images, without noise or symmetries."""
+    cross-entropy (nats). Inputs are the stored images, without noise or symmetries; arithmetic as
+    :func:`autocast_for` with ``precision``. ``on_batch(done)`` is called after each batch with the items done."""
     model.eval()
     labels, probs, loss = [], [], 0.0
-    with torch.no_grad(), autocast_for(device):
+    with torch.no_grad(), autocast_for(device, precision):
         for i in range(0, len(positions), batch_size):
             batch = dataset.batch(positions[i : i + batch_size])
-            image, pose = _inputs(batch, device, channels_last_for(device))
+            image, pose = _inputs(batch, device, channels_last_for(device, precision))
             logits = model(image, pose).float()
             loss += float(F.cross_entropy(logits, batch["label"].to(device), reduction="sum"))
             probs.append(torch.softmax(logits, 1)[:, 1].double().cpu().numpy())
             labels.append(batch["label"].numpy())
+            if on_batch is not None:
+                on_batch(min(i + batch_size, len(positions)))
     if not probs:
         return np.zeros(0, np.int64), np.zeros(0), 0.0
     return np.concatenate(labels), np.concatenate(probs), loss
@@ -188,10 +197,17 @@ def autocast_for(device: torch.device, precision: str = "fp32") -> contextlib.Ab
 
 
 def evaluate_model(
-    model: torch.nn.Module, dataset: GraspDataset, positions: np.ndarray, batch_size: int, device: torch.device
+    model: torch.nn.Module,
+    dataset: GraspDataset,
+    positions: np.ndarray,
+    batch_size: int,
+    device: torch.device,
+    precision: str = "fp32",
+    on_batch: Callable[[int], None] | None = None,
 ) -> tuple[dict[str, Any], np.ndarray, np.ndarray]:
-    """Metrics of ``model`` on items ``positions`` of ``dataset``; also the labels and probabilities."""
-    labels, probs, loss = predict(model, dataset, positions, batch_size, device)
+    """Metrics of ``model`` on items ``positions`` of ``dataset`` (:func:`predict`); also the labels and
+    probabilities."""
+    labels, probs, loss = predict(model, dataset, positions, batch_size, device, precision, on_batch)
     metrics = classification_metrics(labels, probs)
     metrics["loss"] = loss / len(positions)
     return metrics, labels, probs
@@ -199,10 +215,10 @@ def evaluate_model(
 
 def _progress(enabled: bool) -> Progress:
     return Progress(
-        TextColumn("[bold]train[/bold] epoch {task.fields[epoch]}"),
+        TextColumn("{task.description}"),
         BarColumn(),
         MofNCompleteColumn(),
-        TextColumn("loss {task.fields[loss]:.4f}  {task.fields[rate]:,.0f} img/s"),
+        TextColumn("{task.fields[info]}"),
         TimeRemainingColumn(),
         disable=not enabled,
         console=Console(stderr=True),
@@ -311,16 +327,39 @@ def train(
 
         overhead_seconds = 0.0  # evaluations, checkpoints and plots: left out of the training rate
 
-        def evaluate(final: bool) -> tuple[dict[str, Any], np.ndarray, np.ndarray]:
+        def evaluate(final: bool, bar: Progress, log_every: float) -> tuple[dict[str, Any], np.ndarray, np.ndarray]:
             """The metrics, labels (n,) and robust probabilities (n,) on the validation part (a subset unless
-            ``final``)."""
+            ``final``), in the run's precision, with its own line on ``bar`` (and a plain line every ``log_every``
+            seconds when that is not 0: the final evaluation of a large dataset takes minutes on a CPU)."""
             positions = val_positions
             if not final and spec.eval_max_datapoints is not None:
                 # Chunks drawn for this step alone, so that a resumed run evaluates on the same subsets.
                 rng = rng_for(spec.seed, "eval-subset", str(state["step"]))
                 chosen = sample_chunks(val_set.indices, ds.chunk, spec.eval_max_datapoints, rng)
                 positions = np.flatnonzero(np.isin(val_set.indices, chosen))
-            metrics, labels, probs = evaluate_model(model, val_set, positions, spec.eval_batch_size, dev)
+            what = f"[bold]evaluate[/bold] step {state['step']:,}"
+            task = bar.add_task(what, total=len(positions), info="")
+            begun = time.perf_counter()
+            next_log = begun + log_every
+
+            def on_batch(done: int) -> None:
+                nonlocal next_log
+                rate = done / max(time.perf_counter() - begun, 1e-9)
+                bar.update(task, completed=done, info=f"{rate:,.0f} datapoints/s")
+                if log_every and time.perf_counter() >= next_log:
+                    next_log = time.perf_counter() + log_every
+                    bar.console.print(
+                        f"evaluate step {state['step']:,}: {done:,}/{len(positions):,} validation datapoints  "
+                        f"{rate:,.0f}/s",
+                        highlight=False,
+                    )
+
+            try:
+                metrics, labels, probs = evaluate_model(
+                    model, val_set, positions, spec.eval_batch_size, dev, spec.precision, on_batch
+                )
+            finally:
+                bar.remove_task(task)
             model.train()
             return metrics, labels, probs
 
@@ -328,9 +367,8 @@ def train(
         step_at_start = state["step"]
         model.train()
         with _progress(progress and world.main) as bar:
-            task = bar.add_task(
-                "train", total=total, completed=state["step"], epoch=state["epoch"] + 1, loss=0.0, rate=0
-            )
+            task = bar.add_task(f"[bold]train[/bold] epoch {state['epoch'] + 1}", total=total, info="")
+            bar.update(task, completed=state["step"])
             log_every = LOG_EVERY_S if progress and world.main and not bar.console.is_terminal else 0.0
             next_log = time.perf_counter() + log_every
             while state["step"] < total:
@@ -359,7 +397,12 @@ def train(
                     state["loss_count"] += 1
                     elapsed = time.perf_counter() - started
                     rate = (state["step"] - step_at_start) * spec.batch_size * world.size / max(elapsed, 1e-9)
-                    bar.update(task, completed=state["step"], epoch=state["epoch"] + 1, loss=value, rate=rate)
+                    bar.update(
+                        task,
+                        completed=state["step"],
+                        description=f"[bold]train[/bold] epoch {state['epoch'] + 1}",
+                        info=f"loss {value:.4f}  {rate:,.0f} img/s",
+                    )
                     if log_every and time.perf_counter() >= next_log:
                         # No terminal (a log file, a Ray Job): a plain line now and then instead of the live bar.
                         next_log = time.perf_counter() + log_every
@@ -379,7 +422,7 @@ def train(
                     if state["step"] % eval_every == 0 or done:
                         _barrier(world)
                         if world.main:
-                            metrics, labels, probs = evaluate(final=done)
+                            metrics, labels, probs = evaluate(done, bar, log_every)
                             row = _metrics_row(state, per_epoch, spec.batch_size, lr, metrics, world)
                             metrics_rows.append(row)
                             state["loss_sum"], state["loss_count"] = 0.0, 0
