@@ -117,6 +117,33 @@ def test_resumed_run_ends_with_the_same_weights(separable_dataset, tmp_path):
         assert torch.equal(a[k], b[k]), k
 
 
+def test_a_kill_in_the_final_evaluation_keeps_the_steps_and_resume_evaluates(separable_dataset, tmp_path, monkeypatch):
+    import factory.training.loop as loop
+
+    spec = quick(max_steps=3, eval_every_epochs=100.0)  # one evaluation: the final one
+    real = loop.evaluate_model
+
+    def killed(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    run = tmp_path / "run"
+    monkeypatch.setattr(loop, "evaluate_model", killed)
+    with pytest.raises(KeyboardInterrupt):
+        train(separable_dataset, run, spec, progress=False)
+    last = run / "checkpoints" / "last.safetensors"
+    _, saved = read_checkpoint(last)
+    assert saved["step"] == 3 and saved[loop.FINAL_PENDING] and not (run / "checkpoints" / "best.safetensors").exists()
+    monkeypatch.setattr(loop, "evaluate_model", real)
+    resumed = train(separable_dataset, run, spec, resume=True, progress=False)
+    assert resumed.steps == 3 and resumed.final["step"] == 3 and resumed.best["step"] == 3
+    _, saved = read_checkpoint(last)
+    assert loop.FINAL_PENDING not in saved and (run / "checkpoints" / "best.safetensors").is_file()
+    whole = train(separable_dataset, tmp_path / "whole", spec, progress=False)
+    assert whole.final == resumed.final  # the same weights, evaluated alike
+    a, b = weights(last), weights(tmp_path / "whole" / "checkpoints" / "last.safetensors")
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
 def test_resume_refuses_another_spec_or_dataset(separable_dataset, tmp_path):
     run = tmp_path / "run"
     train(separable_dataset, run, quick(max_steps=1), progress=False)

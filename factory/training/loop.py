@@ -50,6 +50,7 @@ from workers.learning.schedule import staircase_lr
 
 TRAINING_PACKAGES = ("safetensors", "tensorboardX", "scikit-learn")
 LOG_EVERY_S = 60.0  # progress lines when stderr is not a terminal
+FINAL_PENDING = "final_evaluation_pending"  # checkpoint state key (see train's evaluation_point)
 
 
 @dataclass(frozen=True)
@@ -285,11 +286,13 @@ def train(
             model.parameters(), lr=opt.base_lr, momentum=opt.momentum, weight_decay=opt.l2_regularizer
         )
         state: dict[str, Any] = {"step": 0, "epoch": 0, "batch": 0, "best": None, "loss_sum": 0.0, "loss_count": 0}
+        final_pending = False  # the last checkpoint was written before an evaluation at the end that never finished
         if resume:
             tensors, saved = read_checkpoint(rf.last_checkpoint(run))
             load_state(model, tensors, rf.last_checkpoint(run))
             load_optimizer(optimizer, tensors, rf.last_checkpoint(run))
             state.update({k: saved[k] for k in state if k in saved})
+            final_pending = bool(saved.get(FINAL_PENDING))
             _check_checkpoint(rf.last_checkpoint(run), saved, model, norm, spec, ds)
         trainable: torch.nn.Module = model
         if world.size > 1:
@@ -363,6 +366,35 @@ def train(
             model.train()
             return metrics, labels, probs
 
+        def lr_at(step: int) -> float:
+            return staircase_lr(step, opt.base_lr, opt.decay_rate, opt.decay_epochs, spec.batch_size, num_train)
+
+        def evaluation_point(final: bool, lr: float, bar: Progress, log_every: float) -> None:
+            """Evaluate, record the metrics and plots and write the checkpoints (rank 0); every rank meets at the
+            barriers and calls ``on_checkpoint``. Before the final evaluation, which can take many minutes, the last
+            checkpoint is written, marked :data:`FINAL_PENDING`, so that a kill keeps the steps and a resume
+            evaluates."""
+            _barrier(world)
+            row: dict[str, Any] = {}
+            if world.main:
+                if final:
+                    pending = {**_ckpt_state(spec, ds, state), FINAL_PENDING: True}
+                    save_checkpoint(rf.last_checkpoint(run), model, pending, optimizer)
+                metrics, labels, probs = evaluate(final, bar, log_every)
+                row = _metrics_row(state, per_epoch, spec.batch_size, lr, metrics, world)
+                metrics_rows.append(row)
+                state["loss_sum"], state["loss_count"] = 0.0, 0
+                if state["best"] is None or row["val_accuracy"] > state["best"]["val_accuracy"]:
+                    state["best"] = row
+                    save_checkpoint(rf.best_checkpoint(run), model, _ckpt_state(spec, ds, state))
+                save_checkpoint(rf.last_checkpoint(run), model, _ckpt_state(spec, ds, state), optimizer)
+                rf.write_metrics(run, metrics_rows)
+                _log_eval(writer, row)
+                write_plots(run, metrics_rows, labels, probs)
+            if on_checkpoint is not None:
+                on_checkpoint(rf.last_checkpoint(run) if world.main else None, row)
+            _barrier(world)
+
         started = time.perf_counter()
         step_at_start = state["step"]
         model.train()
@@ -376,9 +408,7 @@ def train(
                 for batch in iter_batches(loader):
                     if state["step"] >= total:
                         break
-                    lr = staircase_lr(
-                        state["step"], opt.base_lr, opt.decay_rate, opt.decay_epochs, spec.batch_size, num_train
-                    )
+                    lr = lr_at(state["step"])
                     for group in optimizer.param_groups:
                         group["lr"] = lr
                     image, pose = _inputs(batch, dev, channels_last_for(dev, spec.precision))
@@ -420,27 +450,14 @@ def train(
                         state["batch"] = 0
                     begun = time.perf_counter()
                     if state["step"] % eval_every == 0 or done:
-                        _barrier(world)
-                        if world.main:
-                            metrics, labels, probs = evaluate(done, bar, log_every)
-                            row = _metrics_row(state, per_epoch, spec.batch_size, lr, metrics, world)
-                            metrics_rows.append(row)
-                            state["loss_sum"], state["loss_count"] = 0.0, 0
-                            if state["best"] is None or row["val_accuracy"] > state["best"]["val_accuracy"]:
-                                state["best"] = row
-                                save_checkpoint(rf.best_checkpoint(run), model, _ckpt_state(spec, ds, state))
-                            save_checkpoint(rf.last_checkpoint(run), model, _ckpt_state(spec, ds, state), optimizer)
-                            rf.write_metrics(run, metrics_rows)
-                            _log_eval(writer, row)
-                            write_plots(run, metrics_rows, labels, probs)
-                        if on_checkpoint is not None:
-                            on_checkpoint(rf.last_checkpoint(run) if world.main else None, row if world.main else {})
-                        _barrier(world)
+                        evaluation_point(done, lr, bar, log_every)
                     elif state["step"] % spec.checkpoint_every_steps == 0 and world.main:
                         save_checkpoint(rf.last_checkpoint(run), model, _ckpt_state(spec, ds, state), optimizer)
                     overhead_seconds += time.perf_counter() - begun
                     if state["batch"] == 0:
                         break  # the epoch is over: the next set_epoch starts the next one
+            if final_pending and state["step"] == step_at_start:  # resumed after a kill in the final evaluation
+                evaluation_point(True, lr_at(state["step"] - 1), bar, log_every)
         seconds = time.perf_counter() - started
         images = (state["step"] - step_at_start) * spec.batch_size * world.size
         if writer is not None:
