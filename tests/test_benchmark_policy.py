@@ -5,6 +5,7 @@ properties any correct benchmark has (the oracle is never beaten from the same c
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -172,6 +173,12 @@ def test_benchmark_policies_oracle_and_reproducibility(tmp_path):
     objects = job_output_objects(str(write_job_output(tmp_path / "job", spec)))
     again = run_benchmark(fixed_planner(), spec, settings, objects=objects)
     assert without_times(again.summary) == without_times(summary)
+    # Without the scene noise: the same cameras, and the plans made on the clean render, whose depths are on the
+    # object's surface or the table's (the noise moves the image by a few percent of the depth).
+    clean = run_benchmark(fixed_planner(), spec, replace(settings, scene_noise=False))
+    for noisy, plain in zip(result.trials, clean.trials, strict=True):
+        assert plain["camera"] == noisy["camera"]
+    assert [t["pool_quality"] for t in clean.trials] != [t["pool_quality"] for t in result.trials]
 
 
 @pytest.mark.slow

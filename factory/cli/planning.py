@@ -133,6 +133,14 @@ def plan(
 @CANDIDATES
 @PRECISION
 @click.option("--gallery", type=click.IntRange(0), default=16, show_default=True, help="Trials in gallery.png.")
+@click.option(
+    "--noise",
+    type=click.Choice(["job", "none"]),
+    default="job",
+    show_default=True,
+    help="job: each render gets the job's noise model, as a sensor's image would; none: plan on clean renders (the "
+    "same trials otherwise), to tell the noise's effect from the network's.",
+)
 @click.option("--no-progress", is_flag=True, help="Do not show the progress bar.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON (the table goes to stderr).")
 def benchmark(
@@ -147,6 +155,7 @@ def benchmark(
     num_candidates,
     precision,
     gallery,
+    noise,
     no_progress,
     as_json,
 ) -> None:
@@ -156,7 +165,12 @@ def benchmark(
     from factory.planning.report import benchmark_command, format_table
 
     settings = BenchmarkSettings(
-        trials=trials, num_candidates=num_candidates, max_poses=max_poses, gallery=gallery, bf16=BF16[precision]
+        trials=trials,
+        num_candidates=num_candidates,
+        max_poses=max_poses,
+        gallery=gallery,
+        bf16=BF16[precision],
+        scene_noise=noise == "job",
     )
     summary, folder = benchmark_command(run, spec_path, settings, out, device, checkpoint, not no_progress, from_job)
     click.echo(format_table(summary), err=as_json)

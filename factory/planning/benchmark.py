@@ -71,7 +71,10 @@ class BenchmarkSettings:
     """trials : per stable pose; num_candidates : the sampler's target; max_poses : per object (None: all);
     cem : the CEM's settings; gallery : trials drawn in the gallery (the first trial of each pose, in order);
     bf16 : the GQ-CNN in bf16 (a converted copy, channels-last; None: on CUDA only;
-        :class:`workers.planning.policies.GQCNNQuality`)."""
+        :class:`workers.planning.policies.GQCNNQuality`);
+    scene_noise : corrupt each render with the job's noise model (step 2), as Dex-Net's sensor would; False plans on
+        the clean render (the same cameras and candidates' seeds: a paired comparison that separates the noise's
+        effect on the plan and on its 3-D pose from the network's)."""
 
     trials: int = 2
     num_candidates: int = 400
@@ -79,6 +82,7 @@ class BenchmarkSettings:
     cem: CEMParams = field(default_factory=CEMParams)
     gallery: int = 16
     bf16: bool | None = None
+    scene_noise: bool = True
 
 
 @dataclass
@@ -335,7 +339,7 @@ def _trial(
     scene = rng_for(seed, "benchmark", "scene", *key)
     camera = sample_cameras(spec.camera, 1, scene)[0]
     rendered = renderer.render(camera)
-    depth = scene_noise(rendered.depth, spec.noise, scorer.patch, scene)
+    depth = scene_noise(rendered.depth, spec.noise, scorer.patch, scene) if settings.scene_noise else rendered.depth
     K = camera.K
     start = time.perf_counter()
     # The render's object mask stands for the segmentation Dex-Net's physical policy had (background subtraction).

@@ -134,6 +134,7 @@ def benchmark_command(
             "trials_per_pose": settings.trials,
             "num_candidates": settings.num_candidates,
             "max_poses": settings.max_poses,
+            "scene_noise": settings.scene_noise,
             "bf16": settings.bf16 if settings.bf16 is not None else planner.device.type == "cuda",
             "cem": asdict(settings.cem),
             "patch": planner.patch.model_dump(mode="json"),
