@@ -9,8 +9,9 @@ reading one row decompresses its whole chunk, so 128 random rows cost 128 chunk 
 
 * :class:`GraspDataset` decodes whole chunks (all requested fields at once) into a small per-process LRU cache, and
   gathers whole batches (``dataset[list_of_items]``) chunk by chunk;
-* :class:`ChunkShuffleSampler` shuffles the order of chunks and the order inside each chunk (seeded by seed and epoch),
-  so consecutive indices come from the same chunk yet every epoch's order is random;
+* :class:`ChunkShuffleSampler` shuffles the order of chunks and the order inside each window of ``mix_chunks``
+  consecutive chunks (seeded by seed and epoch), so consecutive indices come from a few chunks yet every epoch's
+  order is random;
 * :class:`ChunkBatchSampler` cuts that order into batches and hands each DataLoader worker a contiguous stretch of it
   (see the class for why this matters with several workers);
 * :func:`make_loader` puts them together with spawned, persistent workers;
@@ -38,6 +39,7 @@ from torch.utils.data import DataLoader, Sampler
 from typing_extensions import TypeIs
 
 from factory.dataset import Dataset, DatasetError, DatasetLocation, default_cache_dir
+from factory.training.spec import MIX_CHUNKS
 
 DEFAULT_FIELDS = ("depth_ims_tf_table", "hand_poses", "robust_ferrari_canny")
 DEFAULT_THRESHOLD = 0.002  # δ of Dex-Net 2.0 (GQ metric_thresh), used when the dataset carries no config
@@ -541,10 +543,10 @@ def make_loader(
     pose_column: int | Sequence[int] = 2,
     cache_chunks: int = 2,
     cache_dir: str | Path | None = None,
-    mix_chunks: int = 1,
+    mix_chunks: int | None = None,
     **loader_kw: Any,
 ) -> DataLoader:
-    """A DataLoader over ``part`` of ``split``: chunk-shuffled, chunk-local batches, spawned persistent workers.
+    """A DataLoader over ``part`` of ``split``: chunk-shuffled batches of whole-chunk reads, spawned persistent workers.
 
     Each batch is a dict of tensors as :class:`GraspDataset` items, stacked: image (B, 1, 32, 32) float32, pose (B, 1)
     float32, label (B,) int64, quality (B,) float32, index (B,) int64. ``shuffle`` defaults to True for the train
@@ -553,7 +555,8 @@ def make_loader(
     training (padded, or dropped with ``drop_last``: see :class:`ChunkShuffleSampler`). Other keyword arguments go to
     ``DataLoader`` (pin_memory, prefetch_factor, timeout, …). ``cache_dir``: a remote dataset's local chunk cache
     (:class:`GraspDataset`). ``mix_chunks``: the shuffle window in chunks (:class:`ChunkShuffleSampler`; the cache
-    is raised to two windows).
+    is raised to two windows); by default training's (``TrainSpec.mix_chunks``, 32) when shuffling, else 1. With 1
+    every batch holds a few images of one object, which a GQ-CNN does not learn from.
 
     Workers are started with ``spawn``, never ``fork``: zarr 3 runs its I/O on an asyncio event loop in a background
     thread, and a forked child inherits the loop object but not the thread, so its reads can hang; h5py/HDF5 state
@@ -562,11 +565,11 @@ def make_loader(
     torch), so the workers are persistent: started once, kept across epochs (the sampler runs in this process, so
     ``set_epoch`` still takes effect).
     """
+    shuffle = part == "train" if shuffle is None else shuffle
+    mix_chunks = (MIX_CHUNKS if shuffle else 1) if mix_chunks is None else mix_chunks
     cache_chunks = max(cache_chunks, 2 * mix_chunks)
     dataset = GraspDataset(dataset_dir, split, part, fields, threshold, pose_column, cache_chunks, cache_dir=cache_dir)
-    sampler = ChunkShuffleSampler(
-        dataset, part == "train" if shuffle is None else shuffle, seed, num_replicas, rank, drop_last, mix_chunks
-    )
+    sampler = ChunkShuffleSampler(dataset, shuffle, seed, num_replicas, rank, drop_last, mix_chunks)
     # Batches and workers. A map-style DataLoader hands batch k to worker k % num_workers (round-robin, in order).
     # Cutting the chunk-grouped order into consecutive batches keeps every batch within one or two chunks, but dealt
     # out round-robin, worker 0 would get batches 0, 2, 4, … and worker 1 batches 1, 3, 5, …, so both would decode

@@ -162,7 +162,7 @@ def test_cache_decodes_each_chunk_once_in_a_sequential_pass(synthetic):
     ds = GraspDataset(root)
     ds[np.random.default_rng(0).permutation(len(ds))[:200]]  # a batch touching all chunks: each decoded once
     assert ds.chunk_loads == 3
-    loader = make_loader(root, batch_size=100, num_workers=0)
+    loader = make_loader(root, batch_size=100, num_workers=0, mix_chunks=1)
     for e in range(2):
         set_epoch(loader, e)
         for _ in loader:
@@ -237,9 +237,15 @@ def test_mixed_chunks_are_shuffled_together_in_windows(synthetic):
         for batch in loader:
             assert len(np.unique(batch["index"].numpy() // 1000)) == 3
     assert loader.dataset.cache_chunks == 6 and loader.dataset.chunk_loads == 3
-    loader = make_loader(root, batch_size=100, num_workers=0)
+    loader = make_loader(root, batch_size=100, num_workers=0, mix_chunks=1)
     assert loader.dataset.cache_chunks == 2
     assert max(len(np.unique(b["index"].numpy() // 1000)) for b in loader) == 2
+    # By default a shuffled loader mixes as training does (32 chunks: here all three in every batch); val does not.
+    loader = make_loader(root, batch_size=100, num_workers=0)
+    assert loader.dataset.cache_chunks == 64 and loader.sampler.sampler.mix_chunks == 32
+    assert min(len(np.unique(b["index"].numpy() // 1000)) for b in loader) == 3
+    loader = make_loader(root, batch_size=100, num_workers=0, shuffle=False)
+    assert loader.dataset.cache_chunks == 2 and loader.sampler.sampler.mix_chunks == 1
 
 
 def test_batches_give_each_worker_a_contiguous_stretch(synthetic):
