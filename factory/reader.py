@@ -555,7 +555,7 @@ def make_loader(
     training (padded, or dropped with ``drop_last``: see :class:`ChunkShuffleSampler`). Other keyword arguments go to
     ``DataLoader`` (pin_memory, prefetch_factor, timeout, …). ``cache_dir``: a remote dataset's local chunk cache
     (:class:`GraspDataset`). ``mix_chunks``: the shuffle window in chunks (:class:`ChunkShuffleSampler`; the cache
-    is raised to two windows); by default training's (``TrainSpec.mix_chunks``, 32) when shuffling, else 1. With 1
+    is raised to two windows); by default training's (``TrainSpec.mix_chunks``, 512) when shuffling, else 1. With 1
     every batch holds a few images of one object, which a GQ-CNN does not learn from.
 
     Workers are started with ``spawn``, never ``fork``: zarr 3 runs its I/O on an asyncio event loop in a background

@@ -20,6 +20,7 @@ from factory.reader import (
     make_loader,
     set_epoch,
 )
+from factory.training.spec import MIX_CHUNKS
 
 N, CHUNK = 2500, 1000  # three chunks, the last one short
 
@@ -240,9 +241,9 @@ def test_mixed_chunks_are_shuffled_together_in_windows(synthetic):
     loader = make_loader(root, batch_size=100, num_workers=0, mix_chunks=1)
     assert loader.dataset.cache_chunks == 2
     assert max(len(np.unique(b["index"].numpy() // 1000)) for b in loader) == 2
-    # By default a shuffled loader mixes as training does (32 chunks: here all three in every batch); val does not.
+    # By default a shuffled loader mixes as training does (512 chunks: here all three in every batch); val does not.
     loader = make_loader(root, batch_size=100, num_workers=0)
-    assert loader.dataset.cache_chunks == 64 and loader.sampler.sampler.mix_chunks == 32
+    assert loader.dataset.cache_chunks == 1024 and loader.sampler.sampler.mix_chunks == MIX_CHUNKS == 512
     assert min(len(np.unique(b["index"].numpy() // 1000)) for b in loader) == 3
     loader = make_loader(root, batch_size=100, num_workers=0, shuffle=False)
     assert loader.dataset.cache_chunks == 2 and loader.sampler.sampler.mix_chunks == 1

@@ -169,7 +169,7 @@ def test_resume_refuses_another_spec_or_dataset(separable_dataset, tmp_path):
     record = json.loads((run / "train.json").read_text())
     del record["spec"]["mix_chunks"]
     (run / "train.json").write_text(json.dumps(record))
-    with pytest.raises(rf.RunError, match=r"mix_chunks: 1 → 32"):
+    with pytest.raises(rf.RunError, match=r"mix_chunks: 1 → 512"):
         train(separable_dataset, run, quick(max_steps=2), resume=True, progress=False)
     assert train(separable_dataset, run, quick(max_steps=2, mix_chunks=1), resume=True, progress=False).steps == 2
     assert json.loads((run / "train.json").read_text())["spec"]["mix_chunks"] == 1

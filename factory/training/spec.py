@@ -18,8 +18,8 @@ from factory.dataset import SPLIT_NAMES
 from factory.spec import NoiseSpec, SpecError, SpecSection, describe_errors, read_yaml
 
 KIND = "train"
-# Chunks shuffled together into batches (TrainSpec.mix_chunks): a batch of 128 then holds rows of ~32 chunks.
-MIX_CHUNKS = 32
+# Chunks shuffled together into batches (TrainSpec.mix_chunks): a batch of 128 then holds rows of ~120 chunks.
+MIX_CHUNKS = 512
 SplitName = Literal["image_wise", "stable_pose_wise", "object_wise"]
 assert set(get_args(SplitName)) == set(SPLIT_NAMES)  # noqa: S101 - a definition check, not input validation
 
@@ -116,9 +116,13 @@ class TrainSpec(SpecSection):
         "cut into batches, a shuffle buffer. Rows are stored in generation order (object, stable pose, image), as "
         "Dex-Net wrote its files, and gqcnn fills a batch from one random file (dexnet2-facts.md §6.3), so with 1 "
         "every batch is a few images of one object: on the 1,500-object dexnet2 dataset the network then chased each "
-        "batch's positive rate and, after 384k images, ranked grasps no better than chance (ROC AUC 0.51). Whether "
+        "batch's positive rate and, after 384k images, ranked grasps no better than chance (ROC AUC 0.51); with 32 "
+        "(some 250 consecutive batches from about 12 objects) it fitted each window's objects (at 1,500 steps train "
+        "loss 0.24 against val 0.44), with 512 not (0.30 and 0.32): on the whole validation part ROC AUC 0.929 and "
+        "84.7 % accuracy against 0.909 and 83.3 %. Whether "
         "Dex-Net's released dataset was shuffled is unknown (autolab_core ships a shuffle tool). Our choice; costs "
-        "about 2 × mix_chunks decoded chunks of memory per loader process (~4 MB each at 32×32).",
+        "about 2 × mix_chunks decoded chunks of memory per loader process (~4 MB each of 1,000 rows at 32×32: ~4 GB "
+        "at 512; lower it on a small machine), and a run shorter than a window decodes chunks it does not use.",
     )
     eval_batch_size: StrictInt = Field(
         256,
