@@ -87,9 +87,8 @@ def test_a_link_to_a_file_replaced_since_it_was_read_is_refused(tmp_path) -> Non
     assert not target.exists()
 
 
-def test_a_read_returns_only_verified_rows(tiny_dataset, tmp_path) -> None:
-    ds_dir = tmp_path / "ds"
-    shutil.copytree(tiny_dataset, ds_dir)  # real copies: the job's files stay intact
+def _flip_a_hand_poses_byte(ds_dir: Path):
+    """Flip one bit in the stored hand_poses chunk of the first non-empty shard of ``ds_dir``; return its row."""
     row = next(r for r in open_dataset(ds_dir).record.shards if r.count)
     chunk = next(
         p for p in _files(ds_dir / "data.zarr" / "shards" / row.shard_id / "hand_poses") if p.name != "zarr.json"
@@ -97,6 +96,13 @@ def test_a_read_returns_only_verified_rows(tiny_dataset, tmp_path) -> None:
     data = bytearray(chunk.read_bytes())
     data[len(data) // 2] ^= 0x01
     chunk.write_bytes(bytes(data))
+    return row
+
+
+def test_a_read_returns_only_verified_rows(tiny_dataset, tmp_path) -> None:
+    ds_dir = tmp_path / "ds"
+    shutil.copytree(tiny_dataset, ds_dir)  # real copies: the job's files stay intact
+    row = _flip_a_hand_poses_byte(ds_dir)
     ds = open_dataset(ds_dir)
     with pytest.raises(DamagedData, match=rf"shard {row.shard_id} field 'hand_poses'"):
         ds.read("hand_poses")
@@ -152,13 +158,7 @@ def test_shards_are_verified_even_without_checksums_json(tiny_dataset, tmp_path)
     ds_dir = tmp_path / "ds"
     shutil.copytree(tiny_dataset, ds_dir)
     (ds_dir / "checksums.json").unlink()
-    row = next(r for r in open_dataset(ds_dir).record.shards if r.count)
-    chunk = next(
-        p for p in _files(ds_dir / "data.zarr" / "shards" / row.shard_id / "hand_poses") if p.name != "zarr.json"
-    )
-    data = bytearray(chunk.read_bytes())
-    data[len(data) // 2] ^= 0x01
-    chunk.write_bytes(bytes(data))
+    row = _flip_a_hand_poses_byte(ds_dir)
     problems = audit_dataset(ds_dir).checks["checksums"]
     assert "checksums.json missing" in " ".join(problems)
     assert [p for p in problems if row.shard_id in p and "'hand_poses'" in p], problems

@@ -7,8 +7,6 @@ from typing import Any
 
 import numpy as np
 import torch
-from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
 from factory.dataset import Dataset, default_cache_dir
 from factory.job_output import absolute_uri
@@ -16,7 +14,7 @@ from factory.reader import GraspDataset
 from factory.training import run_files as rf
 from factory.training.checkpoint import load_model
 from factory.training.data import load_split, row_families
-from factory.training.loop import predict, resolve_device
+from factory.training.loop import predict, progress_bar, resolve_device
 from workers.learning.gqcnn import GQCNN
 from workers.learning.metrics import classification_metrics
 
@@ -69,9 +67,8 @@ def evaluate_run(
     precision = precision or record["spec"].get("precision", "fp32")
     labels, probs, indices = [], [], []
     parts = [GraspDataset(ds.uri, split, name) for name in (("train", "val") if part == "all" else (part,))]
-    columns = (TextColumn("evaluate"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
-    with Progress(*columns, disable=not progress, console=Console(stderr=True)) as bar:
-        task = bar.add_task("", total=sum(len(d) for d in parts))
+    with progress_bar(progress) as bar:
+        task = bar.add_task("[bold]evaluate[/bold]", total=sum(len(d) for d in parts), info="")
         for data in parts:
             if not len(data):
                 continue

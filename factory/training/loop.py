@@ -214,7 +214,8 @@ def evaluate_model(
     return metrics, labels, probs
 
 
-def _progress(enabled: bool) -> Progress:
+def progress_bar(enabled: bool) -> Progress:
+    """Training's and evaluation's bar on stderr: each task's description, bar, count, ``info`` field, time left."""
     return Progress(
         TextColumn("{task.description}"),
         BarColumn(),
@@ -398,7 +399,7 @@ def train(
         started = time.perf_counter()
         step_at_start = state["step"]
         model.train()
-        with _progress(progress and world.main) as bar:
+        with progress_bar(progress and world.main) as bar:
             task = bar.add_task(f"[bold]train[/bold] epoch {state['epoch'] + 1}", total=total, info="")
             bar.update(task, completed=state["step"])
             log_every = LOG_EVERY_S if progress and world.main and not bar.console.is_terminal else 0.0
