@@ -2,8 +2,9 @@
 
 Checks, each reported by name: the schema (fields, dtypes, shapes), the counts, the continuity of shard row
 ranges and label counters, duplicate shards and datapoints, the sha256 of every block of every array, the
-shard manifests (present, unedited, one config hash, one code version), the version id, the statistics
-(recomputed and compared), and optionally that K randomly chosen shards regenerate byte-identically from the
+shard manifests (present, unedited, one config hash, one code version, portable numerics: made with the arithmetic
+every x86-64 CPU shares, :mod:`factory.numerics`), the version id, the statistics (recomputed and compared), and
+optionally that K randomly chosen shards regenerate byte-identically from the
 job that made them.
 """
 
@@ -20,6 +21,7 @@ import numpy as np
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
+from factory import numerics
 from factory.dataset import (
     DamagedData,
     Dataset,
@@ -29,7 +31,7 @@ from factory.dataset import (
     version_id,
 )
 from factory.dataset import job_format as job_format_of
-from factory.formats import MergeSource, ShardManifest
+from factory.formats import MergeSource, NumericsRecord, ShardManifest
 from factory.hashing import canonical_json
 from factory.layout import CHECKSUMS_FILE, DATASET_FILE, STATS_FILE
 from factory.shard_layout import RELABELLED
@@ -234,6 +236,7 @@ def _manifests(ds: Dataset, report: AuditReport) -> None:
     report.add("manifests")
     configs: dict[str, list[str]] = {}
     codes: dict[str, list[str]] = {}
+    cpu_specific: dict[str, list[str]] = {}
     for s in ds.record.shards:
         if s.pseudo:  # row ranges of an imported dataset: no job made them, so no manifest
             continue
@@ -250,6 +253,8 @@ def _manifests(ds: Dataset, report: AuditReport) -> None:
             report.add("manifests", f"manifest of shard {s.shard_id} does not match the dataset's record of it")
         configs.setdefault(m.config_hash, []).append(s.shard_id)
         codes.setdefault(canonical_json(m.code_version), []).append(s.shard_id)
+        if m.numerics is not None and not m.numerics.portable:
+            cpu_specific.setdefault(describe_numerics(m.numerics), []).append(s.shard_id)
     report.add("one config")
     source = ds.record.config_hash
     if len(configs) > 1 or (source and configs and set(configs) != {source}):
@@ -259,6 +264,29 @@ def _manifests(ds: Dataset, report: AuditReport) -> None:
     if len(codes) > 1:
         for code, shards in sorted(codes.items()):
             report.add("one code version", f"{code} in {len(shards)} shard(s)")
+    report.add("portable numerics")
+    for where, shards in sorted(cpu_specific.items()):
+        report.add(
+            "portable numerics",
+            f"{len(shards)} shard(s), e.g. {shards[0]}, computed with {where}: "
+            "their bytes hold only on that kind of CPU",
+        )
+
+
+def describe_numerics(record: NumericsRecord | None) -> str:
+    """One line on what a task computed with: the CPU, its result-relevant flags and, unless portable, the
+    libraries' levels."""
+    if record is None:
+        return "numerics not recorded (made before factory.numerics)"
+    cpu = record.cpu
+    where = f"{cpu.get('model', '?')} [{' '.join(cpu.get('flags', [])) or 'no flags read'}]"
+    if record.portable:
+        return f"{where}, portable numerics"
+    return (
+        f"{where}, CPU-specific numerics (numpy {'/'.join(record.numpy_dispatch)}, "
+        f"BLAS {'/'.join(record.blas_cores)} x{'/'.join(map(str, record.blas_threads))}, "
+        f"llvmpipe caps {record.llvmpipe.get('GALLIUM_OVERRIDE_CPU_CAPS') or 'native'})"
+    )
 
 
 def _config(ds: Dataset, report: AuditReport) -> None:
@@ -394,6 +422,7 @@ def _reproduce(ds: Dataset, k: int, seed: int, report: AuditReport) -> None:
     shards = ds.record.shards
     rng = np.random.default_rng(seed)
     picks = rng.choice(len(shards), size=min(k, len(shards)), replace=False)
+    here = describe_numerics(NumericsRecord(**numerics.state()))
     with tempfile.TemporaryDirectory(prefix="audit-reproduce-") as tmp:
         scratch = OutputStore(tmp)
         for i in sorted(picks):
@@ -409,19 +438,26 @@ def _reproduce(ds: Dataset, k: int, seed: int, report: AuditReport) -> None:
                 object_task(ctx, sources[s.object_id])
                 _, record_manifest = record_paths(s.object_id)
                 fresh_record = read_record(ObjectManifest, scratch, record_manifest)
-                if fresh_record.sha256 != read_record(ObjectManifest, job, record_manifest).sha256:
-                    report.add(check, f"object {s.object_id}: the regenerated grasp record differs")
+                made_record = read_record(ObjectManifest, job, record_manifest)
+                if fresh_record.sha256 != made_record.sha256:
+                    report.add(
+                        check,
+                        f"object {s.object_id}: the regenerated grasp record differs (made on "
+                        f"{describe_numerics(made_record.numerics)}; regenerated on {here})",
+                    )
                 assert s.pose_index is not None and s.object_label is not None  # a merged row has both
                 shard_task(ctx, s.object_id, s.shard_id, s.pose_index, s.object_label)
             except Exception as exc:  # noqa: BLE001 - a failure to regenerate is the finding
                 report.add(check, f"shard {s.shard_id}: cannot regenerate ({type(exc).__name__}: {exc})")
                 continue
             fresh = read_shard(scratch, s.shard_id, manifest.format)
+            # Where a difference may come from: the CPU and numerics of the maker and of this regeneration.
+            made = f" (made on {describe_numerics(manifest.numerics)}; regenerated on {here})"
             for name in ds.fields:
                 if name in RELABELLED:  # renumbered by the merge
                     continue
                 if fresh[name].tobytes() != ds.read(name, s.start, s.start + s.count).tobytes():
-                    report.add(check, f"shard {s.shard_id}: {name!r} differs when regenerated")
+                    report.add(check, f"shard {s.shard_id}: {name!r} differs when regenerated{made}")
 
 
 def _block_count(ds: Dataset) -> int:

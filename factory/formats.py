@@ -200,6 +200,19 @@ class ShardRef(Record):
     pose_index: StrictInt
 
 
+class NumericsRecord(Record):
+    """What a task computed with (:func:`factory.numerics.state`): ``portable`` when numpy, the BLAS and llvmpipe
+    ran at the pinned level, so that any x86-64 CPU makes the same arrays; the CPU's model and result-relevant
+    flags either way. Manifests written before it have none."""
+
+    portable: bool
+    cpu: dict[str, Any]
+    numpy_dispatch: tuple[str, ...]
+    blas_cores: tuple[str, ...]
+    blas_threads: tuple[StrictInt, ...]
+    llvmpipe: dict[str, str | None]
+
+
 class ObjectManifest(Record):
     """objects/<id>.json: an object record's manifest, written after its npz (``sha256`` of the npz bytes)."""
 
@@ -217,6 +230,7 @@ class ObjectManifest(Record):
     timings_s: dict[str, float]
     code_version: dict[str, Any]
     node: dict[str, Any]
+    numerics: NumericsRecord | None = None
 
 
 class ArrayRecord(Record):
@@ -271,6 +285,7 @@ class ShardManifest(Record):
     attempt: StrictInt
     node: dict[str, Any]
     ray_job_id: str | None
+    numerics: NumericsRecord | None = None
 
     def checked_datapoints(self) -> int:
         """``datapoints``, checked against the length of every array it records (whose shapes and digests the

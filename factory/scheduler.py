@@ -32,6 +32,7 @@ from typing import Any
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
+from factory import numerics
 from factory.errors import Interrupted
 from factory.formats import JOB_FORMAT, write_record
 from factory.gripper_mesh import gripper_collision_mesh
@@ -160,7 +161,13 @@ class _Runner:
         self.ledger = Ledger(store, spec.name, plan.config_hash)
         cpus = int(ray_module.cluster_resources().get("CPU", 1))
         self.max_in_flight = s.max_in_flight or max(2, 2 * cpus)
-        common = {"num_cpus": s.cpus_per_task, "memory": s.memory_per_task_mb * 2**20, "max_retries": 0}
+        common = {
+            "num_cpus": s.cpus_per_task,
+            "memory": s.memory_per_task_mb * 2**20,
+            "max_retries": 0,
+            # Set before the worker imports numpy: the same arithmetic on every node's CPU (factory.numerics).
+            "runtime_env": {"env_vars": numerics.PORTABLE_ENV},
+        }
         self.object_remote = ray_module.remote(_announced(bodies.object_body)).options(**common)
         shard_remote = ray_module.remote(max_calls=s.worker_max_calls)(_announced(bodies.shard_body))
         self.shard_remote = shard_remote.options(**common)

@@ -10,12 +10,15 @@ import resource
 import socket
 import time
 from dataclasses import dataclass, field
+from functools import cache
 from typing import Any
 
 import numpy as np
 
+from factory import numerics
 from factory.formats import (
     ArrayRecord,
+    NumericsRecord,
     ObjectManifest,
     RendererRecord,
     ShardLabels,
@@ -90,6 +93,12 @@ def _node() -> dict[str, Any]:
     return {"hostname": socket.gethostname(), "pid": os.getpid(), "ray_node_id": node_id, "peak_rss_mb": peak_mb}
 
 
+@cache
+def _numerics() -> NumericsRecord:
+    """What this worker process computes with: fixed once its libraries are loaded."""
+    return NumericsRecord(**numerics.state())
+
+
 def valid_object_record(store: OutputStore, object_id: str) -> ObjectManifest | None:
     """The manifest of an object's record when the record is complete and its checksum matches, else None."""
     data_path, manifest = record_paths(object_id)
@@ -140,6 +149,7 @@ def object_task(ctx: TaskContext, source: ObjectSource) -> ObjectOutcome:
             timings_s={**analysis.timings_s, "total": time.perf_counter() - start},
             code_version=ctx.code,
             node=_node(),
+            numerics=_numerics(),
         ),
     )
     return ObjectOutcome(source.object_id, prepared.content_hash, shards, summary=counts)
@@ -235,6 +245,7 @@ def shard_task(ctx: TaskContext, object_id: str, shard: str, pose_index: int, ob
             attempt=ctx.attempt,
             node=_node(),
             ray_job_id=ctx.ray_job_id,
+            numerics=_numerics(),
         ),
     )
     return ShardOutcome(shard, n, positives, time.perf_counter() - start)

@@ -7,7 +7,14 @@ from pathlib import Path
 
 import pytest
 
+from factory import numerics
+
 REPO = Path(__file__).resolve().parent.parent
+
+# Before numpy is imported: the tests compute (in this process and in Ray's workers) with the numerics every
+# x86-64 CPU shares, so the values they pin hold on any of them.
+if not numerics.apply():
+    raise pytest.UsageError("numpy was imported before tests/conftest.py could pin its dispatch (factory.numerics)")
 
 # pyrender's OpenGL platform is fixed at import: the tests render on the CPU with OSMesa.
 os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")

@@ -13,7 +13,7 @@ import pytest
 import zarr
 
 from factory import formats
-from factory.audit import audit_dataset
+from factory.audit import audit_dataset, describe_numerics
 from factory.dataset import DamagedDataset, DatasetError, legacy_block_sha256, open_dataset, split_checksum
 from factory.dataset_builder import DatasetBuilder
 from factory.errors import EXIT_BAD_INPUT, CorruptDataError, exit_code
@@ -38,8 +38,10 @@ from factory.plan import make_plan
 from factory.spec import parse_spec
 from factory.storage import OutputStore
 
-# A job small enough to run twice in a test; the code before job format 2 gave it these (run at commit 06582b9 on
-# the test machine's CPU renderer): its config hash, and the version id of its merge.
+# A job small enough to run twice in a test. Its config hash is the one the code before job format 2 gave it (commit
+# 06582b9). The version id of its merge is what portable numerics make of it on any x86-64 CPU (factory.numerics:
+# pinned on a 2-core AMD EPYC with AVX2 and FMA3 when they came in, replacing 2bc695830e2c47d4, which that commit
+# made on an Intel CPU with AVX-512 and no other kind of CPU could repeat).
 FORMAT_ONE_SPEC = {
     "name": "format-one",
     "seed": 11,
@@ -49,7 +51,7 @@ FORMAT_ONE_SPEC = {
     "camera": {"images_per_stable_pose": 2},
 }
 FORMAT_ONE_HASH = "706c79c926c625e31daa0963d6c8f8b4f239c4321f9dd2ffce065b25551c679b"
-FORMAT_ONE_VERSION = "2bc695830e2c47d4"
+FORMAT_ONE_VERSION = "925e5852449de8d2"
 
 JOB_RECORDS = {"job.json": JobRecord, "plan.json": PlanRecord, "ledger.json": LedgerRecord}
 DATASET_RECORDS = {"dataset.json": DatasetRecord, "checksums.json": ChecksumsRecord, "stats.json": StatsRecord}
@@ -270,7 +272,9 @@ def test_a_format_one_job_resumes_and_merges_to_the_version_it_always_had(format
     plan = read_record(PlanRecord, OutputStore(str(job)), "plan.json")
     assert plan.config_hash == FORMAT_ONE_HASH
     with open_dataset(ds_dir) as ds:
-        assert ds.version == FORMAT_ONE_VERSION and ds.record.format_version == 1
+        made = {describe_numerics(ds.manifest(s.shard_id).numerics) for s in ds.record.shards}
+        assert ds.version == FORMAT_ONE_VERSION, f"made on {made}: a stage escaped factory.numerics' pins"
+        assert ds.record.format_version == 1
         assert ds.record.config_hash == FORMAT_ONE_HASH
         sums = ds.checksums()
         assert sums is not None and sums.format_version == 1

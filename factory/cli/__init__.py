@@ -5,7 +5,13 @@ audit, failed tasks, a config mismatch); 2 a usage error; 3 bad input (an invali
 found; 5 unavailable (no Ray cluster at the address); 130 interrupted.
 """
 
-from factory.cli import datasets, generation, objects, planning, specs, training
-from factory.cli.app import cli, main
+from factory import numerics
+
+# Before anything imports numpy: every command computes (previews, catalogs, audit's regeneration) the way the
+# job's workers do, on any CPU.
+numerics.apply()
+
+from factory.cli import datasets, generation, objects, planning, specs, training  # noqa: E402
+from factory.cli.app import cli, main  # noqa: E402
 
 __all__ = ["cli", "datasets", "generation", "main", "objects", "planning", "specs", "training"]
