@@ -24,6 +24,7 @@ from factory.training.data import TrainingDataError, normalization
 from factory.training.loop import train
 from factory.training.spec import default_train_spec, load_train_spec
 from workers.learning.augment import Augmentation
+from workers.learning.precision import native_bf16
 
 REQUIRED = ("epoch", "step", "train_loss", "val_loss", "val_accuracy", "val_auc", "val_precision", "val_recall")
 
@@ -272,11 +273,12 @@ def test_cli_train_and_evaluate(trained, separable_dataset, tmp_path):
     assert sum(f["count"] for f in report["per_family"].values()) == m["count"]
     assert report["precision"] == "fp32"  # the run's own
     args = ["evaluate", str(trained[0]), str(separable_dataset), "--split", "object_wise", "--no-progress", "--json"]
-    result = runner.invoke(cli, [*args, "--precision", "bf16"])
+    # auto: bf16 only on a CPU that computes it natively (emulated, this evaluation would take minutes).
+    result = runner.invoke(cli, [*args, "--precision", "auto"])
     assert result.exit_code == 0, result.output
-    bf16 = json.loads(result.stdout)
-    assert bf16["precision"] == "bf16" and bf16["metrics"]["count"] == m["count"]
-    assert abs(bf16["metrics"]["auc"] - m["auc"]) < 0.02
+    auto = json.loads(result.stdout)
+    assert auto["precision"] == ("bf16" if native_bf16() else "fp32") and auto["metrics"]["count"] == m["count"]
+    assert abs(auto["metrics"]["auc"] - m["auc"]) < 0.02
     text = runner.invoke(cli, ["evaluate", str(trained[0]), str(separable_dataset), "--part", "all"])
     assert text.exit_code == 0 and "ROC AUC" in text.output and "1,200 datapoints" in text.output
     bad = runner.invoke(cli, ["train", str(separable_dataset), "--out", str(run), "--epochs", "0"])
@@ -315,15 +317,60 @@ def test_trains_on_an_imported_gqcnn_folder_and_evaluates_across_datasets(tiny_d
     assert other["per_family"] and set(other["per_family"]) <= {"can", "bottle", "mug"}
 
 
-def test_precision_is_fp32_unless_bf16_is_asked_for(tmp_path):
+def test_precision_is_fp32_unless_bf16_or_auto_is_asked_for(tmp_path):
     assert default_train_spec().precision == "fp32"
     assert default_train_spec(precision="bf16").precision == "bf16"
+    assert default_train_spec(precision="auto").precision == "auto"
     path = tmp_path / "train.yaml"
     path.write_text("kind: train\nprecision: fp16\n")
-    with pytest.raises(SpecError, match="precision: Input should be 'fp32' or 'bf16'"):
+    with pytest.raises(SpecError, match="precision: Input should be 'auto', 'fp32' or 'bf16'"):
         load_train_spec(path)
 
 
+@pytest.mark.parametrize("native", [True, False])
+def test_auto_precision_is_bf16_only_where_the_hardware_has_it(monkeypatch, native):
+    import warnings
+
+    import workers.learning.precision as precision
+
+    monkeypatch.setattr(precision, "native_bf16", lambda: native)
+    cpu, gpu = torch.device("cpu"), torch.device("cuda")
+    assert precision.resolve_precision("auto", cpu) == ("bf16" if native else "fp32")
+    assert precision.resolve_precision("auto", gpu) == "bf16" and precision.resolve_precision("fp32", cpu) == "fp32"
+    assert precision.use_bf16(None, cpu) is native and precision.use_bf16(False, gpu) is False
+    precision._warn_emulated_bf16.cache_clear()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        for _ in range(3):  # an explicit bf16 is kept; without native bf16 it warns once per process
+            assert precision.resolve_precision("bf16", cpu) == "bf16"
+    emulated = [w for w in caught if "no native bf16" in str(w.message)]
+    assert len(emulated) == (0 if native else 1)
+    with pytest.raises(ValueError, match="precision must be one of auto, fp32, bf16"):
+        precision.resolve_precision("fp16", cpu)
+
+
+def test_auto_precision_follows_what_torch_reports_of_the_cpu(monkeypatch):
+    import workers.learning.precision as precision
+
+    for caps, native in (({"amx_bf16": True}, True), ({"avx512_bf16": True}, True), ({"avx2": True}, False)):
+        monkeypatch.setattr(torch.cpu, "get_capabilities", lambda caps=caps: caps)
+        precision.native_bf16.cache_clear()
+        assert precision.native_bf16() is native, caps
+    monkeypatch.undo()
+    precision.native_bf16.cache_clear()
+
+
+def test_an_auto_run_records_what_it_resolved_to(separable_dataset, tmp_path):
+    train(separable_dataset, tmp_path / "run", quick(max_steps=1, precision="auto"), progress=False)
+    record = json.loads((tmp_path / "run" / "train.json").read_text())
+    assert record["spec"]["precision"] == "auto" and record["precision"] == ("bf16" if native_bf16() else "fp32")
+
+
+@pytest.mark.skipif(
+    not native_bf16(),
+    reason="this CPU has no native bf16 (AMX or AVX512_BF16): torch emulates it, ~33x slower than float32 "
+    "(an hour for this test on a 2-core AVX2 machine)",
+)
 def test_bf16_training_learns_repeats_and_stores_float32(separable_dataset, tmp_path):
     spec = quick(precision="bf16")
     first = train(separable_dataset, tmp_path / "a", spec, progress=False)

@@ -18,8 +18,9 @@ PRECISION = click.option(
     type=click.Choice(["auto", "fp32", "bf16"]),
     default="auto",
     show_default=True,
-    help="GQ-CNN arithmetic: auto is bf16 on CUDA, float32 on the CPU; bf16 on a CPU with AMX scores 400 candidates "
-    "in ~0.3 s of one core against ~1.4 s in float32 (p(robust) within ~0.001).",
+    help="GQ-CNN arithmetic: auto is bf16 on CUDA and on a CPU with native bf16 (AMX, AVX512_BF16), float32 on "
+    "other CPUs; on an Intel CPU with AMX bf16 scored 400 candidates in ~0.3 s of one core against ~1.4 s in float32 "
+    "(p(robust) within ~0.001); on an AVX2-only AMD EPYC bf16 is emulated and took 3x as long as float32.",
 )
 BF16 = {"auto": None, "fp32": False, "bf16": True}
 CANDIDATES = click.option(

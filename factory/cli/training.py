@@ -132,11 +132,12 @@ def train(dataset, out, config, split, epochs, max_steps, device, resume, addres
 @click.option("--device", type=DEVICE, default="cpu", show_default=True)
 @click.option(
     "--precision",
-    type=click.Choice(["run", "fp32", "bf16"]),
+    type=click.Choice(["run", "auto", "fp32", "bf16"]),
     default="run",
     show_default=True,
-    help="Network arithmetic: run is the run's training precision (as its own evaluations); bf16 on a CPU with AMX "
-    "runs several times as fast as fp32.",
+    help="Network arithmetic: run is the run's training precision (as its own evaluations); auto is bf16 on a GPU "
+    "or a CPU with native bf16 (AMX, AVX512_BF16), else fp32; bf16 on a CPU without native bf16 is emulated, "
+    "many times slower than fp32.",
 )
 @click.option("--no-progress", is_flag=True, help="Do not show the progress bar.")
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")

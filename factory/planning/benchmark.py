@@ -70,7 +70,7 @@ GALLERY_CROP_PX = 160
 class BenchmarkSettings:
     """trials : per stable pose; num_candidates : the sampler's target; max_poses : per object (None: all);
     cem : the CEM's settings; gallery : trials drawn in the gallery (the first trial of each pose, in order);
-    bf16 : the GQ-CNN in bf16 (a converted copy, channels-last; None: on CUDA only;
+    bf16 : the GQ-CNN in bf16 (a converted copy, channels-last; None: on CUDA and on a CPU with native bf16;
         :class:`workers.planning.policies.GQCNNQuality`);
     scene_noise : corrupt each render with the job's noise model (step 2), as Dex-Net's sensor would; False plans on
         the clean render (the same cameras and candidates' seeds: a paired comparison that separates the noise's

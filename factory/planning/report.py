@@ -24,6 +24,7 @@ from factory.planning.model import load_planner
 from factory.presets import resolve_job
 from factory.spec import load_spec
 from factory.storage import write_file_atomic
+from workers.learning.precision import use_bf16
 
 SUMMARY_FILE = "benchmark.json"
 TRIALS_FILE = "trials.jsonl"
@@ -135,7 +136,7 @@ def benchmark_command(
             "num_candidates": settings.num_candidates,
             "max_poses": settings.max_poses,
             "scene_noise": settings.scene_noise,
-            "bf16": settings.bf16 if settings.bf16 is not None else planner.device.type == "cuda",
+            "bf16": use_bf16(settings.bf16, planner.device),
             "cem": asdict(settings.cem),
             "patch": planner.patch.model_dump(mode="json"),
         },

@@ -17,6 +17,7 @@ from factory.training.data import load_split, row_families
 from factory.training.loop import predict, progress_bar, resolve_device
 from workers.learning.gqcnn import GQCNN
 from workers.learning.metrics import classification_metrics
+from workers.learning.precision import resolve_precision
 
 PARTS = ("val", "train", "all")
 
@@ -52,8 +53,9 @@ def evaluate_run(
     """Metrics of RUN's ``checkpoint`` ('best' or 'last') on ``part`` of ``split`` of a dataset.
 
     ``split`` defaults to the run's own; ``part`` 'all' takes both parts (a dataset of objects never seen in
-    training, e.g. other families). ``precision`` 'fp32' or 'bf16' (:func:`factory.training.loop.autocast_for`),
-    None: the run's training precision, as its own evaluations. ``progress`` shows a bar on stderr (on a CPU a
+    training, e.g. other families). ``precision`` 'auto', 'fp32' or 'bf16'
+    (:func:`workers.learning.precision.resolve_precision`), None: the run's training precision, as its own
+    evaluations. ``progress`` shows a bar on stderr (on a CPU a
     dataset of millions takes many minutes). Returns the overall metrics (accuracy, ROC AUC, precision, recall,
     majority baseline, confusion matrix), per family where the dataset records families, and what was evaluated.
     """
@@ -64,7 +66,8 @@ def evaluate_run(
     ds = Dataset(dataset_dir, cache_dir=default_cache_dir())
     split = split or record["spec"]["split"]
     load_split(ds, split, require_train=part == "train")
-    precision = precision or record["spec"].get("precision", "fp32")
+    # The run's own arithmetic: what it resolved to (runs before that record hold only the spec's choice).
+    precision = resolve_precision(precision or record.get("precision") or record["spec"].get("precision", "fp32"), dev)
     labels, probs, indices = [], [], []
     parts = [GraspDataset(ds.uri, split, name) for name in (("train", "val") if part == "all" else (part,))]
     with progress_bar(progress) as bar:

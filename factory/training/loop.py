@@ -46,6 +46,7 @@ from factory.training.spec import TrainSpec, parse_train_spec
 from workers.learning.augment import Augmentation
 from workers.learning.gqcnn import GQCNN
 from workers.learning.metrics import classification_metrics
+from workers.learning.precision import resolve_precision
 from workers.learning.schedule import staircase_lr
 
 TRAINING_PACKAGES = ("safetensors", "tensorboardX", "scikit-learn")
@@ -94,11 +95,14 @@ def _torch_seed(seed: int, *parts: str) -> torch.Generator:
     return torch.Generator().manual_seed(derive_seed(seed, *parts) % 2**63)
 
 
-def _record(spec: TrainSpec, ds: Dataset, split, norm: dict[str, Any], noise, device: str, world: World) -> dict:
+def _record(
+    spec: TrainSpec, ds: Dataset, split, norm: dict[str, Any], noise, device: str, precision: str, world: World
+) -> dict:
     packages = package_versions(TRAINING_PACKAGES)
     return {
         "format_version": rf.FORMAT_VERSION,
         "spec": spec.model_dump(mode="json"),
+        "precision": precision,  # what the spec's precision resolved to on the device that started the run
         "dataset": {
             "path": ds.absolute_uri,
             "version_id": ds.version,
@@ -263,6 +267,8 @@ def train(
     lock = folder_lock(run, "factory train") if world.main else None
     with lock if lock is not None else contextlib.nullcontext():
         record = _check_resume(run, spec, ds, world.main) if resume else None
+        # The arithmetic the run started with, kept by a resume on another machine (auto resolves by device).
+        precision = resolve_precision((record or {}).get("precision") or spec.precision, dev)
         if record is not None:
             norm = record["normalization"]
         else:
@@ -272,14 +278,14 @@ def train(
             norm = normalization(ds, sample)
             if world.main:
                 run.mkdir(parents=True, exist_ok=True)
-                record = _record(spec, ds, split, norm, noise, dev.type, world)
+                record = _record(spec, ds, split, norm, noise, dev.type, precision, world)
                 rf.write_record(run, record)
 
         model = GQCNN(spec.model.variant)
         model.reset_parameters(_torch_seed(spec.seed, "init"))
         model.set_normalization(norm["im_mean"], norm["im_std"], norm["pose_mean"], norm["pose_std"])
         model.to(dev)
-        if channels_last_for(dev, spec.precision):
+        if channels_last_for(dev, precision):
             # Module.to takes memory_format at run time; torch's overloads of it leave the keyword out.
             model = model.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
         opt = spec.optimizer
@@ -360,7 +366,7 @@ def train(
 
             try:
                 metrics, labels, probs = evaluate_model(
-                    model, val_set, positions, spec.eval_batch_size, dev, spec.precision, on_batch
+                    model, val_set, positions, spec.eval_batch_size, dev, precision, on_batch
                 )
             finally:
                 bar.remove_task(task)
@@ -412,8 +418,8 @@ def train(
                     lr = lr_at(state["step"])
                     for group in optimizer.param_groups:
                         group["lr"] = lr
-                    image, pose = _inputs(batch, dev, channels_last_for(dev, spec.precision))
-                    with autocast_for(dev, spec.precision):
+                    image, pose = _inputs(batch, dev, channels_last_for(dev, precision))
+                    with autocast_for(dev, precision):
                         logits = trainable(image, pose)
                     loss = F.cross_entropy(logits.float(), batch["label"].to(dev, non_blocking=True))
                     optimizer.zero_grad(set_to_none=True)

@@ -156,15 +156,16 @@ class TrainSpec(SpecSection):
     optimizer: OptimizerSpec = OptimizerSpec()
     augment: AugmentSpec = AugmentSpec()
     num_workers: StrictInt = Field(2, ge=0, le=256, description="Loader processes (results do not depend on it).")
-    precision: Literal["fp32", "bf16"] = Field(
+    precision: Literal["auto", "fp32", "bf16"] = Field(
         "fp32",
-        description="CPU training arithmetic. fp32: float32 as Dex-Net, deterministic. bf16: bf16 autocast, "
-        "channels-last, on oneDNN's AMX kernels (weights, momentum and checkpoints stay float32): the network's step "
-        "ran 3-6x as many images/s as fp32 on this repository's 2-core AMX CPU, and the whole loop on an idle one "
-        "415 images/s with num_workers 0 (320 with 2, whose processes take the cores the network needs; fp32 about "
-        "120: bench/bench_train.py --precision bf16); the same loss over 200 steps; the same weights bit for bit "
-        "for a fixed thread count (verified), not across thread counts or CPUs. A GPU always trains under bf16 "
-        "autocast.",
+        description="CPU training arithmetic. fp32: float32 as Dex-Net, deterministic, the same weights on any CPU "
+        "(the default for that reason: a choice of ours). bf16: bf16 autocast, channels-last (weights, momentum "
+        "and checkpoints stay float32), fast only on a CPU with native bf16 (AMX or AVX512_BF16): on an Intel CPU "
+        "with AMX the loop ran about 415 images/s against about 120 in fp32; on a 2-core AMD EPYC with AVX2 only, "
+        "torch emulates it and the network's step ran 2.9 images/s against 97 (a warning says so); the same weights "
+        "bit for bit for a fixed thread count and CPU, not across them. auto: bf16 where the CPU has native bf16, "
+        "fp32 elsewhere; the run records what it resolved to and keeps it on resume. A GPU always trains under "
+        "bf16 autocast.",
     )
 
     @model_validator(mode="after")

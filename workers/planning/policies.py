@@ -26,6 +26,7 @@ from sklearn.mixture import GaussianMixture
 
 from factory.spec import PatchSpec
 from workers.learning.gqcnn import GQCNN
+from workers.learning.precision import use_bf16
 from workers.planning.candidates import candidate_inputs
 from workers.planning.image_sampler import ImageGraspCandidates
 
@@ -58,12 +59,13 @@ class GQCNNQuality:
     """The GQ-CNN as a quality function over the candidates of one depth image, batched on ``device``.
 
     ``model`` is a :class:`workers.learning.gqcnn.GQCNN` in eval mode (weights and normalisation); it is not
-    modified. With ``bf16`` (the default on CUDA) the scorer runs a copy whose layers are bf16 and channels-last
-    (:meth:`GQCNN.cast_layers`, converted once here, no autocast), the normalisation still float32; otherwise the
-    model itself in float32 (the CPU default: the scores of ``factory evaluate``). ``batch_size`` None: 64 on the
-    CPU, where a batch's activations (8 MB in bf16) stay in cache and so run faster than bigger batches, 512 on a
-    GPU. On this repository's AMX CPU bf16 scores 400 candidates in about a quarter of float32's CPU time
-    (bench/bench_planning.py) and moved p(robust) of a trained network by at most 0.0009 over the bench scenes.
+    modified. With ``bf16`` (None: auto, :func:`workers.learning.precision.use_bf16`: bf16 on CUDA and on a CPU
+    with native bf16) the scorer runs a copy whose layers are bf16 and channels-last (:meth:`GQCNN.cast_layers`,
+    converted once here, no autocast), the normalisation still float32; otherwise the model itself in float32
+    (the default on other CPUs: the scores of ``factory evaluate``). ``batch_size`` None: 64 on the CPU, where a
+    batch's activations (8 MB in bf16) stay in cache and so run faster than bigger batches, 512 on a GPU. On an
+    Intel CPU with AMX bf16 scored 400 candidates in about a quarter of float32's CPU time (bench/bench_planning.py)
+    and moved p(robust) of a trained network by at most 0.0009 over the bench scenes.
     """
 
     def __init__(
@@ -76,7 +78,7 @@ class GQCNNQuality:
     ) -> None:
         self.device, self.patch = device, patch
         self.batch_size = int(batch_size) if batch_size is not None else (512 if device.type == "cuda" else 64)
-        self.bf16 = device.type == "cuda" if bf16 is None else bool(bf16)
+        self.bf16 = use_bf16(bf16, device)
         if self.bf16:
             layers = copy.deepcopy(model).cast_layers(torch.bfloat16)
             # torch's stubs lack Module.to's memory_format keyword (the training loop has the same ignore).
