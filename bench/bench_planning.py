@@ -1,6 +1,7 @@
 """Planning time per depth image: the antipodal image sampler, the grasp images of its candidates, the GQ-CNN over
 them, the greedy policy (all three) and the cross-entropy policy (sampler + 250 seeds + 3 × 50 mixture draws), with
-the GQ-CNN in float32 and with bf16 layers (channels-last); also the scorer's one-time set-up (the bf16 copy of the
+the GQ-CNN in float32 and with bf16 layers (channels-last), each line saying whether the CPU computes bf16 natively
+(AMX, AVX512_BF16; elsewhere torch emulates it); also the scorer's one-time set-up (the bf16 copy of the
 weights).
 
 Scenes are real renders: the first ``--objects`` objects of jobs/benchmark-heldout.yaml, each in its most probable
@@ -58,6 +59,7 @@ def main() -> None:
     import torch
 
     from workers.learning.gqcnn import GQCNN
+    from workers.learning.precision import native_bf16
 
     device = torch.device(args.device)
     if args.run:
@@ -105,6 +107,7 @@ def main() -> None:
             "candidates_median": float(np.median(counts)),
             "device": device.type,
             "precision": "bf16" if bf16 else "fp32",
+            "native_bf16": device.type == "cuda" or native_bf16(),
             "threads": torch.get_num_threads(),
             "target_s": 0.3,
         }

@@ -1,21 +1,23 @@
 """GQ-CNN training throughput: the model alone, the loader alone, and the two together.
 
 * ``model``: forward + backward + SGD step of the 2017 GQ-CNN (18.0 M parameters) on random tensors already in
-  memory, batch 128, in ``--precision`` (bf16: autocast, channels-last, as the training loop): the ceiling the loader
-  must keep up with. ``--model-only`` stops after it.
+  memory, batch 128, in float32 and in bf16 (autocast, channels-last, as the training loop) side by side, each line
+  saying whether the CPU computes bf16 natively (where it does not, bf16 runs a tenth of the steps: it is emulated,
+  tens of times slower): the ceiling the loader must keep up with. ``--model-only`` stops after it.
 * ``loader``: the training loader (:func:`factory.reader.make_train_loader`) over a synthetic 50,000-datapoint merged
   dataset (bench_reader's), with the training augmentation (Gamma + correlated noise, the d4 symmetries), no model;
   0 and 2 spawned workers.
 * ``train``: :func:`factory.training.loop.train` for ``--steps`` steps on that dataset (0 and 2 loader workers;
-  the evaluation and checkpoint writes at the end are excluded from the rate), and its ratio to ``model`` (the
-  target: ≥ 0.8, the loader never the bottleneck).
+  the evaluation and checkpoint writes at the end are excluded from the rate) in ``--precision`` (default auto:
+  bf16 where the CPU has native bf16, else float32), and its ratio to ``model`` in that precision (the target:
+  ≥ 0.8, the loader never the bottleneck).
 
 ``--learn DATASET --run RUN`` instead reports what a finished (or resumable) training run learned: validation
 accuracy, AUC and the majority baseline of RUN's split (train one run per split for object-wise figures), read
 from ``factory evaluate``; beside them a logistic regression on the same split (pixels' depth minus the
 gripper depth, 30,000 training samples), the floor a GQ-CNN should clear. Usage::
 
-    .venv/bin/python bench/bench_train.py [--steps 40] [--device cpu|cuda] [--precision fp32|bf16] [--model-only]
+    .venv/bin/python bench/bench_train.py [--steps 40] [--device cpu|cuda] [--precision auto|fp32|bf16] [--model-only]
     .venv/bin/python bench/bench_train.py --learn DATASET --run RUN
 """
 
@@ -27,6 +29,8 @@ import time
 from pathlib import Path
 
 from common import emit
+
+from workers.learning.precision import PRECISIONS, native_bf16, resolve_precision
 
 BATCH = 128
 
@@ -160,7 +164,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=40, help="Steps for the model and train figures.")
     parser.add_argument("--device", default="cpu", choices=("cpu", "cuda"))
     parser.add_argument(
-        "--precision", default="fp32", choices=("fp32", "bf16"), help="The training spec's precision (CPU only)."
+        "--precision", default="auto", choices=PRECISIONS, help="The training spec's precision (CPU only)."
     )
     parser.add_argument("--model-only", action="store_true", help="Only the model figure (no dataset, no loader).")
     parser.add_argument("--learn", metavar="DATASET", help="Report what RUN learned on DATASET instead.")
@@ -172,20 +176,30 @@ def main() -> None:
         learn(args.learn, args.run)
         return
 
+    import torch
     from bench_reader import build
 
-    model = model_rate(args.device, args.steps, args.precision)
-    emit("train", "model_images_per_s", model, "images/s", batch=BATCH, device=args.device, precision=args.precision)
+    device = torch.device(args.device)
+    native = device.type == "cuda" or native_bf16()
+    rates = {}
+    for precision in ("fp32", "bf16"):
+        steps = args.steps if precision == "fp32" or native else max(2, args.steps // 10)
+        rates[precision] = model_rate(args.device, steps, precision)
+        tags = {"batch": BATCH, "device": args.device, "precision": precision, "steps": steps}
+        emit("train", "model_images_per_s", rates[precision], "images/s", native_bf16=native, **tags)
+    emit("train", "model_bf16_vs_fp32", rates["bf16"] / rates["fp32"], "ratio", native_bf16=native, device=args.device)
     if args.model_only:
         return
+    precision = resolve_precision(args.precision, device)
+    model = rates[precision]
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp) / "ds"
         build(root)
         for workers in (0, 2):
             emit("train", "loader_images_per_s", loader_rate(root, workers), "images/s", workers=workers)
         for workers in (0, 2):
-            rate = train_rate(root, Path(tmp) / f"run{workers}", args.steps, args.device, workers, args.precision)
-            tags = {"steps": args.steps, "device": args.device, "workers": workers, "precision": args.precision}
+            rate = train_rate(root, Path(tmp) / f"run{workers}", args.steps, args.device, workers, precision)
+            tags = {"steps": args.steps, "device": args.device, "workers": workers, "precision": precision}
             emit("train", "train_images_per_s", rate, "images/s", **tags)
             emit("train", "train_vs_model", rate / model, "ratio", target=0.8, **tags)
 

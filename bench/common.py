@@ -11,12 +11,15 @@ from collections.abc import Callable
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
+from factory.numerics import cpu  # noqa: E402 - after the path: the benchmarks run from a source tree
+
 
 def emit(bench: str, metric: str, value: float, unit: str, **extra: object) -> None:
     """Print one measurement as a JSON line."""
     record = {"bench": bench, "metric": metric, "value": round(float(value), 6), "unit": unit}
     record.update(extra)
-    record["host"] = {"cpus": os.cpu_count(), "python": platform.python_version()}
+    # The CPU's model and result-relevant ISA flags: a figure holds for that kind of CPU only.
+    record["host"] = {"cpus": os.cpu_count(), "python": platform.python_version(), "cpu": cpu()}
     print(json.dumps(record, sort_keys=True), flush=True)
 
 

@@ -58,6 +58,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+from factory import numerics
 from factory.errors import Unavailable
 
 CONNECT_TIMEOUT_S = 10.0  # to reach a cluster's address before Ray is asked to join it
@@ -190,6 +191,19 @@ def _check_same_cluster(ray: Any, address: str | None) -> None:
         )
 
 
+# The GCS address of the Ray this process started with factory.numerics' pins in its environment: its workers
+# inherit them, so its tasks need no runtime environment of their own (which cost a job about 8 %: no prestarted
+# worker serves a task that has one, and every recycled worker is set up anew).
+_pinned_gcs: str | None = None
+
+
+def workers_inherit_pins(ray: Any) -> bool:
+    """Whether the Ray this process is connected to is one :func:`connect_ray` started here, whose workers run with
+    :data:`factory.numerics.PORTABLE_ENV` from their start; a joined cluster's do not (their raylets have their own
+    environment), nor those of a Ray someone else started in this process."""
+    return _pinned_gcs is not None and ray.is_initialized() and ray.get_runtime_context().gcs_address == _pinned_gcs
+
+
 def connect_ray(address: str | None, num_cpus: int | None):
     """(the ray module, whether this call started or joined Ray: the caller shuts it down). Reuses a Ray this
     process already joined (an explicit host:port of another cluster is refused); joins the cluster at
@@ -211,6 +225,8 @@ def connect_ray(address: str | None, num_cpus: int | None):
         except (ConnectionError, RuntimeError, ValueError, ray.exceptions.AuthenticationError) as exc:
             raise RayUnavailable(f"cannot join the Ray cluster at {_named(address, source)}: {_reason(exc)}") from None
         return ray, True
+    global _pinned_gcs
+    numerics.apply()  # before the raylet starts: it and every worker it starts inherit this environment
     try:
         private_token_file()
         with _loopback_only():
@@ -224,6 +240,7 @@ def connect_ray(address: str | None, num_cpus: int | None):
             )
     except (ConnectionError, RuntimeError, ValueError, OSError, ray.exceptions.AuthenticationError) as exc:
         raise RayUnavailable(f"cannot start a local Ray: {_reason(exc)}") from None
+    _pinned_gcs = ray.get_runtime_context().gcs_address
     node_ip = ray.util.get_node_ip_address()
     if not is_loopback(node_ip):
         logger.warning(

@@ -44,7 +44,7 @@ from factory.locking import DriverLock
 from factory.objects import ObjectSource
 from factory.plan import Plan, make_plan
 from factory.provenance import code_version
-from factory.ray_connect import RayUnavailable, connect_ray
+from factory.ray_connect import RayUnavailable, connect_ray, workers_inherit_pins
 from factory.shards import clean_temporaries
 from factory.spec import JobSpec, spec_differences
 from factory.storage import OutputError, OutputStore
@@ -161,13 +161,14 @@ class _Runner:
         self.ledger = Ledger(store, spec.name, plan.config_hash)
         cpus = int(ray_module.cluster_resources().get("CPU", 1))
         self.max_in_flight = s.max_in_flight or max(2, 2 * cpus)
-        common = {
+        common: dict[str, Any] = {
             "num_cpus": s.cpus_per_task,
             "memory": s.memory_per_task_mb * 2**20,
             "max_retries": 0,
-            # Set before the worker imports numpy: the same arithmetic on every node's CPU (factory.numerics).
-            "runtime_env": {"env_vars": numerics.PORTABLE_ENV},
         }
+        if not workers_inherit_pins(ray_module):
+            # Set before the worker imports numpy: the same arithmetic on every node's CPU (factory.numerics).
+            common["runtime_env"] = {"env_vars": numerics.PORTABLE_ENV}
         self.object_remote = ray_module.remote(_announced(bodies.object_body)).options(**common)
         shard_remote = ray_module.remote(max_calls=s.worker_max_calls)(_announced(bodies.shard_body))
         self.shard_remote = shard_remote.options(**common)

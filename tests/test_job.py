@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 import trimesh
 
+from factory import numerics
 from factory.formats import ShardManifest, read_record
 from factory.job_output import JobMismatch
 from factory.layout import manifest_path, shard_path
@@ -290,7 +291,10 @@ def test_two_node_cluster_runs_a_job_through_address(clean_run, tmp_path) -> Non
     port = _free_port()
     ray_bin = str(Path(sys.executable).parent / "ray")
     mark = f"factory-2node-{os.getpid()}-{time.monotonic_ns()}"
-    env = {**os.environ, "RAY_AUTH_MODE": "disabled", "FACTORY_TEST_MARK": mark}
+    # The nodes without the numerics pins this process runs with (conftest): a cluster's raylets have their own
+    # environment, so only the tasks' runtime environment can make their workers compute as the session's Ray did.
+    env = {k: v for k, v in os.environ.items() if k not in numerics.PORTABLE_ENV}
+    env.update({"RAY_AUTH_MODE": "disabled", "FACTORY_TEST_MARK": mark})
     head = [
         ray_bin,
         "start",
@@ -326,6 +330,7 @@ def test_two_node_cluster_runs_a_job_through_address(clean_run, tmp_path) -> Non
         nodes = {json.loads(p.read_text())["node"]["ray_node_id"] for p in (out / "manifests").glob("*.json")}
         assert len(nodes) == 2, nodes  # both nodes did work
         assert job_arrays(out) == arrays
+        assert all(json.loads(p.read_text())["numerics"]["portable"] for p in (out / "manifests").glob("*.json"))
     finally:
         _kill_marked(mark)  # only this cluster's processes: `ray stop` would also end the session's Ray
 

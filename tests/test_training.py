@@ -368,7 +368,7 @@ def test_an_auto_run_records_what_it_resolved_to(separable_dataset, tmp_path):
 
 @pytest.mark.skipif(
     not native_bf16(),
-    reason="this CPU has no native bf16 (AMX or AVX512_BF16): torch emulates it, ~33x slower than float32 "
+    reason="this CPU has no native bf16 (AMX or AVX512_BF16): torch emulates it, ~20x slower than float32 "
     "(an hour for this test on a 2-core AVX2 machine)",
 )
 def test_bf16_training_learns_repeats_and_stores_float32(separable_dataset, tmp_path):

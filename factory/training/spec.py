@@ -158,14 +158,14 @@ class TrainSpec(SpecSection):
     num_workers: StrictInt = Field(2, ge=0, le=256, description="Loader processes (results do not depend on it).")
     precision: Literal["auto", "fp32", "bf16"] = Field(
         "fp32",
-        description="CPU training arithmetic. fp32: float32 as Dex-Net, deterministic, the same weights on any CPU "
-        "(the default for that reason: a choice of ours). bf16: bf16 autocast, channels-last (weights, momentum "
-        "and checkpoints stay float32), fast only on a CPU with native bf16 (AMX or AVX512_BF16): on an Intel CPU "
-        "with AMX the loop ran about 415 images/s against about 120 in fp32; on a 2-core AMD EPYC with AVX2 only, "
-        "torch emulates it and the network's step ran 2.9 images/s against 97 (a warning says so); the same weights "
-        "bit for bit for a fixed thread count and CPU, not across them. auto: bf16 where the CPU has native bf16, "
-        "fp32 elsewhere; the run records what it resolved to and keeps it on resume. A GPU always trains under "
-        "bf16 autocast.",
+        description="CPU training arithmetic. fp32: float32 as Dex-Net, deterministic on one kind of CPU (the "
+        "default: Dex-Net's arithmetic, and results that do not depend on the CPU's bf16 support). bf16: bf16 "
+        "autocast, channels-last (weights, momentum and checkpoints stay float32), fast only on a CPU with native "
+        "bf16 (AMX or AVX512_BF16): on an Intel CPU with AMX the loop ran about 415 images/s against about 120 in "
+        "fp32; on a 2-core AMD EPYC with AVX2 only torch emulates it, and the network's step ran 5.4 images/s "
+        "against 113 (bench/bench_train.py --model-only; a warning says so); the same weights bit for bit for a "
+        "fixed thread count and CPU, not across them. auto: bf16 where the CPU has native bf16, fp32 elsewhere; "
+        "the run records what it resolved to and keeps it on resume. A GPU always trains under bf16 autocast.",
     )
 
     @model_validator(mode="after")

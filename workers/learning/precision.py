@@ -1,9 +1,10 @@
 """The network's arithmetic on a device: float32, or bf16 where the hardware computes it natively.
 
 On a CPU, torch runs bf16 fast only with native bf16 instructions (AMX, or AVX512_BF16); elsewhere it emulates
-them. Measured on a 2-core AMD EPYC (AVX2 and FMA3, no AVX-512, no AMX; torch 2.13, idle): the 2017 GQ-CNN's
-training step, batch 128, ran 97 images/s in float32 and 2.9 in bf16 autocast; ``factory plan`` on 400
-candidates took 3x as long in bf16 as in float32. On a CPU with AMX the same bf16 step runs about 3x float32.
+them. Measured on a 2-core AMD EPYC (AVX2 and FMA3, no AVX-512, no AMX; torch 2.13): the 2017 GQ-CNN's training
+step, batch 128, ran 113 images/s in float32 and 5.4 in bf16 autocast (``bench/bench_train.py --model-only``); a
+greedy plan over 400 candidates took 1.23 s in float32 and 7.07 s in bf16 (``bench/bench_planning.py``). On an
+Intel CPU with AMX the same bf16 training loop ran about 3x float32.
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ def native_bf16() -> bool:
 def _warn_emulated_bf16() -> None:
     cpu = torch.cpu.get_capabilities().get("cpu_name", "this CPU")
     warnings.warn(
-        f"bf16 on {cpu}, which has no native bf16 (no AMX, no AVX512_BF16): torch emulates it, measured 33x "
+        f"bf16 on {cpu}, which has no native bf16 (no AMX, no AVX512_BF16): torch emulates it, measured 21x "
         "slower than float32 for the GQ-CNN's training step on an AVX2 CPU; precision auto chooses float32 here",
         RuntimeWarning,
         stacklevel=3,
