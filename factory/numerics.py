@@ -28,6 +28,7 @@ so it differs only on CPUs older than AVX2; the measured smoke job did not chang
 
 from __future__ import annotations
 
+import importlib
 import os
 import platform
 import sys
@@ -94,8 +95,7 @@ def cpu() -> dict[str, Any]:
 def _numpy_dispatch() -> list[str]:
     """The dispatch targets numpy's loops run with in this process, e.g. ``["X86_V3", "baseline(X86_V2)"]``
     unpinned on an AVX2 CPU, one baseline entry when pinned."""
-    from numpy._core import _multiarray_umath as umath
-
+    umath = importlib.import_module("numpy._core._multiarray_umath")  # private, so not in numpy's stubs
     current = set()
     for per_type in umath.__cpu_targets_info__.values():
         for info in per_type.values():
