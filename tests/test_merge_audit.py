@@ -12,10 +12,12 @@ import pytest
 import zarr
 from click.testing import CliRunner
 
-from factory.audit import audit_dataset
+from factory import numerics
+from factory.audit import audit_dataset, describe_numerics
 from factory.cli import cli
 from factory.dataset import open_dataset
 from factory.diff import diff_datasets
+from factory.formats import NumericsRecord
 from factory.merge import MergeError, merge_job
 from factory.shards import read_shard
 from factory.storage import OutputStore
@@ -165,8 +167,13 @@ def test_only_reproduce_catches_altered_data_with_consistent_records(tiny_datase
     altered_ids = {s.shard_id for s in altered}
     assert 1 <= len(problems) <= picks
     for problem in problems:
-        found = re.fullmatch(rf"shard (\S+): '{field}' differs when regenerated", problem)
+        # Naming where the shard was made and where regenerated: a CPU of another kind is the first suspect.
+        here = describe_numerics(NumericsRecord(**numerics.state()))
+        found = re.fullmatch(
+            rf"shard (\S+): '{field}' differs when regenerated \(made on (.+); regenerated on (.+)\)", problem
+        )
         assert found and found[1] in altered_ids, problem
+        assert found[2] == found[3] == here, problem
 
 
 def _chunk_files(ds_dir: Path, field: str) -> list[Path]:
