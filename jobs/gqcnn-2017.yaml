@@ -16,5 +16,5 @@ optimizer:
   l2_regularizer: 0.0005
 augment:
   noise: true            # Gamma multiplicative + correlated noise, the job's noise model
-  symmetry: d4           # the seed: 90° rotations and flips (gqcnn: 180° rotation and flips)
+  symmetry: gqcnn        # gqcnn's 180° rotation and flips (the seed's d4 90° turns change what an image's label is of)
 eval_every_epochs: 1.0

@@ -18,7 +18,7 @@ optimizer:
   l2_regularizer: 0.0005
 augment:
   noise: true
-  symmetry: d4
+  symmetry: gqcnn
 eval_every_epochs: 0.02          # ~68,000 steps of datapoints: progress is visible on a CPU, where an epoch is hours
 eval_max_datapoints: 20000       # during training; the final evaluation uses all
 normalization_max_datapoints: 100000   # GQ-2017: 100 files of 1,000

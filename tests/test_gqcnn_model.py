@@ -96,6 +96,59 @@ def test_augmentation_is_keyed_and_noise_only_on_images():
         Augmentation(None, "rot45", seed=1)
 
 
+def _top_down_grasp(jaw: tuple[float, float, float], height: float) -> np.ndarray:
+    """(4, 4) table-frame grasp approaching straight down (x = −z), jaw axis ``jaw``, centred at ``height`` m."""
+    x, y = np.array([0.0, 0.0, -1.0]), np.asarray(jaw, dtype=np.float64)
+    T = np.eye(4)
+    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = x, y, np.cross(x, y), (0.0, 0.0, height)
+    return T
+
+
+def test_a_quarter_turn_of_a_grasp_image_is_another_grasp_with_another_label():
+    """Why d4 is not label-preserving: a grasp image's jaw axis is its centre row, so turning the image 90° shows
+    the grasp turned 90° about its approach. On a 3 × 8 × 5 cm box the grasp across the 3 cm side succeeds; the same
+    centre turned 90° closes across 8 cm, wider than the 5 cm gripper, and collides (the project's own labeller)."""
+    import trimesh
+
+    from factory.spec import parse_spec
+    from workers.grasps.collision import GraspCollisionChecker
+    from workers.planning.labels import label_grasps
+
+    spec = parse_spec({"name": "box", "seed": 1})
+    assert spec.gripper.max_width_m < 0.08
+    box = trimesh.creation.box(extents=(0.03, 0.08, 0.05))
+    T_table_obj = np.eye(4)
+    T_table_obj[2, 3] = 0.025  # resting on the table on its 3 × 8 cm face
+    grasps = np.stack([_top_down_grasp((1.0, 0.0, 0.0), 0.025), _top_down_grasp((0.0, 1.0, 0.0), 0.025)])
+    checker = GraspCollisionChecker(box, spec.gripper, spec.collision)
+    labels = label_grasps(box, T_table_obj, grasps, checker, spec, np.random.default_rng(0))
+    assert labels.success.tolist() == [True, False]
+    assert labels.robust_ferrari_canny[0] > spec.quality.label_threshold and labels.robust_ferrari_canny[1] == 0
+
+
+def test_the_default_symmetries_keep_the_jaw_axis_on_the_centre_row():
+    """Every image the default augmentation makes shows the grasp its label is of: a jaw axis drawn on the centre
+    row stays the only marked row (d4's quarter turns move it to the centre column)."""
+    from factory.training.spec import default_train_spec
+
+    size = 32
+    image = np.zeros((1, size, size), dtype=np.float32)
+    image[0, size // 2, :] = np.linspace(1.0, 2.0, size)  # the jaw axis, with a direction along it
+    batch = {"image": np.repeat(image[:, None], 64, axis=0), "pose": np.ones((64, 1), np.float32)}
+    default = Augmentation(None, default_train_spec().augment.symmetry, seed=3)
+    seen = set()
+    for key in range(20):
+        for im in default(batch, (0, 0, key))["image"][:, 0]:
+            marked = np.flatnonzero(np.abs(im).sum(axis=1))
+            # One full row: the centre one, or its mirror under flipud (an even size has no middle row).
+            assert marked.tolist() in ([size // 2], [size // 2 - 1]) and np.all(im[marked[0]] > 0), marked
+            seen.add((float(im[marked[0], 0]), float(im[marked[0], -1])))
+    assert seen == {(1.0, 2.0), (2.0, 1.0)}  # both directions along the axis: the 180° turn and fliplr are drawn
+    d4 = Augmentation(None, "d4", seed=3)(batch, (0, 0, 0))["image"][:, 0]
+    rows_marked = (np.abs(d4).sum(axis=2) > 0).sum(axis=1)
+    assert (rows_marked == size).any()  # d4: some image has its axis on a column instead, spanning every row
+
+
 def test_classification_metrics_by_hand():
     labels = np.array([1, 1, 0, 0, 0])
     probs = np.array([0.9, 0.4, 0.6, 0.2, 0.1])

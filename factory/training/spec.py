@@ -77,10 +77,12 @@ class AugmentSpec(SpecSection):
         "has no job config, e.g. an import); or a noise section to use instead.",
     )
     symmetry: Literal["d4", "gqcnn", "none"] = Field(
-        "d4",
-        description="d4 (the seed overview: rotations by multiples of 90° and flips; the 8 symmetries of the square, "
-        "uniformly); gqcnn (gqcnn symmetrize: 1, 180° rotation, fliplr, flipud; the jaw axis stays on the centre "
-        "row); none.",
+        "gqcnn",
+        description="gqcnn (the default: gqcnn's symmetrize, 2017 deep_optimizer and HEAD trainer_tf: 180° rotation, "
+        "fliplr, flipud, each a fair coin; the jaw axis stays on the centre row, so every image keeps its label); "
+        "d4 (the seed overview's 'multiples of 90°' and flips, the 8 symmetries of the square: NOT label-preserving, "
+        "since a 90° turn shows the perpendicular grasp, e.g. across a box's long side, with the original label); "
+        "none.",
     )
 
 

@@ -6,13 +6,14 @@ Order (gqcnn ``_distort``, facts §6.3): multiplicative Gamma noise, correlated 
 
 Symmetries (``symmetry``):
 
-``"d4"`` (default, the seed overview: "rotation (multiples of 90°), horizontal/vertical flips")
+``"gqcnn"`` (default; gqcnn ``symmetrize: 1``, its 2017 ``deep_optimizer`` and HEAD ``trainer_tf``)
+    three fair coin flips, rotate 180°, fliplr, flipud (:func:`workers.images.noise.symmetrize`): 4 symmetries, each
+    1/4, all keeping the jaw axis on the centre row, so the image still shows the grasp its label is of.
+``"d4"`` (the seed overview: "rotation (multiples of 90°), horizontal/vertical flips"; not label-preserving)
     each image gets one of the 8 symmetries of the square, uniformly: a rotation by k·90°, k ~ U{0..3}, then a
     left-right flip with p = 0.5 (the other flips and rotations are compositions of these). A 90° turn puts the jaw
-    axis on the image's column instead of its row.
-``"gqcnn"`` (gqcnn ``symmetrize: 1``)
-    three fair coin flips, rotate 180°, fliplr, flipud (:func:`workers.images.noise.symmetrize`): 4 symmetries, each
-    1/4, all keeping the jaw axis on the centre row.
+    axis on the image's column: the image then shows the perpendicular grasp, whose label may differ (across a
+    box's long side instead of its short one), under the original label.
 ``"none"``
 
 The gripper depth is unchanged by every symmetry (gqcnn, ``legacy_parallel_jaw``).
