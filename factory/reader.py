@@ -79,7 +79,8 @@ def _label_threshold(meta: dict[str, Any]) -> float:
 class GraspDataset(torch.utils.data.Dataset):
     """Datapoints of one part (train or val) of one split of a merged dataset, as dicts of tensors.
 
-    Item ``i`` (0 <= i < len) is the i-th datapoint of the part, in the split's sorted order::
+    Item ``i`` (0 <= i < len) is the i-th datapoint of the part (or of ``rows``, a sorted subset of it: the part
+    without some families, :func:`factory.training.data.load_split`), in the split's sorted order::
 
         image    float32 (C, H, W)  fields[0] (depth_ims_tf_table, stored (H, W, C)) channels-first: (1, 32, 32)
         pose     float32 (k,)       fields[1][pose_column] (hand_poses column 2, the gripper depth): (1,)
@@ -114,6 +115,7 @@ class GraspDataset(torch.utils.data.Dataset):
         cache_chunks: int = 2,
         transform: Transform | None = None,
         cache_dir: str | Path | None = None,
+        rows: np.ndarray | None = None,
     ) -> None:
         if part not in PARTS:
             raise ValueError(f"part must be one of {PARTS}, not {part!r}")
@@ -134,6 +136,17 @@ class GraspDataset(torch.utils.data.Dataset):
         self.indices: np.ndarray = np.asarray(train if part == "train" else val, dtype=np.int64)
         if len(self.indices) and (self.indices[0] < 0 or self.indices[-1] >= self._ds.num_datapoints):
             raise DatasetError(f"{self.root}: split {split!r} {part} indices outside 0…{self._ds.num_datapoints - 1}")
+        if rows is not None:  # a subset of the part (training without some families): checked, never trusted
+            rows = np.asarray(rows, dtype=np.int64)
+            if rows.ndim != 1 or (len(rows) > 1 and (np.diff(rows) <= 0).any()):
+                raise ValueError("rows must be a sorted 1-D array of distinct datapoint indices")
+            outside = np.setdiff1d(rows, self.indices, assume_unique=True)
+            if len(outside):
+                raise DatasetError(
+                    f"{self.root}: {len(outside)} of the rows asked for (e.g. {int(outside[0])}) are not in the "
+                    f"{part} part of split {split!r}"
+                )
+            self.indices = rows
 
         for name in fields:
             if name not in self._ds.fields:

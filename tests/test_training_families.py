@@ -38,3 +38,32 @@ def test_unknown_families_are_refused_naming_the_datasets_families(tiny_dataset)
 def test_the_spec_takes_a_list_of_families() -> None:
     assert default_train_spec(exclude_families=["mug", "tool"]).exclude_families == ("mug", "tool")
     assert default_train_spec().exclude_families == ()
+
+
+def test_a_run_without_a_family_neither_trains_nor_validates_nor_is_evaluated_on_it(separable_dataset, tmp_path):
+    """The rows the run uses are the dataset's own rows of the other families: counted from its shard table, they
+    are what train.json records, what every evaluation counts, and what the number of steps follows from."""
+    import json
+    import math
+
+    from factory.training.evaluate import evaluate_run
+    from factory.training.loop import train
+
+    ds = open_dataset(separable_dataset)
+    families = row_families(ds)
+    assert families is not None and set(families) == {"pit", "bump"}
+    whole_train, whole_val = ds.split("image_wise")
+    train_rows, val_rows = int((families[whole_train] == "pit").sum()), int((families[whole_val] == "pit").sum())
+    assert 0 < train_rows < len(whole_train) and 0 < val_rows < len(whole_val)
+    spec = default_train_spec(batch_size=64, num_workers=0, epochs=1, eval_every_epochs=1.0, exclude_families=["bump"])
+    result = train(separable_dataset, tmp_path / "run", spec, progress=False)
+    record = json.loads((tmp_path / "run" / "train.json").read_text())
+    assert (record["dataset"]["train"], record["dataset"]["val"]) == (train_rows, val_rows)
+    assert result.steps == math.ceil(train_rows / 64)
+    metrics = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    assert metrics and all(m["val_count"] == val_rows for m in metrics)
+    own = evaluate_run(tmp_path / "run", separable_dataset)
+    assert own["metrics"]["count"] == val_rows and own["excluded_families"] == ["bump"]
+    assert set(own["per_family"]) == {"pit"}
+    every = evaluate_run(tmp_path / "run", separable_dataset, exclude_families=())
+    assert every["metrics"]["count"] == len(whole_val) and set(every["per_family"]) == {"pit", "bump"}

@@ -139,9 +139,15 @@ def train(dataset, out, config, split, epochs, max_steps, device, resume, addres
     "or a CPU with native bf16 (AMX, AVX512_BF16), else fp32; bf16 on a CPU without native bf16 is emulated, "
     "many times slower than fp32.",
 )
+@click.option(
+    "--all-families",
+    is_flag=True,
+    help="Evaluate every family, those the run was trained without (its exclude_families) too; by default they are "
+    "left out of the split, as in the run's own evaluations.",
+)
 @click.option("--no-progress", is_flag=True, help="Do not show the progress bar.")
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
-def evaluate(run, dataset, split, part, checkpoint, device, precision, no_progress, as_json) -> None:
+def evaluate(run, dataset, split, part, checkpoint, device, precision, all_families, no_progress, as_json) -> None:
     """Evaluate a trained RUN on a DATASET: accuracy, ROC AUC, precision, recall, baseline, confusion, per family."""
     from factory.training.evaluate import evaluate_run, format_evaluation
 
@@ -154,5 +160,6 @@ def evaluate(run, dataset, split, part, checkpoint, device, precision, no_progre
         device,
         precision=None if precision == "run" else precision,
         progress=not no_progress,
+        exclude_families=() if all_families else None,
     )
     click.echo(json.dumps(result, indent=2, sort_keys=True) if as_json else format_evaluation(result))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -49,13 +50,15 @@ def evaluate_run(
     batch_size: int = 256,
     precision: str | None = None,
     progress: bool = False,
+    exclude_families: Sequence[str] | None = None,
 ) -> dict[str, Any]:
     """Metrics of RUN's ``checkpoint`` ('best' or 'last') on ``part`` of ``split`` of a dataset.
 
     ``split`` defaults to the run's own; ``part`` 'all' takes both parts (a dataset of objects never seen in
     training, e.g. other families). ``precision`` 'auto', 'fp32' or 'bf16'
     (:func:`workers.learning.precision.resolve_precision`), None: the run's training precision, as its own
-    evaluations. ``progress`` shows a bar on stderr (on a CPU a
+    evaluations. ``exclude_families`` None: those the run was trained without (``exclude_families`` of its spec) that
+    this dataset holds, as its own evaluations; ``()`` every family. ``progress`` shows a bar on stderr (on a CPU a
     dataset of millions takes many minutes). Returns the overall metrics (accuracy, ROC AUC, precision, recall,
     majority baseline, confusion matrix), per family where the dataset records families, and what was evaluated.
     """
@@ -65,11 +68,17 @@ def evaluate_run(
     record, path, model, state, dev = load_run_checkpoint(run, checkpoint, device)
     ds = Dataset(dataset_dir, cache_dir=default_cache_dir())
     split = split or record["spec"]["split"]
-    load_split(ds, split, require_train=part == "train")
+    families = row_families(ds)
+    if exclude_families is None:
+        held_out = record["spec"].get("exclude_families") or ()
+        exclude_families = sorted(set(held_out) & set(families if families is not None else ()))
+    data_split = load_split(ds, split, require_train=part == "train", exclude_families=exclude_families)
     # The run's own arithmetic: what it resolved to (runs before that record hold only the spec's choice).
     precision = resolve_precision(precision or record.get("precision") or record["spec"].get("precision", "fp32"), dev)
     labels, probs, indices = [], [], []
-    parts = [GraspDataset(ds.uri, split, name) for name in (("train", "val") if part == "all" else (part,))]
+    rows_of = {"train": data_split.train, "val": data_split.val}
+    names = ("train", "val") if part == "all" else (part,)
+    parts = [GraspDataset(ds.uri, split, name, rows=rows_of[name]) for name in names]
     with progress_bar(progress) as bar:
         task = bar.add_task("[bold]evaluate[/bold]", total=sum(len(d) for d in parts), info="")
         for data in parts:
@@ -95,11 +104,11 @@ def evaluate_run(
         "same_dataset": ds.version == record["dataset"]["version_id"],
         "split": split,
         "part": part,
+        "excluded_families": list(exclude_families),
         "precision": precision,
         "metrics": classification_metrics(labels_all, probs_all),
         "per_family": None,
     }
-    families = row_families(ds)
     if families is not None:
         fam = families[rows]
         result["per_family"] = {
@@ -123,7 +132,8 @@ def format_evaluation(result: dict[str, Any]) -> str:
         f"dataset    {result['dataset']} version {result['dataset_version']}"
         + ("" if result["same_dataset"] else f" (trained on {result['trained_on']})"),
         f"split      {result['split']}, part {result['part']}: {m['count']:,} datapoints, "
-        f"{m['positives'] / m['count']:.1%} positive",
+        f"{m['positives'] / m['count']:.1%} positive"
+        + (f", without {', '.join(result['excluded_families'])}" if result.get("excluded_families") else ""),
         f"accuracy   {m['accuracy']:.2%} (majority baseline {m['baseline_accuracy']:.2%})",
         f"ROC AUC    {auc}   precision {_pct(m['precision']).strip()}   recall {_pct(m['recall']).strip()}",
         f"confusion  tn {c['tn']:,}  fp {c['fp']:,}  fn {c['fn']:,}  tp {c['tp']:,}",

@@ -307,8 +307,9 @@ def train(
             trainable = torch.nn.parallel.DistributedDataParallel(model, device_ids=ids)
 
         augmentation = Augmentation(noise, spec.augment.symmetry, derive_seed(spec.seed, "aug"))
-        train_set = GraspDataset(ds.uri, spec.split, "train", transform=augmentation)
-        val_set = GraspDataset(ds.uri, spec.split, "val")
+        # The split's parts as load_split left them (without exclude_families), not the whole parts.
+        train_set = GraspDataset(ds.uri, spec.split, "train", transform=augmentation, rows=split.train)
+        val_set = GraspDataset(ds.uri, spec.split, "val", rows=split.val)
         loader = make_train_loader(
             train_set,
             spec.batch_size,
