@@ -23,6 +23,7 @@ from workers.images.projection import project_grasps
 from workers.learning.gqcnn import GQCNN
 from workers.planning.candidates import candidate_inputs
 from workers.planning.image_sampler import (
+    ImageGraspCandidates,
     SamplerParams,
     find_edges,
     image_grasp_distance,
@@ -37,6 +38,7 @@ from workers.planning.policies import (
     from_grasp_vectors,
     grasp_vectors,
     greedy,
+    plan_cem,
     plan_greedy,
 )
 
@@ -271,6 +273,52 @@ def test_cem_converges_to_the_known_maximum():
     # Each refit keeps the best quarter, so the draws gather round the peak (gqcnn's mixtures stay close to their
     # elites: reg_covar 0.01 in z-scored units).
     assert result.score == pytest.approx(float(score(result.best[None])[0]))
+
+
+@pytest.mark.parametrize("count", [1, 2, 3, 4])
+def test_cem_from_a_handful_of_seeds_plans_without_a_crash(count):
+    """One accepted pair gives 4 candidates: a quarter of them is one elite, too few for a mixture."""
+    rng = np.random.default_rng(count)
+    seeds = rng.uniform(-1, 1, size=(count, 2))
+
+    def score(x: np.ndarray) -> np.ndarray:
+        return -np.sum(x**2, axis=1)
+
+    result = cross_entropy_method(seeds, score, CEMParams(), rng)
+    assert np.isfinite(result.score)
+    if count == 1:  # nothing to refine: the seed itself
+        assert np.array_equal(result.best, seeds[0]) and result.evaluated == 1
+    else:
+        assert result.evaluated == count + 3 * 50
+
+
+def test_cem_draws_only_on_the_mask_and_replaces_draws_off_it():
+    """Mixture draws off the object's mask are drawn again, never scored: the chosen grasp is centred on the object
+    even where the quality function would prefer the table next to it."""
+    h, w = 60, 80
+    mask = np.zeros((h, w), dtype=bool)
+    mask[20:40, 20:40] = True
+    scored: list[np.ndarray] = []
+
+    def quality(rc: np.ndarray, angle: np.ndarray, depth: np.ndarray) -> np.ndarray:
+        scored.append(rc.copy())
+        return rc[:, 1].astype(np.float64)  # better ever further right: off the object, on the table
+
+    rng = np.random.default_rng(4)
+    rows, cols = rng.integers(20, 40, size=30), rng.integers(20, 40, size=30)
+    seeds = ImageGraspCandidates(
+        center_rc=np.stack([rows, cols], axis=1),
+        angle=rng.uniform(0, np.pi, 30),
+        depth=np.full(30, 0.6),
+        contacts_rc=np.zeros((30, 2, 2), dtype=np.int64),
+        friction=np.full(30, 0.5),
+    )
+    grasp = plan_cem(seeds, quality, (h, w), 500.0, 0.05, CEMParams(), np.random.default_rng(5), mask)
+    assert grasp is not None and mask[grasp.center_rc[0], grasp.center_rc[1]]
+    every = np.concatenate(scored)
+    assert mask[every[:, 0], every[:, 1]].all()  # nothing off the mask was ever scored
+    assert grasp.evaluated == 30 + 3 * 50  # every iteration found its 50 valid draws
+    assert grasp.center_rc[1] >= 35  # it climbed to the mask's right edge
 
 
 # -- factory plan ----------------------------------------------------------------------------------------------

@@ -394,6 +394,7 @@ def _trial(
         params.gripper_width_m,
         settings.cem,
         rng_for(seed, "benchmark", "cem", *key),
+        rendered.mask,
     )
     cem_seconds = sampling + time.perf_counter() - start
     if cem is not None:

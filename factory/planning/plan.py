@@ -119,7 +119,7 @@ def plan_image(
     else:
         cem = cem or CEMParams()
         seeds = candidates.take(np.arange(min(len(candidates), cem.num_seed_samples)))
-        grasp = plan_cem(seeds, scorer, depth.shape, K[0, 0], params.gripper_width_m, cem, rng)
+        grasp = plan_cem(seeds, scorer, depth.shape, K[0, 0], params.gripper_width_m, cem, rng, segmask)
         quality = np.full(len(candidates), np.nan)
     return PlanOutcome(grasp, candidates, quality, time.perf_counter() - start)
 

@@ -5,7 +5,8 @@
 - Cross-entropy method (``GQ:gqcnn/grasping/policy/policy.py`` ``CrossEntropyRobustGraspingPolicy``, replication
   yaml; Dex-Net 2.1's defaults): score ``num_seed_samples`` (250) candidates; ``num_iters`` (3) times, fit a Gaussian
   mixture to the best ``gmm_refit_p`` (25 %) of the last scored set and score ``num_gmm_samples`` (50) grasps drawn
-  from it; execute the best of the last set, as gqcnn does. The mixture has ceil(0.4 · elites) components, uniform
+  from it (only draws on the object's mask, drawn again until there are enough, as gqcnn keeps only those in the
+  segmask); execute the best of the last set, as gqcnn does. The mixture has ceil(0.4 · elites) components, uniform
   initial weights and ``reg_covar`` 0.01, and is fit on z-scored grasp vectors. A grasp's vector is gqcnn's
   ``Grasp2D.feature_vec``: the two jaw endpoints (centre ∓ half the opening in pixels along the axis, (u, v) each)
   and the depth, so the mixture never has to average angles across the 0/2π seam.
@@ -115,11 +116,16 @@ def greedy(quality: np.ndarray) -> int:
     return int(np.argmax(quality)) if len(quality) else -1
 
 
+# Rounds of mixture draws an iteration makes to collect ``num_gmm_samples`` valid grasps before it goes on with fewer.
+MAX_DRAW_ROUNDS = 10
+
+
 def cross_entropy_method(
     seeds: np.ndarray,
     score: Callable[[np.ndarray], np.ndarray],
     params: CEMParams,
     rng: np.random.Generator,
+    valid: Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> CEMResult:
     """Maximise ``score`` by the cross-entropy method from ``seeds`` (module docstring).
 
@@ -127,7 +133,14 @@ def cross_entropy_method(
     ----------
     seeds : (n, d) float, the initial vectors (the first ``num_seed_samples`` are used).
     score : maps (m, d) vectors to (m,) qualities; −inf marks a vector that is no valid grasp (chosen last).
-    rng : seeds the mixture's k-means initialisation and its draws, one integer per iteration.
+    rng : seeds the mixture's k-means initialisation and its draws, one integer per fit and per round of draws.
+    valid : maps (m, d) vectors to (m,) bool, the grasps a draw may yield (in the image, on the object's mask);
+        draws that are not are replaced by new ones, as gqcnn keeps only mixture samples in the segmask, for up to
+        :data:`MAX_DRAW_ROUNDS` rounds. None: every vector is valid.
+
+    A mixture is fitted to at least two elites (sklearn's needs two samples): with fewer than two seeds of finite
+    score there is nothing to refine, and the best seed is the answer; an iteration that draws no valid grasp keeps
+    the previous set.
     """
     current = np.asarray(seeds, dtype=np.float64)[: params.num_seed_samples]
     if not len(current):
@@ -135,7 +148,10 @@ def cross_entropy_method(
     values = score(current)
     evaluated = len(current)
     for _ in range(params.num_iters):
-        n_elite = max(int(math.ceil(params.gmm_refit_p * len(current))), 1)
+        finite = int(np.isfinite(values).sum())
+        if finite < 2:
+            break
+        n_elite = min(max(int(math.ceil(params.gmm_refit_p * len(current))), 2), finite)
         elite = current[np.argsort(-values, kind="stable")[:n_elite]]
         mean, std = elite.mean(axis=0), elite.std(axis=0)
         std = np.where(std > 0, std, 1.0)
@@ -147,11 +163,39 @@ def cross_entropy_method(
             random_state=int(rng.integers(2**31 - 1)),
         )
         gmm.fit((elite - mean) / std)
-        current = gmm.sample(params.num_gmm_samples)[0] * std + mean
-        values = score(current)
-        evaluated += len(current)
+        drawn = _valid_draws(gmm, params.num_gmm_samples, mean, std, valid, rng)
+        if not len(drawn):
+            break
+        current, values = drawn, score(drawn)
+        evaluated += len(drawn)
     best = greedy(values)
     return CEMResult(best=current[best], score=float(values[best]), evaluated=evaluated)
+
+
+def _valid_draws(
+    gmm: GaussianMixture,
+    count: int,
+    mean: np.ndarray,
+    std: np.ndarray,
+    valid: Callable[[np.ndarray], np.ndarray] | None,
+    rng: np.random.Generator,
+) -> np.ndarray:
+    """Up to ``count`` vectors drawn from ``gmm`` (fitted on z-scores: mean and std undo them) that ``valid``
+    accepts, in draw order. The first round draws with the fit's own seed; each further round with a new seed from
+    ``rng`` (sklearn's sample repeats itself for a fixed random_state)."""
+    kept: list[np.ndarray] = []
+    have = 0
+    for round_ in range(MAX_DRAW_ROUNDS if valid is not None else 1):
+        if round_:
+            gmm.random_state = int(rng.integers(2**31 - 1))
+        draws = gmm.sample(count)[0] * std + mean
+        if valid is not None:
+            draws = draws[valid(draws)]
+        kept.append(draws[: count - have])
+        have += len(kept[-1])
+        if have >= count:
+            break
+    return np.concatenate(kept)
 
 
 def grasp_vectors(center_rc: np.ndarray, angle: np.ndarray, depth: np.ndarray, fx: float, width_m: float) -> np.ndarray:
@@ -208,26 +252,40 @@ def plan_cem(
     width_m: float,
     params: CEMParams,
     rng: np.random.Generator,
+    segmask: np.ndarray | None = None,
 ) -> PlannedGrasp | None:
     """The cross-entropy policy from ``candidates`` (its first ``num_seed_samples`` are the seeds).
 
     Mixture draws are rounded to whole pixels (grasp images are cut at integer centres, as in generation); a draw
-    whose centre falls outside the (H, W) ``image_shape`` or whose depth is not positive scores −inf.
+    counts only when its centre falls inside the (H, W) ``image_shape``, on ``segmask`` ((H, W) bool: the object's
+    pixels) when given, and its depth is positive; others are drawn again (:func:`cross_entropy_method`).
     """
     if not len(candidates):
         return None
     h, w = image_shape
+    mask = None if segmask is None else np.asarray(segmask, dtype=bool)
+    if mask is not None and mask.shape != (h, w):
+        raise ValueError(f"segmask is {mask.shape}, the image {(h, w)}")
 
-    def score(vectors: np.ndarray) -> np.ndarray:
+    def pixels(vectors: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         center, angle, depth = from_grasp_vectors(vectors)
         rc = np.rint(center).astype(np.int64)
         ok = (rc[:, 0] >= 0) & (rc[:, 0] < h) & (rc[:, 1] >= 0) & (rc[:, 1] < w) & (depth > 0)
+        if mask is not None:
+            ok[ok] = mask[rc[ok, 0], rc[ok, 1]]
+        return rc, angle, depth, ok
+
+    def valid(vectors: np.ndarray) -> np.ndarray:
+        return pixels(vectors)[3]
+
+    def score(vectors: np.ndarray) -> np.ndarray:
+        rc, angle, depth, ok = pixels(vectors)
         out = np.full(len(vectors), -np.inf)
         out[ok] = quality_fn(rc[ok], angle[ok], depth[ok])
         return out
 
     seeds = grasp_vectors(candidates.center_rc, candidates.angle, candidates.depth, fx, width_m)
-    result = cross_entropy_method(seeds, score, params, rng)
+    result = cross_entropy_method(seeds, score, params, rng, valid)
     if not np.isfinite(result.score):
         return None
     center, angle, depth = from_grasp_vectors(result.best[None])
