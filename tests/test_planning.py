@@ -14,7 +14,7 @@ from click.testing import CliRunner
 
 from factory.cli import cli
 from factory.errors import EXIT_BAD_INPUT, EXIT_NOT_FOUND
-from factory.spec import PatchSpec
+from factory.spec import GripperSpec, PatchSpec
 from factory.training import run_files as rf
 from factory.training.checkpoint import save_checkpoint
 from workers.images.camera import Camera, look_at_poses, shifted_intrinsics
@@ -84,7 +84,8 @@ def expected_quality(depth: np.ndarray, pose_mean: float = 0.68, pose_std: float
 
 
 def write_fixed_run(root: Path) -> Path:
-    """A run folder holding :func:`depth_preferring_model` as its best checkpoint (no dataset: default patch)."""
+    """A run folder holding :func:`depth_preferring_model` as its best checkpoint; its dataset is gone, its record
+    keeps the default patch and gripper (as a run on an import records them)."""
     run = root / "run"
     (run / rf.CHECKPOINTS).mkdir(parents=True)
     record = {
@@ -92,10 +93,36 @@ def write_fixed_run(root: Path) -> Path:
         "spec": {},
         "dataset": {"path": str(root / "no-dataset"), "version_id": "fixed"},
         "normalization": {},
+        "planning": {"patch": PatchSpec().model_dump(mode="json"), "gripper": GripperSpec().model_dump(mode="json")},
     }
     (run / rf.TRAIN_FILE).write_text(json.dumps(record))
     save_checkpoint(rf.best_checkpoint(run), depth_preferring_model(), {"variant": "2017", "step": 0})
     return run
+
+
+def test_a_run_keeps_the_patch_and_gripper_it_learned_and_plans_without_its_dataset(tiny_dataset, tmp_path):
+    from factory.dataset import Dataset
+    from factory.planning.model import load_planner, planning_specs
+    from factory.spec import parse_spec
+    from factory.training.loop import planning_geometry
+
+    job = parse_spec(Dataset(tiny_dataset).meta["config"])
+    geometry = planning_geometry(Dataset(tiny_dataset))
+    assert geometry["patch"] == job.patch.model_dump(mode="json") and geometry["source"] == "the dataset's job"
+    assert geometry["gripper"] == job.gripper.model_dump(mode="json")
+    run = write_fixed_run(tmp_path)  # its dataset path does not exist
+    record = json.loads((run / rf.TRAIN_FILE).read_text())
+    record["planning"]["patch"]["crop_px"] = 64
+    (run / rf.TRAIN_FILE).write_text(json.dumps(record))
+    assert load_planner(run).patch.crop_px == 64  # what the run recorded, not a default
+    del record["planning"]  # a run from before the record: only its dataset can say, and it is gone
+    with pytest.raises(rf.RunError, match="records no patch and gripper .* cannot be read"):
+        planning_specs(run, record)
+    record["dataset"] = {"path": str(tiny_dataset), "version_id": "0123456789abcdef"}
+    with pytest.raises(rf.RunError, match="not the 0123456789abcdef the run trained on"):
+        planning_specs(run, record)
+    record["dataset"]["version_id"] = Dataset(tiny_dataset).version
+    assert planning_specs(run, record) == (job.patch, job.gripper)
 
 
 # -- the sampler -----------------------------------------------------------------------------------------------

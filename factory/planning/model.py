@@ -1,5 +1,6 @@
 """A trained run as a planner: its checkpoint (safetensors: weights and normalisation) on the chosen device, and the
-job spec of the dataset it was trained on (patch sizes and gripper width, so planning cuts the images it learned)."""
+patch sizes and gripper width of the dataset it was trained on, as the run recorded them (so planning cuts the
+images it learned, wherever the dataset is now)."""
 
 from __future__ import annotations
 
@@ -12,14 +13,15 @@ from pydantic import ValidationError
 
 from factory.dataset import Dataset, DatasetError
 from factory.spec import GripperSpec, JobSpec, PatchSpec
+from factory.training import run_files as rf
 from factory.training.evaluate import load_run_checkpoint
 from workers.learning.gqcnn import GQCNN
 
 
 @dataclass(frozen=True)
 class Planner:
-    """model : the GQ-CNN in eval mode on ``device``; patch, gripper : of the training dataset's job (defaults for an
-    import without one); info : what was loaded (run, checkpoint, step, dataset version), for reports."""
+    """model : the GQ-CNN in eval mode on ``device``; patch, gripper : what the run recorded of its training dataset's
+    job (:func:`planning_specs`); info : what was loaded (run, checkpoint, step, dataset version), for reports."""
 
     model: GQCNN
     device: torch.device
@@ -28,20 +30,44 @@ class Planner:
     info: dict[str, Any]
 
 
-def training_job(record: dict[str, Any]) -> JobSpec | None:
-    """The job spec of the dataset a run was trained on, or None when the dataset is gone or has none (an import)."""
+def planning_specs(run: Path, record: dict[str, Any]) -> tuple[PatchSpec, GripperSpec]:
+    """The patch and gripper a run's network learned: recorded in its train.json (``planning``); for a run made
+    before that record, from its training dataset's job, when that dataset is still at its path at the version the
+    run trained on. Refused (:class:`RunError`, naming why) otherwise: other sizes would feed the network images
+    unlike any it saw."""
+    where = run / rf.TRAIN_FILE
+    geometry = record.get("planning")
+    if geometry is not None:
+        try:
+            return PatchSpec.model_validate(geometry["patch"]), GripperSpec.model_validate(geometry["gripper"])
+        except (KeyError, TypeError, ValidationError) as exc:
+            raise rf.RunError(f"{where}: damaged planning record ({exc})") from None
+    path, version = record["dataset"].get("path"), record["dataset"].get("version_id")
     try:
-        config = Dataset(record["dataset"]["path"]).meta.get("config")
-        return JobSpec.model_validate(config) if config else None
-    except (DatasetError, KeyError, TypeError, ValidationError):
-        return None
+        ds = Dataset(path)
+    except (DatasetError, TypeError) as exc:
+        raise rf.RunError(
+            f"{where} records no patch and gripper (a run from before they were kept), and its dataset {path} cannot "
+            f"be read for them: {exc}"
+        ) from None
+    if ds.version != version:
+        raise rf.RunError(
+            f"{where} records no patch and gripper, and the dataset at {path} is version {ds.version}, not the "
+            f"{version} the run trained on"
+        )
+    config = ds.meta.get("config")
+    try:
+        job = JobSpec.model_validate(config) if config else None
+    except ValidationError as exc:
+        raise rf.RunError(f"{path}: its job config is not a valid spec ({exc.errors()[0]['msg']})") from None
+    return (job.patch, job.gripper) if job else (PatchSpec(), GripperSpec())
 
 
 def load_planner(run: str | Path, checkpoint: str = "best", device: str = "cpu") -> Planner:
     """The planner of a training run folder: ``checkpoint`` 'best' or 'last', ``device`` cpu, cuda or auto."""
     run = Path(run)
     record, path, model, state, dev = load_run_checkpoint(run, checkpoint, device)
-    job = training_job(record)
+    patch, gripper = planning_specs(run, record)
     info = {
         "run": str(run.resolve()),
         "checkpoint": path.name,
@@ -50,4 +76,4 @@ def load_planner(run: str | Path, checkpoint: str = "best", device: str = "cpu")
         "trained_on": record["dataset"]["version_id"],
         "device": dev.type,
     }
-    return Planner(model, dev, job.patch if job else PatchSpec(), job.gripper if job else GripperSpec(), info)
+    return Planner(model, dev, patch, gripper, info)

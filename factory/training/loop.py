@@ -32,7 +32,7 @@ from factory.locking import folder_lock
 from factory.provenance import code_version, package_versions
 from factory.reader import GraspDataset, TrainBatchSampler, iter_batches, make_train_loader
 from factory.seeding import derive_seed, rng_for
-from factory.spec import spec_differences
+from factory.spec import GripperSpec, JobSpec, PatchSpec, spec_differences
 from factory.training import run_files as rf
 from factory.training.checkpoint import (
     load_optimizer,
@@ -115,10 +115,25 @@ def _record(
         },
         "normalization": norm,
         "noise": None if noise is None else noise.model_dump(mode="json"),
+        # What planning must cut its grasp images with: the training dataset's geometry, kept with the run so that
+        # a plan never depends on the dataset still being where it was.
+        "planning": planning_geometry(ds),
         "device": device,
         "world_size": world.size,
         "code": code_version(),
         "packages": packages,
+    }
+
+
+def planning_geometry(ds: Dataset) -> dict[str, Any]:
+    """The patch and gripper of the job that made ``ds`` (JSON), or the defaults, marked so, for a dataset that
+    records no job (an import: Dex-Net 2.0's own geometry)."""
+    config = ds.meta.get("config")
+    job = JobSpec.model_validate(config) if config else None
+    return {
+        "patch": (job.patch if job else PatchSpec()).model_dump(mode="json"),
+        "gripper": (job.gripper if job else GripperSpec()).model_dump(mode="json"),
+        "source": "the dataset's job" if job else "the defaults: the dataset records no job",
     }
 
 
