@@ -14,7 +14,7 @@ from click.testing import CliRunner
 
 from factory.cli import cli
 from factory.errors import EXIT_BAD_INPUT, EXIT_NOT_FOUND
-from factory.spec import PatchSpec
+from factory.spec import GripperSpec, PatchSpec
 from factory.training import run_files as rf
 from factory.training.checkpoint import save_checkpoint
 from workers.images.camera import Camera, look_at_poses, shifted_intrinsics
@@ -23,6 +23,7 @@ from workers.images.projection import project_grasps
 from workers.learning.gqcnn import GQCNN
 from workers.planning.candidates import candidate_inputs
 from workers.planning.image_sampler import (
+    ImageGraspCandidates,
     SamplerParams,
     find_edges,
     image_grasp_distance,
@@ -37,6 +38,7 @@ from workers.planning.policies import (
     from_grasp_vectors,
     grasp_vectors,
     greedy,
+    plan_cem,
     plan_greedy,
 )
 
@@ -82,7 +84,8 @@ def expected_quality(depth: np.ndarray, pose_mean: float = 0.68, pose_std: float
 
 
 def write_fixed_run(root: Path) -> Path:
-    """A run folder holding :func:`depth_preferring_model` as its best checkpoint (no dataset: default patch)."""
+    """A run folder holding :func:`depth_preferring_model` as its best checkpoint; its dataset is gone, its record
+    keeps the default patch and gripper (as a run on an import records them)."""
     run = root / "run"
     (run / rf.CHECKPOINTS).mkdir(parents=True)
     record = {
@@ -90,10 +93,36 @@ def write_fixed_run(root: Path) -> Path:
         "spec": {},
         "dataset": {"path": str(root / "no-dataset"), "version_id": "fixed"},
         "normalization": {},
+        "planning": {"patch": PatchSpec().model_dump(mode="json"), "gripper": GripperSpec().model_dump(mode="json")},
     }
     (run / rf.TRAIN_FILE).write_text(json.dumps(record))
     save_checkpoint(rf.best_checkpoint(run), depth_preferring_model(), {"variant": "2017", "step": 0})
     return run
+
+
+def test_a_run_keeps_the_patch_and_gripper_it_learned_and_plans_without_its_dataset(tiny_dataset, tmp_path):
+    from factory.dataset import Dataset
+    from factory.planning.model import load_planner, planning_specs
+    from factory.spec import parse_spec
+    from factory.training.loop import planning_geometry
+
+    job = parse_spec(Dataset(tiny_dataset).meta["config"])
+    geometry = planning_geometry(Dataset(tiny_dataset))
+    assert geometry["patch"] == job.patch.model_dump(mode="json") and geometry["source"] == "the dataset's job"
+    assert geometry["gripper"] == job.gripper.model_dump(mode="json")
+    run = write_fixed_run(tmp_path)  # its dataset path does not exist
+    record = json.loads((run / rf.TRAIN_FILE).read_text())
+    record["planning"]["patch"]["crop_px"] = 64
+    (run / rf.TRAIN_FILE).write_text(json.dumps(record))
+    assert load_planner(run).patch.crop_px == 64  # what the run recorded, not a default
+    del record["planning"]  # a run from before the record: only its dataset can say, and it is gone
+    with pytest.raises(rf.RunError, match="records no patch and gripper .* cannot be read"):
+        planning_specs(run, record)
+    record["dataset"] = {"path": str(tiny_dataset), "version_id": "0123456789abcdef"}
+    with pytest.raises(rf.RunError, match="not the 0123456789abcdef the run trained on"):
+        planning_specs(run, record)
+    record["dataset"]["version_id"] = Dataset(tiny_dataset).version
+    assert planning_specs(run, record) == (job.patch, job.gripper)
 
 
 # -- the sampler -----------------------------------------------------------------------------------------------
@@ -271,6 +300,52 @@ def test_cem_converges_to_the_known_maximum():
     # Each refit keeps the best quarter, so the draws gather round the peak (gqcnn's mixtures stay close to their
     # elites: reg_covar 0.01 in z-scored units).
     assert result.score == pytest.approx(float(score(result.best[None])[0]))
+
+
+@pytest.mark.parametrize("count", [1, 2, 3, 4])
+def test_cem_from_a_handful_of_seeds_plans_without_a_crash(count):
+    """One accepted pair gives 4 candidates: a quarter of them is one elite, too few for a mixture."""
+    rng = np.random.default_rng(count)
+    seeds = rng.uniform(-1, 1, size=(count, 2))
+
+    def score(x: np.ndarray) -> np.ndarray:
+        return -np.sum(x**2, axis=1)
+
+    result = cross_entropy_method(seeds, score, CEMParams(), rng)
+    assert np.isfinite(result.score)
+    if count == 1:  # nothing to refine: the seed itself
+        assert np.array_equal(result.best, seeds[0]) and result.evaluated == 1
+    else:
+        assert result.evaluated == count + 3 * 50
+
+
+def test_cem_draws_only_on_the_mask_and_replaces_draws_off_it():
+    """Mixture draws off the object's mask are drawn again, never scored: the chosen grasp is centred on the object
+    even where the quality function would prefer the table next to it."""
+    h, w = 60, 80
+    mask = np.zeros((h, w), dtype=bool)
+    mask[20:40, 20:40] = True
+    scored: list[np.ndarray] = []
+
+    def quality(rc: np.ndarray, angle: np.ndarray, depth: np.ndarray) -> np.ndarray:
+        scored.append(rc.copy())
+        return rc[:, 1].astype(np.float64)  # better ever further right: off the object, on the table
+
+    rng = np.random.default_rng(4)
+    rows, cols = rng.integers(20, 40, size=30), rng.integers(20, 40, size=30)
+    seeds = ImageGraspCandidates(
+        center_rc=np.stack([rows, cols], axis=1),
+        angle=rng.uniform(0, np.pi, 30),
+        depth=np.full(30, 0.6),
+        contacts_rc=np.zeros((30, 2, 2), dtype=np.int64),
+        friction=np.full(30, 0.5),
+    )
+    grasp = plan_cem(seeds, quality, (h, w), 500.0, 0.05, CEMParams(), np.random.default_rng(5), mask)
+    assert grasp is not None and mask[grasp.center_rc[0], grasp.center_rc[1]]
+    every = np.concatenate(scored)
+    assert mask[every[:, 0], every[:, 1]].all()  # nothing off the mask was ever scored
+    assert grasp.evaluated == 30 + 3 * 50  # every iteration found its 50 valid draws
+    assert grasp.center_rc[1] >= 35  # it climbed to the mask's right edge
 
 
 # -- factory plan ----------------------------------------------------------------------------------------------

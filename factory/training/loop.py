@@ -32,7 +32,7 @@ from factory.locking import folder_lock
 from factory.provenance import code_version, package_versions
 from factory.reader import GraspDataset, TrainBatchSampler, iter_batches, make_train_loader
 from factory.seeding import derive_seed, rng_for
-from factory.spec import spec_differences
+from factory.spec import GripperSpec, JobSpec, PatchSpec, spec_differences
 from factory.training import run_files as rf
 from factory.training.checkpoint import (
     load_optimizer,
@@ -115,10 +115,25 @@ def _record(
         },
         "normalization": norm,
         "noise": None if noise is None else noise.model_dump(mode="json"),
+        # What planning must cut its grasp images with: the training dataset's geometry, kept with the run so that
+        # a plan never depends on the dataset still being where it was.
+        "planning": planning_geometry(ds),
         "device": device,
         "world_size": world.size,
         "code": code_version(),
         "packages": packages,
+    }
+
+
+def planning_geometry(ds: Dataset) -> dict[str, Any]:
+    """The patch and gripper of the job that made ``ds`` (JSON), or the defaults, marked so, for a dataset that
+    records no job (an import: Dex-Net 2.0's own geometry)."""
+    config = ds.meta.get("config")
+    job = JobSpec.model_validate(config) if config else None
+    return {
+        "patch": (job.patch if job else PatchSpec()).model_dump(mode="json"),
+        "gripper": (job.gripper if job else GripperSpec()).model_dump(mode="json"),
+        "source": "the dataset's job" if job else "the defaults: the dataset records no job",
     }
 
 
@@ -307,8 +322,9 @@ def train(
             trainable = torch.nn.parallel.DistributedDataParallel(model, device_ids=ids)
 
         augmentation = Augmentation(noise, spec.augment.symmetry, derive_seed(spec.seed, "aug"))
-        train_set = GraspDataset(ds.uri, spec.split, "train", transform=augmentation)
-        val_set = GraspDataset(ds.uri, spec.split, "val")
+        # The split's parts as load_split left them (without exclude_families), not the whole parts.
+        train_set = GraspDataset(ds.uri, spec.split, "train", transform=augmentation, rows=split.train)
+        val_set = GraspDataset(ds.uri, spec.split, "val", rows=split.val)
         loader = make_train_loader(
             train_set,
             spec.batch_size,
