@@ -13,10 +13,11 @@ Three libraries choose their code by the CPU they run on, and the paths round di
   ``GALLIUM_OVERRIDE_CPU_CAPS=sse4.1`` and ``LP_NATIVE_VECTOR_WIDTH=128`` compile them for SSE4.1, read at the
   first context.
 
-Each is read by its library at load time, so the variables are set in the environment of every process that
-generates arrays before it imports numpy: Ray workers get them as their runtime environment
-(:data:`PORTABLE_ENV`, :func:`factory.scheduler.run_job`), and the ``factory`` command and the test suite set them
-in their own process first thing (:func:`apply`). :func:`state` reads back what the libraries actually run, so
+Each is read by its library at load time, so the variables (:data:`PORTABLE_ENV`) are set in the environment of
+every process that generates arrays before it imports numpy: a local Ray that :func:`factory.ray_connect.connect_ray`
+starts inherits them (raylet and workers), each task on any other Ray carries them as its runtime environment
+(:mod:`factory.scheduler`), and the ``factory`` command and the test suite set them in their own process first thing
+(:func:`apply`). :func:`state` reads back what the libraries actually run, so
 a task's manifest records it and ``audit`` can tell portable shards from others.
 
 Not covered, because the library offers no switch: Embree (embreex exposes no device configuration) picks its

@@ -108,7 +108,8 @@ def test_a_run_keeps_the_patch_and_gripper_it_learned_and_plans_without_its_data
 
     job = parse_spec(Dataset(tiny_dataset).meta["config"])
     geometry = planning_geometry(Dataset(tiny_dataset))
-    assert geometry["patch"] == job.patch.model_dump(mode="json") and geometry["source"] == "the dataset's job"
+    assert geometry["patch"] == job.patch.model_dump(mode="json")
+    assert geometry["source"] == "the dataset's job (patch, gripper)"
     assert geometry["gripper"] == job.gripper.model_dump(mode="json")
     run = write_fixed_run(tmp_path)  # its dataset path does not exist
     record = json.loads((run / rf.TRAIN_FILE).read_text())

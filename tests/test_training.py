@@ -17,7 +17,7 @@ from factory.dataset import Dataset, save_split
 from factory.errors import EXIT_BAD_INPUT, EXIT_NOT_FOUND
 from factory.layout import DATASET_FILE
 from factory.reader import ChunkShuffleSampler, GraspDataset, TrainBatchSampler, iter_batches, make_train_loader
-from factory.spec import NoiseSpec, SpecError
+from factory.spec import NoiseSpec, PatchSpec, SpecError
 from factory.training import run_files as rf
 from factory.training.checkpoint import CheckpointError, load_model, read_checkpoint
 from factory.training.data import TrainingDataError, normalization
@@ -364,6 +364,9 @@ def test_an_auto_run_records_what_it_resolved_to(separable_dataset, tmp_path):
     train(separable_dataset, tmp_path / "run", quick(max_steps=1, precision="auto"), progress=False)
     record = json.loads((tmp_path / "run" / "train.json").read_text())
     assert record["spec"]["precision"] == "auto" and record["precision"] == ("bf16" if native_bf16() else "fp32")
+    # Its config has no patch or gripper section: the run keeps the defaults for planning, and says so.
+    assert record["planning"]["patch"] == PatchSpec().model_dump(mode="json")
+    assert record["planning"]["source"] == "the defaults: no job recorded them"
 
 
 @pytest.mark.skipif(

@@ -12,9 +12,10 @@ import torch
 from pydantic import ValidationError
 
 from factory.dataset import Dataset, DatasetError
-from factory.spec import GripperSpec, JobSpec, PatchSpec
+from factory.spec import GripperSpec, PatchSpec
 from factory.training import run_files as rf
 from factory.training.evaluate import load_run_checkpoint
+from factory.training.loop import planning_geometry
 from workers.learning.gqcnn import GQCNN
 
 
@@ -55,12 +56,8 @@ def planning_specs(run: Path, record: dict[str, Any]) -> tuple[PatchSpec, Grippe
             f"{where} records no patch and gripper, and the dataset at {path} is version {ds.version}, not the "
             f"{version} the run trained on"
         )
-    config = ds.meta.get("config")
-    try:
-        job = JobSpec.model_validate(config) if config else None
-    except ValidationError as exc:
-        raise rf.RunError(f"{path}: its job config is not a valid spec ({exc.errors()[0]['msg']})") from None
-    return (job.patch, job.gripper) if job else (PatchSpec(), GripperSpec())
+    geometry = planning_geometry(ds)
+    return PatchSpec.model_validate(geometry["patch"]), GripperSpec.model_validate(geometry["gripper"])
 
 
 def load_planner(run: str | Path, checkpoint: str = "best", device: str = "cpu") -> Planner:

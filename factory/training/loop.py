@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 import torch
 import torch.nn.functional as F
+from pydantic import ValidationError
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
@@ -32,7 +33,7 @@ from factory.locking import folder_lock
 from factory.provenance import code_version, package_versions
 from factory.reader import GraspDataset, TrainBatchSampler, iter_batches, make_train_loader
 from factory.seeding import derive_seed, rng_for
-from factory.spec import GripperSpec, JobSpec, PatchSpec, spec_differences
+from factory.spec import GripperSpec, PatchSpec, spec_differences
 from factory.training import run_files as rf
 from factory.training.checkpoint import (
     load_optimizer,
@@ -126,15 +127,19 @@ def _record(
 
 
 def planning_geometry(ds: Dataset) -> dict[str, Any]:
-    """The patch and gripper of the job that made ``ds`` (JSON), or the defaults, marked so, for a dataset that
-    records no job (an import: Dex-Net 2.0's own geometry)."""
-    config = ds.meta.get("config")
-    job = JobSpec.model_validate(config) if config else None
-    return {
-        "patch": (job.patch if job else PatchSpec()).model_dump(mode="json"),
-        "gripper": (job.gripper if job else GripperSpec()).model_dump(mode="json"),
-        "source": "the dataset's job" if job else "the defaults: the dataset records no job",
-    }
+    """The patch and gripper sections of the config of the job that made ``ds`` (JSON), each the defaults where the
+    config has no such section (an import records no job: Dex-Net 2.0's own geometry), with where they came from.
+    A section that is not valid is refused (:class:`RunError`), naming it."""
+    config = ds.meta.get("config") or {}
+    found: dict[str, Any] = {}
+    for name, model in (("patch", PatchSpec), ("gripper", GripperSpec)):
+        try:
+            found[name] = model.model_validate(config.get(name, {})).model_dump(mode="json")
+        except ValidationError as exc:
+            raise rf.RunError(f"{ds.uri}: the {name} section of its job config is not valid: {exc}") from None
+    recorded = [name for name in ("patch", "gripper") if name in config]
+    found["source"] = f"the dataset's job ({', '.join(recorded)})" if recorded else "the defaults: no job recorded them"
+    return found
 
 
 # Fields a resumed run may change: how long it runs and how it reads, evaluates and checkpoints, none of which
