@@ -29,6 +29,7 @@ from workers.planning.image_sampler import (
     image_grasp_distance,
     pair_friction_angles,
     sample_image_grasps,
+    window_depth,
 )
 from workers.planning.mapping import camera_grasp_poses, table_normal_in_camera
 from workers.planning.policies import (
@@ -162,10 +163,22 @@ def test_sampler_finds_the_pair_across_the_box():
     assert rows.min() >= BOX_ROWS[0] - 4 and rows.max() <= BOX_ROWS[1] + 3
     # Across the width: the jaw axis is within the widest cone (µ = 1, 45°) of the column axis.
     assert np.all(np.abs(np.cos(found.angle)) >= math.cos(math.radians(45)) - 1e-9)
-    # Centres midway between the sides; depths 0.5, 1.5, 2.5, 3.5 cm below the top, all above the table.
+    # Centres midway between the sides; one depth per pair, drawn 0.5-4 cm below the top (gqcnn's replication yaml).
     assert np.all(np.abs(found.center_rc[:, 1] - 99.5) <= 4)
-    assert np.allclose(np.unique(found.depth.round(6)), TOP_M + np.array([0.005, 0.015, 0.025, 0.035]))
+    assert np.all((found.depth >= TOP_M + 0.005) & (found.depth <= TOP_M + 0.04))
+    assert len(np.unique(np.column_stack([found.center_rc, found.angle]), axis=0)) == len(found)
+    assert np.ptp(found.depth) > 0.02  # spread over the range, not stepped at its top
     assert np.all(np.diff(found.friction) >= 0)  # accepted µ by µ
+
+
+def test_the_depth_range_starts_at_the_nearest_surface_of_the_window():
+    """gqcnn's window: rows and columns centre − 1 and centre; a hole anywhere in it means no depth."""
+    depth = np.arange(1.0, 26.0).reshape(5, 5)
+    depth[0, 0] = 0.0
+    depth[3, 4] = np.nan
+    centers = np.array([[2, 2], [1, 1], [4, 4], [3, 1]])
+    assert window_depth(depth, centers, 1).tolist() == [7.0, 0.0, 0.0, 11.0]
+    assert window_depth(depth, centers[:1], 2).tolist() == [0.0]  # rows 0-3, columns 0-3 hold the hole
 
 
 def test_sampler_keeps_grasps_apart_and_is_seeded():
@@ -366,8 +379,9 @@ def test_plan_command_returns_the_grasp_and_a_picture(tmp_path):
     result = json.loads(out.output)
     g = result["grasp"]
     assert result["candidates"] > 0 and Path(result["png"]).is_file()
-    assert g["depth_m"] == pytest.approx(TOP_M + 0.005)  # the shallowest depth the sampler gives
-    assert g["predicted_quality"] == pytest.approx(float(expected_quality(TOP_M + 0.005)), abs=1e-6)
+    # The fixed network prefers shallow grasps: the shallowest of the drawn depths, within the sampler's range.
+    assert TOP_M + 0.005 <= g["depth_m"] <= TOP_M + 0.04
+    assert g["predicted_quality"] == pytest.approx(float(expected_quality(g["depth_m"])), abs=1e-6)
     row, col = g["center_rc"]
     assert BOX_ROWS[0] <= row < BOX_ROWS[1] and abs(col - 99.5) <= 4
     x, y, z = g["center_camera_m"]

@@ -14,17 +14,20 @@ Dex-Net 2.0's planner (dexnet2-facts.md §6.5; ``GQ:gqcnn/grasping/image_grasp_s
    farther apart than the opening in 3-D, whose centre lies within ``min_dist_from_boundary_px`` of the border
    or farther than ``max_dist_from_center_px`` from the image centre, or lies within ``min_grasp_dist`` of a grasp
    already kept (distance = centre distance in pixels + ``angle_dist_weight`` × axis angle in radians);
-5. give each kept pair the depths from the centre pixel's depth + ``min_depth_offset_m`` in steps of
-   ``depth_step_m`` up to the centre depth + ``max_depth_offset_m``, short of the surface under either jaw.
+5. give each kept pair ``depth_samples_per_grasp`` (1) depths drawn uniformly in [d + ``min_depth_offset_m``,
+   d + ``max_depth_offset_m``], d the smallest depth in the ``depth_window_px`` window at the centre (gqcnn's
+   ``depth_sample_win_height``/``width`` 1: rows and columns centre − 1 and centre, as its slice takes them); a
+   pair whose window has no measurement gets none.
 
 Where the sources differ. The replication yaml uses one friction coefficient, µ = 0.8; the supplement's Algorithm 1
 starts at µ = 0.4 and raises it by 0.2, up to 1.0, whenever the pairs at the current µ are used up before enough
 grasps are found. This module follows Algorithm 1 (the issue asks for the raised µ); at µ = 0.8 it includes every
 pair the yaml's sampler could take. For the depth the yaml draws one depth per pair uniformly in
-[centre + 0.005, centre + 0.04] m; Algorithm 1 steps from the centre pixel's depth down to the table by
-δh = 0.01 m. Here the yaml's window is stepped at Algorithm 1's δh (0.005, 0.015, 0.025, 0.035 m below the centre
-pixel), so the depths are deterministic and each pair yields up to four candidates. The yaml's image inpainting
-(rendered images have no holes) and its random centre/angle perturbations (σ = 0 there) are not reproduced.
+[d + 0.005, d + 0.04] m below the window's nearest surface; Algorithm 1 steps from the centre pixel's depth down
+to the table by δh = 0.01 m. This module follows the yaml, the planner Dex-Net 2.0 was benchmarked with: every
+candidate is a distinct (centre, axis), where fixed steps spent four of the 400 on each pair, and the network, not
+the grid, decides how deep to go. The yaml's image inpainting (rendered images have no holes) and its random
+centre/angle perturbations (σ = 0 there) are not reproduced.
 
 Image coordinates: pixel (row, column); a grasp's angle is that of its jaw axis, from +column towards +row
 (:mod:`workers.images.projection`), in [0, 2π).
@@ -58,8 +61,10 @@ class SamplerParams:
     max_dist_from_center_px : largest centre distance from the image centre, pixels (160).
     min_grasp_dist : de-duplication distance, pixels + weighted radians (2.5).
     angle_dist_weight : weight of the axis angle in that distance, pixels per radian (5.0).
-    min_depth_offset_m, max_depth_offset_m : depth window below the centre pixel, metres (0.005, 0.04).
-    depth_step_m : step of the depths in that window, metres (SUP δh = 0.01).
+    min_depth_offset_m, max_depth_offset_m : the range the depth is drawn in, below the window's nearest surface,
+        metres (0.005, 0.04).
+    depth_samples_per_grasp : depths drawn per pair (1).
+    depth_window_px : half-size of the window at the centre whose smallest depth the range starts from (1).
     num_samples : candidates wanted (gqcnn's greedy policy: O(400); SUP: 1000).
     """
 
@@ -77,7 +82,8 @@ class SamplerParams:
     angle_dist_weight: float = 5.0
     min_depth_offset_m: float = 0.005
     max_depth_offset_m: float = 0.04
-    depth_step_m: float = 0.01
+    depth_samples_per_grasp: int = 1
+    depth_window_px: int = 1
     num_samples: int = 400
 
     def friction_schedule(self) -> np.ndarray:
@@ -220,31 +226,19 @@ def _deproject(K: np.ndarray, rc: np.ndarray, z: np.ndarray) -> np.ndarray:
     return np.stack([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z], axis=1)
 
 
-def _depth_steps(
-    depth: np.ndarray, centers: np.ndarray, angles: np.ndarray, fx: float, params: SamplerParams
-) -> tuple[np.ndarray, np.ndarray]:
-    """The depths of m pairs (step 5): pair k gets base[k] + min_depth_offset + δh · i for i < count[k].
-
-    base is the centre pixel's depth (m,) metres; the window below it, stepped by δh, is cut short of the surface
-    under either jaw (the image at centre ± axis · opening/2 px, where that lies in view and has a depth); count
-    (m,) int64, 0 where the centre pixel has no depth.
-    """
+def window_depth(depth: np.ndarray, centers: np.ndarray, half: int) -> np.ndarray:
+    """(m,) the smallest depth, metres, in the window rows r − half … r + half − 1 and columns c − half … c + half − 1
+    of each centre (r, c) of ``centers`` (m, 2), as gqcnn slices it (cut at the image's border); 0 where the window
+    holds a pixel without a measurement (0 or NaN), which gqcnn skips."""
     h, w = depth.shape
-    base = depth[centers[:, 0], centers[:, 1]]
-    steps = int(np.floor((params.max_depth_offset_m - params.min_depth_offset_m) / params.depth_step_m + 1e-9)) + 1
-    half_px = 0.5 * fx * params.gripper_width_m / np.where(base > 0, base, 1.0)
-    offset = half_px[:, None] * np.stack([np.sin(angles), np.cos(angles)], axis=1)  # (m, 2) rows, columns
-    bound = np.full(len(base), np.inf)
-    for jaw in (centers - offset, centers + offset):
-        rc = np.rint(jaw).astype(np.int64)
-        seen = (rc[:, 0] >= 0) & (rc[:, 0] < h) & (rc[:, 1] >= 0) & (rc[:, 1] < w)
-        below = np.zeros(len(base))
-        below[seen] = depth[rc[seen, 0], rc[seen, 1]]
-        bound = np.where(below > 0, np.minimum(bound, below), bound)
-    # Depth i is kept when base + offset + δh·i < bound, i.e. i < (bound − base − offset) / δh.
-    room = np.ceil((bound - base - params.min_depth_offset_m) / params.depth_step_m)
-    count = np.clip(np.nan_to_num(room, posinf=steps), 0, steps).astype(np.int64)
-    return base, np.where(base > 0, count, 0)
+    centers = np.asarray(centers, dtype=np.int64).reshape(-1, 2)
+    steps = np.arange(-half, half)
+    # Indices clipped to the image repeat border pixels the cut window holds anyway: the same minimum.
+    rows = np.clip(centers[:, :1, None] + steps[None, :, None], 0, h - 1)  # (m, 2·half, 1)
+    cols = np.clip(centers[:, 1:, None] + steps[None, None, :], 0, w - 1)  # (m, 1, 2·half)
+    block = depth[rows, cols].reshape(len(centers), -1)
+    smallest = block.min(axis=1) if block.shape[1] else np.zeros(len(centers))
+    return np.where(np.isfinite(smallest) & (smallest > 0), smallest, 0.0)
 
 
 def sample_image_grasps(
@@ -261,7 +255,8 @@ def sample_image_grasps(
     depth : (H, W) float, metres (0 = no measurement).
     K : (3, 3) float, the camera intrinsics (pixels).
     params : the sampler's parameters.
-    rng : draws the order of the pairs, one permutation per µ of the schedule, in turn.
+    rng : draws the order of the pairs, one permutation per µ of the schedule, in turn, and after each accepted
+        pair its depths.
     segmask : (H, W) bool, optional, the object's pixels: edges elsewhere are ignored, as gqcnn does with a
         segmentation mask (Dex-Net's physical policy had one from background subtraction). Without it a noisy
         table is full of spurious edges.
@@ -309,15 +304,15 @@ def sample_image_grasps(
         ok &= (centers[:, 1] >= margin) & (centers[:, 1] <= w - margin)
         ok &= np.linalg.norm(centers - image_center, axis=1) <= params.max_dist_from_center_px
         passing = np.flatnonzero(ok)
-        base, count = _depth_steps(depth, centers[passing], angles[passing], K[0, 0], params)
-        passing, base, count = passing[count > 0], base[count > 0], count[count > 0]
+        base = window_depth(depth, centers[passing], params.depth_window_px)
+        passing, base = passing[base > 0], base[base > 0]
         # De-duplication is sequential (a pair is compared with the ones kept before it); blocks of pairs are
         # compared with the kept set and among themselves in one go, then resolved in order.
         for start in range(0, len(passing), _DEDUP_BLOCK):
             if len(rows) >= params.num_samples:
                 break
             block = passing[start : start + _DEDUP_BLOCK]
-            block_base, block_count = base[start : start + _DEDUP_BLOCK], count[start : start + _DEDUP_BLOCK]
+            block_base = base[start : start + _DEDUP_BLOCK]
             c, a = centers[block], angles[block]
             far = np.ones(len(block), dtype=bool)
             if len(kept_angle):
@@ -334,7 +329,8 @@ def sample_image_grasps(
                 if accepted and close[b, accepted].any():
                     continue
                 k = block[b]
-                values = block_base[b] + params.min_depth_offset_m + params.depth_step_m * np.arange(block_count[b])
+                span = params.max_depth_offset_m - params.min_depth_offset_m
+                values = block_base[b] + params.min_depth_offset_m + span * rng.random(params.depth_samples_per_grasp)
                 accepted.append(int(b))
                 contacts = np.stack([p1[k], p2[k]])
                 rows.extend((centers[k], angles[k], float(z), contacts, float(mu)) for z in values)
