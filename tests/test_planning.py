@@ -347,6 +347,7 @@ def test_cem_draws_only_on_the_mask_and_replaces_draws_off_it():
 
     rng = np.random.default_rng(4)
     rows, cols = rng.integers(20, 40, size=30), rng.integers(20, 40, size=30)
+    cols[0] = 60  # a seed whose centre is off the object (the gap of a U, say): scored as the sampler made it
     seeds = ImageGraspCandidates(
         center_rc=np.stack([rows, cols], axis=1),
         angle=rng.uniform(0, np.pi, 30),
@@ -356,9 +357,11 @@ def test_cem_draws_only_on_the_mask_and_replaces_draws_off_it():
     )
     grasp = plan_cem(seeds, quality, (h, w), 500.0, 0.05, CEMParams(), np.random.default_rng(5), mask)
     assert grasp is not None and mask[grasp.center_rc[0], grasp.center_rc[1]]
-    every = np.concatenate(scored)
-    assert mask[every[:, 0], every[:, 1]].all()  # nothing off the mask was ever scored
-    assert grasp.evaluated == 30 + 3 * 50  # every iteration found its 50 valid draws
+    assert len(scored[0]) == 30 and scored[0][0].tolist() == [rows[0], 60]  # every seed scored, as gqcnn does
+    drawn = np.concatenate(scored[1:])
+    assert mask[drawn[:, 0], drawn[:, 1]].all()  # no draw off the mask was ever scored
+    assert len(scored) == 4 and all(len(d) >= 50 for d in scored[1:])  # each iteration kept at least 50
+    assert grasp.evaluated == 30 + sum(len(d) for d in scored[1:]) <= 30 + 3 * 100  # at most 100 draws each
     assert grasp.center_rc[1] >= 35  # it climbed to the mask's right edge
 
 

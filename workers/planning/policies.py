@@ -5,9 +5,10 @@
 - Cross-entropy method (``GQ:gqcnn/grasping/policy/policy.py`` ``CrossEntropyRobustGraspingPolicy``, replication
   yaml; Dex-Net 2.1's defaults): score ``num_seed_samples`` (250) candidates; ``num_iters`` (3) times, fit a Gaussian
   mixture to the best ``gmm_refit_p`` (25 %) of the last scored set and score ``num_gmm_samples`` (50) grasps drawn
-  from it (only draws on the object's mask, drawn again until there are enough, as gqcnn keeps only those in the
-  segmask); execute the best of the last set, as gqcnn does. The mixture has ceil(0.4 · elites) components, uniform
-  initial weights and ``reg_covar`` 0.01, and is fit on z-scored grasp vectors. A grasp's vector is gqcnn's
+  from it (only draws on the object's mask, drawing again up to ``max_resamples_per_iteration`` (100) draws, as
+  gqcnn keeps only those in the segmask); execute the best of the last set, as gqcnn does. The mixture has
+  ceil(0.4 · elites) components, uniform initial weights and ``reg_covar`` 0.01, and is fit on z-scored grasp
+  vectors. A grasp's vector is gqcnn's
   ``Grasp2D.feature_vec``: the two jaw endpoints (centre ∓ half the opening in pixels along the axis, (u, v) each)
   and the depth, so the mixture never has to average angles across the 0/2π seam.
 
@@ -45,6 +46,7 @@ class CEMParams:
     gmm_refit_p: float = 0.25
     gmm_component_frac: float = 0.4
     gmm_reg_covar: float = 0.01
+    max_resamples_per_iteration: int = 100
 
 
 @dataclass(frozen=True)
@@ -116,10 +118,6 @@ def greedy(quality: np.ndarray) -> int:
     return int(np.argmax(quality)) if len(quality) else -1
 
 
-# Rounds of mixture draws an iteration makes to collect ``num_gmm_samples`` valid grasps before it goes on with fewer.
-MAX_DRAW_ROUNDS = 10
-
-
 def cross_entropy_method(
     seeds: np.ndarray,
     score: Callable[[np.ndarray], np.ndarray],
@@ -134,9 +132,9 @@ def cross_entropy_method(
     seeds : (n, d) float, the initial vectors (the first ``num_seed_samples`` are used).
     score : maps (m, d) vectors to (m,) qualities; −inf marks a vector that is no valid grasp (chosen last).
     rng : seeds the mixture's k-means initialisation and its draws, one integer per fit and per round of draws.
-    valid : maps (m, d) vectors to (m,) bool, the grasps a draw may yield (in the image, on the object's mask);
-        draws that are not are replaced by new ones, as gqcnn keeps only mixture samples in the segmask, for up to
-        :data:`MAX_DRAW_ROUNDS` rounds. None: every vector is valid.
+    valid : maps (m, d) vectors to (m,) bool, the grasps a draw may yield (in the image, on the object's mask).
+        As gqcnn, an iteration draws ``num_gmm_samples`` at a time and keeps the valid ones until it has
+        ``num_gmm_samples`` of them or has made ``max_resamples_per_iteration`` draws. None: every draw is kept.
 
     A mixture is fitted to at least two elites (sklearn's needs two samples): with fewer than two seeds of finite
     score there is nothing to refine, and the best seed is the answer; an iteration that draws no valid grasp keeps
@@ -163,7 +161,7 @@ def cross_entropy_method(
             random_state=int(rng.integers(2**31 - 1)),
         )
         gmm.fit((elite - mean) / std)
-        drawn = _valid_draws(gmm, params.num_gmm_samples, mean, std, valid, rng)
+        drawn = _valid_draws(gmm, params, mean, std, valid, rng)
         if not len(drawn):
             break
         current, values = drawn, score(drawn)
@@ -174,27 +172,28 @@ def cross_entropy_method(
 
 def _valid_draws(
     gmm: GaussianMixture,
-    count: int,
+    params: CEMParams,
     mean: np.ndarray,
     std: np.ndarray,
     valid: Callable[[np.ndarray], np.ndarray] | None,
     rng: np.random.Generator,
 ) -> np.ndarray:
-    """Up to ``count`` vectors drawn from ``gmm`` (fitted on z-scores: mean and std undo them) that ``valid``
-    accepts, in draw order. The first round draws with the fit's own seed; each further round with a new seed from
-    ``rng`` (sklearn's sample repeats itself for a fixed random_state)."""
+    """The valid vectors of rounds of ``num_gmm_samples`` draws from ``gmm`` (fitted on z-scores: mean and std undo
+    them), in draw order, until there are ``num_gmm_samples`` or ``max_resamples_per_iteration`` draws were made
+    (gqcnn's CrossEntropyRobustGraspingPolicy). The first round draws with the fit's own seed; each further round
+    with a new one from ``rng`` (sklearn's sample repeats itself for a fixed random_state)."""
+    count = params.num_gmm_samples
     kept: list[np.ndarray] = []
-    have = 0
-    for round_ in range(MAX_DRAW_ROUNDS if valid is not None else 1):
-        if round_:
+    have = tries = 0
+    while have < count and (tries == 0 or (valid is not None and tries < params.max_resamples_per_iteration)):
+        if tries:
             gmm.random_state = int(rng.integers(2**31 - 1))
         draws = gmm.sample(count)[0] * std + mean
+        tries += count
         if valid is not None:
             draws = draws[valid(draws)]
-        kept.append(draws[: count - have])
-        have += len(kept[-1])
-        if have >= count:
-            break
+        kept.append(draws)
+        have += len(draws)
     return np.concatenate(kept)
 
 
@@ -258,7 +257,8 @@ def plan_cem(
 
     Mixture draws are rounded to whole pixels (grasp images are cut at integer centres, as in generation); a draw
     counts only when its centre falls inside the (H, W) ``image_shape``, on ``segmask`` ((H, W) bool: the object's
-    pixels) when given, and its depth is positive; others are drawn again (:func:`cross_entropy_method`).
+    pixels) when given, and its depth is positive; others are drawn again (:func:`cross_entropy_method`). The seeds
+    are scored as they are (the sampler made them; gqcnn masks only the mixture's draws), −inf outside the image.
     """
     if not len(candidates):
         return None
@@ -271,12 +271,13 @@ def plan_cem(
         center, angle, depth = from_grasp_vectors(vectors)
         rc = np.rint(center).astype(np.int64)
         ok = (rc[:, 0] >= 0) & (rc[:, 0] < h) & (rc[:, 1] >= 0) & (rc[:, 1] < w) & (depth > 0)
-        if mask is not None:
-            ok[ok] = mask[rc[ok, 0], rc[ok, 1]]
         return rc, angle, depth, ok
 
     def valid(vectors: np.ndarray) -> np.ndarray:
-        return pixels(vectors)[3]
+        rc, _, _, ok = pixels(vectors)
+        if mask is not None:
+            ok[ok] = mask[rc[ok, 0], rc[ok, 1]]
+        return ok
 
     def score(vectors: np.ndarray) -> np.ndarray:
         rc, angle, depth, ok = pixels(vectors)
