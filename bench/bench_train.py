@@ -5,7 +5,7 @@
   saying whether the CPU computes bf16 natively (where it does not, bf16 runs a tenth of the steps: it is emulated,
   tens of times slower): the ceiling the loader must keep up with. ``--model-only`` stops after it.
 * ``loader``: the training loader (:func:`factory.reader.make_train_loader`) over a synthetic 50,000-datapoint merged
-  dataset (bench_reader's), with the training augmentation (Gamma + correlated noise, the d4 symmetries), no model;
+  dataset (bench_reader's), with the training augmentation (Gamma + correlated noise, the default symmetries), no model;
   0 and 2 spawned workers.
 * ``train``: :func:`factory.training.loop.train` for ``--steps`` steps on that dataset (0 and 2 loader workers;
   the evaluation and checkpoint writes at the end are excluded from the rate) in ``--precision`` (default auto:
@@ -75,9 +75,11 @@ def model_rate(device: str, steps: int, precision: str) -> float:
 def loader_rate(root: Path, workers: int) -> float:
     from factory.reader import GraspDataset, TrainBatchSampler, iter_batches, make_train_loader
     from factory.spec import NoiseSpec
+    from factory.training.spec import AugmentSpec
     from workers.learning.augment import Augmentation
 
-    data = GraspDataset(root, "image_wise", "train", transform=Augmentation(NoiseSpec(), "d4", 1))
+    augment = AugmentSpec()
+    data = GraspDataset(root, "image_wise", "train", transform=Augmentation(NoiseSpec(), augment.symmetry, 1))
     loader = make_train_loader(data, BATCH, workers, seed=1)
     sampler = loader.sampler
     assert isinstance(sampler, TrainBatchSampler)  # noqa: S101 - narrows the type: make_train_loader set it

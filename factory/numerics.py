@@ -33,7 +33,8 @@ import importlib
 import os
 import platform
 import sys
-from collections.abc import MutableMapping
+from collections.abc import Iterator, MutableMapping
+from contextlib import contextmanager
 from functools import cache
 from typing import Any
 
@@ -72,6 +73,22 @@ def apply(environ: MutableMapping[str, str] = os.environ) -> bool:
     numpy is not imported yet (the variables of an imported numpy and its OpenBLAS are already read)."""
     environ.update(PORTABLE_ENV)
     return "numpy" not in sys.modules
+
+
+@contextmanager
+def environment() -> Iterator[None]:
+    """:data:`PORTABLE_ENV` in this process's environment for the block (a Ray started in it inherits it), the
+    previous values after, so the caller's later subprocesses get their own settings back."""
+    saved = {k: os.environ.get(k) for k in PORTABLE_ENV}
+    os.environ.update(PORTABLE_ENV)
+    try:
+        yield
+    finally:
+        for key, value in saved.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
 
 
 @cache

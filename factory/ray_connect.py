@@ -226,10 +226,10 @@ def connect_ray(address: str | None, num_cpus: int | None):
             raise RayUnavailable(f"cannot join the Ray cluster at {_named(address, source)}: {_reason(exc)}") from None
         return ray, True
     global _pinned_gcs
-    numerics.apply()  # before the raylet starts: it and every worker it starts inherit this environment
     try:
         private_token_file()
-        with _loopback_only():
+        # The raylet, and so every worker it starts, inherits the pins; this process gets its own settings back.
+        with numerics.environment(), _loopback_only():
             ray.init(
                 address="local",
                 num_cpus=num_cpus,

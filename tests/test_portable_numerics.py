@@ -98,9 +98,11 @@ def _digests(job: Path) -> dict[str, object]:
 @pytest.mark.ray
 @pytest.mark.slow
 def test_a_job_makes_the_same_bytes_with_the_wider_isa_paths_turned_off(tmp_path):
-    """The job once from the `factory` command in a plain environment, once with every ISA narrowed for the whole
-    process tree and driven from Python by a driver that imported numpy unpinned (so only the workers' own pins
-    can make them agree): the same shards, byte for byte, and the same object records."""
+    """The job once from the `factory` command in a plain environment (its local Ray inherits the pins), once
+    driven from Python in an environment narrowed below them (OpenBLAS's older kernels, glibc's ifuncs without
+    AVX/FMA, ATen at its default level), on a Ray the driver started itself with that environment, so that only
+    each task's runtime environment can pin its workers: the same shards, byte for byte, and the same object
+    records. (numpy's and llvmpipe's narrowed values are the pins themselves: there is nothing lower to set.)"""
     spec = tmp_path / "job.yaml"
     spec.write_text(yaml.safe_dump(SPEC))
     plain, narrowed = tmp_path / "plain", tmp_path / "narrowed"
@@ -113,7 +115,8 @@ def test_a_job_makes_the_same_bytes_with_the_wider_isa_paths_turned_off(tmp_path
     )
     assert run.returncode == 0, run.stderr
     code = (
-        "import numpy, sys, yaml\n"
+        "import numpy, ray, sys, yaml\n"
+        "ray.init(address='local', num_cpus=2, include_dashboard=False, _node_ip_address='127.0.0.1')\n"
         "from factory.scheduler import run_job\nfrom factory.spec import parse_spec\n"
         "spec = parse_spec(yaml.safe_load(open(sys.argv[1])))\n"
         "sys.exit(0 if run_job(spec, sys.argv[2], progress=False).ok else 1)\n"

@@ -48,6 +48,7 @@ def test_a_run_without_a_family_neither_trains_nor_validates_nor_is_evaluated_on
 
     from factory.training.evaluate import evaluate_run
     from factory.training.loop import train
+    from factory.training.run_files import RunError
 
     ds = open_dataset(separable_dataset)
     families = row_families(ds)
@@ -67,3 +68,10 @@ def test_a_run_without_a_family_neither_trains_nor_validates_nor_is_evaluated_on
     assert set(own["per_family"]) == {"pit"}
     every = evaluate_run(tmp_path / "run", separable_dataset, exclude_families=())
     assert every["metrics"]["count"] == len(whole_val) and set(every["per_family"]) == {"pit", "bump"}
+    # A run from before the fix (no planning record) trained on every family: a resume is refused, not continued
+    # on other rows.
+    record = json.loads((tmp_path / "run" / "train.json").read_text())
+    del record["planning"]
+    (tmp_path / "run" / "train.json").write_text(json.dumps(record))
+    with pytest.raises(RunError, match="trained before exclude_families applied to the rows"):
+        train(separable_dataset, tmp_path / "run", spec.model_copy(update={"epochs": 2}), resume=True, progress=False)

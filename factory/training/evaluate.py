@@ -56,10 +56,11 @@ def evaluate_run(
 
     ``split`` defaults to the run's own; ``part`` 'all' takes both parts (a dataset of objects never seen in
     training, e.g. other families). ``precision`` 'auto', 'fp32' or 'bf16'
-    (:func:`workers.learning.precision.resolve_precision`), None: the run's training precision, as its own
-    evaluations. ``exclude_families`` None: those the run was trained without (``exclude_families`` of its spec) that
-    this dataset holds, as its own evaluations; ``()`` every family. ``progress`` shows a bar on stderr (on a CPU a
-    dataset of millions takes many minutes). Returns the overall metrics (accuracy, ROC AUC, precision, recall,
+    (:func:`workers.learning.precision.resolve_precision`), None: the run's own where it trained on this kind of
+    device, else auto. ``exclude_families`` None: on the dataset the run trained on, the families it was trained
+    without (``exclude_families`` of its spec), as its own evaluations; on any other dataset none; ``()`` every
+    family. ``progress`` shows a bar on stderr (on a CPU a dataset of millions takes many minutes). Returns the
+    overall metrics (accuracy, ROC AUC, precision, recall,
     majority baseline, confusion matrix), per family where the dataset records families, and what was evaluated.
     """
     if part not in PARTS:
@@ -69,12 +70,17 @@ def evaluate_run(
     ds = Dataset(dataset_dir, cache_dir=default_cache_dir())
     split = split or record["spec"]["split"]
     families = row_families(ds)
-    if exclude_families is None:
-        held_out = record["spec"].get("exclude_families") or ()
+    if exclude_families is None:  # as the run's own evaluations: only on the dataset it trained on
+        held_out = record["spec"].get("exclude_families") or () if ds.version == record["dataset"]["version_id"] else ()
         exclude_families = sorted(set(held_out) & set(families if families is not None else ()))
     data_split = load_split(ds, split, require_train=part == "train", exclude_families=exclude_families)
-    # The run's own arithmetic: what it resolved to (runs before that record hold only the spec's choice).
-    precision = resolve_precision(precision or record.get("precision") or record["spec"].get("precision", "fp32"), dev)
+    # The run's own arithmetic where it trained on this kind of device (runs before the record hold only the spec's
+    # choice); a GPU run evaluated on a CPU, or the reverse, in what suits this device.
+    if precision is None:
+        same_device = record.get("device", "cpu") == dev.type
+        recorded = record.get("precision") or record["spec"].get("precision", "fp32")
+        precision = recorded if same_device else "auto"
+    precision = resolve_precision(precision, dev)
     labels, probs, indices = [], [], []
     rows_of = {"train": data_split.train, "val": data_split.val}
     names = ("train", "val") if part == "all" else (part,)

@@ -126,6 +126,20 @@ def _record(
     }
 
 
+def _run_precision(spec: TrainSpec, record: dict[str, Any] | None, dev: torch.device, world: World) -> str:
+    """The arithmetic a run computes in: on a GPU bf16 autocast always; on a CPU what the run started with (kept on
+    resume, on any machine), else the spec's, auto resolved by this CPU. Every rank of a DDP run takes rank 0's, so
+    CPU nodes of different kinds never mix precisions."""
+    if dev.type == "cuda":
+        return "bf16"
+    precision = resolve_precision((record or {}).get("precision") or spec.precision, dev)
+    if world.size > 1:
+        chosen = [precision]
+        torch.distributed.broadcast_object_list(chosen, src=0)
+        precision = chosen[0]
+    return precision
+
+
 def planning_geometry(ds: Dataset) -> dict[str, Any]:
     """The patch and gripper sections of the config of the job that made ``ds`` (JSON), each the defaults where the
     config has no such section (an import records no job: Dex-Net 2.0's own geometry), with where they came from.
@@ -163,11 +177,19 @@ def _check_resume(run: Path, spec: TrainSpec, ds: Dataset, write: bool) -> dict[
             f"{run}: trained on dataset version {record['dataset'].get('version_id')}, "
             f"but {ds.uri} is version {ds.version}"
         )
+    if spec.exclude_families and "planning" not in record:
+        raise rf.RunError(
+            f"{run}: trained before exclude_families applied to the rows a run reads (it trained and validated on "
+            f"every family, {', '.join(spec.exclude_families)} too); start a new run"
+        )
+    updated = dict(record)
     if given != record["spec"]:  # a changed mutable field, or a field the stored record predates
-        record = {**record, "spec": given}
-        if write:
-            rf.write_record(run, record)
-    return record
+        updated["spec"] = given
+    if "planning" not in record:  # a run from before the record: its dataset is here, at its version
+        updated["planning"] = planning_geometry(ds)
+    if updated != record and write:
+        rf.write_record(run, updated)
+    return updated
 
 
 def predict(
@@ -214,7 +236,7 @@ def channels_last_for(device: torch.device, precision: str = "fp32") -> bool:
 
 
 def autocast_for(device: torch.device, precision: str = "fp32") -> contextlib.AbstractContextManager:
-    """bf16 autocast on a GPU, and on the CPU with ``precision`` bf16 (the training spec's); otherwise nothing: CPU
+    """bf16 autocast on a GPU, and on the CPU with ``precision`` bf16 (the run's, resolved); otherwise nothing: CPU
     float32, deterministic. The weights stay float32 either way (autocast casts them per operation)."""
     if device.type == "cuda" or precision == "bf16":
         return torch.autocast(device.type, dtype=torch.bfloat16)
@@ -287,8 +309,10 @@ def train(
     lock = folder_lock(run, "factory train") if world.main else None
     with lock if lock is not None else contextlib.nullcontext():
         record = _check_resume(run, spec, ds, world.main) if resume else None
-        # The arithmetic the run started with, kept by a resume on another machine (auto resolves by device).
-        precision = resolve_precision((record or {}).get("precision") or spec.precision, dev)
+        precision = _run_precision(spec, record, dev, world)
+        if world.main and record is not None and record.get("precision") != precision:
+            record = {**record, "precision": precision}  # a run from before the record
+            rf.write_record(run, record)
         if record is not None:
             norm = record["normalization"]
         else:
