@@ -403,3 +403,26 @@ def test_plan_command_refuses_bad_inputs(tmp_path):
     assert bad.exit_code == EXIT_BAD_INPUT and "fx and fy must be positive" in bad.output
     missing = CliRunner().invoke(cli, [*base, "--intrinsics", str(tmp_path / "none.json")])
     assert missing.exit_code == EXIT_NOT_FOUND and "none.json" in missing.output
+    # A depth image in millimetres is refused with the reason, not planned on as a scene 700 m away.
+    np.save(tmp_path / "mm.npy", np.full((50, 50), 700.0))
+    (tmp_path / "ok.json").write_text(json.dumps({"fx": 500, "fy": 500, "cx": 25, "cy": 25}))
+    mm = ["plan", str(run), "--depth", str(tmp_path / "mm.npy"), "--intrinsics", str(tmp_path / "ok.json")]
+    refused = CliRunner().invoke(cli, [*mm, "--device", "cpu"])
+    assert refused.exit_code == EXIT_BAD_INPUT and "median depth is 700" in refused.output
+    assert "millimetres" in refused.output
+
+
+def test_autolab_intrinsics_and_gqcnn_depth_files_are_read_as_they_are(tmp_path):
+    """gqcnn's calibration file (autolab_core CameraIntrinsics: _fx ..., with the image size) and its (H, W, 1)
+    float32 depth .npy, written as those tools write them."""
+    from factory.planning.plan import PlanInputError, read_depth, read_intrinsics
+
+    intr = {"_cy": 239.5, "_cx": 319.5, "_fy": 525.0, "_height": 480, "_fx": 525.0, "_width": 640, "_skew": 0.0}
+    (tmp_path / "primesense.intr").write_text(json.dumps({**intr, "_K": 0, "_frame": "primesense_overhead"}))
+    depth = np.full((480, 640, 1), 0.73, dtype=np.float32)
+    np.save(tmp_path / "depth_0.npy", depth)
+    assert read_depth(tmp_path / "depth_0.npy").shape == (480, 640)
+    K = read_intrinsics(tmp_path / "primesense.intr", (480, 640))
+    assert K.tolist() == [[525.0, 0.0, 319.5], [0.0, 525.0, 239.5], [0.0, 0.0, 1.0]]
+    with pytest.raises(PlanInputError, match="intrinsics are of a 640×480 image, the depth image is 320×240"):
+        read_intrinsics(tmp_path / "primesense.intr", (240, 320))

@@ -60,8 +60,14 @@ def _read_image(path: Path, what: str) -> np.ndarray:
     return image[:, :, 0] if image.ndim == 3 and image.shape[2] == 1 else image
 
 
+# Above this median depth an image is taken to be in millimetres (a 0.7 m scene reads 700): no tabletop camera
+# Dex-Net's network was trained for sees its scene 20 m away.
+MAX_MEDIAN_DEPTH_M = 20.0
+
+
 def read_depth(path: Path) -> np.ndarray:
-    """(H, W) float64 depth, metres, from a .npy file; refuses other shapes, non-finite or negative values."""
+    """(H, W) float64 depth, metres, from a .npy file ((H, W) or gqcnn's (H, W, 1)); refuses other shapes,
+    non-finite or negative values, and an image whose median depth says millimetres."""
     depth = _read_image(path, "depth image")
     if depth.ndim != 2 or not np.issubdtype(depth.dtype, np.number):
         raise PlanInputError(f"{path}: a depth image must be a numeric (H, W) array, got {depth.dtype} {depth.shape}")
@@ -70,6 +76,12 @@ def read_depth(path: Path) -> np.ndarray:
         raise PlanInputError(f"{path}: depths must be finite and non-negative metres (0 = no measurement)")
     if not (depth > 0).any():
         raise PlanInputError(f"{path}: no pixel has a depth")
+    median = float(np.median(depth[depth > 0]))
+    if median > MAX_MEDIAN_DEPTH_M:
+        raise PlanInputError(
+            f"{path}: the median depth is {median:g}, more than {MAX_MEDIAN_DEPTH_M:g} m: depths must be metres "
+            f"(millimetres? divide by 1000)"
+        )
     return depth
 
 
@@ -81,17 +93,31 @@ def read_segmask(path: Path, shape: tuple[int, int]) -> np.ndarray:
     return mask != 0
 
 
-def read_intrinsics(path: Path) -> np.ndarray:
-    """(3, 3) intrinsics from a JSON file with positive ``fx``, ``fy`` and finite ``cx``, ``cy`` (pixels)."""
+def read_intrinsics(path: Path, shape: tuple[int, int] | None = None) -> np.ndarray:
+    """(3, 3) intrinsics from a JSON file with positive ``fx``, ``fy`` and finite ``cx``, ``cy`` (pixels): plain
+    keys, or autolab_core's ``.intr`` (gqcnn's calibration files: ``_fx`` …, with ``_width`` and ``_height``). Where
+    the file gives the image size, it must be the depth image's (H, W) ``shape``."""
     if not path.is_file():
         raise NotFound(f"{path}: no such intrinsics file")
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
+        if not isinstance(data, dict):
+            raise TypeError(f"a JSON object is needed, not {type(data).__name__}")
+        if "fx" not in data and "_fx" in data:  # autolab_core CameraIntrinsics.save
+            data = {key[1:]: value for key, value in data.items() if key.startswith("_")}
         fx, fy, cx, cy = (float(data[k]) for k in ("fx", "fy", "cx", "cy"))
+        size = (int(data["height"]), int(data["width"])) if "height" in data and "width" in data else None
     except (OSError, ValueError, TypeError, KeyError) as exc:
-        raise PlanInputError(f"{path}: intrinsics must be JSON with numbers fx, fy, cx, cy ({exc!r})") from None
+        raise PlanInputError(
+            f"{path}: intrinsics must be JSON with numbers fx, fy, cx, cy (or autolab_core's _fx, _fy, _cx, _cy) "
+            f"({exc!r})"
+        ) from None
     if not (fx > 0 and fy > 0 and math.isfinite(fx + fy + cx + cy)):
         raise PlanInputError(f"{path}: fx and fy must be positive and all four finite, got {fx}, {fy}, {cx}, {cy}")
+    if size is not None and shape is not None and size != tuple(shape):
+        raise PlanInputError(
+            f"{path}: the intrinsics are of a {size[1]}×{size[0]} image, the depth image is {shape[1]}×{shape[0]}"
+        )
     return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
 
 
@@ -155,7 +181,8 @@ def plan_command(
     """Plan on one image with a run's GQ-CNN, write the PNG (default: beside the depth file, ``<name>.plan.png``)
     and return the result; the candidates' order comes from ``rng_for(seed, "plan", file name)``; ``bf16`` as
     :class:`workers.planning.policies.GQCNNQuality`."""
-    depth, K = read_depth(depth_path), read_intrinsics(intrinsics_path)
+    depth = read_depth(depth_path)
+    K = read_intrinsics(intrinsics_path, depth.shape)
     segmask = None if segmask_path is None else read_segmask(segmask_path, depth.shape)
     planner: Planner = load_planner(run, checkpoint, device)
     params = sampler_params(planner.gripper.max_width_m, num_candidates)
