@@ -167,6 +167,10 @@ def test_benchmark_policies_oracle_and_reproducibility(tmp_path):
         wins = sum(t["policies"][name]["success"] for t in result.trials)
         assert policy["success_rate"] == wins / 2 and policy["ci95"] == list(wilson_interval(wins, 2))
         assert policy["planning_time_s"]["median"] > 0
+    oracle = summary["policies"]["oracle"]["success_rate"]
+    for name in ("gqcnn_greedy", "gqcnn_cem"):  # the headline ratio, from the counts themselves
+        rate = summary["policies"][name]["success_rate"]
+        assert summary["of_oracle"][name] == (rate / oracle if oracle else None)
     assert len(result.tiles) == 1  # one per (object, pose)
     # Again, with the same objects read from a job output's records: the trials are keyed by the objects' content,
     # so the results are the same.

@@ -172,6 +172,14 @@ def summarize(trials: list[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
+def of_oracle(policies: dict[str, Any]) -> dict[str, float | None]:
+    """Each GQ-CNN policy's success rate as a fraction of the oracle's (the best candidate of the same pool by its
+    label): what the network makes of the grasps the sampler offers (Dex-Net's planner: none below 0.6 of it).
+    None where the oracle never succeeded."""
+    best = policies["oracle"]["success_rate"]
+    return {name: (policies[name]["success_rate"] / best if best else None) for name in ("gqcnn_greedy", "gqcnn_cem")}
+
+
 @dataclass(frozen=True)
 class BenchmarkObject:
     """An object to plan on: its prepared mesh (object frame, metres), stable poses, content hash and family."""
@@ -287,12 +295,14 @@ def run_benchmark(
                         tile.title = f"{object_id} ({item.family}) pose {int(pose_index)} #{trial}"
                         tiles.append(tile)
             bar.advance(task)
+    policies = summarize(trials)
     summary = {
         "trials": len(trials),
         "objects": len(objects) - len(skipped),
-        "policies": summarize(trials),
+        "policies": policies,
         "gap_greedy_vs_random": _gap(trials, "gqcnn_greedy", "random"),
         "gap_cem_vs_random": _gap(trials, "gqcnn_cem", "random"),
+        "of_oracle": of_oracle(policies),
         "pool_success_rate": float(np.mean([t["pool_success_rate"] for t in trials])) if trials else None,
         "candidates": _candidate_metrics(trials),
         "per_family": {

@@ -71,6 +71,10 @@ def format_table(summary: dict[str, Any]) -> str:
             f"| {_pct(p['precision'])} ({p['predicted_positive']}) "
             f"| {_seconds(t['median'])} | {_seconds(t['p90'])} |"
         )
+    ratios = summary.get("of_oracle", {})
+    if ratios:
+        shown = ", ".join(f"{SHORT[name]} {'–' if r is None else f'{r:.2f}'}" for name, r in ratios.items())
+        lines += ["", f"Of the oracle's success rate (what the network makes of the pool): {shown}."]
     if len(summary["per_family"]) > 1:
         lines += ["", "| family | " + " | ".join(POLICY_NAMES) + " |", "|---" * (len(POLICY_NAMES) + 1) + "|"]
         for family, rates in summary["per_family"].items():
