@@ -417,8 +417,11 @@ def _announced(body: Callable[..., Any]) -> Callable[..., Any]:
     return task
 
 
-def overdue(running: dict[Any, float | None], now: float, limit_s: float) -> list[Any]:
-    """The tasks started more than ``limit_s`` seconds before ``now``; a task not yet started (None) is never late."""
+def overdue(running: dict[Any, float | None], now: float, limit_s: float | None) -> list[Any]:
+    """The tasks started more than ``limit_s`` seconds before ``now`` (None: no limit); a task not yet started
+    (None) is never late."""
+    if limit_s is None:
+        return []
     return [ref for ref, started in running.items() if started is not None and now - started > limit_s]
 
 

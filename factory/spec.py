@@ -36,9 +36,10 @@ from factory.hashing import canonical_json, sha256_hex
 
 
 class SpecSection(BaseModel):
-    """Base of every spec section: unknown keys are errors, values are immutable once validated."""
+    """Base of every spec section: unknown keys are errors, values are immutable once validated, and no number is
+    NaN or infinite (a field that can mean "no limit" says so with null)."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True, allow_inf_nan=False)
 
 
 def _ordered(value: tuple[float, float]) -> tuple[float, float]:
@@ -577,8 +578,10 @@ class SchedulerSpec(SpecSection):
         description="Retries of a task by the driver after a worker or node death, a timeout or a transient error "
         "(3, as Ray's default); every attempt is counted in the ledger and the shard manifest.",
     )
-    shard_timeout_s: StrictFloat = Field(
-        1800.0, gt=0.0, description="A task running longer than this since it started is cancelled and retried."
+    shard_timeout_s: StrictFloat | None = Field(
+        1800.0,
+        gt=0.0,
+        description="A task running longer than this since it started is cancelled and retried; null: no limit.",
     )
     max_in_flight: StrictInt | None = Field(None, ge=1, description="Tasks submitted at once; null: 2 × cluster CPUs.")
     worker_max_calls: StrictInt = Field(50, ge=1, description="Recycle a worker process after this many tasks.")

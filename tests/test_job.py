@@ -227,6 +227,7 @@ def test_the_watchdog_times_a_task_from_its_start_not_its_submission() -> None:
     # Submitted long ago but waiting for a CPU (no start heard): never late; started 3 s ago with a 2 s limit: late.
     running = {"queued": None, "fresh": 99.0, "late": 97.0, "edge": 98.0}
     assert overdue(running, now=100.0, limit_s=2.0) == ["late"]
+    assert overdue(running, now=1e9, limit_s=None) == []  # shard_timeout_s: null, no limit
 
 
 def _spec_file(tmp_path: Path, **changes) -> Path:

@@ -334,3 +334,41 @@ def test_exponent_floats_without_a_dot_are_numbers(tmp_path: Path) -> None:
     # A spec written as JSON (json.dumps writes 1e-10) reads back as itself.
     full = parse_spec({"name": "j", "seed": 1})
     assert load_spec(_write(tmp_path, json.dumps(full.model_dump(mode="json")))) == full
+
+
+# Fields inside the config hash and outside it, of both kinds of spec: each once NaN, +inf and -inf.
+NON_FINITE_FIELDS = [
+    ("camera", "cx_px"),
+    ("quality", "label_threshold"),
+    ("quality", "torque_scaling"),
+    ("quality", "wrench_norm_thresh"),
+    ("noise", "gamma_shape"),
+    ("scheduler", "shard_timeout_s"),
+]
+
+
+@pytest.mark.parametrize("value", [math.nan, math.inf, -math.inf])
+@pytest.mark.parametrize(("section", "field"), NON_FINITE_FIELDS)
+def test_non_finite_numbers_are_refused_in_every_field_naming_it(section, field, value, tmp_path):
+    with pytest.raises(SpecError, match=rf"{section}\.{field}: Input should be a finite number"):
+        parse_spec({"name": "x", "seed": 1, section: {field: value}})
+    text = {math.inf: ".inf", -math.inf: "-.inf"}.get(value, ".nan")
+    path = tmp_path / "job.yaml"
+    path.write_text(f"name: x\nseed: 1\n{section}:\n  {field}: {text}\n")
+    for args in (["validate", str(path)], ["validate", "-q", str(path)]):  # quiet or not: refused, no traceback
+        result = CliRunner().invoke(cli, args)
+        assert result.exit_code == EXIT_BAD_INPUT and f"{section}.{field}" in result.output, result.output
+
+
+def test_non_finite_numbers_are_refused_in_training_specs():
+    from factory.training.spec import parse_train_spec
+
+    for data in ({"augment": {"noise_model": {"gamma_shape": math.inf}}}, {"eval_every_epochs": math.nan}):
+        with pytest.raises(SpecError, match="Input should be a finite number"):
+            parse_train_spec({"kind": "train", **data})
+
+
+def test_no_timeout_is_said_with_null():
+    assert (
+        parse_spec({"name": "x", "seed": 1, "scheduler": {"shard_timeout_s": None}}).scheduler.shard_timeout_s is None
+    )
