@@ -458,8 +458,8 @@ class CameraSpec(SpecSection):
     )
     width_px: StrictInt = Field(600, ge=8, le=8192, description="Image width (600).")
     height_px: StrictInt = Field(600, ge=8, le=8192, description="Image height (600).")
-    cx_px: StrictFloat = Field(299.5, description="Principal point x before the shift (299.5).")
-    cy_px: StrictFloat = Field(299.5, description="Principal point y before the shift (299.5).")
+    cx_px: StrictFloat = Field(299.5, description="Principal point x before the shift (299.5), on the image.")
+    cy_px: StrictFloat = Field(299.5, description="Principal point y before the shift (299.5), on the image.")
     z_near_m: PositiveLength = Field(0.05, description="Near clipping plane (meshrender z_near 0.05 m).")
     z_far_m: StrictFloat = Field(100.0, gt=0.0, le=10_000.0, description="Far clipping plane (meshrender z_far 100 m).")
 
@@ -469,6 +469,10 @@ class CameraSpec(SpecSection):
             raise ValueError(f"z_near_m ({self.z_near_m}) must be smaller than z_far_m ({self.z_far_m})")
         if self.radius_m[0] <= self.z_near_m:
             raise ValueError(f"radius_m starts at {self.radius_m[0]}, inside z_near_m ({self.z_near_m})")
+        # A principal point off the image points the camera away from the object: every datapoint would be lost.
+        for name, value, size in (("cx_px", self.cx_px, self.width_px), ("cy_px", self.cy_px, self.height_px)):
+            if not 0.0 <= value <= size - 1:
+                raise ValueError(f"{name} ({value}) must lie on the image, 0 … {size - 1} px (width/height {size})")
         return self
 
 

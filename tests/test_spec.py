@@ -372,3 +372,10 @@ def test_no_timeout_is_said_with_null():
     assert (
         parse_spec({"name": "x", "seed": 1, "scheduler": {"shard_timeout_s": None}}).scheduler.shard_timeout_s is None
     )
+
+
+@pytest.mark.parametrize("camera", [{"cx_px": 1e300}, {"cy_px": -1.0}, {"width_px": 100, "cx_px": 299.5}])
+def test_a_principal_point_off_the_image_is_refused(camera):
+    """Such a camera looks away from the object: the job would make no datapoint, with exit 0."""
+    with pytest.raises(SpecError, match=r"c[xy]_px \(.*\) must lie on the image"):
+        parse_spec({"name": "x", "seed": 1, "camera": camera})
