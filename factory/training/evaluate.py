@@ -71,7 +71,8 @@ def evaluate_run(
     split = split or record["spec"]["split"]
     families = row_families(ds)
     if exclude_families is None:  # as the run's own evaluations: only on the dataset it trained on
-        held_out = record["spec"].get("exclude_families") or () if ds.version == record["dataset"]["version_id"] else ()
+        own_dataset = ds.version == record["dataset"]["version_id"]
+        held_out = (record["spec"].get("exclude_families") or ()) if own_dataset else ()
         exclude_families = sorted(set(held_out) & set(families if families is not None else ()))
     data_split = load_split(ds, split, require_train=part == "train", exclude_families=exclude_families)
     # The run's own arithmetic where it trained on this kind of device (runs before the record hold only the spec's

@@ -183,17 +183,15 @@ def _valid_draws(
     (gqcnn's CrossEntropyRobustGraspingPolicy). The first round draws with the fit's own seed; each further round
     with a new one from ``rng`` (sklearn's sample repeats itself for a fixed random_state)."""
     count = params.num_gmm_samples
-    kept: list[np.ndarray] = []
-    have = tries = 0
-    while have < count and (tries == 0 or (valid is not None and tries < params.max_resamples_per_iteration)):
-        if tries:
-            gmm.random_state = int(rng.integers(2**31 - 1))
+    draws = gmm.sample(count)[0] * std + mean
+    if valid is None:
+        return draws
+    kept, tries = [draws[valid(draws)]], count
+    while sum(map(len, kept)) < count and tries < params.max_resamples_per_iteration:
+        gmm.random_state = int(rng.integers(2**31 - 1))
         draws = gmm.sample(count)[0] * std + mean
+        kept.append(draws[valid(draws)])
         tries += count
-        if valid is not None:
-            draws = draws[valid(draws)]
-        kept.append(draws)
-        have += len(draws)
     return np.concatenate(kept)
 
 
