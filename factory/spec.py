@@ -336,6 +336,15 @@ class GraspSamplingSpec(SpecSection):
         "(DN grasp.py ParallelJawPtGrasp3D.distance, α = 0.05).",
     )
     min_contact_dist_m: NonNegativeLength = Field(0.0, description="Minimum contact separation (DN-rel 0.0).")
+    contact_model: Literal["mesh", "sdf"] = Field(
+        "mesh",
+        description="How the jaws find their contacts, in the sampler and in every sample of the robust metric. "
+        "mesh: ray casts against the triangles, face normals. sdf: Dex-Net's model, a 100³ grid of the distance "
+        "to the surface (dx = longest extent / 90) marched along each jaw's line of action, sub-cell contacts "
+        "from a quadratic fit, normals from a plane fit over 1.5 cells (workers/grasps/sdf.py; "
+        "bench/peer/README.md compares both with Dex-Net's own code). Left at mesh until the peer run over "
+        "the shared objects is complete; sdf costs about 100³ distance queries per object.",
+    )
 
     @model_validator(mode="after")
     def _friction(self) -> GraspSamplingSpec:
@@ -601,6 +610,9 @@ UNUSED_BY_THE_ARRAYS = (
     ("quality", "wrench_regularizer"),
     ("gripper", "force_limit_n"),
 )
+#: Fields added after jobs were made, with the value that gives the arrays made before them: at that value
+#: they are left out of the config hash, so earlier outputs keep their hashes, shard ids and versions.
+ADDED_WITH_EARLIER_BEHAVIOUR = (("grasps", "contact_model", "mesh"),)
 
 
 class JobSpec(SpecSection):
@@ -670,6 +682,9 @@ class JobSpec(SpecSection):
             del data["noise"]  # then a training-time setting: it changes no stored array
         if format_version >= 2:
             for section, name in UNUSED_BY_THE_ARRAYS:
+                del data[section][name]
+        for section, name, earlier in ADDED_WITH_EARLIER_BEHAVIOUR:
+            if data[section][name] == earlier:
                 del data[section][name]
         return data
 

@@ -14,6 +14,7 @@ import numpy as np
 import trimesh
 
 from factory.spec import JobSpec
+from workers.grasps.closing import jaw_closer
 from workers.grasps.collision import GraspCollisionChecker, PoseCollision
 from workers.grasps.quality import WrenchModel, epsilon_batch, force_closure, robust_ferrari_canny
 from workers.grasps.sampling import Grasps, sample_antipodal_grasps
@@ -70,13 +71,14 @@ def analyse_object(
     target = spec.grasps.target_num_grasps
     if spec.grasps.per == "stable_pose":
         target *= max(len(poses), 1)
-    grasps = sample_antipodal_grasps(mesh, target, spec.grasps, spec.gripper, rng)
+    close = jaw_closer(mesh, spec.grasps.contact_model)
+    grasps = sample_antipodal_grasps(mesh, target, spec.grasps, spec.gripper, rng, close)
     timings["sample_grasps"] = time.perf_counter() - start
 
     start = time.perf_counter()
     q = spec.quality
     width = spec.gripper.max_width_m
-    robust = robust_ferrari_canny(mesh, grasps.centers, grasps.axes, width, q, spec.gripper.finger_radius_m, rng)
+    robust = robust_ferrari_canny(mesh, grasps.centers, grasps.axes, width, q, spec.gripper.finger_radius_m, rng, close)
     n = len(grasps)
     jaw_dirs = np.stack([grasps.axes, -grasps.axes], axis=1)
     friction = np.full(n, q.friction_coef)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,6 +32,11 @@ class Contacts:
     def widths(self) -> np.ndarray:
         """(m,) distance between the two contacts, metres."""
         return np.linalg.norm(self.points[:, 1] - self.points[:, 0], axis=1)
+
+
+#: A contact model: (centers (m, 3) metres, unit axes (m, 3), opening metres, scalar or (m,)) → the jaws'
+#: contacts (:func:`close_jaws`, or :func:`workers.grasps.closing.jaw_closer`'s choice).
+JawCloser = Callable[[np.ndarray, np.ndarray, "float | np.ndarray"], "Contacts"]
 
 
 def first_hits(mesh: trimesh.Trimesh, origins: np.ndarray, directions: np.ndarray, max_dist: float | np.ndarray):

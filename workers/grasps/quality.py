@@ -12,13 +12,14 @@ positive when its robust ε exceeds δ = 0.002.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 import trimesh
 from scipy.spatial import ConvexHull, QhullError
 from scipy.spatial.transform import Rotation
 
-from workers.grasps.contacts import close_jaws
+from workers.grasps.contacts import JawCloser, close_jaws
 
 _X_AXIS = np.array([1.0, 0.0, 0.0])
 # Hull facets closer to the origin than this count as passing through it (origin on the boundary: ε = 0).
@@ -326,6 +327,7 @@ def robust_ferrari_canny(
     spec,
     finger_radius: float,
     rng: np.random.Generator,
+    close: JawCloser | None = None,
 ) -> np.ndarray:
     """Robust ε: the mean of Ferrari–Canny ε over ``spec.num_quality_samples`` perturbed configurations.
 
@@ -341,6 +343,7 @@ def robust_ferrari_canny(
     mesh : watertight object mesh, metres, centre of mass at the origin.
     centers : (n, 3) grasp centres, metres; axes : (n, 3) unit jaw axes; width : opening, metres.
     spec : :class:`factory.spec.QualitySpec`.
+    close : the contact model (:func:`workers.grasps.closing.jaw_closer`); None casts rays against ``mesh``.
 
     Returns
     -------
@@ -358,7 +361,9 @@ def robust_ferrari_canny(
     inv = p.obj_rot.transpose(0, 1, 3, 2)
     obj_centers = np.einsum("nsij,nsj->nsi", inv, world_centers - p.obj_trans)
     obj_axes = np.einsum("nsij,nsj->nsi", inv, world_axes)
-    contacts = close_jaws(mesh, obj_centers.reshape(-1, 3), obj_axes.reshape(-1, 3), p.width.reshape(-1))
+    if close is None:
+        close = partial(close_jaws, mesh)
+    contacts = close(obj_centers.reshape(-1, 3), obj_axes.reshape(-1, 3), p.width.reshape(-1))
     eps = epsilon_batch(
         contacts.points,
         contacts.normals,

@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 import trimesh
 
 from factory.spec import GraspSamplingSpec, GripperSpec
-from workers.grasps.contacts import close_jaws, first_hits
+from workers.grasps.contacts import JawCloser, close_jaws, first_hits
 from workers.grasps.quality import force_closure
 
 
@@ -73,7 +74,9 @@ def grasp_distance(c1: np.ndarray, a1: np.ndarray, c2: np.ndarray, a2: np.ndarra
     return np.linalg.norm(c1 - c2, axis=-1) + alpha * (2.0 / np.pi) * np.arccos(dot)
 
 
-def _candidates(mesh: trimesh.Trimesh, count: int, friction: float, gripper: GripperSpec, rng: np.random.Generator):
+def _candidates(
+    mesh: trimesh.Trimesh, count: int, friction: float, gripper: GripperSpec, rng: np.random.Generator, close: JawCloser
+):
     """One round of candidate grasps: points, cone directions, the far contact, jaws closed again."""
     width = gripper.max_width_m
     points, normals = sample_surface(mesh, count, rng)
@@ -89,7 +92,7 @@ def _candidates(mesh: trimesh.Trimesh, count: int, friction: float, gripper: Gri
     ok = hit & (sep > max(gripper.min_width_m, 1e-6))
     centers = 0.5 * (points[ok] + far[ok])
     axes = (far[ok] - points[ok]) / sep[ok, None]
-    contacts = close_jaws(mesh, centers, axes, width)
+    contacts = close(centers, axes, width)
     return centers, axes, contacts
 
 
@@ -99,6 +102,7 @@ def sample_antipodal_grasps(
     sampling: GraspSamplingSpec,
     gripper: GripperSpec,
     rng: np.random.Generator,
+    close: JawCloser | None = None,
 ) -> Grasps:
     """Sample up to ``target`` distinct antipodal grasps on a watertight mesh (metres, object frame).
 
@@ -109,8 +113,12 @@ def sample_antipodal_grasps(
     ``min_contact_dist`` apart, and both pass the two-point friction-cone test at the round's µ. New grasps
     closer than ``grasp_dist_thresh`` (in :func:`grasp_distance`) to a kept one are dropped. A round that
     adds fewer than target / max_sampling_iters grasps raises µ by ``friction_step`` (up to
-    ``max_friction_coef``) for the next round.
+    ``max_friction_coef``) for the next round. ``close`` is the contact model that finds the true contacts
+    (:func:`workers.grasps.closing.jaw_closer`; None casts rays against ``mesh``); the second contact of a
+    candidate's line of action is always a ray cast.
     """
+    if close is None:
+        close = partial(close_jaws, mesh)
     kept_c: list[np.ndarray] = []
     kept_a: list[np.ndarray] = []
     kept_p: list[np.ndarray] = []
@@ -119,7 +127,7 @@ def sample_antipodal_grasps(
     friction = sampling.friction_coef
     fair_share = target / sampling.max_sampling_iters
     for _ in range(sampling.max_sampling_iters):
-        centers, axes, contacts = _candidates(mesh, sampling.num_candidates, friction, gripper, rng)
+        centers, axes, contacts = _candidates(mesh, sampling.num_candidates, friction, gripper, rng, close)
         widths = contacts.widths
         good = (
             contacts.valid

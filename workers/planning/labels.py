@@ -3,8 +3,9 @@
 This is the label every datapoint of a job gets (:meth:`workers.grasps.analysis.ObjectGrasps.labels`), computed by
 the same code for any 3-D grasp: :class:`workers.grasps.collision.GraspCollisionChecker` aligns the approach with
 the table and checks the approach path with the job's gripper model, and
-:func:`workers.grasps.quality.robust_ferrari_canny` closes the jaws on the mesh (``close_jaws``) under the job's
-perturbations. As in the datasets, robust ε is stored as collision_free × ε, so a grasp in collision has ε 0.
+:func:`workers.grasps.quality.robust_ferrari_canny` closes the jaws on the object with the job's contact model
+(``grasps.contact_model``) under the job's perturbations. As in the datasets, robust ε is stored as
+collision_free × ε, so a grasp in collision has ε 0.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import numpy as np
 import trimesh
 
 from factory.spec import JobSpec
+from workers.grasps.closing import jaw_closer
 from workers.grasps.collision import GraspCollisionChecker
 from workers.grasps.quality import robust_ferrari_canny
 
@@ -60,5 +62,8 @@ def label_grasps(
     robust = np.zeros(len(centers))
     if free.any():
         g, q = spec.gripper, spec.quality
-        robust[free] = robust_ferrari_canny(mesh, centers[free], axes[free], g.max_width_m, q, g.finger_radius_m, rng)
+        close = jaw_closer(mesh, spec.grasps.contact_model)
+        robust[free] = robust_ferrari_canny(
+            mesh, centers[free], axes[free], g.max_width_m, q, g.finger_radius_m, rng, close
+        )
     return GraspLabels(free, robust, free & (robust > spec.quality.label_threshold))

@@ -1,0 +1,114 @@
+"""Dex-Net's distance-grid contact model against known geometry: a linear field, a box and a sphere."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from factory.spec import QualitySpec, parse_spec
+from workers.grasps.closing import jaw_closer
+from workers.grasps.contacts import close_jaws
+from workers.grasps.quality import robust_ferrari_canny
+from workers.grasps.sdf import DistanceGrid, close_jaws_sdf, distance_grid, quadratic_minimum
+
+BOX = (0.03, 0.08, 0.05)
+
+
+def test_lookup_is_trilinear_and_clamped_as_meshpy() -> None:
+    n = 6
+    i = np.arange(n, dtype=np.float64)
+    gi, gj, gk = np.meshgrid(i, i, i, indexing="ij")
+    grid = DistanceGrid(1.0 + 2.0 * gi + 3.0 * gj - 0.5 * gk, np.zeros(3), 0.01)
+    q = np.array([[1.25, 2.5, 3.75], [0.0, 0.0, 0.0], [4.9, 0.1, 2.2]])
+    expected = 1.0 + 2.0 * q[:, 0] + 3.0 * q[:, 1] - 0.5 * q[:, 2]
+    np.testing.assert_allclose(grid.at(q), expected, rtol=1e-12)
+    # Outside the grid the coordinates are clamped: x = −3 reads the x = 0 face, y = 9 the last node.
+    np.testing.assert_allclose(grid.at(np.array([[-3.0, 9.0, 1.0]])), [1.0 + 3.0 * 5 - 0.5], rtol=1e-12)
+
+
+def test_grid_is_sdfgens_cube_and_holds_the_distance_to_the_surface() -> None:
+    box = trimesh.creation.box(BOX)
+    grid = distance_grid(box)
+    assert grid.values.shape == (100, 100, 100)
+    assert grid.dx == pytest.approx(0.08 / 90)
+    # The longest side spans nodes 5 … 95 (SDFGen centres the cube on the bounding box).
+    np.testing.assert_allclose(grid.origin + 5 * grid.dx, [-0.04, -0.04, -0.04], atol=1e-12)
+    # Node (50, 50, 50) is the box centre, 1.5 cm from the nearest (x) face; one at x = 2 cm is 5 mm outside.
+    assert grid.values[50, 50, 50] == pytest.approx(0.015, abs=1e-12)
+    node = int(round((0.02 - grid.origin[0]) / grid.dx))
+    x = grid.origin[0] + node * grid.dx
+    assert grid.values[node, 50, 50] == pytest.approx(x - 0.015, abs=1e-12)
+
+
+def test_quadratic_fit_takes_numpys_last_root_or_the_vertex() -> None:
+    h = np.array([1.0])
+    # A parabola with no real root: its vertex, here t = 0.6 cells.
+    t = np.array([0.0, 1.0, 2.0])
+    ok, tz = quadratic_minimum(((t - 0.6) ** 2 + 0.01)[None, :], h)
+    assert ok[0] and tz[0] == pytest.approx(0.6)
+    # Two roots in [0, 10]: the one numpy.roots lists last (Dex-Net's loop keeps the last that qualifies).
+    y = (t - 0.3) * (t - 0.7)
+    roots = np.roots(np.polyfit(t, y, 2))
+    ok, tz = quadratic_minimum(y[None, :], h)
+    assert ok[0] and tz[0] == pytest.approx(roots[-1])
+    # A vertex more than a cell from the first sample, and a straight line, give no contact.
+    assert not quadratic_minimum(((t - 1.8) ** 2 + 0.01)[None, :], h)[0][0]
+    assert not quadratic_minimum((0.1 + 0.2 * t)[None, :], h)[0][0]
+
+
+def test_jaws_touch_a_box_on_its_faces_with_its_face_normals() -> None:
+    box = trimesh.creation.box(BOX)
+    grid = distance_grid(box)
+    centers = np.array([[0.0, 0.0, 0.0], [0.0, 0.01, 0.005], [0.0, 0.0, 0.0]])
+    axes = np.array([[1.0, 0, 0], [1.0, 0, 0], [0, 1.0, 0]])
+    sdf = close_jaws_sdf(grid, centers, axes, 0.05)
+    mesh = close_jaws(box, centers, axes, 0.05)
+    # Across the 3 cm side both models find the faces; along the 8 cm side the jaws start inside and miss.
+    assert sdf.valid.tolist() == mesh.valid.tolist() == [True, True, False]
+    np.testing.assert_allclose(sdf.points[:2], mesh.points[:2], atol=0.05 * grid.dx)
+    np.testing.assert_allclose(sdf.normals[:2], mesh.normals[:2], atol=1e-9)
+
+
+def test_jaws_touch_a_sphere_within_a_quarter_cell_with_near_radial_normals() -> None:
+    radius = 0.02
+    sphere = trimesh.creation.icosphere(subdivisions=4, radius=radius)
+    grid = distance_grid(sphere)
+    rng = np.random.default_rng(0)
+    axes = rng.normal(size=(100, 3))
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+    contacts = close_jaws_sdf(grid, np.zeros((100, 3)), axes, 0.05)
+    assert contacts.valid.all()
+    r = np.linalg.norm(contacts.points, axis=2)
+    # The quadratic fit of |d| across its V-shaped minimum is off by at most a quarter of the half-cell step.
+    assert np.abs(r - radius).max() < 0.3 * grid.dx
+    radial = contacts.points / r[..., None]
+    cosines = np.einsum("mji,mji->mj", contacts.normals, radial)
+    # A plane fitted to band points 1.5 cells around the contact: within 20° of the true normal, outward.
+    assert cosines.min() > np.cos(np.radians(20))
+    assert np.median(cosines) > np.cos(np.radians(8))
+
+
+def test_robust_epsilon_with_the_grid_model_agrees_with_the_mesh_model_on_a_box() -> None:
+    box = trimesh.creation.box(BOX)
+    centers, axes = np.zeros((1, 3)), np.array([[1.0, 0, 0]])
+    spec = QualitySpec()
+    by_mesh = robust_ferrari_canny(box, centers, axes, 0.05, spec, 0.01, np.random.default_rng(3))
+    by_grid = robust_ferrari_canny(
+        box, centers, axes, 0.05, spec, 0.01, np.random.default_rng(3), jaw_closer(box, "sdf")
+    )
+    # Same perturbations; flat faces give the same contacts to within a twentieth of a cell.
+    assert by_grid[0] == pytest.approx(by_mesh[0], rel=0.02)
+    assert by_grid[0] > spec.label_threshold
+
+
+def test_contact_model_is_in_the_config_hash_only_when_it_changes_the_arrays() -> None:
+    base = {"name": "t", "seed": 1, "objects": {"count": 2}}
+    mesh = parse_spec(base)
+    sdf = parse_spec({**base, "grasps": {"contact_model": "sdf"}})
+    # mesh is how every earlier job found contacts, so earlier outputs keep their hashes.
+    assert "contact_model" not in mesh.data_config()["grasps"]
+    assert sdf.data_config()["grasps"]["contact_model"] == "sdf"
+    assert mesh.config_hash() != sdf.config_hash()
+    with pytest.raises(ValueError, match="contact_model"):
+        parse_spec({**base, "grasps": {"contact_model": "voxels"}})

@@ -1,0 +1,209 @@
+"""Where the jaws touch an object as Dex-Net computes it: on a grid of distances to the surface.
+
+Dex-Net 2.0 never intersects the mesh. It samples the distance to the surface on a cube of 100³ nodes (SDFGen,
+dx = longest extent / 90, centred on the bounding box), keeps only its magnitude (meshpy ``Sdf3D`` takes
+the absolute value), and marches each jaw's line of action through that grid: the first sample whose
+trilinearly interpolated distance is inside the surface band (dx·√2/2) and is not followed by a smaller one
+is refined to sub-cell by a quadratic fit, and the contact normal is the normal of a plane fitted to the
+band points on a sphere of 1.5 cells about it (bench/peer/README.md §1.1–1.2 reads the code line by line).
+This module is that model over arrays, for every jaw of a batch at once.
+
+Where this differs from the original, on purpose: distances are exact everywhere (SDFGen is exact within one
+cell of a triangle and swept beyond; only band values and their neighbours reach a contact), kept in
+float64 rather than SDFGen's 6-digit text, and points are not cast to float32 on the way into the grid.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import igl
+import numpy as np
+import trimesh
+
+from workers.grasps.contacts import Contacts
+
+#: SDFGen's grid size and padding as Dex-Net called it (``sdf_dim`` 100, ``sdf_padding`` 5).
+GRID_DIM = 100
+GRID_PADDING = 5
+#: Jaw line samples per cell of the opening (Dex-Net ``Grasp.samples_per_grid``).
+SAMPLES_PER_CELL = 2
+#: Radius of the normal's plane fit, cells (meshpy ``surface_normal`` delta).
+NORMAL_RADIUS_CELLS = 1.5
+
+_CORNERS = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
+_STENCIL = np.array([[i, j, k] for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)], dtype=np.float64)
+_STENCIL[np.any(_STENCIL != 0, axis=1)] *= NORMAL_RADIUS_CELLS / np.linalg.norm(
+    _STENCIL[np.any(_STENCIL != 0, axis=1)], axis=1, keepdims=True
+)
+
+
+@dataclass(frozen=True)
+class DistanceGrid:
+    """Unsigned distance to a surface on a regular grid.
+
+    values : (nx, ny, nz) float64, metres; node (i, j, k) sits at ``origin + (i, j, k)·dx``.
+    origin : (3,) float64, metres.
+    dx : cell size, metres.
+    """
+
+    values: np.ndarray
+    origin: np.ndarray
+    dx: float
+
+    @property
+    def band_m(self) -> float:
+        """Half-width of the surface band, metres (meshpy ``surface_thresh`` = dx·√2/2)."""
+        return self.dx * np.sqrt(2.0) / 2.0
+
+    def to_grid(self, points: np.ndarray) -> np.ndarray:
+        """(..., 3) metres → (..., 3) grid coordinates (cells)."""
+        return (points - self.origin) / self.dx
+
+    def at(self, coords: np.ndarray) -> np.ndarray:
+        """Interpolated distance, metres, at (..., 3) grid coordinates; shape (...).
+
+        meshpy's look-up: coordinates are clamped into the grid, then the eight surrounding nodes are
+        blended trilinearly, a node past the last one counting as 0.
+        """
+        dims = np.array(self.values.shape)
+        c = np.clip(coords, 0.0, dims - 1)
+        lo = np.floor(c).astype(np.int64)
+        frac = c - lo
+        out = np.zeros(c.shape[:-1])
+        for corner in _CORNERS:
+            idx = lo + corner
+            inside = np.all(idx <= dims - 1, axis=-1)
+            idx = np.minimum(idx, dims - 1)
+            weight = np.prod(np.where(corner == 1, frac, 1.0 - frac), axis=-1)
+            out += weight * np.where(inside, self.values[idx[..., 0], idx[..., 1], idx[..., 2]], 0.0)
+        return out
+
+
+def distance_grid(mesh: trimesh.Trimesh, dim: int = GRID_DIM, padding: int = GRID_PADDING) -> DistanceGrid:
+    """SDFGen's grid for a mesh (metres): a dim³ cube with dx = longest extent / (dim − 2·padding), centred on
+    the bounding box, holding the exact distance from each node to the nearest triangle."""
+    lo, hi = mesh.bounds
+    dx = float((hi - lo).max()) / (dim - 2 * padding)
+    origin = (lo + hi) / 2.0 - dim * dx / 2.0
+    axis = np.arange(dim, dtype=np.float64)
+    nodes = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), axis=-1).reshape(-1, 3) * dx + origin
+    squared, _, _ = igl.point_mesh_squared_distance(
+        nodes, np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64)
+    )
+    return DistanceGrid(np.sqrt(squared).reshape(dim, dim, dim), origin, dx)
+
+
+def quadratic_minimum(values: np.ndarray, step: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Dex-Net's ``find_zero_crossing_quadratic`` on three samples at t = 0, h, 2h cells.
+
+    values : (k, 3) distances, metres; step : (k,) h > 0, cells.
+    Returns (ok (k,) bool, t (k,) cells from the first sample): the last real root in [0, 10] in the order
+    numpy's ``roots`` lists them, else the parabola's vertex; not ok when the parabola is flat (|a| < 1e−10)
+    or t lies outside [−1, 1].
+    """
+    h = step
+    y1, y2, y3 = values[:, 0], values[:, 1], values[:, 2]
+    # y = a t² + b t + c through (0, y1), (h, y2), (2h, y3).
+    c = y1
+    a = (y3 - 2.0 * y2 + y1) / (2.0 * h * h)
+    b = (y2 - y1) / h - a * h
+    flat = np.abs(a) < 1e-10
+    safe_a = np.where(flat, 1.0, a)
+    # numpy.roots takes the eigenvalues of the companion matrix; doing the same keeps its order.
+    companion = np.zeros((len(a), 2, 2))
+    companion[:, 0, 0] = -b / safe_a
+    companion[:, 0, 1] = -c / safe_a
+    companion[:, 1, 0] = 1.0
+    roots = np.linalg.eigvals(companion) if len(a) else np.zeros((0, 2))
+    real = np.abs(np.imag(roots)) == 0.0
+    r = np.real(roots)
+    usable = real & (r >= 0.0) & (r <= 10.0)
+    t = np.where(usable[:, 1], r[:, 1], np.where(usable[:, 0], r[:, 0], -b / (2.0 * safe_a)))
+    ok = ~flat & (t >= -1.0) & (t <= 1.0)
+    return ok, t
+
+
+def surface_normals(grid: DistanceGrid, coords: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unoriented unit normals at (k, 3) grid coordinates, meshpy's ``surface_normal``.
+
+    The point (clamped into the grid) must lie in the band; the normal is the direction of least spread of the
+    band points among it and 26 points on a sphere of 1.5 cells about it. Returns (ok (k,), normals (k, 3)).
+    """
+    dims = np.array(grid.values.shape)
+    c = np.clip(coords, 0.0, dims - 1)
+    pts = c[:, None, :] + _STENCIL[None, :, :]  # (k, 27, 3)
+    in_band = grid.at(pts) < grid.band_m
+    ok = grid.at(c) < grid.band_m
+    w = in_band.astype(np.float64)
+    count = np.maximum(w.sum(axis=1, keepdims=True), 1.0)
+    mean = (pts * w[..., None]).sum(axis=1) / count
+    centred = (pts - mean[:, None, :]) * w[..., None]
+    scatter = np.einsum("kpi,kpj->kij", centred, centred)
+    _, vectors = np.linalg.eigh(scatter)
+    return ok, vectors[:, :, 0]
+
+
+def close_jaws_sdf(grid: DistanceGrid, centers: np.ndarray, axes: np.ndarray, width: float | np.ndarray) -> Contacts:
+    """Close jaws on the grid as Dex-Net's ``close_fingers`` does (no approach check, close width 0).
+
+    Each jaw starts ``width``/2 from the centre along ∓axis and samples its line of action over half the
+    opening (to the centre) with int(width / dx) samples (at least 3, a half-cell step). The contact is the
+    first sample in the band whose successor is not closer, moved to the quadratic fit's minimum; the pair
+    is valid when both jaws find one with a normal. Normals point against each jaw's motion.
+
+    Parameters and result as :func:`workers.grasps.contacts.close_jaws`; ``centers``, ``axes`` (m, 3) metres and
+    unit vectors in the grid's frame.
+    """
+    centers = np.asarray(centers, dtype=np.float64).reshape(-1, 3)
+    axes = np.asarray(axes, dtype=np.float64).reshape(-1, 3)
+    m = len(centers)
+    widths = np.broadcast_to(np.asarray(width, dtype=np.float64), (m,))
+    jaw_dirs = np.stack([axes, -axes], axis=1)  # (m, 2, 3)
+    starts = centers[:, None, :] - jaw_dirs * (widths / 2.0)[:, None, None]
+    points = np.zeros((m, 2, 3))
+    normals = np.zeros((m, 2, 3))
+    found = np.zeros((m, 2), dtype=bool)
+    # Lines have as many samples as the opening has half cells; group jaws by that count to march in blocks.
+    counts = np.maximum((SAMPLES_PER_CELL * (widths / grid.dx) / 2.0).astype(np.int64), 3)
+    for count in np.unique(counts):
+        rows = np.flatnonzero(counts == count)
+        _march(grid, starts[rows], jaw_dirs[rows], widths[rows], int(count), rows, points, normals, found)
+    return Contacts(valid=found.all(axis=1), points=points, normals=normals, jaw_dirs=jaw_dirs)
+
+
+def _march(grid, starts, dirs, widths, count, rows, points, normals, found) -> None:
+    """March ``count`` samples along each of the jaws in ``rows``; write their contacts in place."""
+    r = len(rows)
+    t = np.linspace(0.0, 1.0, count)[None, None, :, None] * (widths / 2.0)[:, None, None, None]
+    line = grid.to_grid(starts[:, :, None, :] + t * dirs[:, :, None, :])  # (r, 2, count, 3)
+    d = grid.at(line)  # (r, 2, count)
+    band = d < grid.band_m
+    step = (widths / 2.0) / (count - 1) / grid.dx  # cells between samples
+    # The three samples of each candidate i: (i−1, i, i+1) inside, (0, 1, 2) at the start, (n−3, n−2, n−1) last.
+    idx = np.arange(count)
+    first = np.clip(idx - 1, 0, count - 3)
+    first[0] = 0
+    triple = first[:, None] + np.arange(3)[None, :]  # (count, 3)
+    vals = d[:, :, triple]  # (r, 2, count, 3)
+    ok, tz = quadratic_minimum(vals.reshape(-1, 3), np.repeat(np.maximum(step, 1e-12), 2 * count))
+    ok = ok.reshape(r, 2, count)
+    nxt = np.concatenate([d[:, :, 1:], np.full((r, 2, 1), np.inf)], axis=2)
+    closer_next = nxt < d
+    closer_next[:, :, -1] = False
+    accept = band & ok & ~closer_next
+    has = accept.any(axis=2)
+    pick = np.argmax(accept, axis=2)  # (r, 2)
+    start_pt = np.take_along_axis(line, first[pick][..., None, None].repeat(3, axis=-1), axis=2)[:, :, 0, :]
+    tz_pick = np.take_along_axis(tz.reshape(r, 2, count), pick[..., None], axis=2)[..., 0]
+    # The grid is a uniform scaling of the object frame, so the line's unit direction is the jaw's.
+    contact_grid = start_pt + tz_pick[..., None] * dirs
+    flat = contact_grid.reshape(-1, 3)
+    normal_ok, n = surface_normals(grid, flat)
+    n = n.reshape(r, 2, 3)
+    # Dex-Net flips the normal to point against the jaw's motion.
+    n = np.where((np.einsum("rji,rji->rj", n, dirs) > 0.0)[..., None], -n, n)
+    good = has & normal_ok.reshape(r, 2) & (widths > 0.0)[:, None]
+    points[rows] = contact_grid * grid.dx + grid.origin
+    normals[rows] = n
+    found[rows] = good
