@@ -19,7 +19,7 @@ import warnings
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from types import TracebackType
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import zarr
@@ -40,6 +40,9 @@ from factory.formats import ChecksumsRecord, DatasetRecord, ShardManifest, Split
 from factory.layout import CHECKSUMS_FILE, DATASET_FILE, MANIFEST_DIR, ZARR_DATA
 from factory.seeding import rng_for
 from factory.storage import OutputError, OutputStore, os_reason
+
+if TYPE_CHECKING:
+    from factory.peer import PeerReport
 
 # Merged data is written once and read many times: Blosc with zstd at a low level and bit-shuffle compresses
 # 32×32 float depth patches about as well as plain zstd and decompresses several times faster.
@@ -209,10 +212,17 @@ class DatasetBuilder:
             out[name] = self.store_split(name, np.flatnonzero(in_train), np.flatnonzero(~in_train), **info)
         return out
 
-    def finish(self, record: DatasetRecord, blocks: Mapping[str, Sequence[str]], report: bool = True) -> Path | str:
+    def finish(
+        self,
+        record: DatasetRecord,
+        blocks: Mapping[str, Sequence[str]],
+        report: bool = True,
+        peer: PeerReport | None = None,
+    ) -> Path | str:
         """Write ``checksums.json`` (``blocks``: field → digest of each ``record.storage.chunk``-row block),
-        ``dataset.json``, consolidate the Zarr metadata, write the report (stats, plots, card) when ``report``, and
-        rename the folder into place; remotely ``dataset.json`` comes last instead. Returns :attr:`target`."""
+        ``dataset.json``, consolidate the Zarr metadata, write the report (stats, plots, card; beside ``peer``'s
+        figures when given) when ``report``, and rename the folder into place; remotely ``dataset.json`` comes
+        last instead. Returns :attr:`target`."""
         if record.format_version != self.format_version:
             raise ValueError(f"dataset.json says format {record.format_version}, built as {self.format_version}")
         checksums = ChecksumsRecord(
@@ -236,7 +246,7 @@ class DatasetBuilder:
         if report:
             from factory.report.writer import write_report  # the report reads the finished folder
 
-            write_report(Dataset(self.store, record=record) if remote else self.work)
+            write_report(Dataset(self.store, record=record) if remote else self.work, peer=peer)
         if remote:
             self.store.write_bytes_atomic(DATASET_FILE, encode_file(record))
         if isinstance(self.target, Path) and isinstance(self.work, Path):

@@ -54,6 +54,7 @@ from factory.layout import (
 )
 from factory.ledger import read_ledger_record
 from factory.locking import DriverLock, lock_state
+from factory.peer import PeerReport
 from factory.plan import duplicate_ids
 from factory.provenance import code_version, package_versions
 from factory.shard_layout import RELABELLED, StoredShard, place_shard, read_stored_shard, shard_folder, write_group
@@ -299,13 +300,15 @@ def merge_job(
     progress: bool = True,
     layout: str = "auto",
     links: bool = True,
+    peer: PeerReport | None = None,
 ) -> MergeResult:
     """Merge a job's committed shards into ``dataset_dir`` (a folder or an fsspec URL, which must not exist yet,
     or be an empty prefix). ``layout``: 'shards' keeps each shard's Zarr arrays (:mod:`factory.shard_layout`;
     local Zarr shards into a Zarr dataset), 'concatenated' writes one array per field, 'auto' the shard layout
     wherever it can be made; with ``links`` the shard layout hard-links the shards' files where it can (see
     :mod:`factory.shard_layout`), else writes copies. A format-1 job's dataset is format 1, any other the current format
-    (:mod:`factory.dataset`); the version id is the same in every layout and format."""
+    (:mod:`factory.dataset`); the version id is the same in every layout and format. ``peer`` puts a peer report's
+    figures beside the dataset's in stats.json and the card."""
     started = time.perf_counter()
     store = OutputStore(absolute_uri(output_uri))
     if not store.exists(JOB_FILE):
@@ -399,7 +402,7 @@ def merge_job(
                 repaired=dict(sorted(committed.repaired.items())),
                 merged_with={"code_version": code_version(), "packages": package_versions()},
             )
-            builder.finish(record, checksums)
+            builder.finish(record, checksums, peer=peer)
         return MergeResult(
             target, record.version_id, total, len(manifests), tuple(missing), layout, time.perf_counter() - started
         )

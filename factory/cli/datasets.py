@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import click
 
@@ -14,6 +14,9 @@ from factory.cli.common import JSON_OPTION, report, train_options
 from factory.cli.training import then_train, train_spec
 from factory.errors import EXIT_REFUSED
 from factory.gqcnn.layout import COMPRESSIONS, DEFAULT_COMPRESSION
+
+if TYPE_CHECKING:
+    from factory.peer import PeerReport
 
 
 @cli.command()
@@ -47,6 +50,12 @@ from factory.gqcnn.layout import COMPRESSIONS, DEFAULT_COMPRESSION
 )
 @click.option("--allow-partial", is_flag=True, help="Merge even if planned shards are missing; record which.")
 @click.option(
+    "--peer",
+    "peer_report",
+    type=click.Path(dir_okay=False),
+    help="A peer report (bench/peer/): the card and stats.json show its positive fraction beside this one.",
+)
+@click.option(
     "--train-pct",
     default=0.8,
     show_default=True,
@@ -63,6 +72,7 @@ def merge(
     layout,
     copy_files,
     allow_partial,
+    peer_report,
     train_pct,
     train_config,
     train_out,
@@ -75,7 +85,10 @@ def merge(
     With --train, then train a GQ-CNN on the new dataset (the spec is checked before merging)."""
     if train_config is not None:
         train_spec(train_config, Path("."), False, {})
-    merge_into(uri, dataset_dir, fmt, allow_partial, train_pct, not no_progress, as_json, layout, not copy_files)
+    from factory.peer import load_peer_report
+
+    peer = load_peer_report(peer_report) if peer_report else None  # a bad report fails before anything is written
+    merge_into(uri, dataset_dir, fmt, allow_partial, train_pct, not no_progress, as_json, layout, not copy_files, peer)
     then_train(dataset_dir, train_config, train_out, device, not no_progress)
 
 
@@ -89,10 +102,13 @@ def merge_into(
     as_json: bool = False,
     layout: str = "auto",
     links: bool = True,
+    peer: PeerReport | None = None,
 ) -> None:
     from factory.merge import merge_job
 
-    result = merge_job(uri, dataset_dir, fmt, allow_partial, train_pct, progress=progress, layout=layout, links=links)
+    result = merge_job(
+        uri, dataset_dir, fmt, allow_partial, train_pct, progress=progress, layout=layout, links=links, peer=peer
+    )
     lines = [
         f"dataset    {result.dataset} (version {result.version_id}, {result.layout} layout)",
         f"merged     {result.datapoints:,} datapoints from {result.shards} shards in {result.seconds:.1f} s",
@@ -170,18 +186,35 @@ def diff(a: str, b: str, as_json: bool) -> None:
     type=click.FloatRange(min=0.0),
     help="δ: positive when robust ε > δ (default: the dataset config's quality.label_threshold).",
 )
-def stats(dataset: str, as_json: bool, band: tuple[float, float], threshold: float | None) -> None:
-    """Label statistics of a merged dataset: positive fraction (vs Dex-Net 2.0's 21.2%), collision-free rate,
-    per-family table and datapoints per object. Reads the label fields only; writes nothing."""
+@click.option(
+    "--peer",
+    "peer_report",
+    type=click.Path(dir_okay=False),
+    help="A peer report (bench/peer/): show its positive fraction over the objects both labelled.",
+)
+def stats(
+    dataset: str, as_json: bool, band: tuple[float, float], threshold: float | None, peer_report: str | None
+) -> None:
+    """Label statistics of a merged dataset: positive fraction (vs Dex-Net 2.0's 21.2%, and a peer's with
+    --peer), collision-free rate, per-family table and datapoints per object. Reads the label fields only; writes
+    nothing."""
     from factory.dataset import open_dataset
+    from factory.peer import compare_with_peer, format_peer, load_peer_report
     from factory.statistics import check_band, compute_stats, format_summary
 
     low, high = band
     if low > high:
         raise click.BadParameter(f"LOW ({low}) is above HIGH ({high})", param_hint="--band")
+    peer = load_peer_report(peer_report) if peer_report else None  # a bad report fails before the dataset is read
     with open_dataset(dataset) as ds:  # dataset.json is validated as it is opened
         result = compute_stats(ds, threshold)
-    click.echo(json.dumps(result, sort_keys=True, indent=2) if as_json else format_summary(result))
+        if peer is not None:
+            result["peer"] = compare_with_peer(ds, result, peer)
+    text = format_summary(result)
+    if peer is not None:
+        lines = text.split("\n")
+        text = "\n".join(lines[:4] + format_peer(result["peer"]) + lines[4:])
+    click.echo(json.dumps(result, sort_keys=True, indent=2) if as_json else text)
     warning = check_band(result, low, high)
     if warning:
         click.echo(f"warning: {warning}", err=True)

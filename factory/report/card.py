@@ -86,6 +86,17 @@ def _repair_lines(repaired: dict[str, RepairRecord], counts: dict[str, Any]) -> 
     return lines + _listing("Meshes whose shape a repair changed", changed)
 
 
+def peer_lines(comparison: dict[str, Any] | None) -> list[str]:
+    """The card's line comparing the positive fraction with a peer's, when the merge was given a report."""
+    if not comparison:
+        return []
+    return [
+        f"- beside {comparison['peer']}: **{pct(comparison['positive_fraction'])}** here against "
+        f"**{pct(comparison['peer_positive_fraction'])}** by the peer, over the {comparison['matched_objects']} of "
+        f"{comparison['dataset_objects']} objects both labelled ({comparison['settings']})"
+    ]
+
+
 def dataset_card(ds: Dataset, stats: dict[str, Any], warning: str | None, manifests: list[ShardManifest]) -> str:
     """The dataset card (README.md) as Markdown."""
     meta = ds.record
@@ -132,6 +143,7 @@ def dataset_card(ds: Dataset, stats: dict[str, Any], warning: str | None, manife
         f"- positive fraction: **{pct(stats['positive_fraction'])}** at δ = {stats['threshold']:g} "
         f"({stats['positives']:,} positives); Dex-Net 2.0 reports {DEXNET2_POSITIVE_FRACTION:.1%} at "
         f"δ = {DEXNET2_THRESHOLD:g}",
+        *peer_lines(stats.get("peer")),
         f"- collision-free rate: {pct(stats['collision_free_rate'])}",
         f"- robust ε: max {num(stats['robust_epsilon']['max'])}, exactly zero for "
         f"{stats['robust_epsilon']['histogram']['zero']:,} datapoints",

@@ -12,15 +12,19 @@ from typing import Any
 from factory.dataset import Dataset, DatasetLocation, open_dataset
 from factory.formats import StatsRecord, dump, encode_file
 from factory.layout import CARD_FILE, GALLERY_FILE, PLOTS_DIR, STATS_FILE
+from factory.peer import PeerReport, compare_with_peer
 from factory.report.card import dataset_card, dataset_manifests
 from factory.report.gallery import gallery_image
 from factory.report.plots import PLOT_FILES, plot_epsilon, plot_families, plot_per_object
 from factory.statistics import DEFAULT_BAND, check_band, compute_with_blocks
 
 
-def write_report(root: DatasetLocation | Dataset, band: tuple[float, float] = DEFAULT_BAND) -> dict[str, Any]:
+def write_report(
+    root: DatasetLocation | Dataset, band: tuple[float, float] = DEFAULT_BAND, peer: PeerReport | None = None
+) -> dict[str, Any]:
     """Write stats.json, plots/*.png, gallery.png and README.md into the dataset ``root`` (a folder, a URL, or an
-    open :class:`Dataset`, e.g. the builder's view of one whose dataset.json is not written yet).
+    open :class:`Dataset`, e.g. the builder's view of one whose dataset.json is not written yet). With ``peer``,
+    stats.json and the card also hold the positive fraction beside the peer's (:func:`compare_with_peer`).
 
     ``root`` must hold ``dataset.json`` (which is only read) unless it is an open Dataset. Returns the statistics
     as written to stats.json: :func:`compute_stats` at the config's δ plus ``band`` (low, high and the warning, if
@@ -31,6 +35,8 @@ def write_report(root: DatasetLocation | Dataset, band: tuple[float, float] = DE
         stats, block_positives = compute_with_blocks(ds, None)
         warning = check_band(stats, *band)
         stats["band"] = {"low": band[0], "high": band[1], "warning": warning}
+        if peer is not None:
+            stats["peer"] = compare_with_peer(ds, stats, peer)
         # The plots are drawn into a local scratch folder, then copied into the dataset wherever it is.
         plots = Path(scratch)
         plot_epsilon(stats, plots / PLOT_FILES["robust_epsilon_hist"])

@@ -169,7 +169,8 @@ def close_jaws_sdf(grid: DistanceGrid, centers: np.ndarray, axes: np.ndarray, wi
     for count in np.unique(counts):
         rows = np.flatnonzero(counts == count)
         _march(grid, starts[rows], jaw_dirs[rows], widths[rows], int(count), rows, points, normals, found)
-    return Contacts(valid=found.all(axis=1), points=points, normals=normals, jaw_dirs=jaw_dirs)
+    valid: np.ndarray = np.all(found, axis=1)
+    return Contacts(valid=valid, points=points, normals=normals, jaw_dirs=jaw_dirs)
 
 
 def _march(grid, starts, dirs, widths, count, rows, points, normals, found) -> None:

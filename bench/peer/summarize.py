@@ -1,0 +1,148 @@
+"""Summarise a local peer run (README §6) into the committed results: a peer report and the decomposition.
+
+The run leaves, per object, ``<id>.json`` (counts and ε) and ``<id>.npz`` (the prepared mesh, its stable poses,
+both sides' grasps and the per-pose masks). This reads only those files, never Dex-Net's code. Besides the
+run's own figures it scores Dex-Net's grasps with our robust metric under each contact model, so the
+metric's share of the gap splits into the contact model and the rest. Usage:
+
+    python bench/peer/summarize.py RUN_DIR [--report bench/peer/peer-report.json] [--table bench/peer/results.md]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from factory.peer import PEER_REPORT_FORMAT
+from factory.seeding import rng_for
+from factory.spec import parse_spec
+from workers.grasps.closing import jaw_closer
+from workers.grasps.quality import robust_ferrari_canny
+from workers.objects.mesh_prep import content_hash
+
+SEED = 20170712  # jobs/dexnet2.yaml, the run's seed
+PEER = "Dex-Net dff3940 (grasping, learning), meshpy 4e0fc8c, autolab_core 04a75b5; SDF from libigl on SDFGen's grid"
+SETTINGS = "dexnet2 preset and DN-rel cfg/api_defaults.yaml; our prepared meshes and stable poses; δ = 0.002"
+STEPS = (
+    ("ours", "our sampler, metric (mesh contacts) and collision"),
+    ("dn_grasps_our_metric_our_collision", "Dex-Net's grasps"),
+    ("dn_grasps_sdf_metric_our_collision", "+ Dex-Net's contact model (our SDF model)"),
+    ("dn_grasps_dn_metric_our_collision", "+ the rest of Dex-Net's metric"),
+    ("peer", "+ Dex-Net's collision (fcl, gripper.obj)"),
+)
+
+
+def counts(eps: np.ndarray, aligned: np.ndarray, free: np.ndarray, delta: float) -> tuple[int, int, int]:
+    """(aligned pairs, collision-free, positive) over every pose; masks (poses, grasps), eps (grasps,)."""
+    aligned = aligned.astype(bool)
+    free = free.astype(bool) & aligned
+    return int(aligned.sum()), int(free.sum()), int((free & (eps[None, :] > delta)).sum())
+
+
+def object_rows(run: Path) -> list[dict]:
+    spec = parse_spec({"name": "peer", "seed": SEED})
+    q, g = spec.quality, spec.gripper
+    rows = []
+    for path in sorted(run.glob("*.json")):
+        rec = json.loads(path.read_text())
+        z = np.load(path.with_suffix(".npz"), allow_pickle=False)
+        mesh = trimesh.Trimesh(z["vertices"], z["faces"], process=False)
+        eps_sdf = np.zeros(0)
+        if len(z["centers"]):
+            rng = rng_for(SEED, "peer-x", rec["object_id"])  # the run's draws for our metric on its grasps
+            eps_sdf = robust_ferrari_canny(
+                mesh, z["centers"], z["axes"], g.max_width_m, q, g.finger_radius_m, rng, jaw_closer(mesh, "sdf")
+            )
+        delta = q.label_threshold
+        steps = {
+            "ours": counts(z["eps_ours"], z["our_aligned"], z["our_free"], delta),
+            "dn_grasps_our_metric_our_collision": counts(z["eps_ours_on_peer"], z["x_aligned"], z["x_free"], delta),
+            "dn_grasps_sdf_metric_our_collision": counts(eps_sdf, z["x_aligned"], z["x_free"], delta),
+            "dn_grasps_dn_metric_our_collision": counts(z["eps_peer"], z["x_aligned"], z["x_free"], delta),
+            "peer": counts(z["eps_peer"], z["peer_aligned"], z["peer_free"], delta),
+        }
+        rows.append(
+            {
+                "object_id": rec["object_id"],
+                "family": rec["family"],
+                "content_hash": content_hash(z["vertices"], z["faces"]),
+                "extents_m": rec["extents_m"],
+                "grasps": {"ours": len(z["eps_ours"]), "peer": len(z["eps_peer"])},
+                "steps": steps,
+                "eps_peer": z["eps_peer"].tolist(),
+                "eps_ours": z["eps_ours"].tolist(),
+                "peer_off_centre_mm_median": float(np.median(rec["off_centre_mm"])) if rec["off_centre_mm"] else None,
+                "peer_seconds": rec["time_s"],
+            }
+        )
+    return rows
+
+
+def fraction(c: tuple[int, int, int]) -> float | None:
+    return c[2] / c[0] if c[0] else None
+
+
+def table(rows: list[dict]) -> str:
+    def pct(x: float | None) -> str:
+        return "–" if x is None else f"{100 * x:.1f}"
+
+    out = [
+        "| object | family | grasps ours / DN | positive ours | positive DN | collision-free ours "
+        "| collision-free DN |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        o, p = r["steps"]["ours"], r["steps"]["peer"]
+        cf = (o[1] / o[0] if o[0] else None, p[1] / p[0] if p[0] else None)
+        out.append(
+            f"| {r['object_id']} | {r['family']} | {r['grasps']['ours']} / {r['grasps']['peer']} | "
+            f"{pct(fraction(o))} | {pct(fraction(p))} | {pct(cf[0])} | {pct(cf[1])} |"
+        )
+    totals = {name: np.sum([r["steps"][name] for r in rows], axis=0) for name, _ in STEPS}
+    out += ["", "| step (pair-weighted over all objects) | positive % | change (points) |", "|---|---|---|"]
+    previous = None
+    for name, label in STEPS:
+        f = fraction(tuple(int(v) for v in totals[name]))
+        change = "" if previous is None or f is None else f"{100 * (f - previous):+.1f}"
+        out.append(f"| {label} | {pct(f)} | {change} |")
+        previous = f
+    return "\n".join(out)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("run", type=Path)
+    parser.add_argument("--report", type=Path, default=Path(__file__).with_name("peer-report.json"))
+    parser.add_argument("--table", type=Path, default=Path(__file__).with_name("results.md"))
+    args = parser.parse_args()
+    rows = object_rows(args.run)
+    report = {
+        "format": PEER_REPORT_FORMAT,
+        "peer": PEER,
+        "settings": SETTINGS,
+        "threshold": 0.002,
+        "objects": {
+            r["content_hash"]: {
+                "object_id": r["object_id"],
+                "family": r["family"],
+                "pairs": r["steps"]["peer"][0],
+                "collision_free": r["steps"]["peer"][1],
+                "positives": r["steps"]["peer"][2],
+                "ours_pairs": r["steps"]["ours"][0],
+                "ours_positives": r["steps"]["ours"][2],
+            }
+            for r in rows
+        },
+    }
+    args.report.write_text(json.dumps(report, indent=1, sort_keys=True) + "\n")
+    args.report.with_name("results.json").write_text(json.dumps(rows, sort_keys=True) + "\n")
+    args.table.write_text(table(rows) + "\n")
+    print(table(rows))
+
+
+if __name__ == "__main__":
+    main()
