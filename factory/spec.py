@@ -345,6 +345,15 @@ class GraspSamplingSpec(SpecSection):
         "bench/peer/README.md compares both with Dex-Net's own code). Left at mesh until the peer run over "
         "the shared objects is complete; sdf costs about 100³ distance queries per object.",
     )
+    sampler: Literal["factory", "dexnet"] = Field(
+        "factory",
+        description="factory: area-uniform points on the mesh, the second contact by ray casting, friction raised "
+        "by friction_step when a round finds too few (this factory's sampler). dexnet: Dex-Net's own "
+        "AntipodalGraspSampler on its distance grid (workers/grasps/dexnet_sampler.py): 100 band nodes × 2 "
+        "jittered points per call, half the directions reversed, grasps stored at the grid search's midpoint, "
+        "the release's approach check, max_sampling_iters calls, shuffled and cut to the target; friction_coef "
+        "is its µ (DN-rel 0.75), num_candidates and friction_step are not used.",
+    )
 
     @model_validator(mode="after")
     def _friction(self) -> GraspSamplingSpec:
@@ -612,7 +621,7 @@ UNUSED_BY_THE_ARRAYS = (
 )
 #: Fields added after jobs were made, with the value that gives the arrays made before them: at that value
 #: they are left out of the config hash, so earlier outputs keep their hashes, shard ids and versions.
-ADDED_WITH_EARLIER_BEHAVIOUR = (("grasps", "contact_model", "mesh"),)
+ADDED_WITH_EARLIER_BEHAVIOUR = (("grasps", "contact_model", "mesh"), ("grasps", "sampler", "factory"))
 
 
 class JobSpec(SpecSection):

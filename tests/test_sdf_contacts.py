@@ -112,3 +112,59 @@ def test_contact_model_is_in_the_config_hash_only_when_it_changes_the_arrays() -
     assert mesh.config_hash() != sdf.config_hash()
     with pytest.raises(ValueError, match="contact_model"):
         parse_spec({**base, "grasps": {"contact_model": "voxels"}})
+
+
+def _dexnet_grasps(mesh: trimesh.Trimesh, flip: bool, seed: int = 0):
+    from workers.grasps.dexnet_sampler import DexnetSampling, sample_dexnet_grasps
+
+    settings = DexnetSampling(flip=flip)
+    return distance_grid(mesh), sample_dexnet_grasps(
+        distance_grid(mesh), 100, 0.05, settings, np.random.default_rng(seed)
+    )
+
+
+def test_dexnets_sampler_without_flips_centres_grasps_between_opposite_faces() -> None:
+    box = trimesh.creation.box(BOX)
+    grid, grasps = _dexnet_grasps(box, flip=False)
+    assert 0 < len(grasps) <= 100
+    # Only the 3 cm and 5 cm sides fit the 5 cm opening; each grasp spans one of them, centred between its faces.
+    spans = np.abs(grasps.axes).argmax(axis=1)
+    assert set(spans.tolist()) <= {0, 2}
+    half = np.array(BOX) / 2
+    rows = np.arange(len(grasps))
+    assert np.abs(grasps.centers[rows, spans]).max() < grid.dx
+    # Contacts lie on those faces to within the quadratic fit's offset across an oblique line (a fraction of a cell).
+    off_face = np.abs(np.abs(grasps.contacts[rows, :, spans]) - half[spans, None])
+    assert off_face.max() < 0.25 * grid.dx, off_face.max() / grid.dx
+    assert force_closure_all(grasps, 0.75)
+    # Every kept grasp is at least 2.5 mm (Dex-Net's grasp distance) from every other.
+    from workers.grasps.sampling import grasp_distance
+
+    d = grasp_distance(grasps.centers[:, None], grasps.axes[:, None], grasps.centers[None], grasps.axes[None], 0.05)
+    assert (d[~np.eye(len(grasps), dtype=bool)] >= 0.0025).all()
+
+
+def test_dexnets_reversed_draws_keep_no_grasp_centred_on_a_face_and_the_sampler_is_seeded() -> None:
+    # A 1.5 cm slab: a reversed draw's far line finds its first point again, so its grasp would be stored on a
+    # face, and both jaws would start outside. The jaw closing towards that centre meets the surface at the end of
+    # its line, where the three samples fall on a straight line and the quadratic fit has no minimum: no contact,
+    # so such grasps are never kept (bench/peer/README.md §6 measures the same on Dex-Net's own code).
+    slab = trimesh.creation.box((0.015, 0.07, 0.07))
+    grid, grasps = _dexnet_grasps(slab, flip=True)
+    _, again = _dexnet_grasps(slab, flip=True)
+    assert grasps.centers.tobytes() == again.centers.tobytes()
+    assert len(grasps) > 0
+    assert np.linalg.norm(grasps.centers - grasps.contacts.mean(axis=1), axis=1).max() < grid.dx
+    assert (np.abs(grasps.axes).argmax(axis=1) == 0).all()  # only the 1.5 cm side fits the opening
+
+
+def force_closure_all(grasps, friction: float) -> bool:
+    from workers.grasps.quality import force_closure
+
+    return bool(force_closure(grasps.contacts, grasps.normals, friction).all())
+
+
+def test_sampler_is_in_the_config_hash_only_when_it_changes_the_arrays() -> None:
+    base = {"name": "t", "seed": 1, "objects": {"count": 2}}
+    assert "sampler" not in parse_spec(base).data_config()["grasps"]
+    assert parse_spec({**base, "grasps": {"sampler": "dexnet"}}).data_config()["grasps"]["sampler"] == "dexnet"

@@ -16,8 +16,10 @@ import trimesh
 from factory.spec import JobSpec
 from workers.grasps.closing import jaw_closer
 from workers.grasps.collision import GraspCollisionChecker, PoseCollision
+from workers.grasps.dexnet_sampler import DexnetSampling, sample_dexnet_grasps
 from workers.grasps.quality import WrenchModel, epsilon_batch, force_closure, robust_ferrari_canny
 from workers.grasps.sampling import Grasps, sample_antipodal_grasps
+from workers.grasps.sdf import distance_grid
 from workers.objects.stable_poses import StablePoses, compute_stable_poses
 
 
@@ -71,8 +73,21 @@ def analyse_object(
     target = spec.grasps.target_num_grasps
     if spec.grasps.per == "stable_pose":
         target *= max(len(poses), 1)
-    close = jaw_closer(mesh, spec.grasps.contact_model)
-    grasps = sample_antipodal_grasps(mesh, target, spec.grasps, spec.gripper, rng, close)
+    g = spec.grasps
+    grid = distance_grid(mesh) if "sdf" in (g.contact_model, "sdf" if g.sampler == "dexnet" else "") else None
+    close = jaw_closer(mesh, g.contact_model, grid)
+    if g.sampler == "dexnet":
+        assert grid is not None  # noqa: S101 - built above for this sampler
+        settings = DexnetSampling(
+            friction=g.friction_coef,
+            max_calls=g.max_sampling_iters,
+            dist_thresh_m=g.grasp_dist_thresh_m,
+            dist_alpha=g.grasp_dist_alpha,
+            min_width_m=spec.gripper.min_width_m,
+        )
+        grasps = sample_dexnet_grasps(grid, target, spec.gripper.max_width_m, settings, rng)
+    else:
+        grasps = sample_antipodal_grasps(mesh, target, g, spec.gripper, rng, close)
     timings["sample_grasps"] = time.perf_counter() - start
 
     start = time.perf_counter()

@@ -51,7 +51,7 @@ def sample_surface(mesh: trimesh.Trimesh, count: int, rng: np.random.Generator) 
     return points, mesh.face_normals[faces]
 
 
-def _cone_directions(normals: np.ndarray, friction: float, rng: np.random.Generator) -> np.ndarray:
+def cone_directions(normals: np.ndarray, friction: float, rng: np.random.Generator) -> np.ndarray:
     """A unit direction inside each point's friction cone, about the inward normal; (m, 3).
 
     v = −(n + r cos θ t1 + r sin θ t2)/‖·‖ with r ~ U[0, µ], θ ~ U[0, 2π) (Dex-Net's draw, a direction
@@ -83,7 +83,7 @@ def _candidates(
     # Dex-Net also flips each draw with probability 0.5; a flipped (outward) line of action finds the
     # sampled point again as its far contact and is always rejected, so the flip is left out: same grasps,
     # half the wasted candidates.
-    dirs = _cone_directions(normals, friction, rng)
+    dirs = cone_directions(normals, friction, rng)
     # The far jaw: from one opening along the line back towards the surface point.
     far_start = points + dirs * width
     hit, dist, _ = first_hits(mesh, far_start, -dirs, max_dist=width)

@@ -148,9 +148,8 @@ def close_jaws_sdf(grid: DistanceGrid, centers: np.ndarray, axes: np.ndarray, wi
     """Close jaws on the grid as Dex-Net's ``close_fingers`` does (no approach check, close width 0).
 
     Each jaw starts ``width``/2 from the centre along ∓axis and samples its line of action over half the
-    opening (to the centre) with int(width / dx) samples (at least 3, a half-cell step). The contact is the
-    first sample in the band whose successor is not closer, moved to the quadratic fit's minimum; the pair
-    is valid when both jaws find one with a normal. Normals point against each jaw's motion.
+    opening (to the centre) with int(width / dx) samples (at least 3, a half-cell step): :func:`march_lines`.
+    The pair is valid when both jaws find a contact. Normals point against each jaw's motion.
 
     Parameters and result as :func:`workers.grasps.contacts.close_jaws`; ``centers``, ``axes`` (m, 3) metres and
     unit vectors in the grid's frame.
@@ -161,50 +160,58 @@ def close_jaws_sdf(grid: DistanceGrid, centers: np.ndarray, axes: np.ndarray, wi
     widths = np.broadcast_to(np.asarray(width, dtype=np.float64), (m,))
     jaw_dirs = np.stack([axes, -axes], axis=1)  # (m, 2, 3)
     starts = centers[:, None, :] - jaw_dirs * (widths / 2.0)[:, None, None]
-    points = np.zeros((m, 2, 3))
-    normals = np.zeros((m, 2, 3))
-    found = np.zeros((m, 2), dtype=bool)
-    # Lines have as many samples as the opening has half cells; group jaws by that count to march in blocks.
     counts = np.maximum((SAMPLES_PER_CELL * (widths / grid.dx) / 2.0).astype(np.int64), 3)
+    found, points, normals = march_lines(
+        grid, starts.reshape(-1, 3), jaw_dirs.reshape(-1, 3), np.repeat(widths / 2.0, 2), np.repeat(counts, 2)
+    )
+    found &= np.repeat(widths > 0.0, 2)
+    valid: np.ndarray = np.all(found.reshape(m, 2), axis=1)
+    return Contacts(valid=valid, points=points.reshape(m, 2, 3), normals=normals.reshape(m, 2, 3), jaw_dirs=jaw_dirs)
+
+
+def march_lines(
+    grid: DistanceGrid, starts: np.ndarray, dirs: np.ndarray, lengths: np.ndarray, counts: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Dex-Net's ``find_contact`` on k lines of action.
+
+    starts : (k, 3) metres; dirs : (k, 3) unit; lengths : (k,) metres; counts : (k,) samples (≥ 3), evenly
+    spaced from the start over the length. A line's contact is its first sample in the band whose successor is
+    not closer (the last sample needs no successor) and whose quadratic fit (:func:`quadratic_minimum`) exists,
+    moved to the fit's minimum; it counts only if a normal can be fitted there (:func:`surface_normals`).
+
+    Returns found (k,) bool, points (k, 3) metres, normals (k, 3) unit, pointing against the line's direction.
+    """
+    k = len(starts)
+    found = np.zeros(k, dtype=bool)
+    points = np.zeros((k, 3))
+    normals = np.zeros((k, 3))
     for count in np.unique(counts):
         rows = np.flatnonzero(counts == count)
-        _march(grid, starts[rows], jaw_dirs[rows], widths[rows], int(count), rows, points, normals, found)
-    valid: np.ndarray = np.all(found, axis=1)
-    return Contacts(valid=valid, points=points, normals=normals, jaw_dirs=jaw_dirs)
+        f, p, n = _march(grid, starts[rows], dirs[rows], lengths[rows], int(count))
+        found[rows], points[rows], normals[rows] = f, p, n
+    return found, points, normals
 
 
-def _march(grid, starts, dirs, widths, count, rows, points, normals, found) -> None:
-    """March ``count`` samples along each of the jaws in ``rows``; write their contacts in place."""
-    r = len(rows)
-    t = np.linspace(0.0, 1.0, count)[None, None, :, None] * (widths / 2.0)[:, None, None, None]
-    line = grid.to_grid(starts[:, :, None, :] + t * dirs[:, :, None, :])  # (r, 2, count, 3)
-    d = grid.at(line)  # (r, 2, count)
+def _march(grid: DistanceGrid, starts, dirs, lengths, count: int):
+    """:func:`march_lines` for lines that share one sample count."""
+    r = len(starts)
+    t = np.linspace(0.0, 1.0, count)[None, :, None] * lengths[:, None, None]
+    line = grid.to_grid(starts[:, None, :] + t * dirs[:, None, :])  # (r, count, 3)
+    d = grid.at(line)  # (r, count)
     band = d < grid.band_m
-    step = (widths / 2.0) / (count - 1) / grid.dx  # cells between samples
+    step = np.maximum(lengths / (count - 1) / grid.dx, 1e-12)  # cells between samples
     # The three samples of each candidate i: (i−1, i, i+1) inside, (0, 1, 2) at the start, (n−3, n−2, n−1) last.
-    idx = np.arange(count)
-    first = np.clip(idx - 1, 0, count - 3)
-    first[0] = 0
+    first = np.clip(np.arange(count) - 1, 0, count - 3)
     triple = first[:, None] + np.arange(3)[None, :]  # (count, 3)
-    vals = d[:, :, triple]  # (r, 2, count, 3)
-    ok, tz = quadratic_minimum(vals.reshape(-1, 3), np.repeat(np.maximum(step, 1e-12), 2 * count))
-    ok = ok.reshape(r, 2, count)
-    nxt = np.concatenate([d[:, :, 1:], np.full((r, 2, 1), np.inf)], axis=2)
-    closer_next = nxt < d
-    closer_next[:, :, -1] = False
-    accept = band & ok & ~closer_next
-    has = accept.any(axis=2)
-    pick = np.argmax(accept, axis=2)  # (r, 2)
-    start_pt = np.take_along_axis(line, first[pick][..., None, None].repeat(3, axis=-1), axis=2)[:, :, 0, :]
-    tz_pick = np.take_along_axis(tz.reshape(r, 2, count), pick[..., None], axis=2)[..., 0]
-    # The grid is a uniform scaling of the object frame, so the line's unit direction is the jaw's.
-    contact_grid = start_pt + tz_pick[..., None] * dirs
-    flat = contact_grid.reshape(-1, 3)
-    normal_ok, n = surface_normals(grid, flat)
-    n = n.reshape(r, 2, 3)
-    # Dex-Net flips the normal to point against the jaw's motion.
-    n = np.where((np.einsum("rji,rji->rj", n, dirs) > 0.0)[..., None], -n, n)
-    good = has & normal_ok.reshape(r, 2) & (widths > 0.0)[:, None]
-    points[rows] = contact_grid * grid.dx + grid.origin
-    normals[rows] = n
-    found[rows] = good
+    ok, tz = quadratic_minimum(d[:, triple].reshape(-1, 3), np.repeat(step, count))
+    closer_next = np.zeros_like(band)
+    closer_next[:, :-1] = d[:, 1:] < d[:, :-1]
+    accept = band & ok.reshape(r, count) & ~closer_next
+    pick = np.argmax(accept, axis=1)
+    rows = np.arange(r)
+    # The grid is a uniform scaling of the object frame, so the line's unit direction is the same in both.
+    contact = line[rows, first[pick]] + tz.reshape(r, count)[rows, pick][:, None] * dirs
+    normal_ok, n = surface_normals(grid, contact)
+    # Dex-Net flips the normal to point against the line's direction.
+    n = np.where((np.einsum("ri,ri->r", n, dirs) > 0.0)[:, None], -n, n)
+    return accept.any(axis=1) & normal_ok & (lengths > 0.0), contact * grid.dx + grid.origin, n
