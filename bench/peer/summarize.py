@@ -6,6 +6,11 @@ run's own figures it scores Dex-Net's grasps with our robust metric under each c
 metric's share of the gap splits into the contact model and the rest. Usage:
 
     python bench/peer/summarize.py RUN_DIR [--report bench/peer/peer-report.json] [--table bench/peer/results.md]
+        [--steps LABEL_MODELS_JSONL]
+
+``--steps`` takes ``bench/bench_label_models.py``'s output on the same objects and adds, per object, each of its
+steps beside Dex-Net's figure, and the spread between two seeds of the last step (the noise floor of a
+per-object comparison).
 """
 
 from __future__ import annotations
@@ -113,11 +118,44 @@ def table(rows: list[dict]) -> str:
     return "\n".join(out)
 
 
+def steps_table(rows: list[dict], steps_file: Path) -> str:
+    """Per object: the factory's steps towards Dex-Net's behaviour beside Dex-Net's own positive fraction."""
+    lines = [json.loads(line) for line in steps_file.read_text().splitlines() if line.strip()]
+    by_hash = {r["content_hash"]: r for r in lines if r.get("metric") == "object"}
+    names = ("factory", "friction_0.75", "dexnet_sampler", "sdf_contacts", "repeat")
+    out = [
+        "| object | family | DN | " + " | ".join(names) + " | last − DN |",
+        "|---|---|---|" + "---|" * len(names) + "---|",
+    ]
+    gaps, noise = [], []
+    for r in rows:
+        b = by_hash.get(r["content_hash"])
+        dn = fraction(tuple(r["steps"]["peer"]))
+        if b is None or dn is None:
+            continue
+        values = [b.get(f"{n}_positive") for n in names]
+        gap = values[3] - dn
+        gaps.append(gap)
+        noise.append(values[4] - values[3])
+        cells = " | ".join(f"{100 * v:.1f}" for v in values)
+        out.append(f"| {r['object_id']} | {r['family']} | {100 * dn:.1f} | {cells} | {100 * gap:+.1f} |")
+    if gaps:
+        g, n = 100 * np.abs(gaps), 100 * np.abs(noise)
+        out += [
+            "",
+            f"{len(gaps)} objects: |last step − Dex-Net| median {np.median(g):.1f}, within 3 points for "
+            f"{int((g <= 3).sum())}; |two seeds of the last step| median {np.median(n):.1f}, within 3 points for "
+            f"{int((n <= 3).sum())}.",
+        ]
+    return "\n".join(out)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("run", type=Path)
     parser.add_argument("--report", type=Path, default=Path(__file__).with_name("peer-report.json"))
     parser.add_argument("--table", type=Path, default=Path(__file__).with_name("results.md"))
+    parser.add_argument("--steps", type=Path, default=None, help="bench_label_models.py output on the same objects")
     args = parser.parse_args()
     rows = object_rows(args.run)
     report = {
@@ -140,8 +178,9 @@ def main() -> None:
     }
     args.report.write_text(json.dumps(report, indent=1, sort_keys=True) + "\n")
     args.report.with_name("results.json").write_text(json.dumps(rows, sort_keys=True) + "\n")
-    args.table.write_text(table(rows) + "\n")
-    print(table(rows))
+    text = table(rows) + ("\n\n" + steps_table(rows, args.steps) if args.steps else "")
+    args.table.write_text(text + "\n")
+    print(text)
 
 
 if __name__ == "__main__":
