@@ -6,11 +6,14 @@ a time. The driver holds ``.lock.json`` in the folder's root::
     {"token": …, "command": "factory run", "host": …, "pid": …, "pid_start": …, "started": …, "heartbeat": …}
 
 and rewrites ``heartbeat`` (seconds since the epoch) every ``heartbeat_s``. Another driver is refused with the
-owner's details (:class:`OutputLocked`), unless the lock is stale: its owner ran on this host and that process is
-gone (or the pid now belongs to a process started later), or its heartbeat is older than ``stale_after_s`` (an owner
-on another host that died). A stale lock is taken over.
+owner's details (:class:`OutputLocked`), unless the lock is stale: its owner ran in this process space (the same
+host, boot and PID namespace) and that process is gone (or the pid now belongs to a process started later), or its
+heartbeat is older than ``stale_after_s`` (an owner elsewhere that died). A stale lock is taken over. A driver whose
+lock is taken over (it was judged dead, e.g. frozen past ``stale_after_s``) is stopped: its heartbeat interrupts the
+main thread and the ``with`` block raises :class:`LockLost`, so two drivers never both write the output.
 
-Locally the lock is created with ``O_CREAT | O_EXCL`` (one creator wins), and a stale one is removed only by the
+Locally the lock is written whole to a temporary file and hard-linked to its name (``link`` fails if the name
+exists: one creator wins, and no reader ever sees a lock half-written), and a stale one is removed only by the
 driver that holds ``<lock>.takeover`` (also created exclusively), after judging it stale again, so two drivers never
 both hold it. An object store has no exclusive create: there
 the lock object is written when absent, read back after ``settle_s`` and kept only if it still holds our token (the
@@ -20,13 +23,14 @@ object store are not fully excluded, which the cluster guide says.
 
 from __future__ import annotations
 
+import _thread
 import json
 import os
 import socket
 import threading
 import time
 import uuid
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -42,6 +46,28 @@ class OutputLocked(OutputError):
     """Another live driver holds the output; the message names it (command, host, pid, start, heartbeat)."""
 
 
+class LockLost(OutputError):
+    """This driver's lock was taken over by another (it was judged dead); it stopped without writing more."""
+
+
+#: A heartbeat stamped further than this ahead of this host's clock comes from a host whose clock runs ahead.
+CLOCK_SKEW_S = 5.0
+
+
+def _boot_id() -> str | None:
+    try:
+        return Path("/proc/sys/kernel/random/boot_id").read_text().strip() or None
+    except OSError:
+        return None
+
+
+def _pid_namespace() -> int | None:
+    try:
+        return os.stat("/proc/self/ns/pid").st_ino
+    except OSError:
+        return None
+
+
 @dataclass(frozen=True)
 class LockOwner:
     token: str
@@ -51,14 +77,44 @@ class LockOwner:
     pid_start: int | None  # the process's start time in clock ticks since boot (Linux), to catch a reused pid
     started: float
     heartbeat: float
+    # The pid means something only in its process space: the host's boot and the PID namespace (a container).
+    # Locks written before these fields existed have None and are judged on the host name alone.
+    boot_id: str | None = None
+    pid_ns: int | None = None
 
     def describe(self, now: float | None = None) -> str:
         now = time.time() if now is None else now
         started = time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(self.started))
-        return (
-            f"{self.command!r} on host {self.host}, pid {self.pid}, started {started}, "
-            f"last heartbeat {max(now - self.heartbeat, 0):.0f} s ago"
+        ahead = self.heartbeat - now
+        beat = (
+            f"heartbeat stamped {ahead:.0f} s ahead of this host's clock (the clocks differ)"
+            if ahead > CLOCK_SKEW_S
+            else f"last heartbeat {max(now - self.heartbeat, 0):.0f} s ago"
         )
+        where = "" if in_this_process_space(self) else " (another process space: judged by its heartbeat)"
+        return f"{self.command!r} on host {self.host}, pid {self.pid}{where}, started {started}, {beat}"
+
+
+_TYPES: dict[str, tuple[type, ...]] = {
+    "token": (str,),
+    "command": (str,),
+    "host": (str,),
+    "pid": (int,),
+    "pid_start": (int, type(None)),
+    "started": (int, float),
+    "heartbeat": (int, float),
+    "boot_id": (str, type(None)),
+    "pid_ns": (int, type(None)),
+}
+
+
+def in_this_process_space(owner: LockOwner) -> bool:
+    """Whether ``owner``'s pid can be looked up here: same host name, boot and PID namespace."""
+    if owner.host != socket.gethostname():
+        return False
+    if owner.boot_id is not None and owner.boot_id != _boot_id():
+        return False
+    return owner.pid_ns is None or owner.pid_ns == _pid_namespace()
 
 
 def _pid_start(pid: int) -> int | None:
@@ -84,23 +140,61 @@ def _alive(pid: int, pid_start: int | None) -> bool:
     return True
 
 
-def read_owner(store: OutputStore, name: str = LOCK_FILE) -> LockOwner | None:
-    """The owner recorded in the store's lock, or None when there is no lock; a damaged lock reads as None."""
+def read_lock(store: OutputStore, name: str = LOCK_FILE) -> tuple[LockOwner | None, str | None]:
+    """(owner, None) for a readable lock, (None, None) when there is none, (None, why) when it is damaged."""
     try:
-        data = json.loads(store.read_bytes(name))
-        return LockOwner(**{k: data[k] for k in LockOwner.__dataclass_fields__})
+        raw = store.read_bytes(name)
     except FileNotFoundError:
-        return None
-    except (ValueError, KeyError, TypeError):
+        return None, None
+    except IsADirectoryError:
+        return None, "is a directory, not a lock file"
+    except OSError as exc:
+        return None, f"cannot be read ({exc.strerror or exc})"
+    try:
+        data = json.loads(raw)
+    except ValueError:
+        return None, "is not JSON"
+    if not isinstance(data, dict):
+        return None, "is not a JSON object"
+    missing = [f.name for f in fields(LockOwner) if f.name not in data and f.name not in ("boot_id", "pid_ns")]
+    if missing:
+        return None, f"lacks {', '.join(missing)}"
+    for key, types in _TYPES.items():
+        value = data.get(key)
+        if not isinstance(value, types) or isinstance(value, bool):
+            return None, f"has {key} = {value!r} (expected {' or '.join(t.__name__ for t in types)})"
+    return LockOwner(**{k: data.get(k) for k in _TYPES}), None  # type: ignore[arg-type]  # checked just above
+
+
+def read_owner(store: OutputStore, name: str = LOCK_FILE) -> LockOwner | None:
+    """The owner recorded in the store's lock, or None when there is no lock or it is damaged."""
+    return read_lock(store, name)[0]
+
+
+def written_at(store: OutputStore, name: str = LOCK_FILE) -> float | None:
+    """When the storage last wrote the lock file (its modification time), where the store can tell."""
+    try:
+        return os.stat(store.local_path(name)).st_mtime if store.is_local else None
+    except OSError:
         return None
 
 
-def is_stale(owner: LockOwner, stale_after_s: float = STALE_AFTER_S, now: float | None = None) -> bool:
-    """Whether ``owner``'s driver is gone: dead on this host, or silent for ``stale_after_s``."""
+def heartbeat_age(owner: LockOwner, now: float | None = None, written: float | None = None) -> float:
+    """Seconds since ``owner``'s last heartbeat. A heartbeat stamped ahead of this host's clock (the owner's host
+    runs fast) says nothing here, so the lock file's modification time ``written`` is used instead when known."""
     now = time.time() if now is None else now
-    if owner.host == socket.gethostname() and not _alive(owner.pid, owner.pid_start):
+    if owner.heartbeat - now > CLOCK_SKEW_S and written is not None:
+        return max(now - written, 0.0)
+    return max(now - owner.heartbeat, 0.0)
+
+
+def is_stale(
+    owner: LockOwner, stale_after_s: float = STALE_AFTER_S, now: float | None = None, written: float | None = None
+) -> bool:
+    """Whether ``owner``'s driver is gone: dead in this process space, or silent for ``stale_after_s``."""
+    if in_this_process_space(owner) and not _alive(owner.pid, owner.pid_start):
         return True
-    return now - owner.heartbeat > stale_after_s
+    return heartbeat_age(owner, now, written) > stale_after_s
 
 
 class DriverLock:
@@ -139,6 +233,8 @@ class DriverLock:
         self.took_over: LockOwner | None = None  # the stale owner this lock replaced, if any
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self.lost: LockOwner | None = None  # who holds the lock after this driver lost it (None: removed)
+        self.lost_at: float | None = None
 
     # -- acquiring ------------------------------------------------------------------------------------------
 
@@ -148,21 +244,24 @@ class DriverLock:
             raise RuntimeError("lock already held")
         now = time.time()
         pid = os.getpid()
-        mine = LockOwner(uuid.uuid4().hex, self.command, socket.gethostname(), pid, _pid_start(pid), now, now)
+        mine = LockOwner(
+            uuid.uuid4().hex,
+            self.command,
+            socket.gethostname(),
+            pid,
+            _pid_start(pid),
+            now,
+            now,
+            _boot_id(),
+            _pid_namespace(),
+        )
         self.store.check_writable()
         deadline = time.monotonic() + TAKEOVER_WAIT_S
         while True:
             if self._create(mine):
                 self.owner = mine
                 break
-            current = read_owner(self.store, self.name)
-            if current is not None and not is_stale(current, self.stale_after_s):
-                raise OutputLocked(
-                    self.store.uri,
-                    f"in use by another driver: {current.describe()}. Wait for it to finish or stop it; "
-                    f"a lock whose driver died is taken over (at once on this host, after {self.stale_after_s:.0f} s "
-                    "without a heartbeat elsewhere)",
-                )
+            self._refuse_if_live()
             if self._take_over(mine):
                 self.owner = mine
                 break
@@ -175,18 +274,49 @@ class DriverLock:
         self._thread.start()
         return self
 
+    def _refuse_if_live(self) -> None:
+        """Raise :class:`OutputLocked` unless the lock that is there may be taken over (stale, or damaged and
+        not rewritten for ``stale_after_s``: a live driver rewrites its lock at every heartbeat)."""
+        current, damage = read_lock(self.store, self.name)
+        written = written_at(self.store, self.name)
+        path = f"{self.store.uri}/{self.name}"
+        if damage == "is a directory, not a lock file":
+            raise OutputLocked(self.store.uri, f"{path} {damage}; no driver makes one: remove it and try again")
+        if damage is not None:
+            age = None if written is None else time.time() - written
+            if age is None or age <= self.stale_after_s:
+                raise OutputLocked(
+                    self.store.uri,
+                    f"its lock {path} {damage}, and was written "
+                    + ("at an unknown time" if age is None else f"{age:.0f} s ago")
+                    + f"; a live driver would have rewritten it whole, so it is taken over once it is "
+                    f"{self.stale_after_s:.0f} s old",
+                )
+            return
+        if current is not None and not is_stale(current, self.stale_after_s, written=written):
+            raise OutputLocked(
+                self.store.uri,
+                f"in use by another driver: {current.describe()}. Wait for it to finish or stop it; "
+                f"a lock whose driver died is taken over (at once in the same process space, after "
+                f"{self.stale_after_s:.0f} s without a heartbeat elsewhere)",
+            )
+
     def _create(self, owner: LockOwner) -> bool:
         data = _encode(owner)
         if self.store.is_local:
+            # Whole before visible: write a private file, then link it to the lock's name (fails if it exists).
+            target = self.store.local_path(self.name)
+            private = f"{target}.{owner.token}.new"
+            with open(private, "wb") as f:
+                f.write(data)
+                f.flush()
+                os.fsync(f.fileno())
             try:
-                fd = os.open(self.store.local_path(self.name), os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+                os.link(private, target)
             except FileExistsError:
                 return False
-            try:
-                os.write(fd, data)
-                os.fsync(fd)
             finally:
-                os.close(fd)
+                os.remove(private)
             return True
         if self.store.exists(self.name):
             return False
@@ -203,9 +333,11 @@ class DriverLock:
         takeover file older than :data:`TAKEOVER_WAIT_S` (its driver died mid-takeover) is cleared.
         """
         if not self.store.is_local:
-            current = read_owner(self.store, self.name)
-            if current is not None and not is_stale(current, self.stale_after_s):
+            try:
+                self._refuse_if_live()
+            except OutputLocked:
                 return False
+            current = read_owner(self.store, self.name)
             self.store.remove(self.name)
             self.took_over = current
             return self._create(mine)
@@ -220,9 +352,11 @@ class DriverLock:
                 pass
             return False
         try:
-            current = read_owner(self.store, self.name)
-            if current is not None and not is_stale(current, self.stale_after_s):
+            try:
+                self._refuse_if_live()  # judged again under the mutex
+            except OutputLocked:
                 return False  # taken meanwhile by a live driver: the caller refuses
+            current = read_owner(self.store, self.name)
             try:
                 os.remove(self.store.local_path(self.name))
             except FileNotFoundError:
@@ -239,9 +373,14 @@ class DriverLock:
             owner = self.owner
             if owner is None:
                 return
-            current = read_owner(self.store, self.name)
-            if current is None or current.token != owner.token:
-                return  # taken over by another driver (it judged us dead): do not overwrite its lock
+            current, damage = read_lock(self.store, self.name)
+            if damage is None and (current is None or current.token != owner.token):
+                # Taken over by another driver (it judged us dead), or removed: never overwrite its lock, and
+                # stop this driver before it writes anything more.
+                self.lost = current
+                self.lost_at = time.time()
+                _thread.interrupt_main()
+                return
             self.owner = LockOwner(**{**asdict(owner), "heartbeat": time.time()})
             try:
                 self.store.write_bytes_atomic(self.name, _encode(self.owner))
@@ -265,8 +404,16 @@ class DriverLock:
     def __enter__(self) -> DriverLock:
         return self.acquire()
 
-    def __exit__(self, *exc: object) -> None:
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: object) -> None:
+        lost_at = self.lost_at
         self.release()
+        if lost_at is not None and (exc_type is None or issubclass(exc_type, KeyboardInterrupt)):
+            now = self.lost.describe() if self.lost is not None else "nobody: the lock file was removed"
+            raise LockLost(
+                self.store.uri,
+                f"this driver lost its lock (held now by {now}) and stopped so that two drivers never write the "
+                "output; what it committed before stays, and `resume` continues from there",
+            ) from exc
 
 
 def _encode(owner: LockOwner) -> bytes:
@@ -275,10 +422,12 @@ def _encode(owner: LockOwner) -> bytes:
 
 def lock_state(store: OutputStore, stale_after_s: float = STALE_AFTER_S) -> dict[str, Any] | None:
     """For ``factory status``: None without a lock, else the owner and whether its driver looks alive."""
-    owner = read_owner(store)
+    owner, damage = read_lock(store)
+    if damage is not None:
+        return {"damaged": damage, "alive": None}
     if owner is None:
         return None
-    return {**asdict(owner), "alive": not is_stale(owner, stale_after_s)}
+    return {**asdict(owner), "alive": not is_stale(owner, stale_after_s, written=written_at(store))}
 
 
 def folder_lock(path: str | Path, command: str) -> DriverLock:

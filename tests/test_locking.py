@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import socket
 import subprocess
 import sys
@@ -15,7 +16,16 @@ from click.testing import CliRunner
 
 from factory.cli import cli
 from factory.layout import LOCK_FILE
-from factory.locking import DriverLock, OutputLocked, folder_lock, lock_state, read_owner, target_lock
+from factory.locking import (
+    DriverLock,
+    LockLost,
+    OutputLocked,
+    folder_lock,
+    lock_state,
+    read_lock,
+    read_owner,
+    target_lock,
+)
 from factory.storage import OutputStore
 
 
@@ -66,17 +76,17 @@ def test_heartbeat_decides_for_drivers_on_other_hosts(tmp_path: Path) -> None:
         assert lock.took_over.host == "elsewhere"
 
 
-def test_the_heartbeat_advances_and_never_overwrites_a_new_owner(tmp_path: Path) -> None:
+def test_the_heartbeat_advances_and_a_driver_that_loses_its_lock_stops(tmp_path: Path) -> None:
     store = OutputStore(str(tmp_path / "out"))
-    lock = DriverLock(store, "x", heartbeat_s=0.1, stale_after_s=10).acquire()
-    first = read_owner(store).heartbeat
-    time.sleep(0.5)
-    assert read_owner(store).heartbeat > first
-    write_lock(store, token="someone-else", pid=dead_pid())  # another driver took it over (it judged us dead)
-    time.sleep(0.3)
-    assert read_owner(store).token == "someone-else"
-    lock.release()
-    assert read_owner(store).token == "someone-else"  # not ours to remove
+    with pytest.raises(LockLost, match="lost its lock"):
+        with DriverLock(store, "x", heartbeat_s=0.1, stale_after_s=10):
+            first = read_owner(store).heartbeat
+            time.sleep(0.5)
+            assert read_owner(store).heartbeat > first
+            write_lock(store, token="someone-else", pid=dead_pid())  # another driver took it over (judged us dead)
+            time.sleep(10)  # the heartbeat interrupts this driver long before
+            pytest.fail("a driver that lost its lock kept running")
+    assert read_owner(store).token == "someone-else"  # not overwritten, not removed
 
 
 def test_only_one_of_many_takers_wins_a_stale_lock(tmp_path: Path) -> None:
@@ -126,7 +136,7 @@ def test_run_and_resume_refuse_a_locked_output_and_keep_its_temporaries(tiny_job
             assert result.exit_code == 1 and "in use by another driver" in result.output
             assert store.exists(f"{TMP_DIR}/in-flight.partial")  # not cleaned: it is the running driver's
             status = CliRunner().invoke(cli, ["status", str(tiny_job)])
-            assert "running: pid" in status.output
+            assert "running: 'factory run' on host" in status.output and f"pid {os.getpid()}," in status.output
             as_json = json.loads(CliRunner().invoke(cli, ["status", str(tiny_job), "--json"]).output)
             assert as_json["driver"]["alive"] is True
     finally:
@@ -177,5 +187,71 @@ def test_a_training_run_has_one_driver(separable_dataset: Path, tmp_path: Path) 
 
     run = tmp_path / "run"
     with folder_lock(run, "factory train"):
-        with pytest.raises(OutputLocked, match="'factory train'"):
+        # A live run that has written train.json but no checkpoint yet: refused as locked, never told to remove it.
+        (run / "train.json").write_text("{}")
+        with pytest.raises(OutputLocked, match="'factory train'") as info:
             train(separable_dataset, run, default_train_spec(max_steps=1, num_workers=0), progress=False)
+        assert "remove" not in str(info.value)
+
+
+def test_no_reader_ever_sees_a_lock_half_written(tmp_path: Path) -> None:
+    store = OutputStore(str(tmp_path / "out"))
+    store.check_writable()
+    damaged: list[str] = []
+    stop = threading.Event()
+
+    def watch() -> None:
+        while not stop.is_set():
+            _, damage = read_lock(store)
+            if damage is not None:
+                damaged.append(damage)
+
+    watcher = threading.Thread(target=watch)
+    watcher.start()
+    try:
+        for _ in range(200):
+            DriverLock(store, "x").acquire().release()
+    finally:
+        stop.set()
+        watcher.join()
+    assert damaged == []
+
+
+@pytest.mark.parametrize("other", [{"pid_ns": 1}, {"boot_id": "another-boot"}])
+def test_a_live_driver_in_another_process_space_is_judged_by_its_heartbeat(tmp_path: Path, other: dict) -> None:
+    store = OutputStore(str(tmp_path / "out"))
+    # Same host name, a pid that is not alive here: in another PID namespace (a container) or boot, it may be.
+    write_lock(store, pid=dead_pid(), **other)
+    with pytest.raises(OutputLocked, match="another process space"):
+        DriverLock(store, "factory resume").acquire()
+    write_lock(store, pid=dead_pid(), heartbeat=time.time() - 1000, **other)
+    DriverLock(store, "factory resume").acquire().release()
+
+
+def test_damaged_locks_get_a_clear_answer(tmp_path: Path) -> None:
+    import os
+
+    store = OutputStore(str(tmp_path / "out"))
+    write_lock(store, pid="not a pid")
+    with pytest.raises(OutputLocked, match=r"has pid = 'not a pid'.*taken over once it is 120 s old"):
+        DriverLock(store, "x").acquire()
+    old = time.time() - 1000  # not rewritten for longer than a live driver's heartbeat: no driver holds it
+    os.utime(store.local_path(LOCK_FILE), (old, old))
+    DriverLock(store, "x").acquire().release()
+    Path(store.local_path(LOCK_FILE)).mkdir()
+    with pytest.raises(OutputLocked, match="is a directory, not a lock file; no driver makes one"):
+        DriverLock(store, "x").acquire()
+
+
+def test_a_heartbeat_from_a_clock_ahead_is_judged_by_when_the_lock_was_written(tmp_path: Path) -> None:
+    import os
+
+    store = OutputStore(str(tmp_path / "out"))
+    write_lock(store, host="elsewhere", heartbeat=time.time() + 3600)
+    with pytest.raises(OutputLocked, match="ahead of this host's clock"):
+        DriverLock(store, "x").acquire()
+    old = time.time() - 1000
+    os.utime(store.local_path(LOCK_FILE), (old, old))  # its host stopped writing it long ago
+    lock = DriverLock(store, "x").acquire()
+    assert lock.took_over is not None and lock.took_over.host == "elsewhere"
+    lock.release()

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import os
 import sys
-import time
 from pathlib import Path
 
 import click
@@ -129,8 +128,10 @@ def status(uri: str, as_json: bool) -> None:
     from factory.formats import dump
     from factory.job_output import absolute_uri
     from factory.ledger import made_now, read_ledger_record
-    from factory.locking import lock_state
+    from factory.locking import LockOwner, lock_state
     from factory.storage import OutputStore
+
+    _OWNER_FIELDS = tuple(LockOwner.__dataclass_fields__)
 
     store = OutputStore(absolute_uri(uri))
     ledger = read_ledger_record(store)
@@ -149,9 +150,10 @@ def status(uri: str, as_json: bool) -> None:
         return
     t = ledger.totals
     elapsed = (ledger.finished or ledger.updated) - ledger.started
-    if driver is not None and driver["alive"]:
-        beat = max(time.time() - driver["heartbeat"], 0)
-        state = f"running: pid {driver['pid']} on {driver['host']}, heartbeat {beat:.0f} s ago"
+    if driver is not None and "damaged" in driver:
+        state = f"unknown: its lock file {driver['damaged']}"
+    elif driver is not None and driver["alive"]:
+        state = f"running: {LockOwner(**{k: driver[k] for k in _OWNER_FIELDS}).describe()}"
     elif ledger.finished:
         state = "finished"
     elif driver is not None:

@@ -296,18 +296,23 @@ def train(
     run = Path(run_dir)
     dev = resolve_device(device)
     ds = Dataset(dataset_dir, cache_dir=default_cache_dir())  # a remote one: its chunks cached for every epoch
-    if world.main and not resume and (run / rf.TRAIN_FILE).exists():
-        how = "continue it with --resume" if rf.last_checkpoint(run).exists() else "it has no checkpoint yet: remove it"
-        raise rf.RunError(f"{run}: already holds a training run; {how} or choose another --out")
-    if resume and not rf.last_checkpoint(run).exists():
-        raise rf.RunError(f"{run}: nothing to resume (no {rf.CHECKPOINTS}/{rf.LAST})")
     split = load_split(ds, spec.split, exclude_families=spec.exclude_families)
     noise = training_noise(ds, spec.augment.noise, spec.augment.noise_model)
 
     # One driver per run folder (rank 0 holds it for the whole DDP run): a second `factory train` or a --resume
-    # while this one runs is refused with the owner's details.
+    # while this one runs is refused with the owner's details. The folder is judged only under the lock, so what
+    # is said of a run in it is never said of a live one.
     lock = folder_lock(run, "factory train") if world.main else None
     with lock if lock is not None else contextlib.nullcontext():
+        if world.main and not resume and (run / rf.TRAIN_FILE).exists():
+            how = (
+                "continue it with --resume"
+                if rf.last_checkpoint(run).exists()
+                else "its driver stopped before the first checkpoint: remove the folder to start again"
+            )
+            raise rf.RunError(f"{run}: already holds a training run; {how}, or choose another --out")
+        if resume and not rf.last_checkpoint(run).exists():
+            raise rf.RunError(f"{run}: nothing to resume (no {rf.CHECKPOINTS}/{rf.LAST})")
         record = _check_resume(run, spec, ds, world.main) if resume else None
         precision = _run_precision(spec, record, dev, world)
         if world.main and record is not None and record.get("precision") != precision:
