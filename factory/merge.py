@@ -13,7 +13,7 @@ from __future__ import annotations
 import os
 import threading
 import time
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -82,6 +82,7 @@ class MergeResult:
     missing: tuple[str, ...]
     layout: str  # "shards" or "concatenated" (HDF5: concatenated, or virtual)
     seconds: float  # wall time of the merge, report included
+    duplicates: tuple[tuple[str, ...], ...] = ()  # object ids that share one mesh (content hash), each group sorted
 
 
 @dataclass(frozen=True)
@@ -291,6 +292,45 @@ def _merge_layout(layout: str, fmt: str, shard_fmt: str, store: OutputStore, job
     return layout
 
 
+def same_mesh_groups(
+    manifests: Sequence[ShardManifest], obj: np.ndarray, pose: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, tuple[tuple[str, ...], ...]]:
+    """Split groups that keep objects with the same mesh together.
+
+    ``obj``, ``pose`` (N,) are the datapoints' object and (object, stable pose) labels. Returns the object label of
+    each datapoint with every object replaced by the first (lowest-labelled) object of its content hash, the pose
+    label likewise replaced by that object's pose of the same rank (the same mesh has the same stable poses),
+    and the groups of object ids that share a mesh. Without duplicates the labels come back unchanged.
+    """
+    hash_of = {m.object_label: m.content_hash for m in manifests}
+    id_of = {m.object_label: m.object_id for m in manifests}
+    first: dict[str, int] = {}
+    for label in sorted(hash_of):
+        first.setdefault(hash_of[label], label)
+    canonical = {label: first[h] for label, h in hash_of.items()}
+    if all(k == v for k, v in canonical.items()):
+        return obj, pose, ()
+    table = np.arange(max(hash_of) + 1, dtype=obj.dtype)
+    for label, to in canonical.items():
+        table[label] = to
+    # Each pose label's object and its rank among that object's poses, then the canonical object's pose of that rank.
+    poses, where = np.unique(pose, return_index=True)
+    owner = obj[where]
+    order = np.lexsort((poses, owner))
+    rank = np.empty(len(poses), dtype=np.int64)
+    starts = np.r_[0, np.flatnonzero(np.diff(owner[order])) + 1]
+    rank[order] = np.arange(len(poses)) - np.repeat(starts, np.diff(np.r_[starts, len(poses)]))
+    by_key = {(int(o), int(r)): int(p) for p, o, r in zip(poses, owner, rank, strict=True)}
+    pose_table = np.arange(int(poses.max()) + 1 if len(poses) else 0, dtype=pose.dtype)
+    for p, o, r in zip(poses, owner, rank, strict=True):
+        pose_table[p] = by_key.get((int(table[o]), int(r)), int(p))
+    groups: dict[str, list[str]] = {}
+    for label, h in hash_of.items():
+        groups.setdefault(h, []).append(id_of[label])
+    duplicates = tuple(sorted(tuple(sorted(ids)) for ids in groups.values() if len(ids) > 1))
+    return table[obj], pose_table[pose], duplicates
+
+
 def merge_job(
     output_uri: str,
     dataset_dir: DatasetLocation,
@@ -376,7 +416,10 @@ def merge_job(
                     store, manifests, fields, total, chunk, fmt, builder, spec.storage.format, progress
                 )
             builder.write_manifests(manifests, committed.raw)
-            splits = builder.seeded_splits(spec.seed, train_pct, total, obj, pose)
+            # Objects with one mesh (a copied or linked file) are one object to the object- and pose-wise splits,
+            # so no held-out figure is measured on an object the network trained on.
+            obj_groups, pose_groups, duplicates = same_mesh_groups(manifests, obj, pose)
+            splits = builder.seeded_splits(spec.seed, train_pct, total, obj_groups, pose_groups)
             record = DatasetRecord(
                 format_version=dataset_format,
                 version_id=version_id(job.config_hash, shard_rows, splits),
@@ -404,7 +447,14 @@ def merge_job(
             )
             builder.finish(record, checksums, peer=peer)
         return MergeResult(
-            target, record.version_id, total, len(manifests), tuple(missing), layout, time.perf_counter() - started
+            target,
+            record.version_id,
+            total,
+            len(manifests),
+            tuple(missing),
+            layout,
+            time.perf_counter() - started,
+            duplicates,
         )
 
 

@@ -115,6 +115,8 @@ def merge_into(
     ]
     if result.missing:
         lines.append(f"partial    {len(result.missing)} planned part(s) missing, recorded in dataset.json")
+    for ids in result.duplicates:
+        lines.append(f"duplicate  {', '.join(ids)} have the same mesh: one object to the object- and pose-wise splits")
     summary = {
         "dataset": str(result.dataset),
         "version_id": result.version_id,
@@ -123,6 +125,7 @@ def merge_into(
         "layout": result.layout,
         "seconds": round(result.seconds, 3),
         "missing": list(result.missing),
+        "duplicates": [list(ids) for ids in result.duplicates],
     }
     report(lines, summary, as_json)
 
