@@ -480,9 +480,27 @@ def build_catalog(spec: JobSpec, out_dir: str | Path, progress: bool = True) -> 
     return Catalog(tuple(entries), tuple(quarantined), out_dir, catalog_path, sheet_path, meshes_dir)
 
 
+#: The sizes (metres, smallest and largest bounding-box extent) an object may have once scaled: outside them it is
+#: a mesh in other units or no object a tabletop gripper could pick, and it is quarantined with the reason.
+PLAUSIBLE_EXTENT_M = (0.002, 2.0)
+
+
+def check_size(prepared: PreparedMesh, scaling_mode: str) -> None:
+    """Raise :class:`MeshError` (quarantine) for an object outside :data:`PLAUSIBLE_EXTENT_M` once scaled."""
+    low, high = min(prepared.extents_m), max(prepared.extents_m)
+    if not (PLAUSIBLE_EXTENT_M[0] <= low and high <= PLAUSIBLE_EXTENT_M[1]):
+        raise MeshError(
+            prepared.object_id,
+            f"{low * 1000:.3g} to {high * 1000:.3g} mm across after scaling_mode '{scaling_mode}', outside the "
+            f"{PLAUSIBLE_EXTENT_M[0] * 1000:g} mm to {PLAUSIBLE_EXTENT_M[1]:g} m an object a parallel-jaw gripper "
+            "picks can be (a mesh in other units? scaling_mode 'min' or 'max' sets its size)",
+        )
+
+
 def prepare_object(item: ObjectSource, spec: JobSpec) -> tuple[PreparedMesh, StablePoses]:
     """Load, prepare and find the stable poses of one object; raises :class:`MeshError` to quarantine it."""
     prepared = prepare_mesh(item.load(), item.object_id, spec.objects)
+    check_size(prepared, spec.objects.scaling_mode)
     poses = compute_stable_poses(prepared.mesh, spec.stable_poses, prepared.center_of_mass)
     if len(poses) == 0:
         raise MeshError(item.object_id, f"no stable pose with probability above {spec.stable_poses.min_probability}")

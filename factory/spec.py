@@ -117,6 +117,14 @@ class ObjectsSpec(SpecSection):
         "none keeps the mesh's own scale.",
     )
     mass_kg: StrictFloat = Field(1.0, gt=0.0, le=1000.0, description="Object mass (DN-rel default_mass 1.0 kg).")
+
+    def scaling_text(self) -> str:
+        """What the scaling does, in words (job summaries and cards)."""
+        if self.scaling_mode == "none":
+            return "kept at the mesh's own scale (metres)"
+        side = "smallest" if self.scaling_mode == "min" else "largest"
+        return f"{side} extent scaled to {self.target_scale_m * 100:g} cm"
+
     max_faces: StrictInt = Field(
         200_000,
         ge=4,

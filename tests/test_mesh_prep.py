@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 import shapely.geometry
 import trimesh
 
-from factory.objects import ObjectSource, catalog_entry, load_mesh_file
+from factory.objects import ObjectSource, catalog_entry, check_size, load_mesh_file
 from factory.spec import ObjectsSpec, parse_spec
 from workers.objects.mesh_prep import (
     MeshError,
@@ -453,3 +455,24 @@ def test_catalog_entry_carries_the_repair_distance_only_where_set() -> None:
     assert record["repair_hausdorff_m"] == remeshed.repair_hausdorff_m > 0.0
     # Unrepaired objects keep the record's old keys, as catalogs written before the field have them.
     assert "repair_hausdorff_m" not in catalog_entry(item, prepare_mesh(_box(), "o", SPEC), 1, "m", spec).to_json()
+
+
+@pytest.mark.parametrize(
+    ("extents_m", "said"),
+    # A box drawn in millimetres but read as metres (40 to 80 m across), and a 1 mm sheet.
+    [((40.0, 60.0, 80.0), "4e+04 to 8e+04 mm across"), ((0.001, 0.02, 0.03), "1 to 30 mm across")],
+)
+def test_an_object_no_gripper_could_pick_at_its_own_scale_is_quarantined_with_the_reason(extents_m, said) -> None:
+    box = trimesh.creation.box(extents_m)
+    with pytest.raises(MeshError, match=re.escape(f"{said} after scaling_mode 'none', outside the 2 mm to 2 m")):
+        check_size(prepare_mesh(box, "box", ObjectsSpec(scaling_mode="none")), "none")
+    # Scaled (the default), the same file is an object: its smallest extent 4 cm.
+    scaled = prepare_mesh(box, "box", ObjectsSpec())
+    check_size(scaled, "min")
+    assert min(scaled.extents_m) == pytest.approx(0.04)
+
+
+def test_the_summary_never_names_a_scaling_that_does_not_happen() -> None:
+    assert ObjectsSpec(scaling_mode="none").scaling_text() == "kept at the mesh's own scale (metres)"
+    assert ObjectsSpec(scaling_mode="max", target_scale_m=0.1).scaling_text() == "largest extent scaled to 10 cm"
+    assert ObjectsSpec().scaling_text() == "smallest extent scaled to 4 cm"

@@ -40,7 +40,7 @@ def _config_lines(config: dict[str, Any]) -> list[str]:
     source = o.source + (f" ({', '.join(o.families)})" if o.families else "") + (f" from `{o.path}`" if o.path else "")
     rows = [
         ("seed", str(spec.seed)),
-        ("objects", f"{o.count} from {source}, smallest extent scaled to {o.target_scale_m * 100:g} cm"),
+        ("objects", f"{o.count} from {source}, {o.scaling_text()}"),
         ("stable poses", f"up to {spec.stable_poses.max_per_object} per object"),
         ("grasps", f"up to {g.target_num_grasps} per {g.per.replace('_', ' ')}, sampling µ {g.friction_coef}"),
         ("quality", f"robust Ferrari-Canny, {q.num_quality_samples} samples, positive when ε > {q.label_threshold}"),
