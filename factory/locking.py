@@ -146,8 +146,8 @@ def read_lock(store: OutputStore, name: str = LOCK_FILE) -> tuple[LockOwner | No
         raw = store.read_bytes(name)
     except FileNotFoundError:
         return None, None
-    except IsADirectoryError:
-        return None, "is a directory, not a lock file"
+    except OutputError as exc:
+        return None, "is a directory, not a lock file" if "directory" in exc.reason else exc.reason
     except OSError as exc:
         return None, f"cannot be read ({exc.strerror or exc})"
     try:

@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import stat
 import uuid
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -133,9 +134,16 @@ class OutputStore:
         return os.path.exists(self._path(rel)) if self.is_local else self._fs.exists(self._path(rel))
 
     def read_bytes(self, rel: str) -> bytes:
-        """The content of the file at ``rel``; FileNotFoundError if there is none."""
+        """The content of the file at ``rel``; FileNotFoundError if there is none, :class:`OutputError` naming it
+        when it is a directory or not a regular file (a FIFO would block the reader for ever)."""
         if self.is_local:
-            return Path(self._path(rel)).read_bytes()
+            path = Path(self._path(rel))
+            mode = path.stat().st_mode
+            if stat.S_ISDIR(mode):
+                raise OutputError(self.url(rel), "is a directory, not a file")
+            if not stat.S_ISREG(mode):
+                raise OutputError(self.url(rel), "is not a regular file (a FIFO, socket or device), so it is not read")
+            return path.read_bytes()
         return self._fs.cat_file(self._path(rel))
 
     def write_bytes_atomic(self, rel: str, data: bytes) -> None:

@@ -255,3 +255,17 @@ def test_a_heartbeat_from_a_clock_ahead_is_judged_by_when_the_lock_was_written(t
     lock = DriverLock(store, "x").acquire()
     assert lock.took_over is not None and lock.took_over.host == "elsewhere"
     lock.release()
+
+
+@pytest.mark.parametrize("kind", ["fifo", "directory"])
+def test_status_names_a_ledger_that_is_no_file_instead_of_hanging(tmp_path: Path, kind: str) -> None:
+    out = tmp_path / "out"
+    out.mkdir()
+    ledger = out / "ledger.json"
+    os.mkfifo(ledger) if kind == "fifo" else ledger.mkdir()
+    proc = subprocess.run(
+        [sys.executable, "-m", "factory", "status", str(out)], capture_output=True, text=True, timeout=60
+    )
+    assert proc.returncode != 0
+    said = "is not a regular file" if kind == "fifo" else "is a directory, not a file"
+    assert said in proc.stderr and "ledger.json" in proc.stderr and "Traceback" not in proc.stderr
