@@ -94,7 +94,11 @@ def write_fixed_run(root: Path) -> Path:
         "spec": {},
         "dataset": {"path": str(root / "no-dataset"), "version_id": "fixed"},
         "normalization": {},
-        "planning": {"patch": PatchSpec().model_dump(mode="json"), "gripper": GripperSpec().model_dump(mode="json")},
+        "planning": {
+            "patch": PatchSpec().model_dump(mode="json"),
+            "gripper": GripperSpec().model_dump(mode="json"),
+            "camera": {"radius_m": [0.65, 0.75], "focal_px": [520, 530]},
+        },
     }
     (run / rf.TRAIN_FILE).write_text(json.dumps(record))
     save_checkpoint(rf.best_checkpoint(run), depth_preferring_model(), {"variant": "2017", "step": 0})
@@ -410,6 +414,26 @@ def test_plan_command_refuses_bad_inputs(tmp_path):
     refused = CliRunner().invoke(cli, [*mm, "--device", "cpu"])
     assert refused.exit_code == EXIT_BAD_INPUT and "median depth is 700" in refused.output
     assert "millimetres" in refused.output
+
+
+def test_plan_warns_when_the_camera_is_unlike_the_training_camera(tmp_path):
+    run = write_fixed_run(tmp_path)
+    (tmp_path / "camera.json").write_text(json.dumps({"fx": 525, "fy": 525, "cx": 25, "cy": 25}))
+    (tmp_path / "wide.json").write_text(json.dumps({"fx": 250, "fy": 250, "cx": 25, "cy": 25}))
+    for name, depth in (("near.npy", 0.7), ("far.npy", 2.0)):
+        np.save(tmp_path / name, np.full((50, 50), depth))
+
+    def plan(depth: str, intrinsics: str):
+        args = ["plan", str(run), "--depth", str(tmp_path / depth), "--intrinsics", str(tmp_path / intrinsics)]
+        return CliRunner().invoke(cli, [*args, "--device", "cpu", "--candidates", "10", "--json"])
+
+    same = plan("near.npy", "camera.json")
+    assert same.exit_code == 0 and "warning" not in same.stderr
+    far = plan("far.npy", "camera.json")
+    assert far.exit_code == 0 and "median depth is 2.00 m" in far.stderr and "0.65 to 0.75 m" in far.stderr
+    assert len(json.loads(far.stdout)["warnings"]) == 1
+    wide = plan("near.npy", "wide.json")
+    assert "focal length is 250 px" in wide.stderr and "look smaller" in wide.stderr
 
 
 def test_autolab_intrinsics_and_gqcnn_depth_files_are_read_as_they_are(tmp_path):

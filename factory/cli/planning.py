@@ -93,6 +93,8 @@ def plan(
         num_candidates,
         BF16[precision],
     )
+    for warning in result["warnings"]:
+        click.echo(f"warning: {warning}", err=True)
     if as_json:
         click.echo(json.dumps(result, indent=2, sort_keys=True))
         return

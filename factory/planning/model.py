@@ -29,6 +29,7 @@ class Planner:
     patch: PatchSpec
     gripper: GripperSpec
     info: dict[str, Any]
+    camera: dict[str, Any] | None = None  # the training data's camera ranges (radius_m, focal_px); None: unrecorded
 
 
 def planning_specs(run: Path, record: dict[str, Any]) -> tuple[PatchSpec, GripperSpec]:
@@ -65,6 +66,7 @@ def load_planner(run: str | Path, checkpoint: str = "best", device: str = "cpu")
     run = Path(run)
     record, path, model, state, dev = load_run_checkpoint(run, checkpoint, device)
     patch, gripper = planning_specs(run, record)
+    camera = (record.get("planning") or {}).get("camera")
     info = {
         "run": str(run.resolve()),
         "checkpoint": path.name,
@@ -73,4 +75,4 @@ def load_planner(run: str | Path, checkpoint: str = "best", device: str = "cpu")
         "trained_on": record["dataset"]["version_id"],
         "device": dev.type,
     }
-    return Planner(model, dev, patch, gripper, info)
+    return Planner(model, dev, patch, gripper, info, camera)

@@ -85,6 +85,34 @@ def read_depth(path: Path) -> np.ndarray:
     return depth
 
 
+#: How far outside the training camera's range a scene's distance or focal length may be before planning warns:
+#: the object then appears in the grasp images more than a quarter larger or smaller than any it was trained on.
+CAMERA_TOLERANCE = 1.25
+
+
+def camera_warnings(depth: np.ndarray, K: np.ndarray, camera: dict[str, Any] | None) -> list[str]:
+    """Warnings for an image unlike the network's training images: its median depth (metres, of (H, W) ``depth``)
+    or its focal length (``K`` (3, 3), pixels) beyond :data:`CAMERA_TOLERANCE` of the training camera's range
+    (``camera``: radius_m and focal_px ranges; None for a run that did not record them: no check)."""
+    if camera is None:
+        return []
+    warnings = []
+    median = float(np.median(depth[depth > 0]))
+    (near, far), (f_low, f_high) = camera["radius_m"], camera["focal_px"]
+    if not near / CAMERA_TOLERANCE <= median <= far * CAMERA_TOLERANCE:
+        warnings.append(
+            f"the scene's median depth is {median:.2f} m; the network was trained on images taken from "
+            f"{near:g} to {far:g} m, so objects here look {'smaller' if median > far else 'larger'} than any it saw"
+        )
+    focal = float(np.sqrt(K[0, 0] * K[1, 1]))
+    if not f_low / CAMERA_TOLERANCE <= focal <= f_high * CAMERA_TOLERANCE:
+        warnings.append(
+            f"the focal length is {focal:.0f} px; the network was trained at {f_low:g} to {f_high:g} px, so objects "
+            f"here look {'larger' if focal > f_high else 'smaller'} than any it saw"
+        )
+    return warnings
+
+
 def read_segmask(path: Path, shape: tuple[int, int]) -> np.ndarray:
     """(H, W) bool object mask from a .npy file (non-zero = object) of the depth image's ``shape``."""
     mask = _read_image(path, "segmentation mask")
@@ -198,6 +226,7 @@ def plan_command(
         "planning_time_s": outcome.seconds,
         "grasp": None if outcome.grasp is None else grasp_record(outcome.grasp, K),
         "png": str(png),
+        "warnings": camera_warnings(depth, K, planner.camera),
     }
     chosen = outcome.grasp
     title = (

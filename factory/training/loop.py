@@ -33,7 +33,7 @@ from factory.locking import folder_lock
 from factory.provenance import code_version, package_versions
 from factory.reader import GraspDataset, TrainBatchSampler, iter_batches, make_train_loader
 from factory.seeding import derive_seed, rng_for
-from factory.spec import GripperSpec, PatchSpec, spec_differences
+from factory.spec import CameraSpec, GripperSpec, PatchSpec, spec_differences
 from factory.training import run_files as rf
 from factory.training.checkpoint import (
     load_optimizer,
@@ -153,6 +153,13 @@ def planning_geometry(ds: Dataset) -> dict[str, Any]:
             raise rf.RunError(f"{ds.uri}: the {name} section of its job config is not valid: {exc}") from None
     recorded = [name for name in ("patch", "gripper") if name in config]
     found["source"] = f"the dataset's job ({', '.join(recorded)})" if recorded else "the defaults: no job recorded them"
+    try:
+        camera = CameraSpec.model_validate(config.get("camera", {}))
+    except ValidationError as exc:
+        raise rf.RunError(f"{ds.uri}: the camera section of its job config is not valid: {exc}") from None
+    # What the network's images assume of the camera: grasp images are crops of fixed pixel size, so the scene's
+    # distance and the focal length set how large an object appears in them.
+    found["camera"] = {"radius_m": list(camera.radius_m), "focal_px": list(camera.focal_px)}
     return found
 
 
