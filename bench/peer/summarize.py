@@ -32,6 +32,7 @@ from workers.objects.mesh_prep import content_hash
 SEED = 20170712  # jobs/dexnet2.yaml, the run's seed
 PEER = "Dex-Net dff3940 (grasping, learning), meshpy 4e0fc8c, autolab_core 04a75b5; SDF from libigl on SDFGen's grid"
 SETTINGS = "dexnet2 preset and DN-rel cfg/api_defaults.yaml; our prepared meshes and stable poses; δ = 0.002"
+DEXNET_MESHES = {"bar_clamp.obj", "box.obj", "clown.obj", "spray.obj"}  # the rest of the real ones are pybullet's
 STEPS = (
     ("ours", "our sampler, metric (mesh contacts) and collision"),
     ("dn_grasps_our_metric_our_collision", "Dex-Net's grasps"),
@@ -73,7 +74,7 @@ def object_rows(run: Path) -> list[dict]:
         rows.append(
             {
                 "object_id": rec["object_id"],
-                "family": rec["family"],
+                "family": family(rec),
                 "content_hash": content_hash(z["vertices"], z["faces"]),
                 "extents_m": rec["extents_m"],
                 "grasps": {"ours": len(z["eps_ours"]), "peer": len(z["eps_peer"])},
@@ -85,6 +86,13 @@ def object_rows(run: Path) -> list[dict]:
             }
         )
     return rows
+
+
+def family(rec: dict) -> str:
+    """The procedural family, or where a real mesh came from (the run labelled every file mesh real-dexnet)."""
+    if not rec["family"].startswith("real"):
+        return rec["family"]
+    return "real-dexnet" if rec["object_id"] in DEXNET_MESHES else "real-pybullet"
 
 
 def fraction(c: tuple[int, int, int]) -> float | None:
@@ -127,12 +135,13 @@ def steps_table(rows: list[dict], steps_file: Path) -> str:
         "| object | family | DN | " + " | ".join(names) + " | last − DN |",
         "|---|---|---|" + "---|" * len(names) + "---|",
     ]
-    gaps, noise = [], []
+    gaps, noise, matched = [], [], []
     for r in rows:
         b = by_hash.get(r["content_hash"])
         dn = fraction(tuple(r["steps"]["peer"]))
         if b is None or dn is None:
             continue
+        matched.append(r)
         values = [b.get(f"{n}_positive") for n in names]
         gap = values[3] - dn
         gaps.append(gap)
@@ -141,7 +150,13 @@ def steps_table(rows: list[dict], steps_file: Path) -> str:
         out.append(f"| {r['object_id']} | {r['family']} | {100 * dn:.1f} | {cells} | {100 * gap:+.1f} |")
     if gaps:
         g, n = 100 * np.abs(gaps), 100 * np.abs(noise)
+        means = [np.mean([by_hash[r["content_hash"]][f"{n_}_positive"] for r in matched]) for n_ in names]
+        dn_mean = np.mean([fraction(tuple(r["steps"]["peer"])) for r in matched])
         out += [
+            "",
+            "| mean over these objects | DN | " + " | ".join(names) + " |",
+            "|---|---|" + "---|" * len(names),
+            f"| positive % | {100 * dn_mean:.1f} | " + " | ".join(f"{100 * m:.1f}" for m in means) + " |",
             "",
             f"{len(gaps)} objects: |last step − Dex-Net| median {np.median(g):.1f}, within 3 points for "
             f"{int((g <= 3).sum())}; |two seeds of the last step| median {np.median(n):.1f}, within 3 points for "
