@@ -330,7 +330,7 @@ def test_merge_and_import_build_through_the_one_builder_and_leave_nothing_on_fai
     export = export_gqcnn(tiny_dataset, tmp_path / "gq", progress=False)
     built: list[tuple[Path, DatasetRecord]] = []
 
-    def failing_finish(self, record, blocks, report=True):
+    def failing_finish(self, record, blocks, report=True, peer=None):
         assert (self.work / "data.zarr").is_dir() and (self.work / "manifests").is_dir()
         built.append((self.target, record))
         raise Injected
