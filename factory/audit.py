@@ -27,8 +27,8 @@ from factory.dataset import (
     Dataset,
     DatasetError,
     DatasetLocation,
+    partitions,
     split_checksum,
-    version_id,
 )
 from factory.dataset import job_format as job_format_of
 from factory.formats import MergeSource, NumericsRecord, ShardManifest
@@ -66,6 +66,11 @@ class AuditReport:
 
 def _schema(ds: Dataset, report: AuditReport) -> bool:
     report.add("schema")
+    if ds.format == "hdf5":
+        try:
+            ds.check_sources()
+        except DamagedData as exc:  # the missing files named; their rows read as zeros and fail the checksums
+            report.add("schema", str(exc))
     try:
         handles = ds._open()
     except Exception as exc:  # noqa: BLE001 - any failure to open is the finding
@@ -343,11 +348,14 @@ def _object_of(missing: str) -> str:
 
 def _version(ds: Dataset, report: AuditReport) -> None:
     report.add("version id")
-    config_hash = ds.record.config_hash
-    if not ds.record.shards or config_hash is None:
-        return
-    if version_id(config_hash, ds.record.shards, ds.record.splits) != ds.version:
-        report.add("version id", f"version id {ds.version} does not match the shards and splits it lists")
+    try:
+        expected = ds.expected_version()
+    except DatasetError as exc:  # a damaged checksums.json, reported by the checksum pass too
+        report.add("version id", f"cannot recompute: {exc}")
+        expected = None
+    if expected is not None and expected != ds.version:
+        report.add("version id", f"version id {ds.version} does not match the content it lists ({expected})")
+    # Imports too: their splits are recorded and used like a merge's.
     report.add("splits")
     for name, info in ds.record.splits.items():
         try:
@@ -357,23 +365,16 @@ def _version(ds: Dataset, report: AuditReport) -> None:
             continue
         if split_checksum(train, val, ds.record.format_version) != info.sha256:
             report.add("splits", f"split {name!r} does not match its checksum")
-        if not _partitions(train, val, ds.num_datapoints):
+        if not partitions(train, val, ds.num_datapoints):
             report.add("splits", f"split {name!r} does not partition the {ds.num_datapoints} datapoints")
 
 
-def _partitions(train: np.ndarray, val: np.ndarray, n: int) -> bool:
-    """Whether index arrays ``train`` and ``val`` hold every datapoint 0 … n − 1 exactly once between them (a count,
-    not a sort: there are millions)."""
-    both = np.concatenate([train, val]).astype(np.int64, copy=False)
-    if len(both) != n or (n and (both.min() < 0 or both.max() >= n)):
-        return False
-    return bool((np.bincount(both, minlength=n) == 1).all())
-
-
 def _stats(ds: Dataset, report: AuditReport) -> None:
-    from factory.statistics import compute_stats
+    from factory.statistics import COLLISION_FIELD, EPSILON_FIELD, compute_stats
 
     report.add("statistics")
+    if not {EPSILON_FIELD, COLLISION_FIELD} <= set(ds.fields):
+        return  # no labels (an import of images alone): no statistics are written, so none can be wrong
     try:
         stored = ds.stats()
     except DatasetError as exc:
@@ -468,7 +469,7 @@ def _block_count(ds: Dataset) -> int:
 
 def audit_dataset(root: DatasetLocation, reproduce: int = 0, seed: int = 0, progress: bool = False) -> AuditReport:
     """Run every check on a dataset folder (see the module docstring); ``progress`` shows a bar on stderr."""
-    ds = Dataset(root)
+    ds = Dataset(root, verify=False)  # every finding is reported, none refused
     report = AuditReport(ds.uri)
     columns = (TextColumn("audit {task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
     try:

@@ -45,6 +45,8 @@ from factory.formats import (
     ChecksumsRecord,
     DamagedRecord,
     DatasetRecord,
+    ImportSource,
+    MergeSource,
     ShardManifest,
     ShardRow,
     SplitInfo,
@@ -57,8 +59,10 @@ from factory.layout import CHECKSUMS_FILE, DATASET_FILE, HDF5_DATA, MANIFEST_DIR
 from factory.shard_layout import RELABELLED, ShardedField, shard_folder
 from factory.shards import read_local_array
 from factory.storage import OutputStore, write_file_atomic
+from factory.verified_blocks import VerifiedField
 
 SPLIT_NAMES = ("image_wise", "stable_pose_wise", "object_wise")
+DEXNET2_THRESHOLD = 0.002  # δ of Dex-Net 2.0 (GQ metric_thresh): a dataset's when its config does not say
 FORMAT_VERSION = DATASET_FORMAT  # what merge and import write (a merge of a format-1 job: 1)
 R = TypeVar("R", ChecksumsRecord, StatsRecord, ShardManifest)
 
@@ -121,6 +125,15 @@ def version_id(config_hash: str, shards: Sequence[ShardRow], splits: Mapping[str
 
 DatasetLocation = str | Path | OutputStore
 """Where a dataset is: a local folder (``str`` or ``Path``), an fsspec URL (``s3://bucket/ds``) or a store of one."""
+
+
+def partitions(train: np.ndarray, val: np.ndarray, n: int) -> bool:
+    """Whether index arrays ``train`` and ``val`` hold every datapoint 0 … n − 1 exactly once between them (a count,
+    not a sort: there are millions)."""
+    both = np.concatenate([train, val]).astype(np.int64, copy=False)
+    if len(both) != n or (n and (both.min() < 0 or both.max() >= n)):
+        return False
+    return bool((np.bincount(both, minlength=n) == 1).all())
 
 
 def is_url(location: DatasetLocation) -> bool:
@@ -189,10 +202,21 @@ class Dataset:
         must see the stored bytes). Ignored for a local dataset.
     record : DatasetRecord | None
         The dataset.json to use instead of reading it: only for the builder, which writes it last.
+    verify : bool
+        Check what the dataset says of itself before anything uses it (the default, for every reader): at open,
+        that a merged dataset's config hashes to the config its shards were made under and that the version id is
+        the hash of its content (:meth:`verify_record`); on use, every split file against its digest
+        (:meth:`split`) and every block of the concatenated layout against checksums.json as it is decoded
+        (:class:`factory.verified_blocks.VerifiedField`; the shard layout checks each shard's arrays). A mismatch
+        raises :class:`DamagedData` naming both sides. False only for audit, which reports every finding instead.
     """
 
     def __init__(
-        self, root: DatasetLocation, cache_dir: str | Path | None = None, record: DatasetRecord | None = None
+        self,
+        root: DatasetLocation,
+        cache_dir: str | Path | None = None,
+        record: DatasetRecord | None = None,
+        verify: bool = True,
     ) -> None:
         self.store = dataset_store(root)
         self.uri = location_text(root)
@@ -206,7 +230,10 @@ class Dataset:
                     f"{self.uri}: no {DATASET_FILE} (not a dataset, or its merge did not finish)"
                 ) from None
             record = parse(DatasetRecord, raw, self.url(DATASET_FILE), DamagedDataset)
+        else:
+            verify = False  # the builder's own record, of arrays it has just written and checked
         self.record: DatasetRecord = record
+        self.verify = verify
         # The validated document, for code that reads it by key (the reader, training, the CLI).
         self.meta: dict[str, Any] = dump(self.record)
         self.format: str = self.record.storage.format
@@ -218,6 +245,62 @@ class Dataset:
         self.digest = block_digest(self.record.format_version)
         self._handles: dict[str, Any] | None = None
         self._h5: h5py.File | None = None
+        if verify:
+            self.verify_record()
+
+    def verify_record(self) -> None:
+        """Refuse (:class:`DamagedData`) a dataset.json that contradicts itself where that is cheap to see: a merged
+        dataset whose config does not hash to the config its shards were made under (an edited δ would otherwise
+        relabel every datapoint under the same version), or whose version id is not the hash of its config, shards
+        and splits; an import whose version id is not the hash of its fields, blocks and splits; an HDF5 dataset
+        whose virtual datasets read shard files that are not there (HDF5 would read their rows as zeros)."""
+        record = self.record
+        where = self.url(DATASET_FILE)
+        if isinstance(record.source, MergeSource) and record.config is not None:
+            from factory.spec import SpecError, parse_spec
+
+            try:
+                actual = parse_spec(record.config, f"{where} config").config_hash(job_format(record.format_version))
+            except SpecError as exc:
+                raise DamagedData(
+                    "config hash", f"{where}: its config is not a valid job spec ({exc.problems[0]})"
+                ) from None
+            if actual != record.source.config_hash:
+                raise DamagedData(
+                    "config hash",
+                    f"{where}: its config hashes to {actual[:16]}…, but its shards were made under config "
+                    f"{record.source.config_hash[:16]}…: the config was edited after the merge (factory audit "
+                    "lists the rest)",
+                )
+        if self.format == "hdf5":
+            self.check_sources()
+        expected = self.expected_version()
+        if expected is not None and expected != record.version_id:
+            raise DamagedData(
+                "version id",
+                f"{where}: version id {record.version_id}, but its content hashes to {expected}: dataset.json was "
+                "edited after it was written (factory audit lists the rest)",
+            )
+
+    def expected_version(self) -> str | None:
+        """The version id dataset.json's content gives (:func:`version_id` of a merge; an import's hash of its
+        fields, block digests and split digests); None where it cannot be recomputed from the records (no shards
+        or no config hash, or an import without checksums.json)."""
+        record = self.record
+        if isinstance(record.source, ImportSource):
+            checksums = self.checksums()
+            if checksums is None:
+                return None
+            half = len(next(iter(record.splits.values())).sha256) // 2 if record.splits else 0
+            content = {
+                "fields": {k: dump(v) for k, v in record.fields.items()},
+                "blocks": dict(checksums.blocks),
+                "splits": {n: [i.sha256[:half], i.sha256[half:]] for n, i in sorted(record.splits.items())},
+            }
+            return sha256_hex(canonical_json(content))[:16]
+        if not record.shards or record.config_hash is None:
+            return None
+        return version_id(record.config_hash, record.shards, record.splits)
 
     @property
     def root(self) -> Path:
@@ -234,6 +317,13 @@ class Dataset:
     @property
     def version(self) -> str:
         return self.record.version_id
+
+    @property
+    def label_threshold(self) -> float:
+        """δ of the dataset's job config (``quality.label_threshold``), checked at open against the config hash
+        (:meth:`verify_record`); :data:`DEXNET2_THRESHOLD` when there is no config (an import) or it has no δ."""
+        quality = (self.record.config or {}).get("quality") or {}
+        return float(quality.get("label_threshold", DEXNET2_THRESHOLD))
 
     def url(self, rel: str) -> str:
         """Where ``rel`` (a path inside the dataset) is, as messages name it."""
@@ -292,7 +382,56 @@ class Dataset:
             else:
                 self._h5 = h5py.File(self.root / HDF5_DATA, "r")
                 self._handles = {k: v for k, v in self._h5.items() if isinstance(v, h5py.Dataset)}
+            if self.verify:
+                self._handles.update(self._verified(self._handles))
         return self._handles
+
+    def check_sources(self) -> None:
+        """Refuse an HDF5 dataset whose virtual datasets point to files that are not there (HDF5 would read their
+        rows as zeros), naming them."""
+        gone: set[str] = set()
+        try:
+            with h5py.File(self.root / HDF5_DATA, "r") as h5:
+                for d in h5.values():
+                    if isinstance(d, h5py.Dataset) and d.is_virtual:
+                        for source in d.virtual_sources():
+                            path = source.file_name
+                            if not os.path.isfile(path if os.path.isabs(path) else self.root / path):
+                                gone.add(path)
+        except OSError as exc:
+            raise DamagedData("schema", f"{self.url(HDF5_DATA)}: not a readable HDF5 file ({exc})") from None
+        if gone:
+            listed = ", ".join(sorted(gone)[:5]) + (f" and {len(gone) - 5} more" if len(gone) > 5 else "")
+            raise DamagedData(
+                "checksums",
+                f"{self.url(HDF5_DATA)}: {len(gone)} shard file(s) its virtual datasets read are missing (relative "
+                f"to {self.uri}): {listed}. The job output moved or lost shards; move it back, or merge again",
+            )
+
+    def _verified(self, handles: dict[str, Any]) -> dict[str, VerifiedField]:
+        """The one-array fields (every field in the concatenated layout, the relabelled counters in the shard
+        layout) wrapped to check each block they decode against checksums.json; refused when it cannot say."""
+        names = [n for n in self.fields if n in handles and not isinstance(handles[n], ShardedField)]
+        if not names:
+            return {}
+        where = self.url(CHECKSUMS_FILE)
+        recorded = self.checksums()
+        if recorded is None:
+            raise DamagedData("checksums", f"{where}: missing, so no block of {self.uri} can be checked as it is read")
+        if recorded.format_version != self.record.format_version or recorded.block_rows != self.chunk:
+            raise DamagedData(
+                "checksums",
+                f"{where}: format {recorded.format_version} in blocks of {recorded.block_rows} rows, but "
+                f"{DATASET_FILE} says format {self.record.format_version} in chunks of {self.chunk}",
+            )
+        out = {}
+        for name in names:
+            if name not in recorded.blocks:
+                raise DamagedData("checksums", f"{where}: no block digests of field {name!r}")
+            out[name] = VerifiedField(
+                name, handles[name], recorded.blocks[name], self.chunk, self.digest, DamagedData, self.uri
+            )
+        return out
 
     def _shard_array(self, shard_id: str, field: str) -> np.ndarray:
         """A shard's stored array of ``field`` in the shard layout, decoded (unverified: :class:`ShardedField`
@@ -333,14 +472,45 @@ class Dataset:
         return [n for n in self.store.list_dir(SPLITS_DIR) if self.store.is_dir(f"{SPLITS_DIR}/{n}")]
 
     def split(self, name: str) -> tuple[np.ndarray, np.ndarray]:
-        """(train, val) sorted int64 datapoint indices of a stored split."""
+        """(train, val) sorted int64 datapoint indices of a stored split. With :attr:`verify`, refused
+        (:class:`DamagedData`, check "splits") unless the files match the digest dataset.json records for the
+        split and partition the datapoints: swapped or edited files would train and score on other rows under the
+        same version id."""
         folder = f"{SPLITS_DIR}/{name}"
         if not self.store.is_dir(folder):
             raise DatasetError(f"{self.uri}: no split {name!r} (splits: {', '.join(self.split_names()) or 'none'})")
-        return tuple(
+        train, val = (
             np.load(io.BytesIO(self.store.read_bytes(f"{folder}/{p}_indices.npy")), allow_pickle=False)
             for p in ("train", "val")
         )
+        if self.verify:
+            self._check_split(name, train, val)
+        return train, val
+
+    def _check_split(self, name: str, train: np.ndarray, val: np.ndarray) -> None:
+        where = self.url(f"{SPLITS_DIR}/{name}")
+        info = self.record.splits.get(name)
+        if info is None:
+            recorded = ", ".join(sorted(self.record.splits)) or "none"
+            raise DamagedData("splits", f"{where}: not a split {DATASET_FILE} records (it records: {recorded})")
+        for part, idx in (("train", train), ("val", val)):
+            if idx.dtype != np.int64 or idx.ndim != 1 or (len(idx) > 1 and (np.diff(idx) <= 0).any()):
+                raise DamagedData("splits", f"{where}/{part}_indices.npy: not sorted distinct int64 indices")
+        actual = split_checksum(train, val, self.record.format_version)
+        if actual != info.sha256:
+            swapped = split_checksum(val, train, self.record.format_version) == info.sha256
+            raise DamagedData(
+                "splits",
+                f"{where}: "
+                + (
+                    "train_indices.npy and val_indices.npy are swapped"
+                    if swapped
+                    else f"the index files digest to {actual[:16]}…, {DATASET_FILE} records {info.sha256[:16]}…"
+                )
+                + f" ({len(train)} train, {len(val)} val rows; recorded {info.train} and {info.val})",
+            )
+        if not partitions(train, val, self.num_datapoints):
+            raise DamagedData("splits", f"{where}: does not partition the {self.num_datapoints} datapoints")
 
     def close(self) -> None:
         if self._h5 is not None:

@@ -1,4 +1,9 @@
-"""`factory diff A B`: how two datasets differ in config, code and packages, objects, counts and labels."""
+"""`factory diff A B`: how two datasets differ in content, config, code and packages, objects, counts and labels.
+
+Content is compared by digest, never by summary: each field shard by shard (the digests of dataset.json's shard
+rows, which every read is checked against) and each split by its recorded digest. Label statistics come from
+stats.json and only describe; two datasets with the same statistics may hold different data.
+"""
 
 from __future__ import annotations
 
@@ -35,10 +40,34 @@ def summarize(ds: Dataset) -> dict[str, Any]:
     }
 
 
+def content_differences(a: Dataset, b: Dataset) -> list[str]:
+    """How the stored data of ``a`` and ``b`` differ, by digest: fields only one has, fields whose arrays differ in
+    the shards both hold (same shard id), shards only one holds, and splits whose recorded digests differ."""
+    out = [f"field {f} only in {'A' if f in a.fields else 'B'}" for f in sorted(set(a.fields) ^ set(b.fields))]
+    rows_a = {s.shard_id: s.arrays for s in a.record.shards}
+    rows_b = {s.shard_id: s.arrays for s in b.record.shards}
+    common = [sid for sid in rows_a if sid in rows_b]
+    for field in sorted(set(a.fields) & set(b.fields)):
+        differ = [sid for sid in common if rows_a[sid].get(field) != rows_b[sid].get(field)]
+        if differ:
+            out.append(f"{field}: differs in {len(differ)} of the {len(common)} shards both hold, e.g. {differ[0]}")
+    for side, mine, other in (("A", rows_a, rows_b), ("B", rows_b, rows_a)):
+        only = [sid for sid in mine if sid not in other]
+        if only:
+            out.append(f"{len(only)} shard(s) only in {side}, e.g. {only[0]}")
+    for name in sorted(set(a.record.splits) | set(b.record.splits)):
+        sa, sb = a.record.splits.get(name), b.record.splits.get(name)
+        if sa is None or sb is None:
+            out.append(f"split {name} only in {'A' if sb is None else 'B'}")
+        elif sa.sha256 != sb.sha256:
+            out.append(f"split {name}: other rows ({sa.train}/{sa.val} → {sb.train}/{sb.val} train/val)")
+    return out
+
+
 def diff_datasets(a: Dataset, b: Dataset) -> dict[str, list[str]]:
     """Differences by section; an empty list means the section is the same."""
     sa, sb = summarize(a), summarize(b)
-    out: dict[str, list[str]] = {}
+    out: dict[str, list[str]] = {"content": content_differences(a, b)}
     if bool(sa["config"]) != bool(sb["config"]):
         out["config"] = [f"only {'A' if sa['config'] else 'B'} records a job config (the other was imported)"]
     else:

@@ -42,7 +42,6 @@ from factory.dataset import Dataset, DatasetError, DatasetLocation, default_cach
 from factory.training.spec import MIX_CHUNKS
 
 DEFAULT_FIELDS = ("depth_ims_tf_table", "hand_poses", "robust_ferrari_canny")
-DEFAULT_THRESHOLD = 0.002  # δ of Dex-Net 2.0 (GQ metric_thresh), used when the dataset carries no config
 PARTS = ("train", "val")
 
 # A batch transform: (batch of numpy arrays as GraspDataset.batch gives them, key) -> batch. The key,
@@ -66,14 +65,6 @@ Items = Sequence[int] | np.ndarray
 def _is_requests(i: object) -> TypeIs[Sequence[BatchRequest]]:
     """Whether a ``GraspDataset`` index is a list of :class:`BatchRequest` (what ``TrainBatchSampler`` yields)."""
     return isinstance(i, (list, tuple)) and bool(i) and isinstance(i[0], BatchRequest)
-
-
-def _label_threshold(meta: dict[str, Any]) -> float:
-    """The dataset config's quality.label_threshold, or δ = 0.002 when the config (or the key) is absent."""
-    config = meta.get("config")
-    quality = config.get("quality") if isinstance(config, dict) else None
-    value = quality.get("label_threshold") if isinstance(quality, dict) else None
-    return DEFAULT_THRESHOLD if value is None else float(value)
 
 
 class GraspDataset(torch.utils.data.Dataset):
@@ -131,7 +122,7 @@ class GraspDataset(torch.utils.data.Dataset):
         self.chunk = self._ds.chunk
         self.cache_chunks = int(cache_chunks)
         self.transform = transform
-        self.threshold = _label_threshold(self._ds.meta) if threshold is None else float(threshold)
+        self.threshold = self._ds.label_threshold if threshold is None else float(threshold)
         train, val = self._ds.split(split)
         self.indices: np.ndarray = np.asarray(train if part == "train" else val, dtype=np.int64)
         if len(self.indices) and (self.indices[0] < 0 or self.indices[-1] >= self._ds.num_datapoints):

@@ -29,12 +29,11 @@ from typing import Any
 
 import numpy as np
 
-from factory.dataset import Dataset, DatasetError
+from factory.dataset import DEXNET2_THRESHOLD, Dataset, DatasetError
 from factory.formats import RepairRecord, ShardRow, dump
 from workers.objects.repairs import repair_kind
 
 DEXNET2_POSITIVE_FRACTION = 0.212  # Dex-Net 2.0 at δ = 0.002 (RSS §IV-B2; dexnet2-facts.md §7)
-DEXNET2_THRESHOLD = 0.002
 DEFAULT_BAND = (0.10, 0.35)
 
 HIST_LOW_DECADE, HIST_HIGH_DECADE, HIST_BINS_PER_DECADE = -6, 0, 4
@@ -52,12 +51,6 @@ def histogram_edges() -> np.ndarray:
 
 def fraction(part: int, whole: int) -> float | None:
     return part / whole if whole else None
-
-
-def dataset_threshold(ds: Dataset) -> float:
-    """δ of the dataset's job config (``quality.label_threshold``; the spec default 0.002 when absent)."""
-    quality = (ds.record.config or {}).get("quality") or {}
-    return float(quality.get("label_threshold", DEXNET2_THRESHOLD))
 
 
 def shard_rows(ds: Dataset) -> tuple[ShardRow, ...]:
@@ -119,7 +112,7 @@ def compute_stats(ds: Dataset, threshold: float | None = None) -> dict[str, Any]
 
 def compute_with_blocks(ds: Dataset, threshold: float | None) -> tuple[dict[str, Any], np.ndarray]:
     """(statistics, positives per block of ``ds.chunk`` rows), in one pass over the label fields."""
-    threshold = dataset_threshold(ds) if threshold is None else float(threshold)
+    threshold = ds.label_threshold if threshold is None else float(threshold)
     shards = shard_rows(ds)
     starts = np.array([s.start for s in shards], dtype=np.int64)
     n_shards = len(shards)

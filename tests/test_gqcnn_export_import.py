@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import zarr
 from click.testing import CliRunner
 
 from factory.cli import cli
@@ -375,9 +376,41 @@ def _not_a_zip(src: Path) -> str:
     return "depth_ims_tf_table_00002.npz"
 
 
+def _interleaved_objects(src: Path) -> str:
+    labels = np.load(src / "object_labels_00001.npz")["arr_0"]
+    labels[10] = 0  # object 0 again, amid another object's rows
+    np.savez_compressed(src / "object_labels_00001.npz", labels)
+    return "object_labels_00001.npz: object_labels of row 10 of the file is 0, after"
+
+
+def _negative_objects(src: Path) -> str:
+    for i in range(3):
+        labels = np.load(src / f"object_labels_{i:05d}.npz")["arr_0"].astype(np.int32)
+        np.savez_compressed(src / f"object_labels_{i:05d}.npz", labels - (i == 0))
+    return "object_labels_00000.npz: object_labels of row 0 of the file is -1; labels are non-negative"
+
+
+def _huge_pose_labels(src: Path) -> str:
+    labels = np.load(src / "pose_labels_00002.npz")["arr_0"]
+    labels[-5:] = 10**9
+    np.savez_compressed(src / "pose_labels_00002.npz", labels)
+    return "pose_labels_00002.npz: pose_labels of row 45 of the file is 1000000000: the labels span"
+
+
+def _linked_outside(src: Path) -> str:
+    outside = src.parent / "elsewhere.npz"
+    (src / "hand_poses_00001.npz").rename(outside)
+    (src / "hand_poses_00001.npz").symlink_to(outside)
+    return "hand_poses_00001.npz resolves to .*outside the source folder"
+
+
 @pytest.mark.parametrize(
     "damage",
     [
+        _interleaved_objects,
+        _negative_objects,
+        _huge_pose_labels,
+        _linked_outside,
         _rows_mismatch,
         _dtype_mismatch,
         _shape_mismatch,
@@ -394,6 +427,29 @@ def test_inconsistent_layout_is_refused_naming_the_file(tmp_path: Path, damage) 
     with pytest.raises(GqcnnFormatError, match=name):
         import_gqcnn(src, tmp_path / "ds", progress=False)
     assert not list(tmp_path.glob("*ds*")), "a refused import leaves nothing behind"
+
+
+def test_an_import_of_images_without_labels_audits_ok_and_training_names_the_field(tmp_path: Path) -> None:
+    """A config.json that leaves out robust_ferrari_canny: the import holds no labels, so no statistics are
+    written, audit does not blame their absence, and training refuses naming the field."""
+    from factory.audit import audit_dataset
+    from factory.reader import GraspDataset
+
+    arrays = released_arrays(120)
+    del arrays["robust_ferrari_canny"], arrays["binary_ims_tf"]
+    ds = import_gqcnn(write_layout(tmp_path / "src", arrays, 50, legacy=False), tmp_path / "ds", progress=False)
+    assert not (tmp_path / "ds" / "stats.json").exists()
+    assert audit_dataset(ds).ok, audit_dataset(ds).render()
+    with pytest.raises(DatasetError, match="no field 'robust_ferrari_canny'"):
+        GraspDataset(ds)
+
+
+def test_an_import_without_images_writes_a_report_without_a_gallery(tmp_path: Path) -> None:
+    arrays = released_arrays(120)
+    del arrays["depth_ims_tf_table"]
+    ds = import_gqcnn(write_layout(tmp_path / "src", arrays, 50), tmp_path / "ds", progress=False)
+    assert (ds / "stats.json").is_file() and not (ds / "gallery.png").exists()
+    assert "No gallery: the dataset has no `depth_ims_tf_table` field." in (ds / "README.md").read_text()
 
 
 def test_config_mismatch_and_non_layouts_are_refused(tmp_path: Path) -> None:
@@ -431,9 +487,8 @@ def test_export_refuses_damaged_data(legacy_dataset, tmp_path: Path) -> None:
     _, ds_dir, _ = legacy_dataset
     copy = tmp_path / "copy"
     shutil.copytree(ds_dir, copy)
-    sums = json.loads((copy / "checksums.json").read_text())
-    sums["blocks"]["hand_poses"][2] = "0" * 64
-    (copy / "checksums.json").write_text(json.dumps(sums))
+    poses = zarr.open_group(str(copy / "data.zarr"), mode="r+", use_consolidated=False)["hand_poses"]
+    poses[1200] = np.asarray(poses[1200]) + np.float32(0.001)  # rows edited in place: a block of them no longer matches
     with pytest.raises(DatasetError, match="hand_poses.*rows 1000–1500"):
         export_gqcnn(copy, tmp_path / "out", progress=False)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["copy"]

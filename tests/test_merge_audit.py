@@ -7,6 +7,7 @@ import re
 import shutil
 from pathlib import Path
 
+import h5py
 import numpy as np
 import pytest
 import zarr
@@ -15,8 +16,9 @@ from click.testing import CliRunner
 from factory import numerics
 from factory.audit import audit_dataset, describe_numerics
 from factory.cli import cli
-from factory.dataset import open_dataset
+from factory.dataset import Dataset, DatasetError, open_dataset
 from factory.diff import diff_datasets
+from factory.errors import EXIT_BAD_INPUT
 from factory.formats import NumericsRecord
 from factory.merge import MergeError, merge_job
 from factory.shards import read_shard
@@ -90,6 +92,25 @@ def test_same_data_same_version_in_either_format(ray_session, tiny_job, tiny_dat
     b.close()
     c = open_dataset(moved / "h5ds")
     assert c.read("depth_ims_tf_table").tobytes() == a.read("depth_ims_tf_table").tobytes()
+    c.close()
+    # The dataset folder copied without its job: HDF5 would read every row as zeros. Refused at open, naming the
+    # shard files; audit names them too.
+    alone = _copy(moved / "h5ds", tmp_path / "alone")
+    shard_files = sorted(f"{s.shard_id}.h5" for s in c.record.shards if s.count)  # what the virtual datasets read
+    with pytest.raises(DatasetError, match=rf"{len(shard_files)} shard file\(s\).*missing.*{shard_files[0]}"):
+        open_dataset(alone)
+    for command in (["stats", str(alone)], ["diff", str(alone), str(moved / "h5ds")]):
+        result = CliRunner().invoke(cli, command)
+        assert result.exit_code == EXIT_BAD_INPUT and shard_files[0] in result.output, command
+    report = audit_dataset(alone)
+    assert any(shard_files[0] in p for p in report.checks["schema"]), report.render()
+    # A job shard edited in place with h5py: the rows it serves no longer match their block digests.
+    with h5py.File(moved / "h5job" / "shards" / shard_files[0], "r+") as f:
+        f["robust_ferrari_canny"][0] += np.float32(0.01)
+    with open_dataset(moved / "h5ds") as edited, pytest.raises(DatasetError, match="robust_ferrari_canny.*digest"):
+        edited.read("robust_ferrari_canny")
+    result = CliRunner().invoke(cli, ["stats", str(moved / "h5ds")])
+    assert result.exit_code == EXIT_BAD_INPUT and "robust_ferrari_canny" in result.output
 
 
 def test_merge_refuses_missing_shards_unless_partial(tiny_job, tmp_path) -> None:
@@ -139,7 +160,7 @@ def test_only_reproduce_catches_altered_data_with_consistent_records(tiny_datase
             image = np.asarray(images[s.start])
             image[0, 0, 0] += np.float32(0.001)  # 1 mm: a plausible depth, not a corrupt one
             images[s.start] = image
-    with open_dataset(ds_dir) as ds:
+    with Dataset(ds_dir, verify=False) as ds:  # the records are forged to match below
         rows = []
         for s in shards:  # (an empty shard's digest comes out as it was)
             digest = array_digest(ds.read(field, s.start, s.start + s.count))
@@ -322,7 +343,8 @@ def test_merge_names_a_damaged_shard_as_corrupt_data(tiny_job, tmp_path) -> None
 def test_the_audits_key_and_split_checks_agree_with_their_definitions() -> None:
     """The packed-key distinct count against numpy's row-wise unique, for ranges that pack (or not) into 63 bits;
     the partition check against a split that repeats, drops or strays outside the datapoints."""
-    from factory.audit import _distinct_rows, _partitions
+    from factory.audit import _distinct_rows
+    from factory.dataset import partitions
 
     rng = np.random.default_rng(0)
     for high in (3, 50, 2**20, 2**40):  # 2**40 × 4 columns does not pack: the row-wise path
@@ -331,7 +353,7 @@ def test_the_audits_key_and_split_checks_agree_with_their_definitions() -> None:
             want = len(np.unique(np.stack(cols, axis=1), axis=0)) if n else 0
             assert _distinct_rows(cols) == want, (high, n)
     perm = rng.permutation(100)
-    assert _partitions(np.sort(perm[:70]), np.sort(perm[70:]), 100)
-    assert not _partitions(perm[:70], perm[69:], 100)  # one index twice
-    assert not _partitions(perm[:70], np.r_[perm[71:], perm[0]], 100)  # one missing, one repeated
-    assert not _partitions(perm[:70], np.r_[perm[70:99], 100], 100)  # one outside 0 … n − 1
+    assert partitions(np.sort(perm[:70]), np.sort(perm[70:]), 100)
+    assert not partitions(perm[:70], perm[69:], 100)  # one index twice
+    assert not partitions(perm[:70], np.r_[perm[71:], perm[0]], 100)  # one missing, one repeated
+    assert not partitions(perm[:70], np.r_[perm[70:99], 100], 100)  # one outside 0 … n − 1

@@ -450,3 +450,16 @@ def test_autolab_intrinsics_and_gqcnn_depth_files_are_read_as_they_are(tmp_path)
     assert K.tolist() == [[525.0, 0.0, 319.5], [0.0, 525.0, 239.5], [0.0, 0.0, 1.0]]
     with pytest.raises(PlanInputError, match="intrinsics are of a 640×480 image, the depth image is 320×240"):
         read_intrinsics(tmp_path / "primesense.intr", (240, 320))
+
+
+def test_a_depth_file_whose_header_claims_a_huge_array_is_refused_before_it_is_read(tmp_path):
+    """A .npy header claiming (100000, 100000) float32 (37 GiB) over a few bytes of data: refused from the header,
+    naming the file and the declared size, with nothing allocated."""
+    from factory.planning.plan import PlanInputError, read_depth
+
+    path = tmp_path / "huge.npy"
+    with open(path, "wb") as f:
+        np.lib.format.write_array_header_1_0(f, {"descr": "<f4", "fortran_order": False, "shape": (100_000, 100_000)})
+        f.write(b"\0" * 64)
+    with pytest.raises(PlanInputError, match=r"huge.npy.*header declares float32 \(100000, 100000\), 38,147 MiB"):
+        read_depth(path)

@@ -8,11 +8,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from conftest import store_arrays
+from conftest import seal_dataset, store_arrays
 from torch.utils.data import DataLoader, default_collate
 
-from factory.dataset import SPLIT_NAMES, Dataset, DatasetError, save_split, write_json
-from factory.layout import DATASET_FILE, ZARR_DATA
+from factory.dataset import SPLIT_NAMES, Dataset, DatasetError, save_split
+from factory.layout import ZARR_DATA
 from factory.reader import (
     ChunkBatchSampler,
     ChunkShuffleSampler,
@@ -51,7 +51,7 @@ def write_synthetic(root: Path, n: int = N, chunk: int = CHUNK, threshold: float
     }
     if threshold is not None:
         meta["config"] = {"quality": {"label_threshold": threshold}}
-    write_json(root / DATASET_FILE, meta)
+    seal_dataset(root, meta)
     return arrays
 
 

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 import zarr
 from click.testing import CliRunner
+from conftest import seal_dataset
 from PIL import Image
 
 from factory.cli import cli
@@ -37,7 +38,6 @@ N = 28
 POSITIVES = 11  # ε > 0.002: A 3e-3 1e-2 5e-2 2.1e-3 2e-1 (2e-3 is not > δ), B 4e-3, C 4 × 3e-3 and 1.5
 COLLISION_FREE = 20
 CHUNK = 5  # does not divide N nor align with shards: blocks straddle shard boundaries
-VERSION = "feedc0ffee123456"
 
 
 def make_dataset(
@@ -80,7 +80,7 @@ def make_dataset(
         start += len(e)
     meta = {
         "format_version": 1,
-        "version_id": VERSION,
+        "version_id": "(set by seal_dataset)",
         "name": "synthetic",
         "source": {
             "job": "synthetic",
@@ -100,7 +100,7 @@ def make_dataset(
         "merged_with": {"code_version": {"package": "0.1.0", "git_commit": "c" * 40, "git_dirty": False}},
         **meta_extra,
     }
-    (root / "dataset.json").write_text(json.dumps(meta))
+    meta = seal_dataset(root, meta)
     (root / "manifests").mkdir()
     first = shards[0]
     manifest = ShardManifest(
@@ -108,7 +108,7 @@ def make_dataset(
         path="shards/s0.zarr",
         format="zarr",
         job="synthetic",
-        config_hash="ab" * 32,
+        config_hash=meta["source"]["config_hash"],
         config=meta["config"],
         code_version={"package": "0.1.0", "git_commit": "d" * 40},
         packages={"numpy": "9.9.9"},
@@ -271,7 +271,8 @@ def test_write_report_writes_every_file_and_leaves_dataset_json_alone(tmp_path) 
         # 11 positives (2 rows of 8) and 17 negatives (3 rows) of 96 px tiles
         assert im.height >= 5 * 96
     card = (root / "README.md").read_text()
-    for text in (VERSION, "39.3%", "21.2%", "0123456789abcdef", "o7", "shard abc", "plots/robust_epsilon_hist.png"):
+    version = json.loads(before)["version_id"]
+    for text in (version, "39.3%", "21.2%", "0123456789abcdef", "o7", "shard abc", "plots/robust_epsilon_hist.png"):
         assert text in card, text
     assert "| bottle | 1 | 2 | 16 | 6 | 37.5% |" in card
     assert "| numpy | 9.9.9 |" in card and "object_wise" in card

@@ -152,7 +152,6 @@ def audit(dataset: str, reproduce: int, seed: int, no_progress: bool, as_json: b
     """Verify a dataset: schema, counts, continuity, duplicates, checksums, manifests, statistics."""
     from factory.audit import audit_dataset
 
-    open_dataset_checked(dataset).close()
     result = audit_dataset(dataset, reproduce=reproduce, seed=seed, progress=not no_progress)
     summary = {"dataset": result.dataset, "ok": result.ok, "checks": result.checks}
     report(result.render().splitlines(), summary, as_json)
@@ -164,7 +163,7 @@ def audit(dataset: str, reproduce: int, seed: int, no_progress: bool, as_json: b
 @click.argument("b")
 @click.option("--json", "as_json", is_flag=True, help="Print the differences as JSON.")
 def diff(a: str, b: str, as_json: bool) -> None:
-    """Differences of config, code and package versions, objects, counts and label statistics."""
+    """Differences of content (by digest), config, code and package versions, objects, counts and label statistics."""
     from factory.diff import diff_datasets, render
 
     da, db = open_dataset_checked(a), open_dataset_checked(b)

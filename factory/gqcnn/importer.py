@@ -75,6 +75,7 @@ from factory.gqcnn.layout import (
 )
 from factory.hashing import canonical_json, sha256_hex
 from factory.layout import SPLITS_DIR, ZARR_DATA
+from factory.npy_files import read_npy_header
 from factory.storage import OutputStore
 
 
@@ -106,7 +107,7 @@ def _scan(src: Path) -> _Layout:
         tensors = src / TENSORS_DIR
         if not tensors.is_dir():
             raise GqcnnFormatError(f"{src}: has {CONFIG_FILE} but no {TENSORS_DIR}/ folder")
-        found = _tensor_files(tensors)
+        found = _tensor_files(tensors, src)
         for name in config["fields"]:
             check_field_name(name, config_path)
         declared = {name: config_shape(name, spec, config_path) for name, spec in config["fields"].items()}
@@ -114,7 +115,7 @@ def _scan(src: Path) -> _Layout:
             if name not in found:
                 raise GqcnnFormatError(f"{config_path}: declares field {name!r}, but {tensors} has no {name}_*.npz")
         return _Layout(src, "tensor", _ordered(tensors, {k: found[k] for k in declared}), declared, per_file)
-    found = _tensor_files(src)
+    found = _tensor_files(src, src)
     for name, files in found.items():
         check_field_name(name, next(iter(files.values()))[1])
     if not found:
@@ -124,11 +125,15 @@ def _scan(src: Path) -> _Layout:
     return _Layout(src, "legacy", _ordered(src, found), {}, None)
 
 
-def _tensor_files(folder: Path) -> dict[str, dict[int, tuple[str, Path]]]:
-    """field → {file index: (digits, path)} of the ``<field>_<digits>.npz`` files in ``folder``."""
+def _tensor_files(folder: Path, root: Path) -> dict[str, dict[int, tuple[str, Path]]]:
+    """field → {file index: (digits, path)} of the ``<field>_<digits>.npz`` files in ``folder``; refuses one that
+    resolves outside the source folder ``root`` (a symlink out of it), as the mesh loader does."""
     found: dict[str, dict[int, tuple[str, Path]]] = {}
+    inside = root.resolve()
     for path in sorted(folder.iterdir()):
         match = TENSOR_FILE.match(path.name)
+        if match and not path.resolve().is_relative_to(inside):
+            raise GqcnnFormatError(f"{path} resolves to {path.resolve()}, outside the source folder {inside}")
         if match and path.is_file():
             digits = match["index"]
             found.setdefault(match["field"], {})[int(digits)] = (digits, path)
@@ -168,13 +173,7 @@ def _npz_header(path: Path) -> tuple[tuple[int, ...], np.dtype]:
                 keys = ", ".join(n.removesuffix(".npy") for n in names) or "none"
                 raise GqcnnFormatError(f"{path}: no array under key arr_0 (keys: {keys})")
             with z.open("arr_0.npy") as f:
-                version = np.lib.format.read_magic(f)
-                if version == (1, 0):
-                    shape, _, dtype = np.lib.format.read_array_header_1_0(f)
-                elif version in ((2, 0), (3, 0)):
-                    shape, _, dtype = np.lib.format.read_array_header_2_0(f)
-                else:
-                    raise ValueError(f"unsupported .npy format version {version}")
+                shape, dtype = read_npy_header(f)
     except GqcnnFormatError:
         raise
     except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
@@ -311,6 +310,9 @@ def _import(
     by_name = {f.name: f for f in fields}
     # The label fields first (4 bytes a datapoint): their runs are the pseudo-shards, digested as the data is copied.
     obj, pose = (_read_field(by_name[n], rows) if n in by_name else None for n in ("obj_labels", "pose_labels"))
+    for f, labels in ((by_name.get("obj_labels"), obj), (by_name.get("pose_labels"), pose)):
+        if f is not None and labels is not None:
+            _check_labels(f, labels, rows)
     runs = _RunDigests(obj, pose, total)
     with DatasetBuilder(target, DATASET_FORMAT) as builder:
         checksums = _write_arrays(builder, fields, rows, per_file, progress, workers, runs)
@@ -474,6 +476,46 @@ def _load_file(f: _Field, i: int, rows: int) -> np.ndarray:
         bad = int(np.count_nonzero(~np.isfinite(a)))
         raise GqcnnFormatError(f"{path}: {bad} NaN or infinite value(s) in {f.name}; refusing to import them")
     return a
+
+
+# A stretch of generation order of N datapoints has at most this many labels per datapoint (objects or poses
+# with no datapoints, e.g. quarantined ones, keep their numbers): more is not a gqcnn dataset's numbering.
+MAX_LABEL_SPAN_PER_DATAPOINT = 10
+
+
+def _check_labels(f: _Field, labels: np.ndarray, rows: list[int]) -> None:
+    """Refuse object or pose labels that are not Dex-Net's numbering, naming the file of the first offending row:
+    one integer per datapoint, non-negative, non-decreasing in storage order (each object's and pose's rows
+    together: the splits and statistics group by runs of them) and spanning at most
+    :data:`MAX_LABEL_SPAN_PER_DATAPOINT` values per datapoint. ``rows`` is the row count of each file."""
+    if f.shape or f.dtype.kind not in "iu":
+        raise GqcnnFormatError(f"{f.files[0]}: {f.source} must be one integer per datapoint, not {f.dtype} {f.shape}")
+    if not len(labels):
+        return
+    ends = np.cumsum(rows)
+
+    def at(row: int) -> str:
+        i = int(np.searchsorted(ends, row, side="right"))
+        return f"{f.files[i]}: {f.source} of row {row - (int(ends[i - 1]) if i else 0)} of the file"
+
+    values = labels.astype(np.int64)
+    if values.min() < 0:
+        row = int(np.argmax(values < 0))
+        raise GqcnnFormatError(f"{at(row)} is {values[row]}; labels are non-negative")
+    back = np.flatnonzero(np.diff(values) < 0)
+    if len(back):
+        row = int(back[0]) + 1
+        raise GqcnnFormatError(
+            f"{at(row)} is {values[row]}, after {values[row - 1]}: labels must be in generation order, each one's "
+            "rows together (interleaved labels would put one object on both sides of a split)"
+        )
+    span = int(values[-1] - values[0]) + 1
+    if span > MAX_LABEL_SPAN_PER_DATAPOINT * len(values):
+        row = int(np.argmax(values - values[0] >= MAX_LABEL_SPAN_PER_DATAPOINT * len(values)))
+        raise GqcnnFormatError(
+            f"{at(row)} is {values[row]}: the labels span {values[0]}…{values[-1]} ({span:,} values) over "
+            f"{len(values):,} datapoints, not a numbering of objects or stable poses"
+        )
 
 
 def _read_field(f: _Field, rows: list[int]) -> np.ndarray:

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from factory.errors import BadInput, NotFound
+from factory.npy_files import load_npy
 from factory.planning.figures import DrawnGrasp, plan_figure
 from factory.planning.model import Planner, load_planner
 from factory.seeding import rng_for
@@ -49,13 +50,17 @@ def sampler_params(planner_width_m: float, num_candidates: int) -> SamplerParams
     return SamplerParams(gripper_width_m=planner_width_m, num_samples=num_candidates)
 
 
+# 8192 × 8192: far above any depth sensor's image, and far below what a hostile .npy header can claim.
+MAX_IMAGE_PIXELS = 1 << 26
+
+
 def _read_image(path: Path, what: str) -> np.ndarray:
     """An (H, W) array from a .npy file (an (H, W, 1) one squeezed); NotFound or PlanInputError naming ``what``."""
     if not path.is_file():
         raise NotFound(f"{path}: no such {what}")
     try:
-        image = np.load(path, allow_pickle=False)
-    except (OSError, ValueError) as exc:
+        image = load_npy(path, MAX_IMAGE_PIXELS * 8)
+    except (OSError, ValueError, EOFError) as exc:
         raise PlanInputError(f"{path}: not a readable .npy array ({exc})") from None
     return image[:, :, 0] if image.ndim == 3 and image.shape[2] == 1 else image
 

@@ -168,11 +168,17 @@ def dataset_card(ds: Dataset, stats: dict[str, Any], warning: str | None, manife
         f"![positive fraction by family]({PLOTS_DIR}/{PLOT_FILES['positive_fraction_by_family']})",
         f"![datapoints per object]({PLOTS_DIR}/{PLOT_FILES['datapoints_per_object']})",
         "",
-        f"Grasp images ([gallery]({GALLERY_FILE})): up to {GALLERY_PER_CLASS} positive and {GALLERY_PER_CLASS} "
-        f"negative `{IMAGE_FIELD}` images drawn with seed {GALLERY_SEED}, each normalised to its own depth range "
-        "(the nearest point black).",
-        "",
-        f"![gallery]({GALLERY_FILE})",
+        *(
+            [
+                f"Grasp images ([gallery]({GALLERY_FILE})): up to {GALLERY_PER_CLASS} positive and "
+                f"{GALLERY_PER_CLASS} negative `{IMAGE_FIELD}` images drawn with seed {GALLERY_SEED}, each normalised "
+                "to its own depth range (the nearest point black).",
+                "",
+                f"![gallery]({GALLERY_FILE})",
+            ]
+            if IMAGE_FIELD in ds.fields
+            else [f"No gallery: the dataset has no `{IMAGE_FIELD}` field."]
+        ),
         "",
         "## Configuration",
         "",

@@ -14,7 +14,7 @@ from factory.formats import StatsRecord, dump, encode_file
 from factory.layout import CARD_FILE, GALLERY_FILE, PLOTS_DIR, STATS_FILE
 from factory.peer import PeerReport, compare_with_peer
 from factory.report.card import dataset_card, dataset_manifests
-from factory.report.gallery import gallery_image
+from factory.report.gallery import IMAGE_FIELD, gallery_image
 from factory.report.plots import PLOT_FILES, plot_epsilon, plot_families, plot_per_object
 from factory.statistics import DEFAULT_BAND, check_band, compute_with_blocks
 
@@ -43,10 +43,11 @@ def write_report(
         plot_families(stats, plots / PLOT_FILES["positive_fraction_by_family"])
         plot_per_object(stats, plots / PLOT_FILES["datapoints_per_object"])
         ds.store.put_tree(plots, PLOTS_DIR)
-        gallery = gallery_image(ds, stats["threshold"], block_positives=block_positives)
-        buffer = io.BytesIO()
-        gallery.save(buffer, format="PNG")
-        ds.store.write_bytes_atomic(GALLERY_FILE, buffer.getvalue())
+        if IMAGE_FIELD in ds.fields:  # an import may hold labels without images
+            gallery = gallery_image(ds, stats["threshold"], block_positives=block_positives)
+            buffer = io.BytesIO()
+            gallery.save(buffer, format="PNG")
+            ds.store.write_bytes_atomic(GALLERY_FILE, buffer.getvalue())
         card = dataset_card(ds, stats, warning, dataset_manifests(ds))
         ds.store.write_bytes_atomic(CARD_FILE, card.encode("utf-8"))
         record = StatsRecord.model_validate({"format_version": 1, **stats})

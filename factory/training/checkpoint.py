@@ -10,6 +10,8 @@ where training continues, the model variant and the dataset version. ``last.safe
 from __future__ import annotations
 
 import json
+import os
+import stat
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +25,9 @@ from factory.storage import write_file_atomic
 from workers.learning.gqcnn import GQCNN
 
 FORMAT = "grasp-factory-gqcnn/1"
+# The largest checkpoint, last.safetensors of the 2017 network, is ~145 MB (72 MB of weights, as much momentum).
+MAX_CHECKPOINT_BYTES = 1 << 30
+NORMALISATION_SCALES = ("im_std", "pose_std")
 MODEL_PREFIX = "model."
 OPTIM_PREFIX = "optim."
 
@@ -47,11 +52,10 @@ def save_checkpoint(
 
 
 def read_checkpoint(path: Path) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
-    """The tensors and the ``state`` of a checkpoint file; refuses anything else."""
-    try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise CheckpointError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    """The tensors and the ``state`` of a checkpoint file; refuses anything else: a path that is not a regular
+    file (a link to a device would be read without end), one over :data:`MAX_CHECKPOINT_BYTES`, and tensors that
+    are not finite (:class:`CheckpointError`, naming the file and the tensor)."""
+    data = _bounded_read(path)
     try:
         tensors = load_bytes(data)
         header_len = int.from_bytes(data[:8], "little")
@@ -64,7 +68,29 @@ def read_checkpoint(path: Path) -> tuple[dict[str, torch.Tensor], dict[str, Any]
         state = json.loads(metadata["state"])
     except (KeyError, ValueError) as exc:
         raise CheckpointError(f"{path}: no readable training state in its metadata ({exc})") from None
+    for name, t in tensors.items():
+        if t.is_floating_point() and not bool(torch.isfinite(t).all()):
+            bad = int((~torch.isfinite(t)).sum())
+            raise CheckpointError(f"{path}: {name} has {bad} NaN or infinite value(s) of {t.numel()}")
     return tensors, state
+
+
+def _bounded_read(path: Path) -> bytes:
+    """The bytes of ``path``, a regular file of at most :data:`MAX_CHECKPOINT_BYTES`."""
+    try:
+        with open(path, "rb") as f:
+            info = os.fstat(f.fileno())
+            if not stat.S_ISREG(info.st_mode):
+                raise CheckpointError(f"{path}: not a regular file (a directory, device or pipe), not a checkpoint")
+            # Bounded even if the file grows after the fstat.
+            data = f.read(MAX_CHECKPOINT_BYTES + 1)
+    except OSError as exc:
+        raise CheckpointError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    if len(data) > MAX_CHECKPOINT_BYTES:
+        raise CheckpointError(
+            f"{path}: larger than {MAX_CHECKPOINT_BYTES // 2**20} MiB, far beyond any GQ-CNN checkpoint: not one"
+        )
+    return data
 
 
 def load_model(path: Path, device: str | torch.device = "cpu") -> tuple[GQCNN, dict[str, Any]]:
@@ -85,6 +111,12 @@ def load_state(model: torch.nn.Module, tensors: dict[str, torch.Tensor], path: P
     for k, v in weights.items():
         if tuple(v.shape) != tuple(expected[k].shape):
             raise CheckpointError(f"{path}: {k} has shape {tuple(v.shape)}, the model {tuple(expected[k].shape)}")
+    for k in NORMALISATION_SCALES:
+        scale = weights.get(k)
+        if scale is not None and not bool((scale > 0).all()):
+            raise CheckpointError(
+                f"{path}: {k} is {scale.tolist()}: a normalisation scale must be positive (inputs are divided by it)"
+            )
     model.load_state_dict(weights)
 
 

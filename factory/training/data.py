@@ -15,7 +15,7 @@ import numpy as np
 from factory.dataset import Dataset, DatasetError
 from factory.reader import DEFAULT_FIELDS
 from factory.spec import NoiseSpec, SpecError
-from factory.statistics import dataset_threshold, shard_table
+from factory.statistics import shard_table
 
 IMAGE_FIELD, POSE_FIELD, QUALITY_FIELD = DEFAULT_FIELDS
 POSE_COLUMN = 2  # hand_poses column 2: the gripper depth, metres (Dex-Net 2.0's pose input)
@@ -65,7 +65,7 @@ def load_split(
         assert families is not None  # every excluded family was found in it
         kept = ~np.isin(families, list(exclude_families))
         train, val = train[kept[train]], val[kept[val]]
-    threshold = dataset_threshold(ds)
+    threshold = ds.label_threshold
     labels = labels_of(ds, threshold)
     data = SplitData(train, val, labels[train], labels[val], threshold)
     if require_train:

@@ -37,6 +37,15 @@ def load_run_checkpoint(
         raise rf.RunError(f"{run}: no {rf.CHECKPOINTS}/{path.name} (has training written a checkpoint yet?)")
     dev = resolve_device(device)
     model, state = load_model(path, dev)
+    # The checkpoint says what it was trained on: an edited train.json would score it on its own training rows.
+    claimed = {
+        "dataset_version": (record.get("dataset") or {}).get("version_id"),
+        "split": (record.get("spec") or {}).get("split"),
+        "variant": ((record.get("spec") or {}).get("model") or {}).get("variant", "2017"),
+    }
+    wrong = [f"{k} {state[k]!r} ({rf.TRAIN_FILE}: {v!r})" for k, v in claimed.items() if k in state and state[k] != v]
+    if wrong:
+        raise rf.RunError(f"{path}: trained on other data than {run / rf.TRAIN_FILE} records: " + "; ".join(wrong))
     return record, path, model, state, dev
 
 
