@@ -29,12 +29,13 @@ FIELDS = {
 
 
 def build(root: Path) -> None:
-    """A merged-dataset folder as factory.merge lays it out (dataset.json, data.zarr, splits/image_wise)."""
+    """A merged-dataset folder as factory.merge lays it out (dataset.json, checksums.json, data.zarr, splits)."""
     import zarr
     from bench_storage import realistic_shard
 
-    from factory.dataset import save_split, write_json
-    from factory.layout import DATASET_FILE, ZARR_DATA
+    from factory.dataset import save_split
+    from factory.dataset_builder import seal_dataset
+    from factory.layout import ZARR_DATA
     from factory.merge import MERGED_CODEC
 
     root.mkdir(parents=True)
@@ -61,7 +62,7 @@ def build(root: Path) -> None:
         "version_id": "bench",
         "config": {"quality": {"label_threshold": 0.002}},
     }
-    write_json(root / DATASET_FILE, meta)
+    seal_dataset(root, meta)  # checksums.json and the split's digest: the reader checks both
 
 
 def epoch(loader) -> tuple[int, float]:

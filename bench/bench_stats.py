@@ -8,7 +8,6 @@ shards of N / 1,000 rows over 200 objects in 5 families: robust ε is 0 for abou
 
 from __future__ import annotations
 
-import json
 import sys
 import tempfile
 import time
@@ -19,6 +18,7 @@ import zarr
 from common import best_of, emit
 
 from factory.dataset import open_dataset
+from factory.dataset_builder import seal_dataset
 from factory.report.writer import write_report
 from factory.statistics import compute_stats
 
@@ -64,7 +64,7 @@ def build(root: Path) -> None:
         "shards": shards,
         "splits": {},
     }
-    (root / "dataset.json").write_text(json.dumps(meta))
+    seal_dataset(root, meta)  # checksums.json: every reader checks the blocks it decodes
 
 
 def main() -> None:

@@ -14,9 +14,12 @@ builder removes what it wrote when anything fails before the commit, so a datase
 
 from __future__ import annotations
 
+import shutil
+import sys
 import uuid
 import warnings
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 from types import TracebackType
 from typing import TYPE_CHECKING, Any
@@ -37,7 +40,8 @@ from factory.dataset import (
 )
 from factory.errors import AlreadyExists
 from factory.formats import ChecksumsRecord, DatasetRecord, ShardManifest, SplitInfo, encode_file
-from factory.layout import CHECKSUMS_FILE, DATASET_FILE, MANIFEST_DIR, ZARR_DATA
+from factory.layout import CHECKSUMS_FILE, DATASET_FILE, MANIFEST_DIR, SPLITS_DIR, ZARR_DATA
+from factory.locking import DriverLock
 from factory.seeding import rng_for
 from factory.storage import OutputError, OutputStore, os_reason
 
@@ -59,6 +63,21 @@ def partial_folder(target: Path) -> Path:
     work = target.with_name(f".{target.name}.partial-{uuid.uuid4().hex[:8]}")
     work.mkdir(parents=True)
     return work
+
+
+@contextmanager
+def target_building(target: DatasetLocation, command: str) -> Iterator[None]:
+    """Hold the lock of a dataset (or export) location while it is built: ``.<name>.lock.json`` beside it, so
+    that a second build into the same location is refused while the first runs (:class:`OutputLocked` naming
+    it). A local build's partial folders (:func:`partial_folder`) are made only under this lock, so any there when
+    it is taken are leftovers of a killed build: they are removed, each named on stderr."""
+    parent, name = dataset_store(target).parent()
+    with DriverLock(parent, command, name=f".{name}.lock.json"):
+        if parent.is_local:
+            for leftover in sorted(Path(parent.local_path("")).glob(f".{name}.partial-*")):
+                shutil.rmtree(leftover, ignore_errors=True)
+                print(f"removed {leftover}: the partial folder of a build that was stopped", file=sys.stderr)
+        yield
 
 
 def check_new_target(
@@ -254,3 +273,40 @@ class DatasetBuilder:
                 raise TargetExists(f"{self.target} already exists; datasets are never overwritten (choose another)")
             self.work.rename(self.target)
         return self.target
+
+
+def seal_dataset(root: Path, meta: dict[str, Any]) -> dict[str, Any]:
+    """Write ``meta`` as the dataset.json of the hand-made local folder ``root``, whose arrays (``storage.path``)
+    and split files are already stored, with the records a reader verifies derived from the stored bytes:
+    checksums.json (every block of ``storage.chunk`` rows of each field) and each stored split's sizes and digest
+    (``train_pct`` and ``unit`` kept where ``meta`` gives them). For datasets made by other means than merge and
+    import (tests, benchmarks, other tools), which write their own. Returns the record as written."""
+    import h5py
+
+    from factory.dataset import write_json
+
+    meta = dict(meta)
+    fmt, chunk = meta.get("format_version", 1), meta["storage"]["chunk"]
+    digest = block_digest(fmt)
+    path, n = root / meta["storage"]["path"], meta["num_datapoints"]
+
+    def digests(a: Any) -> list[str]:  # block by block: memory bounded by one block
+        return [digest(np.asarray(a[i : min(i + chunk, n)])) for i in range(0, n, chunk)]
+
+    if meta["storage"]["format"] == "zarr":
+        group = zarr.open_group(str(path), mode="r")
+        blocks = {name: digests(group[name]) for name in meta["fields"]}
+    else:
+        with h5py.File(path, "r") as f:
+            blocks = {name: digests(f[name]) for name in meta["fields"]}
+    splits = dict(meta.get("splits") or {})
+    folder = root / SPLITS_DIR
+    for name in sorted(p.name for p in folder.iterdir()) if folder.is_dir() else ():
+        train, val = (np.load(folder / name / f"{part}_indices.npy", allow_pickle=False) for part in ("train", "val"))
+        info = {"train_pct": 80, "unit": SPLIT_UNITS.get(name, "datapoint"), **splits.get(name, {})}
+        splits[name] = {**info, "train": len(train), "val": len(val), "sha256": split_checksum(train, val, fmt)}
+    meta["splits"] = splits
+    DatasetRecord.model_validate(meta)  # refused here, not when a reader opens it
+    write_json(root / CHECKSUMS_FILE, {"format_version": fmt, "block_rows": chunk, "blocks": blocks})
+    write_json(root / DATASET_FILE, meta)
+    return meta

@@ -15,7 +15,8 @@ exit code  kind                                                               cl
 3          bad input: a spec, file or data that is invalid or damaged        BadInput,
                                                                               CorruptDataError
 4          not found: a named file, folder, preset or object that is absent  NotFound
-5          unavailable: a service (a Ray cluster) that cannot be reached     Unavailable
+5          unavailable: a service (a Ray cluster) that cannot be reached,    Unavailable,
+           or a filesystem that cannot take a write (full, read-only)        StorageError
 130        interrupted (Ctrl-C)                                               Interrupted
 =========  =================================================================  =========
 """
@@ -52,6 +53,14 @@ class NotFound(FactoryError):
 
 class Unavailable(FactoryError):
     """A service the command needs (a Ray cluster) cannot be started or reached."""
+
+
+class StorageError(Unavailable, OSError):
+    """A filesystem that cannot take a write: no space left, over quota, read-only, permission denied."""
+
+    def __init__(self, where: str, reason: str) -> None:
+        super().__init__(f"{where}: {reason}")
+        self.where, self.reason = where, reason
 
 
 class Interrupted(FactoryError):

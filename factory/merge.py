@@ -24,9 +24,9 @@ import numpy as np
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-from factory.dataset import FORMAT_VERSION, DatasetLocation, as_target, dataset_store, version_id
+from factory.dataset import FORMAT_VERSION, DatasetLocation, as_target, version_id
 from factory.dataset_builder import MERGED_CODEC as MERGED_CODEC  # re-exported: what merged arrays are written with
-from factory.dataset_builder import DatasetBuilder, check_new_target
+from factory.dataset_builder import DatasetBuilder, check_new_target, target_building
 from factory.errors import AlreadyExists, Refused
 from factory.formats import (
     DatasetRecord,
@@ -53,7 +53,7 @@ from factory.layout import (
     shard_path,
 )
 from factory.ledger import read_ledger_record
-from factory.locking import DriverLock, lock_state
+from factory.locking import lock_state
 from factory.peer import PeerReport
 from factory.plan import duplicate_ids
 from factory.provenance import code_version, package_versions
@@ -387,8 +387,7 @@ def merge_job(
             f"{running['pid']}); merge when it has finished, or snapshot what is committed with --allow-partial"
         )
     # One merge per dataset folder: a second one into the same folder is refused while the first runs.
-    parent, name = dataset_store(target).parent()
-    with DriverLock(parent, "factory merge", name=f".{name}.lock.json"):
+    with target_building(target, "factory merge"):
         if isinstance(target, Path) and target.exists():
             raise DatasetExists(f"{target} already exists; datasets are never overwritten (choose a new folder)")
         committed = _committed(store, job.config_hash)

@@ -16,6 +16,7 @@ names only keep two attempts from writing into the same files.
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import shutil
@@ -56,6 +57,19 @@ class DamagedFile(CorruptDataError, OutputError, ValueError):
 
 def os_reason(exc: BaseException) -> str:
     return getattr(exc, "strerror", None) or str(exc) or type(exc).__name__
+
+
+def local_reason(path: str, exc: OSError) -> str:
+    """Why a local ``path`` could not be made or written, in words: a component of it that is a file, not a folder
+    (what ENOTDIR and EEXIST mean for a ``makedirs``), else the error's own text (no space left on device,
+    read-only file system, permission denied)."""
+    if exc.errno in (errno.ENOTDIR, errno.EEXIST):
+        probe = os.path.abspath(path)
+        while probe != os.path.dirname(probe):
+            if os.path.lexists(probe) and not os.path.isdir(probe):
+                return f"{probe} is a file, not a folder"
+            probe = os.path.dirname(probe)
+    return os_reason(exc)
 
 
 def write_file_atomic(path: str | Path, data: bytes) -> None:
@@ -242,7 +256,7 @@ class OutputStore:
                 os.close(fd)
             self.remove(probe)
         except OSError as exc:
-            raise OutputError(self.uri, f"not writable: {os_reason(exc)}") from exc
+            raise OutputError(self.uri, f"not writable: {local_reason(self._root, exc)}") from exc
 
     # -- for dataset locations (factory.dataset) -----------------------------------------------------------------
 

@@ -118,50 +118,28 @@ def store_arrays(root: Path, arrays: dict, chunk: int) -> None:
 
 
 def seal_dataset(root: Path, meta: dict) -> dict:
-    """Write ``meta`` as the dataset.json of the hand-made folder ``root`` (its arrays and split files already
-    stored) with the records a reader verifies, derived from the stored bytes: checksums.json (every block of
-    ``storage.chunk`` rows), each stored split's sizes and digest, and for a merged dataset's record the hash of
-    its config (``source.config_hash``) and its version id. Returns the completed record."""
-    import h5py
-    import numpy as np
-    import zarr
-
-    from factory.dataset import block_digest, split_checksum, version_id, write_json
-    from factory.formats import DatasetRecord, ShardRow, SplitInfo
-    from factory.layout import CHECKSUMS_FILE, DATASET_FILE, SPLITS_DIR
+    """:func:`factory.dataset_builder.seal_dataset` for a fixture: when ``meta`` claims a merge (a source with a
+    config hash and a config), the hash of its config and its version id are filled in first, as merge computes
+    them, so that the hand-made record opens like a merged one."""
+    from factory.dataset import version_id, write_json
+    from factory.dataset_builder import seal_dataset as seal
+    from factory.formats import ShardRow, SplitInfo
+    from factory.layout import DATASET_FILE
     from factory.spec import parse_spec
 
-    meta = dict(meta)
-    fmt, chunk = meta.get("format_version", 1), meta["storage"]["chunk"]
-    digest = block_digest(fmt)
-    path = root / meta["storage"]["path"]
-    if meta["storage"]["format"] == "zarr":
-        group = zarr.open_group(str(path), mode="r")
-        arrays = {name: np.asarray(group[name][...]) for name in meta["fields"]}
-    else:
-        with h5py.File(path, "r") as f:
-            arrays = {name: f[name][...] for name in meta["fields"]}
-    blocks = {k: [digest(a[i : i + chunk]) for i in range(0, len(a), chunk)] for k, a in arrays.items()}
-    splits = dict(meta.get("splits") or {})
-    folder = root / SPLITS_DIR
-    for name in sorted(p.name for p in folder.iterdir()) if folder.is_dir() else ():
-        train, val = (np.load(folder / name / f"{part}_indices.npy") for part in ("train", "val"))
-        info = splits.get(name) or {"train_pct": 80, "unit": "datapoint"}
-        splits[name] = {**info, "train": len(train), "val": len(val), "sha256": split_checksum(train, val, fmt)}
-    meta["splits"] = splits
-    source = meta.get("source")
-    if source is not None and "config_hash" in source and meta.get("config") is not None:
-        job_fmt = 1 if fmt == 1 else 2
-        source["config_hash"] = parse_spec(meta["config"], "hand-made dataset").config_hash(job_fmt)
-        meta["version_id"] = version_id(
-            source["config_hash"],
-            [ShardRow.model_validate(r) for r in meta.get("shards", ())],
-            {k: SplitInfo.model_validate(v) for k, v in splits.items()},
-        )
-    DatasetRecord.model_validate(meta)  # a fixture that would not open fails here, not in the test
-    write_json(root / CHECKSUMS_FILE, {"format_version": fmt, "block_rows": chunk, "blocks": blocks})
-    write_json(root / DATASET_FILE, meta)
-    return meta
+    sealed = seal(root, meta)  # the split digests, which the version id hashes
+    source = sealed.get("source")
+    if source is None or "config_hash" not in source or sealed.get("config") is None:
+        return sealed
+    fmt = sealed.get("format_version", 1)
+    source["config_hash"] = parse_spec(sealed["config"], "hand-made dataset").config_hash(1 if fmt == 1 else 2)
+    sealed["version_id"] = version_id(
+        source["config_hash"],
+        [ShardRow.model_validate(r) for r in sealed.get("shards", ())],
+        {k: SplitInfo.model_validate(v) for k, v in sealed["splits"].items()},
+    )
+    write_json(root / DATASET_FILE, sealed)
+    return sealed
 
 
 def write_separable(root: Path, n: int = 1200, chunk: int = 250, seed: int = 3) -> dict:

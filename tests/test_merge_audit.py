@@ -357,3 +357,23 @@ def test_the_audits_key_and_split_checks_agree_with_their_definitions() -> None:
     assert not partitions(perm[:70], perm[69:], 100)  # one index twice
     assert not partitions(perm[:70], np.r_[perm[71:], perm[0]], 100)  # one missing, one repeated
     assert not partitions(perm[:70], np.r_[perm[70:99], 100], 100)  # one outside 0 … n − 1
+
+
+def test_a_killed_builds_partial_folder_is_removed_by_the_next_build(tiny_job, tmp_path, capsys) -> None:
+    """A merge killed mid-build leaves ``.<name>.partial-*``; the next build into that location (merge, import or
+    export: each holds the location's lock, under which alone partial folders are made) removes it, naming it."""
+    for name in ("ds", "gq"):
+        leftover = tmp_path / f".{name}.partial-0badf00d"
+        (leftover / "data.zarr").mkdir(parents=True)
+        (leftover / "data.zarr" / "junk").write_bytes(b"\0" * 100)
+    other = tmp_path / ".other.partial-0badf00d"  # another location's: not this build's to remove
+    other.mkdir()
+    merge_job(str(tiny_job), tmp_path / "ds", progress=False)
+    from factory.gqcnn.export import export_gqcnn
+
+    export_gqcnn(tmp_path / "ds", tmp_path / "gq", progress=False)
+    err = capsys.readouterr().err
+    assert (
+        f"removed {tmp_path / '.ds.partial-0badf00d'}" in err and f"removed {tmp_path / '.gq.partial-0badf00d'}" in err
+    )
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".other.partial-0badf00d", "ds", "gq"]

@@ -2,17 +2,40 @@
 
 from __future__ import annotations
 
+import errno
 from typing import Any
 
 import click
 
 from factory import __version__
-from factory.errors import FactoryError, exit_code
+from factory.errors import FactoryError, StorageError, exit_code
+
+# What a filesystem answers when it cannot take a write: full, over quota, read-only, not permitted, failing.
+STORAGE_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM, errno.EIO}
+# The parameters that name where a command writes, in the order a message prefers them.
+OUTPUT_PARAMS = ("out", "dataset_dir", "train_out", "dataset")
+
+
+class FactoryCommand(click.Command):
+    """A `factory` command: an OSError of :data:`STORAGE_ERRNOS` from it (disk full during a merge, a read-only
+    run folder) becomes a :class:`factory.errors.StorageError` naming the file, or else the command's output, and
+    the cause. Every writer builds under a temporary name and removes it on failure, so nothing partial stays."""
+
+    def invoke(self, ctx: click.Context) -> Any:
+        try:
+            return super().invoke(ctx)
+        except OSError as exc:
+            if exc.errno not in STORAGE_ERRNOS:
+                raise
+            where = exc.filename or next((str(ctx.params[k]) for k in OUTPUT_PARAMS if ctx.params.get(k)), None)
+            raise StorageError(where or "the output", exc.strerror or str(exc)) from exc
 
 
 class FactoryGroup(click.Group):
     """The `factory` group: a :class:`factory.errors.FactoryError` from any command ends here, as ``error: …`` on
     stderr and the exit code of its kind, so that commands raise rather than print and exit themselves."""
+
+    command_class = FactoryCommand
 
     def invoke(self, ctx: click.Context) -> Any:
         try:

@@ -134,6 +134,8 @@ def status(uri: str, as_json: bool) -> None:
     _OWNER_FIELDS = tuple(LockOwner.__dataclass_fields__)
 
     store = OutputStore(absolute_uri(uri))
+    if store.is_local and os.path.lexists(store.local_path("")) and not store.is_dir(""):
+        raise NotFound(f"{uri} is a file, not a job's output folder")
     ledger = read_ledger_record(store)
     driver = lock_state(store)
     if ledger is None:

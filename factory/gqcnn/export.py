@@ -25,7 +25,7 @@ import numpy as np
 from rich.progress import Progress, TaskID
 
 from factory.dataset import Dataset, DatasetError, DatasetLocation, as_target, open_dataset, write_json
-from factory.dataset_builder import check_new_target, partial_folder
+from factory.dataset_builder import check_new_target, partial_folder, target_building
 from factory.formats import ExportedFrom, ExportedObject, ExportMetadata, dump, write_file
 from factory.gqcnn.layout import (
     BLOCK_BYTES,
@@ -99,39 +99,44 @@ def export_gqcnn(
             f"{files:,} files per field: autolab_core reads 5-digit file numbers (at most 100,000 files); "
             "raise the datapoints per file"
         )
-    work = partial_folder(target) if isinstance(target, Path) else Path(tempfile.mkdtemp(prefix="export-"))
-    try:
-        (work / TENSORS_DIR).mkdir()
-        write_json(work / CONFIG_FILE, {"datapoints_per_file": datapoints_per_file, "fields": fields})
-        threads = worker_count(workers)
-        with ThreadPoolExecutor(threads) as pool, progress_bar("export", progress) as bar:
-            task = bar.add_task("", total=files * len(fields))
-            try:
-                for name, out_name in names.items():
-                    sink = _FileSink(pool, 2 * threads, work / TENSORS_DIR, out_name, compression, bar, task)
-                    _export_field(ds, name, datapoints_per_file, sink, expected.get(name))
-            except BaseException:
-                pool.shutdown(wait=True, cancel_futures=True)
-                raise
-        for name in ds.split_names():
-            _export_split(ds, name, work, names)
-        write_file(work / METADATA_FILE, _export_metadata(ds, names))
-        ds.close()
-        if on_built is not None:
-            on_built(work)
-        if remote is None:
-            work.rename(target)
-        else:
-            try:
-                remote.put_tree(work, "", last=METADATA_FILE)
-            except BaseException:
-                remote.remove("")  # the prefix was empty: everything under it is this copy's
-                raise
+    # One build per location: a second export into it is refused while this one runs; leftovers of a killed one
+    # are removed.
+    with target_building(target, "factory export"):
+        if isinstance(target, Path) and target.exists():
+            raise GqcnnTargetExists(f"{target} already exists; exports are never overwritten (choose a new folder)")
+        work = partial_folder(target) if isinstance(target, Path) else Path(tempfile.mkdtemp(prefix="export-"))
+        try:
+            (work / TENSORS_DIR).mkdir()
+            write_json(work / CONFIG_FILE, {"datapoints_per_file": datapoints_per_file, "fields": fields})
+            threads = worker_count(workers)
+            with ThreadPoolExecutor(threads) as pool, progress_bar("export", progress) as bar:
+                task = bar.add_task("", total=files * len(fields))
+                try:
+                    for name, out_name in names.items():
+                        sink = _FileSink(pool, 2 * threads, work / TENSORS_DIR, out_name, compression, bar, task)
+                        _export_field(ds, name, datapoints_per_file, sink, expected.get(name))
+                except BaseException:
+                    pool.shutdown(wait=True, cancel_futures=True)
+                    raise
+            for name in ds.split_names():
+                _export_split(ds, name, work, names)
+            write_file(work / METADATA_FILE, _export_metadata(ds, names))
+            ds.close()
+            if on_built is not None:
+                on_built(work)
+            if remote is None:
+                work.rename(target)
+            else:
+                try:
+                    remote.put_tree(work, "", last=METADATA_FILE)
+                except BaseException:
+                    remote.remove("")  # the prefix was empty: everything under it is this copy's
+                    raise
+                shutil.rmtree(work, ignore_errors=True)
+        except BaseException:
+            ds.close()
             shutil.rmtree(work, ignore_errors=True)
-    except BaseException:
-        ds.close()
-        shutil.rmtree(work, ignore_errors=True)
-        raise
+            raise
     return target
 
 

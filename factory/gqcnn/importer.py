@@ -42,7 +42,7 @@ from typing import Any
 import numpy as np
 
 from factory.dataset import DatasetLocation, as_target, dataset_store
-from factory.dataset_builder import DatasetBuilder, check_new_target
+from factory.dataset_builder import DatasetBuilder, check_new_target, target_building
 from factory.formats import (
     DATASET_FORMAT,
     DamagedRecord,
@@ -314,7 +314,7 @@ def _import(
         if f is not None and labels is not None:
             _check_labels(f, labels, rows)
     runs = _RunDigests(obj, pose, total)
-    with DatasetBuilder(target, DATASET_FORMAT) as builder:
+    with target_building(target, "factory import"), DatasetBuilder(target, DATASET_FORMAT) as builder:
         checksums = _write_arrays(builder, fields, rows, per_file, progress, workers, runs)
         if source_splits is not None:
             splits = {
