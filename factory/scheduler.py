@@ -89,11 +89,13 @@ class JobResult:
         return not self.failed
 
 
-def check_output(spec: JobSpec, store: OutputStore) -> Plan:
+def check_output(spec: JobSpec, store: OutputStore, planned: Plan | None = None, progress: bool = False) -> Plan:
     """The plan, after refusing a different job already in the output (read-only; the writability probe aside).
 
     A job already there keeps its format (job.json's ``format_version``), so its config hash and shard ids stay
-    those it was made with; a new job gets the current format.
+    those it was made with; a new job gets the current format. ``planned``: a plan made earlier for the same spec,
+    used again when its config hash is that of the format found now (planning 100,000 objects takes a while).
+    ``progress``: say on stderr what is being planned, from the first second.
     """
     fmt = JOB_FORMAT
     if store.exists(JOB_FILE):
@@ -111,19 +113,29 @@ def check_output(spec: JobSpec, store: OutputStore) -> Plan:
                 f"{store.uri} holds job {existing.job!r} with a different spec; refusing to mix them. "
                 "Differences:\n  " + "\n  ".join(diffs)
             )
-    plan = make_plan(spec, fmt)
+    if planned is not None and planned.config_hash == spec.config_hash(fmt):
+        plan = planned
+    else:
+        with (
+            Console(stderr=True).status(
+                f"planning {spec.objects.count:,} {spec.objects.source} objects", spinner="dots"
+            )
+            if progress
+            else contextlib.nullcontext()
+        ):
+            plan = make_plan(spec, fmt)
     gripper_collision_mesh(spec)  # a missing gripper mesh, or one that is not the spec's file, is refused here
     store.check_writable()
     return plan
 
 
-def prepare_output(spec: JobSpec, store: OutputStore) -> Plan:
+def prepare_output(spec: JobSpec, store: OutputStore, planned: Plan | None = None) -> Plan:
     """Check the output (:func:`check_output`), then write job.json and plan.json; call it under the lock.
 
     Raises :class:`OutputError`, :class:`JobMismatch` or :class:`factory.objects.SourceError` before
     anything is written.
     """
-    plan = check_output(spec, store)
+    plan = check_output(spec, store, planned)
     if not store.exists(JOB_FILE):
         write_record(store, JOB_FILE, job_record(spec))
     if not store.exists(PLAN_FILE):
@@ -463,7 +475,8 @@ def run_job(
     of interrupted writers are cleaned only under the lock.
     """
     store = OutputStore(absolute_uri(output_uri))
-    check_output(spec, store)  # refusals (another job's output, a bad source) before the lock is written
+    # Refusals (another job's output, a bad source) before the lock is written.
+    planned = check_output(spec, store, progress=progress)
     with DriverLock(store, "factory run/resume"):
         start = time.time()
         started = False
@@ -471,7 +484,7 @@ def run_job(
             # Ray first: an unreachable or malformed address is refused before job.json and plan.json exist, so
             # that a corrected spec is not then refused as "a different job" in an output where nothing ran.
             ray, started = connect_ray(address or spec.scheduler.address, spec.scheduler.num_cpus)
-            plan = prepare_output(spec, store)
+            plan = prepare_output(spec, store, planned)
             clean_temporaries(store)
             runner = _Runner(spec, store, plan, ray, progress, bodies)
             runner.run()

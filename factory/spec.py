@@ -92,9 +92,11 @@ class ObjectsSpec(SpecSection):
     count: StrictInt = Field(
         1500,
         ge=1,
-        le=1_000_000,
+        le=100_000,
         description="Number of objects (Dex-Net 2.0: 1,500). For directory and pybullet sources, the first "
-        "`count` objects in sorted order.",
+        "`count` objects in sorted order. At most 100,000 (our bound, 67 times Dex-Net's): the driver plans and "
+        "tracks every object and stable pose of a job in memory and in plan.json; run a larger campaign as "
+        "several jobs.",
     )
     path: str | None = Field(None, description="Directory of meshes (OBJ/STL/PLY/OFF/GLB/URDF); source=directory only.")
     families: tuple[ObjectFamily, ...] | None = Field(
@@ -128,7 +130,10 @@ class ObjectsSpec(SpecSection):
     max_faces: StrictInt = Field(
         200_000,
         ge=4,
-        description="Meshes with more faces are quarantined (our choice, to bound per-object time and memory).",
+        le=1_000_000,
+        description="Meshes with more faces are quarantined (our choice, to bound per-object time and memory). At "
+        "most 1,000,000: preparing a mesh (repair, convex hull, stable poses) takes about 1.3 kB of memory per face "
+        "and minutes per million faces; simplify larger meshes first.",
     )
     repair_cells: StrictInt = Field(
         64,
@@ -459,8 +464,10 @@ class CameraSpec(SpecSection):
     images_per_stable_pose: StrictInt = Field(
         50,
         ge=1,
-        le=100_000,
-        description="Rendered images per stable pose: 50 in DN-rel (its 6.7 M); DN HEAD's 5 gave ~1 M.",
+        le=1_000,
+        description="Rendered images per stable pose: 50 in DN-rel (its 6.7 M); DN HEAD's 5 gave ~1 M. At most "
+        "1,000 (our bound, 20 times Dex-Net's): a shard, one stable pose, is rendered and held whole before it "
+        "commits, about 4 kB per image and grasp (0.4 GB at 1,000 images of 100 grasps).",
     )
     radius_m: Interval[Annotated[StrictFloat, Field(ge=0.01, le=100.0, allow_inf_nan=False)]] = Field(
         (0.65, 0.75), description="Camera distance U[0.65, 0.75] m."

@@ -301,7 +301,7 @@ def test_a_format_one_dataset_written_before_format_two_opens_audits_and_exports
     eps[0] = eps[0] + 1
     report = audit_dataset(old)
     assert any("robust_ferrari_canny" in p and "mismatch" in p for p in report.checks["checksums"])
-    with pytest.raises(DatasetError, match="do not match checksums.json"):
+    with pytest.raises(DatasetError, match="robust_ferrari_canny.*do not match their digest in checksums.json"):
         export_gqcnn(old, tmp_path / "gq2", progress=False)
 
 

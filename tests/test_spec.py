@@ -166,7 +166,28 @@ BAD_SPECS = [
     ("zstd for HDF5 shards", {**MINIMAL, "storage": {"format": "hdf5", "compression": "zstd"}}, "storage"),
     ("unknown render backend", _with("render.backend", "vulkan"), "render.backend"),
     ("section given as a list", _with("camera", [1, 2]), "camera"),
+    # Sizes past what one job can plan or a shard can hold (issue 25, 5): refused up front, not after minutes.
+    ("a million objects", _with("objects.count", 1_000_000), "objects.count"),
+    (
+        "100,000 images per stable pose",
+        _with("camera.images_per_stable_pose", 100_000),
+        "camera.images_per_stable_pose",
+    ),
+    ("meshes of millions of faces", _with("objects.max_faces", 6_000_000), "objects.max_faces"),
 ]
+
+
+def test_size_bounds_are_in_the_schema_with_their_reason() -> None:
+    from factory.spec import JobSpec
+
+    schema = JobSpec.model_json_schema()["$defs"]
+    for section, name, bound in (
+        ("ObjectsSpec", "count", 100_000),
+        ("CameraSpec", "images_per_stable_pose", 1_000),
+        ("ObjectsSpec", "max_faces", 1_000_000),
+    ):
+        field = schema[section]["properties"][name]
+        assert field["maximum"] == bound and f"At most {bound:,}" in field["description"], (name, field)
 
 
 def test_enough_kinds_of_bad_spec() -> None:

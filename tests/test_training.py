@@ -14,6 +14,7 @@ from click.testing import CliRunner
 
 from factory.cli import cli
 from factory.dataset import Dataset, save_split
+from factory.dataset_builder import seal_dataset
 from factory.errors import EXIT_BAD_INPUT, EXIT_NOT_FOUND
 from factory.layout import DATASET_FILE
 from factory.reader import ChunkShuffleSampler, GraspDataset, TrainBatchSampler, iter_batches, make_train_loader
@@ -182,10 +183,13 @@ def test_empty_or_single_class_splits_are_refused(separable_dataset, tmp_path):
     ds = Dataset(ds_dir)
     train_idx, val_idx = ds.split("image_wise")
     negatives = train_idx[ds.read("robust_ferrari_canny")[train_idx] == 0]
-    save_split(ds_dir, "image_wise", negatives, val_idx)
+    # Splits made so (and recorded: an unrecorded edit is refused as damage before these checks).
+    save_split(ds_dir, "image_wise", negatives, np.concatenate([val_idx, np.setdiff1d(train_idx, negatives)]))
+    seal_dataset(ds_dir, ds.meta)
     with pytest.raises(TrainingDataError, match="single-class"):
         train(ds_dir, tmp_path / "r1", quick(), progress=False)
-    save_split(ds_dir, "object_wise", train_idx, np.zeros(0, np.int64))
+    save_split(ds_dir, "object_wise", np.arange(ds.num_datapoints), np.zeros(0, np.int64))
+    seal_dataset(ds_dir, ds.meta)
     with pytest.raises(TrainingDataError, match="no validation datapoints"):
         train(ds_dir, tmp_path / "r2", quick(split="object_wise"), progress=False)
 

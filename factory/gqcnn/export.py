@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 from rich.progress import Progress, TaskID
 
-from factory.dataset import Dataset, DatasetError, DatasetLocation, as_target, open_dataset, write_json
+from factory.dataset import Dataset, DatasetError, DatasetLocation, as_target, write_json
 from factory.dataset_builder import check_new_target, partial_folder, target_building
 from factory.formats import ExportedFrom, ExportedObject, ExportMetadata, dump, write_file
 from factory.gqcnn.layout import (
@@ -47,7 +47,7 @@ from factory.gqcnn.layout import (
     save_npz,
     worker_count,
 )
-from factory.layout import CHECKSUMS_FILE, SPLITS_DIR
+from factory.layout import SPLITS_DIR
 
 
 def export_gqcnn(
@@ -66,8 +66,8 @@ def export_gqcnn(
     or cannot be written; the export is built in a local temporary folder, then copied there with
     ``metadata.json`` last (an export without it is incomplete). The dataset is read one field after another,
     each chunk once, in runs of whole chunks of about :data:`~factory.gqcnn.layout.BLOCK_BYTES`; the files are
-    written, and the chunks verified, on ``workers`` threads while the next run is read. With ``verify``, every
-    chunk is checked against ``checksums.json``.
+    written on ``workers`` threads while the next run is read. With ``verify`` (:class:`~factory.dataset.Dataset`'s),
+    every chunk is checked against its digest as it is decoded, and the records and splits as they are read.
 
     ``compression`` is one of :data:`~factory.gqcnn.layout.COMPRESSIONS`: "none" (stored), "deflate-1" …
     "deflate-9" (zlib levels; np.savez_compressed writes deflate-6), or "auto", the default: each field deflated at
@@ -85,14 +85,13 @@ def export_gqcnn(
         raise GqcnnTargetExists(f"{target} already exists; exports are never overwritten (choose a new folder)")
     check_compression(compression)
     remote = None if isinstance(target, Path) else check_new_target(target, "exports", GqcnnTargetExists)
-    ds = open_dataset(dataset_dir)
+    ds = Dataset(dataset_dir, verify=verify)
     if datapoints_per_file < 1:
         raise GqcnnFormatError(f"datapoints per file must be at least 1, got {datapoints_per_file}")
     if ds.num_datapoints == 0:
         raise GqcnnFormatError(f"{ds.uri}: the dataset has no datapoints; gqcnn cannot read an empty layout")
     names = export_names(ds.fields)  # ours → the name gqcnn's trainer and the released data use
     fields = {names[name]: field_config(name, f["dtype"], f["shape"]) for name, f in ds.fields.items()}
-    expected = _expected_checksums(ds) if verify else {}
     files = -(-ds.num_datapoints // datapoints_per_file)
     if files > 100_000:
         raise GqcnnFormatError(
@@ -114,7 +113,7 @@ def export_gqcnn(
                 try:
                     for name, out_name in names.items():
                         sink = _FileSink(pool, 2 * threads, work / TENSORS_DIR, out_name, compression, bar, task)
-                        _export_field(ds, name, datapoints_per_file, sink, expected.get(name))
+                        _export_field(ds, name, datapoints_per_file, sink)
                 except BaseException:
                     pool.shutdown(wait=True, cancel_futures=True)
                     raise
@@ -138,12 +137,6 @@ def export_gqcnn(
             shutil.rmtree(work, ignore_errors=True)
             raise
     return target
-
-
-def _expected_checksums(ds: Dataset) -> dict[str, tuple[str, ...]]:
-    """The recorded block digests of every field, when they are blocks of the dataset's chunks."""
-    sums = ds.checksums()  # DamagedDataset, a DatasetError, when damaged
-    return dict(sums.blocks) if sums is not None and sums.block_rows == ds.chunk else {}
 
 
 class _FileSink:
@@ -184,8 +177,9 @@ class _FileSink:
             self.in_flight.popleft().result()
 
 
-def _export_field(ds: Dataset, name: str, per_file: int, sink: _FileSink, expected: tuple[str, ...] | None) -> None:
-    """Stream one field in runs of whole chunks (each chunk read once, checked) into files of ``per_file`` rows."""
+def _export_field(ds: Dataset, name: str, per_file: int, sink: _FileSink) -> None:
+    """Stream one field in runs of whole chunks (each chunk read once, checked as it is decoded: the dataset's
+    reads are verified) into files of ``per_file`` rows."""
     dtype, shape = np.dtype(ds.fields[name]["dtype"]), tuple(ds.fields[name]["shape"])
     row_bytes = dtype.itemsize * int(np.prod(shape, dtype=np.int64))
     step = ds.chunk * max(1, BLOCK_BYTES // max(1, ds.chunk * row_bytes))
@@ -198,11 +192,6 @@ def _export_field(ds: Dataset, name: str, per_file: int, sink: _FileSink, expect
                 f"{ds.uri}: field {name!r} rows {start}–{stop} are {block.dtype} {block.shape}, but dataset.json "
                 f"declares {dtype} {shape}"
             )
-        if expected is not None:
-            for at in range(start, stop, ds.chunk):
-                j = at // ds.chunk
-                if j < len(expected):
-                    sink.submit(_check_chunk, ds, name, at, block[at - start : at - start + ds.chunk], expected[j])
         rows = block if rest is None or not len(rest) else np.concatenate([rest, block])
         while len(rows) >= per_file:
             sink.write(rows[:per_file])
@@ -211,15 +200,6 @@ def _export_field(ds: Dataset, name: str, per_file: int, sink: _FileSink, expect
     if rest is not None and len(rest):
         sink.write(rest)
     sink.finish()
-
-
-def _check_chunk(ds: Dataset, name: str, start: int, rows: np.ndarray, expected: str) -> None:
-    """:class:`DatasetError` unless the chunk of ``rows`` from ``start`` has the digest checksums.json records."""
-    if ds.digest(rows) != expected:
-        raise DatasetError(
-            f"{ds.uri}: field {name!r} rows {start}–{start + len(rows)} do not match {CHECKSUMS_FILE}; "
-            "the dataset is damaged (run `factory audit`)"
-        )
 
 
 def _export_split(ds: Dataset, name: str, work: Path, names: dict[str, str]) -> None:
