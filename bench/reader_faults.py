@@ -174,7 +174,8 @@ def cases(p: dict[str, Path], work: Path) -> list[tuple[str, Callable[[], list[t
     quick = ["--config", "gqcnn-quick", "--max-steps", "1", "--no-progress"]
 
     def hdf5_moved() -> list[tuple[list[str], str]]:
-        alone = copy(p["h5"], work / "h5-alone")
+        # One level deeper: its virtual datasets' relative paths (../h5job/…) no longer reach the job.
+        alone = copy(p["h5"], work / "elsewhere" / "h5-alone")
         return [
             (factory("stats", str(alone)), "refused"),
             (factory("train", str(alone), "--out", str(work / "r-h5-alone"), *quick), "refused"),

@@ -10,15 +10,17 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import Field, ValidationError, model_validator
+from pydantic import Field, StringConstraints, ValidationError, model_validator
 
 from factory.dataset import Dataset
 from factory.errors import BadInput
 from factory.formats import Record
 
 PEER_REPORT_FORMAT = "factory-peer-report/1"
+# A prepared mesh's content hash, as object manifests record it: a key that is not one never matches an object.
+ContentHash = Annotated[str, StringConstraints(pattern=r"^[0-9a-f]{64}$")]
 
 
 class PeerReportError(BadInput, ValueError):
@@ -61,7 +63,7 @@ class PeerReport(Record):
     peer: str = Field(description="The peer's code and commits, e.g. 'Dex-Net dff3940, meshpy 4e0fc8c, …'.")
     settings: str = Field(description="The parameters both sides ran with.")
     threshold: float = Field(gt=0, allow_inf_nan=False, description="δ of both sides' labels.")
-    objects: dict[str, PeerObject] = Field(description="Content hash of the prepared mesh → counts.")
+    objects: dict[ContentHash, PeerObject] = Field(description="Content hash of the prepared mesh → counts.")
 
 
 def load_peer_report(path: str | Path) -> PeerReport:

@@ -67,6 +67,9 @@ def test_a_bad_report_is_refused_naming_the_file_and_the_fault(tiny_dataset: Pat
         load_peer_report(bad)
     result = CliRunner().invoke(cli, ["stats", str(tiny_dataset), "--peer", str(bad)])
     assert result.exit_code != 0 and "bad.json" in result.output
+    by_id = _report(tmp_path / "by-id.json", {"bar_clamp": _entry("bar_clamp", 10, 3)})  # keyed by id, not hash
+    with pytest.raises(PeerReportError, match=r"by-id\.json.*objects\.bar_clamp.*pattern"):
+        load_peer_report(by_id)
     other_delta = _report(tmp_path / "delta.json", {}, threshold=0.004)
     result = CliRunner().invoke(cli, ["stats", str(tiny_dataset), "--peer", str(other_delta)])
     assert result.exit_code != 0 and "δ = 0.004" in result.output
