@@ -58,7 +58,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-from factory import numerics
+from factory import numerics, stopping
 from factory.errors import Unavailable
 
 CONNECT_TIMEOUT_S = 10.0  # to reach a cluster's address before Ray is asked to join it
@@ -224,6 +224,7 @@ def connect_ray(address: str | None, num_cpus: int | None):
             ray.init(address=address, **kwargs)
         except (ConnectionError, RuntimeError, ValueError, ray.exceptions.AuthenticationError) as exc:
             raise RayUnavailable(f"cannot join the Ray cluster at {_named(address, source)}: {_reason(exc)}") from None
+        stopping.keep_after()
         return ray, True
     global _pinned_gcs
     try:
@@ -240,6 +241,7 @@ def connect_ray(address: str | None, num_cpus: int | None):
             )
     except (ConnectionError, RuntimeError, ValueError, OSError, ray.exceptions.AuthenticationError) as exc:
         raise RayUnavailable(f"cannot start a local Ray: {_reason(exc)}") from None
+    stopping.keep_after()  # SIGTERM stops cleanly, as Ctrl-C, not by ray.init's sys.exit
     _pinned_gcs = ray.get_runtime_context().gcs_address
     node_ip = ray.util.get_node_ip_address()
     if not is_loopback(node_ip):

@@ -32,7 +32,7 @@ from typing import Any
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-from factory import numerics
+from factory import numerics, stopping
 from factory.errors import Interrupted
 from factory.formats import JOB_FORMAT, write_record
 from factory.gripper_mesh import gripper_collision_mesh
@@ -392,7 +392,7 @@ class _Runner:
                 for kind, key, _ in self.inflight.values():
                     table = self.ledger.objects if kind == "object" else self.ledger.shards
                     table[key].state = "planned"
-                self.ledger.note = f"interrupted (Ctrl-C): `factory resume {self.store.uri}` continues"
+                self.ledger.note = f"interrupted ({stopping.stopped_by()}): `factory resume {self.store.uri}` continues"
                 self.ledger.flush(force=True)
                 raise JobInterrupted(self.ledger.note) from None
             self.progress.update(bar, **self._describe())
@@ -489,7 +489,7 @@ def run_job(
             runner = _Runner(spec, store, plan, ray, progress, bodies)
             runner.run()
         except KeyboardInterrupt:  # before or after the loop (Ray start-up, shutdown)
-            raise JobInterrupted("interrupted (Ctrl-C)") from None
+            raise JobInterrupted(f"interrupted ({stopping.stopped_by()})") from None
         finally:
             if started:
                 ray.shutdown()

@@ -105,6 +105,32 @@ def tiny_dataset_concatenated(tiny_job, tmp_path_factory) -> Path:
     return target
 
 
+def marked_pids(mark: str) -> list[int]:
+    """Every process (but this one) whose environment carries ``FACTORY_TEST_MARK=mark``: a command started with
+    it and every process it started, wherever they were reparented."""
+    needle = f"FACTORY_TEST_MARK={mark}".encode()
+    found = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit() and int(entry) != os.getpid():
+            try:
+                if needle in Path(f"/proc/{entry}/environ").read_bytes():
+                    found.append(int(entry))
+            except OSError:
+                continue
+    return found
+
+
+def kill_marked(mark: str) -> None:
+    """SIGKILL every process of :func:`marked_pids`."""
+    import signal
+
+    for pid in marked_pids(mark):
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except ProcessLookupError:
+            continue
+
+
 def store_arrays(root: Path, arrays: dict, chunk: int) -> None:
     """A new folder ``root`` with a Zarr group of ``arrays`` in chunks of ``chunk`` rows, as a merged dataset's."""
     import zarr

@@ -107,6 +107,34 @@ def test_dockerignore_keeps_environment_outputs_and_git_out_of_the_context() -> 
     assert {".venv", "out", ".git"} <= ignored
 
 
+def _readme_outputs(text: str) -> list[str]:
+    """Every path a `factory` command in the bash blocks of ``text`` writes: after --out, --dataset, --train-out,
+    export's OUT argument, and a shell redirection."""
+    outputs = []
+    for block in re.findall(r"```bash\n(.*?)```", text, re.S):
+        for line in block.splitlines():
+            words = shlex.split(line.split("  #")[0], comments=True)
+            if not words or words[0] != "factory":
+                continue
+            for i, word in enumerate(words):
+                if word in ("--out", "--dataset", "--train-out", ">") and i + 1 < len(words):
+                    outputs.append(words[i + 1])
+            if words[1:2] == ["export"]:
+                outputs.append([w for w in words[2:] if not w.startswith("-") and w != "gqcnn"][1])
+    return outputs
+
+
+def test_the_readmes_commands_write_only_under_out() -> None:
+    """What README.md's commands make stays under out/, which git and the Docker context ignore: outputs in the
+    repository root broke `ray job submit --working-dir .` (a 207 MB run folder over Ray's 100 MB upload limit)."""
+    ignored = {ln.strip() for ln in (REPO / ".dockerignore").read_text().splitlines() if not ln.startswith("#")}
+    assert "out" in ignored and "out/" in (REPO / ".gitignore").read_text().splitlines()
+    outputs = _readme_outputs((REPO / "README.md").read_text())
+    assert len(outputs) >= 12  # the parse finds the commands (14 when written)
+    outside = [o for o in outputs if not o.startswith("out/")]
+    assert outside == [], f"README commands writing outside out/: {outside}"
+
+
 # --- KubeRay ------------------------------------------------------------------------------------------------------
 
 

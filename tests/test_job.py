@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import trimesh
+from conftest import kill_marked
 
 from factory import numerics
 from factory.formats import ShardManifest, read_record
@@ -260,25 +261,13 @@ def test_driver_killed_then_resume_runs_only_the_missing_shards(clean_run, tmp_p
     finally:
         os.killpg(proc.pid, signal.SIGKILL)
         proc.wait()
-        _kill_marked(mark)  # the local Ray it started: raylet and workers run in sessions of their own
+        kill_marked(mark)  # the local Ray it started: raylet and workers run in sessions of their own
     committed = {p.stem for p in (out / "manifests").glob("*.json")}
     assert len(committed) < len(arrays), "the driver finished before it was killed"
     result = run_job(_spec(), str(out), progress=False)  # what `factory resume` does
     assert result.ok
     assert result.shards_run == len(arrays) - len(committed)
     assert job_arrays(out) == arrays
-
-
-def _kill_marked(mark: str) -> None:
-    """SIGKILL every process whose environment carries ``FACTORY_TEST_MARK=mark``."""
-    needle = f"FACTORY_TEST_MARK={mark}".encode()
-    for entry in os.listdir("/proc"):
-        if entry.isdigit() and int(entry) != os.getpid():
-            try:
-                if needle in Path(f"/proc/{entry}/environ").read_bytes():
-                    os.kill(int(entry), signal.SIGKILL)
-            except (OSError, ProcessLookupError):
-                continue
 
 
 def _free_port() -> int:
@@ -333,7 +322,7 @@ def test_two_node_cluster_runs_a_job_through_address(clean_run, tmp_path) -> Non
         assert job_arrays(out) == arrays
         assert all(json.loads(p.read_text())["numerics"]["portable"] for p in (out / "manifests").glob("*.json"))
     finally:
-        _kill_marked(mark)  # only this cluster's processes: `ray stop` would also end the session's Ray
+        kill_marked(mark)  # only this cluster's processes: `ray stop` would also end the session's Ray
 
 
 def test_status_reads_the_ledger(clean_run) -> None:
@@ -369,7 +358,12 @@ def test_same_seed_gives_same_object_records(clean_run, tmp_path) -> None:
         assert "robust_ferrari_canny" in z.files
 
 
-def test_ctrl_c_stops_cleanly_and_resume_completes(clean_run, tmp_path) -> None:
+@pytest.mark.parametrize(
+    ("signum", "code", "said"), [(signal.SIGINT, 130, "Ctrl-C"), (signal.SIGTERM, 143, "SIGTERM")], ids=["int", "term"]
+)
+def test_ctrl_c_stops_cleanly_and_resume_completes(clean_run, tmp_path, signum, code, said) -> None:
+    """Ctrl-C, and SIGTERM (what `ray job stop` and a pod's deletion send) the same way: exit 130 or 143, the
+    ledger saved with no shard left running, the lock released, and a resume completes the same arrays."""
     _, arrays = clean_run
     out = tmp_path / "out"
     mark = f"factory-test-{os.getpid()}-{time.monotonic_ns()}"
@@ -389,16 +383,17 @@ def test_ctrl_c_stops_cleanly_and_resume_completes(clean_run, tmp_path) -> None:
         # The ledger appears once Ray is up and the loop starts: interrupt right then, mid-job.
         while time.monotonic() < deadline and not (out / "ledger.json").exists():
             time.sleep(0.02)
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(signum)
         _, err = proc.communicate(timeout=120)
     finally:
-        _kill_marked(mark)
+        kill_marked(mark)
     if proc.returncode == 0:
-        pytest.skip("the job finished before Ctrl-C arrived")
-    assert proc.returncode == 130, err[-2000:]
-    assert "factory resume" in err
+        pytest.skip("the job finished before the signal arrived")
+    assert proc.returncode == code, err[-2000:]
+    assert f"interrupted ({said}); continue with: factory resume" in err and "Traceback" not in err, err[-2000:]
     ledger = json.loads((out / "ledger.json").read_text())
-    assert "interrupted" in ledger["note"]
+    assert f"interrupted ({said})" in ledger["note"]
+    assert not (out / ".lock.json").exists()
     assert not any(e["state"] == "running" for e in ledger["shards"].values())
     result = run_job(_spec(), str(out), progress=False)
     assert result.ok and job_arrays(out) == arrays

@@ -390,3 +390,57 @@ def test_bf16_training_learns_repeats_and_stores_float32(separable_dataset, tmp_
         assert a[k].dtype == torch.float32 and torch.equal(a[k], b[k]), k
     model, _ = load_model(tmp_path / "a" / "checkpoints" / "best.safetensors", torch.device("cpu"))
     assert model.fc3.weight.dtype == torch.float32
+
+
+def test_sigterm_stops_training_cleanly(separable_dataset, tmp_path):
+    """SIGTERM (``ray job stop``, a pod's deletion) mid-training: exit 143 with the resume command, the run's lock
+    released, no loader worker left behind, no leaked-semaphore warning."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from conftest import kill_marked, marked_pids
+
+    spec = tmp_path / "long.yaml"
+    spec.write_text("kind: train\nname: long\nepochs: 200\nbatch_size: 64\nnum_workers: 2\neval_every_epochs: 50\n")
+    run = tmp_path / "run"
+    mark = f"factory-train-{os.getpid()}-{time.monotonic_ns()}"
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "factory",
+            "train",
+            str(separable_dataset),
+            "--out",
+            str(run),
+            "--config",
+            str(spec),
+            "--no-progress",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "FACTORY_TEST_MARK": mark},
+    )
+    try:
+        deadline = time.monotonic() + 120
+        # Loader workers up (the command and its two workers): training is under way.
+        while time.monotonic() < deadline and len(marked_pids(mark)) < 3 and proc.poll() is None:
+            time.sleep(0.05)
+        time.sleep(1.0)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=120)
+        time.sleep(1.0)
+        left = marked_pids(mark)
+    finally:
+        kill_marked(mark)
+    assert proc.returncode == 143, err[-2000:]
+    assert "interrupted (SIGTERM); continue with: factory train" in err and "Traceback" not in err, err[-2000:]
+    assert "leaked semaphore" not in err, err[-2000:]
+    assert left == [], f"processes left behind: {left}"
+    assert not (run / ".lock.json").exists()
+    record = rf.read_record(run)
+    assert record["spec"]["name"] == "long"

@@ -7,8 +7,8 @@ from typing import Any
 
 import click
 
-from factory import __version__
-from factory.errors import FactoryError, StorageError, exit_code
+from factory import __version__, stopping
+from factory.errors import FactoryError, Interrupted, StorageError, exit_code
 
 # What a filesystem answers when it cannot take a write: full, over quota, read-only, not permitted, failing.
 STORAGE_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM, errno.EIO}
@@ -40,9 +40,15 @@ class FactoryGroup(click.Group):
     def invoke(self, ctx: click.Context) -> Any:
         try:
             return super().invoke(ctx)
+        except Interrupted as exc:
+            click.echo(f"error: {exc}", err=True)
+            ctx.exit(stopping.stop_exit_code())
         except FactoryError as exc:
             click.echo(f"error: {exc}", err=True)
             ctx.exit(exit_code(exc))
+        except KeyboardInterrupt:  # a command without a resume message of its own: it cleaned up on the way out
+            click.echo(f"\nstopped: interrupted ({stopping.stopped_by()})", err=True)
+            ctx.exit(stopping.stop_exit_code())
 
 
 @click.group(cls=FactoryGroup, context_settings={"help_option_names": ["-h", "--help"]})
@@ -52,5 +58,6 @@ def cli() -> None:
 
 
 def main() -> None:
-    """Console-script entry point."""
+    """Console-script entry point: SIGTERM is handled as Ctrl-C (:mod:`factory.stopping`)."""
+    stopping.install()
     cli(prog_name="factory")

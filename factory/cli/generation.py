@@ -9,11 +9,12 @@ from pathlib import Path
 
 import click
 
+from factory import stopping
 from factory.cli.app import cli
 from factory.cli.common import JSON_OPTION, job_summary, load_job, report, train_options
 from factory.cli.datasets import merge_into
 from factory.cli.training import then_train, train_spec
-from factory.errors import EXIT_INTERRUPTED, EXIT_REFUSED, NotFound
+from factory.errors import EXIT_REFUSED, NotFound
 from factory.spec import JobSpec
 
 
@@ -56,13 +57,13 @@ def run_generation(spec: JobSpec, out: str, address: str | None, progress: bool,
     try:
         result = run_job(spec, out, address=address, progress=progress)
     except (JobInterrupted, KeyboardInterrupt):
-        click.echo(f"\nstopped: interrupted (Ctrl-C); continue with: factory resume {out}", err=True)
+        click.echo(f"\nstopped: interrupted ({stopping.stopped_by()}); continue with: factory resume {out}", err=True)
         # Ray is shut down, the ledger saved and the lock released by now. Leaving without the interpreter's
         # finalisation: after an interrupted Ray session it sometimes crashed in native code (SIGSEGV instead of
         # 130; bench/chaos.py saw it in about one Ctrl-C in five), and nothing of ours is left to finalise.
         sys.stdout.flush()
         sys.stderr.flush()
-        os._exit(EXIT_INTERRUPTED)
+        os._exit(stopping.stop_exit_code())
     print_result(result, as_json)
     if not result.ok:
         click.echo(f"{len(result.failed)} task(s) failed; after fixing the cause: factory resume {out}", err=True)

@@ -9,9 +9,9 @@ from typing import TYPE_CHECKING, Any
 
 import click
 
+from factory import stopping
 from factory.cli.app import cli
 from factory.cli.common import DEVICE, LocalPath
-from factory.errors import EXIT_INTERRUPTED
 
 if TYPE_CHECKING:
     from factory.training.spec import TrainSpec
@@ -86,9 +86,11 @@ def train_run(
             result = train(dataset, out, spec, device=device, resume=resume, progress=progress)
     except KeyboardInterrupt:
         click.echo(
-            f"\nstopped: interrupted (Ctrl-C); continue with: factory train {dataset} --out {out} --resume", err=True
+            f"\nstopped: interrupted ({stopping.stopped_by()}); continue with: factory train {dataset} --out {out} "
+            "--resume",
+            err=True,
         )
-        sys.exit(EXIT_INTERRUPTED)
+        sys.exit(stopping.stop_exit_code())
     print_training(result)
     return result
 
