@@ -18,8 +18,7 @@ from dataclasses import dataclass, field
 from functools import partial
 
 import numpy as np
-from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeRemainingColumn
 
 from factory import numerics
 from factory.dataset import (
@@ -34,6 +33,7 @@ from factory.dataset import job_format as job_format_of
 from factory.formats import MergeSource, NumericsRecord, ShardManifest
 from factory.hashing import canonical_json
 from factory.layout import CHECKSUMS_FILE, DATASET_FILE, STATS_FILE
+from factory.progress import progress as progress_on_stderr
 from factory.shard_layout import RELABELLED
 from factory.spec import SpecError, parse_spec
 
@@ -473,7 +473,7 @@ def audit_dataset(root: DatasetLocation, reproduce: int = 0, seed: int = 0, prog
     report = AuditReport(ds.uri)
     columns = (TextColumn("audit {task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
     try:
-        with Progress(*columns, disable=not progress, console=Console(stderr=True)) as bar:
+        with progress_on_stderr(*columns, enabled=progress) as bar:
             blocks = _block_count(ds)
             task = bar.add_task("schema", total=blocks + 7 + reproduce)
 

@@ -21,7 +21,6 @@ from typing import Any
 
 import h5py
 import numpy as np
-from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
 from factory.dataset import FORMAT_VERSION, DatasetLocation, as_target, version_id
@@ -56,6 +55,7 @@ from factory.ledger import read_ledger_record
 from factory.locking import lock_state
 from factory.peer import PeerReport
 from factory.plan import duplicate_ids
+from factory.progress import progress as progress_on_stderr
 from factory.provenance import code_version, package_versions
 from factory.shard_layout import RELABELLED, StoredShard, place_shard, read_stored_shard, shard_folder, write_group
 from factory.shards import read_shard
@@ -459,7 +459,7 @@ def merge_job(
 
 def _progress(progress: bool) -> Progress:
     columns = (TextColumn("merge"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
-    return Progress(*columns, disable=not progress, console=Console(stderr=True))
+    return progress_on_stderr(*columns, enabled=progress)
 
 
 def _write_data(

@@ -31,10 +31,10 @@ from typing import Any
 import numpy as np
 import trimesh
 from PIL import Image, ImageDraw
-from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn
 
 from factory.errors import BadInput
+from factory.progress import progress as progress_on_stderr
 from factory.seeding import rng_for
 from factory.spec import JobSpec
 from factory.storage import write_file_atomic
@@ -448,7 +448,7 @@ def build_catalog(spec: JobSpec, out_dir: str | Path, progress: bool = True) -> 
         TimeElapsedColumn(),
         TextColumn("{task.description}"),
     )
-    with Progress(*columns, disable=not progress, console=Console(stderr=True)) as bar:  # stdout stays the report
+    with progress_on_stderr(*columns, enabled=progress) as bar:  # stdout stays the report
         task = bar.add_task("", total=len(pending))
         for item in pending:
             bar.update(task, description=item.object_id)

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from factory import numerics, stopping
 from factory.errors import Interrupted
@@ -43,6 +43,7 @@ from factory.ledger import Entry, Ledger
 from factory.locking import DriverLock
 from factory.objects import ObjectSource
 from factory.plan import Plan, make_plan
+from factory.progress import progress as progress_on_stderr
 from factory.provenance import code_version
 from factory.ray_connect import RayUnavailable, connect_ray, workers_inherit_pins
 from factory.shards import clean_temporaries
@@ -203,15 +204,14 @@ class _Runner:
         self.queue_shards: list[str] = []
         self.shards_run = 0
         self.kept_code: Counter[str] = Counter()  # code version (canonical JSON) → committed shards kept
-        self.progress = Progress(
+        self.progress = progress_on_stderr(
             TextColumn("[bold]{task.fields[phase]}"),
             BarColumn(),
             MofNCompleteColumn(),
             TextColumn("{task.fields[detail]}"),
             TimeElapsedColumn(),
             TimeRemainingColumn(),
-            disable=not progress,
-            console=Console(stderr=True),
+            enabled=progress,
         )
 
     # -- bookkeeping -------------------------------------------------------------------------------

@@ -22,10 +22,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
 from factory.errors import AlreadyExists, BadInput
+from factory.progress import progress as progress_on_stderr
 
 CONFIG_FILE = "config.json"
 METADATA_FILE = "metadata.json"
@@ -72,7 +72,7 @@ def worker_count(workers: int | None) -> int:
 
 def progress_bar(label: str, enabled: bool) -> Progress:
     columns = (TextColumn(label), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
-    return Progress(*columns, disable=not enabled, console=Console(stderr=True))
+    return progress_on_stderr(*columns, enabled=enabled)
 
 
 def field_config(name: str, dtype: str, shape: tuple[int, ...] | list[int]) -> dict[str, Any]:

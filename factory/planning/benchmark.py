@@ -34,8 +34,7 @@ from typing import Any
 
 import numpy as np
 import trimesh
-from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn
 
 from factory.errors import CorruptDataError, NotFound
 from factory.gripper_mesh import gripper_collision_mesh
@@ -43,6 +42,7 @@ from factory.layout import OBJECTS_DIR, record_paths
 from factory.objects import ObjectSource, object_sources, prepare_object
 from factory.planning.model import Planner
 from factory.planning.plan import sampler_params
+from factory.progress import progress as progress_on_stderr
 from factory.records import decode_record, record_checksum
 from factory.seeding import rng_for
 from factory.spec import JobSpec, NoiseSpec, PatchSpec
@@ -270,7 +270,7 @@ def run_benchmark(
         TimeElapsedColumn(),
         TextColumn("{task.description}"),
     )
-    with renderer, Progress(*columns, disable=not progress, console=Console(stderr=True)) as bar:
+    with renderer, progress_on_stderr(*columns, enabled=progress) as bar:
         task = bar.add_task("", total=len(objects))
         for object_id, load in objects:
             bar.update(task, description=object_id)

@@ -25,11 +25,11 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from pydantic import ValidationError
-from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
 from factory.dataset import Dataset, default_cache_dir
 from factory.locking import folder_lock
+from factory.progress import progress as progress_on_stderr
 from factory.provenance import code_version, package_versions
 from factory.reader import GraspDataset, TrainBatchSampler, iter_batches, make_train_loader
 from factory.seeding import derive_seed, rng_for
@@ -269,14 +269,13 @@ def evaluate_model(
 
 def progress_bar(enabled: bool) -> Progress:
     """Training's and evaluation's bar on stderr: each task's description, bar, count, ``info`` field, time left."""
-    return Progress(
+    return progress_on_stderr(
         TextColumn("{task.description}"),
         BarColumn(),
         MofNCompleteColumn(),
         TextColumn("{task.fields[info]}"),
         TimeRemainingColumn(),
-        disable=not enabled,
-        console=Console(stderr=True),
+        enabled=enabled,
     )
 
 
