@@ -26,7 +26,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from factory.dataset import FORMAT_VERSION, DatasetLocation, as_target, version_id
 from factory.dataset_builder import MERGED_CODEC as MERGED_CODEC  # re-exported: what merged arrays are written with
 from factory.dataset_builder import DatasetBuilder, check_new_target, target_building
-from factory.errors import AlreadyExists, Refused
+from factory.errors import AlreadyExists, NotFound, Refused
 from factory.formats import (
     DatasetRecord,
     FieldInfo,
@@ -67,6 +67,10 @@ LAYOUTS = ("auto", "shards", "concatenated")
 
 class MergeError(Refused, ValueError):
     """The job cannot be merged as asked; the message lists what is missing or wrong."""
+
+
+class JobNotFound(NotFound, MergeError):
+    """No job output where the merge was pointed (exit 4, as `status` and `resume` answer it)."""
 
 
 class DatasetExists(AlreadyExists, MergeError):
@@ -352,7 +356,7 @@ def merge_job(
     started = time.perf_counter()
     store = OutputStore(absolute_uri(output_uri))
     if not store.exists(JOB_FILE):
-        raise MergeError(f"{store.uri}: no {JOB_FILE}; not a job output")
+        raise JobNotFound(f"{store.uri}: no {JOB_FILE}: not a job output")
     try:
         job, spec = read_job(store)  # the stored spec must still hash to the config its shards were made under
     except JobMismatch as exc:

@@ -36,7 +36,10 @@ def log_line(task: Task) -> str:
     """One task's state as a plain line, e.g. ``merge 120/400 (30%) 3.5/s, 1:20 left, 0:00:34 elapsed``."""
     name = Text.from_markup(str(task.fields.get("phase") or task.description)).plain.strip() or "progress"
     done = f"{int(task.completed):,}"
-    parts = [f"{name} {done}/{int(task.total):,} ({task.percentage:.0f}%)" if task.total else f"{name} {done}"]
+    if task.total:
+        parts = [f"{name} {done}/{int(task.total):,} ({task.percentage:.0f}%)"]
+    else:  # no total: a count where there is one, else the name alone (a step of unknown length)
+        parts = [f"{name} {done}" if task.completed else name]
     if task.speed:
         parts.append(f"{task.speed:,.3g}/s")
     if task.time_remaining is not None and not task.finished:

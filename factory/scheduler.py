@@ -29,7 +29,6 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
-from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from factory import numerics, stopping
@@ -117,13 +116,9 @@ def check_output(spec: JobSpec, store: OutputStore, planned: Plan | None = None,
     if planned is not None and planned.config_hash == spec.config_hash(fmt):
         plan = planned
     else:
-        with (
-            Console(stderr=True).status(
-                f"planning {spec.objects.count:,} {spec.objects.source} objects", spinner="dots"
-            )
-            if progress
-            else contextlib.nullcontext()
-        ):
+        # Planning 100,000 objects takes about a minute: say so from the first second, in a terminal or a log.
+        with progress_on_stderr(TextColumn("{task.description}"), TimeElapsedColumn(), enabled=progress) as bar:
+            bar.add_task(f"planning {spec.objects.count:,} {spec.objects.source} objects", total=None)
             plan = make_plan(spec, fmt)
     gripper_collision_mesh(spec)  # a missing gripper mesh, or one that is not the spec's file, is refused here
     store.check_writable()

@@ -337,7 +337,7 @@ def test_unwritable_output_fails_before_anything_is_written(ray_session, tmp_pat
     blocker.write_text("not a directory")
     from factory.storage import OutputError
 
-    with pytest.raises(OutputError, match="not writable: Not a directory") as info:
+    with pytest.raises(OutputError, match=f"not writable: {blocker} is a file, not a folder") as info:
         run_job(_spec(), str(blocker / "out"), progress=False)
     assert str(blocker / "out") in str(info.value)
     assert blocker.read_text() == "not a directory"

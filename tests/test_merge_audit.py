@@ -377,3 +377,16 @@ def test_a_killed_builds_partial_folder_is_removed_by_the_next_build(tiny_job, t
         f"removed {tmp_path / '.ds.partial-0badf00d'}" in err and f"removed {tmp_path / '.gq.partial-0badf00d'}" in err
     )
     assert sorted(p.name for p in tmp_path.iterdir()) == [".other.partial-0badf00d", "ds", "gq"]
+
+
+def test_merging_a_folder_without_a_job_is_not_found(tmp_path) -> None:
+    """Exit 4, as `status` and `resume` answer the same folder, not 1 (refused)."""
+    from factory.errors import EXIT_NOT_FOUND
+
+    for args in (
+        ["merge", str(tmp_path / "nojob"), "--dataset", str(tmp_path / "ds")],
+        ["status", str(tmp_path / "nojob")],
+    ):
+        result = CliRunner().invoke(cli, args)
+        assert result.exit_code == EXIT_NOT_FOUND and "nojob" in result.output, (args, result.output)
+    assert not (tmp_path / "ds").exists()

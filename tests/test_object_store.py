@@ -295,3 +295,21 @@ def test_run_refuses_a_bad_bucket_before_writing(s3_server, tmp_path: Path, monk
         run_job(parse_spec(TINY_JOB), f"{BAD}/job", progress=False)
     assert not _fs().exists(BAD.removeprefix("s3://"))  # refused, not created
     _no_scheme_folder(tmp_path)
+
+
+def test_missing_credentials_are_one_line_naming_the_location(remote) -> None:
+    """No credentials at all (no keys, no profile, no instance metadata): `status`, `stats` and `run` answer with
+    one line naming the URL and what to set, exit 5, not botocore's traceback."""
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k not in ("AWS_ACCESS_KEY_ID", "AWS_SECRET_ACCESS_KEY")}
+    env.update(AWS_SHARED_CREDENTIALS_FILE="/dev/null", AWS_CONFIG_FILE="/dev/null", AWS_EC2_METADATA_DISABLED="true")
+    for args in (["status", remote["job"]], ["stats", remote["ds"]], ["run", "smoke", "--out", f"{remote['job']}-2"]):
+        done = subprocess.run(
+            [sys.executable, "-m", "factory", *args], capture_output=True, text=True, env=env, timeout=300
+        )
+        assert done.returncode == 5, (args, done.stderr[-2000:])
+        assert "Traceback" not in done.stderr and "no credentials for the object store" in done.stderr, done.stderr
+        assert args[-1] in done.stderr

@@ -12,6 +12,8 @@ from factory.errors import FactoryError, Interrupted, StorageError, exit_code
 
 # What a filesystem answers when it cannot take a write: full, over quota, read-only, not permitted, failing.
 STORAGE_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM, errno.EIO}
+# botocore's exceptions for missing or unusable credentials (botocore.exceptions; not imported: an optional extra).
+CREDENTIAL_ERRORS = {"NoCredentialsError", "PartialCredentialsError", "CredentialRetrievalError"}
 # The parameters that name where a command writes, in the order a message prefers them.
 OUTPUT_PARAMS = ("out", "dataset_dir", "train_out", "dataset")
 
@@ -27,8 +29,23 @@ class FactoryCommand(click.Command):
         except OSError as exc:
             if exc.errno not in STORAGE_ERRNOS:
                 raise
-            where = exc.filename or next((str(ctx.params[k]) for k in OUTPUT_PARAMS if ctx.params.get(k)), None)
-            raise StorageError(where or "the output", exc.strerror or str(exc)) from exc
+            raise StorageError(_where(ctx, exc.filename), exc.strerror or str(exc)) from exc
+        except Exception as exc:
+            # botocore's credential errors are not OSErrors; s3fs lets them through from any call.
+            if type(exc).__name__ not in CREDENTIAL_ERRORS or not type(exc).__module__.startswith("botocore"):
+                raise
+            raise StorageError(
+                _where(ctx, None),
+                f"no credentials for the object store ({exc}): set AWS_ACCESS_KEY_ID and AWS_SECRET_ACCESS_KEY, "
+                "AWS_PROFILE, or a role (deploy/README.md, Storage and credentials)",
+            ) from None
+
+
+def _where(ctx: click.Context, filename: str | None) -> str:
+    """What a storage failure names: the file, else the command's output (or the location it reads)."""
+    params = ctx.params
+    found = next((str(params[k]) for k in (*OUTPUT_PARAMS, "uri") if params.get(k)), None)
+    return filename or found or "the output"
 
 
 class FactoryGroup(click.Group):
