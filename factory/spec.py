@@ -12,8 +12,10 @@ Unknown keys, wrong types and out-of-range values are refused: :func:`load_spec`
 
 from __future__ import annotations
 
+import copy
 import math
 import re
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Annotated, Any, Literal, TypeVar, get_args
 
@@ -867,9 +869,46 @@ def read_yaml(path: str | Path, kind: str = "job spec") -> Any:
         loader.dispose()
 
 
-def load_spec(path: str | Path) -> JobSpec:
-    """Read and validate a YAML job spec with a safe loader; raise :class:`SpecError` on any fault."""
-    return parse_spec(read_yaml(path), str(path))
+def apply_overrides(data: Any, overrides: Sequence[str], source: str, kind: str = "job spec") -> Any:
+    """``data`` (a parsed spec) with each ``key.path=value`` of ``overrides`` set, in order: the value read as a
+    YAML scalar or flow collection with the spec files' loader (``camera.images_per_stable_pose=10``,
+    ``objects.families=[can, mug]``, ``storage.uri=null``), sections created where the spec has none. The result
+    is validated like a file by the caller, so an unknown key or a bad value is refused naming the field; a
+    malformed override raises :class:`SpecError` naming it."""
+    if not overrides:
+        return data
+    out = copy.deepcopy(data) if isinstance(data, dict) else {}
+    problems = []
+    for item in overrides:
+        key, sep, text = item.partition("=")
+        parts = key.strip().split(".")
+        if not sep or not all(parts):
+            problems.append(f"--set {item!r}: expected key.path=value (e.g. camera.images_per_stable_pose=10)")
+            continue
+        try:
+            value = yaml.load(text, Loader=_UniqueKeySafeLoader)  # noqa: S506 - a safe loader (no Python objects)
+        except yaml.YAMLError as exc:
+            problems.append(f"--set {item!r}: the value is not valid YAML ({exc})")
+            continue
+        node = out
+        for i, part in enumerate(parts[:-1]):
+            child = node.setdefault(part, {})
+            if not isinstance(child, dict):
+                problems.append(f"--set {item!r}: {'.'.join(parts[: i + 1])} is a value, not a section")
+                break
+            node = child
+        else:
+            node[parts[-1]] = value
+    if problems:
+        raise SpecError(source, problems, kind)
+    return out
+
+
+def load_spec(path: str | Path, overrides: Sequence[str] = ()) -> JobSpec:
+    """Read and validate a YAML job spec with a safe loader, with ``overrides`` (:func:`apply_overrides`) set
+    first; raise :class:`SpecError` on any fault."""
+    source = f"{path} with --set {' '.join(overrides)}" if overrides else str(path)
+    return parse_spec(apply_overrides(read_yaml(path), overrides, source), source)
 
 
 def _flatten(d: Any, prefix: str = "") -> dict[str, Any]:

@@ -400,3 +400,34 @@ def test_a_principal_point_off_the_image_is_refused(camera):
     """Such a camera looks away from the object: the job would make no datapoint, with exit 0."""
     with pytest.raises(SpecError, match=r"c[xy]_px \(.*\) must lie on the image"):
         parse_spec({"name": "x", "seed": 1, "camera": camera})
+
+
+def test_set_overrides_fields_validated_like_the_file(tmp_path: Path) -> None:
+    """`--set key.path=value` (YAML values) on validate: applied in order, the result validated like a file; an
+    unknown field or a bad value is refused naming it, a malformed override naming the override."""
+    runner = CliRunner()
+    args = ["validate", "smoke", "--resolved", "--set", "camera.images_per_stable_pose=7"]
+    result = runner.invoke(cli, [*args, "--set", "objects.families=[can, mug]", "--set", "scheduler.address=null"])
+    assert result.exit_code == 0, result.output
+    resolved = json.loads(result.stdout)
+    assert resolved["camera"]["images_per_stable_pose"] == 7 and resolved["objects"]["families"] == ["can", "mug"]
+    for bad, needle in (
+        ("camera.nope=3", "camera.nope"),
+        ("camera.images_per_stable_pose=0", "camera.images_per_stable_pose"),
+        ("no-equals-sign", "--set 'no-equals-sign': expected key.path=value"),
+        ("seed.inner=1", "--set 'seed.inner=1': seed is a value, not a section"),
+    ):
+        result = runner.invoke(cli, ["validate", "smoke", "--set", bad])
+        assert result.exit_code == EXIT_BAD_INPUT and needle in result.output, (bad, result.output)
+
+
+def test_set_reaches_a_training_run_and_its_record(separable_dataset, tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    result = CliRunner().invoke(
+        cli,
+        ["train", str(separable_dataset), "--out", str(run), "--config", "gqcnn-quick", "--no-progress"]
+        + ["--set", "max_steps=2", "--set", "batch_size=32", "--set", "optimizer.momentum=0.8"],
+    )
+    assert result.exit_code == 0, result.output
+    spec = json.loads((run / "train.json").read_text())["spec"]
+    assert (spec["max_steps"], spec["batch_size"], spec["optimizer"]["momentum"]) == (2, 32, 0.8)

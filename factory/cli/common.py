@@ -26,10 +26,21 @@ class LocalPath(click.Path):
         return super().convert(value, param, ctx)
 
 
-def load_job(job: str | None) -> tuple[Path, JobSpec]:
-    """Resolve and validate a job argument (a missing one or an invalid spec raises, which the group reports)."""
+SET_OPTION = click.option(
+    "--set",
+    "sets",
+    multiple=True,
+    metavar="KEY.PATH=VALUE",
+    help="Set a spec field (repeatable; YAML values: 10, [can, mug], null), validated like the file. A job records "
+    "the resulting spec in job.json, a training run in train.json.",
+)
+
+
+def load_job(job: str | None, sets: tuple[str, ...] = ()) -> tuple[Path, JobSpec]:
+    """Resolve and validate a job argument with ``sets`` (``--set``) applied (a missing job or an invalid spec
+    raises, which the group reports)."""
     path = resolve_job(job)
-    return path, load_spec(path)
+    return path, load_spec(path, sets)
 
 
 def job_summary(path: Path, spec: JobSpec, out: str | None = None) -> str:

@@ -11,7 +11,7 @@ import click
 
 from factory import stopping
 from factory.cli.app import cli
-from factory.cli.common import JSON_OPTION, job_summary, load_job, report, train_options
+from factory.cli.common import JSON_OPTION, SET_OPTION, job_summary, load_job, report, train_options
 from factory.cli.datasets import merge_into
 from factory.cli.training import then_train, train_spec
 from factory.errors import EXIT_REFUSED, NotFound
@@ -71,6 +71,7 @@ def run_generation(spec: JobSpec, out: str, address: str | None, progress: bool,
 
 
 @cli.command()
+@SET_OPTION
 @click.argument("job", required=False)
 @click.option("--out", "out", help="Output URI: a folder or an fsspec URL (default: the spec's storage.uri).")
 @click.option(
@@ -81,11 +82,11 @@ def run_generation(spec: JobSpec, out: str, address: str | None, progress: bool,
 @train_options
 @click.option("--no-progress", is_flag=True, help="Do not show the progress bar.")
 @JSON_OPTION
-def run(job, out, address, dataset_dir, train_config, train_out, device, no_progress, as_json) -> None:
+def run(job, out, address, dataset_dir, train_config, train_out, device, no_progress, as_json, sets) -> None:
     """Run a generation job (default: the built-in smoke job). Re-running it on the same output resumes.
 
     With --dataset, merge the finished job into a dataset; with --train too, then train a GQ-CNN on it."""
-    path, spec = load_job(job)
+    path, spec = load_job(job, sets)
     if train_config is not None:
         if dataset_dir is None:
             raise click.UsageError("--train needs --dataset (the folder to merge into and train on)")

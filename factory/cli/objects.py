@@ -9,7 +9,7 @@ from pathlib import Path
 import click
 
 from factory.cli.app import cli
-from factory.cli.common import LocalPath, load_job
+from factory.cli.common import SET_OPTION, LocalPath, load_job
 from factory.errors import BadInput, NotFound
 from factory.spec import JobSpec, parse_spec
 
@@ -29,6 +29,7 @@ def with_object_overrides(path: Path, spec: JobSpec, overrides: dict[str, object
 
 
 @cli.command()
+@SET_OPTION
 @click.argument("job", required=False)
 @click.option("--count", type=int, help="Number of objects (overrides objects.count).")
 @click.option("--seed", type=int, help="Job seed (overrides seed).")
@@ -48,12 +49,13 @@ def objects(
     mesh_dir: str | None,
     out: Path,
     no_progress: bool,
+    sets: tuple[str, ...],
 ) -> None:
     """Prepare an object set: meshes, catalog.json and a contact sheet (default job: smoke)."""
     # Imported here so that the other commands start without loading the geometry stack.
     from factory.objects import build_catalog
 
-    path, spec = load_job(job)
+    path, spec = load_job(job, sets)
     given: dict[str, object] = {"count": count, "source": source, "path": mesh_dir}
     overrides = {k: v for k, v in given.items() if v is not None}
     if overrides or seed is not None:
@@ -74,11 +76,12 @@ def objects(
 
 
 @cli.command()
+@SET_OPTION
 @click.argument("job", required=False)
 @click.option("--object", "object_id", required=True, help="Object id, e.g. p00042 (see catalog.json).")
 @click.option("--out", "out", required=True, type=LocalPath(dir_okay=False, path_type=Path), help="PNG to write.")
 @click.option("--poses", default=4, show_default=True, help="Most stable poses to show.")
-def preview(job: str | None, object_id: str, out: Path, poses: int) -> None:
+def preview(job: str | None, object_id: str, out: Path, poses: int, sets: tuple[str, ...]) -> None:
     """Render one object's stable poses with its grasps drawn, beside its grasp images, into a PNG."""
     from factory.gripper_mesh import gripper_collision_mesh
     from factory.objects import object_sources, prepare_object
@@ -87,7 +90,7 @@ def preview(job: str | None, object_id: str, out: Path, poses: int) -> None:
     from workers.grasps.analysis import analyse_object
     from workers.objects.mesh_prep import MeshError
 
-    path, spec = load_job(job)
+    path, spec = load_job(job, sets)
     sources = {s.object_id: s for s in object_sources(spec)}
     if object_id not in sources:
         known = ", ".join(list(sources)[:5])

@@ -9,7 +9,7 @@ from pathlib import Path
 import click
 
 from factory.cli.app import cli
-from factory.cli.common import DEVICE
+from factory.cli.common import DEVICE, SET_OPTION
 
 RUN = click.argument("run", type=click.Path(file_okay=False, path_type=Path))
 CHECKPOINT = click.option("--checkpoint", type=click.Choice(["best", "last"]), default="best", show_default=True)
@@ -115,6 +115,7 @@ def plan(
 
 
 @cli.command()
+@SET_OPTION
 @RUN
 @click.option(
     "--objects",
@@ -161,6 +162,7 @@ def benchmark(
     noise,
     no_progress,
     as_json,
+    sets,
 ) -> None:
     """Plan with RUN's GQ-CNN on held-out objects and score every plan with the job's own label, beside random
     antipodal and oracle baselines: success rate (95 % interval), precision, planning time; table and gallery."""
@@ -175,7 +177,9 @@ def benchmark(
         bf16=BF16[precision],
         scene_noise=noise == "job",
     )
-    summary, folder = benchmark_command(run, spec_path, settings, out, device, checkpoint, not no_progress, from_job)
+    summary, folder = benchmark_command(
+        run, spec_path, settings, out, device, checkpoint, not no_progress, from_job, sets
+    )
     click.echo(format_table(summary), err=as_json)
     click.echo(f"\nreport     {folder}", err=as_json)
     if as_json:

@@ -8,19 +8,20 @@ import sys
 import click
 
 from factory.cli.app import cli
-from factory.cli.common import job_summary
+from factory.cli.common import SET_OPTION, job_summary
 from factory.errors import FactoryError, exit_code
 from factory.presets import preset_names, resolve_job
 from factory.spec import SpecError, json_schema, load_spec
 
 
 @cli.command()
+@SET_OPTION
 @click.argument("jobs", nargs=-1, required=True)
 @click.option("--quiet", "-q", is_flag=True, help="Print nothing on success.")
 @click.option(
     "--resolved", is_flag=True, help="Print the fully resolved spec as JSON on stdout (the summary goes to stderr)."
 )
-def validate(jobs: tuple[str, ...], quiet: bool, resolved: bool) -> None:
+def validate(jobs: tuple[str, ...], quiet: bool, resolved: bool, sets: tuple[str, ...]) -> None:
     """Check job specs and training specs (files or built-in names); writes nothing. Every problem is reported; the
     exit code is that of the first (3 an invalid spec, 4 a missing one)."""
     from factory.gripper_mesh import gripper_collision_mesh
@@ -36,13 +37,13 @@ def validate(jobs: tuple[str, ...], quiet: bool, resolved: bool) -> None:
             except FileNotFoundError:
                 path = resolve_train(job)
             if spec_kind(path) == "train":
-                train_spec = load_train_spec(path)
+                train_spec = load_train_spec(path, sets)
                 if not quiet:
                     click.echo(f"valid: {path} (training spec {train_spec.name})", err=resolved)
                 if resolved:
                     click.echo(json.dumps(train_spec.model_dump(mode="json"), indent=2))
                 continue
-            spec = load_spec(path)
+            spec = load_spec(path, sets)
             try:
                 object_sources(spec)  # what `run` refuses: a missing mesh folder, no meshes in it, no pybullet_data
             except SourceError as exc:

@@ -11,7 +11,7 @@ import click
 
 from factory import stopping
 from factory.cli.app import cli
-from factory.cli.common import DEVICE, LocalPath
+from factory.cli.common import DEVICE, SET_OPTION, LocalPath
 
 if TYPE_CHECKING:
     from factory.training.spec import TrainSpec
@@ -29,17 +29,22 @@ def then_train(dataset: str, train_config: str | None, train_out: Path | None, d
     train_run(str(dataset), run, spec, device, False, None, 1, progress)
 
 
-def train_spec(config: str | None, run: Path, resume: bool, overrides: dict[str, object]) -> TrainSpec:
+def train_spec(
+    config: str | None, run: Path, resume: bool, overrides: dict[str, object], sets: tuple[str, ...] = ()
+) -> TrainSpec:
     """The training spec: --config (a file or built-in name), else on --resume the run's stored one, else the
-    default gqcnn-2017; with the command line's overrides, validated like a file (a bad one raises)."""
+    default gqcnn-2017; with the command line's overrides and ``--set`` fields, validated like a file (a bad one
+    raises)."""
     from factory.presets import resolve_train
+    from factory.spec import apply_overrides
     from factory.training import run_files as rf
     from factory.training.spec import load_train_spec, parse_train_spec
 
     if config is None and resume:
-        spec = parse_train_spec(rf.read_record(run)["spec"], str(run / rf.TRAIN_FILE))
+        where = str(run / rf.TRAIN_FILE)
+        spec = parse_train_spec(apply_overrides(rf.read_record(run)["spec"], sets, where, "training spec"), where)
     else:
-        spec = load_train_spec(resolve_train(config))
+        spec = load_train_spec(resolve_train(config), sets)
     given = {k: v for k, v in overrides.items() if v is not None}
     if given:
         spec = parse_train_spec({**spec.model_dump(mode="json"), **given}, "the spec with command-line overrides")
@@ -96,6 +101,7 @@ def train_run(
 
 
 @cli.command()
+@SET_OPTION
 @click.argument("dataset")
 @click.option("--out", "out", required=True, type=LocalPath(file_okay=False, path_type=Path), help="Run folder.")
 @click.option("--config", help="Training spec: a YAML file or a built-in name (default: gqcnn-2017).")
@@ -112,10 +118,10 @@ def train_run(
     help="Ray Train workers (DDP); > 1 joins $RAY_ADDRESS or starts a local Ray.",
 )
 @click.option("--no-progress", is_flag=True, help="Do not show the progress bar.")
-def train(dataset, out, config, split, epochs, max_steps, device, resume, address, workers, no_progress) -> None:
+def train(dataset, out, config, split, epochs, max_steps, device, resume, address, workers, no_progress, sets) -> None:
     """Train a GQ-CNN on a merged (or imported) DATASET (a folder or an fsspec URL, read through a local chunk
     cache) into the run folder OUT."""
-    spec = train_spec(config, out, resume, {"split": split, "epochs": epochs, "max_steps": max_steps})
+    spec = train_spec(config, out, resume, {"split": split, "epochs": epochs, "max_steps": max_steps}, sets)
     train_run(dataset, out, spec, device, resume, address, workers, not no_progress)
 
 

@@ -119,13 +119,14 @@ def benchmark_command(
     checkpoint: str = "best",
     progress: bool = False,
     from_job: str | None = None,
+    sets: tuple[str, ...] = (),
 ) -> tuple[dict[str, Any], Path]:
     """`factory benchmark`: load RUN's planner and the held-out job, run the benchmark and write its report into
     ``out`` (default ``RUN/benchmarks/<job name>``); ``job`` a spec file or a built-in name. With ``from_job`` (a job
     output) the objects are the first ``objects.count`` of its records and the spec gives the settings. Returns the
-    summary (the JSON of ``--json``) and the folder."""
+    summary (the JSON of ``--json``) and the folder. ``sets``: ``--set`` fields of the held-out job's spec."""
     spec_path = resolve_job(job)
-    spec = load_spec(spec_path)
+    spec = load_spec(spec_path, sets)
     planner = load_planner(run, checkpoint, device)
     objects = None if from_job is None else job_output_objects(from_job, spec.objects.count)
     name = spec.name if from_job is None else f"{spec.name}-{Path(from_job).name}"

@@ -9,13 +9,14 @@ it apart from a job spec in ``jobs/``. Numbers and switches are strict: ``epochs
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, Literal, get_args
 
 from pydantic import Field, StrictBool, StrictFloat, StrictInt, ValidationError, model_validator
 
 from factory.dataset import SPLIT_NAMES
-from factory.spec import NoiseSpec, SpecError, SpecSection, describe_errors, read_yaml
+from factory.spec import NoiseSpec, SpecError, SpecSection, apply_overrides, describe_errors, read_yaml
 
 KIND = "train"
 # Chunks shuffled together into batches (TrainSpec.mix_chunks): a batch of 128 then holds rows of ~120 chunks.
@@ -190,9 +191,12 @@ def parse_train_spec(data: Any, source: str = "<train spec>") -> TrainSpec:
         raise SpecError(source, describe_errors(exc, TrainSpec), "training spec") from None
 
 
-def load_train_spec(path: str | Path) -> TrainSpec:
-    """Read and validate a YAML training spec; raise :class:`SpecError` on any fault."""
-    return parse_train_spec(read_yaml(path, "training spec"), str(path))
+def load_train_spec(path: str | Path, overrides: Sequence[str] = ()) -> TrainSpec:
+    """Read and validate a YAML training spec, with ``overrides`` (``key.path=value``,
+    :func:`factory.spec.apply_overrides`) set first; raise :class:`SpecError` on any fault."""
+    source = f"{path} with --set {' '.join(overrides)}" if overrides else str(path)
+    data = apply_overrides(read_yaml(path, "training spec"), overrides, source, "training spec")
+    return parse_train_spec(data, source)
 
 
 def default_train_spec(**overrides: Any) -> TrainSpec:
