@@ -22,7 +22,7 @@ from s3_server import s3_bucket, s3_server  # noqa: F401 - fixtures
 
 from factory.cli import cli
 from factory.dataset import open_dataset
-from factory.errors import EXIT_REFUSED
+from factory.errors import EXIT_REFUSED, EXIT_USAGE
 from factory.gqcnn.importer import describe
 from factory.layout import DATASET_FILE, MANIFEST_DIR, ZARR_DATA
 
@@ -210,6 +210,11 @@ def _refused(result, url: str, reason: str) -> None:
     assert url in result.output and reason in result.output, result.output
 
 
+def _wrong_option(result, url: str, reason: str) -> None:
+    assert result.exit_code == EXIT_USAGE, result.output
+    assert url in result.output and reason in result.output, result.output
+
+
 def test_merge_refuses_a_bad_bucket_an_unknown_protocol_and_hdf5_to_a_url(
     tiny_job: Path,
     s3_server,  # noqa: F811 - the fixture
@@ -276,11 +281,13 @@ def test_export_import_train_and_objects_refuse_a_bad_bucket(
     source = tmp_path / "gq"
     assert runner.invoke(cli, ["export", str(tiny_dataset), str(source), "--no-progress"]).exit_code == 0
     _refused(runner.invoke(cli, ["import", str(source), "--dataset", f"{BAD}/ds"]), BAD, "does not exist")
+    # A URL where only a local folder can go is a wrong option (exit 2), refused before anything runs.
     trained = runner.invoke(cli, ["train", str(tiny_dataset), "--out", f"{BAD}/run"])
-    _refused(trained, f"{BAD}/run", "must be a local path")
+    _wrong_option(trained, f"{BAD}/run", "must be a local path")
     merged = runner.invoke(cli, ["merge", str(tiny_dataset), "--dataset", "x", "--train-out", f"{BAD}/run"])
-    _refused(merged, f"{BAD}/run", "must be a local path")
-    _refused(runner.invoke(cli, ["objects", "--out", f"{BAD}/objects"]), f"{BAD}/objects", "must be a local path")
+    _wrong_option(merged, f"{BAD}/run", "must be a local path")
+    objects = runner.invoke(cli, ["objects", "--out", f"{BAD}/objects"])
+    _wrong_option(objects, f"{BAD}/objects", "must be a local path")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["gq"]
     _no_scheme_folder(tmp_path, tiny_dataset.parent)
 

@@ -7,6 +7,7 @@ import json
 import math
 from pathlib import Path
 
+import jsonschema
 import pytest
 import yaml
 from click.testing import CliRunner
@@ -244,6 +245,8 @@ def test_unsafe_or_malformed_yaml_refused(tmp_path: Path, text: str, reason: str
 def test_missing_file_refused(tmp_path: Path) -> None:
     result = CliRunner().invoke(cli, ["validate", str(tmp_path / "nope.yaml")])
     assert result.exit_code == EXIT_NOT_FOUND and "nope.yaml" in result.output
+    # Both kinds of built-in spec are offered, since validate takes either.
+    assert "job specs: " in result.output and "smoke" in result.output and "gqcnn-2017" in result.output
 
 
 def test_run_with_bad_spec_writes_nothing(tmp_path: Path) -> None:
@@ -285,6 +288,8 @@ def test_schema_is_json_schema_of_every_section() -> None:
     result = CliRunner().invoke(cli, ["schema"])
     assert result.exit_code == 0
     schema = json.loads(result.output)
+    assert schema["$schema"] == "https://json-schema.org/draft/2020-12/schema"  # the dialect, for editors
+    jsonschema.Draft202012Validator.check_schema(schema)
     assert set(schema["properties"]) == set(JobSpec.model_fields)
     assert schema["additionalProperties"] is False
     assert schema["required"] == ["name", "seed"]

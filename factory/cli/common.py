@@ -19,10 +19,8 @@ class LocalPath(click.Path):
     made a local path (``Path("s3://b/x")`` is ``s3:/b/x``, and writing it makes a local folder ``s3:``)."""
 
     def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Any:
-        if isinstance(value, str) and "://" in value:
-            from factory.storage import OutputError
-
-            raise OutputError(value, f"{param.opts[0] if param else 'this'} must be a local path, not a URL")
+        if isinstance(value, str) and "://" in value:  # a wrong option: a usage error (exit 2), naming the URL
+            self.fail(f"{value} must be a local path, not a URL", param, ctx)
         return super().convert(value, param, ctx)
 
 

@@ -13,6 +13,8 @@ from factory.errors import FactoryError, exit_code
 from factory.presets import preset_names, resolve_job
 from factory.spec import SpecError, json_schema, load_spec
 
+JSON_SCHEMA_DIALECT = "https://json-schema.org/draft/2020-12/schema"
+
 
 @cli.command()
 @SET_OPTION
@@ -26,7 +28,7 @@ def validate(jobs: tuple[str, ...], quiet: bool, resolved: bool, sets: tuple[str
     exit code is that of the first (3 an invalid spec, 4 a missing one)."""
     from factory.gripper_mesh import gripper_collision_mesh
     from factory.objects import SourceError, object_sources
-    from factory.presets import resolve_train, spec_kind
+    from factory.presets import SpecNotFound, preset_names, resolve_train, spec_kind
     from factory.training.spec import load_train_spec
 
     codes = []
@@ -35,7 +37,14 @@ def validate(jobs: tuple[str, ...], quiet: bool, resolved: bool, sets: tuple[str
             try:
                 path = resolve_job(job)
             except FileNotFoundError:
-                path = resolve_train(job)
+                try:
+                    path = resolve_train(job)
+                except SpecNotFound:
+                    jobs_known, trains = ", ".join(preset_names("job")), ", ".join(preset_names("train"))
+                    raise SpecNotFound(
+                        f"no spec file '{job}' and no built-in spec of that name (job specs: {jobs_known}; "
+                        f"training specs: {trains})"
+                    ) from None
             if spec_kind(path) == "train":
                 train_spec = load_train_spec(path, sets)
                 if not quiet:
@@ -71,7 +80,9 @@ def schema(indent: int, train_schema: bool) -> None:
     """Print the JSON Schema of a job spec (or, with --train, of a training spec)."""
     from factory.training.spec import TrainSpec
 
-    click.echo(json.dumps(TrainSpec.model_json_schema() if train_schema else json_schema(), indent=indent))
+    schema = TrainSpec.model_json_schema() if train_schema else json_schema()
+    # The dialect pydantic writes, named so that editors and validators read the file as that draft.
+    click.echo(json.dumps({"$schema": JSON_SCHEMA_DIALECT, **schema}, indent=indent))
 
 
 @cli.command()
