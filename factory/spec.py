@@ -651,6 +651,13 @@ class JobSpec(SpecSection):
     )
     seed: StrictInt = Field(..., ge=0, le=2**63 - 1, description="Job seed; every random draw derives from it.")
     description: str = Field("", max_length=10_000, description="Free text recorded with the dataset.")
+    license: str | None = Field(
+        None,
+        pattern=r"^[A-Za-z0-9][A-Za-z0-9.+-]{0,63}$",
+        description="The license of the generated dataset, an SPDX identifier (e.g. CC-BY-4.0), written into the "
+        "dataset card's front matter; null: 'unknown' (our choice: the factory does not choose one for you). Not "
+        "in the config hash.",
+    )
     objects: ObjectsSpec = ObjectsSpec()
     stable_poses: StablePosesSpec = StablePosesSpec()
     gripper: GripperSpec = GripperSpec()
@@ -703,7 +710,7 @@ class JobSpec(SpecSection):
         if format_version not in CONFIG_HASH_FORMATS:
             raise ValueError(f"unknown job format_version {format_version!r}; this factory reads {CONFIG_HASH_FORMATS}")
         data = self.model_dump(mode="json")
-        del data["scheduler"], data["description"], data["storage"], data["name"]
+        del data["scheduler"], data["description"], data["storage"], data["name"], data["license"]
         if not self.noise.at_generation:
             del data["noise"]  # then a training-time setting: it changes no stored array
         if format_version >= 2:

@@ -436,3 +436,14 @@ def test_set_reaches_a_training_run_and_its_record(separable_dataset, tmp_path: 
     assert result.exit_code == 0, result.output
     spec = json.loads((run / "train.json").read_text())["spec"]
     assert (spec["max_steps"], spec["batch_size"], spec["optimizer"]["momentum"]) == (2, 32, 0.8)
+
+
+def test_the_license_is_recorded_but_not_hashed() -> None:
+    """A dataset's license changes no array: the same config hash with and without it; an id that is not an SPDX
+    token is refused."""
+    plain = parse_spec({"name": "j", "seed": 1})
+    licensed = parse_spec({"name": "j", "seed": 1, "license": "CC-BY-4.0"})
+    assert licensed.license == "CC-BY-4.0" and plain.license is None
+    assert licensed.config_hash() == plain.config_hash() and licensed.config_hash(1) == plain.config_hash(1)
+    with pytest.raises(SpecError, match="license"):
+        parse_spec({"name": "j", "seed": 1, "license": "see the file LICENSE"})

@@ -272,6 +272,9 @@ def test_write_report_writes_every_file_and_leaves_dataset_json_alone(tmp_path) 
         assert im.height >= 5 * 96
     card = (root / "README.md").read_text()
     version = json.loads(before)["version_id"]
+    # Front matter a dataset hub reads; the citation; no path of the machine that made it.
+    assert card.startswith('---\npretty_name: "synthetic"\nlicense: unknown\n'), card[:200]
+    assert "@inproceedings{mahler2017dexnet2" in card and "/tmp/synthetic-out" not in card
     for text in (version, "39.3%", "21.2%", "0123456789abcdef", "o7", "shard abc", "plots/robust_epsilon_hist.png"):
         assert text in card, text
     assert "| bottle | 1 | 2 | 16 | 6 | 37.5% |" in card

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
 from typing import Any
 
 from factory.dataset import Dataset
@@ -15,6 +17,41 @@ from factory.statistics import DEXNET2_POSITIVE_FRACTION, DEXNET2_THRESHOLD, NO_
 def dataset_manifests(ds: Dataset) -> list[ShardManifest]:
     """The shard manifests stored with the dataset, in dataset order (files that are absent are skipped)."""
     return [m for _, m in ds.manifests() if m is not None]
+
+
+DEXNET2_BIBTEX = """@inproceedings{mahler2017dexnet2,
+  title     = {Dex-Net 2.0: Deep Learning to Plan Robust Grasps with Synthetic Point Clouds and Analytic Grasp Metrics},
+  author    = {Mahler, Jeffrey and Liang, Jacky and Niyaz, Sherdil and Laskey, Michael and Doan, Richard and
+               Liu, Xinyu and Aparicio Ojea, Juan and Goldberg, Ken},
+  booktitle = {Robotics: Science and Systems (RSS)},
+  year      = {2017}
+}"""
+
+
+def _shareable(location: str | None) -> str | None:
+    """A location as a card shows it: a URL as it is; a local path by its last component alone, since a card is
+    shared and the path says only where it was on the machine that made it."""
+    if location is None or "://" in location and not location.startswith("file://"):
+        return location
+    return f"{Path(location.removeprefix('file://')).name} (a local folder)"
+
+
+def _front_matter(ds: Dataset) -> list[str]:
+    """The card's YAML front matter, as dataset hubs read it: name, license (the job spec's, else unknown),
+    tags, the version id and the code that made the dataset."""
+    meta = ds.record
+    license_id = (meta.config or {}).get("license") or "unknown"
+    generator = _code((meta.merged_with or meta.imported_with or {}).get("code_version"))
+    return [
+        "---",
+        f"pretty_name: {json.dumps(meta.name or 'dataset')}",
+        f"license: {license_id}",
+        "tags: [robotics, grasping, dex-net, gq-cnn, synthetic, depth-images]",
+        f"version_id: {json.dumps(ds.version)}",
+        f"generator: {json.dumps(generator)}",
+        "---",
+        "",
+    ]
 
 
 def _code(code: dict[str, Any] | None) -> str:
@@ -37,7 +74,11 @@ def _config_lines(config: dict[str, Any]) -> list[str]:
     def rng(t: tuple[float, float], unit: str = "", fmt: str = "g") -> str:
         return f"[{t[0]:{fmt}}, {t[1]:{fmt}}]{unit}"
 
-    source = o.source + (f" ({', '.join(o.families)})" if o.families else "") + (f" from `{o.path}`" if o.path else "")
+    source = (
+        o.source
+        + (f" ({', '.join(o.families)})" if o.families else "")
+        + (f" from `{o.path if not Path(o.path).is_absolute() else _shareable(o.path)}`" if o.path else "")
+    )
     rows = [
         ("seed", str(spec.seed)),
         ("objects", f"{o.count} from {source}, {o.scaling_text()}"),
@@ -103,6 +144,7 @@ def dataset_card(ds: Dataset, stats: dict[str, Any], warning: str | None, manife
     src = meta.source if isinstance(meta.source, MergeSource) else None  # an import has no job
     dpo = stats["datapoints_per_object"]
     lines = [
+        *_front_matter(ds),
         f"# {meta.name if meta.name is not None else 'dataset'} — version `{ds.version}`",
         "",
         "A Dex-Net 2.0-style grasp dataset made by the grasp dataset factory. This card is generated at merge "
@@ -115,7 +157,7 @@ def dataset_card(ds: Dataset, stats: dict[str, Any], warning: str | None, manife
         f"| version id | `{ds.version}` |",
         f"| source job | {src.job if src else None} |",
         f"| config hash | `{src.config_hash if src else None}` |",
-        f"| job output | `{src.output_uri if src else None}` |",
+        f"| job output | `{_shareable(src.output_uri) if src else None}` |",
         f"| parent version | {('`' + meta.parent_version + '`') if meta.parent_version else 'none'} |",
         f"| storage | {ds.format}, {ds.chunk:,} rows per block |",
         "",
@@ -208,4 +250,14 @@ def dataset_card(ds: Dataset, stats: dict[str, Any], warning: str | None, manife
         lines += ["", "## Incomplete parts"]
         lines += _listing("Missing (planned, not merged)", missing)
         lines += _listing("Quarantined objects", quarantined)
+    lines += [
+        "",
+        "## Citation",
+        "",
+        "The method and its parameters are Dex-Net 2.0's:",
+        "",
+        "```bibtex",
+        DEXNET2_BIBTEX,
+        "```",
+    ]
     return "\n".join(lines) + "\n"
