@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import math
 import multiprocessing
+import re
 from collections import OrderedDict
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
@@ -58,6 +59,35 @@ class BatchRequest:
     items: np.ndarray
 
 
+# A part with an optional slice of its sorted indices, as TFDS and Hugging Face write them: train[:10%], val[100:].
+PART_SLICE = re.compile(r"^(?P<part>[a-z]+)(?:\[(?P<start>-?\d+%?)?:(?P<stop>-?\d+%?)?\])?$")
+
+
+def parse_part(part: str) -> tuple[str, slice]:
+    """(the part, the slice of its sorted indices) of ``part``: 'train', 'val', or either with a slice of
+    positions or percentages, ``train[:10%]``, ``val[100:200]``, ``train[-5%:]``. A percentage of n rows is
+    round(n × p / 100), halves rounded up. ValueError, naming the forms, for anything else."""
+    match = PART_SLICE.match(part)
+    if match is None or match["part"] not in PARTS:
+        raise ValueError(f"part must be one of {PARTS}, optionally sliced (train[:10%], val[100:200]), not {part!r}")
+    bounds = [match["start"], match["stop"]]
+    return match["part"], slice(*bounds)  # resolved against the part's size by slice_positions
+
+
+def slice_positions(n: int, bounds: slice) -> slice:
+    """``bounds`` (ints or 'p%' strings or None, from :func:`parse_part`) as a slice of positions 0 … n."""
+
+    def at(bound: str | None) -> int | None:
+        if bound is None:
+            return None
+        if bound.endswith("%"):
+            p = int(bound[:-1])
+            return (abs(p) * n * 2 + 100) // 200 * (1 if p >= 0 else -1)  # round half up, in integers
+        return int(bound)
+
+    return slice(at(bounds.start), at(bounds.stop))
+
+
 # Item positions in a part, as a sequence of ints or an integer array (N,).
 Items = Sequence[int] | np.ndarray
 
@@ -68,7 +98,9 @@ def _is_requests(i: object) -> TypeIs[Sequence[BatchRequest]]:
 
 
 class GraspDataset(torch.utils.data.Dataset):
-    """Datapoints of one part (train or val) of one split of a merged dataset, as dicts of tensors.
+    """Datapoints of one part (train or val) of one split of a merged dataset, as dicts of tensors. A part may be
+    sliced as TFDS and Hugging Face write it (``train[:10%]``, ``val[100:200]``: :func:`parse_part`); the slice is
+    of the part's sorted indices, so a prefix holds whole objects (storage is in generation order).
 
     Item ``i`` (0 <= i < len) is the i-th datapoint of the part (or of ``rows``, a sorted subset of it: the part
     without some families, :func:`factory.training.data.load_split`), in the split's sorted order::
@@ -108,8 +140,7 @@ class GraspDataset(torch.utils.data.Dataset):
         cache_dir: str | Path | None = None,
         rows: np.ndarray | None = None,
     ) -> None:
-        if part not in PARTS:
-            raise ValueError(f"part must be one of {PARTS}, not {part!r}")
+        base, bounds = parse_part(part)
         fields = tuple(fields)
         if len(fields) < 3 or len(set(fields)) != len(fields):
             raise ValueError(f"fields must name image, pose and quality fields (distinct), got {fields!r}")
@@ -124,7 +155,9 @@ class GraspDataset(torch.utils.data.Dataset):
         self.transform = transform
         self.threshold = self._ds.label_threshold if threshold is None else float(threshold)
         train, val = self._ds.split(split)
-        self.indices: np.ndarray = np.asarray(train if part == "train" else val, dtype=np.int64)
+        self.indices: np.ndarray = np.asarray(train if base == "train" else val, dtype=np.int64)
+        # A slice is of the sorted indices, so of storage order: a prefix holds whole objects, in generation order.
+        self.indices = self.indices[slice_positions(len(self.indices), bounds)]
         if len(self.indices) and (self.indices[0] < 0 or self.indices[-1] >= self._ds.num_datapoints):
             raise DatasetError(f"{self.root}: split {split!r} {part} indices outside 0…{self._ds.num_datapoints - 1}")
         if rows is not None:  # a subset of the part (training without some families): checked, never trusted
@@ -569,7 +602,7 @@ def make_loader(
     torch), so the workers are persistent: started once, kept across epochs (the sampler runs in this process, so
     ``set_epoch`` still takes effect).
     """
-    shuffle = part == "train" if shuffle is None else shuffle
+    shuffle = parse_part(part)[0] == "train" if shuffle is None else shuffle
     mix_chunks = (MIX_CHUNKS if shuffle else 1) if mix_chunks is None else mix_chunks
     cache_chunks = max(cache_chunks, 2 * mix_chunks)
     dataset = GraspDataset(dataset_dir, split, part, fields, threshold, pose_column, cache_chunks, cache_dir=cache_dir)

@@ -354,3 +354,26 @@ def test_hdf5_dataset_reads_like_zarr(tiny_job, tiny_dataset, tmp_path):
     items = list(range(len(h5)))
     torch.testing.assert_close(h5[items], zr[items], rtol=0, atol=0)
     assert h5.chunk_loads == zr.chunk_loads == len(np.unique(h5.chunk_ids))
+
+
+def test_parts_slice_as_tfds_and_hugging_face_write_them(synthetic):
+    """train[:10%], val[100:200], train[-5%:]: slices of the part's sorted indices, percentages rounded half up;
+    make_loader shuffles a sliced train part as the whole one. Other forms are refused naming the accepted ones."""
+    root, _ = synthetic
+    train, val = Dataset(root).split("image_wise")
+    assert len(train) == 2000 and len(val) == 500
+    for part, want in (
+        ("train[:10%]", train[:200]),
+        ("train[10%:20%]", train[200:400]),
+        ("train[-5%:]", train[-100:]),
+        ("val[100:200]", val[100:200]),
+        ("val[:]", val),
+        ("val[:1%]", val[:5]),
+    ):
+        np.testing.assert_array_equal(GraspDataset(root, part=part).indices, want, err_msg=part)
+    loader = make_loader(root, "image_wise", "train[:10%]", batch_size=64, num_workers=0)
+    got = np.concatenate([b["index"].numpy() for b in loader])
+    assert sorted(got.tolist()) == train[:200].tolist() and got.tolist() != train[:200].tolist()  # shuffled
+    for bad in ("test", "train[1:2:3]", "train[:x]", "train[:10%", "Train"):
+        with pytest.raises(ValueError, match=r"optionally sliced \(train\[:10%\], val\[100:200\]\)"):
+            GraspDataset(root, part=bad)

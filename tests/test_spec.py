@@ -430,12 +430,14 @@ def test_set_reaches_a_training_run_and_its_record(separable_dataset, tmp_path: 
     run = tmp_path / "run"
     result = CliRunner().invoke(
         cli,
-        ["train", str(separable_dataset), "--out", str(run), "--config", "gqcnn-quick", "--no-progress"]
+        ["train", str(separable_dataset), "--out", str(run), "--config", "gqcnn-quick", "--no-progress", "--json"]
         + ["--set", "max_steps=2", "--set", "batch_size=32", "--set", "optimizer.momentum=0.8"],
     )
     assert result.exit_code == 0, result.output
     spec = json.loads((run / "train.json").read_text())["spec"]
     assert (spec["max_steps"], spec["batch_size"], spec["optimizer"]["momentum"]) == (2, 32, 0.8)
+    summary = json.loads(result.stdout)  # --json: the summary alone on stdout
+    assert summary["steps"] == 2 and summary["run"] == str(run.resolve()) and "val_accuracy" in summary["final"]
 
 
 def test_the_license_is_recorded_but_not_hashed() -> None:

@@ -11,7 +11,7 @@ import click
 
 from factory import stopping
 from factory.cli.app import cli
-from factory.cli.common import DEVICE, SET_OPTION, LocalPath
+from factory.cli.common import DEVICE, JSON_OPTION, SET_OPTION, LocalPath, report
 
 if TYPE_CHECKING:
     from factory.training.spec import TrainSpec
@@ -51,19 +51,31 @@ def train_spec(
     return spec
 
 
-def print_training(result: Any) -> None:
-    """The closing lines of a training run: steps, final and best validation figures, speed."""
+def print_training(result: Any, as_json: bool = False) -> None:
+    """The closing lines of a training run: steps, final and best validation figures, speed; with ``as_json`` the
+    lines on stderr and the same as JSON on stdout (the run folder, steps, epochs, the final and best metrics rows,
+    seconds, images/s)."""
     f, b = result.final, result.best
-    click.echo(f"run        {result.run}  ({result.steps:,} steps, {result.epochs_done:.2f} epochs)")
+    lines = [f"run        {result.run}  ({result.steps:,} steps, {result.epochs_done:.2f} epochs)"]
     if f:
         auc = "–" if f["val_auc"] is None else f"{f['val_auc']:.3f}"
-        click.echo(
+        lines.append(
             f"final      val accuracy {f['val_accuracy']:.2%} (baseline {f['val_baseline_accuracy']:.2%}), "
             f"AUC {auc}, loss {f['val_loss']:.4f}"
         )
     if b:
-        click.echo(f"best       val accuracy {b['val_accuracy']:.2%} at step {b['step']:,}")
-    click.echo(f"time       {result.seconds:.0f} s ({result.images_per_s:,.0f} training images/s)")
+        lines.append(f"best       val accuracy {b['val_accuracy']:.2%} at step {b['step']:,}")
+    lines.append(f"time       {result.seconds:.0f} s ({result.images_per_s:,.0f} training images/s)")
+    summary = {
+        "run": str(Path(result.run).resolve()),
+        "steps": result.steps,
+        "epochs": round(result.epochs_done, 4),
+        "final": f,
+        "best": b,
+        "seconds": round(result.seconds, 3),
+        "images_per_s": round(result.images_per_s, 1),
+    }
+    report(lines, summary, as_json)
 
 
 def train_run(
@@ -75,6 +87,7 @@ def train_run(
     address: str | None,
     workers: int,
     progress: bool,
+    as_json: bool = False,
 ) -> Any:
     """Train ``spec`` on ``dataset`` into the run folder ``out`` (with Ray Train when an address or several workers
     are asked for, else in this process) and print the result; Ctrl-C exits 130 with the resume command."""
@@ -96,12 +109,13 @@ def train_run(
             err=True,
         )
         sys.exit(stopping.stop_exit_code())
-    print_training(result)
+    print_training(result, as_json)
     return result
 
 
 @cli.command()
 @SET_OPTION
+@JSON_OPTION
 @click.argument("dataset")
 @click.option("--out", "out", required=True, type=LocalPath(file_okay=False, path_type=Path), help="Run folder.")
 @click.option("--config", help="Training spec: a YAML file or a built-in name (default: gqcnn-2017).")
@@ -118,11 +132,13 @@ def train_run(
     help="Ray Train workers (DDP); > 1 joins $RAY_ADDRESS or starts a local Ray.",
 )
 @click.option("--no-progress", is_flag=True, help="Do not show the progress bar.")
-def train(dataset, out, config, split, epochs, max_steps, device, resume, address, workers, no_progress, sets) -> None:
+def train(
+    dataset, out, config, split, epochs, max_steps, device, resume, address, workers, no_progress, sets, as_json
+) -> None:
     """Train a GQ-CNN on a merged (or imported) DATASET (a folder or an fsspec URL, read through a local chunk
     cache) into the run folder OUT."""
     spec = train_spec(config, out, resume, {"split": split, "epochs": epochs, "max_steps": max_steps}, sets)
-    train_run(dataset, out, spec, device, resume, address, workers, not no_progress)
+    train_run(dataset, out, spec, device, resume, address, workers, not no_progress, as_json)
 
 
 @cli.command()
