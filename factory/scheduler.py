@@ -161,12 +161,35 @@ FACTORY_BODIES = TaskBodies()
 class _Runner:
     """The scheduling loop of one job run."""
 
-    def __init__(
-        self, spec: JobSpec, store: OutputStore, plan: Plan, ray_module, progress: bool, bodies: TaskBodies
-    ) -> None:
-        self.spec, self.store, self.plan, self.ray = spec, store, plan, ray_module
-        s = spec.scheduler
+    def __init__(self, spec: JobSpec, store: OutputStore, plan: Plan, progress: bool, bodies: TaskBodies) -> None:
+        self.spec, self.store, self.plan, self.bodies = spec, store, plan, bodies
         self.ledger = Ledger(store, spec.name, plan.config_hash)
+        self.labels = {o.object_id: o.index for o in plan.objects}
+        self.sources = {o.object_id: o for o in plan.objects}
+        self.inflight: dict[Any, tuple[str, str, str]] = {}  # ref -> (kind, key, attempt token)
+        self.queue_objects: list[str] = []
+        self.queue_shards: list[str] = []
+        self.shards_run = 0
+        self.kept_code: Counter[str] = Counter()  # code version (canonical JSON) → committed shards kept
+        self.progress = progress_on_stderr(
+            TextColumn("[bold]{task.fields[phase]}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TextColumn("{task.fields[detail]}"),
+            TimeElapsedColumn(),
+            TimeRemainingColumn(),
+            enabled=progress,
+        )
+
+    @property
+    def has_work(self) -> bool:
+        """Whether :meth:`scan` queued anything: a finished job's resume needs no Ray."""
+        return bool(self.queue_objects or self.queue_shards)
+
+    def attach(self, ray_module) -> None:
+        """Set up the Ray side (task kinds, the start log, the task context); before :meth:`run` when there is
+        work."""
+        self.ray, s, bodies, spec = ray_module, self.spec.scheduler, self.bodies, self.spec
         cpus = int(ray_module.cluster_resources().get("CPU", 1))
         self.max_in_flight = s.max_in_flight or max(2, 2 * cpus)
         common: dict[str, Any] = {
@@ -190,23 +213,7 @@ class _Runner:
         # on which node ran them (a worker that cannot start it fails loudly instead of switching).
         spec_json["render"]["backend"] = choose_backend(spec.render.backend)
         self.ctx = TaskContext(
-            spec_json, store.uri, ray_module.get_runtime_context().get_job_id(), config_hash=plan.config_hash
-        )
-        self.labels = {o.object_id: o.index for o in plan.objects}
-        self.sources = {o.object_id: o for o in plan.objects}
-        self.inflight: dict[Any, tuple[str, str, str]] = {}  # ref -> (kind, key, attempt token)
-        self.queue_objects: list[str] = []
-        self.queue_shards: list[str] = []
-        self.shards_run = 0
-        self.kept_code: Counter[str] = Counter()  # code version (canonical JSON) → committed shards kept
-        self.progress = progress_on_stderr(
-            TextColumn("[bold]{task.fields[phase]}"),
-            BarColumn(),
-            MofNCompleteColumn(),
-            TextColumn("{task.fields[detail]}"),
-            TimeElapsedColumn(),
-            TimeRemainingColumn(),
-            enabled=progress,
+            spec_json, self.store.uri, ray_module.get_runtime_context().get_job_id(), config_hash=self.plan.config_hash
         )
 
     # -- bookkeeping -------------------------------------------------------------------------------
@@ -357,7 +364,7 @@ class _Runner:
         )
 
     def run(self) -> None:
-        self.scan()
+        """The loop, after :meth:`scan` (and :meth:`attach` when there is work)."""
         note = self.other_code()
         if note is not None:
             self.progress.console.print(note, markup=False, highlight=False)
@@ -476,12 +483,15 @@ def run_job(
         start = time.time()
         started = False
         try:
-            # Ray first: an unreachable or malformed address is refused before job.json and plan.json exist, so
-            # that a corrected spec is not then refused as "a different job" in an output where nothing ran.
-            ray, started = connect_ray(address or spec.scheduler.address, spec.scheduler.num_cpus)
-            plan = prepare_output(spec, store, planned)
+            runner = _Runner(spec, store, planned, progress, bodies)
+            runner.scan()  # read-only: what is committed and verifies is kept
+            if runner.has_work:
+                # Ray before job.json and plan.json: an unreachable or malformed address is refused before they
+                # exist, so that a corrected spec is not then refused as "a different job" where nothing ran.
+                ray, started = connect_ray(address or spec.scheduler.address, spec.scheduler.num_cpus)
+                runner.attach(ray)
+            prepare_output(spec, store, planned)
             clean_temporaries(store)
-            runner = _Runner(spec, store, plan, ray, progress, bodies)
             runner.run()
         except KeyboardInterrupt:  # before or after the loop (Ray start-up, shutdown)
             raise JobInterrupted(f"interrupted ({stopping.stopped_by()})") from None

@@ -103,3 +103,30 @@ def test_json_summaries_are_alone_on_stdout(tiny_job, tmp_path) -> None:
     status = CliRunner().invoke(cli, ["status", str(job)])
     assert f"datapoints {meta['num_datapoints']:,} (" in status.output
     assert "the latest run made 0, 0/s" in status.output, status.output
+
+
+def test_every_device_option_defaults_to_auto() -> None:
+    """One default across commands: a GPU when torch sees one (gqcnn's and Lightning's users expect it)."""
+    commands = {"run", "train", "evaluate", "plan", "benchmark"}
+    for name in commands:
+        (device,) = [p for p in cli.commands[name].params if p.name == "device"]
+        assert device.default == "auto", name
+        assert list(device.type.choices) == ["auto", "cpu", "cuda"], name
+
+
+def test_bash_completion_completes_commands_and_built_in_spec_names() -> None:
+    """The script `factory completion bash` prints, run by a real bash: commands, job and training spec names."""
+    import os
+    import shutil
+    from pathlib import Path
+
+    factory = shutil.which("factory", path=str(Path(sys.executable).parent))
+    assert factory is not None
+    script = (
+        'eval "$(factory completion bash)"; '
+        'ask() { COMP_WORDS=($1); COMP_CWORD=$2; _factory_completion factory 2>/dev/null; echo "${COMPREPLY[*]}"; }; '
+        'ask "factory comp" 1; ask "factory run dexnet" 2; ask "factory train d --config gqcnn-h" 4'
+    )
+    env = {**os.environ, "PATH": f"{Path(factory).parent}{os.pathsep}{os.environ['PATH']}"}
+    out = subprocess.run(["bash", "-c", script], env=env, capture_output=True, text=True, timeout=120, check=True)
+    assert out.stdout.splitlines() == ["completion", "dexnet2 dexnet2-small", "gqcnn-heldout"]

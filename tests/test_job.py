@@ -89,7 +89,13 @@ def test_job_end_to_end(clean_run) -> None:
     assert (out / shard_path(meta["shard_id"], "zarr")).is_dir()
 
 
-def test_rerun_reuses_everything(clean_run) -> None:
+def test_rerun_reuses_everything_without_starting_ray(clean_run, monkeypatch) -> None:
+    from factory import scheduler
+
+    def no_ray(*args, **kwargs):
+        raise AssertionError("a finished job's rerun connected to Ray")
+
+    monkeypatch.setattr(scheduler, "connect_ray", no_ray)
     out, arrays = clean_run
     again = run_job(_spec(), str(out), progress=False)
     assert again.shards_run == 0 and again.shards_reused == len(arrays)

@@ -7,11 +7,19 @@ from pathlib import Path
 from typing import Any
 
 import click
+from click.shell_completion import CompletionItem
 
-from factory.presets import resolve_job
+from factory.presets import preset_names, resolve_job
 from factory.spec import JobSpec, load_spec
 
-DEVICE = click.Choice(["cpu", "cuda", "auto"])
+# One default for every command: a GPU when torch sees one, as users of gqcnn and Lightning expect.
+DEVICE_OPTION = click.option(
+    "--device",
+    type=click.Choice(["auto", "cpu", "cuda"]),
+    default="auto",
+    show_default=True,
+    help="auto: cuda when torch sees a GPU, else cpu (cuda: bf16 autocast, channels-last).",
+)
 
 
 class LocalPath(click.Path):
@@ -22,6 +30,18 @@ class LocalPath(click.Path):
         if isinstance(value, str) and "://" in value:  # a wrong option: a usage error (exit 2), naming the URL
             self.fail(f"{value} must be a local path, not a URL", param, ctx)
         return super().convert(value, param, ctx)
+
+
+def complete_spec(*kinds: str):
+    """Shell completion of a spec argument: the built-in spec names of ``kinds`` ('job', 'train') that start with
+    what was typed, else the shell's own file names (click's bash script lets a later 'file' item reset the list,
+    so it goes first)."""
+
+    def complete(ctx: click.Context, param: click.Parameter, incomplete: str) -> list[CompletionItem]:
+        names = sorted({n for kind in kinds for n in preset_names(kind) if n.startswith(incomplete)})
+        return [CompletionItem(incomplete, type="file"), *(CompletionItem(n) for n in names)]
+
+    return complete
 
 
 SET_OPTION = click.option(
@@ -75,10 +95,13 @@ JSON_OPTION = click.option(
 
 def train_options(command):
     """--train, --train-out and --device: train a GQ-CNN once the dataset is complete."""
-    command = click.option("--device", type=DEVICE, default="cpu", show_default=True, help="Training device.")(command)
+    command = DEVICE_OPTION(command)
     command = click.option(
         "--train-out", type=LocalPath(file_okay=False, path_type=Path), help="Run folder (default: DATASET-NAME)."
     )(command)
     return click.option(
-        "--train", "train_config", help="Then train: a training spec file or built-in name (e.g. gqcnn-2017)."
+        "--train",
+        "train_config",
+        shell_complete=complete_spec("train"),
+        help="Then train: a training spec file or built-in name (e.g. gqcnn-2017).",
     )(command)

@@ -11,7 +11,7 @@ import click
 
 from factory import stopping
 from factory.cli.app import cli
-from factory.cli.common import JSON_OPTION, SET_OPTION, job_summary, load_job, report, train_options
+from factory.cli.common import JSON_OPTION, SET_OPTION, complete_spec, job_summary, load_job, report, train_options
 from factory.cli.datasets import merge_into
 from factory.cli.training import then_train, train_spec
 from factory.errors import EXIT_REFUSED, NotFound
@@ -72,7 +72,7 @@ def run_generation(spec: JobSpec, out: str, address: str | None, progress: bool,
 
 @cli.command()
 @SET_OPTION
-@click.argument("job", required=False)
+@click.argument("job", required=False, shell_complete=complete_spec("job"))
 @click.option("--out", "out", help="Output URI: a folder or an fsspec URL (default: the spec's storage.uri).")
 @click.option(
     "--address",

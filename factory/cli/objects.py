@@ -9,7 +9,7 @@ from pathlib import Path
 import click
 
 from factory.cli.app import cli
-from factory.cli.common import SET_OPTION, LocalPath, load_job
+from factory.cli.common import SET_OPTION, LocalPath, complete_spec, load_job
 from factory.errors import BadInput, NotFound
 from factory.spec import JobSpec, parse_spec
 
@@ -30,7 +30,7 @@ def with_object_overrides(path: Path, spec: JobSpec, overrides: dict[str, object
 
 @cli.command()
 @SET_OPTION
-@click.argument("job", required=False)
+@click.argument("job", required=False, shell_complete=complete_spec("job"))
 @click.option("--count", type=int, help="Number of objects (overrides objects.count).")
 @click.option("--seed", type=int, help="Job seed (overrides seed).")
 @click.option(
@@ -77,7 +77,7 @@ def objects(
 
 @cli.command()
 @SET_OPTION
-@click.argument("job", required=False)
+@click.argument("job", required=False, shell_complete=complete_spec("job"))
 @click.option("--object", "object_id", required=True, help="Object id, e.g. p00042 (see catalog.json).")
 @click.option("--out", "out", required=True, type=LocalPath(dir_okay=False, path_type=Path), help="PNG to write.")
 @click.option("--poses", default=4, show_default=True, help="Most stable poses to show.")

@@ -9,7 +9,7 @@ from pathlib import Path
 import click
 
 from factory.cli.app import cli
-from factory.cli.common import DEVICE, SET_OPTION
+from factory.cli.common import DEVICE_OPTION, SET_OPTION, complete_spec
 
 RUN = click.argument("run", type=click.Path(file_okay=False, path_type=Path))
 CHECKPOINT = click.option("--checkpoint", type=click.Choice(["best", "last"]), default="best", show_default=True)
@@ -58,7 +58,7 @@ CANDIDATES = click.option(
 @click.option("--policy", type=click.Choice(["greedy", "cem"]), default="greedy", show_default=True)
 @click.option("--png", type=click.Path(dir_okay=False, path_type=Path), help="Picture (default: DEPTH.plan.png).")
 @CHECKPOINT
-@click.option("--device", type=DEVICE, default="auto", show_default=True)
+@DEVICE_OPTION
 @click.option("--seed", type=click.IntRange(0), default=0, show_default=True, help="Seed of the sampler and the CEM.")
 @CANDIDATES
 @PRECISION
@@ -121,6 +121,7 @@ def plan(
     "--objects",
     "spec_path",
     required=True,
+    shell_complete=complete_spec("job"),
     help="Job spec of the held-out objects, a file or a built-in name (e.g. benchmark-heldout): another seed, or "
     "families left out of training.",
 )
@@ -133,7 +134,7 @@ def plan(
 @click.option("--max-poses", type=click.IntRange(1), help="Stable poses per object, most probable first (default all).")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), help="Report folder (RUN/benchmarks/JOB).")
 @CHECKPOINT
-@click.option("--device", type=DEVICE, default="auto", show_default=True)
+@DEVICE_OPTION
 @CANDIDATES
 @PRECISION
 @click.option("--gallery", type=click.IntRange(0), default=16, show_default=True, help="Trials in gallery.png.")

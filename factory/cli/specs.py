@@ -8,7 +8,7 @@ import sys
 import click
 
 from factory.cli.app import cli
-from factory.cli.common import SET_OPTION, job_summary
+from factory.cli.common import SET_OPTION, complete_spec, job_summary
 from factory.errors import FactoryError, exit_code
 from factory.presets import preset_names, resolve_job
 from factory.spec import SpecError, json_schema, load_spec
@@ -18,7 +18,7 @@ JSON_SCHEMA_DIALECT = "https://json-schema.org/draft/2020-12/schema"
 
 @cli.command()
 @SET_OPTION
-@click.argument("jobs", nargs=-1, required=True)
+@click.argument("jobs", nargs=-1, required=True, shell_complete=complete_spec("job", "train"))
 @click.option("--quiet", "-q", is_flag=True, help="Print nothing on success.")
 @click.option(
     "--resolved", is_flag=True, help="Print the fully resolved spec as JSON on stdout (the summary goes to stderr)."
@@ -92,3 +92,15 @@ def jobs() -> None:
         click.echo(name)
     for name in preset_names("train"):
         click.echo(f"{name} (training)")
+
+
+@cli.command()
+@click.argument("shell", type=click.Choice(["bash", "zsh", "fish"]))
+def completion(shell: str) -> None:
+    """Print the shell completion script (commands, options, built-in spec names); e.g. in ~/.bashrc:
+    eval "$(factory completion bash)"."""
+    from click.shell_completion import get_completion_class
+
+    script = get_completion_class(shell)
+    assert script is not None  # click ships all three
+    click.echo(script(cli, {}, "factory", "_FACTORY_COMPLETE").source())

@@ -11,7 +11,7 @@ import click
 
 from factory import stopping
 from factory.cli.app import cli
-from factory.cli.common import DEVICE, JSON_OPTION, SET_OPTION, LocalPath, report
+from factory.cli.common import DEVICE_OPTION, JSON_OPTION, SET_OPTION, LocalPath, complete_spec, report
 
 if TYPE_CHECKING:
     from factory.training.spec import TrainSpec
@@ -118,11 +118,15 @@ def train_run(
 @JSON_OPTION
 @click.argument("dataset")
 @click.option("--out", "out", required=True, type=LocalPath(file_okay=False, path_type=Path), help="Run folder.")
-@click.option("--config", help="Training spec: a YAML file or a built-in name (default: gqcnn-2017).")
+@click.option(
+    "--config",
+    shell_complete=complete_spec("train"),
+    help="Training spec: a YAML file or a built-in name (default: gqcnn-2017).",
+)
 @click.option("--split", type=click.Choice(["image_wise", "stable_pose_wise", "object_wise"]), help="Overrides split.")
 @click.option("--epochs", type=int, help="Overrides epochs.")
 @click.option("--max-steps", type=int, help="Overrides max_steps.")
-@click.option("--device", type=DEVICE, default="cpu", show_default=True, help="cuda: bf16 autocast, channels-last.")
+@DEVICE_OPTION
 @click.option("--resume", is_flag=True, help="Continue RUN from checkpoints/last.safetensors.")
 @click.option("--address", help="Ray cluster for Ray Train (auto, ray://host:10001, host:port); see --workers.")
 @click.option(
@@ -153,7 +157,7 @@ def train(
     help="all: both parts (a dataset of objects never trained on).",
 )
 @click.option("--checkpoint", type=click.Choice(["best", "last"]), default="best", show_default=True)
-@click.option("--device", type=DEVICE, default="cpu", show_default=True)
+@DEVICE_OPTION
 @click.option(
     "--precision",
     type=click.Choice(["run", "auto", "fp32", "bf16"]),
