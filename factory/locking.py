@@ -30,6 +30,8 @@ import socket
 import threading
 import time
 import uuid
+from collections.abc import Iterator
+from contextlib import contextmanager, nullcontext
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -341,17 +343,9 @@ class DriverLock:
             self.store.remove(self.name)
             self.took_over = current
             return self._create(mine)
-        mutex = self.store.local_path(f"{self.name}.takeover")
-        try:
-            os.close(os.open(mutex, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644))
-        except FileExistsError:
-            try:
-                if time.time() - os.path.getmtime(mutex) > TAKEOVER_WAIT_S:
-                    os.remove(mutex)
-            except FileNotFoundError:
-                pass
-            return False
-        try:
+        with self._mutex() as held:
+            if not held:
+                return False
             try:
                 self._refuse_if_live()  # judged again under the mutex
             except OutputLocked:
@@ -363,6 +357,26 @@ class DriverLock:
                 pass
             self.took_over = current
             return self._create(mine)
+
+    @contextmanager
+    def _mutex(self) -> Iterator[bool]:
+        """``<lock>.takeover``, created exclusively (a local store): yields whether this driver holds it. Taking
+        over a lock and a heartbeat's check-then-rewrite both happen under it, so that a heartbeat never rewrites
+        a lock another driver has just taken. One older than :data:`TAKEOVER_WAIT_S` (its driver died holding it)
+        is cleared, and not held."""
+        mutex = self.store.local_path(f"{self.name}.takeover")
+        try:
+            os.close(os.open(mutex, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644))
+        except FileExistsError:
+            try:
+                if time.time() - os.path.getmtime(mutex) > TAKEOVER_WAIT_S:
+                    os.remove(mutex)
+            except FileNotFoundError:
+                pass
+            yield False
+            return
+        try:
+            yield True
         finally:
             os.remove(mutex)
 
@@ -373,19 +387,22 @@ class DriverLock:
             owner = self.owner
             if owner is None:
                 return
-            current, damage = read_lock(self.store, self.name)
-            if damage is None and (current is None or current.token != owner.token):
-                # Taken over by another driver (it judged us dead), or removed: never overwrite its lock, and
-                # stop this driver before it writes anything more.
-                self.lost = current
-                self.lost_at = time.time()
-                _thread.interrupt_main()
-                return
-            self.owner = LockOwner(**{**asdict(owner), "heartbeat": time.time()})
-            try:
-                self.store.write_bytes_atomic(self.name, _encode(self.owner))
-            except OutputError:
-                continue  # a full disk or a flaky store: try again at the next beat
+            with self._mutex() if self.store.is_local else nullcontext(True) as held:
+                if not held:
+                    continue  # another driver is judging the lock: look again at the next beat
+                current, damage = read_lock(self.store, self.name)
+                if damage is None and (current is None or current.token != owner.token):
+                    # Taken over by another driver (it judged us dead), or removed: never overwrite its lock,
+                    # and stop this driver before it writes anything more.
+                    self.lost = current
+                    self.lost_at = time.time()
+                    _thread.interrupt_main()
+                    return
+                self.owner = LockOwner(**{**asdict(owner), "heartbeat": time.time()})
+                try:
+                    self.store.write_bytes_atomic(self.name, _encode(self.owner))
+                except OutputError:
+                    continue  # a full disk or a flaky store: try again at the next beat
 
     def holds(self) -> bool:
         """Whether the lock file still carries this driver's token."""

@@ -83,7 +83,17 @@ def test_the_heartbeat_advances_and_a_driver_that_loses_its_lock_stops(tmp_path:
             first = read_owner(store).heartbeat
             time.sleep(0.5)
             assert read_owner(store).heartbeat > first
-            write_lock(store, token="someone-else", pid=dead_pid())  # another driver took it over (judged us dead)
+            # Another driver took it over (it judged us dead), as a taker does: under the takeover mutex, so that
+            # no heartbeat is between its check and its rewrite.
+            mutex = tmp_path / "out" / f"{LOCK_FILE}.takeover"
+            while True:
+                try:
+                    mutex.touch(exist_ok=False)
+                    break
+                except FileExistsError:
+                    time.sleep(0.01)
+            write_lock(store, token="someone-else", pid=dead_pid())
+            mutex.unlink()
             time.sleep(10)  # the heartbeat interrupts this driver long before
             pytest.fail("a driver that lost its lock kept running")
     assert read_owner(store).token == "someone-else"  # not overwritten, not removed
@@ -190,7 +200,12 @@ def test_a_training_run_has_one_driver(separable_dataset: Path, tmp_path: Path) 
         # A live run that has written train.json but no checkpoint yet: refused as locked, never told to remove it.
         (run / "train.json").write_text("{}")
         with pytest.raises(OutputLocked, match="'factory train'") as info:
-            train(separable_dataset, run, default_train_spec(max_steps=1, num_workers=0), progress=False)
+            train(
+                separable_dataset,
+                run,
+                default_train_spec(max_steps=1, num_workers=0, model={"variant": "head"}),
+                progress=False,
+            )
         assert "remove" not in str(info.value)
 
 
