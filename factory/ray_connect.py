@@ -31,10 +31,12 @@ option for the bind address: so :func:`connect_ray` clears ``ENABLE_RAY_CLUSTER`
 starts the local Ray only (:func:`_loopback_only`), restores it afterwards, and logs a warning when a future Ray
 chooses another node address anyway. ``tests/test_ray_security.py`` checks the sockets of such a Ray by pid.
 
-A side effect of Ray's rewriting: another process on this machine cannot join this loopback-only Ray with
-``ray.init(address="127.0.0.1:<port>")`` (it is rewritten to the routable address, where nothing listens) unless
-it too runs with ``RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0``; the factory never needs to (workers are given the GCS
-address by the raylet).
+A side effect of Ray's rewriting: another process on this machine cannot join a loopback-only Ray with
+``ray.init(address="127.0.0.1:<port>")`` (it is rewritten to the routable address, where nothing listens, and
+retried for minutes) unless it too runs with ``RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0``. So :func:`connect_ray`
+joins an address on loopback (given, or the one ``auto`` finds: a head started with that flag and
+``--node-ip-address=127.0.0.1``) with the flag cleared, as it starts its own (workers are given the GCS address
+by the raylet).
 
 **Token authentication** stays on: a new local Ray enables it (``RAY_AUTH_MODE=token`` in this process and its
 children) with the token of ``RAY_AUTH_TOKEN``, of the file ``RAY_AUTH_TOKEN_PATH`` names, or of
@@ -44,6 +46,8 @@ existing one to 0600, and leaves the sources the environment names to their owne
 with another one, is refused by the GCS (``InvalidAuthToken: Authentication token is missing or incorrect``).
 Joining a cluster at an explicit ``address`` sends the token only when ``RAY_AUTH_MODE=token`` is set in the
 environment (``address="auto"`` enables it when a token file exists): see ``deploy/README.md``, "Security".
+A missing or wrong token is otherwise reported by ``ray.init`` only as "Failed to connect" after about 25 s, the
+cause in Ray's log lines: :func:`check_authenticates` asks the GCS once first and names it.
 """
 
 from __future__ import annotations
@@ -54,7 +58,7 @@ import os
 import secrets
 import socket
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from pathlib import Path
 from typing import Any
 
@@ -108,6 +112,55 @@ def check_reachable(address: str, source: str = "address") -> None:
             f"cannot join the Ray cluster at {_named(address, source)}: "
             f"nothing answers at {host}:{port} ({exc.strerror or exc})"
         ) from None
+
+
+def check_authenticates(address: str, source: str = "address") -> None:
+    """Refuse at once a cluster at ``host:port`` that refuses this process's credentials: ``ray.init`` would retry
+    for about 25 s and then say only "Failed to connect", the cause in Ray's log lines alone. One GCS client is
+    made and dropped (Ray's own class; a Ray without it is left to ``ray.init``). Other errors are left to
+    ``ray.init`` too, which reports them as it always has."""
+    import ray
+
+    try:
+        from ray._raylet import GcsClient  # type: ignore[attr-defined]  # a Cython module: no stubs
+    except ImportError:
+        return
+    try:
+        GcsClient(address=address)
+    except ray.exceptions.AuthenticationError as exc:
+        if os.environ.get("RAY_AUTH_MODE", "").strip().lower() == "token":
+            hint = (
+                "it holds another token than this process's (RAY_AUTH_TOKEN, else the file RAY_AUTH_TOKEN_PATH "
+                "names, else ~/.ray/auth_token)"
+            )
+        else:
+            hint = (
+                "it uses token authentication and this process sent no token: set RAY_AUTH_MODE=token (the token "
+                "from RAY_AUTH_TOKEN, RAY_AUTH_TOKEN_PATH or ~/.ray/auth_token), or use --address auto on a node "
+                "of the cluster"
+            )
+        said = str(exc).split(". ")[0]  # Ray's first sentence; the rest is its advice on ray.init
+        raise RayUnavailable(f"cannot join the Ray cluster at {_named(address, source)}: {hint} ({said})") from None
+    except Exception:  # noqa: BLE001 - anything else is ray.init's to report, as before
+        return
+
+
+def join_target(address: str, source: str = "address") -> str:
+    """The ``host:port`` that joining ``address`` reaches: ``auto`` is the cluster a `ray start` on this machine
+    recorded (Ray's file; else any GCS running here, as Ray itself falls back), refused at once when there is none;
+    anything else is itself."""
+    if address != "auto":
+        return address
+    from ray._private.services import get_ray_address_from_environment
+
+    try:
+        found = get_ray_address_from_environment("auto", None)
+    except ConnectionError:
+        raise RayUnavailable(
+            f"{_named(address, source)}: no Ray is running on this machine (start one with `ray start --head`, "
+            "or give the cluster's address)"
+        ) from None
+    return str(found)
 
 
 def is_loopback(host: str) -> bool:
@@ -219,9 +272,16 @@ def connect_ray(address: str | None, num_cpus: int | None):
     kwargs: dict[str, Any] = {"log_to_driver": False, "configure_logging": False}
     address, source = resolve_address(address)
     if address:
-        check_reachable(address, source)
+        target = join_target(address, source)
+        check_reachable(target, source)
+        if target == address and "://" not in address:  # `auto` sends a token whenever one is found: Ray's rule
+            check_authenticates(address, source)
+        # A loopback-only head (see the module docstring) is joined on loopback, not at the address Ray would
+        # put in its place, where nothing listens.
+        host = target.removeprefix("ray://").rpartition(":")[0]
         try:
-            ray.init(address=address, **kwargs)
+            with _loopback_only() if is_loopback(host) else nullcontext():
+                ray.init(address=address, **kwargs)
         except (ConnectionError, RuntimeError, ValueError, ray.exceptions.AuthenticationError) as exc:
             raise RayUnavailable(f"cannot join the Ray cluster at {_named(address, source)}: {_reason(exc)}") from None
         stopping.keep_after()

@@ -354,3 +354,43 @@ def test_a_token_from_the_environment_is_left_alone(token_home, monkeypatch):
     monkeypatch.setenv("RAY_AUTH_TOKEN_PATH", str(token_home / "elsewhere"))
     assert private_token_file() is None
     assert not (token_home / ".ray").exists()
+
+
+def _factory_join(address: str, env: dict[str, str], out: Path) -> subprocess.CompletedProcess:
+    """`factory run` of the smoke job joining ``address`` with ``env`` (no RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER:
+    as a user's shell has it)."""
+    env = {k: v for k, v in env.items() if k != "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"}
+    command = [sys.executable, "-m", "factory", "run", "smoke", "--out", str(out), "--address", address]
+    return subprocess.run(
+        [*command, "--no-progress", "--set", "objects.count=1", "--set", "camera.images_per_stable_pose=1"],
+        cwd=REPO,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=CLIENT_TIMEOUT_S * 3,
+    )
+
+
+def test_factory_names_the_missing_and_the_wrong_token_and_writes_nothing(local_ray, tmp_path):
+    home = tmp_path / "empty-home"
+    home.mkdir()
+    address = f"127.0.0.1:{local_ray.gcs_port}"
+    missing = _factory_join(address, _client_env(HOME=str(home)), tmp_path / "a")
+    assert missing.returncode == 5, missing.stderr
+    assert "uses token authentication and this process sent no token: set RAY_AUTH_MODE=token" in missing.stderr
+    wrong = _factory_join(
+        address, _client_env(HOME=str(home), RAY_AUTH_MODE="token", RAY_AUTH_TOKEN="0" * 32), tmp_path / "b"
+    )
+    assert wrong.returncode == 5, wrong.stderr
+    assert "holds another token than this process's" in wrong.stderr
+    assert not (tmp_path / "a" / "job.json").exists() and not (tmp_path / "b" / "job.json").exists()
+
+
+def test_factory_joins_a_loopback_only_ray_at_its_loopback_address(local_ray, tmp_path):
+    """Ray would rewrite 127.0.0.1 to the routable address, where this Ray does not listen, and retry there."""
+    given = {k: os.environ[k] for k in ("RAY_AUTH_TOKEN", "RAY_AUTH_TOKEN_PATH") if k in os.environ}
+    joined = _factory_join(
+        f"127.0.0.1:{local_ray.gcs_port}", _client_env(RAY_AUTH_MODE="token", **given), tmp_path / "job"
+    )
+    assert joined.returncode == 0, joined.stderr
+    assert json.loads((tmp_path / "job" / "ledger.json").read_text())["totals"]["objects"]["done"] == 1
