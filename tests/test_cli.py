@@ -13,7 +13,7 @@ from factory.errors import EXIT_BAD_INPUT, EXIT_NOT_FOUND
 
 def test_merge_then_train(tiny_job, tmp_path) -> None:
     spec = tmp_path / "t.yaml"
-    spec.write_text("kind: train\nname: tiny\nmax_steps: 2\nbatch_size: 32\nnum_workers: 0\n")
+    spec.write_text("kind: train\nname: tiny\nmax_steps: 2\nbatch_size: 32\nnum_workers: 0\nmodel: {variant: head}\n")
     dataset = tmp_path / "ds"
     result = CliRunner().invoke(
         cli, ["merge", str(tiny_job), "--dataset", str(dataset), "--train", str(spec), "--no-progress"]

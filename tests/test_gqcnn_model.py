@@ -44,8 +44,7 @@ def test_lrn_has_tensorflow_semantics():
 
 
 def test_initialisation_is_truncated_he_and_seeded():
-    a, b = GQCNN(), GQCNN()
-    a.reset_parameters(torch.Generator().manual_seed(1))
+    a, b = GQCNN(generator=torch.Generator().manual_seed(1)), GQCNN(initialise=False)
     b.reset_parameters(torch.Generator().manual_seed(1))
     for (name, pa), pb in zip(a.named_parameters(), b.parameters(), strict=True):
         assert torch.equal(pa, pb), name

@@ -53,7 +53,9 @@ def _refused(result, *needles: str) -> None:
 def run(separable_dataset, tmp_path_factory) -> Path:
     """A short training run on the separable dataset's object-wise split."""
     folder = tmp_path_factory.mktemp("integrity") / "run"
-    spec = default_train_spec(batch_size=64, num_workers=0, max_steps=4, eval_every_epochs=0.5, split="object_wise")
+    spec = default_train_spec(
+        batch_size=64, num_workers=0, max_steps=4, eval_every_epochs=0.5, split="object_wise", model={"variant": "head"}
+    )
     train(separable_dataset, folder, spec, progress=False)
     return folder
 

@@ -186,7 +186,9 @@ def test_a_short_training_run_reads_the_remote_dataset_and_evaluates_on_it(
     from factory.training.spec import default_train_spec
 
     monkeypatch.setenv("GRASP_FACTORY_CACHE", str(tmp_path / "cache"))
-    spec = default_train_spec(batch_size=64, num_workers=0, epochs=1, max_steps=2, eval_every_epochs=0.5)
+    spec = default_train_spec(
+        batch_size=64, num_workers=0, epochs=1, max_steps=2, eval_every_epochs=0.5, model={"variant": "head"}
+    )
     result = train(remote["ds"], tmp_path / "run", spec, progress=False)
     record = json.loads((tmp_path / "run" / "train.json").read_text())
     assert result.steps == 2

@@ -431,7 +431,8 @@ def test_set_reaches_a_training_run_and_its_record(separable_dataset, tmp_path: 
     result = CliRunner().invoke(
         cli,
         ["train", str(separable_dataset), "--out", str(run), "--config", "gqcnn-quick", "--no-progress", "--json"]
-        + ["--set", "max_steps=2", "--set", "batch_size=32", "--set", "optimizer.momentum=0.8"],
+        + ["--set", "max_steps=2", "--set", "batch_size=32", "--set", "optimizer.momentum=0.8"]
+        + ["--set", "model.variant=head"],
     )
     assert result.exit_code == 0, result.output
     spec = json.loads((run / "train.json").read_text())["spec"]

@@ -30,9 +30,14 @@ from workers.learning.precision import native_bf16
 REQUIRED = ("epoch", "step", "train_loss", "val_loss", "val_accuracy", "val_auc", "val_precision", "val_recall")
 
 
+# The paper's network learns in `trained`; the tests of the loop's mechanics (resume, kills, refusals, logs) run
+# gqcnn HEAD's, a third of its size, which takes a third of the time per step and goes through the same loop.
+PAPER = {"variant": "2017"}
+
+
 def quick(**overrides):
-    """A short CPU run: batches of 64, no loader workers, frequent evaluations."""
-    values = {"batch_size": 64, "num_workers": 0, "epochs": 2, "eval_every_epochs": 0.5}
+    """A short CPU run: batches of 64, no loader workers, frequent evaluations, gqcnn HEAD's network."""
+    values = {"batch_size": 64, "num_workers": 0, "epochs": 2, "eval_every_epochs": 0.5, "model": {"variant": "head"}}
     return default_train_spec(**{**values, **overrides})
 
 
@@ -44,7 +49,7 @@ def weights(path: Path) -> dict[str, torch.Tensor]:
 @pytest.fixture(scope="module")
 def trained(separable_dataset, tmp_path_factory) -> tuple[Path, object]:
     run = tmp_path_factory.mktemp("train") / "run"
-    result = train(separable_dataset, run, quick(), progress=False)
+    result = train(separable_dataset, run, quick(model=PAPER), progress=False)
     return run, result
 
 
@@ -70,7 +75,7 @@ def test_run_folder_is_complete_and_checkpoints_are_not_pickles(trained, separab
     record = json.loads((run / "train.json").read_text())
     assert record["dataset"]["version_id"] == Dataset(separable_dataset).version
     assert record["spec"]["optimizer"]["decay_epochs"] == 0.2 and record["packages"]["torch"]
-    assert load_train_spec(run / "train.yaml").model_dump() == quick().model_dump()
+    assert load_train_spec(run / "train.yaml").model_dump() == quick(model=PAPER).model_dump()
     card = (run / "README.md").read_text()
     assert Dataset(separable_dataset).version in card and "factory train" in card
     last = (run / "checkpoints" / "last.safetensors").read_bytes()
@@ -259,6 +264,8 @@ def test_cli_train_and_evaluate(trained, separable_dataset, tmp_path):
             "gqcnn-quick",
             "--max-steps",
             "2",
+            "--set",
+            "model.variant=head",
             "--no-progress",
         ],
     )
@@ -404,7 +411,10 @@ def test_sigterm_stops_training_cleanly(separable_dataset, tmp_path):
     from conftest import kill_marked, marked_pids
 
     spec = tmp_path / "long.yaml"
-    spec.write_text("kind: train\nname: long\nepochs: 200\nbatch_size: 64\nnum_workers: 2\neval_every_epochs: 50\n")
+    spec.write_text(
+        "kind: train\nname: long\nepochs: 200\nbatch_size: 64\nnum_workers: 2\neval_every_epochs: 50\n"
+        "model: {variant: head}\n"
+    )
     run = tmp_path / "run"
     mark = f"factory-train-{os.getpid()}-{time.monotonic_ns()}"
     proc = subprocess.Popen(

@@ -9,6 +9,8 @@ from factory.dataset import open_dataset
 from factory.training.data import TrainingDataError, load_split, row_families
 from factory.training.spec import default_train_spec
 
+HEAD = {"variant": "head"}  # gqcnn HEAD's network: a third of the paper's, the same loop
+
 
 def test_excluded_families_leave_both_parts_of_the_split(tiny_dataset) -> None:
     ds = open_dataset(tiny_dataset)
@@ -56,7 +58,9 @@ def test_a_run_without_a_family_neither_trains_nor_validates_nor_is_evaluated_on
     whole_train, whole_val = ds.split("image_wise")
     train_rows, val_rows = int((families[whole_train] == "pit").sum()), int((families[whole_val] == "pit").sum())
     assert 0 < train_rows < len(whole_train) and 0 < val_rows < len(whole_val)
-    spec = default_train_spec(batch_size=64, num_workers=0, epochs=1, eval_every_epochs=1.0, exclude_families=["bump"])
+    spec = default_train_spec(
+        batch_size=64, num_workers=0, epochs=1, eval_every_epochs=1.0, exclude_families=["bump"], model=HEAD
+    )
     result = train(separable_dataset, tmp_path / "run", spec, progress=False)
     record = json.loads((tmp_path / "run" / "train.json").read_text())
     assert (record["dataset"]["train"], record["dataset"]["val"]) == (train_rows, val_rows)

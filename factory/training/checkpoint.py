@@ -96,7 +96,7 @@ def _bounded_read(path: Path) -> bytes:
 def load_model(path: Path, device: str | torch.device = "cpu") -> tuple[GQCNN, dict[str, Any]]:
     """The GQ-CNN of a checkpoint (weights and normalisation), in eval mode, and its state."""
     tensors, state = read_checkpoint(path)
-    model = GQCNN(state.get("variant", "2017"))
+    model = GQCNN(state.get("variant", "2017"), initialise=False)  # every parameter is loaded (load_state)
     load_state(model, tensors, path)
     return model.to(device).eval(), state
 

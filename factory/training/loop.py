@@ -336,8 +336,7 @@ def train(
                 record = _record(spec, ds, split, norm, noise, dev.type, precision, world)
                 rf.write_record(run, record)
 
-        model = GQCNN(spec.model.variant)
-        model.reset_parameters(_torch_seed(spec.seed, "init"))
+        model = GQCNN(spec.model.variant, generator=_torch_seed(spec.seed, "init"))
         model.set_normalization(norm["im_mean"], norm["im_std"], norm["pose_mean"], norm["pose_std"])
         model.to(dev)
         if channels_last_for(dev, precision):

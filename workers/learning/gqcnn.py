@@ -87,6 +87,11 @@ class GQCNN(nn.Module):
         Side of the square grasp images, pixels (32). Must be a multiple of the total pooling factor.
     pose_dim : int
         Width of the pose input (1: the gripper depth).
+    generator : torch.Generator, optional
+        The draw of :meth:`reset_parameters` (None: torch's global generator).
+    initialise : bool
+        False: skip :meth:`reset_parameters` (the layers keep torch's default initialisation), for a model whose
+        weights are loaded next.
     """
 
     # The normalisation buffers (registered in __init__), declared so that type checkers see tensors, not the
@@ -96,7 +101,14 @@ class GQCNN(nn.Module):
     pose_mean: torch.Tensor
     pose_std: torch.Tensor
 
-    def __init__(self, variant: Variant = "2017", image_size: int = 32, pose_dim: int = 1) -> None:
+    def __init__(
+        self,
+        variant: Variant = "2017",
+        image_size: int = 32,
+        pose_dim: int = 1,
+        generator: torch.Generator | None = None,
+        initialise: bool = True,
+    ) -> None:
         super().__init__()
         if variant not in ("2017", "head"):
             raise ValueError(f"variant must be '2017' or 'head', not {variant!r}")
@@ -122,7 +134,8 @@ class GQCNN(nn.Module):
         self.register_buffer("im_std", torch.ones(()))
         self.register_buffer("pose_mean", torch.zeros(pose_dim))
         self.register_buffer("pose_std", torch.ones(pose_dim))
-        self.reset_parameters()
+        if initialise:  # off for weights loaded next: the draw of 18 M values costs seconds on a CPU
+            self.reset_parameters(generator)
 
     def reset_parameters(self, generator: torch.Generator | None = None) -> None:
         """He initialisation as GQ-2017: truncated normal (±2σ, as TF's truncated_normal), σ = √(2 / fan_in).
