@@ -377,3 +377,20 @@ def test_parts_slice_as_tfds_and_hugging_face_write_them(synthetic):
     for bad in ("test", "train[1:2:3]", "train[:x]", "train[:10%", "Train"):
         with pytest.raises(ValueError, match=r"optionally sliced \(train\[:10%\], val\[100:200\]\)"):
             GraspDataset(root, part=bad)
+
+
+def test_ray_data_gives_the_loaders_rows(ray_session, tiny_dataset):
+    """`read_grasps` on the session's Ray: every row of the part once, each as GraspDataset gives it (a slice too)."""
+    from factory.ray_dataset import chunk_runs, read_grasps
+
+    assert chunk_runs(np.array([0, 0, 1, 3, 3, 3])) == [(0, 2), (2, 3), (3, 6)]
+    assert chunk_runs(np.array([], dtype=np.int64)) == []
+    for part in ("val", "train[:50%]"):
+        expected = GraspDataset(tiny_dataset, "image_wise", part)
+        batches = list(read_grasps(tiny_dataset, "image_wise", part).iter_batches(batch_size=None))
+        got = {k: np.concatenate([b[k] for b in batches]) for k in batches[0]}
+        order = np.argsort(got["index"])  # Ray Data keeps no block order by default
+        want = expected.gather(np.arange(len(expected)))
+        assert sorted(got) == sorted(want) and len(got["index"]) == len(expected) > 0
+        for key, value in want.items():
+            assert got[key][order].dtype == value.dtype and np.array_equal(got[key][order], value), (part, key)
