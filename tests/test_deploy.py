@@ -81,17 +81,18 @@ def test_image_runs_as_a_numeric_non_root_user(name: str) -> None:
 
 @pytest.mark.parametrize("name", DOCKERFILES)
 def test_image_installs_what_setup_sh_installs(name: str) -> None:
-    """scripts/setup.sh's system libraries, the lock file in hash-checking mode, and pyrender at setup.sh's pin."""
+    """scripts/setup.sh's system libraries, and its locks in hash-checking mode: pip and pyrender first, then the
+    runtime lock (not the dev lock: no test tools in an image)."""
     setup = (REPO / "scripts" / "setup.sh").read_text()
     system_libs = re.search(r"^for pkg in (.+); do$", setup, re.M)
-    pyrender = re.search(r"--no-deps \"?(pyrender==[^\s\"]+)", setup)
-    assert system_libs is not None and pyrender is not None
+    assert system_libs is not None
     instructions = _instructions((DEPLOY / name).read_text())
     runs = " ".join(args for op, args in instructions if op == "RUN")
     assert set(system_libs[1].split()) <= set(runs.split())
-    assert "requirements.lock ./" in [args for op, args in instructions if op == "COPY"]
-    assert re.search(r"pip install --require-hashes --no-deps [^&]*-r \S*requirements\S*\.lock", runs), runs
-    assert f"--no-deps {pyrender[1]}" in runs
+    assert "requirements.lock requirements-nodeps.lock ./" in [args for op, args in instructions if op == "COPY"]
+    first = runs.index("pip install --require-hashes --no-deps -r requirements-nodeps.lock")
+    assert re.search(r"pip install --require-hashes --no-deps [^&]*-r \S*requirements\S*\.lock", runs[first + 1 :])
+    assert "requirements-dev.lock" not in runs and "pyrender==" not in runs and '"pip>=' not in runs
 
 
 def test_gpu_image_takes_the_locked_torch_version_with_cuda() -> None:
@@ -120,7 +121,7 @@ def _readme_outputs(text: str) -> list[str]:
                 if word in ("--out", "--dataset", "--train-out", ">") and i + 1 < len(words):
                     outputs.append(words[i + 1])
             if words[1:2] == ["export"]:
-                outputs.append([w for w in words[2:] if not w.startswith("-") and w != "gqcnn"][1])
+                outputs.append([w for w in words[2:] if not w.startswith("-") and w not in ("gqcnn", "parquet")][1])
     return outputs
 
 
@@ -263,6 +264,47 @@ def test_every_ray_cluster_uses_token_authentication_and_no_public_service() -> 
             # The label networkpolicy's selector (common.yaml) keeps Ray's ports to.
             assert template["metadata"]["labels"]["app.kubernetes.io/part-of"] == "grasp-factory"
             assert template["spec"]["securityContext"]["runAsNonRoot"] is True
+
+
+def _restricted(context: dict[str, Any] | None, where: str) -> None:
+    """A container's securityContext as the Pod Security Standard "restricted" requires (the pod's gives the user
+    and the seccomp profile)."""
+    assert context is not None, f"{where}: no securityContext"
+    assert context.get("allowPrivilegeEscalation") is False, where
+    assert context.get("capabilities", {}).get("drop") == ["ALL"], where
+
+
+def test_every_container_kuberay_runs_is_restricted_and_every_ray_pod_has_a_shared_memory_volume() -> None:
+    """The Ray containers, the autoscaler KubeRay adds to an autoscaling head and a RayJob's submitter: a namespace
+    under the "restricted" Pod Security Standard admits every pod; Ray's object store gets a /dev/shm of its own."""
+    for doc in _ray_resources():
+        name, spec = doc["metadata"]["name"], _cluster_spec(doc)
+        for template in _pod_templates(doc):
+            for container in template["spec"]["containers"]:
+                _restricted(container.get("securityContext"), f"{name}: {container['name']}")
+                mounts = {m["mountPath"]: m["name"] for m in container.get("volumeMounts", [])}
+                volumes = {v["name"]: v for v in template["spec"].get("volumes", [])}
+                assert "/dev/shm" in mounts, f"{name}: {container['name']} has no /dev/shm volume"
+                assert volumes[mounts["/dev/shm"]]["emptyDir"]["medium"] == "Memory", name
+        if spec.get("enableInTreeAutoscaling"):
+            _restricted(spec.get("autoscalerOptions", {}).get("securityContext"), f"{name}: autoscaler")
+        if doc["kind"] == "RayJob":
+            submitter = doc["spec"]["submitterPodTemplate"]
+            assert submitter["spec"]["securityContext"]["runAsNonRoot"] is True, name
+            assert submitter["metadata"]["labels"]["app.kubernetes.io/part-of"] == "grasp-factory", name
+            for container in submitter["spec"]["containers"]:
+                _restricted(container.get("securityContext"), f"{name}: submitter")
+
+
+def test_the_network_policy_admits_the_operator_however_it_was_installed() -> None:
+    (policy,) = [d for d in _documents("common.yaml") if d["kind"] == "NetworkPolicy"]
+    labels = [
+        peer["podSelector"]["matchLabels"]["app.kubernetes.io/name"]
+        for rule in policy["spec"]["ingress"]
+        for peer in rule["from"]
+        if "namespaceSelector" in peer
+    ]
+    assert sorted(labels) == ["kuberay", "kuberay-operator"]  # kustomize's install, Helm's
 
 
 def _quantity_bytes(q: str) -> int:

@@ -37,10 +37,15 @@ spec:
         - podSelector:
             matchExpressions:
               - {key: batch.kubernetes.io/job-name, operator: Exists}
-        # The operator, in whichever namespace it was installed (its Helm chart's label).
+        # The operator, in whichever namespace it was installed: its Helm chart's label, and the label of its
+        # kustomize install (`kubectl apply -k ray-operator/config/default`).
         - namespaceSelector: {}
           podSelector:
             matchLabels:
               app.kubernetes.io/name: kuberay-operator
+        - namespaceSelector: {}
+          podSelector:
+            matchLabels:
+              app.kubernetes.io/name: kuberay
       ports:
         - {protocol: TCP, port: 8265}

@@ -17,6 +17,14 @@ spec:
     mode: token
     secretName: grasp-factory-ray-token
   enableInTreeAutoscaling: true
+  # The autoscaler container KubeRay adds to the head pod: restricted as the Ray containers are, so that a namespace
+  # under the Pod Security Standard "restricted" admits the pod.
+  autoscalerOptions:
+    securityContext:
+      allowPrivilegeEscalation: false
+      capabilities: {drop: [ALL]}
+      runAsNonRoot: true
+      seccompProfile: {type: RuntimeDefault}
   headGroupSpec:
     # The head keeps the GCS, dashboard, autoscaler and drivers; generation tasks run on workers. Its Service stays
     # ClusterIP (the dashboard answers only inside the cluster; from outside, kubectl port-forward).

@@ -20,6 +20,28 @@ spec:
   # A failed attempt is submitted again on a new cluster; `factory run` on the same output resumes from its ledger and
   # manifests, so a retry redoes only what was not committed.
   backoffLimit: 2
+  # The submitter pod KubeRay makes (it runs `ray job submit`; KubeRay fills in the command and the token):
+  # restricted as the Ray pods are, so that a namespace under the Pod Security Standard "restricted" admits it.
+  submitterPodTemplate:
+    metadata:
+      labels:
+        app.kubernetes.io/part-of: grasp-factory
+    spec:
+      restartPolicy: Never
+      securityContext:
+        runAsNonRoot: true
+        runAsUser: 1000
+        runAsGroup: 1000
+        seccompProfile: {type: RuntimeDefault}
+      containers:
+        - name: ray-job-submitter
+          image: REGISTRY/grasp-factory:cpu
+          resources:
+            requests: {cpu: 200m, memory: 512Mi}
+            limits: {cpu: "1", memory: 1Gi}
+          securityContext:
+            allowPrivilegeEscalation: false
+            capabilities: {drop: [ALL]}
   rayClusterSpec:
     rayVersion: "2.60.0"  # the image's Ray (the lock's pin)
     # KubeRay makes a token for this cluster and sets RAY_AUTH_MODE=token and RAY_AUTH_TOKEN in every Ray container,

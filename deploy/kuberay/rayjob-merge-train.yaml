@@ -31,6 +31,28 @@ spec:
   entrypointNumGpus: 1
   shutdownAfterJobFinishes: true
   ttlSecondsAfterFinished: 600
+  # The submitter pod KubeRay makes (it runs `ray job submit`; KubeRay fills in the command and the token):
+  # restricted as the Ray pods are, so that a namespace under the Pod Security Standard "restricted" admits it.
+  submitterPodTemplate:
+    metadata:
+      labels:
+        app.kubernetes.io/part-of: grasp-factory
+    spec:
+      restartPolicy: Never
+      securityContext:
+        runAsNonRoot: true
+        runAsUser: 1000
+        runAsGroup: 1000
+        seccompProfile: {type: RuntimeDefault}
+      containers:
+        - name: ray-job-submitter
+          image: REGISTRY/grasp-factory:gpu
+          resources:
+            requests: {cpu: 200m, memory: 512Mi}
+            limits: {cpu: "1", memory: 1Gi}
+          securityContext:
+            allowPrivilegeEscalation: false
+            capabilities: {drop: [ALL]}
   rayClusterSpec:
     rayVersion: "2.60.0"
     authOptions:
@@ -64,6 +86,11 @@ spec:
               securityContext: &container-security
                 allowPrivilegeEscalation: false
                 capabilities: {drop: [ALL]}
+              volumeMounts:
+                - {name: shm, mountPath: /dev/shm}
+          volumes:
+            - name: shm  # Ray's object store; the runtime's default /dev/shm is 64 MiB
+              emptyDir: {medium: Memory, sizeLimit: 1Gi}
     workerGroupSpecs:
       - groupName: gpu
         replicas: 1
