@@ -6,7 +6,7 @@ BIN := $(VENV)/bin
 
 setup: $(VENV)/.installed
 
-$(VENV)/.installed: pyproject.toml requirements.lock scripts/setup.sh
+$(VENV)/.installed: pyproject.toml requirements.lock requirements-dev.lock requirements-nodeps.lock scripts/setup.sh
 	bash scripts/setup.sh
 
 # The smoke job from scratch: generate (local Ray), merge into a dataset, print its label statistics.

@@ -1,6 +1,6 @@
 # The grasp dataset factory on the CPU: pyrender renders depth through OSMesa (Mesa's software rasteriser).
 # Build from the repository root, where Docker runs (deploy/README.md, "The image"):
-#   docker build -f deploy/Dockerfile -t grasp-factory:cpu .
+#   docker build --platform linux/amd64 -f deploy/Dockerfile -t grasp-factory:cpu .
 # Check it with the smoke job, a merge and an audit:
 #   docker run --rm grasp-factory:cpu bash /opt/grasp-factory/deploy/smoke.sh
 # The same image serves as a Ray head or worker (KubeRay, `ray start`) and as a plain `factory` command.
@@ -29,21 +29,21 @@ RUN apt-get update \
 
 WORKDIR /opt/grasp-factory
 
-# Dependencies first, from the lock alone, so that a change of the source does not reinstall them; as in
-# scripts/setup.sh, every file must match the lock's sha256. --no-deps: the lock is complete. torch: the lock holds
+# Dependencies first, from the locks alone, so that a change of the source does not reinstall them; as in
+# scripts/setup.sh, every file must match the lock's sha256: pip itself and pyrender (without its dependencies:
+# shared/reference/dependency-notes.md, "pyrender trap") from requirements-nodeps.lock, then the runtime lock (no
+# test or lint tools). --no-deps: the lock is complete. torch: the lock holds
 # torch==2.13.0+cpu, which PyTorch's CPU index serves (PyPI has only the CUDA build, of several GB). The lock's
 # hashes are those of the x86_64 Linux wheels: the image is linux/amd64.
-COPY requirements.lock ./
+COPY requirements.lock requirements-nodeps.lock ./
 RUN python -m venv /opt/venv \
- && pip install --upgrade "pip>=24" \
+ && pip install --require-hashes --no-deps -r requirements-nodeps.lock \
  && pip install --require-hashes --no-deps --extra-index-url https://download.pytorch.org/whl/cpu -r requirements.lock
 
 # The project itself, editable as scripts/setup.sh installs it: the built-in specs (`factory run dexnet2`) are read
-# from jobs/ beside the package. Then pyrender without its dependencies (shared/reference/dependency-notes.md,
-# "pyrender trap"; its dependencies, the PyOpenGL that works with OSMesa and EGL among them, are in the lock).
+# from jobs/ beside the package.
 COPY . .
-RUN pip install --no-deps -e . \
- && pip install --no-deps pyrender==0.1.45
+RUN pip install --no-deps -e .
 
 # The numeric id, so that Kubernetes' runAsNonRoot can verify it without reading /etc/passwd.
 USER 1000:1000

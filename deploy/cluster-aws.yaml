@@ -60,7 +60,7 @@ rsync_filter:
 
 setup_commands:
   - chmod 600 ~/.ray/auth_token
-  - cd ~/grasp-factory && bash scripts/setup.sh
+  - cd ~/grasp-factory && bash scripts/setup.sh --runtime
 head_setup_commands:
   # The autoscaler on the head drives EC2 through boto3, which the factory's lock does not hold.
   - ~/grasp-factory/.venv/bin/pip install "boto3>=1.34"

@@ -66,7 +66,7 @@ rsync_filter:
 
 setup_commands:
   - chmod 600 ~/.ray/auth_token
-  - cd ~/grasp-factory && bash scripts/setup.sh
+  - cd ~/grasp-factory && bash scripts/setup.sh --runtime
 head_setup_commands:
   # The autoscaler on the head drives GCE through Google's API client, which the factory's lock does not hold.
   - ~/grasp-factory/.venv/bin/pip install "google-api-python-client>=2.100" "google-auth>=2.20"

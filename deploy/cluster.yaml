@@ -30,7 +30,7 @@ rsync_filter:
 
 setup_commands:
   - chmod 600 ~/.ray/auth_token
-  - cd ~/grasp-factory && bash scripts/setup.sh
+  - cd ~/grasp-factory && bash scripts/setup.sh --runtime
 head_setup_commands: []
 worker_setup_commands: []
 

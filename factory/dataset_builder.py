@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import shutil
 import sys
+import tempfile
 import uuid
 import warnings
 from collections.abc import Iterable, Iterator, Mapping, Sequence
@@ -39,7 +40,17 @@ from factory.dataset import (
     split_checksum,
 )
 from factory.errors import AlreadyExists
-from factory.formats import ChecksumsRecord, DatasetRecord, ShardManifest, SplitInfo, encode_file
+from factory.formats import (
+    ChecksumsRecord,
+    DatasetRecord,
+    ExportedFrom,
+    ExportedObject,
+    ExportMetadata,
+    ShardManifest,
+    SplitInfo,
+    dump,
+    encode_file,
+)
 from factory.layout import CHECKSUMS_FILE, DATASET_FILE, MANIFEST_DIR, SPLITS_DIR, ZARR_DATA
 from factory.locking import DriverLock
 from factory.seeding import rng_for
@@ -78,6 +89,33 @@ def target_building(target: DatasetLocation, command: str) -> Iterator[None]:
                 shutil.rmtree(leftover, ignore_errors=True)
                 print(f"removed {leftover}: the partial folder of a build that was stopped", file=sys.stderr)
         yield
+
+
+@contextmanager
+def folder_built(
+    target: Path | str, command: str, remote: OutputStore | None, exists: type[AlreadyExists], last: str
+) -> Iterator[Path]:
+    """A new folder at ``target`` built whole or not at all (exports): the body writes it into the yielded local
+    folder, under the location's lock (:func:`target_building`). A local target: a partial sibling renamed into
+    place when the body returns (refused with ``exists`` if one appeared meanwhile). A remote one (``remote``, from
+    :func:`check_new_target`): a local temporary folder copied to it with ``last`` last, and removed from it again
+    if the copy fails. On any error the work folder is removed and nothing is left at ``target``."""
+    with target_building(target, command):
+        if isinstance(target, Path) and target.exists():
+            raise exists(f"{target} already exists; exports are never overwritten (choose a new folder)")
+        work = partial_folder(target) if isinstance(target, Path) else Path(tempfile.mkdtemp(prefix="export-"))
+        try:
+            yield work
+            if remote is None:
+                work.rename(target)
+            else:
+                try:
+                    remote.put_tree(work, "", last=last)
+                except BaseException:
+                    remote.remove("")  # the prefix was empty: everything under it is this copy's
+                    raise
+        finally:
+            shutil.rmtree(work, ignore_errors=True)
 
 
 def check_new_target(
@@ -310,3 +348,34 @@ def seal_dataset(root: Path, meta: dict[str, Any]) -> dict[str, Any]:
     write_json(root / CHECKSUMS_FILE, {"format_version": fmt, "block_rows": chunk, "blocks": blocks})
     write_json(root / DATASET_FILE, meta)
     return meta
+
+
+def export_metadata(ds: Dataset, names: dict[str, str]) -> ExportMetadata:
+    """An export's metadata.json: the dataset it came from, the code that wrote it, ``names`` (ours → the
+    export's, where they differ) and what its rows cannot say (the objects and poses behind the labels)."""
+    from factory.provenance import code_version
+
+    meta = ds.record
+    return ExportMetadata(
+        format_version=1,
+        # Our field name → its name in the export, where they differ; a gqcnn import maps them back (RELEASED_NAMES).
+        renamed={ours: theirs for ours, theirs in names.items() if ours != theirs},
+        exported_from=ExportedFrom(
+            format="grasp-factory",
+            format_version=meta.format_version,
+            version_id=meta.version_id,
+            name=meta.name,
+            source=dump(meta.source) if meta.source is not None else None,
+            parent_version=meta.parent_version,
+            num_datapoints=ds.num_datapoints,
+            path=ds.absolute_uri,
+        ),
+        exported_with=code_version(),
+        # What the tensors cannot say, so that an import can name objects and poses again (see _pseudo_shards).
+        objects={
+            str(r.object_label): ExportedObject(object_id=r.object_id, family=r.family)
+            for r in meta.shards
+            if r.object_label is not None
+        },
+        poses={str(r.pose_label): r.pose_index for r in meta.shards if r.pose_label is not None},
+    )

@@ -28,6 +28,10 @@ TMP_DIR = f"{SHARD_DIR}/.tmp"
 MANIFEST_DIR = "manifests"
 FORMATS = {"zarr": ".zarr", "hdf5": ".h5"}
 
+# -- an export (``factory export``: gqcnn's layout, Parquet) ----------------------------------------------------------
+
+EXPORT_METADATA_FILE = "metadata.json"  # what the export came from; written last: an export without it is incomplete
+
 _SHARD_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,199}$")
 
 

@@ -3,28 +3,47 @@
 # .venv, the project (editable) and its dependencies, including the two traps of
 # dependency-notes.md (pyrender's PyOpenGL pin; torch==2.13.0, the CPU build).
 #
-# Every dependency comes from requirements.lock (exact versions and sha256 hashes of the base install and all
-# extras), so a workstation, the image and every node of a cluster get the same Ray and the same libraries.
-# `bash scripts/setup.sh --lock` regenerates it from pyproject.toml (pip-tools, in a throw-away environment) against
-# the configured package index: run it after editing the dependencies, and commit the result.
+# Every dependency comes from a lock of exact versions and sha256 hashes: requirements.lock is what runs the
+# factory (the base install and the extras pybullet, objectstore and render: the images and the cluster nodes
+# install it, `--runtime`); requirements-dev.lock adds the dev extra (tests, linters, moto, Hugging Face datasets)
+# at the same versions, and is what this script installs by default (`make test`). requirements-nodeps.lock pins
+# pip itself and pyrender, which is installed without its dependencies (the PyOpenGL trap). So a workstation, the
+# image and every node of a cluster get the same Ray and the same libraries. The wheels are CPython 3.11 on
+# x86-64 Linux. `bash scripts/setup.sh --lock` regenerates both locks from pyproject.toml (pip-tools, in a
+# throw-away environment) against the configured package index, keeping every version already locked that still
+# fits: run it after editing the dependencies, and commit the result.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 PYTHON=${PYTHON:-python3}
 VENV=${VENV:-.venv}
-LOCK=requirements.lock
+RUNTIME_LOCK=requirements.lock
+DEV_LOCK=requirements-dev.lock
+NODEPS_LOCK=requirements-nodeps.lock
+LOCK=$DEV_LOCK
 PIP_TOOLS="pip-tools==7.7.0"
+RUNTIME_EXTRAS=(--extra pybullet --extra objectstore --extra render)
 
 if [ "${1:-}" = "--lock" ]; then
   tools=$(mktemp -d)
   trap 'rm -rf "$tools"' EXIT
   "$PYTHON" -m venv "$tools"
   "$tools/bin/python" -m pip --disable-pip-version-check -q install "$PIP_TOOLS"
-  # --strip-extras: every package on a line of its own; --allow-unsafe: setuptools (a dependency of some) is locked too.
-  CUSTOM_COMPILE_COMMAND="bash scripts/setup.sh --lock" "$tools/bin/pip-compile" --quiet --all-extras \
-    --generate-hashes --strip-extras --allow-unsafe --no-emit-index-url --no-emit-find-links -o "$LOCK" pyproject.toml
-  echo "setup: wrote $LOCK"
+  # --strip-extras: every package on a line of its own; --allow-unsafe: setuptools (a dependency of some) is locked
+  # too. pip-compile keeps the versions its output file already holds: the dev lock starts from the runtime one,
+  # and the runtime one is then compiled from the dev lock's versions, so the two agree on every shared package.
+  compile=("$tools/bin/pip-compile" --quiet --generate-hashes --strip-extras --allow-unsafe --no-emit-index-url
+    --no-emit-find-links)
+  [ -f "$DEV_LOCK" ] || cp "$RUNTIME_LOCK" "$DEV_LOCK"
+  CUSTOM_COMPILE_COMMAND="bash scripts/setup.sh --lock" "${compile[@]}" --all-extras -o "$DEV_LOCK" pyproject.toml
+  cp "$DEV_LOCK" "$RUNTIME_LOCK"
+  CUSTOM_COMPILE_COMMAND="bash scripts/setup.sh --lock" "${compile[@]}" "${RUNTIME_EXTRAS[@]}" -o "$RUNTIME_LOCK" \
+    pyproject.toml
+  echo "setup: wrote $RUNTIME_LOCK and $DEV_LOCK"
   exit 0
+fi
+if [ "${1:-}" = "--runtime" ]; then
+  LOCK=$RUNTIME_LOCK  # a node or an image: no test or lint tools
 fi
 
 need_apt=()
@@ -45,14 +64,11 @@ if [ ! -x "$VENV/bin/python" ]; then
   "$PYTHON" -m venv "$VENV"
 fi
 PIP=("$VENV/bin/python" -m pip --disable-pip-version-check -q)
-"${PIP[@]}" install --upgrade "pip>=24"
-echo "setup: installing the dependencies from $LOCK, then the project"
-# All extras (dev, pybullet: the tests read its real random_urdfs; objectstore; render: the PyOpenGL that works
-# with OSMesa and EGL). --require-hashes: a package missing from the lock, or a file other than the locked one,
-# is an error rather than a silent download.
+echo "setup: installing pip and pyrender ($NODEPS_LOCK), the dependencies ($LOCK), then the project"
+# --require-hashes: a package missing from the lock, or a file other than the locked one, is an error rather than
+# a silent download. pyrender without its dependencies (they are in the lock: the render extra).
+"${PIP[@]}" install --require-hashes --no-deps -r "$NODEPS_LOCK"
 "${PIP[@]}" install --require-hashes -r "$LOCK"
 "${PIP[@]}" install --no-deps -e .
-# pyrender last, without its dependencies (they are in the lock: the render extra).
-"${PIP[@]}" install --no-deps "pyrender==0.1.45"
 touch "$VENV/.installed"
 echo "setup: done ($VENV)"

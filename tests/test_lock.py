@@ -1,8 +1,10 @@
-"""requirements.lock (what scripts/setup.sh, the image and every node install, in pip's hash-checking mode) agrees
-with pyproject.toml: every dependency of the project and of each extra is locked, at a version its specifier
-allows (an exact pin exactly), with the packages its own extras pull in (``ray[default,client,train]``: the
-dashboard, the Jobs API and Ray Client), and every locked line carries a sha256. Regenerate a lock that fails
-here with ``bash scripts/setup.sh --lock``."""
+"""The locks agree with pyproject.toml: requirements.lock (what the images and the nodes install, in pip's
+hash-checking mode) holds the base and the runtime extras and none of the dev extra's tools; requirements-dev.lock
+(what scripts/setup.sh installs for the tests) holds every extra, at the same versions. Every dependency is locked
+at a version its specifier allows (an exact pin exactly), with the packages its own extras pull in
+(``ray[default,client,train]``: the dashboard, the Jobs API and Ray Client), and every locked line carries a sha256.
+requirements-nodeps.lock pins pip and pyrender with their hashes. Regenerate a lock that fails here with
+``bash scripts/setup.sh --lock``."""
 
 from __future__ import annotations
 
@@ -20,20 +22,20 @@ REPO = Path(__file__).resolve().parent.parent
 PIN = re.compile(r"^([A-Za-z0-9][A-Za-z0-9._-]*)==(\S+)")
 
 
-def _locked() -> dict[str, tuple[Version, list[str]]]:
-    """Canonical package name -> (locked version, the sha256 hashes of its entry)."""
+def _locked(name: str) -> dict[str, tuple[Version, list[str]]]:
+    """Canonical package name -> (locked version, the sha256 hashes of its entry) of the lock file ``name``."""
     found: dict[str, tuple[Version, list[str]]] = {}
-    name = None
-    for line in (REPO / "requirements.lock").read_text().splitlines():
+    package = None
+    for line in (REPO / name).read_text().splitlines():
         match = PIN.match(line)
         if match:
-            name = canonicalize_name(match[1])
-            assert name not in found, f"{match[1]} is locked twice"
-            found[name] = (Version(match[2]), [])
-        elif name and line.strip().startswith("--hash=sha256:"):
-            found[name][1].append(line.strip().removeprefix("--hash=sha256:").rstrip(" \\"))
+            package = canonicalize_name(match[1])
+            assert package not in found, f"{match[1]} is locked twice in {name}"
+            found[package] = (Version(match[2]), [])
+        elif package and line.strip().startswith("--hash=sha256:"):
+            found[package][1].append(line.strip().removeprefix("--hash=sha256:").rstrip(" \\"))
         elif line and not line.startswith((" ", "#")):
-            raise AssertionError(f"requirements.lock: a line that is neither a pin nor a comment: {line!r}")
+            raise AssertionError(f"{name}: a line that is neither a pin nor a comment: {line!r}")
     return found
 
 
@@ -46,41 +48,76 @@ def _declared() -> list[tuple[str, Requirement]]:
     return found
 
 
-LOCKED = _locked()
+# The extras of the runtime lock, as scripts/setup.sh compiles it.
+RUNTIME_EXTRAS = re.findall(
+    r"--extra (\w+)", re.search(r"^RUNTIME_EXTRAS=\((.*)\)$", (REPO / "scripts/setup.sh").read_text(), re.M)[1]
+)
+LOCKS = {"requirements.lock": _locked("requirements.lock"), "requirements-dev.lock": _locked("requirements-dev.lock")}
+LOCKED = LOCKS["requirements-dev.lock"]
 DECLARED = _declared()
 
 
-def test_the_lock_holds_packages_with_hashes():
-    assert len(LOCKED) > 50  # the base alone pulls in more: not an empty or truncated lock
-    unhashed = [name for name, (_, hashes) in LOCKED.items() if not hashes]
-    assert not unhashed, f"locked without a sha256: {unhashed}"
-    assert all(re.fullmatch(r"[0-9a-f]{64}", h) for _, hashes in LOCKED.values() for h in hashes)
+def _in(where: str) -> list[str]:
+    """The locks that must hold a dependency declared ``where``."""
+    runtime = where == "dependencies" or where.removeprefix("extra ") in RUNTIME_EXTRAS
+    return list(LOCKS) if runtime else ["requirements-dev.lock"]
+
+
+@pytest.mark.parametrize("name", [*LOCKS, "requirements-nodeps.lock"])
+def test_the_lock_holds_packages_with_hashes(name):
+    locked = _locked(name)
+    assert len(locked) > (1 if name.endswith("nodeps.lock") else 50)  # not an empty or truncated lock
+    unhashed = [package for package, (_, hashes) in locked.items() if not hashes]
+    assert not unhashed, f"{name}: locked without a sha256: {unhashed}"
+    assert all(re.fullmatch(r"[0-9a-f]{64}", h) for _, hashes in locked.values() for h in hashes)
+
+
+def test_the_runtime_lock_is_the_dev_lock_without_the_dev_tools():
+    assert RUNTIME_EXTRAS == ["pybullet", "objectstore", "render"]
+    runtime, dev = LOCKS["requirements.lock"], LOCKS["requirements-dev.lock"]
+    assert {p: v for p, (v, _) in runtime.items()} == {p: dev[p][0] for p in runtime}, "versions differ"
+    tools = {canonicalize_name(r.name) for where, r in DECLARED if where == "extra dev"}
+    # jsonschema is also a runtime dependency (of Ray's): the rest are tools alone.
+    assert {t for t in tools if t in runtime} <= {"jsonschema"}, "the runtime lock carries dev tools"
+    assert {"pytest", "mypy", "moto", "datasets"} <= tools
 
 
 @pytest.mark.parametrize(("where", "requirement"), DECLARED, ids=[str(r) for _, r in DECLARED])
 def test_every_declared_dependency_is_locked_as_declared(where, requirement):
     name = canonicalize_name(requirement.name)
-    assert name in LOCKED, f"{requirement} ({where} in pyproject.toml) is missing from requirements.lock"
-    version = LOCKED[name][0]
-    assert requirement.specifier.contains(version, prereleases=True), (
-        f"requirements.lock has {requirement.name}=={version}, which {where} in pyproject.toml ({requirement}) excludes"
-    )
+    for lock in _in(where):
+        assert name in LOCKS[lock], f"{requirement} ({where} in pyproject.toml) is missing from {lock}"
+        version = LOCKS[lock][name][0]
+        assert requirement.specifier.contains(version, prereleases=True), (
+            f"{lock} has {requirement.name}=={version}, which {where} in pyproject.toml ({requirement}) excludes"
+        )
 
 
 @pytest.mark.parametrize(
-    "requirement", [r for _, r in DECLARED if r.extras], ids=[str(r) for _, r in DECLARED if r.extras]
+    ("where", "requirement"),
+    [(w, r) for w, r in DECLARED if r.extras],
+    ids=[str(r) for _, r in DECLARED if r.extras],
 )
-def test_the_extras_of_a_dependency_are_locked(requirement):
+def test_the_extras_of_a_dependency_are_locked(where, requirement):
     """What ``ray[default,client,train]`` adds (aiohttp and grpcio for the dashboard and Ray Client, …), read from
     the installed distribution's metadata: installed from the lock at the locked version."""
     dist = importlib.metadata.distribution(requirement.name)
     assert Version(dist.version) == LOCKED[canonicalize_name(requirement.name)][0], "installed ≠ locked: run setup"
-    missing = []
-    for line in dist.requires or []:
-        needed = Requirement(line)
-        if needed.marker is None:
-            continue  # a base dependency of the package: a hash-checking install refuses a lock without it
-        if any(needed.marker.evaluate({"extra": extra}) for extra in requirement.extras):
-            if canonicalize_name(needed.name) not in LOCKED:
-                missing.append(str(needed))
-    assert not missing, f"{requirement} needs these, missing from requirements.lock: {missing}"
+    for lock in _in(where):
+        missing = []
+        for line in dist.requires or []:
+            needed = Requirement(line)
+            if needed.marker is None:
+                continue  # a base dependency of the package: a hash-checking install refuses a lock without it
+            if any(needed.marker.evaluate({"extra": extra}) for extra in requirement.extras):
+                if canonicalize_name(needed.name) not in LOCKS[lock]:
+                    missing.append(str(needed))
+        assert not missing, f"{requirement} needs these, missing from {lock}: {missing}"
+
+
+def test_pip_and_pyrender_are_pinned_with_hashes_where_setup_installs_them():
+    nodeps = _locked("requirements-nodeps.lock")
+    assert set(nodeps) == {"pip", "pyrender"}
+    assert str(nodeps["pyrender"][0]) == "0.1.45"  # dependency-notes.md: the version whose OSMesa path works
+    setup = (REPO / "scripts/setup.sh").read_text()
+    assert '--require-hashes --no-deps -r "$NODEPS_LOCK"' in setup and "NODEPS_LOCK=requirements-nodeps.lock" in setup

@@ -230,36 +230,67 @@ def size_text(n: int) -> str:
 @click.argument("dataset")
 @click.argument("out")
 @click.option(
-    "--format", "fmt", type=click.Choice(["gqcnn"]), default="gqcnn", show_default=True, help="Layout to write."
+    "--format",
+    "fmt",
+    type=click.Choice(["gqcnn", "parquet"]),
+    default="gqcnn",
+    show_default=True,
+    help="gqcnn: its tensor layout (every field and split; gqcnn's trainer reads it). parquet: one split's train "
+    "and validation rows in the Hugging Face layout (datasets.load_dataset reads it).",
 )
-@click.option("--datapoints-per-file", default=1000, show_default=True, help="Rows per tensor file.")
+@click.option(
+    "--split",
+    type=click.Choice(["image_wise", "stable_pose_wise", "object_wise"]),
+    help="parquet: the split whose parts become the train and validation files (default image_wise).",
+)
+@click.option(
+    "--datapoints-per-file",
+    type=click.IntRange(1),
+    help="Rows per file (default: 1,000 for gqcnn, as the released data; 50,000 for parquet).",
+)
 @click.option(
     "--compression",
     type=click.Choice(COMPRESSIONS),
-    default=DEFAULT_COMPRESSION,
-    show_default=True,
-    help="Tensor files: 'none' (stored), 'deflate-N' (zlib level N; np.savez_compressed is deflate-6) or 'auto' "
-    "(deflate-1 for the fields it at least halves, the rest stored: on the m14 data 4.2 kB per datapoint, against "
-    "5.2 for 'none' and 3.1 for deflate-6, which takes 8 times the CPU). np.load reads every one.",
+    help="gqcnn tensor files: 'none' (stored), 'deflate-N' (zlib level N; np.savez_compressed is deflate-6) or "
+    "'auto', the default (deflate-1 for the fields it at least halves, the rest stored: on the m14 data 4.2 kB "
+    "per datapoint, against 5.2 for 'none' and 3.1 for deflate-6, which takes 8 times the CPU). np.load reads every "
+    "one. Parquet files are zstd-compressed.",
 )
 @click.option("--no-progress", is_flag=True, help="Do not show the progress bar.")
 @JSON_OPTION
 def export(
-    dataset: str, out: str, fmt: str, datapoints_per_file: int, compression: str, no_progress: bool, as_json: bool
+    dataset: str,
+    out: str,
+    fmt: str,
+    split: str | None,
+    datapoints_per_file: int | None,
+    compression: str | None,
+    no_progress: bool,
+    as_json: bool,
 ) -> None:
-    """Export DATASET into a new folder OUT in gqcnn's tensor layout (config.json, tensors/, splits/). Either may be
-    an fsspec URL (s3://bucket/prefix); OUT is refused before anything is written if it exists or cannot be written."""
+    """Export DATASET into a new folder OUT: gqcnn's tensor layout (config.json, tensors/, splits/) or Parquet
+    (data/train-*.parquet, data/validation-*.parquet, a card). Either may be an fsspec URL (s3://bucket/prefix); OUT
+    is refused before anything is written if it exists or cannot be written."""
     from factory.dataset import open_dataset
+
+    if fmt == "parquet":
+        if compression is not None:
+            raise click.UsageError("--compression is for --format gqcnn; Parquet files are zstd-compressed")
+        export_parquet_command(dataset, out, split or "image_wise", datapoints_per_file, not no_progress, as_json)
+        return
+    if split is not None:
+        raise click.UsageError("--split is for --format parquet; a gqcnn export holds every split")
     from factory.gqcnn.export import export_gqcnn
     from factory.gqcnn.importer import describe
+    from factory.gqcnn.layout import DATAPOINTS_PER_FILE
 
     info: dict[str, Any] = {}
     # Described as built, before it is renamed or uploaded: a remote export is not read back for its summary.
     export_gqcnn(
         dataset,
         out,
-        datapoints_per_file=datapoints_per_file,
-        compression=compression,
+        datapoints_per_file=datapoints_per_file or DATAPOINTS_PER_FILE,
+        compression=compression or DEFAULT_COMPRESSION,
         progress=not no_progress,
         on_built=lambda folder: info.update(describe(folder)),
     )
@@ -273,6 +304,29 @@ def export(
         f"size       {size_text(info['bytes'])} ({info['bytes'] / max(n, 1):,.0f} bytes per datapoint)",
     ]
     report(lines, {"dataset": dataset, "version_id": version, "out": out, "format": fmt, **info}, as_json)
+
+
+def export_parquet_command(
+    dataset: str, out: str, split: str, datapoints_per_file: int | None, progress: bool, as_json: bool
+) -> None:
+    from factory.parquet_export import DATAPOINTS_PER_FILE, export_parquet
+
+    built: dict[str, Any] = {}
+    export_parquet(
+        dataset,
+        out,
+        split=split,
+        datapoints_per_file=datapoints_per_file or DATAPOINTS_PER_FILE,
+        progress=progress,
+        on_built=built.update,
+    )
+    rows = ", ".join(f"{name} {count:,}" for name, count in built["rows"].items())
+    lines = [
+        f"exported   split {split} of dataset {built['version_id']} ({dataset}) → {out} (parquet): {rows} rows",
+        f"files      {built['files']} ({', '.join(built['columns'])})",
+        f"size       {size_text(built['bytes'])}",
+    ]
+    report(lines, {"dataset": dataset, "out": out, "format": "parquet", "split": split, **built}, as_json)
 
 
 @cli.command(name="import")

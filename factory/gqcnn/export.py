@@ -14,8 +14,6 @@ target: built in a local temporary folder, then copied, metadata.json last).
 
 from __future__ import annotations
 
-import shutil
-import tempfile
 from collections import deque
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -25,8 +23,8 @@ import numpy as np
 from rich.progress import Progress, TaskID
 
 from factory.dataset import Dataset, DatasetError, DatasetLocation, as_target, write_json
-from factory.dataset_builder import check_new_target, partial_folder, target_building
-from factory.formats import ExportedFrom, ExportedObject, ExportMetadata, dump, write_file
+from factory.dataset_builder import check_new_target, export_metadata, folder_built
+from factory.formats import write_file
 from factory.gqcnn.layout import (
     BLOCK_BYTES,
     CONFIG_FILE,
@@ -100,10 +98,7 @@ def export_gqcnn(
         )
     # One build per location: a second export into it is refused while this one runs; leftovers of a killed one
     # are removed.
-    with target_building(target, "factory export"):
-        if isinstance(target, Path) and target.exists():
-            raise GqcnnTargetExists(f"{target} already exists; exports are never overwritten (choose a new folder)")
-        work = partial_folder(target) if isinstance(target, Path) else Path(tempfile.mkdtemp(prefix="export-"))
+    with folder_built(target, "factory export", remote, GqcnnTargetExists, METADATA_FILE) as work:
         try:
             (work / TENSORS_DIR).mkdir()
             write_json(work / CONFIG_FILE, {"datapoints_per_file": datapoints_per_file, "fields": fields})
@@ -119,23 +114,11 @@ def export_gqcnn(
                     raise
             for name in ds.split_names():
                 _export_split(ds, name, work, names)
-            write_file(work / METADATA_FILE, _export_metadata(ds, names))
+            write_file(work / METADATA_FILE, export_metadata(ds, names))
+        finally:
             ds.close()
-            if on_built is not None:
-                on_built(work)
-            if remote is None:
-                work.rename(target)
-            else:
-                try:
-                    remote.put_tree(work, "", last=METADATA_FILE)
-                except BaseException:
-                    remote.remove("")  # the prefix was empty: everything under it is this copy's
-                    raise
-                shutil.rmtree(work, ignore_errors=True)
-        except BaseException:
-            ds.close()
-            shutil.rmtree(work, ignore_errors=True)
-            raise
+        if on_built is not None:
+            on_built(work)
     return target
 
 
@@ -217,32 +200,3 @@ def _export_split(ds: Dataset, name: str, work: Path, names: dict[str, str]) -> 
     for part, idx in (("train", train), ("val", val)):
         save_npz(folder / f"{part}_indices.npz", np.sort(np.asarray(idx, dtype=np.int64)))
     write_json(folder / METADATA_FILE, {"field_name": field_name, "train_pct": train_pct})
-
-
-def _export_metadata(ds: Dataset, names: dict[str, str]) -> ExportMetadata:
-    from factory.provenance import code_version
-
-    meta = ds.record
-    return ExportMetadata(
-        format_version=1,
-        # Our field name → its name in tensors/, where they differ; an import maps them back by RELEASED_NAMES.
-        renamed={ours: theirs for ours, theirs in names.items() if ours != theirs},
-        exported_from=ExportedFrom(
-            format="grasp-factory",
-            format_version=meta.format_version,
-            version_id=meta.version_id,
-            name=meta.name,
-            source=dump(meta.source) if meta.source is not None else None,
-            parent_version=meta.parent_version,
-            num_datapoints=ds.num_datapoints,
-            path=ds.absolute_uri,
-        ),
-        exported_with=code_version(),
-        # What the tensors cannot say, so that an import can name objects and poses again (see _pseudo_shards).
-        objects={
-            str(r.object_label): ExportedObject(object_id=r.object_id, family=r.family)
-            for r in meta.shards
-            if r.object_label is not None
-        },
-        poses={str(r.pose_label): r.pose_index for r in meta.shards if r.pose_label is not None},
-    )

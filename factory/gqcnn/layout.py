@@ -25,10 +25,11 @@ import numpy as np
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
 from factory.errors import AlreadyExists, BadInput
+from factory.layout import EXPORT_METADATA_FILE
 from factory.progress import progress as progress_on_stderr
 
 CONFIG_FILE = "config.json"
-METADATA_FILE = "metadata.json"
+METADATA_FILE = EXPORT_METADATA_FILE
 TENSORS_DIR = "tensors"
 DATAPOINTS_PER_FILE = 1000
 # Export reads, and import writes, each field in runs of whole chunks (files) of up to this many bytes: one Zarr read

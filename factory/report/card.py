@@ -36,9 +36,10 @@ def _shareable(location: str | None) -> str | None:
     return f"{Path(location.removeprefix('file://')).name} (a local folder)"
 
 
-def _front_matter(ds: Dataset) -> list[str]:
+def front_matter(ds: Dataset, extra: list[str] | None = None) -> list[str]:
     """The card's YAML front matter, as dataset hubs read it: name, license (the job spec's, else unknown),
-    tags, the version id and the code that made the dataset."""
+    tags, the version id and the code that made the dataset; then the YAML lines ``extra`` (an export's
+    ``configs``)."""
     meta = ds.record
     license_id = (meta.config or {}).get("license") or "unknown"
     generator = _code((meta.merged_with or meta.imported_with or {}).get("code_version"))
@@ -49,6 +50,7 @@ def _front_matter(ds: Dataset) -> list[str]:
         "tags: [robotics, grasping, dex-net, gq-cnn, synthetic, depth-images]",
         f"version_id: {json.dumps(ds.version)}",
         f"generator: {json.dumps(generator)}",
+        *(extra or []),
         "---",
         "",
     ]
@@ -144,7 +146,7 @@ def dataset_card(ds: Dataset, stats: dict[str, Any], warning: str | None, manife
     src = meta.source if isinstance(meta.source, MergeSource) else None  # an import has no job
     dpo = stats["datapoints_per_object"]
     lines = [
-        *_front_matter(ds),
+        *front_matter(ds),
         f"# {meta.name if meta.name is not None else 'dataset'} — version `{ds.version}`",
         "",
         "A Dex-Net 2.0-style grasp dataset made by the grasp dataset factory. This card is generated at merge "
