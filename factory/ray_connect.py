@@ -114,6 +114,15 @@ def check_reachable(address: str, source: str = "address") -> None:
         ) from None
 
 
+def check_address(address: str | None) -> None:
+    """Refuse at once, without joining, the address :func:`connect_ray` would join (``address``, else
+    ``RAY_ADDRESS``) when it is malformed or nothing answers there (:func:`check_reachable`); no address: nothing
+    to check."""
+    target, source = resolve_address(address)
+    if target:
+        check_reachable(target, source)
+
+
 def check_authenticates(address: str, source: str = "address") -> None:
     """Refuse at once a cluster at ``host:port`` that refuses this process's credentials: ``ray.init`` would retry
     for about 25 s and then say only "Failed to connect", the cause in Ray's log lines alone. One GCS client is

@@ -44,7 +44,7 @@ from factory.objects import ObjectSource
 from factory.plan import Plan, make_plan
 from factory.progress import progress as progress_on_stderr
 from factory.provenance import code_version
-from factory.ray_connect import RayUnavailable, connect_ray, workers_inherit_pins
+from factory.ray_connect import RayUnavailable, check_address, connect_ray, workers_inherit_pins
 from factory.shards import clean_temporaries
 from factory.spec import JobSpec, spec_differences
 from factory.storage import OutputError, OutputStore
@@ -485,11 +485,15 @@ def run_job(
         try:
             runner = _Runner(spec, store, planned, progress, bodies)
             runner.scan()  # read-only: what is committed and verifies is kept
+            # Ray before job.json and plan.json: an unreachable or malformed address is refused before they
+            # exist, so that a corrected spec is not then refused as "a different job" where nothing ran. With
+            # nothing to run, the address is still checked (a mistake is named whatever the output holds), but no
+            # Ray is started or joined.
             if runner.has_work:
-                # Ray before job.json and plan.json: an unreachable or malformed address is refused before they
-                # exist, so that a corrected spec is not then refused as "a different job" where nothing ran.
                 ray, started = connect_ray(address or spec.scheduler.address, spec.scheduler.num_cpus)
                 runner.attach(ray)
+            else:
+                check_address(address or spec.scheduler.address)
             prepare_output(spec, store, planned)
             clean_temporaries(store)
             runner.run()
