@@ -94,7 +94,10 @@ def test_the_heartbeat_advances_and_a_driver_that_loses_its_lock_stops(tmp_path:
                     time.sleep(0.01)
             write_lock(store, token="someone-else", pid=dead_pid())
             mutex.unlink()
-            time.sleep(10)  # the heartbeat interrupts this driver long before
+            # The heartbeat interrupts the main thread as a Ctrl-C does: between two bytecodes, so a driver
+            # notices within its loop's wake-up (a second), not inside one long sleep.
+            for _ in range(1000):
+                time.sleep(0.01)
             pytest.fail("a driver that lost its lock kept running")
     assert read_owner(store).token == "someone-else"  # not overwritten, not removed
 
