@@ -38,12 +38,18 @@ SLOW = {
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     """Mark what needs Ray (every test that uses the session's Ray, directly or through a job fixture; modules that
-    start their own mark themselves) and what is slow, so that ``-m "not ray and not slow"`` is a quick loop."""
+    start their own mark themselves) and what is slow, so that ``-m "not ray and not slow"`` is a quick loop.
+
+    Under pytest-xdist (``-n 2``, the default: most of the suite waits on processes starting, so two share the two
+    cores), every Ray test is in one group, run one after another by one worker: one session Ray and one job
+    fixture, and never two clusters at once; the rest is spread over both workers."""
     for item in items:
         if "ray_session" in getattr(item, "fixturenames", ()):
             item.add_marker(pytest.mark.ray)
         if item.originalname in SLOW:
             item.add_marker(pytest.mark.slow)
+        if item.get_closest_marker("ray") is not None:
+            item.add_marker(pytest.mark.xdist_group("ray"))
 
 
 @pytest.fixture
