@@ -24,8 +24,10 @@ object store are not fully excluded, which the cluster guide says.
 from __future__ import annotations
 
 import _thread
+import ctypes
 import json
 import os
+import signal
 import socket
 import threading
 import time
@@ -396,7 +398,7 @@ class DriverLock:
                     # and stop this driver before it writes anything more.
                     self.lost = current
                     self.lost_at = time.time()
-                    _thread.interrupt_main()
+                    _interrupt_main()
                     return
                 self.owner = LockOwner(**{**asdict(owner), "heartbeat": time.time()})
                 try:
@@ -431,6 +433,20 @@ class DriverLock:
                 f"this driver lost its lock (held now by {now}) and stopped so that two drivers never write the "
                 "output; what it committed before stays, and `resume` continues from there",
             ) from exc
+
+
+def _interrupt_main() -> None:
+    """KeyboardInterrupt in the main thread, as a Ctrl-C there would raise it (through its SIGINT handler, the
+    driver loop's deferred one included). Where SIGINT is ignored or left to the OS (a job started with ``&`` or
+    ``nohup``: a shell starts it with SIGINT ignored), there is no handler to call and ``interrupt_main`` does
+    nothing, so the exception is raised in the main thread directly, at its next bytecode."""
+    handler = signal.getsignal(signal.SIGINT)
+    if callable(handler):
+        _thread.interrupt_main()
+        return
+    ctypes.pythonapi.PyThreadState_SetAsyncExc(
+        ctypes.c_ulong(threading.main_thread().ident or 0), ctypes.py_object(KeyboardInterrupt)
+    )
 
 
 def _encode(owner: LockOwner) -> bytes:

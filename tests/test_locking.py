@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -76,7 +77,17 @@ def test_heartbeat_decides_for_drivers_on_other_hosts(tmp_path: Path) -> None:
         assert lock.took_over.host == "elsewhere"
 
 
-def test_the_heartbeat_advances_and_a_driver_that_loses_its_lock_stops(tmp_path: Path) -> None:
+@pytest.mark.parametrize("sigint", [signal.default_int_handler, signal.SIG_IGN], ids=["ctrl-c", "ignored"])
+def test_the_heartbeat_advances_and_a_driver_that_loses_its_lock_stops(tmp_path: Path, sigint) -> None:
+    """Also where SIGINT is ignored, as a shell starts a job with ``&`` or ``nohup``: the driver stops all the same."""
+    previous = signal.signal(signal.SIGINT, sigint)
+    try:
+        _lose_the_lock(tmp_path)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _lose_the_lock(tmp_path: Path) -> None:
     store = OutputStore(str(tmp_path / "out"))
     with pytest.raises(LockLost, match="lost its lock"):
         with DriverLock(store, "x", heartbeat_s=0.1, stale_after_s=10):
