@@ -43,12 +43,15 @@ def held_on_doomed_node(body):
         if ray.get_runtime_context().get_node_id() == doomed:
             key = args[0].object_id if body is object_task else args[1]
             try:  # the first task there only
-                fd = os.open(os.path.join(notes, "held.json"), os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+                fd = os.open(os.path.join(notes, "claim"), os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
             except FileExistsError:
                 pass
             else:
-                with os.fdopen(fd, "w") as f:
+                os.close(fd)
+                # written whole, then renamed: the test kills the node as soon as the note exists
+                with open(os.path.join(notes, "held.tmp"), "w") as f:
                     json.dump({"key": key, "pid": os.getpid()}, f)
+                os.replace(os.path.join(notes, "held.tmp"), os.path.join(notes, "held.json"))
                 time.sleep(HOLD_S)
         return body(ctx, *args)
 
