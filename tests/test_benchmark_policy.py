@@ -15,7 +15,7 @@ from click.testing import CliRunner
 from test_planning import depth_preferring_model, expected_quality, write_fixed_run
 
 from factory.cli import cli
-from factory.errors import CorruptDataError, NotFound
+from factory.errors import EXIT_REFUSED, CorruptDataError, NotFound
 from factory.layout import OBJECTS_DIR, record_paths
 from factory.objects import object_sources, prepare_object
 from factory.planning.benchmark import (
@@ -143,7 +143,12 @@ def test_job_output_objects_are_checked_against_their_manifests(tmp_path):
 def test_benchmark_policies_oracle_and_reproducibility(tmp_path):
     spec = parse_spec(HELD_OUT, "test")
     settings = BenchmarkSettings(
-        trials=2, num_candidates=40, max_poses=1, cem=CEMParams(num_seed_samples=40, num_gmm_samples=20), gallery=2
+        trials=2,
+        num_candidates=40,
+        max_poses=1,
+        cem=CEMParams(num_seed_samples=40, num_gmm_samples=20),
+        gallery=2,
+        noise=spec.noise,
     )
     result = run_benchmark(fixed_planner(), spec, settings)
     summary = result.summary
@@ -179,7 +184,7 @@ def test_benchmark_policies_oracle_and_reproducibility(tmp_path):
     assert without_times(again.summary) == without_times(summary)
     # Without the scene noise: the same cameras, and the plans made on the clean render, whose depths are on the
     # object's surface or the table's (the noise moves the image by a few percent of the depth).
-    clean = run_benchmark(fixed_planner(), spec, replace(settings, scene_noise=False))
+    clean = run_benchmark(fixed_planner(), spec, replace(settings, noise=None))
     for noisy, plain in zip(result.trials, clean.trials, strict=True):
         assert plain["camera"] == noisy["camera"]
     assert [t["pool_quality"] for t in clean.trials] != [t["pool_quality"] for t in result.trials]
@@ -204,5 +209,57 @@ def test_benchmark_command_writes_its_report(tmp_path):
         assert (out / name).is_file(), name
     assert json.loads((out / "benchmark.json").read_text())["policies"] == summary["policies"]
     assert "| gqcnn_greedy |" in (out / "table.md").read_text()
+    # By default the scenes get the noise the run's training images carried (its record: Dex-Net's, in training).
+    assert summary["noise"] == {
+        "source": "run",
+        "model": NoiseSpec().model_dump(mode="json"),
+        "training_images": {"model": NoiseSpec().model_dump(mode="json"), "added": "training"},
+        "as_trained": True,
+    }
+    assert "Scenes: renders with the run's noise model, as the run's training images." in (out / "table.md").read_text()
     missing = CliRunner().invoke(cli, ["benchmark", str(tmp_path / "nope"), "--objects", str(spec_file)])
     assert missing.exit_code == 4 and "train.json" in missing.output
+
+
+def test_the_scene_noise_is_the_training_images_unless_asked_otherwise(tmp_path):
+    from factory.planning.benchmark import scene_noise_model
+    from factory.planning.report import _noise_lines, _same_noise
+    from factory.training.run_files import RunError
+
+    spec = parse_spec(HELD_OUT)
+    dexnet = NoiseSpec()
+    other = NoiseSpec(gamma_shape=100.0)
+    trained = replace(fixed_planner(), images_noise={"model": other.model_dump(mode="json"), "added": "training"})
+    assert scene_noise_model("run", trained, spec) == other
+    assert scene_noise_model("job", trained, spec) == spec.noise
+    assert scene_noise_model("none", trained, spec) is None
+    clean = replace(fixed_planner(), images_noise={"model": None, "added": None})
+    assert scene_noise_model("run", clean, spec) is None  # a run trained on clean images is benchmarked on clean
+    with pytest.raises(RunError, match="does not record the noise its training images carried"):
+        scene_noise_model("run", fixed_planner(), spec)  # unknown: refused, not guessed
+    # Where a model was added does not change what it does to an image.
+    assert _same_noise(dexnet.model_dump(mode="json"), NoiseSpec(at_generation=True).model_dump(mode="json"))
+    assert not _same_noise(dexnet.model_dump(mode="json"), other.model_dump(mode="json"))
+    assert _same_noise(None, None) and not _same_noise(None, dexnet.model_dump(mode="json"))
+    line = _noise_lines(
+        {
+            "source": "job",
+            "model": dexnet.model_dump(mode="json"),
+            "training_images": clean.images_noise,
+            "as_trained": False,
+        }
+    )[0]
+    assert line == "Scenes: renders with the job's noise model, NOT as the run's training images, which were clean."
+
+
+def test_a_benchmark_of_a_run_whose_training_noise_is_unknown_is_refused_before_it_starts(tmp_path):
+    run = write_fixed_run(tmp_path)
+    record = json.loads((run / "train.json").read_text())
+    del record["images_noise"]  # a run from before the record, its dataset gone
+    (run / "train.json").write_text(json.dumps(record))
+    spec_file = tmp_path / "held-out.json"
+    spec_file.write_text(json.dumps(HELD_OUT))
+    args = ["benchmark", str(run), "--objects", str(spec_file), "--no-progress", "--out", str(tmp_path / "out")]
+    refused = CliRunner().invoke(cli, args)
+    assert refused.exit_code == EXIT_REFUSED, refused.output
+    assert "choose --noise job or none" in refused.output and not (tmp_path / "out").exists()

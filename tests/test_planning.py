@@ -14,7 +14,7 @@ from click.testing import CliRunner
 
 from factory.cli import cli
 from factory.errors import EXIT_BAD_INPUT, EXIT_NOT_FOUND
-from factory.spec import GripperSpec, PatchSpec
+from factory.spec import GripperSpec, NoiseSpec, PatchSpec
 from factory.training import run_files as rf
 from factory.training.checkpoint import save_checkpoint
 from workers.images.camera import Camera, look_at_poses, shifted_intrinsics
@@ -86,7 +86,8 @@ def expected_quality(depth: np.ndarray, pose_mean: float = 0.68, pose_std: float
 
 def write_fixed_run(root: Path) -> Path:
     """A run folder holding :func:`depth_preferring_model` as its best checkpoint; its dataset is gone, its record
-    keeps the default patch and gripper (as a run on an import records them)."""
+    keeps the default patch and gripper (as a run on an import records them) and Dex-Net's noise model as its
+    training images' (added in training)."""
     run = root / "run"
     (run / rf.CHECKPOINTS).mkdir(parents=True)
     record = {
@@ -99,6 +100,7 @@ def write_fixed_run(root: Path) -> Path:
             "gripper": GripperSpec().model_dump(mode="json"),
             "camera": {"radius_m": [0.65, 0.75], "focal_px": [520, 530]},
         },
+        "images_noise": {"model": NoiseSpec().model_dump(mode="json"), "added": "training"},
     }
     (run / rf.TRAIN_FILE).write_text(json.dumps(record))
     save_checkpoint(rf.best_checkpoint(run), depth_preferring_model(), {"variant": "2017", "step": 0})

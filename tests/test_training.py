@@ -454,3 +454,28 @@ def test_sigterm_stops_training_cleanly(separable_dataset, tmp_path):
     assert not (run / ".lock.json").exists()
     record = rf.read_record(run)
     assert record["spec"]["name"] == "long"
+
+
+def test_a_run_records_the_noise_its_training_images_carried(trained):
+    """Added in training (the dataset's job model, or an override), at generation (whatever training was asked),
+    or none: what a benchmark must render its scenes with to show the network images like its training images."""
+    from types import SimpleNamespace
+
+    from factory.training.data import images_noise, training_noise
+
+    def dataset(noise: dict | None):
+        return SimpleNamespace(uri="stand-in", meta={"config": {} if noise is None else {"noise": noise}})
+
+    dexnet = NoiseSpec().model_dump(mode="json")
+    plain = dataset(None)  # no job noise section: Dex-Net's model, added in training
+    assert images_noise(plain, training_noise(plain, True, None)) == {"model": dexnet, "added": "training"}
+    assert images_noise(plain, training_noise(plain, False, None)) == {"model": None, "added": None}
+    override = NoiseSpec(gamma_shape=100.0)
+    assert images_noise(plain, training_noise(plain, True, override))["model"]["gamma_shape"] == 100.0
+    noisy = dataset({**dexnet, "at_generation": True})
+    for asked in (True, False):  # training adds nothing to images already made noisy, and cannot make them clean
+        assert training_noise(noisy, asked, None) is None
+        recorded = images_noise(noisy, training_noise(noisy, asked, None))
+        assert recorded == {"model": {**dexnet, "at_generation": True}, "added": "generation"}
+    run, _ = trained
+    assert rf.read_record(run)["images_noise"] == {"model": dexnet, "added": "training"}

@@ -140,11 +140,13 @@ def plan(
 @click.option("--gallery", type=click.IntRange(0), default=16, show_default=True, help="Trials in gallery.png.")
 @click.option(
     "--noise",
-    type=click.Choice(["job", "none"]),
-    default="job",
+    type=click.Choice(["run", "job", "none"]),
+    default="run",
     show_default=True,
-    help="job: each render gets the job's noise model, as a sensor's image would; none: plan on clean renders (the "
-    "same trials otherwise), to tell the noise's effect from the network's.",
+    help="run: each render gets the noise the run's training images carried (none if they were clean), so the "
+    "network sees images like those it learned from; job: the held-out job's noise model; none: clean renders (the "
+    "same trials otherwise), to tell the noise's effect from the network's. The report says which, and whether it "
+    "is the training images'.",
 )
 @click.option("--no-progress", is_flag=True, help="Do not show the progress bar.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON (the table goes to stderr).")
@@ -176,10 +178,9 @@ def benchmark(
         max_poses=max_poses,
         gallery=gallery,
         bf16=BF16[precision],
-        scene_noise=noise == "job",
     )
     summary, folder = benchmark_command(
-        run, spec_path, settings, out, device, checkpoint, not no_progress, from_job, sets
+        run, spec_path, settings, out, device, checkpoint, not no_progress, from_job, sets, noise
     )
     click.echo(format_table(summary), err=as_json)
     click.echo(f"\nreport     {folder}", err=as_json)

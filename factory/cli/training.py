@@ -173,11 +173,21 @@ def train(
     help="Evaluate every family, those the run was trained without (its exclude_families) too; by default they are "
     "left out of the split, as in the run's own evaluations.",
 )
+@click.option(
+    "--no-record",
+    is_flag=True,
+    help="Do not keep the result in RUN/evaluations/ (by default it is kept there and shown in RUN's model card).",
+)
 @click.option("--no-progress", is_flag=True, help="Do not show the progress bar.")
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
-def evaluate(run, dataset, split, part, checkpoint, device, precision, all_families, no_progress, as_json) -> None:
-    """Evaluate a trained RUN on a DATASET: accuracy, ROC AUC, precision, recall, baseline, confusion, per family."""
-    from factory.training.evaluate import evaluate_run, format_evaluation
+def evaluate(
+    run, dataset, split, part, checkpoint, device, precision, all_families, no_record, no_progress, as_json
+) -> None:
+    """Evaluate a trained RUN on a DATASET: first on the objects RUN never trained on, then on all of it (accuracy,
+    ROC AUC, precision, recall, baseline, confusion), per family."""
+    from factory.locking import OutputLocked
+    from factory.training import run_files as rf
+    from factory.training.evaluate import evaluate_run, format_evaluation, record_evaluation
 
     result = evaluate_run(
         run,
@@ -191,3 +201,10 @@ def evaluate(run, dataset, split, part, checkpoint, device, precision, all_famil
         exclude_families=() if all_families else None,
     )
     click.echo(json.dumps(result, indent=2, sort_keys=True) if as_json else format_evaluation(result))
+    if not no_record:
+        try:
+            kept = record_evaluation(result)
+        except OutputLocked as exc:
+            click.echo(f"not recorded in the run folder: {exc}", err=True)
+        else:
+            click.echo(f"recorded in {kept} and {run / rf.CARD}", err=True)

@@ -6,7 +6,8 @@ output's records (the training job's: known objects) with the spec's settings. F
 each of its stable poses (most probable first, ``max_poses`` at most) and ``trials`` trials, one trial:
 
 1. draws a camera from the job's camera model and renders the object on the table (as a shard task does);
-2. corrupts the whole image with the job's noise model (:func:`scene_noise`);
+2. corrupts the whole image with a noise model (:func:`scene_noise`): by default the one the run's training images
+   carried, so that the network is judged on images like those it learned from;
 3. samples ``num_candidates`` antipodal candidates in the image (:mod:`workers.planning.image_sampler`), on edges
    of the object's pixels (the render's mask, as the segmentation mask of Dex-Net's physical setup);
 4. lets four policies choose: ``gqcnn_greedy`` (the best candidate by the GQ-CNN), ``gqcnn_cem`` (the cross-entropy
@@ -47,6 +48,7 @@ from factory.records import decode_record, record_checksum
 from factory.seeding import rng_for
 from factory.spec import JobSpec, NoiseSpec, PatchSpec
 from factory.storage import OutputStore
+from factory.training.run_files import RunError
 from workers.grasps.collision import GraspCollisionChecker
 from workers.images.camera import sample_cameras
 from workers.images.noise import apply_noise
@@ -72,9 +74,9 @@ class BenchmarkSettings:
     cem : the CEM's settings; gallery : trials drawn in the gallery (the first trial of each pose, in order);
     bf16 : the GQ-CNN in bf16 (a converted copy, channels-last; None: on CUDA and on a CPU with native bf16;
         :class:`workers.planning.policies.GQCNNQuality`);
-    scene_noise : corrupt each render with the job's noise model (step 2), as Dex-Net's sensor would; False plans on
-        the clean render (the same cameras and candidates' seeds: a paired comparison that separates the noise's
-        effect on the plan and on its 3-D pose from the network's)."""
+    noise : the noise model each render gets (step 2; :func:`scene_noise_model` chooses it), as a sensor's image
+        would; None plans on the clean render (the same cameras and candidates' seeds: a paired comparison that
+        separates the noise's effect on the plan and on its 3-D pose from the network's)."""
 
     trials: int = 2
     num_candidates: int = 400
@@ -82,7 +84,7 @@ class BenchmarkSettings:
     cem: CEMParams = field(default_factory=CEMParams)
     gallery: int = 16
     bf16: bool | None = None
-    scene_noise: bool = True
+    noise: NoiseSpec | None = None
 
 
 @dataclass
@@ -104,6 +106,27 @@ class BenchmarkResult:
     trials: list[dict[str, Any]]
     tiles: list[TrialTile]
     skipped: dict[str, str]
+
+
+NOISE_SOURCES = ("run", "job", "none")  # where a benchmark's scene noise comes from (scene_noise_model)
+
+
+def scene_noise_model(source: str, planner: Planner, spec: JobSpec) -> NoiseSpec | None:
+    """The noise model a benchmark renders with: ``run`` the one the run's training images carried (None if they
+    were clean), ``job`` the held-out job's, ``none`` none. :class:`RunError` when ``run`` cannot be known."""
+    if source == "none":
+        return None
+    if source == "job":
+        return spec.noise
+    if source != "run":
+        raise ValueError(f"noise source must be one of {NOISE_SOURCES}, not {source!r}")
+    if planner.images_noise is None:
+        raise RunError(
+            f"{planner.info.get('run')}: the run does not record the noise its training images carried (a run from "
+            "before the record, whose dataset is no longer at its path and version); choose --noise job or none"
+        )
+    model = planner.images_noise["model"]
+    return None if model is None else NoiseSpec.model_validate(model)
 
 
 def scene_noise(depth: np.ndarray, noise: NoiseSpec, patch: PatchSpec, rng: np.random.Generator) -> np.ndarray:
@@ -349,7 +372,8 @@ def _trial(
     scene = rng_for(seed, "benchmark", "scene", *key)
     camera = sample_cameras(spec.camera, 1, scene)[0]
     rendered = renderer.render(camera)
-    depth = scene_noise(rendered.depth, spec.noise, scorer.patch, scene) if settings.scene_noise else rendered.depth
+    noise = settings.noise
+    depth = rendered.depth if noise is None else scene_noise(rendered.depth, noise, scorer.patch, scene)
     K = camera.K
     start = time.perf_counter()
     # The render's object mask stands for the segmentation Dex-Net's physical policy had (background subtraction).

@@ -14,6 +14,7 @@ from pydantic import ValidationError
 from factory.dataset import Dataset, DatasetError
 from factory.spec import GripperSpec, PatchSpec
 from factory.training import run_files as rf
+from factory.training.data import images_noise
 from factory.training.evaluate import load_run_checkpoint
 from factory.training.loop import planning_geometry
 from workers.learning.gqcnn import GQCNN
@@ -30,6 +31,7 @@ class Planner:
     gripper: GripperSpec
     info: dict[str, Any]
     camera: dict[str, Any] | None = None  # the training data's camera ranges (radius_m, focal_px); None: unrecorded
+    images_noise: dict[str, Any] | None = None  # the training images' noise (train.json images_noise); None: unknown
 
 
 def planning_specs(run: Path, record: dict[str, Any]) -> tuple[PatchSpec, GripperSpec]:
@@ -61,6 +63,21 @@ def planning_specs(run: Path, record: dict[str, Any]) -> tuple[PatchSpec, Grippe
     return PatchSpec.model_validate(geometry["patch"]), GripperSpec.model_validate(geometry["gripper"])
 
 
+def training_images_noise(record: dict[str, Any]) -> dict[str, Any] | None:
+    """The noise the run's training images carried (:func:`factory.training.data.images_noise`): recorded in its
+    train.json; for a run made before that record, the noise training added, else its dataset's, when that dataset
+    is still at its path at the version the run trained on; None when it cannot be known."""
+    if "images_noise" in record:
+        return record["images_noise"]
+    if record.get("noise") is not None:
+        return {"model": record["noise"], "added": "training"}
+    try:
+        ds = Dataset(record["dataset"].get("path"))
+    except (DatasetError, TypeError):
+        return None
+    return images_noise(ds, None) if ds.version == record["dataset"].get("version_id") else None
+
+
 def load_planner(run: str | Path, checkpoint: str = "best", device: str = "cpu") -> Planner:
     """The planner of a training run folder: ``checkpoint`` 'best' or 'last', ``device`` cpu, cuda or auto."""
     run = Path(run)
@@ -75,4 +92,4 @@ def load_planner(run: str | Path, checkpoint: str = "best", device: str = "cpu")
         "trained_on": record["dataset"]["version_id"],
         "device": dev.type,
     }
-    return Planner(model, dev, patch, gripper, info, camera)
+    return Planner(model, dev, patch, gripper, info, camera, training_images_noise(record))

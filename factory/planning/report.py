@@ -5,7 +5,7 @@ written atomically into one folder."""
 from __future__ import annotations
 
 import json
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +18,7 @@ from factory.planning.benchmark import (
     BenchmarkSettings,
     job_output_objects,
     run_benchmark,
+    scene_noise_model,
 )
 from factory.planning.figures import DrawnGrasp, GalleryTile, gallery_figure
 from factory.planning.model import load_planner
@@ -52,9 +53,25 @@ def _ranking(c: dict[str, Any]) -> str:
     )
 
 
+def _noise_lines(noise: dict[str, Any] | None) -> list[str]:
+    if noise is None:
+        return []
+    scenes = "clean renders" if noise["model"] is None else f"renders with the {noise['source']}'s noise model"
+    if noise["as_trained"] is None:
+        verdict = "the run does not record its training images' noise"
+    elif noise["as_trained"]:
+        verdict = "as the run's training images"
+    else:
+        images = noise["training_images"]
+        had = "clean" if images["model"] is None else f"noisy ({images['added']})"
+        verdict = f"NOT as the run's training images, which were {had}"
+    return [f"Scenes: {scenes}, {verdict}.", ""]
+
+
 def format_table(summary: dict[str, Any]) -> str:
     """A Markdown table of the policies: success rate with its 95 % interval, precision, planning time."""
     lines = [
+        *_noise_lines(summary.get("noise")),
         f"{summary['trials']} trials on {summary['objects']} objects; "
         f"{_pct(summary['pool_success_rate'])} of all candidates are successes.",
         _ranking(summary["candidates"]),
@@ -110,6 +127,13 @@ def write_report(out: Path, result: BenchmarkResult, header: dict[str, Any], wid
         gallery_figure(out / GALLERY_FILE, tiles, width_m)
 
 
+def _same_noise(a: dict[str, Any] | None, b: dict[str, Any] | None) -> bool:
+    """Whether two noise models (JSON) corrupt images alike: equal but for where they were added."""
+    if a is None or b is None:
+        return a is b
+    return {k: v for k, v in a.items() if k != "at_generation"} == {k: v for k, v in b.items() if k != "at_generation"}
+
+
 def benchmark_command(
     run: Path,
     job: str,
@@ -120,18 +144,31 @@ def benchmark_command(
     progress: bool = False,
     from_job: str | None = None,
     sets: tuple[str, ...] = (),
+    noise: str = "run",
 ) -> tuple[dict[str, Any], Path]:
     """`factory benchmark`: load RUN's planner and the held-out job, run the benchmark and write its report into
     ``out`` (default ``RUN/benchmarks/<job name>``); ``job`` a spec file or a built-in name. With ``from_job`` (a job
     output) the objects are the first ``objects.count`` of its records and the spec gives the settings. Returns the
-    summary (the JSON of ``--json``) and the folder. ``sets``: ``--set`` fields of the held-out job's spec."""
+    summary (the JSON of ``--json``) and the folder. ``sets``: ``--set`` fields of the held-out job's spec.
+    ``noise``: where the scenes' noise model comes from (:func:`scene_noise_model`; ``settings.noise`` is
+    replaced by it); the report records it beside the training images' and whether the two are the same."""
     spec_path = resolve_job(job)
     spec = load_spec(spec_path, sets)
     planner = load_planner(run, checkpoint, device)
+    settings = replace(settings, noise=scene_noise_model(noise, planner, spec))
+    scenes = None if settings.noise is None else settings.noise.model_dump(mode="json")
+    trained = None if planner.images_noise is None else planner.images_noise["model"]
     objects = None if from_job is None else job_output_objects(from_job, spec.objects.count)
     name = spec.name if from_job is None else f"{spec.name}-{Path(from_job).name}"
     out = out or Path(run) / "benchmarks" / name
     result = run_benchmark(planner, spec, settings, progress=progress, objects=objects)
+    result.summary["noise"] = {
+        "source": noise,
+        "model": scenes,
+        "training_images": planner.images_noise,
+        # A network judged on images unlike those it learned from answers another question: said beside the table.
+        "as_trained": None if planner.images_noise is None else _same_noise(scenes, trained),
+    }
     header = {
         "job": {"name": spec.name, "seed": spec.seed, "config_hash": spec.config_hash(), "spec": str(spec_path)},
         "objects_from": from_job or str(spec_path),
@@ -140,7 +177,6 @@ def benchmark_command(
             "trials_per_pose": settings.trials,
             "num_candidates": settings.num_candidates,
             "max_poses": settings.max_poses,
-            "scene_noise": settings.scene_noise,
             "bf16": use_bf16(settings.bf16, planner.device),
             "cem": asdict(settings.cem),
             "patch": planner.patch.model_dump(mode="json"),

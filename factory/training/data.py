@@ -15,7 +15,7 @@ import numpy as np
 from factory.dataset import Dataset, DatasetError
 from factory.reader import DEFAULT_FIELDS
 from factory.spec import NoiseSpec, SpecError
-from factory.statistics import shard_table
+from factory.statistics import shard_rows, shard_table
 
 IMAGE_FIELD, POSE_FIELD, QUALITY_FIELD = DEFAULT_FIELDS
 POSE_COLUMN = 2  # hand_poses column 2: the gripper depth, metres (Dex-Net 2.0's pose input)
@@ -160,6 +160,18 @@ def training_noise(ds: Dataset, noise: bool, override: NoiseSpec | None) -> Nois
     return None if at_generation else spec
 
 
+def images_noise(ds: Dataset, added: NoiseSpec | None) -> dict[str, Any]:
+    """What noise the images a run trains on carry (train.json's ``images_noise``): the model (JSON, or None for
+    clean images) and where it was added (``generation``: the dataset's job made its images noisy; ``training``:
+    ``added``, from :func:`training_noise`; None). A benchmark renders its scenes with the same."""
+    spec, at_generation = dataset_noise(ds)
+    if at_generation:
+        return {"model": spec.model_dump(mode="json"), "added": "generation"}
+    if added is not None:
+        return {"model": added.model_dump(mode="json"), "added": "training"}
+    return {"model": None, "added": None}
+
+
 def row_families(ds: Dataset) -> np.ndarray | None:
     """The object family of every datapoint (N,) object array, from the shard table; None when no row has one."""
     shards = shard_table(ds)
@@ -169,3 +181,23 @@ def row_families(ds: Dataset) -> np.ndarray | None:
     for s in shards:
         families[int(s["start"]) : int(s["start"]) + int(s["count"])] = s.get("family") or "(none)"
     return families
+
+
+def row_object_keys(ds: Dataset) -> np.ndarray:
+    """Which object every datapoint shows, (N,) object array of keys that name the same object in any dataset: its
+    prepared mesh's content hash (``sha256:…``, from the first shard manifest of the object), or ``id:<object_id>``
+    where no manifest records one (an import's pseudo-shards: the object labels of the dataset it came from)."""
+    keys = np.empty(ds.num_datapoints, dtype=object)
+    known: dict[str, str] = {}
+    for row in shard_rows(ds):
+        if row.object_id not in known:
+            manifest = None if row.pseudo else ds.manifest(row.shard_id)
+            known[row.object_id] = f"sha256:{manifest.content_hash}" if manifest else f"id:{row.object_id}"
+        keys[row.start : row.start + row.count] = known[row.object_id]
+    return keys
+
+
+def unseen_positions(keys: np.ndarray, rows: np.ndarray, seen: Sequence[str] | set[str]) -> np.ndarray:
+    """Positions (k,) int64 into ``rows`` (datapoint indices) of the datapoints whose object key (``keys``, (N,)
+    from :func:`row_object_keys`) is not in ``seen``: the datapoints of objects a model never saw in training."""
+    return np.flatnonzero(~np.isin(keys[rows], list(seen))).astype(np.int64)

@@ -9,13 +9,15 @@ from typing import Any
 import numpy as np
 import torch
 
-from factory.dataset import Dataset, default_cache_dir
+from factory.dataset import Dataset, default_cache_dir, write_json
 from factory.job_output import absolute_uri
+from factory.locking import folder_lock
 from factory.reader import GraspDataset
 from factory.training import run_files as rf
 from factory.training.checkpoint import load_model
-from factory.training.data import load_split, row_families
+from factory.training.data import load_split, row_families, row_object_keys
 from factory.training.loop import predict, progress_bar, resolve_device
+from factory.training.report import write_card
 from workers.learning.gqcnn import GQCNN
 from workers.learning.metrics import classification_metrics
 from workers.learning.precision import resolve_precision
@@ -49,6 +51,27 @@ def load_run_checkpoint(
     return record, path, model, state, dev
 
 
+def training_objects(record: dict[str, Any], run: Path, ds: Dataset, keys: np.ndarray) -> tuple[set[str] | None, str]:
+    """The keys of the objects the run trained on (None where they cannot be known) and where they came from: on
+    the dataset it trained on, its own split's training rows (checked against the digest its record keeps); on
+    another, its objects file. ``keys`` (N,) are ``ds``'s (:func:`row_object_keys`)."""
+    spec = record["spec"]
+    recorded = (record["dataset"].get("objects") or {}).get("train_sha256")
+    if ds.version == record["dataset"]["version_id"]:
+        trained = load_split(ds, spec["split"], exclude_families=spec.get("exclude_families") or ())
+        seen = sorted(set(keys[trained.train]))
+        if recorded is not None and rf.objects_digest(seen) != recorded:
+            raise rf.RunError(
+                f"{run}: the training rows of split {spec['split']!r} of {ds.uri} hold objects of digest "
+                f"{rf.objects_digest(seen)}, but {rf.TRAIN_FILE} records {recorded}"
+            )
+        return set(seen), "the run's training rows of this dataset"
+    stored = rf.read_objects(run, record)
+    if stored is None:
+        return None, f"the run predates {rf.OBJECTS_FILE}, and this is not the dataset it trained on"
+    return set(stored), f"{rf.OBJECTS_FILE} (objects matched by their meshes' content hash)"
+
+
 def evaluate_run(
     run_dir: str | Path,
     dataset_dir: str | Path,
@@ -69,8 +92,9 @@ def evaluate_run(
     device, else auto. ``exclude_families`` None: on the dataset the run trained on, the families it was trained
     without (``exclude_families`` of its spec), as its own evaluations; on any other dataset none; ``()`` every
     family. ``progress`` shows a bar on stderr (on a CPU a dataset of millions takes many minutes). Returns the
-    overall metrics (accuracy, ROC AUC, precision, recall,
-    majority baseline, confusion matrix), per family where the dataset records families, and what was evaluated.
+    overall metrics (accuracy, ROC AUC, precision, recall, majority baseline, confusion matrix), ``unseen``: those
+    of the datapoints of objects the run never trained on (:func:`training_objects`), per family where the dataset
+    records families, and what was evaluated.
     """
     if part not in PARTS:
         raise rf.RunError(f"part must be one of {PARTS}, not {part!r}")
@@ -83,6 +107,8 @@ def evaluate_run(
         own_dataset = ds.version == record["dataset"]["version_id"]
         held_out = (record["spec"].get("exclude_families") or ()) if own_dataset else ()
         exclude_families = sorted(set(held_out) & set(families if families is not None else ()))
+    keys = row_object_keys(ds)
+    seen, basis = training_objects(record, run, ds, keys)  # before the network runs: a damaged record stops it
     data_split = load_split(ds, split, require_train=part == "train", exclude_families=exclude_families)
     # The run's own arithmetic where it trained on this kind of device (runs before the record hold only the spec's
     # choice); a GPU run evaluated on a CPU, or the reverse, in what suits this device.
@@ -110,6 +136,12 @@ def evaluate_run(
             probs.append(prob)
             indices.append(data.indices)
     labels_all, probs_all, rows = np.concatenate(labels), np.concatenate(probs), np.concatenate(indices)
+    unseen: dict[str, Any] = {"basis": basis, "objects": None, "of_objects": len(set(keys[rows])), "metrics": None}
+    if seen is not None:
+        mask = ~np.isin(keys[rows], list(seen))
+        unseen["objects"] = len(set(keys[rows[mask]]))
+        if mask.any():
+            unseen["metrics"] = classification_metrics(labels_all[mask], probs_all[mask])
     result: dict[str, Any] = {
         "run": str(run.resolve()),
         "checkpoint": path.name,
@@ -123,6 +155,7 @@ def evaluate_run(
         "excluded_families": list(exclude_families),
         "precision": precision,
         "metrics": classification_metrics(labels_all, probs_all),
+        "unseen": unseen,
         "per_family": None,
     }
     if families is not None:
@@ -131,6 +164,26 @@ def evaluate_run(
             str(f): classification_metrics(labels_all[fam == f], probs_all[fam == f]) for f in sorted(set(fam))
         }
     return result
+
+
+def record_evaluation(result: dict[str, Any]) -> Path:
+    """Keep :func:`evaluate_run`'s ``result`` in its run folder (``evaluations/<dataset version>-<split>-<part>-
+    <checkpoint>[-without-<families>].json``, replacing an earlier one of the same) and write the card again, so
+    that it shows the figure. Under the run's lock: refused (:class:`OutputLocked`, naming the owner) while a
+    ``factory train`` holds it. Returns the file."""
+    run = Path(result["run"])
+    name = "-".join(
+        [result["dataset_version"], result["split"], result["part"], Path(result["checkpoint"]).stem]
+        + (["without", *result["excluded_families"]] if result["excluded_families"] else [])
+    )
+    with folder_lock(run, "factory evaluate"):
+        path = run / rf.EVALUATIONS / f"{name}.json"
+        path.parent.mkdir(exist_ok=True)
+        write_json(path, result)
+        rows = rf.read_metrics(run)
+        best = max(rows, key=lambda r: r["val_accuracy"]) if rows else None  # the first best, as training keeps it
+        write_card(run, rf.read_record(run), rows, best)
+    return path
 
 
 def _pct(x: float | None) -> str:
@@ -142,6 +195,22 @@ def format_evaluation(result: dict[str, Any]) -> str:
     m = result["metrics"]
     c = m["confusion"]
     auc = "–" if m["auc"] is None else f"{m['auc']:.3f}"
+    u = result.get("unseen") or {}
+    um = u.get("metrics")
+    if um:
+        headline = (
+            f"unseen     {um['accuracy']:.2%} accuracy on the {um['count']:,} datapoints of {u['objects']:,} of the "
+            f"{u['of_objects']:,} objects that training never saw (majority baseline {um['baseline_accuracy']:.2%}, "
+            f"ROC AUC {'–' if um['auc'] is None else format(um['auc'], '.3f')})"
+        )
+    elif u.get("objects") == 0:
+        headline = (
+            f"unseen     none: the run trained on every one of the {u['of_objects']:,} objects evaluated, so the "
+            "figures below are on objects it has seen (for unseen ones: split object_wise, or a dataset of "
+            "another seed with --part all)"
+        )
+    else:
+        headline = f"unseen     not known: {u.get('basis', 'the run records no training objects')}"
     lines = [
         f"run        {result['run']} ({result['checkpoint']}, step {result['checkpoint_step']}, "
         f"{result.get('precision', 'fp32')})",
@@ -150,7 +219,8 @@ def format_evaluation(result: dict[str, Any]) -> str:
         f"split      {result['split']}, part {result['part']}: {m['count']:,} datapoints, "
         f"{m['positives'] / m['count']:.1%} positive"
         + (f", without {', '.join(result['excluded_families'])}" if result.get("excluded_families") else ""),
-        f"accuracy   {m['accuracy']:.2%} (majority baseline {m['baseline_accuracy']:.2%})",
+        headline,
+        f"accuracy   {m['accuracy']:.2%} on all of it (majority baseline {m['baseline_accuracy']:.2%})",
         f"ROC AUC    {auc}   precision {_pct(m['precision']).strip()}   recall {_pct(m['recall']).strip()}",
         f"confusion  tn {c['tn']:,}  fp {c['fp']:,}  fn {c['fn']:,}  tp {c['tp']:,}",
     ]

@@ -41,7 +41,16 @@ from factory.training.checkpoint import (
     read_checkpoint,
     save_checkpoint,
 )
-from factory.training.data import load_split, normalization, sample_chunks, training_noise
+from factory.training.data import (
+    SplitData,
+    images_noise,
+    load_split,
+    normalization,
+    row_object_keys,
+    sample_chunks,
+    training_noise,
+    unseen_positions,
+)
 from factory.training.report import write_card, write_plots
 from factory.training.spec import TrainSpec, parse_train_spec
 from workers.learning.augment import Augmentation
@@ -96,8 +105,34 @@ def _torch_seed(seed: int, *parts: str) -> torch.Generator:
     return torch.Generator().manual_seed(derive_seed(seed, *parts) % 2**63)
 
 
+def objects_record(keys: np.ndarray, split: SplitData) -> tuple[dict[str, Any], list[str]]:
+    """What a run records of the objects it trained and validates on (train.json's ``dataset.objects``): counts,
+    the validation datapoints of objects with none in training (``val_unseen``: all of an object-wise split's, none
+    of an image-wise one's) and the digest of the training objects' keys; and those keys, sorted (the objects file,
+    which lets ``factory evaluate`` tell unseen objects on another dataset). ``keys`` (N,) from
+    :func:`row_object_keys`."""
+    train = sorted(set(keys[split.train]))
+    unseen = unseen_positions(keys, split.val, set(train))
+    record = {
+        "train": len(train),
+        "val": len(set(keys[split.val])),
+        "val_unseen": len(set(keys[split.val[unseen]])),
+        "val_unseen_datapoints": len(unseen),
+        "train_sha256": rf.objects_digest(train),
+    }
+    return record, train
+
+
 def _record(
-    spec: TrainSpec, ds: Dataset, split, norm: dict[str, Any], noise, device: str, precision: str, world: World
+    spec: TrainSpec,
+    ds: Dataset,
+    split: SplitData,
+    objects: dict[str, Any],
+    norm: dict[str, Any],
+    noise,
+    device: str,
+    precision: str,
+    world: World,
 ) -> dict:
     packages = package_versions(TRAINING_PACKAGES)
     return {
@@ -113,9 +148,11 @@ def _record(
             "train_positive_fraction": float(split.train_labels.mean()),
             "val_positive_fraction": float(split.val_labels.mean()),
             "threshold": split.threshold,
+            "objects": objects,
         },
         "normalization": norm,
         "noise": None if noise is None else noise.model_dump(mode="json"),
+        "images_noise": images_noise(ds, noise),
         # What planning must cut its grasp images with: the training dataset's geometry, kept with the run so that
         # a plan never depends on the dataset still being where it was.
         "planning": planning_geometry(ds),
@@ -168,7 +205,9 @@ def planning_geometry(ds: Dataset) -> dict[str, Any]:
 RESUME_MUTABLE = ("epochs", "max_steps", "num_workers", "eval_batch_size", "checkpoint_every_steps")
 
 
-def _check_resume(run: Path, spec: TrainSpec, ds: Dataset, write: bool) -> dict[str, Any]:
+def _check_resume(
+    run: Path, spec: TrainSpec, ds: Dataset, objects: tuple[dict[str, Any], list[str]], write: bool
+) -> dict[str, Any]:
     record = rf.read_record(run)
     stored = parse_train_spec(record["spec"], str(run / rf.TRAIN_FILE)).model_dump(mode="json")
     if "mix_chunks" not in record["spec"]:
@@ -194,6 +233,12 @@ def _check_resume(run: Path, spec: TrainSpec, ds: Dataset, write: bool) -> dict[
         updated["spec"] = given
     if "planning" not in record:  # a run from before the record: its dataset is here, at its version
         updated["planning"] = planning_geometry(ds)
+    if "images_noise" not in record:
+        updated["images_noise"] = images_noise(ds, training_noise(ds, spec.augment.noise, spec.augment.noise_model))
+    if record["dataset"].get("objects") != objects[0]:  # before the record, or an objects file to write again
+        updated["dataset"] = {**record["dataset"], "objects": objects[0]}
+        if write:
+            rf.write_objects(run, objects[1])
     if updated != record and write:
         rf.write_record(run, updated)
     return updated
@@ -304,6 +349,8 @@ def train(
     ds = Dataset(dataset_dir, cache_dir=default_cache_dir())  # a remote one: its chunks cached for every epoch
     split = load_split(ds, spec.split, exclude_families=spec.exclude_families)
     noise = training_noise(ds, spec.augment.noise, spec.augment.noise_model)
+    object_keys = row_object_keys(ds)
+    objects = objects_record(object_keys, split)
 
     # One driver per run folder (rank 0 holds it for the whole DDP run): a second `factory train` or a --resume
     # while this one runs is refused with the owner's details. The folder is judged only under the lock, so what
@@ -319,7 +366,7 @@ def train(
             raise rf.RunError(f"{run}: already holds a training run; {how}, or choose another --out")
         if resume and not rf.last_checkpoint(run).exists():
             raise rf.RunError(f"{run}: nothing to resume (no {rf.CHECKPOINTS}/{rf.LAST})")
-        record = _check_resume(run, spec, ds, world.main) if resume else None
+        record = _check_resume(run, spec, ds, objects, world.main) if resume else None
         precision = _run_precision(spec, record, dev, world)
         if world.main and record is not None and record.get("precision") != precision:
             record = {**record, "precision": precision}  # a run from before the record
@@ -333,7 +380,8 @@ def train(
             norm = normalization(ds, sample)
             if world.main:
                 run.mkdir(parents=True, exist_ok=True)
-                record = _record(spec, ds, split, norm, noise, dev.type, precision, world)
+                rf.write_objects(run, objects[1])
+                record = _record(spec, ds, split, objects[0], norm, noise, dev.type, precision, world)
                 rf.write_record(run, record)
 
         model = GQCNN(spec.model.variant, generator=_torch_seed(spec.seed, "init"))
@@ -389,13 +437,16 @@ def train(
         metrics_rows = [r for r in rf.read_metrics(run) if r.get("step", 0) <= state["step"]] if world.main else []
         writer = _tensorboard(run, state["step"]) if world.main else None
         val_positions = np.arange(len(val_set))
+        # The validation datapoints of objects training never sees: the figure that does not flatter.
+        unseen_val = unseen_positions(object_keys, split.val, set(objects[1]))
 
         overhead_seconds = 0.0  # evaluations, checkpoints and plots: left out of the training rate
 
         def evaluate(final: bool, bar: Progress, log_every: float) -> tuple[dict[str, Any], np.ndarray, np.ndarray]:
             """The metrics, labels (n,) and robust probabilities (n,) on the validation part (a subset unless
             ``final``), in the run's precision, with its own line on ``bar`` (and a plain line every ``log_every``
-            seconds when that is not 0: the final evaluation of a large dataset takes minutes on a CPU)."""
+            seconds when that is not 0: the final evaluation of a large dataset takes minutes on a CPU). The
+            metrics hold ``unseen``: those of the validation datapoints of objects not in training (None: none)."""
             positions = val_positions
             if not final and spec.eval_max_datapoints is not None:
                 # Chunks drawn for this step alone, so that a resumed run evaluates on the same subsets.
@@ -426,6 +477,8 @@ def train(
             finally:
                 bar.remove_task(task)
             model.train()
+            unseen = np.isin(positions, unseen_val)
+            metrics["unseen"] = classification_metrics(labels[unseen], probs[unseen]) if unseen.any() else None
             return metrics, labels, probs
 
         def lr_at(step: int) -> float:
@@ -554,6 +607,7 @@ def _ckpt_state(spec: TrainSpec, ds: Dataset, state: dict[str, Any]) -> dict[str
 
 
 def _metrics_row(state: dict[str, Any], per_epoch: int, batch_size: int, lr: float, m: dict, world: World) -> dict:
+    unseen = m.get("unseen")
     return {
         "epoch": round(state["step"] / per_epoch, 4),
         "step": state["step"],
@@ -567,6 +621,11 @@ def _metrics_row(state: dict[str, Any], per_epoch: int, batch_size: int, lr: flo
         "val_baseline_accuracy": m["baseline_accuracy"],
         "val_count": m["count"],
         "val_confusion": m["confusion"],
+        # Validation datapoints of objects with none in training (an image-wise split has none: None and 0).
+        "val_unseen_accuracy": unseen["accuracy"] if unseen else None,
+        "val_unseen_auc": unseen["auc"] if unseen else None,
+        "val_unseen_baseline_accuracy": unseen["baseline_accuracy"] if unseen else None,
+        "val_unseen_count": unseen["count"] if unseen else 0,
         "images_seen": state["step"] * world.size * batch_size,
     }
 
@@ -581,7 +640,8 @@ def _tensorboard(run: Path, step: int):
 def _log_eval(writer, row: dict[str, Any]) -> None:
     if writer is None:
         return
-    for key in ("val_loss", "val_accuracy", "val_auc", "val_precision", "val_recall", "train_loss"):
+    keys = ("val_loss", "val_accuracy", "val_auc", "val_precision", "val_recall", "val_unseen_accuracy", "train_loss")
+    for key in keys:
         if row.get(key) is not None:
             writer.add_scalar(key.replace("_", "/", 1), row[key], row["step"])
     writer.flush()

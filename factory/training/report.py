@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any
 
@@ -72,8 +73,63 @@ def _num(x: float | None, fmt: str = ".3f") -> str:
     return "–" if x is None else format(x, fmt)
 
 
+def read_evaluations(run: Path) -> list[dict[str, Any]]:
+    """The results ``factory evaluate`` recorded in RUN/evaluations/, by file name; a file that is not one is
+    skipped (the card is a view of them, never their only copy)."""
+    found = []
+    for path in sorted((run / rf.EVALUATIONS).glob("*.json")):
+        try:
+            result = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            continue
+        if isinstance(result, dict) and isinstance(result.get("metrics"), dict):
+            found.append(result)
+    return found
+
+
+def _unseen_lines(
+    run: Path, record: dict[str, Any], rows: list[dict[str, Any]], best: dict[str, Any] | None
+) -> list[str]:
+    """The card's headline: accuracy on objects the run never trained on, from its own validation part (an
+    object-wise split) and from what ``factory evaluate`` recorded, or why there is none yet."""
+    spec, objects = record["spec"], record["dataset"].get("objects") or {}
+    lines = ["## On objects never seen in training", ""]
+    own = [(label, r) for label, r in (("final", rows[-1] if rows else None), ("best", best)) if r is not None]
+    own = [(label, r) for label, r in own if r.get("val_unseen_count")]
+    table = [
+        "| measured on | checkpoint | accuracy | majority baseline | ROC AUC | datapoints | objects |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for label, r in own:
+        table.append(
+            f"| validation part, split `{spec['split']}` | {label} (step {r['step']:,}) | "
+            f"{_pct(r['val_unseen_accuracy'])} | {_pct(r['val_unseen_baseline_accuracy'])} | "
+            f"{_num(r['val_unseen_auc'])} | {r['val_unseen_count']:,} | {objects.get('val_unseen', '–')} |"
+        )
+    for e in read_evaluations(run):
+        u = e.get("unseen") or {}
+        m = u.get("metrics")
+        if m:
+            table.append(
+                f"| `factory evaluate`: {e['dataset']} version `{e['dataset_version']}`, split `{e['split']}`, part "
+                f"{e['part']} | {e['checkpoint'].split('.')[0]} (step {e['checkpoint_step']:,}) | "
+                f"{_pct(m['accuracy'])} | {_pct(m['baseline_accuracy'])} | {_num(m['auc'])} | {m['count']:,} | "
+                f"{u['objects']:,} |"
+            )
+    if len(table) > 2:
+        return lines + table + [""]
+    trained = objects.get("train")
+    of = f"the {trained:,} objects" if trained else "the objects"
+    return lines + [
+        f"None measured yet. Split `{spec['split']}` validates on images of {of} the run trains on, so the "
+        "figures below are on objects it has seen. To measure unseen objects: `factory evaluate RUN DATASET --part "
+        "all` on a dataset made with another seed (recorded here), or train on split `object_wise`.",
+        "",
+    ]
+
+
 def write_card(run: Path, record: dict[str, Any], rows: list[dict[str, Any]], best: dict[str, Any] | None) -> None:
-    """RUN/README.md: what was trained on what, how well, and how to reproduce it."""
+    """RUN/README.md: what was trained on what, how well (first on objects it never saw), how to reproduce it."""
     spec, data, norm = record["spec"], record["dataset"], record["normalization"]
     final = rows[-1] if rows else None
     lines = [
@@ -84,7 +140,9 @@ def write_card(run: Path, record: dict[str, Any], rows: list[dict[str, Any]], be
         f"{data['val']:,} validation datapoints, {_pct(data['train_positive_fraction'])} / "
         f"{_pct(data['val_positive_fraction'])} positive (robust ε > δ = {data['threshold']}).",
         "",
-        "## Results on the validation part",
+        *_unseen_lines(run, record, rows, best),
+        f"## On the validation part of split `{spec['split']}`"
+        + (" (images of the objects training saw)" if spec["split"] == "image_wise" else ""),
         "",
         "| | step | epoch | accuracy | majority baseline | ROC AUC | precision | recall | loss |",
         "|---|---|---|---|---|---|---|---|---|",

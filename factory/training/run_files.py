@@ -3,6 +3,8 @@
 Layout of RUN/::
 
     train.json                 resolved spec, dataset version and split sizes, normalisation, code and packages
+    objects.json               the keys of the objects training reads (``dataset.objects.train_sha256`` their digest)
+    evaluations/*.json         what ``factory evaluate`` measured of the run, one file per dataset, split and part
     train.yaml                 the resolved spec again, as a file `factory train --config` takes
     metrics.jsonl              one JSON object per evaluation
     checkpoints/last.safetensors, best.safetensors
@@ -21,6 +23,7 @@ import yaml  # type: ignore[import-untyped]  # PyYAML ships no types; types-PyYA
 
 from factory.dataset import write_json
 from factory.errors import CorruptDataError, NotFound, Refused
+from factory.hashing import canonical_json, sha256_hex
 from factory.storage import write_file_atomic
 
 TRAIN_FILE = "train.json"
@@ -32,6 +35,8 @@ BEST = "best.safetensors"
 PLOTS = "plots"
 TENSORBOARD = "tensorboard"
 CARD = "README.md"
+OBJECTS_FILE = "objects.json"
+EVALUATIONS = "evaluations"
 FORMAT_VERSION = 1
 
 
@@ -98,3 +103,31 @@ def write_metrics(run: Path, rows: list[dict[str, Any]]) -> None:
     """Rewrite ``metrics.jsonl`` whole, atomically (it is small: one line per evaluation)."""
     text = "".join(json.dumps(r, sort_keys=True, allow_nan=False) + "\n" for r in rows)
     write_file_atomic(run / METRICS_FILE, text.encode("utf-8"))
+
+
+def objects_digest(keys: list[str]) -> str:
+    """The digest of a set of object keys (sorted, canonical JSON): what a run's record keeps of its objects file."""
+    return sha256_hex(canonical_json(sorted(keys)))
+
+
+def write_objects(run: Path, keys: list[str]) -> None:
+    """``objects.json``: the sorted keys of the objects training reads (``factory.training.data.row_object_keys``)."""
+    write_json(run / OBJECTS_FILE, {"format_version": FORMAT_VERSION, "train": keys})
+
+
+def read_objects(run: Path, record: dict[str, Any]) -> list[str] | None:
+    """The keys of the objects the run trained on, checked against the digest its record keeps; None for a run
+    from before the record. :class:`DamagedRun` when the file is missing, damaged or not what the record says."""
+    expected = (record["dataset"].get("objects") or {}).get("train_sha256")
+    if expected is None:
+        return None
+    path = run / OBJECTS_FILE
+    try:
+        keys = json.loads(path.read_text(encoding="utf-8"))["train"]
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise DamagedRun(f"{path}: cannot read the run's training objects ({exc})") from None
+    if not isinstance(keys, list) or not all(isinstance(k, str) for k in keys) or objects_digest(keys) != expected:
+        raise DamagedRun(
+            f"{path}: its objects hash to another digest than {TRAIN_FILE} records ({expected}): the file was changed"
+        )
+    return keys
