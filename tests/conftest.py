@@ -35,21 +35,31 @@ SLOW = {
     "test_train_batches_do_not_depend_on_workers_and_resume_mid_epoch",
 }
 
+# Module fixtures that train a network (tens of seconds each): their tests are kept on one xdist worker.
+SHARED_FIXTURES = ("trained", "runs")
+
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     """Mark what needs Ray (every test that uses the session's Ray, directly or through a job fixture; modules that
     start their own mark themselves) and what is slow, so that ``-m "not ray and not slow"`` is a quick loop.
 
     Under pytest-xdist (``-n 2``, the default: most of the suite waits on processes starting, so two share the two
-    cores), every Ray test is in one group, run one after another by one worker: one session Ray and one job
-    fixture, and never two clusters at once; the rest is spread over both workers."""
+    cores), the tests of the session's Ray are one group, run one after another by one worker (one session Ray and
+    one job fixture for them all); the Ray tests that start their own nodes are another, so that no two clusters
+    are started at once; the tests sharing one costly module fixture (:data:`SHARED_FIXTURES`) a group each, built
+    once; the rest is spread over both workers."""
     for item in items:
-        if "ray_session" in getattr(item, "fixturenames", ()):
+        names = getattr(item, "fixturenames", ())
+        if "ray_session" in names:
             item.add_marker(pytest.mark.ray)
         if item.originalname in SLOW:
             item.add_marker(pytest.mark.slow)
         if item.get_closest_marker("ray") is not None:
-            item.add_marker(pytest.mark.xdist_group("ray"))
+            item.add_marker(pytest.mark.xdist_group("ray" if "ray_session" in names else "ray-nodes"))
+        else:
+            shared = [name for name in SHARED_FIXTURES if name in names]
+            if shared:
+                item.add_marker(pytest.mark.xdist_group(f"{item.path.name}:{shared[0]}"))
 
 
 @pytest.fixture

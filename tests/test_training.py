@@ -309,7 +309,7 @@ def test_evaluations_show_progress_in_a_log(separable_dataset, tmp_path, monkeyp
     assert f"evaluate step 2: {val:,}/{val:,} validation datapoints" in err
 
 
-def test_trains_on_an_imported_gqcnn_folder_and_evaluates_across_datasets(tiny_dataset, trained, tmp_path):
+def test_trains_on_an_imported_gqcnn_folder_and_evaluates_across_datasets(tiny_dataset, tmp_path):
     from factory.gqcnn.export import export_gqcnn
     from factory.gqcnn.importer import import_gqcnn
     from factory.training.evaluate import evaluate_run
@@ -322,8 +322,8 @@ def test_trains_on_an_imported_gqcnn_folder_and_evaluates_across_datasets(tiny_d
     record = json.loads((tmp_path / "run" / "train.json").read_text())
     assert result.steps == 2 and record["dataset"]["version_id"] == Dataset(imported).version
     assert record["noise"]["gamma_shape"] == 1000.0  # an import carries no job config: Dex-Net's noise model
-    # A run trained on one dataset, evaluated on another (all of it: none of its objects were trained on).
-    other = evaluate_run(trained[0], tiny_dataset, split="object_wise", part="all")
+    # A run trained on one dataset (the import), evaluated on another (all of it).
+    other = evaluate_run(tmp_path / "run", tiny_dataset, split="object_wise", part="all")
     assert not other["same_dataset"] and other["metrics"]["count"] == Dataset(tiny_dataset).num_datapoints
     assert other["per_family"] and set(other["per_family"]) <= {"can", "bottle", "mug"}
 
