@@ -6,7 +6,7 @@ of each measurement, and its counts (renders, shards, Qhull calls per datapoint)
 
 - one depth render with the renderer the job uses (``render.backend`` auto): the whole 600×600 frame and the
   object's footprint block (what the job renders), each per render, renders per datapoint from the object;
-- sha256 (:func:`factory.hashing.array_digest`) and zstd at the spec's level, compress and decompress, over the
+- sha256 (:func:`factory.core.hashing.array_digest`) and zstd at the spec's level, compress and decompress, over the
   shard's arrays (one pass each), and one fsync of a small file (a shard commits one per file and directory);
 - one scipy ConvexHull (Qhull) in 6-D of a wrench set of the object's grasps, hulls per datapoint the Qhull
   calls of its grasp stage (the robust samples whose contacts hold, and the deterministic ε) / its datapoints;
@@ -29,13 +29,13 @@ import numpy as np
 from common import best_of, emit
 from scipy.spatial import ConvexHull
 
-from factory.hashing import array_digest
-from factory.layout import shard_path
-from factory.objects import object_sources, prepare_object
-from factory.plan import object_rng
-from factory.shards import write_shard
-from factory.spec import parse_spec
-from factory.storage import OutputStore
+from factory.core.hashing import array_digest
+from factory.core.layout import shard_path
+from factory.core.spec import parse_spec
+from factory.core.storage import OutputStore
+from factory.generation.job_plan import object_rng
+from factory.generation.objects import object_sources, prepare_object
+from factory.generation.shards import write_shard
 from workers.grasps import quality
 from workers.grasps.analysis import analyse_object
 from workers.grasps.quality import WrenchModel, grasp_matrices

@@ -15,7 +15,7 @@ import numpy as np
 import trimesh
 from common import best_of, emit
 
-from factory.spec import CollisionSpec, GripperSpec
+from factory.core.spec import CollisionSpec, GripperSpec
 from workers.grasps.collision import GraspCollisionChecker
 
 NUM_GRASPS = 100

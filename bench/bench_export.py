@@ -25,9 +25,9 @@ from pathlib import Path
 
 from common import emit
 
-from factory.dataset import open_dataset
-from factory.gqcnn.export import export_gqcnn
-from factory.gqcnn.importer import import_gqcnn
+from factory.datasets.dataset import open_dataset
+from factory.datasets.gqcnn.export import export_gqcnn
+from factory.datasets.gqcnn.importer import import_gqcnn
 
 TARGET = 100_000  # datapoints/s, export and import (issue 14)
 

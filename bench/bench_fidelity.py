@@ -25,11 +25,11 @@ from typing import Any
 import numpy as np
 from common import emit
 
-from factory.objects import object_sources, prepare_object
-from factory.plan import object_rng
-from factory.presets import resolve_job
-from factory.seeding import rng_for
-from factory.spec import JobSpec, load_spec
+from factory.core.presets import resolve_job
+from factory.core.seeding import rng_for
+from factory.core.spec import JobSpec, load_spec
+from factory.generation.job_plan import object_rng
+from factory.generation.objects import object_sources, prepare_object
 from workers.grasps.analysis import analyse_object
 from workers.grasps.collision import GraspCollisionChecker
 from workers.images.camera import sample_cameras

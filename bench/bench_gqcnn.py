@@ -17,8 +17,8 @@ from pathlib import Path
 import numpy as np
 from common import emit
 
-from factory.gqcnn.export import export_gqcnn
-from factory.gqcnn.importer import import_gqcnn
+from factory.datasets.gqcnn.export import export_gqcnn
+from factory.datasets.gqcnn.importer import import_gqcnn
 
 OBJECTS, POSES, IMAGES, GRASPS = 20, 5, 10, 20
 

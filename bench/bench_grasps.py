@@ -15,9 +15,9 @@ import time
 import numpy as np
 from common import emit
 
-from factory.objects import plan_catalog
-from factory.seeding import rng_for
-from factory.spec import parse_spec
+from factory.core.seeding import rng_for
+from factory.core.spec import parse_spec
+from factory.generation.objects import plan_catalog
 from workers.grasps.analysis import analyse_object
 from workers.objects.mesh_prep import prepare_mesh
 from workers.objects.procedural import build_mesh

@@ -18,11 +18,11 @@ from pathlib import Path
 
 from common import emit
 
-from factory.ledger import Entry, Ledger
-from factory.plan import make_plan
-from factory.scheduler import run_job
-from factory.spec import parse_spec
-from factory.storage import OutputStore
+from factory.core.spec import parse_spec
+from factory.core.storage import OutputStore
+from factory.generation.job_plan import make_plan
+from factory.generation.ledger import Entry, Ledger
+from factory.generation.scheduler import run_job
 
 
 def _rss_mb() -> float:

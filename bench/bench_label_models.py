@@ -20,10 +20,10 @@ from typing import Any
 import numpy as np
 from common import emit
 
-from factory.objects import object_sources, prepare_object
-from factory.peer import load_peer_report
-from factory.seeding import rng_for
-from factory.spec import JobSpec, parse_spec
+from factory.core.seeding import rng_for
+from factory.core.spec import JobSpec, parse_spec
+from factory.datasets.peer import load_peer_report
+from factory.generation.objects import object_sources, prepare_object
 from workers.grasps.analysis import ObjectGrasps, analyse_object
 
 #: (name, what it switches to Dex-Net's behaviour, grasps-section settings), each step keeping the ones before.

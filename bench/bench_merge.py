@@ -22,11 +22,11 @@ from pathlib import Path
 
 from common import emit
 
-from factory.audit import audit_dataset
-from factory.merge import merge_job
-from factory.report.writer import write_report
-from factory.scheduler import run_job
-from factory.spec import parse_spec
+from factory.core.spec import parse_spec
+from factory.datasets.audit import audit_dataset
+from factory.datasets.merge import merge_job
+from factory.datasets.report.writer import write_report
+from factory.generation.scheduler import run_job
 
 MERGE_TARGET = 200_000  # datapoints/s
 AUDIT_TARGET = 5_000_000  # datapoints/minute

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from common import best_of, emit
 
-from factory.spec import NoiseSpec
+from factory.core.spec import NoiseSpec
 from workers.images.noise import apply_noise, symmetrize
 
 BATCH = 10_000

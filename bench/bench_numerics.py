@@ -1,4 +1,4 @@
-"""The cost of each pin of portable numerics (:mod:`factory.numerics`) on this CPU.
+"""The cost of each pin of portable numerics (:mod:`factory.core.numerics`) on this CPU.
 
 The two stages of a job, timed in a fresh process per setting (the pins are read when the libraries load): the
 object stage (stable poses, antipodal grasps, robust ε, collisions: numpy, OpenBLAS, Qhull, Embree, FCL) of
@@ -19,7 +19,7 @@ import sys
 
 from common import emit
 
-from factory.numerics import PORTABLE_ENV
+from factory.core.numerics import PORTABLE_ENV
 
 PINS = {
     "native": {},
@@ -33,9 +33,9 @@ PINS = {
 CHILD = """
 import json, sys, time
 import numpy as np
-from factory.objects import object_sources, prepare_object
-from factory.plan import object_rng
-from factory.spec import parse_spec
+from factory.generation.objects import object_sources, prepare_object
+from factory.generation.job_plan import object_rng
+from factory.core.spec import parse_spec
 from workers.grasps.analysis import analyse_object
 from workers.images.datapoints import pose_datapoints
 from workers.images.rendering import make_renderer

@@ -2,7 +2,9 @@
 them, the greedy policy (all three) and the cross-entropy policy (sampler + 250 seeds + 3 × 50 mixture draws), with
 the GQ-CNN in float32 and with bf16 layers (channels-last), each line saying whether the CPU computes bf16 natively
 (AMX, AVX512_BF16; elsewhere torch emulates it); also the scorer's one-time set-up (the bf16 copy of the
-weights).
+weights), and the float32 ceiling: the network's multiply-adds for the median candidate count at the rate this CPU
+convolves its largest layer (conv1_2, 5 × 5 × 64 → 64 at 32 × 32), the time no float32 implementation of the
+paper's network beats here without computing less.
 
 Scenes are real renders: the first ``--objects`` objects of jobs/benchmark-heldout.yaml, each in its most probable
 stable pose, one camera from the job's camera model and the job's noise, the sampler restricted to the object's
@@ -18,14 +20,14 @@ import argparse
 import time
 
 import numpy as np
-from common import emit
+from common import best_of, emit
 
-from factory.objects import object_sources, prepare_object
+from factory.core.presets import resolve_job
+from factory.core.seeding import rng_for
+from factory.core.spec import load_spec
+from factory.generation.objects import object_sources, prepare_object
 from factory.planning.benchmark import scene_noise
 from factory.planning.plan import sampler_params
-from factory.presets import resolve_job
-from factory.seeding import rng_for
-from factory.spec import load_spec
 from workers.images.camera import sample_cameras
 from workers.images.rendering import make_renderer
 from workers.planning.candidates import candidate_inputs
@@ -47,6 +49,35 @@ def scenes(count: int):
             images = renderer.render(camera)
             out.append((scene_noise(images.depth, spec.noise, spec.patch, rng), images.mask, camera.K))
     return out, spec
+
+
+def conv_macs(model, side: int = 32) -> int:
+    """Multiply-adds of one forward of ``model`` (a GQCNN) on one (1, side, side) image: its convolutions at the
+    resolution they see (one 2 × 2 max-pool after conv1_2) and its linear layers."""
+    import torch
+
+    total, size = 0, side
+    for name in ("conv1_1", "conv1_2", "conv2_1", "conv2_2"):
+        w = getattr(model, name).weight
+        total += size * size * w.shape[0] * w.shape[1] * w.shape[2] * w.shape[3]
+        if name == "conv1_2":
+            size //= 2
+    for m in model.modules():
+        if isinstance(m, torch.nn.Linear):
+            total += m.in_features * m.out_features
+    return total
+
+
+def conv_rate(batch: int) -> float:
+    """FLOP/s of float32 conv1_2 (5 × 5, 64 → 64 channels, 32 × 32, padding 2) on ``batch`` images, best of 3."""
+    import torch
+    import torch.nn.functional as F
+
+    x, w = torch.randn(batch, 64, 32, 32), torch.randn(64, 64, 5, 5)
+    with torch.inference_mode():
+        F.conv2d(x, w, padding=2)
+        seconds = best_of(lambda: F.conv2d(x, w, padding=2))
+    return 2 * batch * 32 * 32 * 64 * 64 * 25 / seconds
 
 
 def main() -> None:
@@ -109,11 +140,24 @@ def main() -> None:
             "precision": "bf16" if bf16 else "fp32",
             "native_bf16": device.type == "cuda" or native_bf16(),
             "threads": torch.get_num_threads(),
-            "target_s": 0.3,
+            "target_s": 0.5,  # issue 28: float32 on 2 AVX2 cores
         }
         emit("planning", "scorer_setup", setup, "s", **extra)
         for name, values in times.items():
             emit("planning", f"{name}_per_image", float(np.median(values)), "s", **extra)
+        if not bf16:
+            n = int(np.median(counts))
+            rate = conv_rate(n)
+            flops = 2 * conv_macs(model) * n
+            emit(
+                "planning",
+                "gqcnn_fp32_ceiling_per_image",
+                flops / rate,
+                "s",
+                **extra,
+                gflop=flops / 1e9,
+                conv_gflop_per_s=rate / 1e9,
+            )
 
 
 if __name__ == "__main__":

@@ -1,4 +1,4 @@
-"""Training reader throughput: datapoints/s through factory.reader's DataLoader, 0 and 2 spawned workers.
+"""Training reader throughput: datapoints/s through factory.datasets.reader's DataLoader, 0 and 2 spawned workers.
 
 A synthetic merged Zarr dataset of 50,000 Dex-Net-like datapoints (bench_storage's tilted table with a smooth object
 bump and 0.1 mm noise), chunks of 1000 rows compressed with the merge codec, image-wise 80/20 split. One epoch of
@@ -29,14 +29,15 @@ FIELDS = {
 
 
 def build(root: Path) -> None:
-    """A merged-dataset folder as factory.merge lays it out (dataset.json, checksums.json, data.zarr, splits)."""
+    """A merged-dataset folder as factory.datasets.merge lays it out (dataset.json, checksums.json, data.zarr,
+    splits)."""
     import zarr
     from bench_storage import realistic_shard
 
-    from factory.dataset import save_split
-    from factory.dataset_builder import seal_dataset
-    from factory.layout import ZARR_DATA
-    from factory.merge import MERGED_CODEC
+    from factory.core.layout import ZARR_DATA
+    from factory.datasets.dataset import save_split
+    from factory.datasets.dataset_builder import seal_dataset
+    from factory.datasets.merge import MERGED_CODEC
 
     root.mkdir(parents=True)
     group = zarr.open_group(str(root / ZARR_DATA), mode="w")
@@ -73,8 +74,8 @@ def epoch(loader) -> tuple[int, float]:
 
 
 def main() -> None:
-    from factory.dataset import Dataset
-    from factory.reader import make_loader, set_epoch
+    from factory.datasets.dataset import Dataset
+    from factory.datasets.reader import make_loader, set_epoch
 
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp) / "ds"

@@ -18,8 +18,8 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
 import numpy as np  # noqa: E402
 from common import best_of, emit  # noqa: E402
 
-from factory.seeding import rng_for  # noqa: E402
-from factory.spec import parse_spec  # noqa: E402
+from factory.core.seeding import rng_for  # noqa: E402
+from factory.core.spec import parse_spec  # noqa: E402
 from workers.images.camera import sample_cameras  # noqa: E402
 from workers.images.patches import grasp_images  # noqa: E402
 from workers.images.rendering import make_renderer  # noqa: E402

@@ -31,7 +31,7 @@ import numpy as np
 import trimesh
 from common import emit
 
-from factory.spec import ObjectsSpec
+from factory.core.spec import ObjectsSpec
 from workers.objects.mesh_prep import farthest_distance, mesh_from_bytes, winding_solid
 
 DEXNET_REPO = "/work/.mirror/BerkeleyAutomation+dex-net/repo"

@@ -39,9 +39,9 @@ TARGET = 0.9  # of the one-node per-CPU rate
 # argv: spec JSON, output, cluster address. Prints run_job's seconds and result as JSON.
 DRIVER = """
 import json, sys, time
-from factory.ray_connect import connect_ray
-from factory.scheduler import run_job
-from factory.spec import parse_spec
+from factory.core.ray_connect import connect_ray
+from factory.generation.scheduler import run_job
+from factory.core.spec import parse_spec
 
 spec, out, address = sys.argv[1:4]
 ray, _ = connect_ray(address, None)  # joined first: run_job reuses it, and its time is the job's alone

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from common import best_of, emit
 
-from factory.presets import resolve_job
-from factory.spec import load_spec
+from factory.core.presets import resolve_job
+from factory.core.spec import load_spec
 
 N = 200
 

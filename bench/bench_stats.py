@@ -17,10 +17,10 @@ import numpy as np
 import zarr
 from common import best_of, emit
 
-from factory.dataset import open_dataset
-from factory.dataset_builder import seal_dataset
-from factory.report.writer import write_report
-from factory.statistics import compute_stats
+from factory.datasets.dataset import open_dataset
+from factory.datasets.dataset_builder import seal_dataset
+from factory.datasets.report.writer import write_report
+from factory.datasets.statistics import compute_stats
 
 N = int(sys.argv[1]) if len(sys.argv) > 1 else 1_000_000
 CHUNK = 1000

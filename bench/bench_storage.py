@@ -13,10 +13,10 @@ import tempfile
 import numpy as np
 from common import best_of, emit
 
-from factory.layout import shard_path
-from factory.shards import read_shard, verify_shard, write_shard
-from factory.spec import StorageSpec
-from factory.storage import OutputStore
+from factory.core.layout import shard_path
+from factory.core.spec import StorageSpec
+from factory.core.storage import OutputStore
+from factory.generation.shards import read_shard, verify_shard, write_shard
 
 N = 5000
 CONFIGS = [("zarr", "zstd"), ("hdf5", "lzf"), ("hdf5", "gzip"), ("zarr", "none"), ("hdf5", "none")]

@@ -4,7 +4,8 @@
   memory, batch 128, in float32 and in bf16 (autocast, channels-last, as the training loop) side by side, each line
   saying whether the CPU computes bf16 natively (where it does not, bf16 runs a tenth of the steps: it is emulated,
   tens of times slower): the ceiling the loader must keep up with. ``--model-only`` stops after it.
-* ``loader``: the training loader (:func:`factory.reader.make_train_loader`) over a synthetic 50,000-datapoint merged
+* ``loader``: the training loader (:func:`factory.datasets.reader.make_train_loader`) over a synthetic 50,000-datapoint
+merged
   dataset (bench_reader's), with the training augmentation (Gamma + correlated noise, the default symmetries), no model;
   0 and 2 spawned workers.
 * ``train``: :func:`factory.training.loop.train` for ``--steps`` steps on that dataset (0 and 2 loader workers;
@@ -73,8 +74,8 @@ def model_rate(device: str, steps: int, precision: str) -> float:
 
 
 def loader_rate(root: Path, workers: int) -> float:
-    from factory.reader import GraspDataset, TrainBatchSampler, iter_batches, make_train_loader
-    from factory.spec import NoiseSpec
+    from factory.core.spec import NoiseSpec
+    from factory.datasets.reader import GraspDataset, TrainBatchSampler, iter_batches, make_train_loader
     from factory.training.spec import AugmentSpec
     from workers.learning.augment import Augmentation
 
@@ -111,7 +112,7 @@ def linear_baseline(dataset: str, split: str, train_rows: int = 30_000, val_rows
     from sklearn.linear_model import LogisticRegression
     from sklearn.metrics import roc_auc_score
 
-    from factory.dataset import Dataset
+    from factory.datasets.dataset import Dataset
     from factory.training.data import labels_of
 
     ds = Dataset(dataset)

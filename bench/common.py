@@ -11,7 +11,7 @@ from collections.abc import Callable
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from factory.numerics import cpu  # noqa: E402 - after the path: the benchmarks run from a source tree
+from factory.core.numerics import cpu  # noqa: E402 - after the path: the benchmarks run from a source tree
 
 
 def emit(bench: str, metric: str, value: float, unit: str, **extra: object) -> None:

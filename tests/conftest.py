@@ -7,14 +7,16 @@ from pathlib import Path
 
 import pytest
 
-from factory import numerics
+from factory.core import numerics
 
 REPO = Path(__file__).resolve().parent.parent
 
 # Before numpy is imported: the tests compute (in this process and in Ray's workers) with the numerics every
 # x86-64 CPU shares, so the values they pin hold on any of them.
 if not numerics.apply():
-    raise pytest.UsageError("numpy was imported before tests/conftest.py could pin its dispatch (factory.numerics)")
+    raise pytest.UsageError(
+        "numpy was imported before tests/conftest.py could pin its dispatch (factory.core.numerics)"
+    )
 
 # pyrender's OpenGL platform is fixed at import: the tests render on the CPU with OSMesa.
 os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
@@ -71,7 +73,7 @@ def jobs_dir() -> Path:
 def ray_session():
     """One local Ray for the whole test session (2 CPUs, as on CI), started as the factory starts one: on loopback,
     token authentication on."""
-    from factory.ray_connect import connect_ray
+    from factory.core.ray_connect import connect_ray
 
     ray, _ = connect_ray(None, 2)
     yield ray
@@ -91,8 +93,8 @@ TINY_JOB = {
 @pytest.fixture(scope="session")
 def tiny_job(ray_session, tmp_path_factory) -> Path:
     """A small finished job output (3 objects, ~6 shards, a few hundred datapoints)."""
-    from factory.scheduler import run_job
-    from factory.spec import parse_spec
+    from factory.core.spec import parse_spec
+    from factory.generation.scheduler import run_job
 
     out = tmp_path_factory.mktemp("tiny-job")
     result = run_job(parse_spec(TINY_JOB), str(out), progress=False)
@@ -104,7 +106,7 @@ def tiny_job(ray_session, tmp_path_factory) -> Path:
 def tiny_dataset(tiny_job, tmp_path_factory) -> Path:
     """``tiny_job`` merged into a Zarr dataset folder, in the default (shard) layout, its files hard links to the
     job's (treat as read-only; copy before damaging it: shutil.copytree makes real copies)."""
-    from factory.merge import merge_job
+    from factory.datasets.merge import merge_job
 
     target = tmp_path_factory.mktemp("tiny-ds") / "ds"
     assert merge_job(str(tiny_job), target, progress=False).layout == "shards"
@@ -114,7 +116,7 @@ def tiny_dataset(tiny_job, tmp_path_factory) -> Path:
 @pytest.fixture(scope="session")
 def tiny_dataset_concatenated(tiny_job, tmp_path_factory) -> Path:
     """``tiny_job`` merged into a Zarr dataset folder with one array per field (treat as read-only)."""
-    from factory.merge import merge_job
+    from factory.datasets.merge import merge_job
 
     target = tmp_path_factory.mktemp("tiny-ds-concatenated") / "ds"
     merge_job(str(tiny_job), target, progress=False, layout="concatenated")
@@ -151,7 +153,7 @@ def store_arrays(root: Path, arrays: dict, chunk: int) -> None:
     """A new folder ``root`` with a Zarr group of ``arrays`` in chunks of ``chunk`` rows, as a merged dataset's."""
     import zarr
 
-    from factory.layout import ZARR_DATA
+    from factory.core.layout import ZARR_DATA
 
     root.mkdir(parents=True)
     group = zarr.open_group(str(root / ZARR_DATA), mode="w")
@@ -160,14 +162,15 @@ def store_arrays(root: Path, arrays: dict, chunk: int) -> None:
 
 
 def seal_dataset(root: Path, meta: dict) -> dict:
-    """:func:`factory.dataset_builder.seal_dataset` for a fixture: when ``meta`` claims a merge (a source with a
+    """:func:`factory.datasets.dataset_builder.seal_dataset` for a fixture: when ``meta`` claims a merge (a source with
+    a
     config hash and a config), the hash of its config and its version id are filled in first, as merge computes
     them, so that the hand-made record opens like a merged one."""
-    from factory.dataset import version_id, write_json
-    from factory.dataset_builder import seal_dataset as seal
-    from factory.formats import ShardRow, SplitInfo
-    from factory.layout import DATASET_FILE
-    from factory.spec import parse_spec
+    from factory.core.formats import ShardRow, SplitInfo
+    from factory.core.layout import DATASET_FILE
+    from factory.core.spec import parse_spec
+    from factory.datasets.dataset import version_id, write_json
+    from factory.datasets.dataset_builder import seal_dataset as seal
 
     sealed = seal(root, meta)  # the split digests, which the version id hashes
     source = sealed.get("source")
@@ -191,8 +194,8 @@ def write_separable(root: Path, n: int = 1200, chunk: int = 250, seed: int = 3) 
     object labels in blocks of 50 rows, families 'pit' and 'bump' recorded per 50-row shard row."""
     import numpy as np
 
-    from factory.dataset import save_split
-    from factory.layout import ZARR_DATA
+    from factory.core.layout import ZARR_DATA
+    from factory.datasets.dataset import save_split
 
     rng = np.random.default_rng(seed)
     positive = rng.random(n) < 0.3

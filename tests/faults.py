@@ -1,6 +1,7 @@
 """Faults injected inside Ray workers, for tests/test_scheduler_recovery.py.
 
-:func:`faulty` wraps a task body (``factory.tasks.object_task`` or ``shard_task``) so that the task of one object or
+:func:`faulty` wraps a task body (``factory.generation.tasks.object_task`` or ``shard_task``) so that the task of one
+object or
 shard hangs or raises on chosen calls, and otherwise runs the real body. Each call of that task is noted in a folder
 first (:func:`calls`: call number, the attempt number the driver passed, pid, time): what happened inside the
 workers, counted there, to check against what the driver recorded.
@@ -21,8 +22,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
-from factory.objects import ObjectSource
-from factory.tasks import TaskContext
+from factory.generation.objects import ObjectSource
+from factory.generation.tasks import TaskContext
 
 # Longer than a watchdog test waits for its job, short enough that a watchdog that never fires fails the test (the
 # hung call ends, late, as attempt 1) instead of hanging the session.

@@ -6,7 +6,7 @@ lines) and their descendants, and ended by pid: never ``ray stop``, which ends e
 users' included.
 
 **Loopback.** A single-node cluster (``loopback=True``) serves the loopback interface only: node address
-127.0.0.1 and ``RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0`` in every process's environment (``factory/ray_connect.py``).
+127.0.0.1 and ``RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0`` in every process's environment (``factory/core/ray_connect.py``).
 Ray 2.60 allows no more nodes that way: ``ray start --address=…`` refuses to start a worker node while that flag
 is off ("Multi-node Ray clusters are not supported on Windows and OSX"), and with it on, Ray replaces the address
 127.0.0.1 by the machine's routable one for the worker's own address and for the head's. (Another loopback
@@ -244,8 +244,8 @@ def _node_id(temp_dir: Path, timeout_s: float = 30.0) -> str:
 def output_digests(out: Path) -> dict[str, object]:
     """What a job output holds, to compare runs byte for byte: each object record's sha256 and each committed
     shard's array records (dtype, shape, sha256), by id, after checking each shard's arrays against its records."""
-    from factory.storage import OutputStore
-    from factory.tasks import valid_shard
+    from factory.core.storage import OutputStore
+    from factory.generation.tasks import valid_shard
 
     store = OutputStore(str(out))
     found: dict[str, object] = {}

@@ -15,9 +15,11 @@ from click.testing import CliRunner
 from test_planning import depth_preferring_model, expected_quality, write_fixed_run
 
 from factory.cli import cli
-from factory.errors import EXIT_REFUSED, CorruptDataError, NotFound
-from factory.layout import OBJECTS_DIR, record_paths
-from factory.objects import object_sources, prepare_object
+from factory.core.errors import EXIT_REFUSED, CorruptDataError, NotFound
+from factory.core.layout import OBJECTS_DIR, record_paths
+from factory.core.spec import GripperSpec, NoiseSpec, PatchSpec, parse_spec
+from factory.generation.objects import object_sources, prepare_object
+from factory.generation.records import encode_record, record_checksum
 from factory.planning.benchmark import (
     POLICY_NAMES,
     BenchmarkSettings,
@@ -28,8 +30,6 @@ from factory.planning.benchmark import (
     wilson_interval,
 )
 from factory.planning.model import Planner
-from factory.records import encode_record, record_checksum
-from factory.spec import GripperSpec, NoiseSpec, PatchSpec, parse_spec
 from workers.grasps.analysis import analyse_object
 from workers.grasps.collision import GraspCollisionChecker
 from workers.images.camera import sample_cameras

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from factory.spec import CameraSpec
+from factory.core.spec import CameraSpec
 from workers.images.camera import Camera, look_at_poses, project, sample_cameras, shifted_intrinsics
 
 

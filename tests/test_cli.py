@@ -8,7 +8,7 @@ import sys
 from click.testing import CliRunner
 
 from factory.cli import cli
-from factory.errors import EXIT_BAD_INPUT, EXIT_NOT_FOUND
+from factory.core.errors import EXIT_BAD_INPUT, EXIT_NOT_FOUND
 
 
 def test_merge_then_train(tiny_job, tmp_path) -> None:

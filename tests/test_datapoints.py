@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from factory.spec import parse_spec
+from factory.core.spec import parse_spec
 from workers.grasps.analysis import analyse_object
 from workers.images.datapoints import field_specs, pose_datapoints
 from workers.images.rendering import EmbreeRenderer, make_renderer

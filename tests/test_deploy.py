@@ -21,7 +21,7 @@ import kubernetes_validate
 import pytest
 import yaml
 
-from factory.spec import SchedulerSpec
+from factory.core.spec import SchedulerSpec
 
 REPO = Path(__file__).resolve().parent.parent
 DEPLOY = REPO / "deploy"

@@ -8,10 +8,10 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from factory.dataset import open_dataset
-from factory.merge import merge_job, same_mesh_groups
-from factory.scheduler import run_job
-from factory.spec import parse_spec
+from factory.core.spec import parse_spec
+from factory.datasets.dataset import open_dataset
+from factory.datasets.merge import merge_job, same_mesh_groups
+from factory.generation.scheduler import run_job
 
 
 def test_same_mesh_groups_relabel_only_duplicates() -> None:

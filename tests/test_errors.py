@@ -4,8 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from factory.dataset import DatasetError, DatasetNotFound
-from factory.errors import (
+from factory.core.errors import (
     EXIT_BAD_INPUT,
     EXIT_INTERRUPTED,
     EXIT_NOT_FOUND,
@@ -14,16 +13,17 @@ from factory.errors import (
     FactoryError,
     exit_code,
 )
-from factory.gqcnn.layout import GqcnnFormatError, GqcnnTargetExists
-from factory.job_output import JobMismatch
-from factory.locking import OutputLocked
-from factory.merge import DatasetExists, MergeError
-from factory.objects import SourceError
-from factory.presets import SpecNotFound
-from factory.ray_connect import RayUnavailable
-from factory.scheduler import JobInterrupted
-from factory.spec import SpecError
-from factory.storage import DamagedFile, OutputError
+from factory.core.locking import OutputLocked
+from factory.core.presets import SpecNotFound
+from factory.core.ray_connect import RayUnavailable
+from factory.core.spec import SpecError
+from factory.core.storage import DamagedFile, OutputError
+from factory.datasets.dataset import DatasetError, DatasetNotFound
+from factory.datasets.gqcnn.layout import GqcnnFormatError, GqcnnTargetExists
+from factory.datasets.merge import DatasetExists, MergeError
+from factory.generation.job_output import JobMismatch
+from factory.generation.objects import SourceError
+from factory.generation.scheduler import JobInterrupted
 from factory.training.checkpoint import CheckpointError
 from factory.training.distributed import TrainClusterError
 from factory.training.run_files import DamagedRun, RunError, RunNotFound

@@ -1,4 +1,4 @@
-"""The persisted records (factory.formats), the one array digest, the config hash by job format, and the dataset
+"""The persisted records (factory.core.formats), the one array digest, the config hash by job format, and the dataset
 builder shared by merge and import."""
 
 from __future__ import annotations
@@ -12,12 +12,9 @@ import numpy as np
 import pytest
 import zarr
 
-from factory import formats
-from factory.audit import audit_dataset, describe_numerics
-from factory.dataset import DamagedDataset, DatasetError, legacy_block_sha256, open_dataset, split_checksum
-from factory.dataset_builder import DatasetBuilder
-from factory.errors import EXIT_BAD_INPUT, CorruptDataError, exit_code
-from factory.formats import (
+from factory.core import formats
+from factory.core.errors import EXIT_BAD_INPUT, CorruptDataError, exit_code
+from factory.core.formats import (
     ChecksumsRecord,
     DamagedRecord,
     DatasetRecord,
@@ -33,13 +30,16 @@ from factory.formats import (
     write_file,
     write_record,
 )
-from factory.hashing import array_digest
-from factory.plan import make_plan
-from factory.spec import parse_spec
-from factory.storage import OutputStore
+from factory.core.hashing import array_digest
+from factory.core.spec import parse_spec
+from factory.core.storage import OutputStore
+from factory.datasets.audit import audit_dataset, describe_numerics
+from factory.datasets.dataset import DamagedDataset, DatasetError, legacy_block_sha256, open_dataset, split_checksum
+from factory.datasets.dataset_builder import DatasetBuilder
+from factory.generation.job_plan import make_plan
 
 # A job small enough to run twice in a test. Its config hash is the one the code before job format 2 gave it (commit
-# 06582b9). The version id of its merge is what portable numerics make of it on any x86-64 CPU (factory.numerics:
+# 06582b9). The version id of its merge is what portable numerics make of it on any x86-64 CPU (factory.core.numerics:
 # pinned on a 2-core AMD EPYC with AVX2 and FMA3 when they came in, replacing 2bc695830e2c47d4, which that commit
 # made on an Intel CPU with AVX-512 and no other kind of CPU could repeat).
 FORMAT_ONE_SPEC = {
@@ -97,7 +97,7 @@ def test_every_record_of_a_dataset_folder_reads_back_and_writes_the_same_bytes(
 
 
 def test_an_export_metadata_reads_back_and_writes_the_same_bytes(tiny_dataset: Path, tmp_path: Path) -> None:
-    from factory.gqcnn.export import export_gqcnn
+    from factory.datasets.gqcnn.export import export_gqcnn
 
     out = export_gqcnn(tiny_dataset, tmp_path / "gq", progress=False)
     meta = formats.read_file(ExportMetadata, out / "metadata.json")
@@ -247,8 +247,8 @@ def test_the_format_one_hash_is_the_hash_jobs_were_made_with() -> None:
 def format_one(ray_session, tmp_path_factory) -> tuple[Path, Path]:
     """A job output started the format-1 way (job.json without format_version, format-1 config hash), interrupted
     (a shard lost), resumed, and merged: (job output, dataset)."""
-    from factory.merge import merge_job
-    from factory.scheduler import run_job
+    from factory.datasets.merge import merge_job
+    from factory.generation.scheduler import run_job
 
     root = tmp_path_factory.mktemp("format-one")
     job = root / "job"
@@ -273,7 +273,7 @@ def test_a_format_one_job_resumes_and_merges_to_the_version_it_always_had(format
     assert plan.config_hash == FORMAT_ONE_HASH
     with open_dataset(ds_dir) as ds:
         made = {describe_numerics(ds.manifest(s.shard_id).numerics) for s in ds.record.shards}
-        assert ds.version == FORMAT_ONE_VERSION, f"made on {made}: a stage escaped factory.numerics' pins"
+        assert ds.version == FORMAT_ONE_VERSION, f"made on {made}: a stage escaped factory.core.numerics' pins"
         assert ds.record.format_version == 1
         assert ds.record.config_hash == FORMAT_ONE_HASH
         sums = ds.checksums()
@@ -284,7 +284,7 @@ def test_a_format_one_job_resumes_and_merges_to_the_version_it_always_had(format
 
 
 def test_a_format_one_dataset_written_before_format_two_opens_audits_and_exports(format_one, tmp_path: Path) -> None:
-    from factory.gqcnn.export import export_gqcnn
+    from factory.datasets.gqcnn.export import export_gqcnn
 
     _, ds_dir = format_one
     old = tmp_path / "old"
@@ -323,9 +323,9 @@ def test_the_builder_removes_its_partial_folder_on_failure(tmp_path: Path) -> No
 def test_merge_and_import_build_through_the_one_builder_and_leave_nothing_on_failure(
     tiny_job: Path, tiny_dataset: Path, tmp_path: Path, monkeypatch
 ) -> None:
-    from factory.gqcnn.export import export_gqcnn
-    from factory.gqcnn.importer import import_gqcnn
-    from factory.merge import merge_job
+    from factory.datasets.gqcnn.export import export_gqcnn
+    from factory.datasets.gqcnn.importer import import_gqcnn
+    from factory.datasets.merge import merge_job
 
     export = export_gqcnn(tiny_dataset, tmp_path / "gq", progress=False)
     built: list[tuple[Path, DatasetRecord]] = []
@@ -348,14 +348,14 @@ def test_merge_and_import_build_through_the_one_builder_and_leave_nothing_on_fai
 
 
 def test_a_failure_after_dataset_json_still_leaves_nothing(tiny_job: Path, tmp_path: Path, monkeypatch) -> None:
-    import factory.report.writer
-    from factory.merge import merge_job
+    import factory.datasets.report.writer
+    from factory.datasets.merge import merge_job
 
     def failing_report(root: Path, *args, **kwargs):
         assert (root / "dataset.json").is_file() and (root / "checksums.json").is_file()
         raise Injected
 
-    monkeypatch.setattr(factory.report.writer, "write_report", failing_report)
+    monkeypatch.setattr(factory.datasets.report.writer, "write_report", failing_report)
     with pytest.raises(Injected):
         merge_job(str(tiny_job), tmp_path / "ds", progress=False)
     assert [p for p in tmp_path.iterdir() if not p.name.endswith(".lock.json")] == []

@@ -12,12 +12,12 @@ import zarr
 from click.testing import CliRunner
 
 from factory.cli import cli
-from factory.dataset import DatasetError, open_dataset
-from factory.errors import EXIT_BAD_INPUT, EXIT_REFUSED
-from factory.gqcnn.export import export_gqcnn
-from factory.gqcnn.importer import import_gqcnn
-from factory.gqcnn.layout import GqcnnFormatError
-from factory.hashing import array_digest
+from factory.core.errors import EXIT_BAD_INPUT, EXIT_REFUSED
+from factory.core.hashing import array_digest
+from factory.datasets.dataset import DatasetError, open_dataset
+from factory.datasets.gqcnn.export import export_gqcnn
+from factory.datasets.gqcnn.importer import import_gqcnn
+from factory.datasets.gqcnn.layout import GqcnnFormatError
 
 SPLIT_FILES = {"train_indices.npz", "val_indices.npz", "metadata.json"}
 # Our field name → the released Dex-Net 2.0 name an export writes (dexnet2-facts.md §5.2); all others are equal.
@@ -432,8 +432,8 @@ def test_inconsistent_layout_is_refused_naming_the_file(tmp_path: Path, damage) 
 def test_an_import_of_images_without_labels_audits_ok_and_training_names_the_field(tmp_path: Path) -> None:
     """A config.json that leaves out robust_ferrari_canny: the import holds no labels, so no statistics are
     written, audit does not blame their absence, and training refuses naming the field."""
-    from factory.audit import audit_dataset
-    from factory.reader import GraspDataset
+    from factory.datasets.audit import audit_dataset
+    from factory.datasets.reader import GraspDataset
 
     arrays = released_arrays(120)
     del arrays["robust_ferrari_canny"], arrays["binary_ims_tf"]
@@ -518,7 +518,7 @@ def test_cli_export_and_import(legacy_dataset, tmp_path: Path) -> None:
 
 
 def test_hdf5_dataset_exports_like_zarr(tiny_job: Path, tiny_dataset: Path, tmp_path: Path) -> None:
-    from factory.merge import merge_job
+    from factory.datasets.merge import merge_job
 
     h5 = tmp_path / "h5"
     merge_job(str(tiny_job), h5, fmt="hdf5", progress=False)

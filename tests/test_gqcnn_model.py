@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from factory.spec import NoiseSpec
+from factory.core.spec import NoiseSpec
 from workers.learning.augment import Augmentation, dihedral
 from workers.learning.gqcnn import GQCNN, TFLocalResponseNorm
 from workers.learning.metrics import classification_metrics
@@ -109,7 +109,7 @@ def test_a_quarter_turn_of_a_grasp_image_is_another_grasp_with_another_label():
     centre turned 90° closes across 8 cm, wider than the 5 cm gripper, and collides (the project's own labeller)."""
     import trimesh
 
-    from factory.spec import parse_spec
+    from factory.core.spec import parse_spec
     from workers.grasps.collision import GraspCollisionChecker
     from workers.planning.labels import label_grasps
 

@@ -6,7 +6,7 @@ import numpy as np
 import trimesh
 from shapely.geometry import Polygon
 
-from factory.spec import GraspSamplingSpec, GripperSpec
+from factory.core.spec import GraspSamplingSpec, GripperSpec
 from workers.grasps.sampling import grasp_distance, sample_antipodal_grasps
 
 SAMPLING = GraspSamplingSpec()

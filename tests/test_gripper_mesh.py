@@ -12,10 +12,10 @@ from pydantic import ValidationError
 from scipy.spatial.transform import Rotation
 
 from factory.cli import cli
-from factory.errors import EXIT_BAD_INPUT
-from factory.gripper_mesh import load_gripper_mesh
-from factory.objects import SourceError
-from factory.spec import GripperMeshSpec, GripperSpec
+from factory.core.errors import EXIT_BAD_INPUT
+from factory.core.spec import GripperMeshSpec, GripperSpec
+from factory.generation.gripper_mesh import load_gripper_mesh
+from factory.generation.objects import SourceError
 
 
 def _stl(tmp_path, mesh: trimesh.Trimesh, name: str = "gripper.stl") -> tuple[str, str]:

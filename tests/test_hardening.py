@@ -12,8 +12,8 @@ import trimesh
 from click.testing import CliRunner
 
 from factory.cli import cli
-from factory.errors import EXIT_BAD_INPUT, EXIT_REFUSED, EXIT_UNAVAILABLE, CorruptDataError
-from factory.spec import parse_spec
+from factory.core.errors import EXIT_BAD_INPUT, EXIT_REFUSED, EXIT_UNAVAILABLE, CorruptDataError
+from factory.core.spec import parse_spec
 from workers.objects.mesh_prep import MeshError, prepare_mesh
 from workers.objects.stable_poses import compute_stable_poses
 
@@ -91,10 +91,10 @@ def test_nan_or_inf_is_refused_by_import_and_flagged_by_audit(
 ) -> None:
     import zarr
 
-    from factory.audit import audit_dataset
-    from factory.gqcnn.export import export_gqcnn
-    from factory.gqcnn.importer import import_gqcnn
-    from factory.gqcnn.layout import GqcnnFormatError
+    from factory.datasets.audit import audit_dataset
+    from factory.datasets.gqcnn.export import export_gqcnn
+    from factory.datasets.gqcnn.importer import import_gqcnn
+    from factory.datasets.gqcnn.layout import GqcnnFormatError
 
     export = tmp_path / "export"
     export_gqcnn(tiny_dataset, export, datapoints_per_file=100, progress=False)
@@ -124,9 +124,9 @@ def test_nan_or_inf_is_refused_by_import_and_flagged_by_audit(
 def test_import_refuses_a_decompression_bomb_before_allocating(tiny_dataset: Path, tmp_path: Path) -> None:
     import tracemalloc
 
-    from factory.gqcnn.export import export_gqcnn
-    from factory.gqcnn.importer import import_gqcnn
-    from factory.gqcnn.layout import GqcnnFormatError
+    from factory.datasets.gqcnn.export import export_gqcnn
+    from factory.datasets.gqcnn.importer import import_gqcnn
+    from factory.datasets.gqcnn.layout import GqcnnFormatError
 
     export = tmp_path / "export"
     export_gqcnn(tiny_dataset, export, datapoints_per_file=100, progress=False)
@@ -165,10 +165,10 @@ def test_validate_resolved_prints_only_json_and_run_names_its_real_output(tmp_pa
 def test_a_manifest_count_that_its_arrays_do_not_hold_is_refused(job_copy: Path, tmp_path: Path) -> None:
     import json
 
-    from factory.merge import MergeError, merge_job
-    from factory.spec import parse_spec as parse
-    from factory.storage import OutputStore
-    from factory.tasks import valid_shard
+    from factory.core.spec import parse_spec as parse
+    from factory.core.storage import OutputStore
+    from factory.datasets.merge import MergeError, merge_job
+    from factory.generation.tasks import valid_shard
 
     manifest = sorted((job_copy / "manifests").glob("*.json"))[0]
     meta = json.loads(manifest.read_text())
@@ -190,7 +190,7 @@ def _edit_json(path: Path, edit) -> None:
 
 
 def test_merge_and_resume_refuse_a_job_json_edited_by_hand(job_copy: Path, tmp_path: Path) -> None:
-    from factory.merge import MergeError, merge_job
+    from factory.datasets.merge import MergeError, merge_job
 
     _edit_json(job_copy / "job.json", lambda d: d["spec"].update(seed=d["spec"]["seed"] + 1))
     with pytest.raises(MergeError, match=r"its spec hashes to config [0-9a-f]{16}…, but the file records"):
@@ -200,7 +200,7 @@ def test_merge_and_resume_refuse_a_job_json_edited_by_hand(job_copy: Path, tmp_p
 
 
 def test_merge_refuses_a_plan_that_its_spec_does_not_make(job_copy: Path, tmp_path: Path) -> None:
-    from factory.merge import MergeError, merge_job
+    from factory.datasets.merge import MergeError, merge_job
 
     removed = {}
     _edit_json(job_copy / "plan.json", lambda d: removed.update(d["objects"].pop()))
@@ -213,8 +213,8 @@ def test_merge_refuses_a_plan_that_its_spec_does_not_make(job_copy: Path, tmp_pa
 
 
 def test_merge_refuses_a_plan_that_names_an_object_twice(job_copy: Path, tmp_path: Path, monkeypatch) -> None:
-    import factory.job_output
-    from factory.merge import MergeError, merge_job
+    import factory.generation.job_output
+    from factory.datasets.merge import MergeError, merge_job
 
     _edit_json(job_copy / "plan.json", lambda d: d["objects"].append(dict(d["objects"][0], index=99)))
     twice = json.loads((job_copy / "plan.json").read_text())["objects"][0]["object_id"]
@@ -223,13 +223,13 @@ def test_merge_refuses_a_plan_that_names_an_object_twice(job_copy: Path, tmp_pat
         merge_job(str(job_copy), tmp_path / "ds", progress=False)
     # Where the spec's objects cannot be listed again (a mesh folder moved), the stored plan is all there is:
     # the duplicate is still refused.
-    monkeypatch.setattr(factory.job_output, "make_plan", _raise_source_error)
+    monkeypatch.setattr(factory.generation.job_output, "make_plan", _raise_source_error)
     with pytest.raises(MergeError, match=rf"names objects twice: {twice}"):
         merge_job(str(job_copy), tmp_path / "ds", progress=False)
 
 
 def _raise_source_error(spec, format_version):
-    from factory.objects import SourceError
+    from factory.generation.objects import SourceError
 
     raise SourceError("the mesh folder moved")
 
@@ -237,8 +237,8 @@ def _raise_source_error(spec, format_version):
 def test_audit_finds_an_edited_config_and_an_unaccounted_object(job_copy: Path, tmp_path: Path) -> None:
     import json
 
-    from factory.audit import audit_dataset
-    from factory.merge import merge_job
+    from factory.datasets.audit import audit_dataset
+    from factory.datasets.merge import merge_job
 
     first = json.loads((job_copy / "plan.json").read_text())["objects"][0]["object_id"]
     (job_copy / "objects" / f"{first}.json").unlink()  # never analysed: merged as missing with --allow-partial
@@ -265,8 +265,8 @@ def test_audit_finds_an_edited_config_and_an_unaccounted_object(job_copy: Path, 
 def test_import_refuses_field_names_that_are_not_array_names(tmp_path: Path, name: str) -> None:
     import json
 
-    from factory.gqcnn.importer import import_gqcnn
-    from factory.gqcnn.layout import GqcnnFormatError
+    from factory.datasets.gqcnn.importer import import_gqcnn
+    from factory.datasets.gqcnn.layout import GqcnnFormatError
 
     src = tmp_path / "src"
     (src / "tensors").mkdir(parents=True)
@@ -293,7 +293,7 @@ def test_run_refuses_an_unreachable_cluster_at_once(tmp_path: Path) -> None:
 
 
 def test_merge_refuses_a_shard_manifest_of_another_object(job_copy: Path, tmp_path: Path) -> None:
-    from factory.merge import MergeError, merge_job
+    from factory.datasets.merge import MergeError, merge_job
 
     manifest = sorted((job_copy / "manifests").glob("*.json"))[0]
     owner = json.loads(manifest.read_text())["object_id"]

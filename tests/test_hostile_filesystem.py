@@ -13,7 +13,7 @@ import pytest
 from click.testing import CliRunner
 
 from factory.cli import cli
-from factory.errors import EXIT_NOT_FOUND, EXIT_REFUSED, EXIT_UNAVAILABLE
+from factory.core.errors import EXIT_NOT_FOUND, EXIT_REFUSED, EXIT_UNAVAILABLE
 
 
 def _mount(path: Path, options: str) -> Path:
@@ -52,7 +52,7 @@ def test_a_full_disk_during_merge_export_and_import_is_named_and_leaves_nothing(
     tiny_job, tiny_dataset, tmp_path, small_disk
 ) -> None:
     runner = CliRunner()
-    from factory.gqcnn.export import export_gqcnn
+    from factory.datasets.gqcnn.export import export_gqcnn
 
     gq = export_gqcnn(tiny_dataset, tmp_path / "gq", progress=False)
     commands = {

@@ -16,12 +16,12 @@ import zarr
 from click.testing import CliRunner
 from safetensors.torch import load_file, save_file
 
-from factory.audit import audit_dataset
 from factory.cli import cli
-from factory.dataset import Dataset, DatasetError, open_dataset
-from factory.diff import diff_datasets
-from factory.errors import EXIT_BAD_INPUT
-from factory.reader import GraspDataset
+from factory.core.errors import EXIT_BAD_INPUT
+from factory.datasets.audit import audit_dataset
+from factory.datasets.dataset import Dataset, DatasetError, open_dataset
+from factory.datasets.diff import diff_datasets
+from factory.datasets.reader import GraspDataset
 from factory.training import run_files as rf
 from factory.training.checkpoint import CheckpointError, load_model
 from factory.training.evaluate import evaluate_run
@@ -71,8 +71,8 @@ def test_swapped_split_files_are_refused_by_every_reader(tiny_dataset, tmp_path)
 
 
 def test_an_imported_dataset_checks_its_splits_too(tiny_dataset, tmp_path) -> None:
-    from factory.gqcnn.export import export_gqcnn
-    from factory.gqcnn.importer import import_gqcnn
+    from factory.datasets.gqcnn.export import export_gqcnn
+    from factory.datasets.gqcnn.importer import import_gqcnn
 
     export_gqcnn(tiny_dataset, tmp_path / "gq", progress=False)
     imported = import_gqcnn(tmp_path / "gq", tmp_path / "imp", progress=False)
@@ -191,7 +191,7 @@ def test_diff_compares_content_not_summaries(tiny_dataset, tiny_dataset_concaten
     label statistic is the same."""
     with open_dataset(tiny_dataset) as a, open_dataset(tiny_dataset_concatenated) as b:
         assert diff_datasets(a, b)["content"] == []
-    from factory.merge import merge_job
+    from factory.datasets.merge import merge_job
 
     with open_dataset(tiny_dataset) as a:
         job = a.record.source.output_uri

@@ -21,15 +21,15 @@ import pytest
 import trimesh
 from conftest import kill_marked
 
-from factory import numerics
-from factory.formats import ShardManifest, read_record
-from factory.job_output import JobMismatch
-from factory.layout import manifest_path, shard_path
-from factory.scheduler import overdue, run_job
-from factory.shards import read_shard
-from factory.spec import parse_spec
-from factory.storage import OutputStore
-from factory.tasks import TaskContext, object_task, shard_task
+from factory.core import numerics
+from factory.core.formats import ShardManifest, read_record
+from factory.core.layout import manifest_path, shard_path
+from factory.core.spec import parse_spec
+from factory.core.storage import OutputStore
+from factory.generation.job_output import JobMismatch
+from factory.generation.scheduler import overdue, run_job
+from factory.generation.shards import read_shard
+from factory.generation.tasks import TaskContext, object_task, shard_task
 
 REPO = Path(__file__).resolve().parent.parent
 FACTORY = [sys.executable, "-m", "factory"]
@@ -90,7 +90,7 @@ def test_job_end_to_end(clean_run) -> None:
 
 
 def test_rerun_reuses_everything_without_starting_ray(clean_run, monkeypatch) -> None:
-    from factory import scheduler
+    from factory.generation import scheduler
 
     def no_ray(*args, **kwargs):
         raise AssertionError("a finished job's rerun connected to Ray")
@@ -119,7 +119,7 @@ def test_same_arrays_without_ray_and_with_other_worker_counts(clean_run, tmp_pat
 
     spec = _spec()
     ctx = TaskContext(spec.model_dump(mode="json"), str(tmp_path / "no-ray"))
-    from factory.plan import make_plan
+    from factory.generation.job_plan import make_plan
 
     plan = make_plan(spec)
     outcomes = [object_task(ctx, o) for o in reversed(plan.objects)]
@@ -341,7 +341,7 @@ def test_status_reads_the_ledger(clean_run) -> None:
 def test_unwritable_output_fails_before_anything_is_written(ray_session, tmp_path) -> None:
     blocker = tmp_path / "file"
     blocker.write_text("not a directory")
-    from factory.storage import OutputError
+    from factory.core.storage import OutputError
 
     with pytest.raises(OutputError, match=f"not writable: {blocker} is a file, not a folder") as info:
         run_job(_spec(), str(blocker / "out"), progress=False)
@@ -354,7 +354,7 @@ def test_same_seed_gives_same_object_records(clean_run, tmp_path) -> None:
     a = sorted((out / "objects").glob("*.npz"))
     spec = _spec()
     ctx = TaskContext(spec.model_dump(mode="json"), str(tmp_path))
-    from factory.plan import make_plan
+    from factory.generation.job_plan import make_plan
 
     for source in make_plan(spec).objects:
         object_task(ctx, source)
@@ -408,9 +408,9 @@ def test_ctrl_c_stops_cleanly_and_resume_completes(clean_run, tmp_path, signum, 
 def test_full_disk_leaves_no_committed_shard(clean_run, tmp_path, monkeypatch) -> None:
     import errno
 
-    import factory.shards as shards
-    from factory.plan import make_plan
-    from factory.storage import OutputError
+    import factory.generation.shards as shards
+    from factory.core.storage import OutputError
+    from factory.generation.job_plan import make_plan
 
     spec = _spec()
     ctx = TaskContext(spec.model_dump(mode="json"), str(tmp_path))
@@ -469,7 +469,7 @@ class _FakeRay:
 def test_the_watchdog_times_attempts_from_their_start_and_survives_a_lost_start_log(monkeypatch) -> None:
     import types
 
-    from factory import scheduler
+    from factory.generation import scheduler
 
     clock = [0.0]
     monkeypatch.setattr(scheduler.time, "monotonic", lambda: clock[0])

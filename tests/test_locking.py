@@ -16,8 +16,8 @@ import pytest
 from click.testing import CliRunner
 
 from factory.cli import cli
-from factory.layout import LOCK_FILE
-from factory.locking import (
+from factory.core.layout import LOCK_FILE
+from factory.core.locking import (
     DriverLock,
     LockLost,
     OutputLocked,
@@ -27,7 +27,7 @@ from factory.locking import (
     read_owner,
     target_lock,
 )
-from factory.storage import OutputStore
+from factory.core.storage import OutputStore
 
 
 def dead_pid() -> int:
@@ -146,9 +146,9 @@ def test_object_store_lock(tmp_path: Path) -> None:
 def test_run_and_resume_refuse_a_locked_output_and_keep_its_temporaries(tiny_job: Path, tmp_path: Path) -> None:
     from conftest import TINY_JOB
 
-    from factory.layout import TMP_DIR
-    from factory.scheduler import run_job
-    from factory.spec import parse_spec
+    from factory.core.layout import TMP_DIR
+    from factory.core.spec import parse_spec
+    from factory.generation.scheduler import run_job
 
     store = OutputStore(str(tiny_job))
     store.write_bytes_atomic(f"{TMP_DIR}/in-flight.partial", b"a running task's shard")
@@ -194,7 +194,7 @@ def test_status_tells_a_stopped_job_from_a_running_one(tmp_path: Path) -> None:
 
 
 def test_merge_refuses_a_running_job_and_a_dataset_folder_being_merged(tiny_job: Path, tmp_path: Path) -> None:
-    from factory.merge import MergeError, merge_job
+    from factory.datasets.merge import MergeError, merge_job
 
     with DriverLock(OutputStore(str(tiny_job)), "factory run"):
         with pytest.raises(MergeError, match="still running"):

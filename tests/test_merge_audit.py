@@ -13,16 +13,16 @@ import pytest
 import zarr
 from click.testing import CliRunner
 
-from factory import numerics
-from factory.audit import audit_dataset, describe_numerics
 from factory.cli import cli
-from factory.dataset import Dataset, DatasetError, open_dataset
-from factory.diff import diff_datasets
-from factory.errors import EXIT_BAD_INPUT
-from factory.formats import NumericsRecord
-from factory.merge import MergeError, merge_job
-from factory.shards import read_shard
-from factory.storage import OutputStore
+from factory.core import numerics
+from factory.core.errors import EXIT_BAD_INPUT
+from factory.core.formats import NumericsRecord
+from factory.core.storage import OutputStore
+from factory.datasets.audit import audit_dataset, describe_numerics
+from factory.datasets.dataset import Dataset, DatasetError, open_dataset
+from factory.datasets.diff import diff_datasets
+from factory.datasets.merge import MergeError, merge_job
+from factory.generation.shards import read_shard
 
 
 def _copy(src: Path, dst: Path) -> Path:
@@ -68,8 +68,8 @@ def test_same_data_same_version_in_either_format(ray_session, tiny_job, tiny_dat
     """An HDF5 job of the same spec makes the same arrays: the merged datasets share their version id."""
     from conftest import TINY_JOB
 
-    from factory.scheduler import run_job
-    from factory.spec import parse_spec
+    from factory.core.spec import parse_spec
+    from factory.generation.scheduler import run_job
 
     job = tmp_path / "h5job"
     result = run_job(parse_spec({**TINY_JOB, "storage": {"format": "hdf5"}}), str(job), progress=False)
@@ -141,10 +141,10 @@ def test_only_reproduce_catches_altered_data_with_consistent_records(tiny_datase
     the shards' digests in dataset.json and in their manifests, the version id): every check of the folder passes,
     and only regenerating a shard from its job finds the change. (The concatenated layout, where the change is one
     write; the comparison with the regenerated shard reads through the same `Dataset.read` in either layout.)"""
-    from factory.dataset import version_id
-    from factory.formats import write_file
-    from factory.hashing import array_digest
-    from factory.layout import CHECKSUMS_FILE, DATASET_FILE, MANIFEST_DIR
+    from factory.core.formats import write_file
+    from factory.core.hashing import array_digest
+    from factory.core.layout import CHECKSUMS_FILE, DATASET_FILE, MANIFEST_DIR
+    from factory.datasets.dataset import version_id
 
     field = "depth_ims_tf_table"
     ds_dir = _copy(tiny_dataset_concatenated, tmp_path / "ds")
@@ -316,8 +316,8 @@ def test_diff_names_config_counts_and_objects(tiny_job, tiny_dataset, tmp_path) 
 
 
 def test_an_imported_gqcnn_dataset_audits_ok(tiny_dataset, tmp_path) -> None:
-    from factory.gqcnn.export import export_gqcnn
-    from factory.gqcnn.importer import import_gqcnn
+    from factory.datasets.gqcnn.export import export_gqcnn
+    from factory.datasets.gqcnn.importer import import_gqcnn
 
     export_gqcnn(tiny_dataset, tmp_path / "gq", progress=False)
     imported = import_gqcnn(tmp_path / "gq", tmp_path / "imp", progress=False)
@@ -328,7 +328,7 @@ def test_an_imported_gqcnn_dataset_audits_ok(tiny_dataset, tmp_path) -> None:
 
 
 def test_merge_names_a_damaged_shard_as_corrupt_data(tiny_job, tmp_path) -> None:
-    from factory.errors import EXIT_BAD_INPUT, CorruptDataError
+    from factory.core.errors import EXIT_BAD_INPUT, CorruptDataError
 
     job = _copy(tiny_job, tmp_path / "job")
     chunk = next(p for p in sorted((job / "shards").rglob("c/*")) if p.is_file() and p.stat().st_size > 8)
@@ -343,8 +343,8 @@ def test_merge_names_a_damaged_shard_as_corrupt_data(tiny_job, tmp_path) -> None
 def test_the_audits_key_and_split_checks_agree_with_their_definitions() -> None:
     """The packed-key distinct count against numpy's row-wise unique, for ranges that pack (or not) into 63 bits;
     the partition check against a split that repeats, drops or strays outside the datapoints."""
-    from factory.audit import _distinct_rows
-    from factory.dataset import partitions
+    from factory.datasets.audit import _distinct_rows
+    from factory.datasets.dataset import partitions
 
     rng = np.random.default_rng(0)
     for high in (3, 50, 2**20, 2**40):  # 2**40 × 4 columns does not pack: the row-wise path
@@ -369,7 +369,7 @@ def test_a_killed_builds_partial_folder_is_removed_by_the_next_build(tiny_job, t
     other = tmp_path / ".other.partial-0badf00d"  # another location's: not this build's to remove
     other.mkdir()
     merge_job(str(tiny_job), tmp_path / "ds", progress=False)
-    from factory.gqcnn.export import export_gqcnn
+    from factory.datasets.gqcnn.export import export_gqcnn
 
     export_gqcnn(tmp_path / "ds", tmp_path / "gq", progress=False)
     err = capsys.readouterr().err
@@ -381,7 +381,7 @@ def test_a_killed_builds_partial_folder_is_removed_by_the_next_build(tiny_job, t
 
 def test_merging_a_folder_without_a_job_is_not_found(tmp_path) -> None:
     """Exit 4, as `status` and `resume` answer the same folder, not 1 (refused)."""
-    from factory.errors import EXIT_NOT_FOUND
+    from factory.core.errors import EXIT_NOT_FOUND
 
     for args in (
         ["merge", str(tmp_path / "nojob"), "--dataset", str(tmp_path / "ds")],

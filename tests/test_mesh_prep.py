@@ -9,8 +9,8 @@ import pytest
 import shapely.geometry
 import trimesh
 
-from factory.objects import ObjectSource, catalog_entry, check_size, load_mesh_file
-from factory.spec import ObjectsSpec, parse_spec
+from factory.core.spec import ObjectsSpec, parse_spec
+from factory.generation.objects import ObjectSource, catalog_entry, check_size, load_mesh_file
 from workers.objects.mesh_prep import (
     MeshError,
     PreparedMesh,

@@ -30,9 +30,9 @@ pytestmark = [pytest.mark.ray, pytest.mark.slow]
 DRIVER = """
 import json, os, sys, time
 import ray
-from factory.scheduler import TaskBodies, run_job
-from factory.spec import parse_spec
-from factory.tasks import object_task, shard_task
+from factory.generation.scheduler import TaskBodies, run_job
+from factory.core.spec import parse_spec
+from factory.generation.tasks import object_task, shard_task
 
 spec, out, address, doomed, notes = sys.argv[1:6]
 HOLD_S = 300.0  # longer than the test waits to kill the node

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from factory.spec import NoiseSpec
+from factory.core.spec import NoiseSpec
 from workers.images.noise import (
     apply_noise,
     apply_symmetry,

@@ -21,10 +21,10 @@ from conftest import TINY_JOB
 from s3_server import s3_bucket, s3_server  # noqa: F401 - fixtures
 
 from factory.cli import cli
-from factory.dataset import open_dataset
-from factory.errors import EXIT_REFUSED, EXIT_USAGE
-from factory.gqcnn.importer import describe
-from factory.layout import DATASET_FILE, MANIFEST_DIR, ZARR_DATA
+from factory.core.errors import EXIT_REFUSED, EXIT_USAGE
+from factory.core.layout import DATASET_FILE, MANIFEST_DIR, ZARR_DATA
+from factory.datasets.dataset import open_dataset
+from factory.datasets.gqcnn.importer import describe
 
 BAD = "s3://no-such-bucket-for-factory-tests"
 
@@ -43,9 +43,9 @@ def _no_scheme_folder(*roots: Path) -> None:
 @pytest.fixture(scope="module")
 def remote(ray_session, s3_server) -> dict[str, str]:  # noqa: F811 - the fixture
     """The tiny job run to s3://<bucket>/job and merged to s3://<bucket>/ds (treat as read-only)."""
-    from factory.merge import merge_job
-    from factory.scheduler import run_job
-    from factory.spec import parse_spec
+    from factory.core.spec import parse_spec
+    from factory.datasets.merge import merge_job
+    from factory.generation.scheduler import run_job
 
     bucket = f"factory-remote-{uuid.uuid4().hex[:12]}"
     _fs().mkdir(bucket)
@@ -76,7 +76,7 @@ def test_status_and_resume_on_s3_redo_only_the_deleted_shard(remote, tiny_job: P
 
 
 def test_merge_to_s3_equals_the_local_merge_and_audits_clean(remote, tiny_dataset: Path) -> None:
-    from factory.audit import audit_dataset
+    from factory.datasets.audit import audit_dataset
 
     local, ds = open_dataset(tiny_dataset), open_dataset(remote["ds"])
     assert ds.version == local.version and ds.num_datapoints == local.num_datapoints
@@ -97,8 +97,8 @@ def test_merge_to_s3_equals_the_local_merge_and_audits_clean(remote, tiny_datase
 
 @pytest.mark.slow
 def test_audit_flags_a_flipped_byte_in_a_remote_chunk(remote) -> None:
-    from factory.audit import audit_dataset
-    from factory.merge import merge_job
+    from factory.datasets.audit import audit_dataset
+    from factory.datasets.merge import merge_job
 
     target = f"s3://{remote['bucket']}/damaged"
     merge_job(remote["job"], target, progress=False)
@@ -143,7 +143,7 @@ def test_export_to_s3_and_import_from_it_round_trip(remote, tiny_dataset: Path, 
 def test_reader_batches_equal_the_local_ones_and_a_second_epoch_reads_nothing_remote(
     remote, tiny_dataset: Path, tmp_path: Path, monkeypatch
 ) -> None:
-    from factory.reader import GraspDataset
+    from factory.datasets.reader import GraspDataset
 
     fetched: list[str] = []
     original = s3fs.S3FileSystem._get_file, s3fs.S3FileSystem._cat_file
@@ -252,8 +252,8 @@ def test_a_remote_merge_that_fails_before_its_commit_leaves_nothing(
     s3_bucket: str,  # noqa: F811 - the fixture
     monkeypatch,
 ) -> None:
-    import factory.report.writer
-    from factory.merge import merge_job
+    import factory.datasets.report.writer
+    from factory.datasets.merge import merge_job
 
     class Injected(RuntimeError):
         pass
@@ -264,7 +264,7 @@ def test_a_remote_merge_that_fails_before_its_commit_leaves_nothing(
         seen.append(sorted(p.rsplit("/", 1)[-1] for p in _fs().ls(f"{s3_bucket}/ds", detail=False)))
         raise Injected
 
-    monkeypatch.setattr(factory.report.writer, "write_report", failing_report)
+    monkeypatch.setattr(factory.datasets.report.writer, "write_report", failing_report)
     with pytest.raises(Injected):
         merge_job(str(tiny_job), f"s3://{s3_bucket}/ds", progress=False)
     assert seen and ZARR_DATA in seen[0] and DATASET_FILE not in seen[0]  # written at the prefix, uncommitted
@@ -295,9 +295,9 @@ def test_export_import_train_and_objects_refuse_a_bad_bucket(
 
 
 def test_run_refuses_a_bad_bucket_before_writing(s3_server, tmp_path: Path, monkeypatch) -> None:  # noqa: F811
-    from factory.scheduler import run_job
-    from factory.spec import parse_spec
-    from factory.storage import OutputError
+    from factory.core.spec import parse_spec
+    from factory.core.storage import OutputError
+    from factory.generation.scheduler import run_job
 
     monkeypatch.chdir(tmp_path)
     with pytest.raises(OutputError, match="no-such-bucket-for-factory-tests.*does not exist"):

@@ -15,8 +15,10 @@ from click.testing import CliRunner
 from PIL import Image
 
 from factory.cli import cli
-from factory.errors import EXIT_BAD_INPUT, EXIT_NOT_FOUND
-from factory.objects import (
+from factory.core.errors import EXIT_BAD_INPUT, EXIT_NOT_FOUND
+from factory.core.presets import resolve_job
+from factory.core.spec import load_spec, parse_spec
+from factory.generation.objects import (
     CONTACT_SHEET_FILE,
     LABEL_PX,
     THUMBNAIL_PX,
@@ -28,8 +30,6 @@ from factory.objects import (
     plan_catalog,
     pybullet_sources,
 )
-from factory.presets import resolve_job
-from factory.spec import load_spec, parse_spec
 from workers.objects.mesh_prep import MeshError
 from workers.objects.thumbnail import shaded_thumbnail
 
@@ -218,13 +218,13 @@ def test_directory_ids_are_unique_by_construction(tmp_path) -> None:
 
 
 def test_duplicate_object_ids_are_refused_by_plan_and_merge(tmp_path, monkeypatch) -> None:
-    import factory.plan
+    import factory.generation.job_plan
 
     spec = parse_spec({"name": "dup", "seed": 1, "objects": {"source": "directory", "path": str(tmp_path)}})
     twice = [ObjectSource(0, "same", None, "a.obj", None), ObjectSource(1, "same", None, "b.obj", None)]
-    monkeypatch.setattr(factory.plan, "object_sources", lambda _spec: twice)
+    monkeypatch.setattr(factory.generation.job_plan, "object_sources", lambda _spec: twice)
     with pytest.raises(SourceError, match="same"):
-        factory.plan.make_plan(spec)
+        factory.generation.job_plan.make_plan(spec)
 
 
 def test_directory_sources_refuses_missing_or_empty_directory(tmp_path) -> None:

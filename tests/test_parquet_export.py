@@ -12,8 +12,8 @@ import pytest
 from click.testing import CliRunner
 
 from factory.cli import cli
-from factory.dataset import Dataset
-from factory.parquet_export import INDEX_COLUMN, ParquetTargetExists, column, export_parquet
+from factory.datasets.dataset import Dataset
+from factory.datasets.parquet_export import INDEX_COLUMN, ParquetTargetExists, column, export_parquet
 
 
 def test_columns_keep_each_rows_shape() -> None:
@@ -85,7 +85,7 @@ def test_hugging_face_datasets_loads_it_both_ways(tiny_dataset, exported, tmp_pa
 
 
 def test_refusals_leave_nothing_behind(tiny_dataset, exported, tmp_path, monkeypatch) -> None:
-    import factory.parquet_export as parquet
+    import factory.datasets.parquet_export as parquet
 
     with pytest.raises(ParquetTargetExists, match="already exists"):
         export_parquet(tiny_dataset, exported, progress=False)

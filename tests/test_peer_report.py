@@ -9,10 +9,10 @@ import pytest
 from click.testing import CliRunner
 
 from factory.cli import cli
-from factory.dataset import open_dataset
-from factory.merge import merge_job
-from factory.peer import PEER_REPORT_FORMAT, PeerReportError, compare_with_peer, load_peer_report
-from factory.statistics import compute_stats
+from factory.datasets.dataset import open_dataset
+from factory.datasets.merge import merge_job
+from factory.datasets.peer import PEER_REPORT_FORMAT, PeerReportError, compare_with_peer, load_peer_report
+from factory.datasets.statistics import compute_stats
 
 
 def _objects(dataset: Path) -> dict[str, str]:

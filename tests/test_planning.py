@@ -13,8 +13,8 @@ import torch
 from click.testing import CliRunner
 
 from factory.cli import cli
-from factory.errors import EXIT_BAD_INPUT, EXIT_NOT_FOUND
-from factory.spec import GripperSpec, NoiseSpec, PatchSpec
+from factory.core.errors import EXIT_BAD_INPUT, EXIT_NOT_FOUND
+from factory.core.spec import GripperSpec, NoiseSpec, PatchSpec
 from factory.training import run_files as rf
 from factory.training.checkpoint import save_checkpoint
 from workers.images.camera import Camera, look_at_poses, shifted_intrinsics
@@ -108,9 +108,9 @@ def write_fixed_run(root: Path) -> Path:
 
 
 def test_a_run_keeps_the_patch_and_gripper_it_learned_and_plans_without_its_dataset(tiny_dataset, tmp_path):
-    from factory.dataset import Dataset
+    from factory.core.spec import parse_spec
+    from factory.datasets.dataset import Dataset
     from factory.planning.model import load_planner, planning_specs
-    from factory.spec import parse_spec
     from factory.training.loop import planning_geometry
 
     job = parse_spec(Dataset(tiny_dataset).meta["config"])

@@ -1,4 +1,4 @@
-"""Portable numerics (factory.numerics): the same job makes the same bytes whatever the CPU's vector ISA.
+"""Portable numerics (factory.core.numerics): the same job makes the same bytes whatever the CPU's vector ISA.
 
 On one machine this is shown by turning the wider ISA paths off where the libraries allow it and requiring the
 same digests. What the test cannot narrow, and ARCHITECTURE.md names: Embree's ray-triangle kernels (embreex
@@ -18,8 +18,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from factory import numerics
-from factory.audit import audit_dataset
+from factory.core import numerics
+from factory.datasets.audit import audit_dataset
 
 REPO = Path(__file__).resolve().parent.parent
 FACTORY = str(Path(sys.executable).with_name("factory"))
@@ -38,7 +38,7 @@ SPEC = {
 
 # Narrower than any CPU's own choice, where the libraries take a setting: numpy's dispatch, OpenBLAS's oldest
 # kernels, llvmpipe without AVX, glibc's ifuncs (libm among them) without AVX/AVX2/FMA/AVX-512, torch's ATen
-# at its default level. factory.numerics pins the first three itself; glibc and torch it leaves alone.
+# at its default level. factory.core.numerics pins the first three itself; glibc and torch it leaves alone.
 NARROWED = {
     "NPY_DISABLE_CPU_FEATURES": " ".join(numerics.NUMPY_DISPATCH_GROUPS),
     "OPENBLAS_CORETYPE": "Prescott",
@@ -57,7 +57,7 @@ def _unpinned_env() -> dict[str, str]:
 
 
 def _state(env: dict[str, str]) -> dict:
-    code = "import json, numpy; from factory import numerics; print(json.dumps(numerics.state()))"
+    code = "import json, numpy; from factory.core import numerics; print(json.dumps(numerics.state()))"
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
     return json.loads(out.stdout)
 
@@ -78,7 +78,7 @@ def test_apply_sets_every_pin_and_says_whether_it_came_in_time():
     env: dict[str, str] = {"OPENBLAS_CORETYPE": "Haswell"}
     assert numerics.apply(env) is False  # numpy is imported in this process: too late for it
     assert env == numerics.PORTABLE_ENV
-    code = "import sys; from factory import numerics; print(numerics.apply(), 'numpy' in sys.modules)"
+    code = "import sys; from factory.core import numerics; print(numerics.apply(), 'numpy' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], env=_unpinned_env(), capture_output=True, text=True)
     assert out.stdout.split() == ["True", "False"]
 
@@ -117,7 +117,7 @@ def test_a_job_makes_the_same_bytes_with_the_wider_isa_paths_turned_off(tmp_path
     code = (
         "import numpy, ray, sys, yaml\n"
         "ray.init(address='local', num_cpus=2, include_dashboard=False, _node_ip_address='127.0.0.1')\n"
-        "from factory.scheduler import run_job\nfrom factory.spec import parse_spec\n"
+        "from factory.generation.scheduler import run_job\nfrom factory.core.spec import parse_spec\n"
         "spec = parse_spec(yaml.safe_load(open(sys.argv[1])))\n"
         "sys.exit(0 if run_job(spec, sys.argv[2], progress=False).ok else 1)\n"
     )

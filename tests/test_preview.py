@@ -8,8 +8,8 @@ from click.testing import CliRunner
 from PIL import Image
 
 from factory.cli import cli
-from factory.errors import EXIT_NOT_FOUND
-from factory.preview import COLLIDING, POSITIVE, WEAK
+from factory.core.errors import EXIT_NOT_FOUND
+from factory.generation.preview import COLLIDING, POSITIVE, WEAK
 
 
 def test_preview_writes_a_png_with_grasps_drawn(tmp_path: Path) -> None:

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from factory.objects import plan_catalog
-from factory.seeding import rng_for
-from factory.spec import OBJECT_FAMILIES, ObjectsSpec
+from factory.core.seeding import rng_for
+from factory.core.spec import OBJECT_FAMILIES, ObjectsSpec
+from factory.generation.objects import plan_catalog
 from workers.objects.mesh_prep import prepare_mesh
 from workers.objects.procedural import FAMILIES, ObjectRecipe, build_mesh, sample_recipe
 

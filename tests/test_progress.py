@@ -12,7 +12,7 @@ import time
 from rich.console import Console
 from rich.progress import BarColumn, TextColumn
 
-from factory.progress import LOG_INTERVAL_ENV, LoggedProgress
+from factory.core.progress import LOG_INTERVAL_ENV, LoggedProgress
 
 
 def _progress(stream: io.StringIO, terminal: bool, enabled: bool = True) -> LoggedProgress:

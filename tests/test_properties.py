@@ -3,7 +3,7 @@
 Each property is derived from the documented contract or from the geometry, not from the implementation: the
 digests from what they promise to cover (values, dtype, shape; not memory layout or byte order), the grasp frames
 from the frame convention of ``workers.grasps.gripper`` (columns x = approach, y = jaw, z = x × y, rotated about y
-by the approach angle), the gqcnn files from the layout of ``factory.gqcnn.layout``. Examples are drawn
+by the approach angle), the gqcnn files from the layout of ``factory.datasets.gqcnn.layout``. Examples are drawn
 deterministically (``derandomize``) so that CI sees the same cases on every run.
 """
 
@@ -25,10 +25,12 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from factory.dataset import open_dataset
-from factory.gqcnn.export import export_gqcnn
-from factory.gqcnn.importer import import_gqcnn
-from factory.gqcnn.layout import (
+from factory.core.hashing import array_digest, canonical_json, sha256_hex
+from factory.core.spec import CollisionSpec, GripperSpec
+from factory.datasets.dataset import open_dataset
+from factory.datasets.gqcnn.export import export_gqcnn
+from factory.datasets.gqcnn.importer import import_gqcnn
+from factory.datasets.gqcnn.layout import (
     CONFIG_FILE,
     RELEASED_NAMES,
     TENSORS_DIR,
@@ -38,8 +40,6 @@ from factory.gqcnn.layout import (
     field_config,
     save_npz,
 )
-from factory.hashing import array_digest, canonical_json, sha256_hex
-from factory.spec import CollisionSpec, GripperSpec
 from workers.grasps.collision import GraspCollisionChecker
 from workers.grasps.gripper import grasp_frames
 
@@ -385,7 +385,8 @@ dataset_field_names = st.sets(field_names, min_size=1, max_size=6).filter(
 @given(dataset_field_names)
 def test_import_renames_back_what_export_renamed(names: set[str]) -> None:
     """Export writes the released name where ours differs, unless both are there; import maps a released name to
-    ours unless the source also has ours (module docstring of factory.gqcnn.importer). Together: the same names."""
+    ours unless the source also has ours (module docstring of factory.datasets.gqcnn.importer). Together: the same
+    names."""
     exported = export_names(sorted(names))
     assert set(exported) == names and len(set(exported.values())) == len(names)
     written = set(exported.values())

@@ -9,7 +9,7 @@ from scipy.optimize import linprog, minimize
 from scipy.spatial import ConvexHull
 from scipy.spatial.transform import Rotation
 
-from factory.spec import QualitySpec
+from factory.core.spec import QualitySpec
 from workers.grasps.quality import (
     WrenchModel,
     cone_tangents,

@@ -1,4 +1,4 @@
-"""Which Ray the factory joins (factory/ray_connect.py): an explicit address, else ``RAY_ADDRESS`` (what Ray sets
+"""Which Ray the factory joins (factory/core/ray_connect.py): an explicit address, else ``RAY_ADDRESS`` (what Ray sets
 inside a Ray Job), else a new local Ray; and errors that name where a bad address came from. The command-line
 checks run `factory run` in a subprocess, whose Ray is its own (a pytest process may hold the session's Ray, which
 connect_ray would reuse); the addresses are loopback ports where nothing listens, refused before Ray starts."""
@@ -15,8 +15,8 @@ import pytest
 from conftest import TINY_JOB
 from ray_nodes import free_ports
 
-from factory.errors import EXIT_UNAVAILABLE
-from factory.ray_connect import ADDRESS_ENV, RayUnavailable, check_reachable, resolve_address
+from factory.core.errors import EXIT_UNAVAILABLE
+from factory.core.ray_connect import ADDRESS_ENV, RayUnavailable, check_reachable, resolve_address
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -82,7 +82,7 @@ def test_factory_run_address_wins_over_ray_address(tmp_path):
 
 _JOIN_TWICE = """
 import json, sys
-from factory.ray_connect import RayUnavailable, connect_ray
+from factory.core.ray_connect import RayUnavailable, connect_ray
 ray, _ = connect_ray(None, 1)
 gcs = ray.get_runtime_context().gcs_address
 same_by_name = "localhost:" + gcs.rpartition(":")[2]

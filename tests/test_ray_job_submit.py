@@ -20,7 +20,7 @@ from conftest import TINY_JOB
 from ray_nodes import RAY, node_processes, output_digests, output_nodes, running_cluster
 from test_ray_security import listeners
 
-from factory.ray_connect import is_loopback
+from factory.core.ray_connect import is_loopback
 
 REPO = Path(__file__).resolve().parent.parent
 JOB_TIMEOUT_S = 600  # upload, runtime env, the tiny job on one CPU of a loaded 2-core machine

@@ -1,4 +1,4 @@
-"""What a local Ray started by :func:`factory.ray_connect.connect_ray` exposes, on a real Ray that this file starts
+"""What a local Ray started by :func:`factory.core.ray_connect.connect_ray` exposes, on a real Ray that this file starts
 and stops in a subprocess of its own (apart from the session's ``ray_session``): every TCP socket its processes
 listen on is on loopback, nothing answers on the machine's routable address, and a client without the cluster's
 token is refused by Ray's token authentication while one with it joins. Sockets are found by pid from /proc. The
@@ -20,7 +20,7 @@ from pathlib import Path
 
 import pytest
 
-from factory.ray_connect import is_loopback, private_token_file
+from factory.core.ray_connect import is_loopback, private_token_file
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -37,7 +37,7 @@ HOLDER = textwrap.dedent(
     import json, os, sys
     import ray
     from ray._private import ray_constants
-    from factory.ray_connect import connect_ray
+    from factory.core.ray_connect import connect_ray
 
     _, started = connect_ray(None, 1)
 

@@ -11,16 +11,16 @@ import torch
 from conftest import seal_dataset, store_arrays
 from torch.utils.data import DataLoader, default_collate
 
-from factory.dataset import SPLIT_NAMES, Dataset, DatasetError, save_split
-from factory.layout import ZARR_DATA
-from factory.reader import (
+from factory.core.layout import ZARR_DATA
+from factory.datasets.dataset import SPLIT_NAMES, Dataset, DatasetError, save_split
+from factory.datasets.reader import (
+    MIX_CHUNKS,
     ChunkBatchSampler,
     ChunkShuffleSampler,
     GraspDataset,
     make_loader,
     set_epoch,
 )
-from factory.training.spec import MIX_CHUNKS
 
 N, CHUNK = 2500, 1000  # three chunks, the last one short
 
@@ -346,7 +346,7 @@ def test_val_part_and_other_splits_of_a_merged_dataset(tiny_dataset):
 
 
 def test_hdf5_dataset_reads_like_zarr(tiny_job, tiny_dataset, tmp_path):
-    from factory.merge import merge_job
+    from factory.datasets.merge import merge_job
 
     merge_job(str(tiny_job), tmp_path / "h5", fmt="hdf5", progress=False)
     h5, zr = GraspDataset(tmp_path / "h5", part="val"), GraspDataset(tiny_dataset, part="val")
@@ -381,7 +381,7 @@ def test_parts_slice_as_tfds_and_hugging_face_write_them(synthetic):
 
 def test_ray_data_gives_the_loaders_rows(ray_session, tiny_dataset):
     """`read_grasps` on the session's Ray: every row of the part once, each as GraspDataset gives it (a slice too)."""
-    from factory.ray_dataset import chunk_runs, read_grasps
+    from factory.datasets.ray_dataset import chunk_runs, read_grasps
 
     assert chunk_runs(np.array([0, 0, 1, 3, 3, 3])) == [(0, 2), (2, 3), (3, 6)]
     assert chunk_runs(np.array([], dtype=np.int64)) == []

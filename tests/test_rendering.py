@@ -9,7 +9,7 @@ import pytest
 import trimesh
 from scipy.ndimage import binary_erosion
 
-from factory.spec import CameraSpec
+from factory.core.spec import CameraSpec
 from workers.images.camera import Camera, look_at_poses, project, sample_cameras
 from workers.images.rendering import EmbreeRenderer, choose_backend, crop_camera, make_renderer, table_depth
 
@@ -131,7 +131,7 @@ def test_backend_choice(monkeypatch) -> None:
 EGL_SCRIPT = """
 import sys, numpy as np, trimesh
 from workers.images.camera import sample_cameras
-from factory.spec import CameraSpec
+from factory.core.spec import CameraSpec
 from workers.images.rendering import make_renderer
 r = make_renderer("egl", 600, 600, 0.05, 100.0)
 T = np.eye(4); T[2, 3] = 0.012

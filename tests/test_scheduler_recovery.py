@@ -28,14 +28,14 @@ from click.testing import CliRunner
 from conftest import TINY_JOB
 from faults import HANG_S, calls, faulty, ship_by_value
 
-import factory.scheduler
+import factory.generation.scheduler
 from factory.cli import cli
-from factory.errors import EXIT_REFUSED, EXIT_UNAVAILABLE
-from factory.layout import JOB_FILE, LEDGER_FILE, LOCK_FILE, PLAN_FILE, manifest_path, record_paths
-from factory.scheduler import TaskBodies, run_job
-from factory.spec import JobSpec, parse_spec
-from factory.storage import OutputStore
-from factory.tasks import object_task, shard_task, valid_shard
+from factory.core.errors import EXIT_REFUSED, EXIT_UNAVAILABLE
+from factory.core.layout import JOB_FILE, LEDGER_FILE, LOCK_FILE, PLAN_FILE, manifest_path, record_paths
+from factory.core.spec import JobSpec, parse_spec
+from factory.core.storage import OutputStore
+from factory.generation.scheduler import TaskBodies, run_job
+from factory.generation.tasks import object_task, shard_task, valid_shard
 
 REPO = Path(__file__).resolve().parent.parent
 TIMEOUT_S = 2.0  # the watchdog's shard_timeout_s in these runs
@@ -180,7 +180,9 @@ def test_retries_running_out_end_in_a_failure_naming_each_shard(tiny_job, tmp_pa
     body = faulty(shard_task, hung, "hang", {1, 2}, tmp_path / "hung-notes")
     body = faulty(body, broken, "transient", {1, 2}, tmp_path / "broken-notes")
     # The command as a user runs it, its job run with these bodies (the CLI imports run_job when it runs).
-    monkeypatch.setattr(factory.scheduler, "run_job", functools.partial(run_job, bodies=TaskBodies(shard_body=body)))
+    monkeypatch.setattr(
+        factory.generation.scheduler, "run_job", functools.partial(run_job, bodies=TaskBodies(shard_body=body))
+    )
     out = _with_objects_of(tiny_job, tmp_path / "out")
     job = tmp_path / "job.yaml"
     job.write_text(json.dumps(_spec(shard_timeout_s=TIMEOUT_S, max_retries=1).model_dump(mode="json")))
@@ -212,10 +214,10 @@ def test_retries_running_out_end_in_a_failure_naming_each_shard(tiny_job, tmp_pa
 # run_job in a fresh process: in one that has joined a Ray (this session's) connect_ray reuses it.
 _RUN_AT = """
 import json, sys, time
-from factory.errors import exit_code
-from factory.ray_connect import RayUnavailable
-from factory.scheduler import run_job
-from factory.spec import parse_spec
+from factory.core.errors import exit_code
+from factory.core.ray_connect import RayUnavailable
+from factory.generation.scheduler import run_job
+from factory.core.spec import parse_spec
 
 spec = parse_spec(json.loads(sys.argv[1]))
 found = {}

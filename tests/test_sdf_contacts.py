@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from factory.spec import QualitySpec, parse_spec
+from factory.core.spec import QualitySpec, parse_spec
 from workers.grasps.closing import jaw_closer
 from workers.grasps.contacts import close_jaws
 from workers.grasps.quality import robust_ferrari_canny

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from factory.seeding import derive_seed, rng_for
+from factory.core.seeding import derive_seed, rng_for
 
 
 def test_derived_seed_is_stable_and_distinct() -> None:

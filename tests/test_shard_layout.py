@@ -12,11 +12,11 @@ from pathlib import Path
 import pytest
 from click.testing import CliRunner
 
-from factory.audit import audit_dataset
 from factory.cli import cli
-from factory.dataset import DamagedData, open_dataset
-from factory.merge import MergeError, merge_job
-from factory.shard_layout import _link
+from factory.datasets.audit import audit_dataset
+from factory.datasets.dataset import DamagedData, open_dataset
+from factory.datasets.merge import MergeError, merge_job
+from factory.datasets.shard_layout import _link
 
 
 def _files(folder: Path) -> list[Path]:
@@ -144,7 +144,7 @@ def _edited(tiny_dataset: Path, folder: Path, edit) -> Path:
 
 
 def test_a_shard_layout_record_needs_format_3_and_zarr(tiny_dataset, tmp_path) -> None:
-    from factory.dataset import DatasetError
+    from factory.datasets.dataset import DatasetError
 
     older = _edited(tiny_dataset, tmp_path / "v2", lambda m: m.update(format_version=2))
     hdf5 = _edited(tiny_dataset, tmp_path / "h5", lambda m: m["storage"].update(format="hdf5"))
@@ -165,7 +165,7 @@ def test_shards_are_verified_even_without_checksums_json(tiny_dataset, tmp_path)
 
 
 def test_a_shard_replaced_during_the_merge_is_refused_naming_it(tiny_job, tmp_path, monkeypatch) -> None:
-    import factory.shard_layout as layout
+    import factory.datasets.shard_layout as layout
 
     real_link = os.link
     replaced = []

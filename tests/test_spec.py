@@ -14,8 +14,8 @@ from click.testing import CliRunner
 from pydantic import ValidationError
 
 from factory.cli import cli
-from factory.errors import EXIT_BAD_INPUT, EXIT_NOT_FOUND
-from factory.spec import JobSpec, SpecError, load_spec, parse_spec
+from factory.core.errors import EXIT_BAD_INPUT, EXIT_NOT_FOUND
+from factory.core.spec import JobSpec, SpecError, load_spec, parse_spec
 
 MINIMAL = {"name": "t", "seed": 0}
 
@@ -45,7 +45,7 @@ def test_presets_validate(jobs_dir: Path, name: str) -> None:
 
 
 def test_training_presets_validate_and_follow_the_paper(jobs_dir: Path) -> None:
-    from factory.presets import preset_names
+    from factory.core.presets import preset_names
     from factory.training.spec import default_train_spec, load_train_spec
 
     assert preset_names("train") == ["gqcnn-2017", "gqcnn-heldout", "gqcnn-quick"]
@@ -179,7 +179,7 @@ BAD_SPECS = [
 
 
 def test_size_bounds_are_in_the_schema_with_their_reason() -> None:
-    from factory.spec import JobSpec
+    from factory.core.spec import JobSpec
 
     schema = JobSpec.model_json_schema()["$defs"]
     for section, name, bound in (

@@ -7,7 +7,7 @@ import pytest
 import trimesh
 from scipy.spatial.transform import Rotation
 
-from factory.spec import StablePosesSpec
+from factory.core.spec import StablePosesSpec
 from workers.objects.stable_poses import compute_stable_poses
 
 SPEC = StablePosesSpec()

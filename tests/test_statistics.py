@@ -1,4 +1,4 @@
-"""Label statistics, plots, gallery and dataset card (factory.statistics) and the `factory stats` command.
+"""Label statistics, plots, gallery and dataset card (factory.datasets.statistics) and the `factory stats` command.
 
 The synthetic dataset below is written by hand (dataset.json + data.zarr or data.h5) with known ε and
 collision-free values, so every expected number here is counted from the literal lists, not recomputed.
@@ -19,12 +19,12 @@ from conftest import seal_dataset
 from PIL import Image
 
 from factory.cli import cli
-from factory.dataset import Dataset, open_dataset
-from factory.errors import EXIT_NOT_FOUND
-from factory.formats import RendererRecord, ShardLabels, ShardManifest, StablePoseRecord, write_file
-from factory.report.gallery import gallery_indices
-from factory.report.writer import write_report
-from factory.statistics import check_band, compute_stats, compute_with_blocks, histogram_edges
+from factory.core.errors import EXIT_NOT_FOUND
+from factory.core.formats import RendererRecord, ShardLabels, ShardManifest, StablePoseRecord, write_file
+from factory.datasets.dataset import Dataset, open_dataset
+from factory.datasets.report.gallery import gallery_indices
+from factory.datasets.report.writer import write_report
+from factory.datasets.statistics import check_band, compute_stats, compute_with_blocks, histogram_edges
 
 # (object_id, family, pose_label, robust ε per row, collision_free per row); ε is 0 wherever collision_free is 0.
 SHARDS = [
@@ -347,10 +347,10 @@ def test_stats_of_a_merged_dataset_are_consistent(tiny_dataset) -> None:
 def test_mesh_repairs_reach_the_dataset_its_statistics_and_card(ray_session, tmp_path) -> None:
     import trimesh
 
-    from factory.audit import audit_dataset
-    from factory.merge import merge_job
-    from factory.scheduler import run_job
-    from factory.spec import parse_spec
+    from factory.core.spec import parse_spec
+    from factory.datasets.audit import audit_dataset
+    from factory.datasets.merge import merge_job
+    from factory.generation.scheduler import run_job
 
     meshes = tmp_path / "meshes"
     meshes.mkdir()
@@ -394,10 +394,10 @@ def test_mesh_repairs_reach_the_dataset_its_statistics_and_card(ray_session, tmp
 def test_a_dataset_without_datapoints_merges_and_audits_clean(ray_session, tmp_path) -> None:
     import trimesh
 
-    from factory.audit import audit_dataset
-    from factory.merge import merge_job
-    from factory.scheduler import run_job
-    from factory.spec import parse_spec
+    from factory.core.spec import parse_spec
+    from factory.datasets.audit import audit_dataset
+    from factory.datasets.merge import merge_job
+    from factory.generation.scheduler import run_job
 
     meshes = tmp_path / "meshes"
     meshes.mkdir()
@@ -419,8 +419,8 @@ def test_a_dataset_without_datapoints_merges_and_audits_clean(ray_session, tmp_p
 
 
 def test_repairs_count_only_objects_of_the_shard_table_under_its_family() -> None:
-    from factory.formats import RepairRecord
-    from factory.statistics import repair_counts
+    from factory.core.formats import RepairRecord
+    from factory.datasets.statistics import repair_counts
 
     repaired = {
         "a": RepairRecord(family="claimed", repairs=("remeshed the mesh watertight …",), repair_hausdorff_m=0.003),

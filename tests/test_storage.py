@@ -14,11 +14,13 @@ import numpy as np
 import pytest
 import zarr
 
-from factory import shards
-from factory.errors import CorruptDataError
-from factory.hashing import array_digest
-from factory.layout import shard_path
-from factory.shards import (
+from factory.core.errors import CorruptDataError
+from factory.core.hashing import array_digest
+from factory.core.layout import shard_path
+from factory.core.spec import StorageSpec
+from factory.core.storage import OutputError, OutputStore
+from factory.generation import shards
+from factory.generation.shards import (
     ArrayInfo,
     clean_temporaries,
     read_shard,
@@ -26,8 +28,6 @@ from factory.shards import (
     verify_shard,
     write_shard,
 )
-from factory.spec import StorageSpec
-from factory.storage import OutputError, OutputStore
 
 FORMATS = ["zarr", "hdf5"]
 ATTRS = {"object_id": "box-0007", "pose_index": 3, "pose_probability": 0.25, "camera": {"focal_px": [520.0, 530.0]}}
@@ -459,10 +459,10 @@ def test_fast_local_zarr_read_equals_zarr_and_fails_loudly_on_damage(tmp_path) -
     """read_shard reads local Zarr shards from their chunk files; it must agree with zarr exactly."""
     import zarr as zarr_module
 
-    from factory.layout import shard_path
-    from factory.shards import read_shard, write_shard
-    from factory.spec import StorageSpec
-    from factory.storage import OutputStore
+    from factory.core.layout import shard_path
+    from factory.core.spec import StorageSpec
+    from factory.core.storage import OutputStore
+    from factory.generation.shards import read_shard, write_shard
 
     rng = np.random.default_rng(0)
     arrays = {

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from factory.ray_connect import RayUnavailable, check_reachable
+from factory.core.ray_connect import RayUnavailable, check_reachable
 from factory.training import run_files as rf
 from factory.training.checkpoint import load_model, read_checkpoint
 from factory.training.distributed import RAY_TRAIN, train_distributed

@@ -13,12 +13,18 @@ import torch
 from click.testing import CliRunner
 
 from factory.cli import cli
-from factory.dataset import Dataset, save_split
-from factory.dataset_builder import seal_dataset
-from factory.errors import EXIT_BAD_INPUT, EXIT_NOT_FOUND
-from factory.layout import DATASET_FILE
-from factory.reader import ChunkShuffleSampler, GraspDataset, TrainBatchSampler, iter_batches, make_train_loader
-from factory.spec import NoiseSpec, PatchSpec, SpecError
+from factory.core.errors import EXIT_BAD_INPUT, EXIT_NOT_FOUND
+from factory.core.layout import DATASET_FILE
+from factory.core.spec import NoiseSpec, PatchSpec, SpecError
+from factory.datasets.dataset import Dataset, save_split
+from factory.datasets.dataset_builder import seal_dataset
+from factory.datasets.reader import (
+    ChunkShuffleSampler,
+    GraspDataset,
+    TrainBatchSampler,
+    iter_batches,
+    make_train_loader,
+)
 from factory.training import run_files as rf
 from factory.training.checkpoint import CheckpointError, load_model, read_checkpoint
 from factory.training.data import TrainingDataError, normalization
@@ -310,8 +316,8 @@ def test_evaluations_show_progress_in_a_log(separable_dataset, tmp_path, monkeyp
 
 
 def test_trains_on_an_imported_gqcnn_folder_and_evaluates_across_datasets(tiny_dataset, tmp_path):
-    from factory.gqcnn.export import export_gqcnn
-    from factory.gqcnn.importer import import_gqcnn
+    from factory.datasets.gqcnn.export import export_gqcnn
+    from factory.datasets.gqcnn.importer import import_gqcnn
     from factory.training.evaluate import evaluate_run
 
     export = tmp_path / "export"

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from factory.dataset import open_dataset
+from factory.datasets.dataset import open_dataset
 from factory.training.data import TrainingDataError, load_split, row_families
 from factory.training.spec import default_train_spec
 

@@ -14,8 +14,8 @@ from click.testing import CliRunner
 from conftest import write_separable
 
 from factory.cli import cli
-from factory.dataset import open_dataset
-from factory.locking import OutputLocked, folder_lock
+from factory.core.locking import OutputLocked, folder_lock
+from factory.datasets.dataset import open_dataset
 from factory.training import run_files as rf
 from factory.training.data import row_object_keys, unseen_positions
 from factory.training.evaluate import evaluate_run, format_evaluation, record_evaluation

@@ -22,9 +22,9 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from factory.peer import PEER_REPORT_FORMAT
-from factory.seeding import rng_for
-from factory.spec import parse_spec
+from factory.core.seeding import rng_for
+from factory.core.spec import parse_spec
+from factory.datasets.peer import PEER_REPORT_FORMAT
 from workers.grasps.closing import jaw_closer
 from workers.grasps.quality import robust_ferrari_canny
 from workers.objects.mesh_prep import content_hash

@@ -7,8 +7,9 @@ from typing import Any
 
 import click
 
-from factory import __version__, stopping
-from factory.errors import FactoryError, Interrupted, StorageError, exit_code
+from factory import __version__
+from factory.core import stopping
+from factory.core.errors import FactoryError, Interrupted, StorageError, exit_code
 
 # What a filesystem answers when it cannot take a write: full, over quota, read-only, not permitted, failing.
 STORAGE_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM, errno.EIO}
@@ -20,7 +21,7 @@ OUTPUT_PARAMS = ("out", "dataset_dir", "train_out", "dataset")
 
 class FactoryCommand(click.Command):
     """A `factory` command: an OSError of :data:`STORAGE_ERRNOS` from it (disk full during a merge, a read-only
-    run folder) becomes a :class:`factory.errors.StorageError` naming the file, or else the command's output, and
+    run folder) becomes a :class:`factory.core.errors.StorageError` naming the file, or else the command's output, and
     the cause. Every writer builds under a temporary name and removes it on failure, so nothing partial stays."""
 
     def invoke(self, ctx: click.Context) -> Any:
@@ -49,7 +50,7 @@ def _where(ctx: click.Context, filename: str | None) -> str:
 
 
 class FactoryGroup(click.Group):
-    """The `factory` group: a :class:`factory.errors.FactoryError` from any command ends here, as ``error: …`` on
+    """The `factory` group: a :class:`factory.core.errors.FactoryError` from any command ends here, as ``error: …`` on
     stderr and the exit code of its kind, so that commands raise rather than print and exit themselves."""
 
     command_class = FactoryCommand
@@ -75,6 +76,6 @@ def cli() -> None:
 
 
 def main() -> None:
-    """Console-script entry point: SIGTERM is handled as Ctrl-C (:mod:`factory.stopping`)."""
+    """Console-script entry point: SIGTERM is handled as Ctrl-C (:mod:`factory.core.stopping`)."""
     stopping.install()
     cli(prog_name="factory")

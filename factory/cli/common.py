@@ -9,8 +9,8 @@ from typing import Any
 import click
 from click.shell_completion import CompletionItem
 
-from factory.presets import preset_names, resolve_job
-from factory.spec import JobSpec, load_spec
+from factory.core.presets import preset_names, resolve_job
+from factory.core.spec import JobSpec, load_spec
 
 # One default for every command: a GPU when torch sees one, as users of gqcnn and Lightning expect.
 DEVICE_OPTION = click.option(

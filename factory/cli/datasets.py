@@ -12,11 +12,11 @@ import click
 from factory.cli.app import cli
 from factory.cli.common import JSON_OPTION, report, train_options
 from factory.cli.training import then_train, train_spec
-from factory.errors import EXIT_REFUSED
-from factory.gqcnn.layout import COMPRESSIONS, DEFAULT_COMPRESSION
+from factory.core.errors import EXIT_REFUSED
+from factory.datasets.gqcnn.layout import COMPRESSIONS, DEFAULT_COMPRESSION
 
 if TYPE_CHECKING:
-    from factory.peer import PeerReport
+    from factory.datasets.peer import PeerReport
 
 
 @cli.command()
@@ -85,7 +85,7 @@ def merge(
     With --train, then train a GQ-CNN on the new dataset (the spec is checked before merging)."""
     if train_config is not None:
         train_spec(train_config, Path("."), False, {})
-    from factory.peer import load_peer_report
+    from factory.datasets.peer import load_peer_report
 
     peer = load_peer_report(peer_report) if peer_report else None  # a bad report fails before anything is written
     merge_into(uri, dataset_dir, fmt, allow_partial, train_pct, not no_progress, as_json, layout, not copy_files, peer)
@@ -104,7 +104,7 @@ def merge_into(
     links: bool = True,
     peer: PeerReport | None = None,
 ) -> None:
-    from factory.merge import merge_job
+    from factory.datasets.merge import merge_job
 
     result = merge_job(
         uri, dataset_dir, fmt, allow_partial, train_pct, progress=progress, layout=layout, links=links, peer=peer
@@ -131,7 +131,7 @@ def merge_into(
 
 
 def open_dataset_checked(path: str):
-    from factory.dataset import open_dataset
+    from factory.datasets.dataset import open_dataset
 
     return open_dataset(path)
 
@@ -150,7 +150,7 @@ def open_dataset_checked(path: str):
 @JSON_OPTION
 def audit(dataset: str, reproduce: int, seed: int, no_progress: bool, as_json: bool) -> None:
     """Verify a dataset: schema, counts, continuity, duplicates, checksums, manifests, statistics."""
-    from factory.audit import audit_dataset
+    from factory.datasets.audit import audit_dataset
 
     result = audit_dataset(dataset, reproduce=reproduce, seed=seed, progress=not no_progress)
     summary = {"dataset": result.dataset, "ok": result.ok, "checks": result.checks}
@@ -164,7 +164,7 @@ def audit(dataset: str, reproduce: int, seed: int, no_progress: bool, as_json: b
 @click.option("--json", "as_json", is_flag=True, help="Print the differences as JSON.")
 def diff(a: str, b: str, as_json: bool) -> None:
     """Differences of content (by digest), config, code and package versions, objects, counts and label statistics."""
-    from factory.diff import diff_datasets, render
+    from factory.datasets.diff import diff_datasets, render
 
     da, db = open_dataset_checked(a), open_dataset_checked(b)
     diffs = diff_datasets(da, db)
@@ -200,9 +200,9 @@ def stats(
     """Label statistics of a merged dataset: positive fraction (vs Dex-Net 2.0's 21.2%, and a peer's with
     --peer), collision-free rate, per-family table and datapoints per object. Reads the label fields only; writes
     nothing."""
-    from factory.dataset import open_dataset
-    from factory.peer import compare_with_peer, format_peer, load_peer_report
-    from factory.statistics import check_band, compute_stats, format_summary
+    from factory.datasets.dataset import open_dataset
+    from factory.datasets.peer import compare_with_peer, format_peer, load_peer_report
+    from factory.datasets.statistics import check_band, compute_stats, format_summary
 
     low, high = band
     if low > high:
@@ -271,7 +271,7 @@ def export(
     """Export DATASET into a new folder OUT: gqcnn's tensor layout (config.json, tensors/, splits/) or Parquet
     (data/train-*.parquet, data/validation-*.parquet, a card). Either may be an fsspec URL (s3://bucket/prefix); OUT
     is refused before anything is written if it exists or cannot be written."""
-    from factory.dataset import open_dataset
+    from factory.datasets.dataset import open_dataset
 
     if fmt == "parquet":
         if compression is not None:
@@ -280,9 +280,9 @@ def export(
         return
     if split is not None:
         raise click.UsageError("--split is for --format parquet; a gqcnn export holds every split")
-    from factory.gqcnn.export import export_gqcnn
-    from factory.gqcnn.importer import describe
-    from factory.gqcnn.layout import DATAPOINTS_PER_FILE
+    from factory.datasets.gqcnn.export import export_gqcnn
+    from factory.datasets.gqcnn.importer import describe
+    from factory.datasets.gqcnn.layout import DATAPOINTS_PER_FILE
 
     info: dict[str, Any] = {}
     # Described as built, before it is renamed or uploaded: a remote export is not read back for its summary.
@@ -309,7 +309,7 @@ def export(
 def export_parquet_command(
     dataset: str, out: str, split: str, datapoints_per_file: int | None, progress: bool, as_json: bool
 ) -> None:
-    from factory.parquet_export import DATAPOINTS_PER_FILE, export_parquet
+    from factory.datasets.parquet_export import DATAPOINTS_PER_FILE, export_parquet
 
     built: dict[str, Any] = {}
     export_parquet(
@@ -340,8 +340,8 @@ def export_parquet_command(
 @JSON_OPTION
 def import_(src: str, fmt: str, dataset: str, seed: int, no_progress: bool, as_json: bool) -> None:
     """Import a gqcnn tensor dataset (or the flat 2017 layout) at SRC (a folder or an fsspec URL) as a new dataset."""
-    from factory.dataset import open_dataset
-    from factory.gqcnn.importer import import_gqcnn
+    from factory.datasets.dataset import open_dataset
+    from factory.datasets.gqcnn.importer import import_gqcnn
     from workers.images.datapoints import field_specs
 
     import_gqcnn(src, dataset, progress=not no_progress, seed=seed)

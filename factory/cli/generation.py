@@ -9,13 +9,13 @@ from pathlib import Path
 
 import click
 
-from factory import stopping
 from factory.cli.app import cli
 from factory.cli.common import JSON_OPTION, SET_OPTION, complete_spec, job_summary, load_job, report, train_options
 from factory.cli.datasets import merge_into
 from factory.cli.training import then_train, train_spec
-from factory.errors import EXIT_REFUSED, NotFound
-from factory.spec import JobSpec
+from factory.core import stopping
+from factory.core.errors import EXIT_REFUSED, NotFound
+from factory.core.spec import JobSpec
 
 
 def print_result(result, as_json: bool) -> None:
@@ -52,7 +52,7 @@ def print_result(result, as_json: bool) -> None:
 
 
 def run_generation(spec: JobSpec, out: str, address: str | None, progress: bool, as_json: bool = False) -> None:
-    from factory.scheduler import JobInterrupted, run_job
+    from factory.generation.scheduler import JobInterrupted, run_job
 
     try:
         result = run_job(spec, out, address=address, progress=progress)
@@ -101,9 +101,9 @@ def run(job, out, address, dataset_dir, train_config, train_out, device, no_prog
 
 def job_spec(uri: str) -> JobSpec:
     """The spec of the job output at ``uri``, checked against the config hash its job.json records."""
-    from factory.job_output import absolute_uri, read_job
-    from factory.layout import JOB_FILE
-    from factory.storage import OutputStore
+    from factory.core.layout import JOB_FILE
+    from factory.core.storage import OutputStore
+    from factory.generation.job_output import absolute_uri, read_job
 
     store = OutputStore(absolute_uri(uri))
     if not store.exists(JOB_FILE):
@@ -127,11 +127,11 @@ def resume(uri: str, address: str | None, no_progress: bool, as_json: bool) -> N
 @click.option("--json", "as_json", is_flag=True, help="Print the ledger's totals and problems as JSON.")
 def status(uri: str, as_json: bool) -> None:
     """Show a job's progress from its ledger; works while the job runs."""
-    from factory.formats import dump
-    from factory.job_output import absolute_uri
-    from factory.ledger import made_now, read_ledger_record
-    from factory.locking import LockOwner, lock_state
-    from factory.storage import OutputStore
+    from factory.core.formats import dump
+    from factory.core.locking import LockOwner, lock_state
+    from factory.core.storage import OutputStore
+    from factory.generation.job_output import absolute_uri
+    from factory.generation.ledger import made_now, read_ledger_record
 
     _OWNER_FIELDS = tuple(LockOwner.__dataclass_fields__)
 

@@ -10,8 +10,8 @@ import click
 
 from factory.cli.app import cli
 from factory.cli.common import SET_OPTION, LocalPath, complete_spec, load_job
-from factory.errors import BadInput, NotFound
-from factory.spec import JobSpec, parse_spec
+from factory.core.errors import BadInput, NotFound
+from factory.core.spec import JobSpec, parse_spec
 
 
 def with_object_overrides(path: Path, spec: JobSpec, overrides: dict[str, object], seed: int | None) -> JobSpec:
@@ -53,14 +53,14 @@ def objects(
 ) -> None:
     """Prepare an object set: meshes, catalog.json and a contact sheet (default job: smoke)."""
     # Imported here so that the other commands start without loading the geometry stack.
-    from factory.objects import build_catalog
+    from factory.generation.objects import build_catalog
 
     path, spec = load_job(job, sets)
     given: dict[str, object] = {"count": count, "source": source, "path": mesh_dir}
     overrides = {k: v for k, v in given.items() if v is not None}
     if overrides or seed is not None:
         spec = with_object_overrides(path, spec, overrides, seed)
-    from factory.storage import OutputStore
+    from factory.core.storage import OutputStore
 
     OutputStore(str(out.resolve())).check_writable()  # an unwritable --out before any mesh is prepared
     catalog = build_catalog(spec, out, progress=not no_progress)
@@ -83,10 +83,10 @@ def objects(
 @click.option("--poses", default=4, show_default=True, help="Most stable poses to show.")
 def preview(job: str | None, object_id: str, out: Path, poses: int, sets: tuple[str, ...]) -> None:
     """Render one object's stable poses with its grasps drawn, beside its grasp images, into a PNG."""
-    from factory.gripper_mesh import gripper_collision_mesh
-    from factory.objects import object_sources, prepare_object
-    from factory.plan import object_rng
-    from factory.preview import preview_image
+    from factory.generation.gripper_mesh import gripper_collision_mesh
+    from factory.generation.job_plan import object_rng
+    from factory.generation.objects import object_sources, prepare_object
+    from factory.generation.preview import preview_image
     from workers.grasps.analysis import analyse_object
     from workers.objects.mesh_prep import MeshError
 
@@ -104,7 +104,7 @@ def preview(job: str | None, object_id: str, out: Path, poses: int, sets: tuple[
     gripper_mesh = gripper_collision_mesh(spec)
     analysis = analyse_object(prepared.mesh, spec, rng, poses=stable, gripper_mesh=gripper_mesh)
     image = preview_image(analysis, prepared.mesh, spec, object_id, source.family or "file", max_poses=poses)
-    from factory.storage import write_file_atomic
+    from factory.core.storage import write_file_atomic
 
     buffer = io.BytesIO()
     image.save(buffer, format="PNG")

@@ -9,9 +9,9 @@ import click
 
 from factory.cli.app import cli
 from factory.cli.common import SET_OPTION, complete_spec, job_summary
-from factory.errors import FactoryError, exit_code
-from factory.presets import preset_names, resolve_job
-from factory.spec import SpecError, json_schema, load_spec
+from factory.core.errors import FactoryError, exit_code
+from factory.core.presets import preset_names, resolve_job
+from factory.core.spec import SpecError, json_schema, load_spec
 
 JSON_SCHEMA_DIALECT = "https://json-schema.org/draft/2020-12/schema"
 
@@ -26,9 +26,9 @@ JSON_SCHEMA_DIALECT = "https://json-schema.org/draft/2020-12/schema"
 def validate(jobs: tuple[str, ...], quiet: bool, resolved: bool, sets: tuple[str, ...]) -> None:
     """Check job specs and training specs (files or built-in names); writes nothing. Every problem is reported; the
     exit code is that of the first (3 an invalid spec, 4 a missing one)."""
-    from factory.gripper_mesh import gripper_collision_mesh
-    from factory.objects import SourceError, object_sources
-    from factory.presets import SpecNotFound, preset_names, resolve_train, spec_kind
+    from factory.core.presets import SpecNotFound, preset_names, resolve_train, spec_kind
+    from factory.generation.gripper_mesh import gripper_collision_mesh
+    from factory.generation.objects import SourceError, object_sources
     from factory.training.spec import load_train_spec
 
     codes = []

@@ -9,9 +9,9 @@ from typing import TYPE_CHECKING, Any
 
 import click
 
-from factory import stopping
 from factory.cli.app import cli
 from factory.cli.common import DEVICE_OPTION, JSON_OPTION, SET_OPTION, LocalPath, complete_spec, report
+from factory.core import stopping
 
 if TYPE_CHECKING:
     from factory.training.spec import TrainSpec
@@ -35,8 +35,8 @@ def train_spec(
     """The training spec: --config (a file or built-in name), else on --resume the run's stored one, else the
     default gqcnn-2017; with the command line's overrides and ``--set`` fields, validated like a file (a bad one
     raises)."""
-    from factory.presets import resolve_train
-    from factory.spec import apply_overrides
+    from factory.core.presets import resolve_train
+    from factory.core.spec import apply_overrides
     from factory.training import run_files as rf
     from factory.training.spec import load_train_spec, parse_train_spec
 
@@ -185,7 +185,7 @@ def evaluate(
 ) -> None:
     """Evaluate a trained RUN on a DATASET: first on the objects RUN never trained on, then on all of it (accuracy,
     ROC AUC, precision, recall, baseline, confusion), per family."""
-    from factory.locking import OutputLocked
+    from factory.core.locking import OutputLocked
     from factory.training import run_files as rf
     from factory.training.evaluate import evaluate_run, format_evaluation, record_evaluation
 

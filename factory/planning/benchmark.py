@@ -17,7 +17,8 @@ each of its stable poses (most probable first, ``max_poses`` at most) and ``tria
    the job's collision check and robust ε (:mod:`workers.planning.labels`): success = the factory's label.
 
 Every draw comes from generators derived from the job seed and the trial's stable id (object content hash, pose
-index, trial number; :mod:`factory.seeding`): the camera and noise, the candidates, the random pick, the CEM and the
+index, trial number; :mod:`factory.core.seeding`): the camera and noise, the candidates, the random pick, the CEM and
+the
 labels each from their own, so two runs give the same trials and the same results (timings aside).
 
 Planning time per image counts what each policy needs: the sampler for all four, then the GQ-CNN over the
@@ -37,17 +38,17 @@ import numpy as np
 import trimesh
 from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn
 
-from factory.errors import CorruptDataError, NotFound
-from factory.gripper_mesh import gripper_collision_mesh
-from factory.layout import OBJECTS_DIR, record_paths
-from factory.objects import ObjectSource, object_sources, prepare_object
+from factory.core.errors import CorruptDataError, NotFound
+from factory.core.layout import OBJECTS_DIR, record_paths
+from factory.core.progress import progress as progress_on_stderr
+from factory.core.seeding import rng_for
+from factory.core.spec import JobSpec, NoiseSpec, PatchSpec
+from factory.core.storage import OutputStore
+from factory.generation.gripper_mesh import gripper_collision_mesh
+from factory.generation.objects import ObjectSource, object_sources, prepare_object
+from factory.generation.records import decode_record, record_checksum
 from factory.planning.model import Planner
 from factory.planning.plan import sampler_params
-from factory.progress import progress as progress_on_stderr
-from factory.records import decode_record, record_checksum
-from factory.seeding import rng_for
-from factory.spec import JobSpec, NoiseSpec, PatchSpec
-from factory.storage import OutputStore
 from factory.training.run_files import RunError
 from workers.grasps.collision import GraspCollisionChecker
 from workers.images.camera import sample_cameras
@@ -230,7 +231,7 @@ def benchmark_objects(spec: JobSpec) -> list[tuple[str, Callable[[], BenchmarkOb
 def job_output_objects(uri: str, count: int | None = None) -> list[tuple[str, Callable[[], BenchmarkObject]]]:
     """The objects of a finished job output, from its object records (meshes and stable poses as that job made them:
     for a GQ-CNN trained on it, known objects), in id order, the first ``count``; a record whose checksum does not
-    match its manifest is refused as :class:`factory.errors.CorruptDataError`."""
+    match its manifest is refused as :class:`factory.core.errors.CorruptDataError`."""
     store = OutputStore(uri)
     ids = sorted(name[: -len(".json")] for name in store.list_dir(OBJECTS_DIR) if name.endswith(".json"))
     if not ids:

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from factory.plotting import pyplot, save_figure
+from factory.core.plotting import pyplot, save_figure
 from workers.planning.image_sampler import ImageGraspCandidates
 
 

@@ -11,8 +11,8 @@ from typing import Any
 import torch
 from pydantic import ValidationError
 
-from factory.dataset import Dataset, DatasetError
-from factory.spec import GripperSpec, PatchSpec
+from factory.core.spec import GripperSpec, PatchSpec
+from factory.datasets.dataset import Dataset, DatasetError
 from factory.training import run_files as rf
 from factory.training.data import images_noise
 from factory.training.evaluate import load_run_checkpoint

@@ -19,11 +19,11 @@ from typing import Any
 
 import numpy as np
 
-from factory.errors import BadInput, NotFound
-from factory.npy_files import load_npy
+from factory.core.errors import BadInput, NotFound
+from factory.core.npy_files import load_npy
+from factory.core.seeding import rng_for
 from factory.planning.figures import DrawnGrasp, plan_figure
 from factory.planning.model import Planner, load_planner
-from factory.seeding import rng_for
 from workers.planning.image_sampler import ImageGraspCandidates, SamplerParams, sample_image_grasps
 from workers.planning.mapping import camera_grasp_poses
 from workers.planning.policies import CEMParams, GQCNNQuality, PlannedGrasp, plan_cem, plan_greedy

@@ -11,7 +11,10 @@ from typing import Any
 
 import numpy as np
 
-from factory.dataset import write_json
+from factory.core.presets import resolve_job
+from factory.core.spec import load_spec
+from factory.core.storage import write_file_atomic
+from factory.datasets.dataset import write_json
 from factory.planning.benchmark import (
     POLICY_NAMES,
     BenchmarkResult,
@@ -22,9 +25,6 @@ from factory.planning.benchmark import (
 )
 from factory.planning.figures import DrawnGrasp, GalleryTile, gallery_figure
 from factory.planning.model import load_planner
-from factory.presets import resolve_job
-from factory.spec import load_spec
-from factory.storage import write_file_atomic
 from workers.learning.precision import use_bf16
 
 SUMMARY_FILE = "benchmark.json"

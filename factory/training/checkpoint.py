@@ -20,8 +20,8 @@ from safetensors import SafetensorError
 from safetensors.torch import load as load_bytes
 from safetensors.torch import save as save_bytes
 
-from factory.errors import BadInput
-from factory.storage import write_file_atomic
+from factory.core.errors import BadInput
+from factory.core.storage import write_file_atomic
 from workers.learning.gqcnn import GQCNN
 
 FORMAT = "grasp-factory-gqcnn/1"

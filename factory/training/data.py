@@ -12,10 +12,10 @@ from typing import Any
 
 import numpy as np
 
-from factory.dataset import Dataset, DatasetError
-from factory.reader import DEFAULT_FIELDS
-from factory.spec import NoiseSpec, SpecError
-from factory.statistics import shard_rows, shard_table
+from factory.core.spec import NoiseSpec, SpecError
+from factory.datasets.dataset import Dataset, DatasetError
+from factory.datasets.reader import DEFAULT_FIELDS
+from factory.datasets.statistics import shard_rows, shard_table
 
 IMAGE_FIELD, POSE_FIELD, QUALITY_FIELD = DEFAULT_FIELDS
 POSE_COLUMN = 2  # hand_poses column 2: the gripper depth, metres (Dex-Net 2.0's pose input)

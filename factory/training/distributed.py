@@ -33,9 +33,9 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from factory.dataset import Dataset
-from factory.job_output import absolute_uri
-from factory.ray_connect import RayUnavailable, connect_ray
+from factory.core.ray_connect import RayUnavailable, connect_ray
+from factory.datasets.dataset import Dataset
+from factory.generation.job_output import absolute_uri
 from factory.training import run_files as rf
 from factory.training.loop import TrainResult, World
 from factory.training.spec import TrainSpec
@@ -103,7 +103,7 @@ def _preflight(dataset: str, run: Path, resume: bool) -> None:
 
 
 def _connect(address: str | None, cpus_needed: int):
-    """Ray as the scheduler joins it (:func:`factory.ray_connect.connect_ray`), a local one with at least the CPUs
+    """Ray as the scheduler joins it (:func:`factory.core.ray_connect.connect_ray`), a local one with at least the CPUs
     the workers ask for, so that they never wait for each other; its refusals as :class:`TrainClusterError`."""
     try:
         return connect_ray(address, max(os.cpu_count() or 1, cpus_needed))
@@ -166,8 +166,8 @@ def _fit(dataset: str, run: Path, spec_json: dict, num_workers: int, use_gpu: bo
 
 def _refusal(failures: Mapping[int, BaseException]) -> BaseException | None:
     """The lowest rank's failure when it is one of the loop's refusals (Ray Train hands back the exceptions)."""
-    from factory.dataset import DatasetError
-    from factory.spec import SpecError
+    from factory.core.spec import SpecError
+    from factory.datasets.dataset import DatasetError
     from factory.training.checkpoint import CheckpointError
 
     refusals = (rf.RunError, DatasetError, CheckpointError, SpecError)

@@ -9,10 +9,10 @@ from typing import Any
 import numpy as np
 import torch
 
-from factory.dataset import Dataset, default_cache_dir, write_json
-from factory.job_output import absolute_uri
-from factory.locking import folder_lock
-from factory.reader import GraspDataset
+from factory.core.locking import folder_lock
+from factory.datasets.dataset import Dataset, default_cache_dir, write_json
+from factory.datasets.reader import GraspDataset
+from factory.generation.job_output import absolute_uri
 from factory.training import run_files as rf
 from factory.training.checkpoint import load_model
 from factory.training.data import load_split, row_families, row_object_keys

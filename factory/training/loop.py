@@ -1,6 +1,7 @@
 """The GQ-CNN training loop: one process, or one rank of a distributed (DDP) run.
 
-``train`` reads a merged dataset through :mod:`factory.reader` (chunk-local, no full copy), augments each batch in
+``train`` reads a merged dataset through :mod:`factory.datasets.reader` (chunk-local, no full copy), augments each
+batch in
 the loader workers (:class:`workers.learning.augment.Augmentation`, keyed by the batch's place in training), trains
 :class:`workers.learning.gqcnn.GQCNN` with SGD + momentum under gqcnn's staircase decay, evaluates on the split's
 validation part, and writes the run folder (:mod:`factory.training.run_files`). Rank 0 does all the writing.
@@ -27,13 +28,13 @@ import torch.nn.functional as F
 from pydantic import ValidationError
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-from factory.dataset import Dataset, default_cache_dir
-from factory.locking import folder_lock
-from factory.progress import progress as progress_on_stderr
-from factory.provenance import code_version, package_versions
-from factory.reader import GraspDataset, TrainBatchSampler, iter_batches, make_train_loader
-from factory.seeding import derive_seed, rng_for
-from factory.spec import CameraSpec, GripperSpec, PatchSpec, spec_differences
+from factory.core.locking import folder_lock
+from factory.core.progress import progress as progress_on_stderr
+from factory.core.provenance import code_version, package_versions
+from factory.core.seeding import derive_seed, rng_for
+from factory.core.spec import CameraSpec, GripperSpec, PatchSpec, spec_differences
+from factory.datasets.dataset import Dataset, default_cache_dir
+from factory.datasets.reader import GraspDataset, TrainBatchSampler, iter_batches, make_train_loader
 from factory.training import run_files as rf
 from factory.training.checkpoint import (
     load_optimizer,
@@ -54,7 +55,7 @@ from factory.training.data import (
 from factory.training.report import write_card, write_plots
 from factory.training.spec import TrainSpec, parse_train_spec
 from workers.learning.augment import Augmentation
-from workers.learning.gqcnn import GQCNN
+from workers.learning.gqcnn import GQCNN, robust_probability
 from workers.learning.metrics import classification_metrics
 from workers.learning.precision import resolve_precision
 from workers.learning.schedule import staircase_lr
@@ -264,7 +265,7 @@ def predict(
             image, pose = _inputs(batch, device, channels_last_for(device, precision))
             logits = model(image, pose).float()
             loss += float(F.cross_entropy(logits, batch["label"].to(device), reduction="sum"))
-            probs.append(torch.softmax(logits, 1)[:, 1].double().cpu().numpy())
+            probs.append(robust_probability(logits))
             labels.append(batch["label"].numpy())
             if on_batch is not None:
                 on_batch(min(i + batch_size, len(positions)))

@@ -8,8 +8,8 @@ from typing import Any
 
 import numpy as np
 
-from factory.plotting import pyplot, save_figure
-from factory.storage import write_file_atomic
+from factory.core.plotting import pyplot, save_figure
+from factory.core.storage import write_file_atomic
 from factory.training import run_files as rf
 from workers.learning.metrics import curves
 

@@ -21,10 +21,10 @@ from typing import Any
 
 import yaml  # type: ignore[import-untyped]  # PyYAML ships no types; types-PyYAML is not a dependency
 
-from factory.dataset import write_json
-from factory.errors import CorruptDataError, NotFound, Refused
-from factory.hashing import canonical_json, sha256_hex
-from factory.storage import write_file_atomic
+from factory.core.errors import CorruptDataError, NotFound, Refused
+from factory.core.hashing import canonical_json, sha256_hex
+from factory.core.storage import write_file_atomic
+from factory.datasets.dataset import write_json
 
 TRAIN_FILE = "train.json"
 SPEC_FILE = "train.yaml"

@@ -15,12 +15,10 @@ from typing import Any, Literal, get_args
 
 from pydantic import Field, StrictBool, StrictFloat, StrictInt, ValidationError, model_validator
 
-from factory.dataset import SPLIT_NAMES
-from factory.spec import NoiseSpec, SpecError, SpecSection, apply_overrides, describe_errors, read_yaml
+from factory.core.spec import NoiseSpec, SpecError, SpecSection, apply_overrides, describe_errors, read_yaml
+from factory.datasets.dataset import MIX_CHUNKS, SPLIT_NAMES
 
 KIND = "train"
-# Chunks shuffled together into batches (TrainSpec.mix_chunks): a batch of 128 then holds rows of ~120 chunks.
-MIX_CHUNKS = 512
 SplitName = Literal["image_wise", "stable_pose_wise", "object_wise"]
 assert set(get_args(SplitName)) == set(SPLIT_NAMES)  # noqa: S101 - a definition check, not input validation
 
@@ -193,7 +191,7 @@ def parse_train_spec(data: Any, source: str = "<train spec>") -> TrainSpec:
 
 def load_train_spec(path: str | Path, overrides: Sequence[str] = ()) -> TrainSpec:
     """Read and validate a YAML training spec, with ``overrides`` (``key.path=value``,
-    :func:`factory.spec.apply_overrides`) set first; raise :class:`SpecError` on any fault."""
+    :func:`factory.core.spec.apply_overrides`) set first; raise :class:`SpecError` on any fault."""
     source = f"{path} with --set {' '.join(overrides)}" if overrides else str(path)
     data = apply_overrides(read_yaml(path, "training spec"), overrides, source, "training spec")
     return parse_train_spec(data, source)

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import trimesh
 
-from factory.spec import JobSpec
+from factory.core.spec import JobSpec
 from workers.grasps.closing import jaw_closer
 from workers.grasps.collision import GraspCollisionChecker, PoseCollision
 from workers.grasps.dexnet_sampler import DexnetSampling, sample_dexnet_grasps

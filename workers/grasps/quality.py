@@ -342,7 +342,7 @@ def robust_ferrari_canny(
     ----------
     mesh : watertight object mesh, metres, centre of mass at the origin.
     centers : (n, 3) grasp centres, metres; axes : (n, 3) unit jaw axes; width : opening, metres.
-    spec : :class:`factory.spec.QualitySpec`.
+    spec : :class:`factory.core.spec.QualitySpec`.
     close : the contact model (:func:`workers.grasps.closing.jaw_closer`); None casts rays against ``mesh``.
 
     Returns

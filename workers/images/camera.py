@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from factory.spec import CameraSpec
+from factory.core.spec import CameraSpec
 
 
 @dataclass(frozen=True)

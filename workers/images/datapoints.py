@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from factory.spec import JobSpec
+from factory.core.spec import JobSpec
 from workers.grasps.analysis import ObjectGrasps
 from workers.images.camera import Cameras, sample_cameras
 from workers.images.noise import apply_noise

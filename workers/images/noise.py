@@ -25,7 +25,7 @@ import functools
 
 import numpy as np
 
-from factory.spec import NoiseSpec
+from factory.core.spec import NoiseSpec
 
 # Keys' cubic-convolution parameter; PIL's BICUBIC filter (and so scipy.misc.imresize 'bicubic') uses a = -0.5.
 _KEYS_A = -0.5

@@ -25,7 +25,7 @@ from typing import Literal
 
 import numpy as np
 
-from factory.spec import NoiseSpec
+from factory.core.spec import NoiseSpec
 from workers.images.noise import apply_noise, symmetrize
 
 Symmetry = Literal["d4", "gqcnn", "none"]
@@ -60,7 +60,7 @@ def dihedral(images: np.ndarray, rng: np.random.Generator) -> np.ndarray:
 
 
 class Augmentation:
-    """A picklable batch transform for :class:`factory.reader.GraspDataset`: noise, then a symmetry.
+    """A picklable batch transform for :class:`factory.datasets.reader.GraspDataset`: noise, then a symmetry.
 
     Every draw of batch ``key`` = (epoch, rank, batch number) comes from ``numpy.random.default_rng([seed, *key])``,
     so a batch is augmented the same way in any process and on every resume.

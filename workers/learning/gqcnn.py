@@ -211,11 +211,8 @@ class GQCNN(nn.Module):
             child.to(dtype)
         return self
 
-    def l2_penalty(self) -> torch.Tensor:
-        """Σ ½‖w‖² over every weight and bias (TF ``l2_loss``), what gqcnn scales by ``train_l2_regularizer``."""
-        # A tensor start (zero, the weights' device and dtype) rather than sum's int 0 keeps the result a tensor.
-        return 0.5 * sum((p.pow(2).sum() for p in self.parameters()), self.fc5.weight.new_zeros(()))
 
-    def quality(self, image: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:
-        """p(robust) (N,) = softmax(logits)[:, 1]."""
-        return torch.softmax(self.forward(image, pose), dim=1)[:, 1]
+def robust_probability(logits: torch.Tensor) -> np.ndarray:
+    """p(robust) (N,) float64 on the CPU from the network's logits (N, 2): softmax(logits)[:, 1], computed in
+    float32 whatever the logits' precision."""
+    return torch.softmax(logits.float(), dim=1)[:, 1].double().cpu().numpy()

@@ -23,8 +23,8 @@ from scipy.spatial import QhullError
 
 from workers.objects.repairs import HULLED, REMESHED
 
-if TYPE_CHECKING:  # workers never import factory at run time; the spec is only read by attribute
-    from factory.spec import ObjectsSpec
+if TYPE_CHECKING:  # only the spec's type: this module reads its fields by attribute
+    from factory.core.spec import ObjectsSpec
 
 # Vertices are stored and hashed on a 1 nm grid: far below any geometric tolerance of the pipeline, far
 # above float64 noise, so equal geometry gives equal bytes.

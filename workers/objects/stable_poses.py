@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 import trimesh
 
-from factory.spec import StablePosesSpec
+from factory.core.spec import StablePosesSpec
 
 
 @dataclass(frozen=True)

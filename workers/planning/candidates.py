@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from factory.spec import PatchSpec
+from factory.core.spec import PatchSpec
 from workers.images.patches import grasp_images
 
 

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 import trimesh
 
-from factory.spec import JobSpec
+from factory.core.spec import JobSpec
 from workers.grasps.closing import jaw_closer
 from workers.grasps.collision import GraspCollisionChecker
 from workers.grasps.quality import robust_ferrari_canny

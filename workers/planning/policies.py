@@ -26,8 +26,8 @@ import numpy as np
 import torch
 from sklearn.mixture import GaussianMixture
 
-from factory.spec import PatchSpec
-from workers.learning.gqcnn import GQCNN
+from factory.core.spec import PatchSpec
+from workers.learning.gqcnn import GQCNN, robust_probability
 from workers.learning.precision import use_bf16
 from workers.planning.candidates import candidate_inputs
 from workers.planning.image_sampler import ImageGraspCandidates
@@ -108,8 +108,7 @@ class GQCNNQuality:
                 if self.bf16:
                     image = image.contiguous(memory_format=torch.channels_last)
                 pose = torch.from_numpy(poses[start : start + self.batch_size]).to(self.device)
-                logits = self.model(image, pose).float()
-                out.append(torch.softmax(logits, dim=1)[:, 1].double().cpu().numpy())
+                out.append(robust_probability(self.model(image, pose)))
         return np.concatenate(out)
 
 

@@ -1,0 +1,938 @@
+"""Job specs: the declarative, validated description of one dataset-generation job.
+
+A job spec is a YAML file read with a safe loader into :class:`JobSpec`. Every default is the
+Dex-Net 2.0 value of ``../shared/reference/dexnet2-facts.md``; each field's description names its
+source. Where sources conflict, the seed overview (``seed-dexnet2-overview.txt``) wins where it gives
+a number, otherwise the 2017 release (``DN-rel``). Units are SI (metres, newtons, radians, kilograms)
+unless a field name says otherwise (``_deg``, ``_px``).
+
+Unknown keys, wrong types and out-of-range values are refused: :func:`load_spec` raises
+:class:`SpecError`, whose message names the file, each field path, the value and what is allowed.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import re
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Annotated, Any, Literal, TypeVar, get_args
+
+import numpy as np
+import yaml  # type: ignore[import-untyped]  # PyYAML ships no types; types-PyYAML is not a dependency
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    StrictBool,
+    StrictFloat,
+    StrictInt,
+    ValidationError,
+    model_validator,
+)
+
+from factory.core.errors import BadInput
+from factory.core.hashing import canonical_json, sha256_hex
+
+
+class SpecSection(BaseModel):
+    """Base of every spec section: unknown keys are errors, values are immutable once validated, and no number is
+    NaN or infinite (a field that can mean "no limit" says so with null)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True, allow_inf_nan=False)
+
+
+def _ordered(value: tuple[float, float]) -> tuple[float, float]:
+    if value[0] > value[1]:
+        raise ValueError(f"range is reversed: low {value[0]} is greater than high {value[1]}")
+    return value
+
+
+_End = TypeVar("_End")
+# A closed interval ``[low, high]`` written as a two-element list; the type argument bounds each end, e.g.
+# ``Interval[Annotated[StrictFloat, Field(ge=0.0, le=1.0)]]``. A generic alias rather than a function returning the
+# type, so that type checkers can read the annotation.
+Interval = Annotated[tuple[_End, _End], AfterValidator(_ordered)]
+
+
+Probability = Annotated[StrictFloat, Field(ge=0.0, le=1.0)]
+PositiveLength = Annotated[StrictFloat, Field(gt=0.0, le=10.0, allow_inf_nan=False)]
+NonNegativeLength = Annotated[StrictFloat, Field(ge=0.0, le=10.0, allow_inf_nan=False)]
+Sigma = Annotated[StrictFloat, Field(ge=0.0, le=1.0, allow_inf_nan=False)]
+Friction = Annotated[StrictFloat, Field(ge=0.0, le=10.0, allow_inf_nan=False)]
+ConeFaces = Annotated[StrictInt, Field(ge=3, le=64)]
+
+# The procedural categories (`workers.objects.procedural.FAMILIES`): 3DNet-like household classes and KIT-like
+# groceries.
+ObjectFamily = Literal[
+    "bottle",
+    "mug",
+    "can",
+    "kitchenware",
+    "tool",
+    "utensil",
+    "toy",
+    "vehicle",
+    "furniture",
+    "electronics",
+    "fruit",
+    "grocery",
+]
+OBJECT_FAMILIES: tuple[str, ...] = get_args(ObjectFamily)
+
+
+class ObjectsSpec(SpecSection):
+    """Where the objects come from and how each mesh is prepared."""
+
+    source: Literal["procedural", "directory", "pybullet_random_urdfs"] = Field(
+        "procedural",
+        description="procedural: the seeded built-in catalog; directory: user meshes under `path`; "
+        "pybullet_random_urdfs: the 1,000 random_urdfs of pybullet_data (optional extra).",
+    )
+    count: StrictInt = Field(
+        1500,
+        ge=1,
+        le=100_000,
+        description="Number of objects (Dex-Net 2.0: 1,500). For directory and pybullet sources, the first "
+        "`count` objects in sorted order. At most 100,000 (our bound, 67 times Dex-Net's): the driver plans and "
+        "tracks every object and stable pose of a job in memory and in plan.json; run a larger campaign as "
+        "several jobs.",
+    )
+    path: str | None = Field(None, description="Directory of meshes (OBJ/STL/PLY/OFF/GLB/URDF); source=directory only.")
+    families: tuple[ObjectFamily, ...] | None = Field(
+        None,
+        min_length=1,
+        description="Procedural families to draw from (null: all of them), each object going to the family furthest "
+        "below its share of the catalog; the shares follow Dex-Net's 3DNet and KIT category mix "
+        "(`workers.objects.procedural.FAMILIES` weights), renormalised over the families named.",
+    )
+    target_scale_m: StrictFloat = Field(
+        0.04,
+        gt=0.0,
+        le=1.0,
+        description="Size the scaling mode sets, in metres. DN-rel api_defaults obj_target_scale 0.040 "
+        "(the RSS paper's 'fit within a 5 cm gripper width' conflicts; the release value is taken).",
+    )
+    scaling_mode: Literal["min", "max", "none"] = Field(
+        "min",
+        description="Which bounding-box dimension is scaled to target_scale_m (DN-rel obj_scaling_mode 'min'); "
+        "none keeps the mesh's own scale.",
+    )
+    mass_kg: StrictFloat = Field(1.0, gt=0.0, le=1000.0, description="Object mass (DN-rel default_mass 1.0 kg).")
+
+    def scaling_text(self) -> str:
+        """What the scaling does, in words (job summaries and cards)."""
+        if self.scaling_mode == "none":
+            return "kept at the mesh's own scale (metres)"
+        side = "smallest" if self.scaling_mode == "min" else "largest"
+        return f"{side} extent scaled to {self.target_scale_m * 100:g} cm"
+
+    max_faces: StrictInt = Field(
+        200_000,
+        ge=4,
+        le=1_000_000,
+        description="Meshes with more faces are quarantined (our choice, to bound per-object time and memory). At "
+        "most 1,000,000: preparing a mesh (repair, convex hull, stable poses) takes about 1.3 kB of memory per face "
+        "and minutes per million faces; simplify larger meshes first.",
+    )
+    repair_cells: StrictInt = Field(
+        64,
+        ge=8,
+        le=256,
+        description="An open or non-manifold piece whose holes cannot be filled is rebuilt as the zero level set "
+        "of its winding-number signed distance, sampled on a grid of this many cells across the piece's largest "
+        "extent (our choice, from bench/bench_repair.py: Dex-Net sampled its SDF at 100 cells, but 64 gives "
+        "nearly the same shape, median Hausdorff 1.1 mm and volume error 0.5 % against 0.8 mm and 0.3 % on "
+        "holed real meshes, in a third of the time, median 0.35 s against 1.1 s).",
+    )
+    repair_simplify: StrictFloat = Field(
+        0.1,
+        ge=0.0,
+        le=1.0,
+        description="A remeshed piece is then simplified (manifold3d) wherever that moves its surface by less than "
+        "this fraction of a grid cell (our choice: 0.1 cuts marching cubes' faces about threefold at a volume change "
+        "under 0.5 %, which downstream ray casting and collision checks pay for; 0 keeps every face).",
+    )
+
+
+class StablePosesSpec(SpecSection):
+    """Which quasi-static resting poses of each object are used."""
+
+    min_probability: StrictFloat = Field(
+        0.01,
+        ge=0.0,
+        lt=1.0,
+        description="Keep poses with probability above this (DN api_defaults stp_min_prob 0.01; the generator's "
+        "stable_pose_min_p 0.0 only saw poses the database had already pruned at 0.01).",
+    )
+    merge_tolerance: StrictFloat = Field(
+        0.01,
+        ge=0.0,
+        le=0.5,
+        description="Poses whose resting shapes differ only by a rotation about the table normal are merged and "
+        "their probabilities summed. Two poses match when their rotation-invariant signatures (centre-of-mass "
+        "height, top height, inertia seen from the table) agree within this relative tolerance (our choice; Dex-Net "
+        "merged nothing. Unmerged, a round object gets one pose per hull facet above the probability floor, so its "
+        "count follows the mesh's tessellation: on the default set 13.0 poses an object instead of 4.1, 2.5 × the "
+        "datapoints, and positives 43 % instead of 35 %, because the extra poses are near-copies of cans, bottles "
+        "and fruit; 0 turns merging off).",
+    )
+    max_per_object: StrictInt = Field(
+        20,
+        ge=1,
+        le=1000,
+        description="Keep at most this many poses, most probable first (our choice; with p > 0.01 at most 99 "
+        "poses exist, and Dex-Net did not cap).",
+    )
+
+
+GripperLength = Annotated[StrictFloat, Field(ge=-10.0, le=10.0, allow_inf_nan=False)]
+
+
+def _proper_interval(value: tuple[float, float]) -> tuple[float, float]:
+    if not value[0] < value[1]:
+        raise ValueError(f"a box side must have low < high, got [{value[0]}, {value[1]}]")
+    return value
+
+
+BoxSide = Annotated[tuple[GripperLength, GripperLength], AfterValidator(_proper_interval)]
+
+
+class GripperBox(SpecSection):
+    """One box of the gripper's collision model, axis-aligned in the grasp frame at full opening, metres.
+
+    Grasp frame: x is the approach (the fingertips point along +x), y the jaw axis, z the finger
+    thickness; the origin is the grasp centre, midway between the jaws.
+    """
+
+    x_m: BoxSide = Field(description="Extent along the approach axis, metres.")
+    y_m: BoxSide = Field(description="Extent along the jaw axis, metres.")
+    z_m: BoxSide = Field(description="Extent along the thickness axis, metres.")
+
+
+def _box(x: tuple[float, float], y: tuple[float, float], z: tuple[float, float]) -> GripperBox:
+    return GripperBox(x_m=x, y_m=y, z_m=z)
+
+
+# yumi_metal_spline's gripper.obj measured piece by piece (dexnet2-facts.md §1.1a), in the grasp frame: mesh z
+# minus T_mesh_gripper's 0.078237 m is the approach, mesh x the jaw axis, mesh y the thickness.
+YUMI_FINGER = (
+    _box((-0.0182, 0.0122), (0.0256, 0.0380), (-0.011, 0.011)),  # tip pad, the contact face at y = 0.0256
+    _box((-0.0571, 0.0094), (0.0298, 0.0339), (-0.011, 0.011)),
+    _box((-0.0709, -0.0182), (0.0339, 0.0372), (-0.011, 0.011)),
+    _box((-0.0819, -0.0571), (0.0022, 0.0339), (-0.011, 0.011)),  # root
+)
+YUMI_PALM = (_box((-0.1686, -0.0673), (-0.0452, 0.0452), (-0.0375, 0.0375)),)
+
+
+def _rigid_transform(value: tuple[tuple[float, ...], ...]) -> tuple[tuple[float, ...], ...]:
+    T = np.asarray(value, dtype=np.float64)
+    R = T[:3, :3]
+    if not (np.allclose(T[3], [0, 0, 0, 1], atol=1e-9) and np.allclose(R @ R.T, np.eye(3), atol=1e-6)):
+        raise ValueError("transform must be a rigid 4 × 4 matrix: an orthonormal rotation and last row [0, 0, 0, 1]")
+    if np.linalg.det(R) < 0:
+        raise ValueError("transform must be a proper rotation (determinant +1), not a reflection")
+    return value
+
+
+MatrixRow = tuple[GripperLength, GripperLength, GripperLength, GripperLength]
+Transform4 = Annotated[tuple[MatrixRow, MatrixRow, MatrixRow, MatrixRow], AfterValidator(_rigid_transform)]
+IDENTITY_4 = ((1.0, 0.0, 0.0, 0.0), (0.0, 1.0, 0.0, 0.0), (0.0, 0.0, 1.0, 0.0), (0.0, 0.0, 0.0, 1.0))
+
+
+class GripperMeshSpec(SpecSection):
+    """A user's gripper collision mesh, checked with fcl as a BVH instead of the boxes."""
+
+    path: str = Field(
+        min_length=1, description="Mesh file (OBJ, STL, PLY, OFF, GLB), relative to the working directory."
+    )
+    sha256: Annotated[str, Field(pattern=r"^[0-9a-f]{64}$")] = Field(
+        description="sha256 of the file's bytes. It binds the spec, and so the dataset's config hash, to this exact "
+        "mesh; a file that no longer matches is refused (`factory validate` names both hashes)."
+    )
+    unit_m: StrictFloat = Field(1.0, gt=0.0, le=1000.0, description="Metres per mesh unit (0.001 for millimetres).")
+    transform: Transform4 = Field(
+        IDENTITY_4,
+        description="T_grasp_mesh: the rigid 4 × 4 transform taking mesh coordinates (after unit_m) into the grasp "
+        "frame at full opening (x approach, fingertips towards +x; y jaw axis; origin the grasp centre). For a "
+        "Dex-Net gripper folder it is T_grasp_gripper · T_mesh_gripper⁻¹.",
+    )
+
+
+class GripperSpec(SpecSection):
+    """The parallel-jaw gripper: kinematics and collision geometry.
+
+    The default collision model is yumi_metal_spline's, box by box: four boxes per finger (the tip pad and
+    the thinner segments behind it, measured from Dex-Net's gripper.obj, dexnet2-facts.md §1.1a) and the palm.
+    A user gripper may instead bring its own mesh (``collision_mesh``).
+    """
+
+    name: str = Field("yumi_metal_spline", min_length=1, description="Gripper name recorded with every grasp.")
+    min_width_m: NonNegativeLength = Field(0.0, description="Minimum opening (yumi_metal_spline min_width 0.0 m).")
+    max_width_m: PositiveLength = Field(0.05, description="Maximum opening (yumi_metal_spline max_width 0.05 m).")
+    finger_radius_m: PositiveLength = Field(
+        0.01, description="Soft-finger contact radius (yumi_metal_spline finger_radius 0.01 m)."
+    )
+    force_limit_n: StrictFloat = Field(
+        20.0,
+        gt=0.0,
+        description="Grip force limit (yumi_metal_spline force_limit 20 N); recorded: Ferrari–Canny ε is a unit-force "
+        "quality and does not use it, as in Dex-Net's robust_ferrari_canny.",
+    )
+    finger_boxes: tuple[GripperBox, ...] = Field(
+        YUMI_FINGER,
+        min_length=1,
+        max_length=64,
+        description="The +y finger's boxes at full opening, grasp frame; the −y finger mirrors them. Fingers move "
+        "with the opening: at opening w each shifts (max_width − w)/2 towards the centre. Default: yumi_metal_spline "
+        "measured (tip pad y 0.0256–0.0380 m, x −0.0182–0.0122 m, 2.2 cm thick).",
+    )
+    palm_boxes: tuple[GripperBox, ...] = Field(
+        YUMI_PALM,
+        max_length=64,
+        description="Boxes that do not move with the opening (palm, base), grasp frame. Default: yumi_metal_spline's "
+        "base, x −0.1686 to −0.0673 m, ±4.52 × ±3.75 cm.",
+    )
+    collision_mesh: GripperMeshSpec | None = Field(
+        None,
+        description="Collision-check with this mesh (fcl BVH, at full opening) instead of the boxes; null uses the "
+        "boxes. Rendering and grasp images do not depend on the gripper's shape.",
+    )
+
+    @model_validator(mode="after")
+    def _widths(self) -> GripperSpec:
+        if self.min_width_m >= self.max_width_m:
+            raise ValueError(f"min_width_m ({self.min_width_m}) must be smaller than max_width_m ({self.max_width_m})")
+        return self
+
+
+class GraspSamplingSpec(SpecSection):
+    """The antipodal grasp sampler (DN grasp_sampler.py AntipodalGraspSampler)."""
+
+    target_num_grasps: StrictInt = Field(
+        100,
+        ge=1,
+        le=10_000,
+        description="Grasps kept (RSS: up to 100 per object; DN-rel target_num_grasps 100).",
+    )
+    per: Literal["object", "stable_pose"] = Field(
+        "object",
+        description="object: target_num_grasps per object, as the paper; stable_pose: per "
+        "stable pose, as the seed overview words it (about five times as many datapoints).",
+    )
+    num_candidates: StrictInt = Field(
+        500, ge=1, le=1_000_000, description="Candidates drawn per sampling round (seed overview: O(500))."
+    )
+    friction_coef: Friction = Field(
+        0.6,
+        description="Friction coefficient of the sampling cone. The seed overview and the RSS supplement say "
+        "0.6; the DN-rel default 0.75 conflicts, the seed overview wins.",
+    )
+    friction_step: Friction = Field(
+        0.2,
+        description="Raise the sampling friction by this when a round finds too few grasps (SUP Algorithm 1's "
+        "δµ = 0.2; our choice of schedule, the release raised none).",
+    )
+    max_friction_coef: Friction = Field(1.0, description="Upper bound for the raised sampling friction (SUP: 1.0).")
+    num_cone_faces: ConeFaces = Field(8, description="Friction-cone faces (DN-rel num_cone_faces 8).")
+    max_sampling_iters: StrictInt = Field(
+        10, ge=1, le=100, description="Sampling rounds (DN-rel max_grasp_sampling_iters 10)."
+    )
+    grasp_dist_thresh_m: NonNegativeLength = Field(
+        0.0025, description="De-duplication distance (DN-rel grasp_dist_thresh 0.0025)."
+    )
+    grasp_dist_alpha: StrictFloat = Field(
+        0.05,
+        ge=0.0,
+        le=1.0,
+        description="Weight of the axis-angle term in the grasp distance ‖c1 − c2‖ + α·(2/π)·arccos|a1·a2| "
+        "(DN grasp.py ParallelJawPtGrasp3D.distance, α = 0.05).",
+    )
+    min_contact_dist_m: NonNegativeLength = Field(0.0, description="Minimum contact separation (DN-rel 0.0).")
+    contact_model: Literal["mesh", "sdf"] = Field(
+        "mesh",
+        description="How the jaws find their contacts, in the sampler and in every sample of the robust metric. "
+        "mesh: ray casts against the triangles, face normals. sdf: Dex-Net's model, a 100³ grid of the distance "
+        "to the surface (dx = longest extent / 90) marched along each jaw's line of action, sub-cell contacts "
+        "from a quadratic fit, normals from a plane fit over 1.5 cells (workers/grasps/sdf.py; "
+        "bench/peer/README.md compares both with Dex-Net's own code). Left at mesh until the peer run over "
+        "the shared objects is complete; sdf costs about 100³ distance queries per object.",
+    )
+    sampler: Literal["factory", "dexnet"] = Field(
+        "factory",
+        description="factory: area-uniform points on the mesh, the second contact by ray casting, friction raised "
+        "by friction_step when a round finds too few (this factory's sampler). dexnet: Dex-Net's own "
+        "AntipodalGraspSampler on its distance grid (workers/grasps/dexnet_sampler.py): 100 band nodes × 2 "
+        "jittered points per call, half the directions reversed, grasps stored at the grid search's midpoint, "
+        "the release's approach check, max_sampling_iters calls, shuffled and cut to the target; friction_coef "
+        "is its µ (DN-rel 0.75), num_candidates and friction_step are not used.",
+    )
+
+    @model_validator(mode="after")
+    def _friction(self) -> GraspSamplingSpec:
+        if self.friction_coef > self.max_friction_coef:
+            raise ValueError(
+                f"friction_coef ({self.friction_coef}) must not exceed max_friction_coef ({self.max_friction_coef})"
+            )
+        return self
+
+
+class CollisionSpec(SpecSection):
+    """Table alignment and approach collision checking (DN generate_gqcnn_dataset.yaml)."""
+
+    max_approach_table_angle_deg: StrictFloat = Field(
+        5.0, gt=0.0, le=90.0, description="Drop grasps whose approach is further off the table normal (5°)."
+    )
+    max_approach_offset_deg: StrictFloat = Field(
+        10.0, ge=0.0, le=90.0, description="Largest approach-angle offset tried (max_approach_offset 10°)."
+    )
+    num_approach_offset_samples: StrictInt = Field(
+        5, ge=1, le=101, description="Offsets tried, evenly spaced over ±max (num_approach_offset_samples 5)."
+    )
+    approach_angle_samples: StrictInt = Field(
+        64, ge=4, le=4096, description="Angles searched to align the approach with the table (grasp.py: 64)."
+    )
+    table_offset_m: NonNegativeLength = Field(
+        0.005,
+        description="The table sits this far below the support plane (collision_checking table_offset 0.005).",
+    )
+    approach_dist_m: NonNegativeLength = Field(0.1, description="Length of the checked approach path (0.1 m).")
+    delta_approach_m: PositiveLength = Field(0.005, description="Step along the approach path (0.005 m: 21 poses).")
+
+
+class QualitySpec(SpecSection):
+    """Robust Ferrari–Canny labels (DN-rel api_defaults robust_ferrari_canny, the release column)."""
+
+    friction_coef: Friction = Field(0.5, description="Mean friction coefficient of the quality metric (0.5).")
+    num_cone_faces: ConeFaces = Field(8, description="Friction-cone faces of the metric (8).")
+    soft_fingers: StrictBool = Field(True, description="Add soft-finger torsion wrenches (soft_fingers 1).")
+    torque_scaling: StrictFloat = Field(1000.0, gt=0.0, description="Torque scaling of the robust metric (1000.0).")
+    ferrari_canny_torque_scaling: StrictFloat = Field(
+        100.0, gt=0.0, description="Torque scaling of the stored deterministic `ferrari_canny` (DN-rel: 100)."
+    )
+    wrench_norm_thresh: StrictFloat = Field(
+        0.001,
+        gt=0.0,
+        description="Dex-Net's QP tolerance for 'origin inside the wrench hull' (0.001). Recorded for provenance: "
+        "ε here comes exactly from the hull's facet planes, which need no tolerance.",
+    )
+    wrench_regularizer: StrictFloat = Field(
+        1e-10, ge=0.0, description="Dex-Net's QP regulariser (1e-10); recorded, unused by the facet-plane method."
+    )
+    num_quality_samples: StrictInt = Field(25, ge=1, le=10_000, description="Monte-Carlo samples per grasp (25).")
+    sigma_grasp_trans_m: Sigma = Field(0.001, description="Gripper centre std, metres (0.001).")
+    sigma_grasp_rot_rad: Sigma = Field(0.001, description="Gripper axis rotation std, radians (0.001).")
+    sigma_obj_trans_m: Sigma = Field(0.005, description="Object translation std, metres (0.005).")
+    sigma_obj_rot_rad: Sigma = Field(0.01, description="Object rotation std, radians (0.01).")
+    sigma_obj_com_m: Sigma = Field(0.01, description="Centre-of-mass offset std, metres (0.01).")
+    sigma_gripper_width_m: Sigma = Field(
+        0.0001,
+        description="Gripper opening std, metres. DN-rel sigma_gripper_open_width is 0.01, which "
+        "ParallelJawGraspPoseGaussianRV passes to norm() as σ², so the std is 1e-4 m. (Its approach-angle σ is "
+        "not modelled: the metric does not check the approach, so nothing reads the angle.)",
+    )
+    torque_scaling_variance: StrictFloat = Field(
+        10.0,
+        ge=0.0,
+        le=1e6,
+        description="Torque-scaling VARIANCE (DN-rel sigma_torque_scaling 10, passed as a covariance like the "
+        "friction's: std ≈ 3.16 about torque_scaling).",
+    )
+    friction_variance: StrictFloat = Field(
+        0.1,
+        ge=0.0,
+        le=10.0,
+        description="Friction VARIANCE (the release yaml's sigma_friction_coef is passed as a covariance: "
+        "0.1 gives std ≈ 0.316).",
+    )
+    friction_clip: Literal["nonnegative", "unit"] = Field(
+        "nonnegative",
+        description="nonnegative: clip sampled friction at 0 (release code); unit: truncate to [0, 1] "
+        "(RSS supplement). The release is taken.",
+    )
+    label_threshold: StrictFloat = Field(
+        0.002, ge=0.0, description="δ: a grasp is positive when collision-free and robust ε > δ (RSS: 0.002)."
+    )
+
+
+TWO_PI = 2.0 * math.pi
+
+
+class CameraSpec(SpecSection):
+    """Virtual camera sampled per rendered image (DN UniformPlanarWorksurfaceImageRandomVariable)."""
+
+    images_per_stable_pose: StrictInt = Field(
+        50,
+        ge=1,
+        le=1_000,
+        description="Rendered images per stable pose: 50 in DN-rel (its 6.7 M); DN HEAD's 5 gave ~1 M. At most "
+        "1,000 (our bound, 20 times Dex-Net's): a shard, one stable pose, is rendered and held whole before it "
+        "commits, about 4 kB per image and grasp (0.4 GB at 1,000 images of 100 grasps).",
+    )
+    radius_m: Interval[Annotated[StrictFloat, Field(ge=0.01, le=100.0, allow_inf_nan=False)]] = Field(
+        (0.65, 0.75), description="Camera distance U[0.65, 0.75] m."
+    )
+    azimuth_rad: Interval[Annotated[StrictFloat, Field(ge=-TWO_PI, le=TWO_PI, allow_inf_nan=False)]] = Field(
+        (0.0, TWO_PI), description="Azimuth U[0, 2π)."
+    )
+    polar_rad: Interval[Annotated[StrictFloat, Field(ge=0.0, le=math.pi / 2, allow_inf_nan=False)]] = Field(
+        (0.057, 0.17),
+        description="Polar tilt from the table normal, U[0.057, 0.17] rad (seed overview). DN's yaml had "
+        "U[0.1°, 5°] and the RSS supplement [0.05π, 0.1π]: both expressible here.",
+    )
+    roll_rad: Interval[Annotated[StrictFloat, Field(ge=-math.pi, le=math.pi, allow_inf_nan=False)]] = Field(
+        (-math.radians(0.2), math.radians(0.2)), description="Camera roll U[−0.2°, 0.2°]."
+    )
+    object_offset_m: Interval[Annotated[StrictFloat, Field(ge=-10.0, le=10.0, allow_inf_nan=False)]] = Field(
+        (-0.1, 0.1), description="Planar object offset, x and y each U[−0.1, 0.1] m."
+    )
+    focal_px: Interval[Annotated[StrictFloat, Field(ge=1.0, le=100_000.0, allow_inf_nan=False)]] = Field(
+        (520.0, 530.0), description="Focal length fx = fy ~ U[520, 530] px, drawn per image."
+    )
+    width_px: StrictInt = Field(600, ge=8, le=8192, description="Image width (600).")
+    height_px: StrictInt = Field(600, ge=8, le=8192, description="Image height (600).")
+    cx_px: StrictFloat = Field(299.5, description="Principal point x before the shift (299.5), on the image.")
+    cy_px: StrictFloat = Field(299.5, description="Principal point y before the shift (299.5), on the image.")
+    z_near_m: PositiveLength = Field(0.05, description="Near clipping plane (meshrender z_near 0.05 m).")
+    z_far_m: StrictFloat = Field(100.0, gt=0.0, le=10_000.0, description="Far clipping plane (meshrender z_far 100 m).")
+
+    @model_validator(mode="after")
+    def _clipping(self) -> CameraSpec:
+        if self.z_near_m >= self.z_far_m:
+            raise ValueError(f"z_near_m ({self.z_near_m}) must be smaller than z_far_m ({self.z_far_m})")
+        if self.radius_m[0] <= self.z_near_m:
+            raise ValueError(f"radius_m starts at {self.radius_m[0]}, inside z_near_m ({self.z_near_m})")
+        # A principal point off the image points the camera away from the object: every datapoint would be lost.
+        for name, value, size in (("cx_px", self.cx_px, self.width_px), ("cy_px", self.cy_px, self.height_px)):
+            if not 0.0 <= value <= size - 1:
+                raise ValueError(f"{name} ({value}) must lie on the image, 0 … {size - 1} px (width/height {size})")
+        return self
+
+
+class RenderSpec(SpecSection):
+    """Depth renderer."""
+
+    backend: Literal["auto", "osmesa", "egl", "embree"] = Field(
+        "auto",
+        description="auto: EGL where a GPU driver exists, else OSMesa, else Embree ray casting; or name one. "
+        "PYOPENGL_PLATFORM overrides auto.",
+    )
+
+
+class PatchSpec(SpecSection):
+    """The grasp-aligned image cut around each projected grasp (DN generate_gqcnn_dataset.yaml gqcnn)."""
+
+    crop_px: StrictInt = Field(96, ge=2, le=4096, description="Crop size before resizing (crop_width 96).")
+    final_px: StrictInt = Field(32, ge=2, le=1024, description="Final grasp-image size (final_width 32).")
+
+    @model_validator(mode="after")
+    def _sizes(self) -> PatchSpec:
+        if self.final_px > self.crop_px:
+            raise ValueError(f"final_px ({self.final_px}) must not exceed crop_px ({self.crop_px})")
+        return self
+
+
+class NoiseSpec(SpecSection):
+    """Depth noise as Dex-Net applies it at training time (gqcnn trainer _distort)."""
+
+    at_generation: StrictBool = Field(
+        False,
+        description="Also corrupt the stored images. Dex-Net stored clean renders and added noise in training.",
+    )
+    gamma_shape: StrictFloat = Field(1000.0, gt=0.0, description="Multiplicative Gamma shape (gamma_shape 1000).")
+    gamma_scale: StrictFloat = Field(0.001, gt=0.0, description="Multiplicative Gamma scale (1/gamma_shape): mean 1.")
+    gp_rate: Probability = Field(0.5, description="Probability an image gets correlated noise (0.5).")
+    gp_sigma_m: Sigma = Field(0.005, description="Correlated-noise std, metres (0.005).")
+    gp_scaling_factor: StrictInt = Field(4, ge=1, le=64, description="Noise grid is final_px / this, upsampled (4.0).")
+    gp_kind: Literal["grid", "kernel"] = Field(
+        "grid",
+        description="grid: the trainer's bicubic-upsampled 8×8 grid; kernel: the paper's Gaussian process with "
+        "bandwidth gp_bandwidth_px.",
+    )
+    gp_bandwidth_px: StrictFloat = Field(math.sqrt(2.0), gt=0.0, description="GP kernel bandwidth ℓ (SUP: √2 px).")
+    symmetrize: StrictBool = Field(
+        True, description="Random 180° rotation and flips at training time (symmetrize 1); never at generation."
+    )
+
+
+class StorageSpec(SpecSection):
+    """Shard storage."""
+
+    format: Literal["zarr", "hdf5"] = Field("zarr", description="Shard format: Zarr v3 groups or HDF5 files.")
+    uri: str = Field(
+        "out/{name}",
+        min_length=1,
+        description="Output location: a local path or an fsspec URL; '{name}' becomes the job name. "
+        "`factory run --out` overrides it.",
+    )
+    compression: Literal["zstd", "gzip", "lzf", "none"] | None = Field(
+        None,
+        description="Chunk compression; null picks the format's fast default: zstd for Zarr, lzf for HDF5 "
+        "(HDF5 has no built-in zstd; zarr has no lzf).",
+    )
+    compression_level: StrictInt = Field(
+        3, ge=0, le=22, description="Compression level (zstd 1–22, gzip 0–9; lzf: unused)."
+    )
+    datapoints_per_chunk: StrictInt = Field(
+        1000, ge=1, le=1_000_000, description="Datapoints per chunk (tensors.datapoints_per_file 1000)."
+    )
+
+    @model_validator(mode="after")
+    def _codec(self) -> StorageSpec:
+        allowed = {"zarr": ("zstd", "gzip", "none"), "hdf5": ("gzip", "lzf", "none")}[self.format]
+        if self.compression is not None and self.compression not in allowed:
+            raise ValueError(
+                f"compression {self.compression!r} is not available for {self.format} shards; "
+                f"use one of {', '.join(allowed)}"
+            )
+        if self.codec == "gzip" and self.compression_level > 9:
+            raise ValueError(f"compression_level {self.compression_level} is out of gzip's range 0–9")
+        return self
+
+    @property
+    def codec(self) -> str:
+        """The compression in force: the named one, or the format's default."""
+        if self.compression is not None:
+            return self.compression
+        return "zstd" if self.format == "zarr" else "lzf"
+
+
+class SchedulerSpec(SpecSection):
+    """Where and how tasks run. None of these fields changes the generated arrays."""
+
+    address: str | None = Field(
+        None,
+        pattern=r"^(auto|ray://[^\s/:]+:\d{1,5}|[^\s/:]+:\d{1,5})$",
+        description="null: start a local Ray in-process; 'auto', 'ray://host:10001' or 'host:port' joins a cluster.",
+    )
+    num_cpus: StrictInt | None = Field(None, ge=1, le=100_000, description="CPUs of the local Ray; null uses all.")
+    cpus_per_task: StrictFloat = Field(1.0, gt=0.0, le=1024.0, description="CPUs reserved by each task.")
+    memory_per_task_mb: StrictInt = Field(1500, ge=64, description="Memory reserved by each task (scheduling only).")
+    max_retries: StrictInt = Field(
+        3,
+        ge=0,
+        le=100,
+        description="Retries of a task by the driver after a worker or node death, a timeout or a transient error "
+        "(3, as Ray's default); every attempt is counted in the ledger and the shard manifest.",
+    )
+    shard_timeout_s: StrictFloat | None = Field(
+        1800.0,
+        gt=0.0,
+        description="A task running longer than this since it started is cancelled and retried; null: no limit.",
+    )
+    max_in_flight: StrictInt | None = Field(None, ge=1, description="Tasks submitted at once; null: 2 × cluster CPUs.")
+    worker_max_calls: StrictInt = Field(50, ge=1, description="Recycle a worker process after this many tasks.")
+
+
+# The job formats whose config hash this factory computes, the one new jobs use, and the settings format 2 leaves
+# out of the hash: recorded for provenance, but no array depends on them (the facet-plane ε needs no QP tolerance
+# or regulariser, and Ferrari-Canny is a unit-force quality).
+CONFIG_HASH_FORMATS = (1, 2)
+CONFIG_HASH_FORMAT = 2
+UNUSED_BY_THE_ARRAYS = (
+    ("quality", "wrench_norm_thresh"),
+    ("quality", "wrench_regularizer"),
+    ("gripper", "force_limit_n"),
+)
+#: Fields added after jobs were made, with the value that gives the arrays made before them: at that value
+#: they are left out of the config hash, so earlier outputs keep their hashes, shard ids and versions.
+ADDED_WITH_EARLIER_BEHAVIOUR = (("grasps", "contact_model", "mesh"), ("grasps", "sampler", "factory"))
+
+
+class JobSpec(SpecSection):
+    """One dataset-generation job."""
+
+    name: str = Field(
+        ...,
+        pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$",
+        description="Job name: letters, digits, '.', '_' and '-', at most 64 characters.",
+    )
+    seed: StrictInt = Field(..., ge=0, le=2**63 - 1, description="Job seed; every random draw derives from it.")
+    description: str = Field("", max_length=10_000, description="Free text recorded with the dataset.")
+    license: str | None = Field(
+        None,
+        pattern=r"^[A-Za-z0-9][A-Za-z0-9.+-]{0,63}$",
+        description="The license of the generated dataset, an SPDX identifier (e.g. CC-BY-4.0), written into the "
+        "dataset card's front matter; null: 'unknown' (our choice: the factory does not choose one for you). Not "
+        "in the config hash.",
+    )
+    objects: ObjectsSpec = ObjectsSpec()
+    stable_poses: StablePosesSpec = StablePosesSpec()
+    gripper: GripperSpec = GripperSpec()
+    grasps: GraspSamplingSpec = GraspSamplingSpec()
+    collision: CollisionSpec = CollisionSpec()
+    quality: QualitySpec = QualitySpec()
+    camera: CameraSpec = CameraSpec()
+    render: RenderSpec = RenderSpec()
+    patch: PatchSpec = PatchSpec()
+    noise: NoiseSpec = NoiseSpec()
+    storage: StorageSpec = StorageSpec()
+    scheduler: SchedulerSpec = SchedulerSpec()
+
+    @model_validator(mode="after")
+    def _cross_section(self) -> JobSpec:
+        o = self.objects
+        if o.source == "directory" and not o.path:
+            raise ValueError("objects.path is required when objects.source is 'directory'")
+        if o.source != "directory" and o.path:
+            raise ValueError(f"objects.path is only used with objects.source 'directory' (source is '{o.source}')")
+        if o.families is not None and o.source != "procedural":
+            raise ValueError("objects.families applies only to objects.source 'procedural'")
+        if self.patch.crop_px > min(self.camera.width_px, self.camera.height_px):
+            raise ValueError(
+                f"patch.crop_px ({self.patch.crop_px}) is larger than the image "
+                f"({self.camera.width_px} × {self.camera.height_px} px)"
+            )
+        if self.patch.final_px % self.noise.gp_scaling_factor:
+            raise ValueError(
+                f"patch.final_px ({self.patch.final_px}) must be a multiple of noise.gp_scaling_factor "
+                f"({self.noise.gp_scaling_factor})"
+            )
+        return self
+
+    # -- derived values -------------------------------------------------------------------------
+
+    def output_uri(self) -> str:
+        """The storage URI with '{name}' filled in."""
+        return self.storage.uri.replace("{name}", self.name)
+
+    def data_config(self, format_version: int = CONFIG_HASH_FORMAT) -> dict[str, Any]:
+        """The part of the config that determines the generated arrays: everything but the job's name and
+        description, where and how it runs (scheduler) and stores (storage), and the noise model unless it is
+        applied at generation.
+
+        ``format_version`` is the job format the hash is for (job.json's ``format_version``): format 1 (jobs
+        written before it existed) also kept the recorded-but-unused settings :data:`UNUSED_BY_THE_ARRAYS`, so its
+        outputs keep the hashes, shard ids and dataset versions they were made with.
+        """
+        if format_version not in CONFIG_HASH_FORMATS:
+            raise ValueError(f"unknown job format_version {format_version!r}; this factory reads {CONFIG_HASH_FORMATS}")
+        data = self.model_dump(mode="json")
+        del data["scheduler"], data["description"], data["storage"], data["name"], data["license"]
+        if not self.noise.at_generation:
+            del data["noise"]  # then a training-time setting: it changes no stored array
+        if format_version >= 2:
+            for section, name in UNUSED_BY_THE_ARRAYS:
+                del data[section][name]
+        for section, name, earlier in ADDED_WITH_EARLIER_BEHAVIOUR:
+            if data[section][name] == earlier:
+                del data[section][name]
+        return data
+
+    def config_hash(self, format_version: int = CONFIG_HASH_FORMAT) -> str:
+        """sha256 of the canonical JSON of :meth:`data_config`: equal hashes mean identical arrays."""
+        return sha256_hex(canonical_json(self.data_config(format_version)))
+
+
+class SpecError(BadInput, ValueError):
+    """A job spec that cannot be used. ``problems`` holds one line per fault; ``str()`` names the source."""
+
+    def __init__(self, source: str, problems: list[str], kind: str = "job spec"):
+        self.source = source
+        self.problems = problems
+        lines = "\n".join(f"  - {p}" for p in problems)
+        super().__init__(f"invalid {kind} {source}: {len(problems)} problem(s)\n{lines}")
+
+
+# A spec of 1,500 objects is a few hundred nodes; this is far above any real spec and far below a YAML bomb.
+MAX_YAML_NODES = 100_000
+MAX_VALUE_CHARS = 200  # of an offending value quoted in an error message
+
+
+def _shown(value: Any) -> str:
+    """``repr(value)``, cut to :data:`MAX_VALUE_CHARS` characters."""
+    text = repr(value)
+    return text if len(text) <= MAX_VALUE_CHARS else f"{text[:MAX_VALUE_CHARS]}… ({len(text):,} characters)"
+
+
+class _UniqueKeySafeLoader(yaml.SafeLoader):
+    """yaml.SafeLoader that refuses duplicate mapping keys instead of silently keeping the last one."""
+
+
+def _construct_mapping(loader: _UniqueKeySafeLoader, node: yaml.MappingNode, deep: bool = False) -> dict:
+    seen: set[Any] = set()
+    for key_node, _ in node.value:
+        key = loader.construct_object(key_node, deep=deep)
+        if key in seen:
+            raise yaml.constructor.ConstructorError(None, None, f"duplicate key {key!r}", key_node.start_mark)
+        seen.add(key)
+    return loader.construct_mapping(node, deep=deep)
+
+
+_UniqueKeySafeLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_mapping)
+# PyYAML follows YAML 1.1, where a float with an exponent needs a dot and a signed exponent: `1e-10` and `1.0e9`
+# would be strings (and refused by the strict number fields). Read every exponent form as a float, as YAML 1.2 and
+# JSON do.
+_UniqueKeySafeLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)[eE][-+]?[0-9]+$"),
+    list("-+0123456789."),
+)
+
+
+def _field_path(loc: tuple[Any, ...]) -> str:
+    return ".".join(str(p) for p in loc) or "(top level)"
+
+
+def _allowed_keys(model: type[BaseModel], loc: tuple[Any, ...]) -> list[str]:
+    """The keys a section accepts, following ``loc`` (the path of the offending key) down the models."""
+    for part in loc[:-1]:
+        field = model.model_fields.get(str(part))
+        annotation = field.annotation if field else None
+        if not (isinstance(annotation, type) and issubclass(annotation, BaseModel)):
+            return []
+        model = annotation
+    return sorted(model.model_fields)
+
+
+def describe_errors(exc: ValidationError, model: type[BaseModel] | None = None) -> list[str]:
+    """One readable line per pydantic error: field path, offending value, what is allowed (keys of ``model``,
+    by default :class:`JobSpec`)."""
+    problems = []
+    for err in exc.errors(include_url=False):
+        loc = tuple(err["loc"])
+        path = _field_path(loc)
+        value = err.get("input")
+        if err["type"] == "extra_forbidden":
+            allowed = ", ".join(_allowed_keys(model or JobSpec, loc))
+            problems.append(f"{path}: unknown key (value {_shown(value)}); allowed keys here: {allowed}")
+            continue
+        msg = err["msg"].removeprefix("Value error, ")
+        if err["type"] == "missing":
+            problems.append(f"{path}: required field is missing")
+        elif isinstance(value, dict) and err["type"] == "value_error":
+            # Model-level check: the message names the fields involved.
+            problems.append(f"{path}: {msg}")
+        else:
+            problems.append(f"{path}: {msg} (got {_shown(value)})")
+    return problems
+
+
+def parse_spec(data: Any, source: str = "<spec>") -> JobSpec:
+    """Validate an already-parsed mapping into a :class:`JobSpec`; raise :class:`SpecError`."""
+    if not isinstance(data, dict):
+        raise SpecError(source, [f"(top level): expected a mapping of sections, got {type(data).__name__}"])
+    try:
+        return JobSpec.model_validate(data)
+    except ValidationError as exc:
+        raise SpecError(source, describe_errors(exc)) from None
+
+
+def _expanded_size(root: yaml.Node, limit: int) -> int:
+    """Nodes of the document with every alias expanded, counted without expanding (each node's size once), stopping
+    past ``limit``: anchors nested k deep can stand for 2^k nodes in a file of a few hundred bytes."""
+    sizes: dict[int, int] = {}
+    visiting: set[int] = set()  # nodes whose children are being counted: meeting one again is a recursive alias
+    stack: list[tuple[yaml.Node, bool]] = [(root, False)]
+    while stack:
+        node, children_done = stack.pop()
+        if id(node) in sizes:
+            continue
+        if isinstance(node, yaml.ScalarNode):
+            sizes[id(node)] = 1
+            continue
+        parts = [n for pair in node.value for n in pair] if isinstance(node, yaml.MappingNode) else list(node.value)
+        if not children_done:
+            if id(node) in visiting:
+                return limit + 1  # a structure that contains itself expands without end
+            visiting.add(id(node))
+            stack.append((node, True))
+            stack.extend((child, False) for child in parts if id(child) not in sizes)
+            continue
+        visiting.discard(id(node))
+        sizes[id(node)] = min(1 + sum(sizes.get(id(child), 1) for child in parts), limit + 1)
+    return sizes[id(root)]
+
+
+def read_yaml(path: str | Path, kind: str = "job spec") -> Any:
+    """A YAML file read with a safe loader that refuses duplicate keys, non-UTF-8 text and documents that expand
+    (through aliases) past :data:`MAX_YAML_NODES` nodes; raise :class:`SpecError` on any fault."""
+    path = Path(path)
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except OSError as exc:
+        raise SpecError(str(path), [f"cannot read the file: {exc.strerror or exc}"], kind) from None
+    except UnicodeDecodeError as exc:
+        where = f"byte 0x{exc.object[exc.start]:02x} at offset {exc.start}"
+        raise SpecError(str(path), [f"not UTF-8 text ({where}); save the file as UTF-8"], kind) from None
+    loader = _UniqueKeySafeLoader(text)
+    try:
+        node = loader.get_single_node()
+        if node is None:
+            return None
+        size = _expanded_size(node, MAX_YAML_NODES)
+        if size > MAX_YAML_NODES:
+            raise SpecError(
+                str(path),
+                [f"the document expands to more than {MAX_YAML_NODES:,} nodes (nested YAML aliases?); refused"],
+                kind,
+            )
+        return loader.construct_document(node)
+    except yaml.YAMLError as exc:
+        raise SpecError(str(path), [f"not valid YAML: {exc}"], kind) from None
+    finally:
+        loader.dispose()
+
+
+def apply_overrides(data: Any, overrides: Sequence[str], source: str, kind: str = "job spec") -> Any:
+    """``data`` (a parsed spec) with each ``key.path=value`` of ``overrides`` set, in order: the value read as a
+    YAML scalar or flow collection with the spec files' loader (``camera.images_per_stable_pose=10``,
+    ``objects.families=[can, mug]``, ``storage.uri=null``), sections created where the spec has none. The result
+    is validated like a file by the caller, so an unknown key or a bad value is refused naming the field; a
+    malformed override raises :class:`SpecError` naming it."""
+    if not overrides:
+        return data
+    out = copy.deepcopy(data) if isinstance(data, dict) else {}
+    problems = []
+    for item in overrides:
+        key, sep, text = item.partition("=")
+        parts = key.strip().split(".")
+        if not sep or not all(parts):
+            problems.append(f"--set {item!r}: expected key.path=value (e.g. camera.images_per_stable_pose=10)")
+            continue
+        try:
+            value = yaml.load(text, Loader=_UniqueKeySafeLoader)  # noqa: S506 - a safe loader (no Python objects)
+        except yaml.YAMLError as exc:
+            problems.append(f"--set {item!r}: the value is not valid YAML ({exc})")
+            continue
+        node = out
+        for i, part in enumerate(parts[:-1]):
+            child = node.setdefault(part, {})
+            if not isinstance(child, dict):
+                problems.append(f"--set {item!r}: {'.'.join(parts[: i + 1])} is a value, not a section")
+                break
+            node = child
+        else:
+            node[parts[-1]] = value
+    if problems:
+        raise SpecError(source, problems, kind)
+    return out
+
+
+def load_spec(path: str | Path, overrides: Sequence[str] = ()) -> JobSpec:
+    """Read and validate a YAML job spec with a safe loader, with ``overrides`` (:func:`apply_overrides`) set
+    first; raise :class:`SpecError` on any fault."""
+    source = f"{path} with --set {' '.join(overrides)}" if overrides else str(path)
+    return parse_spec(apply_overrides(read_yaml(path), overrides, source), source)
+
+
+def _flatten(d: Any, prefix: str = "") -> dict[str, Any]:
+    if isinstance(d, dict):
+        out: dict[str, Any] = {}
+        for k, v in d.items():
+            out.update(_flatten(v, f"{prefix}{k}."))
+        return out
+    return {prefix[:-1]: d}
+
+
+def spec_differences(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
+    """Dotted paths whose values differ between two resolved configs (job or training), as 'path: old → new'."""
+    a, b = _flatten(old), _flatten(new)
+    return [f"{k}: {a.get(k)!r} → {b.get(k)!r}" for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
+
+
+def json_schema() -> dict[str, Any]:
+    """The JSON Schema of a job spec."""
+    return JobSpec.model_json_schema()
