@@ -54,6 +54,13 @@ def test_initialisation_is_truncated_he_and_seeded():
     # A normal truncated at ±2σ has std 0.8796σ.
     assert w.std() == pytest.approx(0.8796 * std, rel=0.01)
     assert torch.count_nonzero(a.fc5.bias) == 0
+    # fc4 merges the image stream (1024) and the pose stream (16): gqcnn's init_weights_gaussian draws both matrices
+    # and the bias with σ = √(2 / (1024 + 16)).
+    fc4 = np.concatenate([a.fc4_im.weight.detach().numpy().ravel(), a.fc4_pose.weight.detach().numpy().ravel()])
+    std = np.sqrt(2.0 / (1024 + 16))
+    assert np.abs(fc4).max() <= 2 * std + 1e-9
+    assert fc4.std() == pytest.approx(0.8796 * std, rel=0.005)
+    assert not fc4.std() == pytest.approx(0.8796 * np.sqrt(2.0 / 1024), rel=0.005)  # the fine-tuning path's σ
 
 
 def test_normalisation_is_inside_the_model():

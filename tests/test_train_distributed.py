@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 from factory.core.ray_connect import RayUnavailable, check_reachable
+from factory.datasets.dataset import Dataset
 from factory.training import run_files as rf
 from factory.training.checkpoint import load_model, read_checkpoint
 from factory.training.distributed import RAY_TRAIN, train_distributed
@@ -56,7 +57,10 @@ def test_two_workers_train_into_one_run_folder(ray_session, separable_dataset, t
     for row in rows:
         assert ROW_KEYS <= set(row)
         assert row["images_seen"] == row["step"] * 2 * 32  # both ranks' batches
-        assert 0.0 <= row["val_accuracy"] <= 1.0
+        # Rank 0 evaluates the whole validation part, and the accuracy is its confusion matrix's.
+        c = row["val_confusion"]
+        assert row["val_count"] == len(Dataset(separable_dataset).split("image_wise")[1]) == sum(c.values())
+        assert row["val_accuracy"] == (c["tp"] + c["tn"]) / row["val_count"]
 
     model, state = load_model(rf.last_checkpoint(run))
     assert state["step"] == 4 and not model.training

@@ -140,9 +140,10 @@ class GQCNN(nn.Module):
     def reset_parameters(self, generator: torch.Generator | None = None) -> None:
         """He initialisation as GQ-2017: truncated normal (±2σ, as TF's truncated_normal), σ = √(2 / fan_in).
 
-        Biases are drawn the same way, except fc5's, which is 0. fc4: GQ-2017 (``neural_networks.py`` L196ff) used
-        the image side's fan_in (1024) for both fc4 matrices and the bias; gqcnn HEAD uses fan_im + fan_pose. This
-        follows GQ-2017, the code of the paper's network. ``generator`` makes the draw reproducible.
+        Biases are drawn the same way, except fc5's, which is 0. fc4 merges two streams: both of its matrices and
+        its bias are drawn with fan_in = fan_im + fan_pose (1024 + 16), as GQ-2017's ``init_weights_gaussian`` (the
+        from-scratch path of ``neural_networks.py``) and gqcnn HEAD do; only GQ-2017's fine-tuning re-initialisation
+        (``reinitialize_layers``) used the image side's 1024. ``generator`` makes the draw reproducible.
         """
         fans = {
             "conv1_1": 7 * 7 * 1,
@@ -151,8 +152,8 @@ class GQCNN(nn.Module):
             "conv2_2": 3 * 3 * 64,
             "fc3": self.fc3.in_features,
             "pc1": self.pose_dim,
-            "fc4_im": 1024,
-            "fc4_pose": 1024,
+            "fc4_im": self.fc4_im.in_features + self.fc4_pose.in_features,
+            "fc4_pose": self.fc4_im.in_features + self.fc4_pose.in_features,
             "fc5": 1024,
         }
         with torch.no_grad():
