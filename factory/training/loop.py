@@ -541,7 +541,8 @@ def train(
                     state["batch"] += 1
                     state["loss_sum"] += value
                     state["loss_count"] += 1
-                    elapsed = time.perf_counter() - started
+                    # Training time only, as the returned rate: evaluations and checkpoints are left out.
+                    elapsed = time.perf_counter() - started - overhead_seconds
                     rate = (state["step"] - step_at_start) * spec.batch_size * world.size / max(elapsed, 1e-9)
                     bar.update(
                         task,
