@@ -38,7 +38,10 @@ from factory.generation.scheduler import TaskBodies, run_job
 from factory.generation.tasks import object_task, shard_task, valid_shard
 
 REPO = Path(__file__).resolve().parent.parent
-TIMEOUT_S = 2.0  # the watchdog's shard_timeout_s in these runs
+# The watchdog's shard_timeout_s in these runs. It applies to every shard of the job, so it must be far above what a
+# healthy shard of the tiny job takes on a loaded 2-core machine (a second, under 2 s only when idle: at 2 s a retry
+# of the hung shard was itself cancelled once), and far below faults.HANG_S, so that only the hung call meets it.
+TIMEOUT_S = 10.0
 
 pytestmark = pytest.mark.ray
 
