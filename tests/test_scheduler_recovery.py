@@ -42,6 +42,7 @@ REPO = Path(__file__).resolve().parent.parent
 # healthy shard of the tiny job takes on a loaded 2-core machine (a second, under 2 s only when idle: at 2 s a retry
 # of the hung shard was itself cancelled once), and far below faults.HANG_S, so that only the hung call meets it.
 TIMEOUT_S = 10.0
+START_NOTICE_SLACK_S = 1.0  # how much earlier than its note a task's start may be heard (see the hung-shard test)
 
 pytestmark = pytest.mark.ray
 
@@ -111,7 +112,9 @@ def test_a_hung_shard_is_cancelled_after_the_timeout_and_its_retry_completes_the
     assert elapsed < HANG_S
     first, second = calls(notes)
     assert (first.attempt, second.attempt) == (1, 2)
-    assert second.time - first.time >= TIMEOUT_S  # not cancelled before its time
+    # Not cancelled before its time. The driver's clock starts when it hears the attempt start, which the task
+    # says before the fault wrapper notes its call: a loaded worker can note it a moment later (0.11 s once).
+    assert second.time - first.time >= TIMEOUT_S - START_NOTICE_SLACK_S
     assert _ended(first.pid), "the hung worker was left running"  # a forced cancel ends the process
     ledger = _json(out, LEDGER_FILE)
     assert ledger["shards"][target]["state"] == "done" and ledger["shards"][target]["attempts"] == 2
