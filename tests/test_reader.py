@@ -12,7 +12,7 @@ from conftest import seal_dataset, store_arrays
 from torch.utils.data import DataLoader, default_collate
 
 from factory.core.layout import ZARR_DATA
-from factory.datasets.dataset import SPLIT_NAMES, Dataset, DatasetError, save_split
+from factory.datasets.dataset import SPLIT_NAMES, Dataset, DatasetError, open_dataset, save_split
 from factory.datasets.reader import (
     MIX_CHUNKS,
     ChunkBatchSampler,
@@ -25,8 +25,10 @@ from factory.datasets.reader import (
 N, CHUNK = 2500, 1000  # three chunks, the last one short
 
 
-def write_synthetic(root: Path, n: int = N, chunk: int = CHUNK, threshold: float | None = 0.003) -> dict:
-    """A merged-dataset folder with distinct, checkable values; returns its arrays."""
+def write_synthetic(
+    root: Path, n: int = N, chunk: int = CHUNK, threshold: float | None = 0.003, quality_dtype=np.float32
+) -> dict:
+    """A merged-dataset folder with distinct, checkable values (ε stored as ``quality_dtype``); returns its arrays."""
     rng = np.random.default_rng(7)
     arrays = {
         "depth_ims_tf_table": (
@@ -34,7 +36,7 @@ def write_synthetic(root: Path, n: int = N, chunk: int = CHUNK, threshold: float
             + np.arange(32 * 32, dtype=np.float32).reshape(1, 32, 32, 1) / 4096
         ),
         "hand_poses": np.arange(n, dtype=np.float32)[:, None] * 10 + np.arange(7, dtype=np.float32),
-        "robust_ferrari_canny": rng.choice(np.float32([0.0, 0.001, 0.002, 0.003, 0.004, 0.01]), n),
+        "robust_ferrari_canny": rng.choice(np.array([0.0, 0.001, 0.002, 0.003, 0.004, 0.01], quality_dtype), n),
         "obj_labels": (np.arange(n) // 100).astype(np.uint32),
     }
     store_arrays(root, arrays, chunk)
@@ -394,3 +396,24 @@ def test_ray_data_gives_the_loaders_rows(ray_session, tiny_dataset):
         assert sorted(got) == sorted(want) and len(got["index"]) == len(expected) > 0
         for key, value in want.items():
             assert got[key][order].dtype == value.dtype and np.array_equal(got[key][order], value), (part, key)
+
+
+def test_labels_are_compared_at_the_stored_precision_as_training_and_the_statistics_do(tmp_path):
+    """ε stored as float16 and equal to float16(δ): in float32 it is above δ (0.0020008 > 0.002), at its stored
+    precision it is δ itself, so negative. The reader, training's labels and the statistics agree on every row."""
+    from factory.datasets.statistics import positive_labels
+    from factory.training.data import labels_of
+
+    root = tmp_path / "ds"
+    arrays = write_synthetic(root, n=300, chunk=100, threshold=0.002, quality_dtype=np.float16)
+    eps = arrays["robust_ferrari_canny"]
+    at_delta = eps == np.float16(0.002)
+    assert at_delta.any() and (eps[at_delta].astype(np.float32) > np.float32(0.002)).all()  # the hostile rows
+    expected = labels_of(open_dataset(root), 0.002)
+    np.testing.assert_array_equal(expected, positive_labels(eps, 0.002).astype(np.int64))
+    assert not expected[at_delta].any()
+    for part in ("train", "val"):
+        ds = GraspDataset(root, "image_wise", part)
+        batch = ds.batch(np.arange(len(ds)))
+        np.testing.assert_array_equal(batch["label"].numpy(), expected[ds.indices])
+        np.testing.assert_array_equal(batch["quality"].numpy(), eps[ds.indices].astype(np.float32))
