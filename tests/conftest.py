@@ -163,9 +163,8 @@ def store_arrays(root: Path, arrays: dict, chunk: int) -> None:
 
 def seal_dataset(root: Path, meta: dict) -> dict:
     """:func:`factory.datasets.dataset_builder.seal_dataset` for a fixture: when ``meta`` claims a merge (a source with
-    a
-    config hash and a config), the hash of its config and its version id are filled in first, as merge computes
-    them, so that the hand-made record opens like a merged one."""
+    a config hash and a config), the hash of its config and its version id are filled in first, as merge computes them,
+    so that the hand-made record opens like a merged one."""
     from factory.core.formats import ShardRow, SplitInfo
     from factory.core.layout import DATASET_FILE
     from factory.core.spec import parse_spec

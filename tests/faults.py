@@ -1,9 +1,8 @@
 """Faults injected inside Ray workers, for tests/test_scheduler_recovery.py.
 
 :func:`faulty` wraps a task body (``factory.generation.tasks.object_task`` or ``shard_task``) so that the task of one
-object or
-shard hangs or raises on chosen calls, and otherwise runs the real body. Each call of that task is noted in a folder
-first (:func:`calls`: call number, the attempt number the driver passed, pid, time): what happened inside the
+object or shard hangs or raises on chosen calls, and otherwise runs the real body. Each call of that task is noted in a
+folder first (:func:`calls`: call number, the attempt number the driver passed, pid, time): what happened inside the
 workers, counted there, to check against what the driver recorded.
 
 The workers cannot import this module by name: pytest puts tests/ on the driver's ``sys.path``, but Ray gives its

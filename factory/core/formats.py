@@ -372,8 +372,7 @@ class RepairRecord(Record):
 
 class DatasetRecord(Record):
     """dataset.json: what a dataset folder is (see :mod:`factory.datasets.dataset`). Written last, so a folder with it
-    is
-    complete. Only the fields a reader of the arrays needs are required (a hand-made folder may hold no more)."""
+    is complete. Only the fields a reader of the arrays needs are required (a hand-made folder may hold no more)."""
 
     format_version: Literal[1, 2, 3] = 1
     version_id: str

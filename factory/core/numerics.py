@@ -15,12 +15,10 @@ Three libraries choose their code by the CPU they run on, and the paths round di
 
 Each is read by its library at load time, so the variables (:data:`PORTABLE_ENV`) are set in the environment of
 every process that generates arrays before it imports numpy: a local Ray that
-:func:`factory.core.ray_connect.connect_ray`
-starts inherits them (raylet and workers), each task on any other Ray carries them as its runtime environment
-(:mod:`factory.generation.scheduler`), and the ``factory`` command and the test suite set them in their own process
-first thing
-(:func:`apply`). :func:`state` reads back what the libraries actually run, so
-a task's manifest records it and ``audit`` can tell portable shards from others.
+:func:`factory.core.ray_connect.connect_ray` starts inherits them (raylet and workers), each task on any other Ray
+carries them as its runtime environment (:mod:`factory.generation.scheduler`), and the ``factory`` command and the test
+suite set them in their own process first thing (:func:`apply`). :func:`state` reads back what the libraries actually
+run, so a task's manifest records it and ``audit`` can tell portable shards from others.
 
 Not covered, because the library offers no switch: Embree (embreex exposes no device configuration) picks its
 ray-triangle kernels by CPU. Only the index of the triangle a ray hits comes from Embree (trimesh recomputes the

@@ -258,8 +258,7 @@ class OutputStore:
         except OSError as exc:
             raise OutputError(self.uri, f"not writable: {local_reason(self._root, exc)}") from exc
 
-    # -- for dataset locations (factory.datasets.dataset)
-    # -----------------------------------------------------------------
+    # -- for dataset locations (factory.datasets.dataset) --------------------------------------------------------------
 
     def is_dir(self, rel: str) -> bool:
         """Whether ``rel`` is a directory (on an object store: a prefix with objects under it)."""

@@ -211,8 +211,8 @@ class Dataset:
         the hash of its content (:meth:`verify_record`); on use, every split file against its digest
         (:meth:`split`) and every block of the concatenated layout against checksums.json as it is decoded
         (:class:`factory.datasets.verified_blocks.VerifiedField`; the shard layout checks each shard's arrays). A
-        mismatch
-        raises :class:`DamagedData` naming both sides. False only for audit, which reports every finding instead.
+        mismatch raises :class:`DamagedData` naming both sides. False only for audit, which reports every finding
+        instead.
     """
 
     def __init__(

@@ -360,10 +360,8 @@ def merge_job(
     local Zarr shards into a Zarr dataset), 'concatenated' writes one array per field, 'auto' the shard layout
     wherever it can be made; with ``links`` the shard layout hard-links the shards' files where it can (see
     :mod:`factory.datasets.shard_layout`), else writes copies. A format-1 job's dataset is format 1, any other the
-    current format
-    (:mod:`factory.datasets.dataset`); the version id is the same in every layout and format. ``peer`` puts a peer
-    report's
-    figures beside the dataset's in stats.json and the card."""
+    current format (:mod:`factory.datasets.dataset`); the version id is the same in every layout and format. ``peer``
+    puts a peer report's figures beside the dataset's in stats.json and the card."""
     started = time.perf_counter()
     store = OutputStore(absolute_uri(output_uri))
     if not store.exists(JOB_FILE):

@@ -78,8 +78,7 @@ def read_stored_shard(folder: str, names: Iterable[str], scratch: dict[str, np.n
     buffers and are valid until the next call with the same scratch.
 
     Raises ValueError when an array is not in the layout :mod:`factory.generation.shards` writes (then the shard cannot
-    be
-    kept as it is) or its bytes do not decode, OSError when a file cannot be read."""
+    be kept as it is) or its bytes do not decode, OSError when a file cannot be read."""
     files: dict[str, bytes] = {}
     inodes: dict[str, tuple[int, int]] = {}
 

@@ -84,8 +84,7 @@ def duplicate_ids(ids: Iterable[str]) -> list[str]:
 def make_plan(spec: JobSpec, format_version: int = JOB_FORMAT) -> Plan:
     """The plan of ``spec`` in a job of ``format_version`` (job.json's: it decides the config hash, so the shard
     ids); raises :class:`factory.generation.objects.SourceError` if the objects cannot be listed or two share an id
-    (every
-    later stage keys objects by id: one would be dropped and the other analysed twice)."""
+    (every later stage keys objects by id: one would be dropped and the other analysed twice)."""
     objects = tuple(object_sources(spec))
     repeated = duplicate_ids(o.object_id for o in objects)
     if repeated:

@@ -1,7 +1,6 @@
 """Shards: the named numpy arrays of one (object, stable pose), written whole, read back and verified against their
 records (:class:`ArrayInfo`: dtype, shape and sha256), in an :class:`factory.core.storage.OutputStore`. The commit rule
-is
-in :mod:`factory.core.storage`."""
+is in :mod:`factory.core.storage`."""
 
 from __future__ import annotations
 

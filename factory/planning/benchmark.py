@@ -18,8 +18,7 @@ each of its stable poses (most probable first, ``max_poses`` at most) and ``tria
 
 Every draw comes from generators derived from the job seed and the trial's stable id (object content hash, pose
 index, trial number; :mod:`factory.core.seeding`): the camera and noise, the candidates, the random pick, the CEM and
-the
-labels each from their own, so two runs give the same trials and the same results (timings aside).
+the labels each from their own, so two runs give the same trials and the same results (timings aside).
 
 Planning time per image counts what each policy needs: the sampler for all four, then the GQ-CNN over the
 candidates (greedy), the CEM's scoring (cem) or the analytic labels of every candidate (oracle).

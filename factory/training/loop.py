@@ -1,8 +1,7 @@
 """The GQ-CNN training loop: one process, or one rank of a distributed (DDP) run.
 
-``train`` reads a merged dataset through :mod:`factory.datasets.reader` (chunk-local, no full copy), augments each
-batch in
-the loader workers (:class:`workers.learning.augment.Augmentation`, keyed by the batch's place in training), trains
+``train`` reads a merged dataset through :mod:`factory.datasets.reader` (chunk-local, no full copy), augments each batch
+in the loader workers (:class:`workers.learning.augment.Augmentation`, keyed by the batch's place in training), trains
 :class:`workers.learning.gqcnn.GQCNN` with SGD + momentum under gqcnn's staircase decay, evaluates on the split's
 validation part, and writes the run folder (:mod:`factory.training.run_files`). Rank 0 does all the writing.
 

@@ -65,8 +65,8 @@ def export_gqcnn(
     ``metadata.json`` last (an export without it is incomplete). The dataset is read one field after another,
     each chunk once, in runs of whole chunks of about :data:`~factory.datasets.gqcnn.layout.BLOCK_BYTES`; the files are
     written on ``workers`` threads while the next run is read. With ``verify``
-    (:class:`~factory.datasets.dataset.Dataset`'s),
-    every chunk is checked against its digest as it is decoded, and the records and splits as they are read.
+    (:class:`~factory.datasets.dataset.Dataset`'s), every chunk is checked against its digest as it is decoded, and the
+    records and splits as they are read.
 
     ``compression`` is one of :data:`~factory.datasets.gqcnn.layout.COMPRESSIONS`: "none" (stored), "deflate-1" …
     "deflate-9" (zlib levels; np.savez_compressed writes deflate-6), or "auto", the default: each field deflated at
