@@ -10,7 +10,9 @@ objects:
   target_scale_m: 0.04
   scaling_mode: min
 grasps:
-  friction_coef: 0.6
+  sampler: dexnet
+  contact_model: sdf
+  friction_coef: 0.75
 quality:
   friction_coef: 0.5
   num_quality_samples: 25

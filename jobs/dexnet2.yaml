@@ -15,10 +15,11 @@ objects:
 stable_poses:
   min_probability: 0.01
 grasps:
+  sampler: dexnet        # Dex-Net's AntipodalGraspSampler on its distance grid (bench/peer/README.md §6)
+  contact_model: sdf
   target_num_grasps: 100
   per: object
-  num_candidates: 500
-  friction_coef: 0.6
+  friction_coef: 0.75    # DN-rel sampling_friction_coef
 quality:
   friction_coef: 0.5
   num_quality_samples: 25

@@ -47,7 +47,14 @@ FORMAT_ONE_SPEC = {
     "seed": 11,
     "objects": {"source": "procedural", "count": 2, "families": ["can", "mug"]},
     "stable_poses": {"max_per_object": 2},
-    "grasps": {"target_num_grasps": 20, "num_candidates": 150},
+    # the sampler of that time, whose fields came later (their earlier values are left out of the hash)
+    "grasps": {
+        "target_num_grasps": 20,
+        "num_candidates": 150,
+        "friction_coef": 0.6,
+        "sampler": "factory",
+        "contact_model": "mesh",
+    },
     "camera": {"images_per_stable_pose": 2},
 }
 FORMAT_ONE_HASH = "706c79c926c625e31daa0963d6c8f8b4f239c4321f9dd2ffce065b25551c679b"
@@ -253,8 +260,10 @@ def format_one(ray_session, tmp_path_factory) -> tuple[Path, Path]:
     root = tmp_path_factory.mktemp("format-one")
     job = root / "job"
     spec = parse_spec(FORMAT_ONE_SPEC)
+    recorded = spec.model_dump(mode="json")
+    del recorded["grasps"]["sampler"], recorded["grasps"]["contact_model"]  # as jobs of that time wrote it
     OutputStore(str(job)).write_json_atomic(
-        "job.json", {"job": spec.name, "config_hash": spec.config_hash(1), "spec": spec.model_dump(mode="json")}
+        "job.json", {"job": spec.name, "config_hash": spec.config_hash(1), "spec": recorded}
     )
     assert run_job(spec, str(job), progress=False).ok
     lost = sorted((job / "manifests").glob("*.json"))[0]

@@ -86,7 +86,8 @@ def test_defaults_are_dexnet2_values() -> None:
     assert [(b.y_m, b.z_m) for b in s.gripper.palm_boxes] == [((-0.0452, 0.0452), (-0.0375, 0.0375))]
     assert s.gripper.collision_mesh is None
     assert s.grasps.target_num_grasps == 100 and s.grasps.per == "object"
-    assert s.grasps.friction_coef == 0.6  # seed overview / SUP, over the release's 0.75
+    # Dex-Net's own sampler and contact model with the release's µ (facts §2.1, §2.3; bench/peer/README.md §6)
+    assert (s.grasps.sampler, s.grasps.contact_model, s.grasps.friction_coef) == ("dexnet", "sdf", 0.75)
     assert (s.grasps.num_cone_faces, s.grasps.grasp_dist_thresh_m, s.grasps.num_candidates) == (
         8,
         0.0025,
@@ -451,3 +452,27 @@ def test_the_license_is_recorded_but_not_hashed() -> None:
     assert licensed.config_hash() == plain.config_hash() and licensed.config_hash(1) == plain.config_hash(1)
     with pytest.raises(SpecError, match="license"):
         parse_spec({"name": "j", "seed": 1, "license": "see the file LICENSE"})
+
+
+def test_a_recorded_spec_without_the_later_fields_means_the_behaviour_it_was_made_with() -> None:
+    """job.json and dataset.json written before grasps.sampler and grasps.contact_model existed hold neither: read
+    back, they are the sampler and contact model of that time, not today's defaults, and hash as they did."""
+    from factory.core.spec import ADDED_WITH_EARLIER_BEHAVIOUR, parse_recorded_spec
+
+    old = parse_spec({**MINIMAL, "grasps": {"sampler": "factory", "contact_model": "mesh", "friction_coef": 0.6}})
+    recorded = old.model_dump(mode="json")
+    del recorded["grasps"]["sampler"], recorded["grasps"]["contact_model"]
+    back = parse_recorded_spec(recorded, "job.json")
+    assert (back.grasps.sampler, back.grasps.contact_model) == ("factory", "mesh")
+    assert back == old and back.config_hash() == old.config_hash()
+    assert {(section, name) for section, name, _ in ADDED_WITH_EARLIER_BEHAVIOUR} == {
+        ("grasps", "sampler"),
+        ("grasps", "contact_model"),
+    }
+    # the same record read as a new spec takes today's defaults, so it is another config
+    fresh = parse_spec(recorded)
+    assert (fresh.grasps.sampler, fresh.grasps.contact_model) == ("dexnet", "sdf")
+    assert fresh.config_hash() != old.config_hash()
+    # a record that holds the fields keeps them
+    new = parse_spec(MINIMAL)
+    assert parse_recorded_spec(new.model_dump(mode="json"), "job.json") == new

@@ -179,9 +179,11 @@ class GraspSamplingSpec(SpecSection):
         500, ge=1, le=1_000_000, description="Candidates drawn per sampling round (seed overview: O(500))."
     )
     friction_coef: Friction = Field(
-        0.6,
-        description="Friction coefficient of the sampling cone. The seed overview and the RSS supplement say "
-        "0.6; the DN-rel default 0.75 conflicts, the seed overview wins.",
+        0.75,
+        description="Friction coefficient µ of the sampling cone (DN-rel sampling_friction_coef 0.75, the µ of the "
+        "sampler Dex-Net's code runs). The seed overview and the RSS supplement give 0.6, raised when too few "
+        "grasps are found: the SUP's Algorithm 1, which is sampler: factory; set friction_coef: 0.6 with it for "
+        "that description. Issue 23 took Dex-Net's code as the judge (bench/peer/README.md §6).",
     )
     friction_step: Friction = Field(
         0.2,
@@ -205,22 +207,24 @@ class GraspSamplingSpec(SpecSection):
     )
     min_contact_dist_m: NonNegativeLength = Field(0.0, description="Minimum contact separation (DN-rel 0.0).")
     contact_model: Literal["mesh", "sdf"] = Field(
-        "mesh",
+        "sdf",
         description="How the jaws find their contacts, in the sampler and in every sample of the robust metric. "
-        "mesh: ray casts against the triangles, face normals. sdf: Dex-Net's model, a 100³ grid of the distance "
-        "to the surface (dx = longest extent / 90) marched along each jaw's line of action, sub-cell contacts "
-        "from a quadratic fit, normals from a plane fit over 1.5 cells (workers/grasps/sdf.py; "
-        "bench/peer/README.md compares both with Dex-Net's own code). Left at mesh until the peer run over "
-        "the shared objects is complete; sdf costs about 100³ distance queries per object.",
+        "sdf: Dex-Net's model, a 100³ grid of the distance to the surface (dx = longest extent / 90) marched "
+        "along each jaw's line of action, sub-cell contacts from a quadratic fit, normals from a plane fit over "
+        "1.5 cells (workers/grasps/sdf.py). mesh: ray casts against the triangles, face normals (cheaper when "
+        "sampler is factory: no grid is built). The default is the model of Dex-Net's code; the peer run over "
+        "the shared objects (bench/peer/README.md §6) finds the two within seed noise of each other.",
     )
     sampler: Literal["factory", "dexnet"] = Field(
-        "factory",
-        description="factory: area-uniform points on the mesh, the second contact by ray casting, friction raised "
-        "by friction_step when a round finds too few (this factory's sampler). dexnet: Dex-Net's own "
-        "AntipodalGraspSampler on its distance grid (workers/grasps/dexnet_sampler.py): 100 band nodes × 2 "
-        "jittered points per call, half the directions reversed, grasps stored at the grid search's midpoint, "
-        "the release's approach check, max_sampling_iters calls, shuffled and cut to the target; friction_coef "
-        "is its µ (DN-rel 0.75), num_candidates and friction_step are not used.",
+        "dexnet",
+        description="dexnet: Dex-Net's own AntipodalGraspSampler on its distance grid "
+        "(workers/grasps/dexnet_sampler.py): 100 band nodes × 2 jittered points per call, half the directions "
+        "reversed, grasps stored at the grid search's midpoint, the release's approach check, max_sampling_iters "
+        "calls, shuffled and cut to the target; num_candidates and friction_step are not used. factory: the seed "
+        "overview's uniform rejection sampling (area-uniform points on the mesh, the second contact by ray "
+        "casting, friction raised by friction_step when a round finds too few). The default is the sampler of "
+        "Dex-Net's code: the peer run (bench/peer/README.md §6) finds that the sampler is the largest part of "
+        "the gap between factory's labels and Dex-Net's, and that with it the two agree within seed noise.",
     )
 
     @model_validator(mode="after")
@@ -490,7 +494,8 @@ UNUSED_BY_THE_ARRAYS = (
     ("gripper", "force_limit_n"),
 )
 #: Fields added after jobs were made, with the value that gives the arrays made before them: at that value
-#: they are left out of the config hash, so earlier outputs keep their hashes, shard ids and versions.
+#: they are left out of the config hash, so earlier outputs keep their hashes, shard ids and versions, and a
+#: recorded spec without them means that value (:func:`parse_recorded_spec`), whatever today's default is.
 ADDED_WITH_EARLIER_BEHAVIOUR = (("grasps", "contact_model", "mesh"), ("grasps", "sampler", "factory"))
 
 
@@ -587,6 +592,18 @@ def parse_spec(data: Any, source: str = "<spec>") -> JobSpec:
         return JobSpec.model_validate(data)
     except ValidationError as exc:
         raise SpecError(source, describe_errors(exc, JobSpec)) from None
+
+
+def parse_recorded_spec(data: Any, source: str) -> JobSpec:
+    """:func:`parse_spec` for a spec a job or dataset recorded (job.json, dataset.json, a shard manifest): a field
+    of :data:`ADDED_WITH_EARLIER_BEHAVIOUR` that the record does not hold was written before the field existed,
+    so it means the behaviour the arrays were made with, not today's default."""
+    if isinstance(data, dict):
+        data = {k: dict(v) if isinstance(v, dict) else v for k, v in data.items()}
+        for section, name, earlier in ADDED_WITH_EARLIER_BEHAVIOUR:
+            if isinstance(data.get(section), dict):
+                data[section].setdefault(name, earlier)
+    return parse_spec(data, source)
 
 
 def load_spec(path: str | Path, overrides: Sequence[str] = ()) -> JobSpec:

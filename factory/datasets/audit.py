@@ -25,7 +25,7 @@ from factory.core.formats import MergeSource, NumericsRecord, ShardManifest
 from factory.core.hashing import canonical_json
 from factory.core.layout import CHECKSUMS_FILE, DATASET_FILE, STATS_FILE
 from factory.core.progress import progress as progress_on_stderr
-from factory.core.spec import parse_spec
+from factory.core.spec import parse_recorded_spec
 from factory.core.spec_files import SpecError
 from factory.datasets.dataset import (
     DamagedData,
@@ -308,7 +308,7 @@ def _config(ds: Dataset, report: AuditReport) -> None:
     job_format = job_format_of(ds.record.format_version)
     report.add("config hash")
     try:
-        spec = parse_spec(config, f"{ds.uri}/{DATASET_FILE} config")
+        spec = parse_recorded_spec(config, f"{ds.uri}/{DATASET_FILE} config")
     except SpecError as exc:
         report.add("config hash", f"the dataset's config is not a valid job spec: {exc.problems[0]}")
         return
@@ -435,7 +435,7 @@ def _reproduce(ds: Dataset, k: int, seed: int, report: AuditReport) -> None:
                 continue
             # Render with the backend that made the shard: backends differ in the last bits of depth.
             spec_json["render"] = {**spec_json["render"], "backend": manifest.renderer.backend}
-            ctx = TaskContext(parse_spec(spec_json).model_dump(mode="json"), tmp, config_hash=source.config_hash)
+            ctx = TaskContext(parse_recorded_spec(spec_json, "dataset.json config").model_dump(mode="json"), tmp, config_hash=source.config_hash)
             try:
                 object_task(ctx, sources[s.object_id])
                 _, record_manifest = record_paths(s.object_id)

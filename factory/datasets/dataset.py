@@ -261,11 +261,11 @@ class Dataset:
         record = self.record
         where = self.url(DATASET_FILE)
         if isinstance(record.source, MergeSource) and record.config is not None:
-            from factory.core.spec import parse_spec
+            from factory.core.spec import parse_recorded_spec
             from factory.core.spec_files import SpecError
 
             try:
-                actual = parse_spec(record.config, f"{where} config").config_hash(job_format(record.format_version))
+                actual = parse_recorded_spec(record.config, f"{where} config").config_hash(job_format(record.format_version))
             except SpecError as exc:
                 raise DamagedData(
                     "config hash", f"{where}: its config is not a valid job spec ({exc.problems[0]})"

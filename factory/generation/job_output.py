@@ -10,7 +10,7 @@ from factory.core.errors import Refused
 from factory.core.formats import JOB_FORMAT, JobRecord, PlanRecord, read_record
 from factory.core.hashing import canonical_json
 from factory.core.layout import JOB_FILE, PLAN_FILE
-from factory.core.spec import JobSpec, parse_spec
+from factory.core.spec import JobSpec, parse_recorded_spec
 from factory.core.storage import OutputStore
 from factory.generation.job_plan import duplicate_ids, make_plan
 
@@ -39,7 +39,7 @@ def read_job(store: OutputStore) -> tuple[JobRecord, JobSpec]:
     format, to the config hash the file records: then it does not say how the output's shards were made (a
     hand-edited seed, say)."""
     job = read_record(JobRecord, store, JOB_FILE)
-    spec = parse_spec(job.spec, store.url(JOB_FILE))
+    spec = parse_recorded_spec(job.spec, store.url(JOB_FILE))
     actual = spec.config_hash(job.format_version)
     if actual != job.config_hash:
         raise JobMismatch(

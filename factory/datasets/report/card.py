@@ -65,11 +65,11 @@ def _code(code: dict[str, Any] | None) -> str:
 
 
 def _config_lines(config: dict[str, Any]) -> list[str]:
-    from factory.core.spec import parse_spec
+    from factory.core.spec import parse_recorded_spec
     from factory.core.spec_files import SpecError
 
     try:
-        spec = parse_spec(config, "dataset.json config")
+        spec = parse_recorded_spec(config, "dataset.json config")
     except SpecError as exc:
         return [f"The stored job config could not be read: {exc}"]
     o, g, c, q = spec.objects, spec.grasps, spec.camera, spec.quality
