@@ -10,7 +10,8 @@ from factory.core.gripper_spec import GripperSpec
 from factory.core.spec import GraspSamplingSpec
 from workers.grasps.sampling import grasp_distance, sample_antipodal_grasps
 
-SAMPLING = GraspSamplingSpec()
+# The seed overview's sampler as it describes it: µ 0.6, raised when a round finds too few (not the default).
+SAMPLING = GraspSamplingSpec(sampler="factory", contact_model="mesh", friction_coef=0.6)
 GRIPPER = GripperSpec()
 
 

@@ -204,10 +204,11 @@ def _task_pids(name: str) -> list[int]:
 def test_worker_killed_mid_shard_is_retried_with_identical_arrays(clean_run, tmp_path) -> None:
     _, arrays = clean_run
     killed: list[int] = []
+    finished = threading.Event()
 
     def killer() -> None:
-        deadline = time.monotonic() + 60
-        while not killed and time.monotonic() < deadline:
+        # Watch for as long as the job runs, however long its objects take on this machine.
+        while not killed and not finished.is_set():
             pids = _task_pids("shard_task")
             if pids:
                 os.kill(pids[0], signal.SIGKILL)
@@ -216,8 +217,11 @@ def test_worker_killed_mid_shard_is_retried_with_identical_arrays(clean_run, tmp
 
     thread = threading.Thread(target=killer)
     thread.start()
-    result = run_job(_spec(), str(tmp_path / "out"), progress=False)
-    thread.join()
+    try:
+        result = run_job(_spec(), str(tmp_path / "out"), progress=False)
+    finally:
+        finished.set()
+        thread.join()
     assert killed, "no shard task was seen running"
     assert result.ok
     assert job_arrays(tmp_path / "out") == arrays
@@ -257,8 +261,9 @@ def test_driver_killed_then_resume_runs_only_the_missing_shards(clean_run, tmp_p
         env={**os.environ, "FACTORY_TEST_MARK": mark},
     )
     try:
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline:
+        # Until the first shard is committed, however long the objects take here, or the driver has exited.
+        done = 0
+        while proc.poll() is None:
             done = len(list((out / "manifests").glob("*.json"))) if (out / "manifests").exists() else 0
             if done >= 1:
                 break

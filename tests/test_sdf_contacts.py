@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import igl
 import numpy as np
 import pytest
 import trimesh
@@ -35,10 +36,43 @@ def test_grid_is_sdfgens_cube_and_holds_the_distance_to_the_surface() -> None:
     # The longest side spans nodes 5 … 95 (SDFGen centres the cube on the bounding box).
     np.testing.assert_allclose(grid.origin + 5 * grid.dx, [-0.04, -0.04, -0.04], atol=1e-12)
     # Node (50, 50, 50) is the box centre, 1.5 cm from the nearest (x) face; one at x = 2 cm is 5 mm outside.
-    assert grid.values[50, 50, 50] == pytest.approx(0.015, abs=1e-12)
+    # Neither is near the band, so both are computed when read.
+    assert np.isnan(grid.values[50, 50, 50])
+    assert grid.at(np.array([50.0, 50.0, 50.0])) == pytest.approx(0.015, abs=1e-12)
     node = int(round((0.02 - grid.origin[0]) / grid.dx))
     x = grid.origin[0] + node * grid.dx
+    assert grid.at(np.array([node, 50.0, 50.0])) == pytest.approx(x - 0.015, abs=1e-12)
     assert grid.values[node, 50, 50] == pytest.approx(x - 0.015, abs=1e-12)
+
+
+def _every_node(mesh: trimesh.Trimesh) -> DistanceGrid:
+    """The grid with every node's exact distance computed up front (igl's own point–mesh distance)."""
+    lazy = distance_grid(mesh)
+    axis = np.arange(100, dtype=np.float64)
+    nodes = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), axis=-1).reshape(-1, 3) * lazy.dx + lazy.origin
+    squared, _, _ = igl.point_mesh_squared_distance(
+        nodes, np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64)
+    )
+    return DistanceGrid(np.sqrt(squared).reshape(100, 100, 100), lazy.origin, lazy.dx)
+
+
+@pytest.mark.parametrize("shape", ["box", "sphere", "torus"])
+def test_the_band_is_computed_in_full_and_every_node_read_is_its_exact_distance(shape: str) -> None:
+    """The coarse-to-fine pass finds every node nearer than the band (its lower bounds are the distance's
+    1-Lipschitz bound), and a node computed later, on reading, holds what computing all of them gives."""
+    mesh = {
+        "box": lambda: trimesh.creation.box(BOX),
+        "sphere": lambda: trimesh.creation.icosphere(subdivisions=3, radius=0.02),
+        "torus": lambda: trimesh.creation.torus(major_radius=0.03, minor_radius=0.006),
+    }[shape]()
+    lazy, full = distance_grid(mesh), _every_node(mesh)
+    np.testing.assert_array_equal(lazy.band_nodes(), full.band_nodes())
+    assert 0 < np.count_nonzero(~np.isnan(lazy.values)) < lazy.values.size // 4  # the point of it
+    rng = np.random.default_rng(0)
+    coords = rng.uniform(0.0, 99.0, size=(5000, 3))
+    np.testing.assert_array_equal(lazy.at(coords), full.at(coords))
+    known = ~np.isnan(lazy.values)
+    np.testing.assert_array_equal(lazy.values[known], full.values[known])
 
 
 def test_quadratic_fit_takes_numpys_last_root_or_the_vertex() -> None:
@@ -104,8 +138,8 @@ def test_robust_epsilon_with_the_grid_model_agrees_with_the_mesh_model_on_a_box(
 
 def test_contact_model_is_in_the_config_hash_only_when_it_changes_the_arrays() -> None:
     base = {"name": "t", "seed": 1, "objects": {"count": 2}}
-    mesh = parse_spec(base)
-    sdf = parse_spec({**base, "grasps": {"contact_model": "sdf"}})
+    mesh = parse_spec({**base, "grasps": {"contact_model": "mesh"}})
+    sdf = parse_spec(base)
     # mesh is how every earlier job found contacts, so earlier outputs keep their hashes.
     assert "contact_model" not in mesh.data_config()["grasps"]
     assert sdf.data_config()["grasps"]["contact_model"] == "sdf"
@@ -166,5 +200,24 @@ def force_closure_all(grasps, friction: float) -> bool:
 
 def test_sampler_is_in_the_config_hash_only_when_it_changes_the_arrays() -> None:
     base = {"name": "t", "seed": 1, "objects": {"count": 2}}
-    assert "sampler" not in parse_spec(base).data_config()["grasps"]
-    assert parse_spec({**base, "grasps": {"sampler": "dexnet"}}).data_config()["grasps"]["sampler"] == "dexnet"
+    # factory is how every earlier job sampled, so earlier outputs keep their hashes; dexnet is the default now.
+    assert "sampler" not in parse_spec({**base, "grasps": {"sampler": "factory"}}).data_config()["grasps"]
+    assert parse_spec(base).data_config()["grasps"]["sampler"] == "dexnet"
+
+
+def test_the_grasp_stage_on_the_grid_computed_as_read_is_the_stage_on_every_node(monkeypatch) -> None:
+    """Dex-Net's sampler, contacts and robust metric read the grid far from the surface too (a jaw's line starts
+    outside the object, the approach check looks 10 cm back): computing the nodes as they are read changes no bit
+    of what the stage gives."""
+    from workers.grasps import analysis
+
+    torus = trimesh.creation.torus(major_radius=0.025, minor_radius=0.008)
+    spec = parse_spec({"name": "t", "seed": 1, "grasps": {"target_num_grasps": 30}})
+    lazy = analysis.analyse_object(torus, spec, np.random.default_rng(4))
+    monkeypatch.setattr(analysis, "distance_grid", _every_node)
+    full = analysis.analyse_object(torus, spec, np.random.default_rng(4))
+    assert len(full.grasps) > 10
+    for name in ("centers", "axes", "contacts", "normals"):
+        assert getattr(lazy.grasps, name).tobytes() == getattr(full.grasps, name).tobytes(), name
+    assert lazy.robust_ferrari_canny.tobytes() == full.robust_ferrari_canny.tobytes()
+    assert lazy.ferrari_canny.tobytes() == full.ferrari_canny.tobytes()

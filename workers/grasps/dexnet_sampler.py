@@ -52,7 +52,7 @@ def approach_axes(axes: np.ndarray) -> np.ndarray:
 
 def _one_call(grid: DistanceGrid, width: float, s: DexnetSampling, rng: np.random.Generator) -> Grasps:
     """One ``sample_grasps`` call: the grasps it accepts, in its (shuffled) order."""
-    nodes = np.argwhere(grid.values < grid.band_m).astype(np.float64) * grid.dx + grid.origin
+    nodes = grid.band_nodes().astype(np.float64) * grid.dx + grid.origin
     nodes = nodes[rng.permutation(len(nodes))[: s.max_points]]
     x1 = np.repeat(nodes, s.per_point, axis=0)
     x1 = x1 + (grid.dx / 2.0) * (rng.random(x1.shape) - 0.5)

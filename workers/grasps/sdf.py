@@ -11,10 +11,13 @@ This module is that model over arrays, for every jaw of a batch at once.
 Where this differs from the original, on purpose: distances are exact everywhere (SDFGen is exact within one
 cell of a triangle and swept beyond; only band values and their neighbours reach a contact), kept in
 float64 rather than SDFGen's 6-digit text, and points are not cast to float32 on the way into the grid.
+Of the 100³ nodes only the band is computed up front, the rest when a look-up first reads them: a grid
+reads the same as one computed in full, at a fraction of the distance queries.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import igl
@@ -40,21 +43,33 @@ _STENCIL[np.any(_STENCIL != 0, axis=1)] *= NORMAL_RADIUS_CELLS / np.linalg.norm(
 
 @dataclass(frozen=True)
 class DistanceGrid:
-    """Unsigned distance to a surface on a regular grid.
+    """Unsigned distance to a surface on a regular grid, computed where it is read.
 
-    values : (nx, ny, nz) float64, metres; node (i, j, k) sits at ``origin + (i, j, k)·dx``.
+    values : (nx, ny, nz) float64, metres; node (i, j, k) sits at ``origin + (i, j, k)·dx``. NaN marks a node
+        not computed yet: :meth:`at` computes the nodes it reads (with ``exact``), and every node nearer the
+        surface than the band is computed from the start, so a grid reads as if every node held its exact
+        distance.
     origin : (3,) float64, metres.
     dx : cell size, metres.
+    exact : (k, 3) node positions, metres → (k,) distances, metres; None when ``values`` has no NaN.
+    lower : (nx, ny, nz) float64, metres: ``values`` where computed, a lower bound of the distance elsewhere,
+        never below the band where not computed; None: ``values`` (every node computed).
     """
 
     values: np.ndarray
     origin: np.ndarray
     dx: float
+    exact: Callable[[np.ndarray], np.ndarray] | None = None
+    lower: np.ndarray | None = None
 
     @property
     def band_m(self) -> float:
         """Half-width of the surface band, metres (meshpy ``surface_thresh`` = dx·√2/2)."""
         return self.dx * np.sqrt(2.0) / 2.0
+
+    def band_nodes(self) -> np.ndarray:
+        """(k, 3) int64 indices of the nodes inside the band, in C order (meshpy's ``surface_points``)."""
+        return np.argwhere(self.values < self.band_m)
 
     def to_grid(self, points: np.ndarray) -> np.ndarray:
         """(..., 3) metres → (..., 3) grid coordinates (cells)."""
@@ -66,32 +81,114 @@ class DistanceGrid:
         meshpy's look-up: coordinates are clamped into the grid, then the eight surrounding nodes are
         blended trilinearly, a node past the last one counting as 0.
         """
-        dims = np.array(self.values.shape)
-        c = np.clip(coords, 0.0, dims - 1)
+        return self._interpolate(coords, exact=True)
+
+    def at_lower(self, coords: np.ndarray) -> np.ndarray:
+        """:meth:`at` on the lower bounds, computing nothing: ≤ :meth:`at` everywhere, equal where every node read
+        is computed, and inside the band only where :meth:`at` may be (the weights are non-negative)."""
+        return self._interpolate(coords, exact=False)
+
+    def _interpolate(self, coords: np.ndarray, exact: bool) -> np.ndarray:
+        nx, ny, nz = self.values.shape
+        c = np.clip(coords, 0.0, np.array([nx - 1, ny - 1, nz - 1]))
         lo = np.floor(c).astype(np.int64)
         frac = c - lo
+        # Per axis, the lower and upper node, whether the upper one is inside the grid, and the two weights.
+        x, y, z = (
+            (lo[..., a], np.minimum(lo[..., a] + 1, n - 1), lo[..., a] + 1 <= n - 1, 1.0 - frac[..., a], frac[..., a])
+            for a, n in enumerate((nx, ny, nz))
+        )
+        flat = np.stack([(x[i] * ny + y[j]) * nz + z[k] for i, j, k in _CORNERS], axis=-1)  # (..., 8)
+        source = self.values if exact or self.lower is None else self.lower
+        found = source.reshape(-1)[flat]
+        if exact:
+            missing = np.isnan(found)
+            if missing.any():
+                self._compute(np.unique(flat[missing]))
+                found = self.values.reshape(-1)[flat]
         out = np.zeros(c.shape[:-1])
-        for corner in _CORNERS:
-            idx = lo + corner
-            inside = np.all(idx <= dims - 1, axis=-1)
-            idx = np.minimum(idx, dims - 1)
-            weight = np.prod(np.where(corner == 1, frac, 1.0 - frac), axis=-1)
-            out += weight * np.where(inside, self.values[idx[..., 0], idx[..., 1], idx[..., 2]], 0.0)
+        for n, (i, j, k) in enumerate(_CORNERS):
+            weight = x[3 + i] * y[3 + j] * z[3 + k]
+            inside = (x[2] if i else True) & (y[2] if j else True) & (z[2] if k else True)
+            out += weight * np.where(inside, found[..., n], 0.0)
         return out
+
+    def _compute(self, flat: np.ndarray) -> None:
+        """Fill the nodes of (k,) flat indices, none computed yet, with their exact distances."""
+        if self.exact is None:
+            raise ValueError("this distance grid has nodes with no distance and no way to compute them")
+        where = np.stack(np.unravel_index(flat, self.values.shape), axis=-1) * self.dx + self.origin
+        d = self.exact(where)
+        np.put(self.values, flat, d)
+        if self.lower is not None:
+            np.put(self.lower, flat, d)
 
 
 def distance_grid(mesh: trimesh.Trimesh, dim: int = GRID_DIM, padding: int = GRID_PADDING) -> DistanceGrid:
     """SDFGen's grid for a mesh (metres): a dim³ cube with dx = longest extent / (dim − 2·padding), centred on
-    the bounding box, holding the exact distance from each node to the nearest triangle."""
+    the bounding box, holding the exact distance from each node to the nearest triangle.
+
+    Only the band is computed here (:func:`band_distances`); the rest of the nodes as they are read.
+    """
     lo, hi = mesh.bounds
     dx = float((hi - lo).max()) / (dim - 2 * padding)
     origin = (lo + hi) / 2.0 - dim * dx / 2.0
-    axis = np.arange(dim, dtype=np.float64)
-    nodes = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), axis=-1).reshape(-1, 3) * dx + origin
-    squared, _, _ = igl.point_mesh_squared_distance(
-        nodes, np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64)
-    )
-    return DistanceGrid(np.sqrt(squared).reshape(dim, dim, dim), origin, dx)
+    vertices = np.asarray(mesh.vertices, dtype=np.float64)
+    faces = np.asarray(mesh.faces, dtype=np.int64)
+    tree = igl.AABB()
+    tree.init(vertices, faces)
+
+    def exact(points: np.ndarray) -> np.ndarray:
+        squared, _, _ = tree.squared_distance(vertices, faces, np.ascontiguousarray(points, dtype=np.float64))
+        return np.sqrt(squared)
+
+    values, lower = band_distances(dim, origin, dx, dx * np.sqrt(2.0) / 2.0, exact)
+    return DistanceGrid(values, origin, dx, exact, lower)
+
+
+#: Node strides of the coarse-to-fine pass, coarsest first.
+_STRIDES = (16, 8, 4, 2, 1)
+
+
+def band_distances(
+    dim: int, origin: np.ndarray, dx: float, band: float, exact: Callable[[np.ndarray], np.ndarray]
+) -> tuple[np.ndarray, np.ndarray]:
+    """Two (dim, dim, dim) float64 arrays, metres: the exact distance at every node nearer than ``band`` to the
+    surface and at some others, NaN elsewhere; and the same with a lower bound of the distance (at least
+    ``band``) in place of each NaN.
+
+    Coarse to fine: the nodes at stride 16 are computed; at each finer stride a node inherits its nearest
+    coarser node's lower bound less the distance between them (the distance is 1-Lipschitz), and is computed
+    only where that bound leaves it within reach of the band at the strides still to come. At stride 1 every
+    node whose bound is below ``band`` is computed, so no band node is missed.
+    """
+    values = np.full((dim, dim, dim), np.nan)
+    axis = np.unique(np.r_[np.arange(0, dim, _STRIDES[0]), dim - 1])
+    bound = _exact_on(values, axis, np.ones((len(axis),) * 3, dtype=bool), origin, dx, exact)
+    for stride in _STRIDES[1:]:
+        finer = np.unique(np.r_[np.arange(0, dim, stride), dim - 1])
+        parent = np.abs(finer[:, None] - axis[None, :]).argmin(axis=1)
+        off = (finer - axis[parent]).astype(np.float64) ** 2
+        gap = np.sqrt(off[:, None, None] + off[None, :, None] + off[None, None, :]) * dx
+        inherited = bound[np.ix_(parent, parent, parent)] - gap
+        # Within reach: a node's offsets from its own nearest coarser node add up to under stride − 1 per axis.
+        reach = band + (stride - 1) * np.sqrt(3.0) * dx
+        needed = inherited < reach
+        computed = _exact_on(values, finer, needed, origin, dx, exact)
+        bound = np.where(needed, computed, inherited)
+        axis = finer
+    return values, bound
+
+
+def _exact_on(values, axis, needed, origin, dx, exact) -> np.ndarray:
+    """The distances of the ``needed`` nodes of the product grid ``axis``³ (NaN elsewhere), computing into
+    ``values`` those not computed yet."""
+    sub = np.ix_(axis, axis, axis)
+    todo = needed & np.isnan(values[sub])
+    if todo.any():
+        ijk = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), axis=-1)[todo]
+        values[ijk[:, 0], ijk[:, 1], ijk[:, 2]] = exact(ijk * dx + origin)
+    return np.where(needed, values[sub], np.nan)
 
 
 def quadratic_minimum(values: np.ndarray, step: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -179,7 +276,8 @@ def march_lines(
     not closer (the last sample needs no successor) and whose quadratic fit (:func:`quadratic_minimum`) exists,
     moved to the fit's minimum; it counts only if a normal can be fitted there (:func:`surface_normals`).
 
-    Returns found (k,) bool, points (k, 3) metres, normals (k, 3) unit, pointing against the line's direction.
+    Returns found (k,) bool, points (k, 3) metres, normals (k, 3) unit, pointing against the line's direction;
+    both 0 where no contact is found.
     """
     k = len(starts)
     found = np.zeros(k, dtype=bool)
@@ -197,21 +295,34 @@ def _march(grid: DistanceGrid, starts, dirs, lengths, count: int):
     r = len(starts)
     t = np.linspace(0.0, 1.0, count)[None, :, None] * lengths[:, None, None]
     line = grid.to_grid(starts[:, None, :] + t * dirs[:, None, :])  # (r, count, 3)
-    d = grid.at(line)  # (r, count)
-    band = d < grid.band_m
-    step = np.maximum(lengths / (count - 1) / grid.dx, 1e-12)  # cells between samples
     # The three samples of each candidate i: (i−1, i, i+1) inside, (0, 1, 2) at the start, (n−3, n−2, n−1) last.
     first = np.clip(np.arange(count) - 1, 0, count - 3)
-    triple = first[:, None] + np.arange(3)[None, :]  # (count, 3)
-    ok, tz = quadratic_minimum(d[:, triple].reshape(-1, 3), np.repeat(step, count))
-    closer_next = np.zeros_like(band)
+    # Only samples that may be in the band decide a contact, through their own, their successor's and their fit's
+    # distances: those are read exactly, the rest stay at their lower bounds, which keep them out of the band.
+    d = grid.at_lower(line)  # (r, count)
+    maybe = d < grid.band_m
+    rows, cols = np.nonzero(maybe)
+    exact = maybe.copy()
+    exact[rows, np.minimum(cols + 1, count - 1)] = True
+    for k in range(3):
+        exact[rows, first[cols] + k] = True
+    d[exact] = grid.at(line[exact])
+    step = np.maximum(lengths / (count - 1) / grid.dx, 1e-12)  # cells between samples
+    ok = np.zeros((r, count), dtype=bool)
+    tz = np.zeros((r, count))
+    triples = d[rows[:, None], first[cols][:, None] + np.arange(3)]  # (candidates, 3)
+    ok[rows, cols], tz[rows, cols] = quadratic_minimum(triples, step[rows])
+    closer_next = np.zeros((r, count), dtype=bool)
     closer_next[:, :-1] = d[:, 1:] < d[:, :-1]
-    accept = band & ok.reshape(r, count) & ~closer_next
-    pick = np.argmax(accept, axis=1)
-    rows = np.arange(r)
+    accept = (d < grid.band_m) & ok & ~closer_next
+    hit = np.flatnonzero(accept.any(axis=1) & (lengths > 0.0))
+    pick = np.argmax(accept[hit], axis=1)
     # The grid is a uniform scaling of the object frame, so the line's unit direction is the same in both.
-    contact = line[rows, first[pick]] + tz.reshape(r, count)[rows, pick][:, None] * dirs
+    contact = line[hit, first[pick]] + tz[hit, pick][:, None] * dirs[hit]
     normal_ok, n = surface_normals(grid, contact)
     # Dex-Net flips the normal to point against the line's direction.
-    n = np.where((np.einsum("ri,ri->r", n, dirs) > 0.0)[:, None], -n, n)
-    return accept.any(axis=1) & normal_ok & (lengths > 0.0), contact * grid.dx + grid.origin, n
+    n = np.where((np.einsum("ri,ri->r", n, dirs[hit]) > 0.0)[:, None], -n, n)
+    found = np.zeros(r, dtype=bool)
+    points, normals = np.zeros((r, 3)), np.zeros((r, 3))
+    found[hit], points[hit], normals[hit] = normal_ok, contact * grid.dx + grid.origin, n
+    return found, points, normals
