@@ -1,8 +1,8 @@
 # The full Dex-Net 2.0 scale: 1,500 objects, 50 images per stable pose. Dex-Net 2.0 had 6.7 M datapoints
-# (4,470 per object); this set makes about 3.9 M (2,625 per object, bench/bench_fidelity.py): poses that differ
-# only by a turn about the table normal are merged (stable_poses.merge_tolerance; unmerged, as Dex-Net, it
-# would be 9.8 M, most of them near-copies of round objects). Every value below is the default; they are
-# written out so the file reads as the paper's setup.
+# (4,470 per object); this set makes fewer (bench/bench_fidelity.py counts them): poses that differ only by a turn
+# about the table normal are merged (stable_poses.merge_tolerance; unmerged, as Dex-Net, most of the extra
+# datapoints would be near-copies of round objects). Every value below is the default; they are written out so
+# the file reads as the paper's setup.
 name: dexnet2
 seed: 20170712
 description: Dex-Net 2.0 at full scale on the 1,500-object procedural set.

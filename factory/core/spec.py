@@ -183,7 +183,8 @@ class GraspSamplingSpec(SpecSection):
         description="Friction coefficient µ of the sampling cone (DN-rel sampling_friction_coef 0.75, the µ of the "
         "sampler Dex-Net's code runs). The seed overview and the RSS supplement give 0.6, raised when too few "
         "grasps are found: the SUP's Algorithm 1, which is sampler: factory; set friction_coef: 0.6 with it for "
-        "that description. Issue 23 took Dex-Net's code as the judge (bench/peer/README.md §6).",
+        "that description. The labels are judged by Dex-Net's code (bench/peer/README.md §6), so its µ is the "
+        "default.",
     )
     friction_step: Friction = Field(
         0.2,
@@ -212,8 +213,8 @@ class GraspSamplingSpec(SpecSection):
         "sdf: Dex-Net's model, a 100³ grid of the distance to the surface (dx = longest extent / 90) marched "
         "along each jaw's line of action, sub-cell contacts from a quadratic fit, normals from a plane fit over "
         "1.5 cells (workers/grasps/sdf.py). mesh: ray casts against the triangles, face normals (cheaper when "
-        "sampler is factory: no grid is built). The default is the model of Dex-Net's code; the peer run over "
-        "the shared objects (bench/peer/README.md §6) finds the two within seed noise of each other.",
+        "sampler is factory: no grid is built). The default is the model of Dex-Net's code (bench/peer/README.md "
+        "§6 compares both with it).",
     )
     sampler: Literal["factory", "dexnet"] = Field(
         "dexnet",
@@ -223,8 +224,8 @@ class GraspSamplingSpec(SpecSection):
         "calls, shuffled and cut to the target; num_candidates and friction_step are not used. factory: the seed "
         "overview's uniform rejection sampling (area-uniform points on the mesh, the second contact by ray "
         "casting, friction raised by friction_step when a round finds too few). The default is the sampler of "
-        "Dex-Net's code: the peer run (bench/peer/README.md §6) finds that the sampler is the largest part of "
-        "the gap between factory's labels and Dex-Net's, and that with it the two agree within seed noise.",
+        "Dex-Net's code: which grasps the sampler keeps is the largest part of the difference between the two "
+        "samplers' labels (bench/peer/README.md §6).",
     )
 
     @model_validator(mode="after")
