@@ -435,7 +435,8 @@ def _reproduce(ds: Dataset, k: int, seed: int, report: AuditReport) -> None:
                 continue
             # Render with the backend that made the shard: backends differ in the last bits of depth.
             spec_json["render"] = {**spec_json["render"], "backend": manifest.renderer.backend}
-            ctx = TaskContext(parse_recorded_spec(spec_json, "dataset.json config").model_dump(mode="json"), tmp, config_hash=source.config_hash)
+            spec = parse_recorded_spec(spec_json, f"{ds.uri}/{DATASET_FILE} config")
+            ctx = TaskContext(spec.model_dump(mode="json"), tmp, config_hash=source.config_hash)
             try:
                 object_task(ctx, sources[s.object_id])
                 _, record_manifest = record_paths(s.object_id)

@@ -265,7 +265,8 @@ class Dataset:
             from factory.core.spec_files import SpecError
 
             try:
-                actual = parse_recorded_spec(record.config, f"{where} config").config_hash(job_format(record.format_version))
+                spec = parse_recorded_spec(record.config, f"{where} config")
+                actual = spec.config_hash(job_format(record.format_version))
             except SpecError as exc:
                 raise DamagedData(
                     "config hash", f"{where}: its config is not a valid job spec ({exc.problems[0]})"
