@@ -3,10 +3,10 @@ seconds per object for each step.
 
 For each object (procedural families, pybullet's random objects, and optionally a folder of meshes such as
 Dex-Net's examples), prepare it, find its stable poses, and run the grasp stage once per step of :data:`STEPS`,
-each adding one of Dex-Net's behaviours to the one before (the factory's defaults first), and once more at the
-last step with another seed, which measures how far two runs of the same method differ on one object. With
-``--peer`` (a peer report, bench/peer/) each object's last step is set beside Dex-Net's own figure. Emits
-per-object lines and the pooled totals (JSON lines). Usage:
+each adding one of Dex-Net's behaviours to the one before (the seed overview's sampler first, today's defaults
+last), and once more at the last step with another seed, which measures how far two runs of the same method
+differ on one object. With ``--peer`` (a peer report, bench/peer/) each object's last step is set beside Dex-Net's
+own figure. Emits per-object lines and the pooled totals (JSON lines). Usage:
 ``python bench/bench_label_models.py [--procedural 24] [--pybullet 12] [--directory PATH] [--peer REPORT]``.
 """
 
@@ -28,10 +28,14 @@ from workers.grasps.analysis import ObjectGrasps, analyse_object
 
 #: (name, what it switches to Dex-Net's behaviour, grasps-section settings), each step keeping the ones before.
 STEPS: tuple[tuple[str, str, dict[str, Any]], ...] = (
-    ("factory", "the factory's defaults", {}),
+    (
+        "factory",
+        "the seed overview's sampler (µ 0.6, raised) and ray-cast contacts: the defaults before issue 23",
+        {"sampler": "factory", "contact_model": "mesh", "friction_coef": 0.6},
+    ),
     ("friction_0.75", "sampling µ fixed at DN-rel's 0.75 (no raising)", {"friction_coef": 0.75, "friction_step": 0.0}),
     ("dexnet_sampler", "Dex-Net's sampler on its grid", {"sampler": "dexnet"}),
-    ("sdf_contacts", "Dex-Net's contact model in the metric", {"contact_model": "sdf"}),
+    ("sdf_contacts", "Dex-Net's contact model in the metric: today's defaults", {"contact_model": "sdf"}),
 )
 
 
