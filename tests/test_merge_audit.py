@@ -315,6 +315,27 @@ def test_diff_names_config_counts_and_objects(tiny_job, tiny_dataset, tmp_path) 
     assert result.exit_code == 0 and "identical data" in result.output and "\nobjects: same\n" in result.output
 
 
+def test_diff_reads_a_config_recorded_before_the_sampler_fields_as_the_behaviour_it_was_made_with() -> None:
+    """A dataset merged before grasps.sampler and grasps.contact_model existed records neither; beside one that
+    records the same behaviour explicitly its config is the same, and beside today's defaults it differs in them."""
+    from factory.core.spec import parse_spec
+    from factory.core.spec_files import spec_differences
+    from factory.datasets.diff import resolved_config
+
+    base = {"name": "d", "seed": 3}
+    explicit = parse_spec({**base, "grasps": {"sampler": "factory", "contact_model": "mesh"}}).model_dump(mode="json")
+    old = json.loads(json.dumps(explicit))
+    del old["grasps"]["sampler"], old["grasps"]["contact_model"]
+    assert spec_differences(old, explicit) != []  # the files differ in the fields they hold
+    assert spec_differences(resolved_config(old, "A"), resolved_config(explicit, "B")) == []
+    today = parse_spec(base).model_dump(mode="json")
+    assert spec_differences(resolved_config(old, "A"), resolved_config(today, "B")) == [
+        "grasps.contact_model: 'mesh' → 'sdf'",
+        "grasps.sampler: 'factory' → 'dexnet'",
+    ]
+    assert resolved_config({"seed": "x"}, "A") == {"seed": "x"}  # not a spec: compared as recorded
+
+
 def test_diff_tells_another_mesh_under_the_same_object_id() -> None:
     """Two jobs name their objects alike (p00000, …): the same id with another content hash is another object; an
     id whose mesh one side does not record (an import) is not called different."""

@@ -476,3 +476,15 @@ def test_a_recorded_spec_without_the_later_fields_means_the_behaviour_it_was_mad
     # a record that holds the fields keeps them
     new = parse_spec(MINIMAL)
     assert parse_recorded_spec(new.model_dump(mode="json"), "job.json") == new
+
+
+def test_summaries_name_the_sampler_its_friction_and_the_contact_model() -> None:
+    text = parse_spec(MINIMAL).grasps.sampling_text()
+    assert text == "up to 100 per object, Dex-Net's sampler at µ 0.75, distance-grid contacts"
+    overview = {"sampler": "factory", "contact_model": "mesh", "friction_coef": 0.6, "per": "stable_pose"}
+    text = parse_spec({**MINIMAL, "grasps": overview}).grasps.sampling_text()
+    assert text == (
+        "up to 100 per stable pose, the seed overview's sampler at µ 0.6 raised when too few, ray-cast contacts"
+    )
+    fixed = parse_spec({**MINIMAL, "grasps": {**overview, "friction_step": 0.0}}).grasps.sampling_text()
+    assert "raised" not in fixed

@@ -69,7 +69,7 @@ def job_summary(path: Path, spec: JobSpec, out: str | None = None) -> str:
             f"job        {spec.name} ({path})",
             f"config     sha256 {spec.config_hash()[:16]}…  seed {spec.seed}",
             f"objects    {o.count} from {o.source}, {o.scaling_text()}",
-            f"grasps     up to {g.target_num_grasps} per {g.per.replace('_', ' ')}, sampling µ {g.friction_coef}",
+            f"grasps     {g.sampling_text()}",
             f"quality    robust Ferrari-Canny, {spec.quality.num_quality_samples} samples, "
             f"positive when ε > {spec.quality.label_threshold}",
             f"images     {c.images_per_stable_pose} per stable pose, {c.width_px}×{c.height_px} px, "

@@ -228,6 +228,16 @@ class GraspSamplingSpec(SpecSection):
         "samplers' labels (bench/peer/README.md §6).",
     )
 
+    def sampling_text(self) -> str:
+        """What the sampler does, in words (job summaries and cards)."""
+        sampler = "Dex-Net's sampler" if self.sampler == "dexnet" else "the seed overview's sampler"
+        raised = " raised when too few" if self.sampler == "factory" and self.friction_step > 0 else ""
+        contacts = "distance-grid contacts" if self.contact_model == "sdf" else "ray-cast contacts"
+        return (
+            f"up to {self.target_num_grasps} per {self.per.replace('_', ' ')}, {sampler} at µ "
+            f"{self.friction_coef:g}{raised}, {contacts}"
+        )
+
     @model_validator(mode="after")
     def _friction(self) -> GraspSamplingSpec:
         if self.friction_coef > self.max_friction_coef:

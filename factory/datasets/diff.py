@@ -11,9 +11,20 @@ import json
 from typing import Any
 
 from factory.core.hashing import canonical_json
-from factory.core.spec_files import spec_differences
+from factory.core.spec import parse_recorded_spec
+from factory.core.spec_files import SpecError, spec_differences
 from factory.datasets.dataset import Dataset
 from factory.datasets.statistics import object_keys
+
+
+def resolved_config(config: dict[str, Any], where: str) -> dict[str, Any]:
+    """A recorded job config with every field its record leaves out filled in as the record means it (a field added
+    later, at the behaviour the data was made with: :func:`parse_recorded_spec`), so two configs are compared by
+    what they did rather than by which fields their files hold; one that is not a valid spec, as recorded."""
+    try:
+        return parse_recorded_spec(config, where).model_dump(mode="json")
+    except SpecError:
+        return config
 
 
 def summarize(ds: Dataset) -> dict[str, Any]:
@@ -28,7 +39,7 @@ def summarize(ds: Dataset) -> dict[str, Any]:
     objects = object_keys(ds)
     return {
         "version": ds.version,
-        "config": ds.record.config or {},
+        "config": resolved_config(ds.record.config, f"{ds.uri}/dataset.json config") if ds.record.config else {},
         "code_versions": sorted(codes),
         "packages": [json.loads(p) for p in sorted(packages)],
         "objects": dict(sorted(objects.items())),  # object id -> content key

@@ -86,7 +86,7 @@ def _config_lines(config: dict[str, Any]) -> list[str]:
         ("seed", str(spec.seed)),
         ("objects", f"{o.count} from {source}, {o.scaling_text()}"),
         ("stable poses", f"up to {spec.stable_poses.max_per_object} per object"),
-        ("grasps", f"up to {g.target_num_grasps} per {g.per.replace('_', ' ')}, sampling µ {g.friction_coef}"),
+        ("grasps", g.sampling_text()),
         ("quality", f"robust Ferrari-Canny, {q.num_quality_samples} samples, positive when ε > {q.label_threshold}"),
         ("images per stable pose", str(c.images_per_stable_pose)),
         ("camera distance", rng(c.radius_m, " m")),
