@@ -530,3 +530,28 @@ def test_resume_says_when_kept_shards_were_made_by_other_code(tiny_job, tmp_path
     assert other.exit_code == 0, other.output
     assert "note: 1 committed shard(s) kept were made by other code" in other.stderr
     assert "0" * 40 in other.stderr and "factory audit --reproduce K" in other.stderr
+
+
+def test_an_older_output_refuses_todays_defaults_naming_the_sampler_it_was_made_with(tmp_path) -> None:
+    """An output made with the seed overview's sampler, before the sampler fields existed (job.json without them),
+    met by a spec that leaves them at today's defaults: refused before anything is planned or written, and the
+    message names both samplers and both contact models, not a missing value."""
+    from factory.core.layout import JOB_FILE
+    from factory.core.storage import OutputStore
+    from factory.generation.job_output import job_record
+    from factory.generation.scheduler import check_output
+
+    base = {"name": "older", "seed": 5, "objects": {"count": 2}}
+    old = parse_spec({**base, "grasps": {"sampler": "factory", "contact_model": "mesh"}})
+    record = job_record(old).model_dump(mode="json")
+    del record["spec"]["grasps"]["sampler"], record["spec"]["grasps"]["contact_model"]
+    store = OutputStore(str(tmp_path / "out"))
+    store.write_json_atomic(JOB_FILE, record)
+    with pytest.raises(JobMismatch) as info:
+        check_output(parse_spec(base), store)
+    message = str(info.value)
+    assert "grasps.sampler: 'factory' → 'dexnet'" in message
+    assert "grasps.contact_model: 'mesh' → 'sdf'" in message
+    assert "None" not in message
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == [JOB_FILE]
+    check_output(old, store)  # the spec it was made with is accepted

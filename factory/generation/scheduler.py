@@ -40,7 +40,7 @@ from factory.core.locking import DriverLock
 from factory.core.progress import progress as progress_on_stderr
 from factory.core.provenance import code_version
 from factory.core.ray_connect import RayUnavailable, check_address, connect_ray, workers_inherit_pins
-from factory.core.spec import JobSpec
+from factory.core.spec import ADDED_WITH_EARLIER_BEHAVIOUR, JobSpec
 from factory.core.spec_files import spec_differences
 from factory.core.storage import OutputError, OutputStore
 from factory.generation.gripper_mesh import gripper_collision_mesh
@@ -90,6 +90,15 @@ class JobResult:
         return not self.failed
 
 
+def _compared(spec: JobSpec, fmt: int) -> dict[str, Any]:
+    """What a refusal compares: the hashed config, with the fields added later at their values (the hash leaves
+    them out at their earlier behaviour, which would show as None)."""
+    data = spec.data_config(fmt)
+    for section, name, _ in ADDED_WITH_EARLIER_BEHAVIOUR:
+        data[section][name] = getattr(getattr(spec, section), name)
+    return data
+
+
 def check_output(spec: JobSpec, store: OutputStore, planned: Plan | None = None, progress: bool = False) -> Plan:
     """The plan, after refusing a different job already in the output (read-only; the writability probe aside).
 
@@ -108,7 +117,7 @@ def check_output(spec: JobSpec, store: OutputStore, planned: Plan | None = None,
         new_storage = {k: getattr(spec.storage, k) for k in layout}
         if existing.config_hash != spec.config_hash(fmt) or old_storage != new_storage:
             diffs = spec_differences(
-                {**old.data_config(fmt), "storage": old_storage}, {**spec.data_config(fmt), "storage": new_storage}
+                {**_compared(old, fmt), "storage": old_storage}, {**_compared(spec, fmt), "storage": new_storage}
             )
             raise JobMismatch(
                 f"{store.uri} holds job {existing.job!r} with a different spec; refusing to mix them. "
