@@ -6,11 +6,12 @@ import fcl
 import numpy as np
 import pytest
 import trimesh
+from scipy.spatial import ConvexHull
 
-from factory.core.gripper_spec import GripperSpec
+from factory.core.gripper_spec import GripperHull, GripperSpec
 from factory.core.spec import CollisionSpec
 from workers.grasps.collision import GraspCollisionChecker, PoseCollision
-from workers.grasps.gripper import grasp_frames, gripper_boxes
+from workers.grasps.gripper import grasp_frames, gripper_boxes, gripper_hulls
 
 GRIPPER = GripperSpec()
 COLLISION = CollisionSpec()
@@ -43,21 +44,31 @@ def bvh(mesh: trimesh.Trimesh) -> fcl.CollisionObject:
     return fcl.CollisionObject(model, fcl.Transform())
 
 
-def fcl_hits(boxes: list[tuple[np.ndarray, np.ndarray, np.ndarray]], target: fcl.CollisionObject) -> bool:
-    """Raw fcl: does any (rotation, centre, half extents) box touch the target?"""
-    for rotation, center, half in boxes:
-        box = fcl.CollisionObject(fcl.Box(*(2 * half)), fcl.Transform(rotation, center))
-        if fcl.collide(box, target, fcl.CollisionRequest(), fcl.CollisionResult()):
-            return True
-    return False
+def fcl_hits(pieces: list[tuple[fcl.CollisionObject, np.ndarray, np.ndarray]], target: fcl.CollisionObject) -> bool:
+    """Raw fcl: does any placed piece touch the target?"""
+    return any(fcl.collide(piece, target, fcl.CollisionRequest(), fcl.CollisionResult()) for piece, _, _ in pieces)
 
 
-def path_boxes(rotation: np.ndarray, center: np.ndarray, steps: np.ndarray) -> list:
-    """Every gripper box at every step back along −x, in the frame of ``rotation`` and ``center``."""
-    centers, half = gripper_boxes(GRIPPER)
-    return [
-        (rotation, center + rotation @ (c - [s, 0, 0]), h) for s in steps for c, h in zip(centers, half, strict=True)
-    ]
+def path_pieces(
+    rotation: np.ndarray, center: np.ndarray, steps: np.ndarray, gripper: GripperSpec = GRIPPER
+) -> list[tuple[fcl.CollisionObject, np.ndarray, np.ndarray]]:
+    """Every gripper box and hull at every step back along −x, placed by ``rotation`` and ``center``: each as
+    (fcl object, its corners or hull points, a point inside it), in the object frame."""
+    centers, half = gripper_boxes(gripper)
+    corners = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T
+    placed = []
+    for s in steps:
+        back = np.array([s, 0.0, 0.0])
+        for c, h in zip(centers, half, strict=True):
+            position = center + rotation @ (c - back)
+            box = fcl.CollisionObject(fcl.Box(*(2 * h)), fcl.Transform(rotation, position))
+            placed.append((box, position + (corners * h) @ rotation.T, position))
+        for points in gripper_hulls(gripper):
+            moved = center + (points - back) @ rotation.T
+            faces = ConvexHull(moved).simplices
+            convex = fcl.Convex(moved, len(faces), np.hstack([np.full((len(faces), 1), 3), faces]).ravel())
+            placed.append((fcl.CollisionObject(convex, fcl.Transform()), moved, moved.mean(axis=0)))
+    return placed
 
 
 def test_top_grasp_on_a_tall_thin_box_is_aligned_and_free() -> None:
@@ -73,11 +84,29 @@ def test_top_grasp_on_a_tall_thin_box_is_aligned_and_free() -> None:
         np.testing.assert_allclose(pose[:3, 3], [0, 0, 0.09], atol=1e-12)
 
 
-@pytest.mark.parametrize(("height", "free"), [(0.03, False), (0.042, False), (0.0435, True), (0.05, True)])
-def test_a_grasp_low_on_the_tall_box_hits_the_finger_roots(height: float, free: bool) -> None:
-    # The YuMi finger roots bridge the jaw axis from 5.71 cm behind the centre (y from ±0.22 cm, over the 2 cm
-    # bar); the 10 cm bar's top reaches them when the centre is below 10 − 5.71 = 4.29 cm.
-    result = check_one(trimesh.creation.box((0.02, 0.02, 0.10)), [0, 0, height], [1.0, 0, 0])
+BRIDGE = -0.076423  # the roots' cross-members' front face, grasp x (yumi_gripper.py, measured from gripper.obj)
+NOSE = -0.0687  # where the palm's nose plates, above and below the fingers' slot, first reach |z| 1.3 cm
+
+
+@pytest.mark.parametrize(
+    ("thickness", "height", "free"),
+    [
+        # a bar 2 cm thick fits the fingers' 2.2 cm slot and passes the palm's nose: its 10 cm top reaches the
+        # cross-members (from y ±0.22 cm, over the bar) when the centre is below 10 − 7.64 = 2.36 cm
+        (0.02, 0.021, False),
+        (0.02, 0.1 + BRIDGE - 1e-4, False),
+        (0.02, 0.1 + BRIDGE + 1e-4, True),
+        (0.02, 0.05, True),
+        # a bar 3 cm thick does not fit the slot: the nose stops it first, 6.87 cm behind the centre
+        (0.03, 0.1 + NOSE - 1e-4, False),
+        (0.03, 0.1 + NOSE + 1e-4, True),
+    ],
+)
+def test_a_grasp_low_on_a_tall_bar_hits_the_finger_roots_or_the_palm(
+    thickness: float, height: float, free: bool
+) -> None:
+    # the jaw axis along table x is the bar's 2 cm side; the bar's other side lies along the fingers' thickness
+    result = check_one(trimesh.creation.box((0.02, thickness, 0.10)), [0, 0, height], [1.0, 0, 0])
     assert result.aligned[0] and result.collision_free[0] == free
 
 
@@ -140,7 +169,7 @@ def test_a_gripper_wholly_inside_the_object_collides_though_fcl_sees_no_contact(
     result = GraspCollisionChecker(crate, GRIPPER, COLLISION).check(T, np.zeros((1, 3)), np.array([[1.0, 0, 0]]))
     rotation = grasp_frames(np.array([[1.0, 0, 0]]), result.approach_angles)[0]
     steps = np.linspace(0.0, COLLISION.approach_dist_m, 21)
-    assert not fcl_hits(path_boxes(rotation, np.zeros(3), steps), bvh(crate))
+    assert not fcl_hits(path_pieces(rotation, np.zeros(3), steps), bvh(crate))
     assert result.aligned[0] and not result.collision_free[0]
 
 
@@ -199,7 +228,7 @@ def test_results_are_deterministic_and_read_only() -> None:
 def reference_free(
     mesh: trimesh.Trimesh, T: np.ndarray, center: np.ndarray, axis: np.ndarray, angle: float, collision: CollisionSpec
 ) -> bool:
-    """The approach check pose by pose: every φ, every step, every box, against the table and the object."""
+    """The approach check pose by pose: every φ, every step, every box and hull, against the table and the object."""
     target = bvh(mesh)
     steps = np.arange(0.0, collision.approach_dist_m + 1e-9, collision.delta_approach_m)
     offsets = np.radians(
@@ -207,14 +236,13 @@ def reference_free(
             -collision.max_approach_offset_deg, collision.max_approach_offset_deg, collision.num_approach_offset_samples
         )
     )
-    corners = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T
     for offset in offsets:
         rotation = grasp_frames(axis[None], np.array([angle + offset]))[0]
-        boxes = path_boxes(rotation, center, steps)
-        vertices = np.array([c + (corners * h) @ r.T for r, c, h in boxes]).reshape(-1, 3)
+        pieces = path_pieces(rotation, center, steps)
+        vertices = np.concatenate([points for _, points, _ in pieces])
         on_table = np.any(trimesh.transform_points(vertices, T)[:, 2] < -collision.table_offset_m)
-        inside = mesh.contains(np.array([c for _, c, _ in boxes])).any()
-        if not on_table and not inside and not fcl_hits(boxes, target):
+        inside = mesh.contains(np.array([point for _, _, point in pieces])).any()
+        if not on_table and not inside and not fcl_hits(pieces, target):
             return True
     return False
 
@@ -232,23 +260,24 @@ def test_checker_matches_the_pose_by_pose_reference(collision: CollisionSpec) ->
     assert 0 < result.collision_free.sum() < result.aligned.sum()
 
 
-def boxes_as_mesh(gripper: GripperSpec) -> trimesh.Trimesh:
-    """The gripper's boxes as one triangle mesh in the grasp frame (closed boxes, some overlapping)."""
+def pieces_as_mesh(gripper: GripperSpec) -> trimesh.Trimesh:
+    """The gripper's boxes and hulls as one triangle mesh in the grasp frame (closed pieces, some overlapping)."""
     centers, half = gripper_boxes(gripper)
     boxes = [
         trimesh.creation.box(2 * h, trimesh.transformations.translation_matrix(c))
         for c, h in zip(centers, half, strict=True)
     ]
-    return trimesh.util.concatenate(boxes)
+    hulls = [trimesh.Trimesh(points, ConvexHull(points).simplices).convex_hull for points in gripper_hulls(gripper)]
+    return trimesh.util.concatenate(boxes + hulls)
 
 
 @BOTH_PATHS
-def test_a_gripper_mesh_of_the_boxes_gives_the_boxes_result(collision: CollisionSpec) -> None:
-    # Two implementations: stretched solid boxes against a BVH of the same boxes checked step by step.
+def test_a_gripper_mesh_of_the_pieces_gives_the_pieces_result(collision: CollisionSpec) -> None:
+    # Two implementations: swept solid boxes and hulls against a BVH of the same pieces checked step by step.
     capsule, T = lying_capsule()
     centers, axes = mixed_grasps(capsule, T, 80, seed=9)
     boxes = GraspCollisionChecker(capsule, GRIPPER, collision).check(T, centers, axes)
-    mesh = GraspCollisionChecker(capsule, GRIPPER, collision, gripper_mesh=boxes_as_mesh(GRIPPER)).check(
+    mesh = GraspCollisionChecker(capsule, GRIPPER, collision, gripper_mesh=pieces_as_mesh(GRIPPER)).check(
         T, centers, axes
     )
     np.testing.assert_array_equal(mesh.collision_free, boxes.collision_free)
@@ -286,3 +315,20 @@ def test_open_meshes_are_refused() -> None:
     open_box.update_faces(np.arange(len(open_box.faces) - 1))
     with pytest.raises(ValueError, match="watertight"):
         GraspCollisionChecker(open_box, GRIPPER, COLLISION)
+
+
+@pytest.mark.parametrize(("delta", "free"), [(0.06, True), (0.005, False)])
+def test_a_hull_collides_only_where_one_of_its_poses_does(delta: float, free: bool) -> None:
+    # A finger that is one 1 cm cube hull at the tip (x ±5 mm, y 3–4 cm) and no palm, and a 5 mm ball 3 cm
+    # behind the tip on the finger's line. With 6 cm steps the poses sit at x 0 and −6 cm and miss the ball,
+    # though the hull swept between them holds it; with 5 mm steps the pose at −3 cm holds it.
+    cube = tuple((x, y, z) for x in (-0.005, 0.005) for y in (0.03, 0.04) for z in (-0.005, 0.005))
+    gripper = GripperSpec(finger_hulls=(GripperHull(vertices_m=cube),), palm_hulls=())
+    collision = CollisionSpec(delta_approach_m=delta, approach_dist_m=0.12, num_approach_offset_samples=1)
+    ball = trimesh.creation.icosphere(subdivisions=2, radius=0.005)
+    T = resting(ball)
+    T[2, 3] += 0.3  # clear of the table: the table is not what this tests
+    # jaw axis along table x, approach straight down: grasp (x, y, z) is table (y, 0, −x) + (0, −z, 0)
+    center = np.array([[-0.035, 0.0, -0.03]])
+    result = GraspCollisionChecker(ball, gripper, collision).check(T, center, np.array([[1.0, 0, 0]]))
+    assert result.aligned[0] and result.collision_free[0] == free

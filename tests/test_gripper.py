@@ -1,4 +1,4 @@
-"""Grasp-frame convention and gripper collision boxes, against hand-derived geometry."""
+"""Grasp-frame convention and the gripper's collision pieces, against hand-derived geometry."""
 
 from __future__ import annotations
 
@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from factory.core.gripper_spec import GripperSpec
-from workers.grasps.gripper import grasp_frames, gripper_boxes
+from factory.core.gripper_spec import GripperBox, GripperHull, GripperSpec
+from workers.grasps.gripper import grasp_frames, gripper_boxes, gripper_hulls
 
 S2 = np.sqrt(0.5)
 
@@ -70,34 +70,81 @@ def test_frames_refuse_bad_input(axes: np.ndarray, angles: np.ndarray, reason: s
         grasp_frames(axes, angles)
 
 
-def test_default_boxes_are_the_yumi_mesh_pieces() -> None:
-    centers, half = gripper_boxes(GripperSpec())
-    low, high = centers - half, centers + half
-    # the whole model spans the YuMi mesh's box: ±4.52 (jaw) × ±3.75 (thickness) cm, 18.08 cm of approach
-    # ending at the fingertips 1.22 cm past the centre (mesh z 0.0904 − T_mesh_gripper's 0.0782, facts §1.1a)
-    np.testing.assert_allclose(low.min(axis=0), [0.0122 - 0.1808, -0.0452, -0.0375], atol=1e-12)
-    np.testing.assert_allclose(high.max(axis=0), [0.0122, 0.0452, 0.0375], atol=1e-12)
-    # the tip pads: 1.24 cm along the jaw axis, 2.2 cm thick, inner faces 5.12 cm apart at full opening
-    pad_plus, pad_minus = 0, 4
-    np.testing.assert_allclose(2 * half[pad_plus], [0.0304, 0.0124, 0.022], atol=1e-12)
-    np.testing.assert_allclose([low[pad_plus, 1], high[pad_minus, 1]], [0.0256, -0.0256], atol=1e-12)
+def all_points(spec: GripperSpec, width: float | None = None) -> tuple[np.ndarray, int]:
+    """Every box corner and hull point of the gripper at ``width``, and the number of box corners first."""
+    centers, half = gripper_boxes(spec, width)
+    corners = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T
+    boxes = (centers[:, None] + corners[None] * half[:, None]).reshape(-1, 3)
+    return np.concatenate([boxes, *gripper_hulls(spec, width)]), len(boxes)
 
 
-def test_fingers_mirror_each_other_and_close_with_the_opening() -> None:
+def test_default_pieces_are_the_yumi_mesh_pieces() -> None:
+    """Against the measurements of gripper.obj in dexnet2-facts.md §1.1a, which give 0.1 mm."""
     spec = GripperSpec()
-    full_c, full_h = gripper_boxes(spec)
+    points, _ = all_points(spec)
+    # the whole model spans the YuMi mesh's box: ±4.52 (jaw) × ±3.75 (thickness) cm, 18.08 cm of approach
+    # ending at the fingertips 1.22 cm past the centre (mesh z 0.0904 − T_mesh_gripper's 0.0782)
+    np.testing.assert_allclose(points.min(axis=0), [0.0122 - 0.1808, -0.0452, -0.0375], atol=1e-4)
+    np.testing.assert_allclose(points.max(axis=0), [0.0122, 0.0452, 0.0375], atol=1e-4)
+    # the tip pad, the first finger hull: x −0.0182 to 0.0121, y 0.0256 to 0.0380, 2.21 cm thick (±0.011)
+    pad = np.array(spec.finger_hulls[0].vertices_m)
+    np.testing.assert_allclose(pad.min(axis=0), [-0.0182, 0.0256, -0.011], atol=1e-4)
+    np.testing.assert_allclose(pad.max(axis=0), [0.0121, 0.0380, 0.011], atol=1e-4)
+    # the root: its boxes span x −0.0819 to −0.0571 and y 0.0022 to 0.0339 along the jaw axis
+    low = np.array([[b.x_m[0], b.y_m[0], b.z_m[0]] for b in spec.finger_boxes]).min(axis=0)
+    high = np.array([[b.x_m[1], b.y_m[1], b.z_m[1]] for b in spec.finger_boxes]).max(axis=0)
+    np.testing.assert_allclose([low[0], high[0], low[1], high[1]], [-0.0819, -0.0571, 0.0022, 0.0339], atol=1e-4)
+
+
+def test_default_fingers_are_one_part_turned_about_the_approach_axis() -> None:
+    # The root's cross-member (the box reaching the jaw axis) is half the finger thick: on +z for the +y finger,
+    # so on −z for the −y finger, as in gripper.obj.
+    spec = GripperSpec()
+    centers, half = gripper_boxes(spec)
     k = len(spec.finger_boxes)
+    bridge = int(np.argmin(centers[:k, 1] - half[:k, 1]))
+    assert centers[bridge, 2] - half[bridge, 2] >= 0.0 and centers[k + bridge, 2] + half[k + bridge, 2] <= 0.0
+
+
+@pytest.mark.parametrize(("opposite", "flip"), [("turned", [1, -1, -1]), ("mirrored", [1, -1, 1])])
+def test_the_opposite_finger_is_the_image_of_the_first_and_both_close_with_the_opening(
+    opposite: str, flip: list[int]
+) -> None:
+    # A finger not symmetric in z, one box and one hull (a tetrahedron), and a palm box that stays put.
+    box = GripperBox(x_m=(-0.05, 0.01), y_m=(0.026, 0.036), z_m=(0.0, 0.01))
+    tetra = GripperHull(vertices_m=((0.0, 0.026, 0.0), (0.01, 0.026, 0.0), (0.0, 0.03, 0.0), (0.0, 0.026, 0.008)))
+    palm = GripperBox(x_m=(-0.15, -0.06), y_m=(-0.04, 0.04), z_m=(-0.03, 0.03))
+    spec = GripperSpec(finger_boxes=(box,), finger_hulls=(tetra,), palm_boxes=(palm,), opposite_finger=opposite)
     for width in (None, 0.03, 0.0):
-        centers, half = gripper_boxes(spec, width)
         opening = spec.max_width_m if width is None else width
-        plus, minus, palm = centers[:k], centers[k : 2 * k], centers[2 * k :]
-        np.testing.assert_allclose(minus, plus * [1, -1, 1], atol=1e-12)
-        np.testing.assert_allclose(half, full_h, atol=0)
-        # the pads' contact faces: opening + 2 × 0.06 mm apart whatever the opening
-        np.testing.assert_allclose((plus[0, 1] - half[0, 1]) - (minus[0, 1] + half[k, 1]), opening + 0.0012, atol=1e-12)
-        np.testing.assert_allclose(palm, full_c[2 * k :], atol=0)
+        shift = np.array([0.0, (spec.max_width_m - opening) / 2.0, 0.0])
+        centers, half = gripper_boxes(spec, width)
+        np.testing.assert_allclose(
+            centers,
+            [[-0.02, 0.031, 0.005] - shift, flip * ([-0.02, 0.031, 0.005] - shift), [-0.105, 0.0, 0.0]],
+            atol=1e-12,
+        )
+        np.testing.assert_allclose(half, [[0.03, 0.005, 0.005]] * 2 + [[0.045, 0.04, 0.03]], atol=1e-12)
+        plus, minus = gripper_hulls(spec, width)
+        np.testing.assert_allclose(plus, np.array(tetra.vertices_m) - shift, atol=1e-12)
+        np.testing.assert_allclose(minus, flip * (np.array(tetra.vertices_m) - shift), atol=1e-12)
+        # the contact faces: the opening plus 2 × 1 mm apart, whatever the opening
+        assert plus[:, 1].min() - minus[:, 1].max() == pytest.approx(opening + 0.002, abs=1e-12)
 
 
-def test_boxes_refuse_an_opening_outside_the_gripper_range() -> None:
+def test_the_default_pads_contact_faces_are_the_opening_plus_their_offset_apart() -> None:
+    spec = GripperSpec()
+    offset = 2 * np.array(spec.finger_hulls[0].vertices_m)[:, 1].min() - spec.max_width_m
+    for width in (None, 0.03, 0.0):
+        plus, minus = gripper_hulls(spec, width)[0], gripper_hulls(spec, width)[len(spec.finger_hulls)]
+        opening = spec.max_width_m if width is None else width
+        assert plus[:, 1].min() - minus[:, 1].max() == pytest.approx(opening + offset, abs=1e-12)
+    assert offset == pytest.approx(0.0012, abs=2e-4)  # facts §1.1a: the pads' inner faces 5.12 cm apart
+
+
+@pytest.mark.parametrize("width", [0.06, -0.01])
+def test_pieces_refuse_an_opening_outside_the_gripper_range(width: float) -> None:
     with pytest.raises(ValueError, match="outside"):
-        gripper_boxes(GripperSpec(), 0.06)
+        gripper_boxes(GripperSpec(), width)
+    with pytest.raises(ValueError, match="outside"):
+        gripper_hulls(GripperSpec(), width)

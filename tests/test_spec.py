@@ -8,13 +8,16 @@ import math
 from pathlib import Path
 
 import jsonschema
+import numpy as np
 import pytest
 import yaml
 from click.testing import CliRunner
+from earlier_specs import EARLIER_GRIPPER
 from pydantic import ValidationError
 
 from factory.cli import cli
 from factory.core.errors import EXIT_BAD_INPUT, EXIT_NOT_FOUND
+from factory.core.gripper_spec import GripperSpec
 from factory.core.spec import JobSpec, load_spec, parse_spec
 from factory.core.spec_files import SpecError
 
@@ -79,11 +82,14 @@ def test_defaults_are_dexnet2_values() -> None:
     assert (s.objects.target_scale_m, s.objects.scaling_mode, s.objects.mass_kg) == (0.04, "min", 1.0)
     assert s.stable_poses.min_probability == 0.01
     assert (s.gripper.max_width_m, s.gripper.finger_radius_m, s.gripper.force_limit_n) == (0.05, 0.01, 20.0)
-    # the YuMi collision mesh, piece by piece (facts §1.1a): the tip pad 1.24 cm along the jaw axis with its
-    # inner face at 2.56 cm, 2.2 cm thick; the base ±4.52 × ±3.75 cm
-    pad = s.gripper.finger_boxes[0]
-    assert (pad.y_m, pad.z_m) == ((0.0256, 0.0380), (-0.011, 0.011))
-    assert [(b.y_m, b.z_m) for b in s.gripper.palm_boxes] == [((-0.0452, 0.0452), (-0.0375, 0.0375))]
+    # the YuMi collision mesh piece by piece (facts §1.1a, to its 0.1 mm): the tip pad 1.24 cm along the jaw
+    # axis with its inner face at 2.56 cm, 2.2 cm thick; the base ±4.52 × ±3.75 cm
+    pad = np.array(s.gripper.finger_hulls[0].vertices_m)
+    np.testing.assert_allclose(pad.min(axis=0)[1:], [0.0256, -0.011], atol=1e-4)
+    np.testing.assert_allclose(pad.max(axis=0)[1:], [0.0380, 0.011], atol=1e-4)
+    housing = np.array(s.gripper.palm_hulls[0].vertices_m)
+    np.testing.assert_allclose(housing.max(axis=0)[1:], [0.0452, 0.0375], atol=1e-4)
+    assert s.gripper.palm_boxes == () and s.gripper.opposite_finger == "turned"
     assert s.gripper.collision_mesh is None
     assert s.grasps.target_num_grasps == 100 and s.grasps.per == "object"
     # Dex-Net's own sampler and contact model with the release's µ (facts §2.1, §2.3; bench/peer/README.md §6)
@@ -153,6 +159,13 @@ BAD_SPECS = [
     ("negative seed", _with("seed", -1), "seed"),
     ("bad job name", _with("name", "my job/1"), "name"),
     ("min width above max width", _with("gripper.min_width_m", 0.06), "min_width_m"),
+    (
+        "flat gripper hull",
+        _with("gripper.finger_hulls", [{"vertices_m": [[0, 0, 0], [0.01, 0, 0], [0, 0.01, 0], [0.01, 0.01, 0]]}]),
+        "gripper.finger_hulls.0.vertices_m",
+    ),
+    ("finger of no pieces", _with("gripper.finger_boxes", []), "finger_boxes and finger_hulls are both empty"),
+    ("unknown opposite finger", _with("gripper.opposite_finger", "flipped"), "gripper.opposite_finger"),
     ("crop larger than the image", _with("patch.crop_px", 700), "patch.crop_px"),
     ("final patch above crop", _with("patch.final_px", 128), "final_px"),
     (
@@ -454,6 +467,18 @@ def test_the_license_is_recorded_but_not_hashed() -> None:
         parse_spec({"name": "j", "seed": 1, "license": "see the file LICENSE"})
 
 
+def test_a_gripper_spec_that_sets_boxes_or_hulls_means_only_what_it_gives() -> None:
+    """The default YuMi boxes and hulls are one default per finger and per palm: a user's own finger boxes are not
+    joined by YuMi's hulls, nor a user's palm hull by boxes."""
+    box = {"x_m": [-0.05, 0.01], "y_m": [0.026, 0.036], "z_m": [-0.01, 0.01]}
+    own = parse_spec({**MINIMAL, "gripper": {"finger_boxes": [box]}}).gripper
+    assert len(own.finger_boxes) == 1 and own.finger_hulls == ()
+    assert own.palm_hulls == GripperSpec().palm_hulls  # the palm pair left alone keeps its default
+    cube = [[x, y, z] for x in (-0.2, -0.1) for y in (-0.04, 0.04) for z in (-0.03, 0.03)]
+    palm = parse_spec({**MINIMAL, "gripper": {"palm_hulls": [{"vertices_m": cube}]}}).gripper
+    assert palm.palm_boxes == () and len(palm.palm_hulls) == 1 and palm.finger_hulls == GripperSpec().finger_hulls
+
+
 def test_a_recorded_spec_without_the_later_fields_means_the_behaviour_it_was_made_with() -> None:
     """job.json and dataset.json written before grasps.sampler and grasps.contact_model existed hold neither: read
     back, they are the sampler and contact model of that time, not today's defaults, and hash as they did."""
@@ -465,9 +490,23 @@ def test_a_recorded_spec_without_the_later_fields_means_the_behaviour_it_was_mad
     back = parse_recorded_spec(recorded, "job.json")
     assert (back.grasps.sampler, back.grasps.contact_model) == ("factory", "mesh")
     assert back == old and back.config_hash() == old.config_hash()
+    # the gripper of the time: boxes only, the −y finger mirrored; read back as that, and hashed without the
+    # fields that came later
+    old = parse_spec({**MINIMAL, "gripper": EARLIER_GRIPPER})
+    assert (old.gripper.finger_hulls, old.gripper.palm_hulls) == ((), ())
+    recorded = old.model_dump(mode="json")
+    for name in ("finger_hulls", "palm_hulls", "opposite_finger"):
+        del recorded["gripper"][name]
+        assert name not in old.data_config()["gripper"]
+    back = parse_recorded_spec(recorded, "job.json")
+    assert back == old and back.config_hash() == old.config_hash()
+    assert back.config_hash() != parse_spec(recorded).config_hash()  # as a new spec: fingers turned
     assert {(section, name) for section, name, _ in ADDED_WITH_EARLIER_BEHAVIOUR} == {
         ("grasps", "sampler"),
         ("grasps", "contact_model"),
+        ("gripper", "finger_hulls"),
+        ("gripper", "palm_hulls"),
+        ("gripper", "opposite_finger"),
     }
     # the same record read as a new spec takes today's defaults, so it is another config
     fresh = parse_spec(recorded)

@@ -1,13 +1,14 @@
 """The gripper section of a job spec: the parallel jaw's opening and depth, and the geometry that collision checks
-use (boxes in the grasp frame, or a mesh), by default Dex-Net's ABB YuMi metal-spline gripper."""
+use (boxes and convex hulls in the grasp frame, or a mesh), by default Dex-Net's ABB YuMi metal-spline gripper."""
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, Literal
 
 import numpy as np
 from pydantic import AfterValidator, Field, StrictFloat, model_validator
 
+from factory.core import yumi_gripper
 from factory.core.spec_types import NonNegativeLength, PositiveLength, SpecSection
 
 GripperLength = Annotated[StrictFloat, Field(ge=-10.0, le=10.0, allow_inf_nan=False)]
@@ -34,19 +35,37 @@ class GripperBox(SpecSection):
     z_m: BoxSide = Field(description="Extent along the thickness axis, metres.")
 
 
-def _box(x: tuple[float, float], y: tuple[float, float], z: tuple[float, float]) -> GripperBox:
-    return GripperBox(x_m=x, y_m=y, z_m=z)
+Point = tuple[GripperLength, GripperLength, GripperLength]
 
 
-# yumi_metal_spline's gripper.obj measured piece by piece (dexnet2-facts.md §1.1a), in the grasp frame: mesh z
-# minus T_mesh_gripper's 0.078237 m is the approach, mesh x the jaw axis, mesh y the thickness.
-YUMI_FINGER = (
-    _box((-0.0182, 0.0122), (0.0256, 0.0380), (-0.011, 0.011)),  # tip pad, the contact face at y = 0.0256
-    _box((-0.0571, 0.0094), (0.0298, 0.0339), (-0.011, 0.011)),
-    _box((-0.0709, -0.0182), (0.0339, 0.0372), (-0.011, 0.011)),
-    _box((-0.0819, -0.0571), (0.0022, 0.0339), (-0.011, 0.011)),  # root
-)
-YUMI_PALM = (_box((-0.1686, -0.0673), (-0.0452, 0.0452), (-0.0375, 0.0375)),)
+def _solid(points: tuple[Point, ...]) -> tuple[Point, ...]:
+    centred = np.asarray(points, dtype=np.float64)
+    centred = centred - centred.mean(axis=0)
+    if np.linalg.matrix_rank(centred, tol=1e-9) < 3:
+        raise ValueError("a hull's points must span a solid: they all lie on one plane or line")
+    return points
+
+
+class GripperHull(SpecSection):
+    """One convex piece of the gripper's collision model, in the grasp frame at full opening, metres."""
+
+    vertices_m: Annotated[tuple[Point, ...], AfterValidator(_solid)] = Field(
+        min_length=4,
+        max_length=512,
+        description="Points whose convex hull is the piece, (x, y, z) in the grasp frame, metres; points inside "
+        "the hull may be given and change nothing.",
+    )
+
+
+def _box(corners: tuple[tuple[float, float, float], tuple[float, float, float]]) -> GripperBox:
+    low, high = corners
+    return GripperBox(x_m=(low[0], high[0]), y_m=(low[1], high[1]), z_m=(low[2], high[2]))
+
+
+# yumi_metal_spline's gripper.obj, measured piece by piece into boxes and hulls (factory/core/yumi_gripper.py).
+YUMI_FINGER = tuple(_box(corners) for corners in yumi_gripper.FINGER_BOXES)
+YUMI_FINGER_HULLS = tuple(GripperHull(vertices_m=points) for points in yumi_gripper.FINGER_HULLS)
+YUMI_PALM_HULLS = tuple(GripperHull(vertices_m=points) for points in yumi_gripper.PALM_HULLS)
 
 
 def _rigid_transform(value: tuple[tuple[float, ...], ...]) -> tuple[tuple[float, ...], ...]:
@@ -86,8 +105,10 @@ class GripperMeshSpec(SpecSection):
 class GripperSpec(SpecSection):
     """The parallel-jaw gripper: kinematics and collision geometry.
 
-    The default collision model is yumi_metal_spline's, box by box: four boxes per finger (the tip pad and
-    the thinner segments behind it, measured from Dex-Net's gripper.obj, dexnet2-facts.md §1.1a) and the palm.
+    The default collision model is yumi_metal_spline's, piece by piece as measured from Dex-Net's gripper.obj
+    (``bench/peer/measure_gripper.py``): per finger three boxes (the root, an L whose cross-member is half the
+    finger's thickness) and three convex hulls (the rounded tip pad and the segments behind it), and for the palm
+    the hull of the housing and of the two plates of its nose, above and below the slot the fingers run in.
     A user gripper may instead bring its own mesh (``collision_mesh``).
     """
 
@@ -105,26 +126,63 @@ class GripperSpec(SpecSection):
     )
     finger_boxes: tuple[GripperBox, ...] = Field(
         YUMI_FINGER,
-        min_length=1,
         max_length=64,
-        description="The +y finger's boxes at full opening, grasp frame; the −y finger mirrors them. Fingers move "
-        "with the opening: at opening w each shifts (max_width − w)/2 towards the centre. Default: yumi_metal_spline "
-        "measured (tip pad y 0.0256–0.0380 m, x −0.0182–0.0122 m, 2.2 cm thick).",
+        description="The +y finger's boxes at full opening, grasp frame. Fingers move with the opening: at opening "
+        "w each shifts (max_width − w)/2 towards the centre. The −y finger is the +y finger turned 180° about the "
+        "approach axis (see opposite_finger). Default: yumi_metal_spline's finger root, three boxes. Setting "
+        "finger_boxes without finger_hulls means no hulls (and the other way round).",
+    )
+    finger_hulls: tuple[GripperHull, ...] = Field(
+        YUMI_FINGER_HULLS,
+        max_length=64,
+        description="The +y finger's convex pieces at full opening, grasp frame; they move and pair like "
+        "finger_boxes. Default: yumi_metal_spline's tip pad (inner face at y 0.0256 m, x −0.0182 to 0.0121 m, "
+        "2.2 cm thick, rounded at the tip) and the two segments between it and the root. Added after jobs were "
+        "made: a recorded spec without it has none, as does a spec that sets finger_boxes only.",
     )
     palm_boxes: tuple[GripperBox, ...] = Field(
-        YUMI_PALM,
+        (),
         max_length=64,
-        description="Boxes that do not move with the opening (palm, base), grasp frame. Default: yumi_metal_spline's "
-        "base, x −0.1686 to −0.0673 m, ±4.52 × ±3.75 cm.",
+        description="Boxes that do not move with the opening (palm, base), grasp frame. Default: none, the palm "
+        "is palm_hulls. Setting palm_boxes without palm_hulls means no hulls (and the other way round).",
+    )
+    palm_hulls: tuple[GripperHull, ...] = Field(
+        YUMI_PALM_HULLS,
+        max_length=64,
+        description="Convex pieces that do not move with the opening, grasp frame. Default: yumi_metal_spline's "
+        "housing from x −0.1686 m to −0.0735 m (±4.5 × ±3.75 cm, rounded) and its nose plates in front, to "
+        "x −0.0673 m, above and below the fingers' slot. Added after jobs were made: a recorded spec without it "
+        "has none, as does a spec that sets palm_boxes only.",
+    )
+    opposite_finger: Literal["turned", "mirrored"] = Field(
+        "turned",
+        description="How the −y finger is made from the +y finger's pieces: 'turned', 180° about the approach "
+        "axis ((x, y, z) → (x, −y, −z)), as two identical fingers face each other (and as yumi_metal_spline's "
+        "do: its roots' cross-members lie on opposite sides); 'mirrored', (x, y, z) → (x, −y, z). The two "
+        "differ only for pieces that are not symmetric in z. Added after jobs were made: a recorded spec "
+        "without it is 'mirrored'.",
     )
     collision_mesh: GripperMeshSpec | None = Field(
         None,
-        description="Collision-check with this mesh (fcl BVH, at full opening) instead of the boxes; null uses the "
-        "boxes. Rendering and grasp images do not depend on the gripper's shape.",
+        description="Collision-check with this mesh (fcl BVH, at full opening) instead of the boxes and hulls; null "
+        "uses them. Rendering and grasp images do not depend on the gripper's shape.",
     )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _pieces_pair(cls, data: object) -> object:
+        """A finger's (or the palm's) boxes and hulls are one default: a spec that sets one of the pair means
+        only what it gives, not YuMi's pieces of the other kind added to its own."""
+        if isinstance(data, dict):
+            for boxes, hulls in (("finger_boxes", "finger_hulls"), ("palm_boxes", "palm_hulls")):
+                if (boxes in data) != (hulls in data):
+                    data = {**data, boxes: data.get(boxes, ()), hulls: data.get(hulls, ())}
+        return data
 
     @model_validator(mode="after")
     def _widths(self) -> GripperSpec:
         if self.min_width_m >= self.max_width_m:
             raise ValueError(f"min_width_m ({self.min_width_m}) must be smaller than max_width_m ({self.max_width_m})")
+        if not self.finger_boxes and not self.finger_hulls:
+            raise ValueError("a finger needs at least one piece: finger_boxes and finger_hulls are both empty")
         return self

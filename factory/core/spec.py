@@ -507,7 +507,13 @@ UNUSED_BY_THE_ARRAYS = (
 #: Fields added after jobs were made, with the value that gives the arrays made before them: at that value
 #: they are left out of the config hash, so earlier outputs keep their hashes, shard ids and versions, and a
 #: recorded spec without them means that value (:func:`parse_recorded_spec`), whatever today's default is.
-ADDED_WITH_EARLIER_BEHAVIOUR = (("grasps", "contact_model", "mesh"), ("grasps", "sampler", "factory"))
+ADDED_WITH_EARLIER_BEHAVIOUR: tuple[tuple[str, str, Any], ...] = (
+    ("grasps", "contact_model", "mesh"),
+    ("grasps", "sampler", "factory"),
+    ("gripper", "finger_hulls", []),
+    ("gripper", "palm_hulls", []),
+    ("gripper", "opposite_finger", "mirrored"),
+)
 
 
 class JobSpec(SpecSection):

@@ -94,8 +94,9 @@ def _compared(spec: JobSpec, fmt: int) -> dict[str, Any]:
     """What a refusal compares: the hashed config, with the fields added later at their values (the hash leaves
     them out at their earlier behaviour, which would show as None)."""
     data = spec.data_config(fmt)
+    dumped = spec.model_dump(mode="json")
     for section, name, _ in ADDED_WITH_EARLIER_BEHAVIOUR:
-        data[section][name] = getattr(getattr(spec, section), name)
+        data[section][name] = dumped[section][name]
     return data
 
 

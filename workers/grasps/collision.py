@@ -20,11 +20,13 @@ stored grasp's rotation.
 The discrete path is checked exactly but not pose by pose. A box stepped back by s occupies the box shifted by
 −s x; when the step δ is no longer than the box along x, consecutive poses overlap, so the union of all poses is
 one box stretched over the path, and it collides exactly when some pose does. With the defaults (δ = 5 mm,
-fingers 5 cm, palm 13 cm long) each φ costs three box tests instead of 63; a box shorter than δ keeps its
-separate poses.
+fingers 5 cm, palm 13 cm long) each φ costs one test per box instead of 21; a box shorter than δ keeps its
+separate poses. A convex hull piece is swept the same way into one hull, that of its first and last poses;
+the sweep holds every pose but also the space between them where the hull is not a prism along x, so a hit on
+the sweep counts only when one of the hull's poses is hit too.
 
-Object collision is python-fcl: the gripper's boxes (solid primitives), or a user's gripper mesh as a BVH,
-against the object's BVH. fcl tests surfaces against solids and misses a piece wholly inside the mesh, so a
+Object collision is python-fcl: the gripper's boxes and hulls (solid primitives), or a user's gripper mesh as a
+BVH, against the object's BVH. fcl tests surfaces against solids and misses a piece wholly inside the mesh, so a
 piece with a probe point inside the (watertight) object also counts (a box's centre; one vertex of each
 connected piece of a gripper mesh): a piece partly inside crosses the surface and fcl finds it, so the probe
 is exact for the remaining case. A gripper mesh is surfaces too, so an object wholly inside it would be
@@ -41,10 +43,11 @@ from dataclasses import dataclass, fields
 import fcl
 import numpy as np
 import trimesh
+from scipy.spatial import ConvexHull
 
 from factory.core.gripper_spec import GripperSpec
 from factory.core.spec import CollisionSpec
-from workers.grasps.gripper import grasp_frames, gripper_boxes
+from workers.grasps.gripper import grasp_frames, gripper_boxes, gripper_hulls
 
 # Slack when counting approach steps, so 0.1 m / 0.005 m gives 21 poses despite rounding.
 _STEP_SLACK = 1e-9
@@ -86,6 +89,9 @@ class _PathPieces:
 
     centers, half : (p, 3) each piece's axis-aligned bounds (the broad phase);
     objects : p fcl objects, whose geometry sits at ``offsets`` (p, 3) from the grasp origin;
+    poses : for each piece, None where the piece is exactly the union of the path's poses, else an fcl object
+        of one pose and the (k, 3) offsets of the poses the piece covers: a hit on the piece counts only when
+        some pose is hit too;
     support : (q, 3) points including the lowest point of the path in any orientation (the table test);
     probes : (p, r, 3) points inside each piece (a piece wholly inside the object has them inside).
     """
@@ -94,21 +100,63 @@ class _PathPieces:
     half: np.ndarray
     objects: list[fcl.CollisionObject]
     offsets: np.ndarray
+    poses: list[tuple[fcl.CollisionObject, np.ndarray] | None]
     support: np.ndarray
     probes: np.ndarray
 
 
-def _box_pieces(gripper: GripperSpec, steps: np.ndarray) -> _PathPieces:
-    """The gripper's boxes, each stretched over the path where the step allows (:func:`_path_pieces`)."""
+def _chord_x(points: np.ndarray, inner: np.ndarray) -> float:
+    """Length of the chord along x through ``inner`` (3,) of the hull of ``points`` (v, 3), metres."""
+    equations = ConvexHull(points).equations  # (facets, 4): normal · p + offset ≤ 0 inside
+    along, gap = equations[:, 0], -(equations[:, :3] @ inner + equations[:, 3])
+    return float(np.min(gap[along > 0] / along[along > 0]) + np.min(gap[along < 0] / -along[along < 0]))
+
+
+def _step(steps: np.ndarray) -> float:
+    return float(steps[1] - steps[0]) if len(steps) > 1 else 0.0
+
+
+def _convex(points: np.ndarray) -> fcl.Convex:
+    hull = trimesh.convex.convex_hull(points)
+    faces = np.hstack([np.full((len(hull.faces), 1), 3), hull.faces]).ravel()
+    return fcl.Convex(np.asarray(hull.vertices, dtype=np.float64), len(hull.faces), faces)
+
+
+def _solid_pieces(gripper: GripperSpec, steps: np.ndarray) -> _PathPieces:
+    """The gripper's boxes, each stretched over the path where the step allows (:func:`_path_pieces`), and its
+    hulls, each swept over the path as one hull (a superset of its poses) whose hits are confirmed pose by pose."""
     centers, half = _path_pieces(*gripper_boxes(gripper), steps)
     corners = np.array(np.meshgrid([-1.0, 1.0], [-1.0, 1.0], [-1.0, 1.0])).reshape(3, -1).T  # (8, 3)
+    box_support = (centers[:, None, :] + corners[None] * half[:, None, :]).reshape(-1, 3)
+    objects = [fcl.CollisionObject(fcl.Box(*(2.0 * h))) for h in half]
+    offsets, probes, supports = list(centers), [c[None] for c in centers], [box_support]
+    poses: list[tuple[fcl.CollisionObject, np.ndarray] | None] = [None] * len(centers)
+    bounds_low, bounds_high = list(centers - half), list(centers + half)
+    step_offsets = -steps[:, None] * np.array([1.0, 0.0, 0.0])  # (k, 3)
+    for points in gripper_hulls(gripper):
+        # The sweep is the hull of the first and last poses: convex, it holds every pose between.
+        swept = np.concatenate([points + step_offsets[0], points + step_offsets[-1]])
+        objects.append(fcl.CollisionObject(_convex(swept)))
+        poses.append((fcl.CollisionObject(_convex(points)), step_offsets))
+        offsets.append(np.zeros(3))
+        # A hull whose chord along x through its centroid spans a step joins its poses' centroids inside
+        # itself: a pose wholly inside the object then leaves a pose crossing the surface, or the first pose's
+        # centroid inside. A hull too thin for that is probed at every pose.
+        centroid = points.mean(axis=0)
+        probes.append(centroid[None] if _chord_x(points, centroid) >= _step(steps) else centroid + step_offsets)
+        supports.append(swept)
+        bounds_low.append(swept.min(axis=0))
+        bounds_high.append(swept.max(axis=0))
+    low, high = np.array(bounds_low).reshape(-1, 3), np.array(bounds_high).reshape(-1, 3)
+    width = max(len(p) for p in probes)  # pad with repeats: every piece gets the same number of probes
     return _PathPieces(
-        centers=centers,
-        half=half,
-        objects=[fcl.CollisionObject(fcl.Box(*(2.0 * h))) for h in half],
-        offsets=centers,
-        support=(centers[:, None, :] + corners[None] * half[:, None, :]).reshape(-1, 3),
-        probes=centers[:, None, :],
+        centers=(low + high) / 2.0,
+        half=(high - low) / 2.0,
+        objects=objects,
+        offsets=np.array(offsets).reshape(-1, 3),
+        poses=poses,
+        support=np.concatenate(supports),
+        probes=np.array([np.concatenate([p, np.repeat(p[:1], width - len(p), axis=0)]) for p in probes]),
     )
 
 
@@ -137,6 +185,7 @@ def _mesh_pieces(gripper_mesh: trimesh.Trimesh, steps: np.ndarray) -> _PathPiece
         half=np.tile((high - low) / 2.0, (len(steps), 1)),
         objects=[fcl.CollisionObject(model) for _ in steps],
         offsets=offsets,
+        poses=[None] * len(steps),
         support=support,
         probes=probes[None] + offsets[:, None, :],
     )
@@ -175,7 +224,7 @@ class GraspCollisionChecker:
 
         steps = _approach_steps(collision)
         self._steps = steps
-        self._pieces = _box_pieces(gripper, steps) if gripper_mesh is None else _mesh_pieces(gripper_mesh, steps)
+        self._pieces = _solid_pieces(gripper, steps) if gripper_mesh is None else _mesh_pieces(gripper_mesh, steps)
         self._gripper_solid = gripper_mesh if gripper_mesh is not None and gripper_mesh.is_watertight else None
         self._request = fcl.CollisionRequest()
 
@@ -284,11 +333,20 @@ class GraspCollisionChecker:
     def _touches_surface(self, rotation: np.ndarray, center: np.ndarray, near: np.ndarray) -> bool:
         """fcl test of the path pieces marked ``near`` (p,) for one grasp centre (3,) and rotation (3, 3), metres."""
         for p in np.flatnonzero(near):
-            piece = self._pieces.objects[p]
-            piece.setTransform(fcl.Transform(rotation, center + rotation @ self._pieces.offsets[p]))
-            if fcl.collide(piece, self._object, self._request, fcl.CollisionResult()):
-                return True
+            if self._hits(self._pieces.objects[p], rotation, center + rotation @ self._pieces.offsets[p]):
+                poses = self._pieces.poses[p]
+                if poses is None:
+                    return True
+                piece, offsets = poses
+                if any(self._hits(piece, rotation, center + rotation @ offset) for offset in offsets):
+                    return True
         return False
+
+    def _hits(self, piece: fcl.CollisionObject, rotation: np.ndarray, position: np.ndarray) -> bool:
+        """fcl: does ``piece``, turned by rotation (3, 3) and moved to position (3,) in the object frame, touch
+        the object?"""
+        piece.setTransform(fcl.Transform(rotation, position))
+        return bool(fcl.collide(piece, self._object, self._request, fcl.CollisionResult()))
 
 
 def _approach_steps(collision: CollisionSpec) -> np.ndarray:
@@ -320,8 +378,7 @@ def _path_pieces(centers: np.ndarray, half_extents: np.ndarray, steps: np.ndarra
     centers, half_extents : (p, 3) float
         One box stretched over the path for each box at least as long along x as the step, else one box per step.
     """
-    reach = steps[-1]
-    step = steps[1] - steps[0] if len(steps) > 1 else 0.0
+    reach, step = steps[-1], _step(steps)
     back = np.array([1.0, 0.0, 0.0])
     piece_centers, piece_half = [], []
     for center, half in zip(centers, half_extents, strict=True):
@@ -331,4 +388,4 @@ def _path_pieces(centers: np.ndarray, half_extents: np.ndarray, steps: np.ndarra
         else:
             piece_centers.extend(center - back * s for s in steps)
             piece_half.extend(half for _ in steps)
-    return np.array(piece_centers), np.array(piece_half)
+    return np.array(piece_centers).reshape(-1, 3), np.array(piece_half).reshape(-1, 3)

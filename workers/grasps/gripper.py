@@ -1,4 +1,4 @@
-"""The parallel-jaw gripper in its grasp frame: Dex-Net's frame convention and the collision boxes.
+"""The parallel-jaw gripper in its grasp frame: Dex-Net's frame convention and its collision pieces (boxes, hulls).
 
 Grasp frame (Dex-Net 2.0 ``grasp.py`` ``unrotated_full_axis`` / ``rotated_full_axis``, facts §1.3 item 5):
 
@@ -60,12 +60,25 @@ def grasp_frames(axes: np.ndarray, approach_angles: np.ndarray) -> np.ndarray:
     return np.stack([x, y, z], axis=2)
 
 
+def _opposite(spec: GripperSpec) -> np.ndarray:
+    """(3,) the sign flip that takes the +y finger's points to the −y finger's (``spec.opposite_finger``)."""
+    return np.array([1.0, -1.0, -1.0]) if spec.opposite_finger == "turned" else np.array([1.0, -1.0, 1.0])
+
+
+def _checked_width(spec: GripperSpec, width_m: float | None) -> float:
+    width = spec.max_width_m if width_m is None else float(width_m)
+    if not spec.min_width_m <= width <= spec.max_width_m:
+        raise ValueError(f"width_m {width} is outside the gripper's range [{spec.min_width_m}, {spec.max_width_m}]")
+    return width
+
+
 def gripper_boxes(spec: GripperSpec, width_m: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The gripper's collision boxes, axis-aligned with the grasp frame, at opening ``width_m``.
 
-    ``spec.finger_boxes`` are the +y finger's boxes at full opening; the −y finger is their mirror image
-    in y. At opening w both fingers move (max_width − w)/2 towards the centre, so the contact faces stay
-    w apart plus the fingers' own offset. ``spec.palm_boxes`` do not move.
+    ``spec.finger_boxes`` are the +y finger's boxes at full opening; the −y finger's are their images under
+    ``spec.opposite_finger`` (turned: (x, −y, −z); mirrored: (x, −y, z)). At opening w both fingers move
+    (max_width − w)/2 towards the centre, so the contact faces stay w apart plus the fingers' own offset.
+    ``spec.palm_boxes`` do not move.
 
     Parameters
     ----------
@@ -82,17 +95,36 @@ def gripper_boxes(spec: GripperSpec, width_m: float | None = None) -> tuple[np.n
     half_extents : (b, 3) float
         Box half sizes along grasp (x, y, z), metres, same order.
     """
-    width = spec.max_width_m if width_m is None else float(width_m)
-    if not spec.min_width_m <= width <= spec.max_width_m:
-        raise ValueError(f"width_m {width} is outside the gripper's range [{spec.min_width_m}, {spec.max_width_m}]")
-    low, high = (np.array([[b.x_m[i], b.y_m[i], b.z_m[i]] for b in spec.finger_boxes]) for i in (0, 1))
-    low[:, 1] -= (spec.max_width_m - width) / 2.0
-    high[:, 1] -= (spec.max_width_m - width) / 2.0
-    mirror = np.array([1.0, -1.0, 1.0])
-    centers = [(low + high) / 2.0, mirror * (low + high) / 2.0]
-    half = [(high - low) / 2.0, (high - low) / 2.0]
-    if spec.palm_boxes:
-        palm_low, palm_high = (np.array([[b.x_m[i], b.y_m[i], b.z_m[i]] for b in spec.palm_boxes]) for i in (0, 1))
-        centers.append((palm_low + palm_high) / 2.0)
-        half.append((palm_high - palm_low) / 2.0)
-    return np.concatenate(centers), np.concatenate(half)
+    width = _checked_width(spec, width_m)
+    boxes = [*spec.finger_boxes, *spec.palm_boxes]
+    low, high = (np.array([[b.x_m[i], b.y_m[i], b.z_m[i]] for b in boxes]).reshape(-1, 3) for i in (0, 1))
+    k = len(spec.finger_boxes)
+    centers, half = (low + high) / 2.0, (high - low) / 2.0
+    centers[:k, 1] -= (spec.max_width_m - width) / 2.0
+    return np.concatenate([centers[:k], _opposite(spec) * centers[:k], centers[k:]]), np.concatenate(
+        [half[:k], half[:k], half[k:]]
+    )
+
+
+def gripper_hulls(spec: GripperSpec, width_m: float | None = None) -> list[np.ndarray]:
+    """The gripper's convex pieces at opening ``width_m``, as the points they are the hulls of.
+
+    The fingers' hulls move and pair as :func:`gripper_boxes` describes; ``spec.palm_hulls`` do not move.
+
+    Parameters
+    ----------
+    spec : GripperSpec
+        Gripper geometry, metres.
+    width_m : float, optional
+        Jaw opening w, metres, within [spec.min_width_m, spec.max_width_m]; defaults to spec.max_width_m.
+
+    Returns
+    -------
+    hulls : list of (v, 3) float
+        Each piece's points in the grasp frame, metres, in the order: the +y finger's hulls, the −y finger's,
+        the palm's.
+    """
+    shift = np.array([0.0, (spec.max_width_m - _checked_width(spec, width_m)) / 2.0, 0.0])
+    plus = [np.array(h.vertices_m, dtype=np.float64) - shift for h in spec.finger_hulls]
+    palm = [np.array(h.vertices_m, dtype=np.float64) for h in spec.palm_hulls]
+    return [*plus, *(_opposite(spec) * points for points in plus), *palm]
