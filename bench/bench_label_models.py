@@ -3,8 +3,8 @@ seconds per object for each step.
 
 For each object (procedural families, pybullet's random objects, and optionally a folder of meshes such as
 Dex-Net's examples), prepare it, find its stable poses, and run the grasp stage once per step of :data:`STEPS`,
-each adding one of Dex-Net's behaviours to the one before (the seed overview's sampler first, today's defaults
-last), and once more at the last step with another seed, which measures how far two runs of the same method
+each adding one of Dex-Net's behaviours to the one before (the defaults before issue 23 first, today's
+defaults last), and once more at the last step with another seed, which measures how far two runs of the same method
 differ on one object. With ``--peer`` (a peer report, bench/peer/) each object's last step is set beside Dex-Net's
 own figure. Emits per-object lines and the pooled totals (JSON lines). Usage:
 ``python bench/bench_label_models.py [--procedural 24] [--pybullet 12] [--directory PATH] [--peer REPORT]``.
@@ -24,19 +24,46 @@ from factory.core.seeding import rng_for
 from factory.core.spec import JobSpec, parse_spec
 from factory.datasets.peer import load_peer_report
 from factory.generation.objects import object_sources, prepare_object
+from tests.earlier_specs import EARLIER_GRIPPER
 from workers.grasps.analysis import ObjectGrasps, analyse_object
 
-#: (name, what it switches to Dex-Net's behaviour, grasps-section settings), each step keeping the ones before.
-STEPS: tuple[tuple[str, str, dict[str, Any]], ...] = (
+#: (name, what it switches to Dex-Net's behaviour, spec sections it sets), each step keeping the ones before;
+#: a section set to None goes back to today's default.
+STEPS: tuple[tuple[str, str, dict[str, dict[str, Any] | None]], ...] = (
     (
         "factory",
-        "the seed overview's sampler (µ 0.6, raised) and ray-cast contacts: the defaults before issue 23",
-        {"sampler": "factory", "contact_model": "mesh", "friction_coef": 0.6},
+        "the seed overview's sampler (µ 0.6, raised), ray-cast contacts and the gripper as four boxes per finger "
+        "and one palm box: the defaults before issue 23",
+        {"grasps": {"sampler": "factory", "contact_model": "mesh", "friction_coef": 0.6}, "gripper": EARLIER_GRIPPER},
     ),
-    ("friction_0.75", "sampling µ fixed at DN-rel's 0.75 (no raising)", {"friction_coef": 0.75, "friction_step": 0.0}),
-    ("dexnet_sampler", "Dex-Net's sampler on its grid", {"sampler": "dexnet"}),
-    ("sdf_contacts", "Dex-Net's contact model in the metric: today's defaults", {"contact_model": "sdf"}),
+    (
+        "friction_0.75",
+        "sampling µ fixed at DN-rel's 0.75 (no raising)",
+        {"grasps": {"friction_coef": 0.75, "friction_step": 0.0}},
+    ),
+    ("dexnet_sampler", "Dex-Net's sampler on its grid", {"grasps": {"sampler": "dexnet"}}),
+    ("sdf_contacts", "Dex-Net's contact model in the metric", {"grasps": {"contact_model": "sdf"}}),
+    (
+        "gripper_pieces",
+        "the gripper's collision pieces measured from gripper.obj: today's defaults",
+        {"gripper": None},
+    ),
 )
+LAST = STEPS[-1][0]
+
+
+def _step_specs(base: dict[str, Any]) -> list[tuple[str, JobSpec]]:
+    """Each step's spec, from the job spec mapping ``base``, then the last step again (its seed is another)."""
+    sections: dict[str, dict[str, Any]] = {}
+    specs = []
+    for name, _, settings in STEPS:
+        for section, values in settings.items():
+            if values is None:
+                sections.pop(section, None)
+            else:
+                sections[section] = {**sections.get(section, {}), **values}
+        specs.append((name, parse_spec({**base, **sections})))
+    return [*specs, ("repeat", specs[-1][1])]
 
 
 def _counts(result: ObjectGrasps, threshold: float) -> np.ndarray:
@@ -47,15 +74,15 @@ def _counts(result: ObjectGrasps, threshold: float) -> np.ndarray:
     return np.array([aligned.sum(), free.sum(), positive.sum()], dtype=np.int64)
 
 
-def _specs(args: argparse.Namespace) -> list[JobSpec]:
+def _specs(args: argparse.Namespace) -> list[dict[str, Any]]:
     base = {"name": "bench", "seed": args.seed}
     specs = []
     if args.procedural:
-        specs.append(parse_spec({**base, "objects": {"source": "procedural", "count": args.procedural}}))
+        specs.append({**base, "objects": {"source": "procedural", "count": args.procedural}})
     if args.pybullet:
-        specs.append(parse_spec({**base, "objects": {"source": "pybullet_random_urdfs", "count": args.pybullet}}))
+        specs.append({**base, "objects": {"source": "pybullet_random_urdfs", "count": args.pybullet}})
     if args.directory:
-        specs.append(parse_spec({**base, "objects": {"source": "directory", "path": args.directory, "count": 1000}}))
+        specs.append({**base, "objects": {"source": "directory", "path": args.directory, "count": 1000}})
     return specs
 
 
@@ -76,16 +103,15 @@ def main() -> None:
     names = [name for name, _, _ in STEPS] + ["repeat"]
     totals = {name: np.zeros(3, dtype=np.int64) for name in names + ["peer"]}
     seconds: dict[str, list[float]] = {name: [] for name in names}
-    for base in _specs(args):
+    for data in _specs(args):
+        base = parse_spec(data)
+        steps = _step_specs(data)
         for item in object_sources(base):
             prepared, poses = prepare_object(item, base)
             row: dict[str, Any] = {"object": item.object_id, "family": item.family or "real"}
             row["content_hash"] = prepared.content_hash
-            grasps = base.grasps
-            runs = [(name, settings, "bench") for name, _, settings in STEPS] + [("repeat", {}, "bench-repeat")]
-            for name, settings, stream in runs:
-                grasps = grasps.model_copy(update=settings)
-                spec = base.model_copy(update={"grasps": grasps})
+            for name, spec in steps:
+                stream = "bench-repeat" if name == "repeat" else "bench"
                 start = time.perf_counter()
                 result = analyse_object(prepared.mesh, spec, rng_for(args.seed, stream, item.object_id), poses)
                 seconds[name].append(time.perf_counter() - start)
@@ -97,7 +123,7 @@ def main() -> None:
             if other is not None and other.pairs:
                 totals["peer"] += [other.pairs, other.collision_free, other.positives]
                 row["peer_positive"] = other.positive_fraction
-            emit("label_models", "object", row["sdf_contacts_positive"] - row["factory_positive"], "fraction", **row)
+            emit("label_models", "object", row[f"{LAST}_positive"] - row["factory_positive"], "fraction", **row)
     for name, what, _ in (*STEPS, ("repeat", "the last step with another seed", {})):
         emit(
             "label_models",

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import trimesh
 from scipy.spatial.transform import Rotation
 
 from factory.core.gripper_spec import GripperBox, GripperHull, GripperSpec
+from factory.generation.gripper_figure import piece_outlines
 from workers.grasps.gripper import grasp_frames, gripper_boxes, gripper_hulls
 
 S2 = np.sqrt(0.5)
@@ -148,3 +150,42 @@ def test_pieces_refuse_an_opening_outside_the_gripper_range(width: float) -> Non
         gripper_boxes(GripperSpec(), width)
     with pytest.raises(ValueError, match="outside"):
         gripper_hulls(GripperSpec(), width)
+
+
+def test_the_gripper_figure_outlines_are_the_pieces_projections() -> None:
+    box = GripperBox(x_m=(-0.05, 0.01), y_m=(0.026, 0.036), z_m=(-0.01, 0.01))
+    tetra = GripperHull(vertices_m=((-0.2, -0.01, 0.0), (-0.1, -0.01, 0.0), (-0.2, 0.01, 0.0), (-0.2, -0.01, 0.02)))
+    spec = GripperSpec(finger_boxes=(box,), finger_hulls=(), palm_hulls=(tetra,))
+    top = piece_outlines(spec, (0, 1))  # approach x across, jaw axis y up
+    assert [part for part, _ in top] == ["finger", "finger", "palm"]
+    rectangle = {(-0.05, 0.026), (0.01, 0.026), (0.01, 0.036), (-0.05, 0.036)}
+    assert {tuple(np.round(p, 12)) for p in top[0][1]} == rectangle
+    assert {tuple(np.round(p, 12)) for p in top[1][1]} == {(x, -y) for x, y in rectangle}
+    assert {tuple(np.round(p, 12)) for p in top[2][1]} == {(-0.2, -0.01), (-0.1, -0.01), (-0.2, 0.01)}
+    # seen head-on, the tetrahedron's base is a segment and its apex a point above it: a triangle
+    head_on = piece_outlines(spec, (1, 2))[2][1]
+    assert {tuple(np.round(p, 12)) for p in head_on} == {(-0.01, 0.0), (0.01, 0.0), (-0.01, 0.02)}
+    # a collision mesh is drawn triangle by triangle
+    cube = trimesh.creation.box((0.02, 0.04, 0.06))
+    triangles = piece_outlines(spec, (0, 2), mesh=cube)
+    assert len(triangles) == 12 and all(part == "mesh" and p.shape == (3, 2) for part, p in triangles)
+    np.testing.assert_allclose(np.concatenate([p for _, p in triangles]).max(axis=0), [0.01, 0.03])
+
+
+def test_validate_draws_the_gripper_into_a_png(tmp_path) -> None:
+    from click.testing import CliRunner
+    from PIL import Image
+
+    from factory.cli import cli
+
+    out = tmp_path / "gripper.png"
+    result = CliRunner().invoke(cli, ["validate", "smoke", "--gripper-png", str(out)])
+    assert result.exit_code == 0, result.output
+    assert f"gripper      {out}" in result.output
+    with Image.open(out) as image:
+        assert image.format == "PNG" and image.size == (1500, 500)
+        # the fingers' blue is there: tab:blue is (31, 119, 180), drawn at 35 % over white
+        pixels = np.asarray(image.convert("RGB")).reshape(-1, 3).astype(int)
+        assert (np.abs(pixels - [166, 196, 218]).sum(axis=1) < 12).any()
+    both = CliRunner().invoke(cli, ["validate", "smoke", "dexnet2", "--gripper-png", str(tmp_path / "two.png")])
+    assert both.exit_code == 2 and "draws one job's gripper" in both.output and not (tmp_path / "two.png").exists()

@@ -166,6 +166,7 @@ BAD_SPECS = [
     ),
     ("finger of no pieces", _with("gripper.finger_boxes", []), "finger_boxes and finger_hulls are both empty"),
     ("unknown opposite finger", _with("gripper.opposite_finger", "flipped"), "gripper.opposite_finger"),
+    ("another opening, YuMi's fingers", _with("gripper.max_width_m", 0.08), "placed for its 0.05 m opening"),
     ("crop larger than the image", _with("patch.crop_px", 700), "patch.crop_px"),
     ("final patch above crop", _with("patch.final_px", 128), "final_px"),
     (
@@ -287,7 +288,7 @@ def test_config_hash_ignores_key_order_scheduler_and_storage() -> None:
 
 @pytest.mark.parametrize(
     "change",
-    [_with("seed", 1), _with("camera.images_per_stable_pose", 5), _with("gripper.max_width_m", 0.06)],
+    [_with("seed", 1), _with("camera.images_per_stable_pose", 5), _with("gripper.finger_radius_m", 0.012)],
 )
 def test_config_hash_changes_with_data_fields(change: dict) -> None:
     assert parse_spec(change).config_hash() != parse_spec(MINIMAL).config_hash()

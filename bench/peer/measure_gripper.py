@@ -122,32 +122,35 @@ def main() -> None:
         plate = trimesh.intersections.slice_mesh_plane(front, normal, [0.0, 0.0, height])
         palm.append(reduced_hull(plate.vertices, args.tolerance))
 
-    def points(array: np.ndarray) -> str:
-        return ", ".join("(" + ", ".join(f"{v:.6f}" for v in row) + ")" for row in array.round(DECIMALS))
-
-    print(
-        f'"""yumi_metal_spline\'s collision pieces in the grasp frame at full opening, metres: measured from Dex-Net\'s'
-    )
-    print(f"gripper.obj by bench/peer/measure_gripper.py (hull tolerance {args.tolerance} m).")
-    print('Numbers only: the mesh itself is not shipped."""\n')
-    print("# The +y finger's boxes, (low corner, high corner); the −y finger is this one turned 180° about x.")
+    print(MODULE.format(tolerance=args.tolerance, cut=cut, slot_low=slot_low, slot_high=slot_high), end="")
     print("FINGER_BOXES = (")
     for low, high in boxes:
-        print(f"    ({points(low[None])}, {points(high[None])}),")
+        print(f"    ({_point(low)}, {_point(high)}),")
     print(")")
-    print("# The +y finger's convex pieces, by hull vertices.")
-    print("FINGER_HULLS = (")
-    for hull in hulls:
-        print(f"    ({points(hull)},),")
-    print(")")
-    print(
-        f"# The palm housing behind x = {cut:.6f} m, then its nose above and below the fingers' slot, z {slot_low:.6f} to"
-    )
-    print(f"# {slot_high:.6f} m.")
-    print("PALM_HULLS = (")
-    for hull in palm:
-        print(f"    ({points(hull)},),")
-    print(")")
+    for name, group in (("FINGER_HULLS", hulls), ("PALM_HULLS", palm)):
+        print(f"{name} = (")
+        for hull in group:
+            print("    (")
+            for row in hull:
+                print(f"        {_point(row)},")
+            print("    ),")
+        print(")")
+
+
+def _point(row: np.ndarray) -> str:
+    return "(" + ", ".join(f"{v:.6f}" for v in np.round(row, DECIMALS)) + ")"
+
+
+MODULE = '''"""yumi_metal_spline's collision pieces in the grasp frame at full opening, metres, measured from Dex-Net's
+gripper.obj by bench/peer/measure_gripper.py (hull tolerance {tolerance} m). Numbers only: the mesh itself is not
+shipped.
+
+FINGER_BOXES: the +y finger's boxes as (low corner, high corner); FINGER_HULLS: its convex pieces by hull
+vertices; the −y finger is the +y finger turned 180° about x. PALM_HULLS: the housing behind x = {cut:.6f} m,
+then its nose above and below the fingers' slot, z {slot_low:.6f} to {slot_high:.6f} m.
+"""
+
+'''
 
 
 if __name__ == "__main__":

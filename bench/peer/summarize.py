@@ -3,7 +3,8 @@
 The run leaves, per object, ``<id>.json`` (counts and ε) and ``<id>.npz`` (the prepared mesh, its stable poses,
 both sides' grasps and the per-pose masks). This reads only those files, never Dex-Net's code. Besides the
 run's own figures it scores Dex-Net's grasps with our robust metric under each contact model, so the
-metric's share of the gap splits into the contact model and the rest. Usage:
+metric's share of the gap splits into the contact model and the rest, and puts them through today's collision
+check, so the collision's share splits into the gripper's geometry and the rest. Usage:
 
     python bench/peer/summarize.py RUN_DIR [--report bench/peer/peer-report.json] [--table bench/peer/results.md]
         [--steps LABEL_MODELS_JSONL]
@@ -26,6 +27,7 @@ from factory.core.seeding import rng_for
 from factory.core.spec import parse_spec
 from factory.datasets.peer import PEER_REPORT_FORMAT
 from workers.grasps.closing import jaw_closer
+from workers.grasps.collision import GraspCollisionChecker
 from workers.grasps.quality import robust_ferrari_canny
 from workers.objects.mesh_prep import content_hash
 
@@ -38,6 +40,7 @@ STEPS = (
     ("dn_grasps_our_metric_our_collision", "Dex-Net's grasps"),
     ("dn_grasps_sdf_metric_our_collision", "+ Dex-Net's contact model (our SDF model)"),
     ("dn_grasps_dn_metric_our_collision", "+ the rest of Dex-Net's metric"),
+    ("dn_grasps_dn_metric_our_pieces", "+ our collision with the gripper measured from gripper.obj (today's)"),
     ("peer", "+ Dex-Net's collision (fcl, gripper.obj)"),
 )
 
@@ -63,12 +66,17 @@ def object_rows(run: Path) -> list[dict]:
             eps_sdf = robust_ferrari_canny(
                 mesh, z["centers"], z["axes"], g.max_width_m, q, g.finger_radius_m, rng, jaw_closer(mesh, "sdf")
             )
+        checker = GraspCollisionChecker(mesh, g, spec.collision)
+        today = [checker.check(T, z["centers"], z["axes"]) for T in z["transforms"]]
+        today_aligned = np.array([c.aligned for c in today]).reshape(z["x_aligned"].shape)
+        today_free = np.array([c.collision_free for c in today]).reshape(z["x_free"].shape)
         delta = q.label_threshold
         steps = {
             "ours": counts(z["eps_ours"], z["our_aligned"], z["our_free"], delta),
             "dn_grasps_our_metric_our_collision": counts(z["eps_ours_on_peer"], z["x_aligned"], z["x_free"], delta),
             "dn_grasps_sdf_metric_our_collision": counts(eps_sdf, z["x_aligned"], z["x_free"], delta),
             "dn_grasps_dn_metric_our_collision": counts(z["eps_peer"], z["x_aligned"], z["x_free"], delta),
+            "dn_grasps_dn_metric_our_pieces": counts(z["eps_peer"], today_aligned, today_free, delta),
             "peer": counts(z["eps_peer"], z["peer_aligned"], z["peer_free"], delta),
         }
         rows.append(
@@ -130,7 +138,8 @@ def steps_table(rows: list[dict], steps_file: Path) -> str:
     """Per object: the factory's steps towards Dex-Net's behaviour beside Dex-Net's own positive fraction."""
     lines = [json.loads(line) for line in steps_file.read_text().splitlines() if line.strip()]
     by_hash = {r["content_hash"]: r for r in lines if r.get("metric") == "object"}
-    names = ("factory", "friction_0.75", "dexnet_sampler", "sdf_contacts", "repeat")
+    names = ("factory", "friction_0.75", "dexnet_sampler", "sdf_contacts", "gripper_pieces", "repeat")
+    last = len(names) - 2
     out = [
         "| object | family | DN | " + " | ".join(names) + " | last − DN |",
         "|---|---|---|" + "---|" * len(names) + "---|",
@@ -143,9 +152,9 @@ def steps_table(rows: list[dict], steps_file: Path) -> str:
             continue
         matched.append(r)
         values = [b.get(f"{n}_positive") for n in names]
-        gap = values[3] - dn
+        gap = values[last] - dn
         gaps.append(gap)
-        noise.append(values[4] - values[3])
+        noise.append(values[last + 1] - values[last])
         cells = " | ".join(f"{100 * v:.1f}" for v in values)
         out.append(f"| {r['object_id']} | {r['family']} | {100 * dn:.1f} | {cells} | {100 * gap:+.1f} |")
     if gaps:

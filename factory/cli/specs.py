@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import sys
+from pathlib import Path
 
 import click
 
@@ -24,14 +25,24 @@ JSON_SCHEMA_DIALECT = "https://json-schema.org/draft/2020-12/schema"
 @click.option(
     "--resolved", is_flag=True, help="Print the fully resolved spec as JSON on stdout (the summary goes to stderr)."
 )
-def validate(jobs: tuple[str, ...], quiet: bool, resolved: bool, sets: tuple[str, ...]) -> None:
-    """Check job specs and training specs (files or built-in names); writes nothing. Every problem is reported; the
-    exit code is that of the first (3 an invalid spec, 4 a missing one)."""
+@click.option(
+    "--gripper-png",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Draw the (one) job's gripper collision geometry, three views, into this PNG.",
+)
+def validate(
+    jobs: tuple[str, ...], quiet: bool, resolved: bool, sets: tuple[str, ...], gripper_png: Path | None
+) -> None:
+    """Check job specs and training specs (files or built-in names); writes nothing but a --gripper-png asked for.
+    Every problem is reported; the exit code is that of the first (3 an invalid spec, 4 a missing one)."""
     from factory.core.presets import SpecNotFound, preset_names, resolve_train, spec_kind
     from factory.generation.gripper_mesh import gripper_collision_mesh
     from factory.generation.objects import SourceError, object_sources
     from factory.training.spec import load_train_spec
 
+    if gripper_png is not None and len(jobs) != 1:
+        raise click.UsageError(f"--gripper-png draws one job's gripper; {len(jobs)} specs were given")
     codes = []
     for job in jobs:
         try:
@@ -59,9 +70,13 @@ def validate(jobs: tuple[str, ...], quiet: bool, resolved: bool, sets: tuple[str
             except SourceError as exc:
                 raise SpecError(str(path), [f"objects ({spec.objects.source}): {exc}"]) from None
             try:
-                gripper_collision_mesh(spec)  # and a gripper mesh that is missing or not the spec's file
+                gripper_mesh = gripper_collision_mesh(spec)  # and a gripper mesh missing or not the spec's file
             except SourceError as exc:
                 raise SpecError(str(path), [str(exc)]) from None
+            if gripper_png is not None:
+                from factory.generation.gripper_figure import save_gripper_figure
+
+                save_gripper_figure(spec.gripper, gripper_png, gripper_mesh)
         except FactoryError as exc:
             click.echo(f"error: {exc}", err=True)
             codes.append(exit_code(exc))
@@ -69,6 +84,8 @@ def validate(jobs: tuple[str, ...], quiet: bool, resolved: bool, sets: tuple[str
         if not quiet:
             # With --resolved, stdout is the JSON alone, so that it can be piped.
             click.echo(f"valid: {path}\n{job_summary(path, spec)}", err=resolved)
+            if gripper_png is not None:
+                click.echo(f"gripper      {gripper_png}", err=resolved)
         if resolved:
             click.echo(json.dumps(spec.model_dump(mode="json"), indent=2))
     sys.exit(codes[0] if codes else 0)

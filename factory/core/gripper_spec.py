@@ -63,6 +63,7 @@ def _box(corners: tuple[tuple[float, float, float], tuple[float, float, float]])
 
 
 # yumi_metal_spline's gripper.obj, measured piece by piece into boxes and hulls (factory/core/yumi_gripper.py).
+YUMI_MAX_WIDTH_M = 0.05
 YUMI_FINGER = tuple(_box(corners) for corners in yumi_gripper.FINGER_BOXES)
 YUMI_FINGER_HULLS = tuple(GripperHull(vertices_m=points) for points in yumi_gripper.FINGER_HULLS)
 YUMI_PALM_HULLS = tuple(GripperHull(vertices_m=points) for points in yumi_gripper.PALM_HULLS)
@@ -114,7 +115,11 @@ class GripperSpec(SpecSection):
 
     name: str = Field("yumi_metal_spline", min_length=1, description="Gripper name recorded with every grasp.")
     min_width_m: NonNegativeLength = Field(0.0, description="Minimum opening (yumi_metal_spline min_width 0.0 m).")
-    max_width_m: PositiveLength = Field(0.05, description="Maximum opening (yumi_metal_spline max_width 0.05 m).")
+    max_width_m: PositiveLength = Field(
+        YUMI_MAX_WIDTH_M,
+        description="Maximum opening (yumi_metal_spline max_width 0.05 m). Another value needs the gripper's own "
+        "finger pieces: yumi_metal_spline's are placed for its 0.05 m.",
+    )
     finger_radius_m: PositiveLength = Field(
         0.01, description="Soft-finger contact radius (yumi_metal_spline finger_radius 0.01 m)."
     )
@@ -185,4 +190,11 @@ class GripperSpec(SpecSection):
             raise ValueError(f"min_width_m ({self.min_width_m}) must be smaller than max_width_m ({self.max_width_m})")
         if not self.finger_boxes and not self.finger_hulls:
             raise ValueError("a finger needs at least one piece: finger_boxes and finger_hulls are both empty")
+        yumi_fingers = self.finger_boxes == YUMI_FINGER and self.finger_hulls == YUMI_FINGER_HULLS
+        if yumi_fingers and self.max_width_m != YUMI_MAX_WIDTH_M:
+            raise ValueError(
+                f"max_width_m {self.max_width_m} with yumi_metal_spline's fingers, which are placed for its "
+                f"{YUMI_MAX_WIDTH_M} m opening: give this gripper's own finger_boxes or finger_hulls, at its full "
+                "opening"
+            )
         return self

@@ -1,14 +1,17 @@
-"""yumi_metal_spline's collision pieces in the grasp frame at full opening, metres: measured from Dex-Net's
-gripper.obj by bench/peer/measure_gripper.py (hull tolerance 0.0002 m).
-Numbers only: the mesh itself is not shipped."""
+"""yumi_metal_spline's collision pieces in the grasp frame at full opening, metres, measured from Dex-Net's
+gripper.obj by bench/peer/measure_gripper.py (hull tolerance 0.0002 m). Numbers only: the mesh itself is not
+shipped.
 
-# The +y finger's boxes, (low corner, high corner); the −y finger is this one turned 180° about x.
+FINGER_BOXES: the +y finger's boxes as (low corner, high corner); FINGER_HULLS: its convex pieces by hull
+vertices; the −y finger is the +y finger turned 180° about x. PALM_HULLS: the housing behind x = -0.076423 m,
+then its nose above and below the fingers' slot, z -0.011029 to 0.011052 m.
+"""
+
 FINGER_BOXES = (
     ((-0.081944, 0.002166, 0.000012), (-0.076423, 0.033907, 0.011052)),
     ((-0.076423, 0.027697, 0.000012), (-0.057103, 0.033907, 0.011052)),
     ((-0.070903, 0.027697, -0.011029), (-0.057103, 0.033907, 0.000012)),
 )
-# The +y finger's convex pieces, by hull vertices.
 FINGER_HULLS = (
     (
         (0.002399, 0.038048, -0.010953),
@@ -78,8 +81,6 @@ FINGER_HULLS = (
         (-0.070903, 0.037219, 0.011052),
     ),
 )
-# The palm housing behind x = -0.076423 m, then its nose above and below the fingers' slot, z -0.011029 to
-# 0.011052 m.
 PALM_HULLS = (
     (
         (-0.135459, -0.042947, 0.016021),

@@ -54,6 +54,6 @@ def load_gripper_mesh(spec: GripperMeshSpec) -> trimesh.Trimesh:
 
 
 def gripper_collision_mesh(spec: JobSpec) -> trimesh.Trimesh | None:
-    """The job's gripper mesh (:func:`load_gripper_mesh`), or None when the job uses the gripper's boxes."""
+    """The job's gripper mesh (:func:`load_gripper_mesh`), or None when the job uses the gripper's boxes and hulls."""
     mesh_spec = spec.gripper.collision_mesh
     return None if mesh_spec is None else load_gripper_mesh(mesh_spec)

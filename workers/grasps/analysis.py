@@ -61,7 +61,7 @@ def analyse_object(
     ``rng`` is the object's own generator; the sampler and the robust metric draw from it in a fixed order,
     so the result depends only on the mesh, the spec and the seed. ``poses`` may be passed when the
     stable poses were already computed (by the catalog). ``gripper_mesh`` is the gripper's collision mesh in
-    the grasp frame, metres, when the spec names one (``gripper.collision_mesh``); else the spec's boxes.
+    the grasp frame, metres, when the spec names one (``gripper.collision_mesh``); else the spec's boxes and hulls.
     """
     timings: dict[str, float] = {}
     start = time.perf_counter()

@@ -38,6 +38,7 @@ step along the path, since the union of its poses is not one mesh.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, fields
 
 import fcl
@@ -117,9 +118,36 @@ def _step(steps: np.ndarray) -> float:
 
 
 def _convex(points: np.ndarray) -> fcl.Convex:
-    hull = trimesh.convex.convex_hull(points)
-    faces = np.hstack([np.full((len(hull.faces), 1), 3), hull.faces]).ravel()
-    return fcl.Convex(np.asarray(hull.vertices, dtype=np.float64), len(hull.faces), faces)
+    """The hull of ``points`` (v, 3) as an fcl solid: its vertices and its triangles, wound outwards."""
+    hull = ConvexHull(points)
+    triangles = hull.simplices.copy()
+    a, b, c = (hull.points[triangles[:, i]] for i in range(3))
+    inward = np.einsum("ij,ij->i", np.cross(b - a, c - a), hull.equations[:, :3]) < 0
+    triangles[inward] = triangles[inward][:, [0, 2, 1]]
+    used, faces = np.unique(triangles, return_inverse=True)
+    faces = faces.reshape(-1, 3)
+    flat = np.hstack([np.full((len(faces), 1), 3), faces]).ravel()
+    return fcl.Convex(np.ascontiguousarray(hull.points[used], dtype=np.float64), len(faces), flat)
+
+
+@functools.lru_cache(maxsize=64)
+def _swept_hull(points_bytes: bytes, steps_bytes: bytes) -> tuple[np.ndarray, fcl.Convex, fcl.Convex, np.ndarray]:
+    """A hull piece over the approach path, from its points (v, 3) and the steps (k,) as float64 bytes: the
+    sweep's points, the sweep and one pose as fcl solids, and its inside probes. Cached: every object of a job
+    has the same gripper, and the solids are never changed (each checker wraps them in its own fcl objects)."""
+    points = np.frombuffer(points_bytes, dtype=np.float64).reshape(-1, 3)
+    steps = np.frombuffer(steps_bytes, dtype=np.float64)
+    step_offsets = -steps[:, None] * np.array([1.0, 0.0, 0.0])  # (k, 3)
+    # The sweep is the hull of the first and last poses: convex, it holds every pose between.
+    swept = np.concatenate([points + step_offsets[0], points + step_offsets[-1]])
+    # A hull whose chord along x through its centroid spans a step joins its poses' centroids inside itself: a
+    # pose wholly inside the object then leaves a pose crossing the surface, or the first pose's centroid
+    # inside. A hull too thin for that is probed at every pose.
+    centroid = points.mean(axis=0)
+    probes = centroid[None] if _chord_x(points, centroid) >= _step(steps) else centroid + step_offsets
+    swept.setflags(write=False)
+    probes.setflags(write=False)
+    return swept, _convex(swept), _convex(points), probes
 
 
 def _solid_pieces(gripper: GripperSpec, steps: np.ndarray) -> _PathPieces:
@@ -134,16 +162,11 @@ def _solid_pieces(gripper: GripperSpec, steps: np.ndarray) -> _PathPieces:
     bounds_low, bounds_high = list(centers - half), list(centers + half)
     step_offsets = -steps[:, None] * np.array([1.0, 0.0, 0.0])  # (k, 3)
     for points in gripper_hulls(gripper):
-        # The sweep is the hull of the first and last poses: convex, it holds every pose between.
-        swept = np.concatenate([points + step_offsets[0], points + step_offsets[-1]])
-        objects.append(fcl.CollisionObject(_convex(swept)))
-        poses.append((fcl.CollisionObject(_convex(points)), step_offsets))
+        swept, sweep_solid, pose_solid, hull_probes = _swept_hull(points.tobytes(), steps.tobytes())
+        objects.append(fcl.CollisionObject(sweep_solid))
+        poses.append((fcl.CollisionObject(pose_solid), step_offsets))
         offsets.append(np.zeros(3))
-        # A hull whose chord along x through its centroid spans a step joins its poses' centroids inside
-        # itself: a pose wholly inside the object then leaves a pose crossing the surface, or the first pose's
-        # centroid inside. A hull too thin for that is probed at every pose.
-        centroid = points.mean(axis=0)
-        probes.append(centroid[None] if _chord_x(points, centroid) >= _step(steps) else centroid + step_offsets)
+        probes.append(hull_probes)
         supports.append(swept)
         bounds_low.append(swept.min(axis=0))
         bounds_high.append(swept.max(axis=0))
