@@ -24,7 +24,7 @@ from factory.core.seeding import rng_for
 from factory.core.spec import JobSpec, parse_spec
 from factory.datasets.peer import load_peer_report
 from factory.generation.objects import object_sources, prepare_object
-from tests.earlier_specs import EARLIER_GRIPPER
+from tests.earlier_specs import EARLIER_GRIPPER, EARLIER_QUALITY
 from workers.grasps.analysis import ObjectGrasps, analyse_object
 
 #: (name, what it switches to Dex-Net's behaviour, spec sections it sets), each step keeping the ones before;
@@ -32,9 +32,13 @@ from workers.grasps.analysis import ObjectGrasps, analyse_object
 STEPS: tuple[tuple[str, str, dict[str, dict[str, Any] | None]], ...] = (
     (
         "factory",
-        "the seed overview's sampler (µ 0.6, raised), ray-cast contacts and the gripper as four boxes per finger "
-        "and one palm box: the defaults before issue 23",
-        {"grasps": {"sampler": "factory", "contact_model": "mesh", "friction_coef": 0.6}, "gripper": EARLIER_GRIPPER},
+        "the seed overview's sampler (µ 0.6, raised), ray-cast contacts, the gripper as four boxes per finger "
+        "and one palm box, and the object moved rigidly in the metric: the defaults before issue 23",
+        {
+            "grasps": {"sampler": "factory", "contact_model": "mesh", "friction_coef": 0.6},
+            "gripper": EARLIER_GRIPPER,
+            "quality": EARLIER_QUALITY,
+        },
     ),
     (
         "friction_0.75",
@@ -43,10 +47,12 @@ STEPS: tuple[tuple[str, str, dict[str, dict[str, Any] | None]], ...] = (
     ),
     ("dexnet_sampler", "Dex-Net's sampler on its grid", {"grasps": {"sampler": "dexnet"}}),
     ("sdf_contacts", "Dex-Net's contact model in the metric", {"grasps": {"contact_model": "sdf"}}),
+    ("gripper_pieces", "the gripper's collision pieces measured from gripper.obj", {"gripper": None}),
     (
-        "gripper_pieces",
-        "the gripper's collision pieces measured from gripper.obj: today's defaults",
-        {"gripper": None},
+        "object_perturbation",
+        "Dex-Net's object perturbation in the metric (its surface moved by the inverse pose, 10 draws shared by "
+        "an object's grasps): today's defaults",
+        {"quality": None},
     ),
 )
 LAST = STEPS[-1][0]

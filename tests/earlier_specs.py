@@ -21,3 +21,7 @@ EARLIER_GRIPPER: dict[str, Any] = {
     "palm_boxes": [_box((-0.1686, -0.0673), (-0.0452, 0.0452), (-0.0375, 0.0375))],
     "opposite_finger": "mirrored",
 }
+
+# The robust metric before quality.object_perturbation and obj_prealloc_samples: the object moved rigidly, with
+# fresh draws for every grasp and sample.
+EARLIER_QUALITY: dict[str, Any] = {"object_perturbation": "rigid", "obj_prealloc_samples": 0}

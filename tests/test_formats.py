@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zarr
-from earlier_specs import EARLIER_GRIPPER
+from earlier_specs import EARLIER_GRIPPER, EARLIER_QUALITY
 
 from factory.core import formats
 from factory.core.errors import EXIT_BAD_INPUT, CorruptDataError, exit_code
@@ -57,7 +57,8 @@ FORMAT_ONE_SPEC = {
         "contact_model": "mesh",
     },
     "camera": {"images_per_stable_pose": 2},
-    "gripper": EARLIER_GRIPPER,  # the gripper of that time, whose hull fields came later
+    "gripper": EARLIER_GRIPPER,  # the gripper and the robust metric of that time, whose fields came later
+    "quality": EARLIER_QUALITY,
 }
 FORMAT_ONE_HASH = "706c79c926c625e31daa0963d6c8f8b4f239c4321f9dd2ffce065b25551c679b"
 FORMAT_ONE_VERSION = "925e5852449de8d2"

@@ -13,6 +13,7 @@ from factory.core.spec import QualitySpec
 from workers.grasps.quality import (
     WrenchModel,
     cone_tangents,
+    dexnet_object_draw,
     ferrari_canny_l1,
     force_closure,
     grasp_matrices,
@@ -314,3 +315,48 @@ def test_the_robust_metric_uses_the_perturbed_opening() -> None:
     fixed = robust_ferrari_canny(*args, still, 0.01, np.random.default_rng(0))[0]
     varied = robust_ferrari_canny(*args, wide, 0.01, np.random.default_rng(0))[0]
     assert fixed > 0 and varied < 0.7 * fixed
+
+
+def test_dexnets_object_draw_moves_the_surface_by_the_inverse_pose_and_the_com_by_the_pose() -> None:
+    # δ(x) = Rᵀx + t moves the mesh and the centre of mass; the surface touched moves by δ⁻¹(x) = R(x − t).
+    # Worked by hand for R a quarter turn about z (R e_x = e_y), t = 1 mm along x, z = 1 cm along z.
+    R = Rotation.from_rotvec([0.0, 0.0, np.pi / 2]).as_matrix()[None, None]
+    t = np.array([[[0.001, 0.0, 0.0]]])
+    z = np.array([[[0.0, 0.0, 0.01]]])
+    surface, com = dexnet_object_draw(R, t, z)
+    np.testing.assert_allclose(surface[0, 0], [0.0, -0.001, 0.0], atol=1e-15)  # −R t
+    # the centre of mass δ(z) = (0.001, 0, 0.01) seen from the surface: R⁻¹(δ(z) − (−R t)) = Rᵀδ(z) + t
+    np.testing.assert_allclose(com[0, 0], [0.001, -0.001, 0.01], atol=1e-15)
+    # without rotation the centre of mass sits at z + 2t from the surface: the two moves add
+    surface, com = dexnet_object_draw(np.eye(3)[None, None], t, z)
+    np.testing.assert_allclose(surface[0, 0], -t[0, 0], atol=0)
+    np.testing.assert_allclose(com[0, 0], z[0, 0] + 2 * t[0, 0], atol=1e-15)
+
+
+def test_the_object_draws_are_shared_and_cycled_like_dexnets_preallocated_samples() -> None:
+    n, s = 30, 25
+    shared = sample_perturbations(n, QualitySpec(num_quality_samples=s), 0.05, np.random.default_rng(6))
+    for name in ("obj_rot", "obj_trans", "com_offset"):
+        draws = getattr(shared, name)
+        assert np.array_equal(draws, np.broadcast_to(draws[:1], draws.shape))  # one set for every grasp
+        np.testing.assert_array_equal(draws[:, 10:20], draws[:, :10])  # sample j uses draw j mod 10
+        np.testing.assert_array_equal(draws[:, 20:], draws[:, :5])
+        assert len({draws[0, j].tobytes() for j in range(10)}) == 10
+    # the grasp's own draws stay one per grasp and sample
+    assert len({shared.grasp_trans[i, 0].tobytes() for i in range(n)}) == n
+    each = QualitySpec(num_quality_samples=s, obj_prealloc_samples=0)
+    fresh = sample_perturbations(n, each, 0.05, np.random.default_rng(6))
+    assert len({fresh.obj_trans[i, j].tobytes() for i in range(n) for j in range(s)}) == n * s
+
+
+def test_the_earlier_robust_metric_draws_as_it_did() -> None:
+    # 'rigid' with fresh draws is the metric before the two fields: the object draws are the first draws, and
+    # nothing is derived from them.
+    spec = QualitySpec(num_quality_samples=4, object_perturbation="rigid", obj_prealloc_samples=0)
+    p = sample_perturbations(3, spec, 0.05, np.random.default_rng(7))
+    rng = np.random.default_rng(7)
+    np.testing.assert_array_equal(
+        p.obj_rot, Rotation.from_rotvec(rng.normal(0.0, 0.01, size=(12, 3))).as_matrix().reshape(3, 4, 3, 3)
+    )
+    np.testing.assert_array_equal(p.obj_trans, rng.normal(0.0, 0.005, size=(3, 4, 3)))
+    np.testing.assert_array_equal(p.com_offset, rng.normal(0.0, 0.01, size=(3, 4, 3)))

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import yaml
 from click.testing import CliRunner
-from earlier_specs import EARLIER_GRIPPER
+from earlier_specs import EARLIER_GRIPPER, EARLIER_QUALITY
 from pydantic import ValidationError
 
 from factory.cli import cli
@@ -502,12 +502,21 @@ def test_a_recorded_spec_without_the_later_fields_means_the_behaviour_it_was_mad
     back = parse_recorded_spec(recorded, "job.json")
     assert back == old and back.config_hash() == old.config_hash()
     assert back.config_hash() != parse_spec(recorded).config_hash()  # as a new spec: fingers turned
+    # and the robust metric of the time: the object moved rigidly, fresh draws for every sample
+    old = parse_spec({**MINIMAL, "quality": EARLIER_QUALITY})
+    recorded = old.model_dump(mode="json")
+    del recorded["quality"]["object_perturbation"], recorded["quality"]["obj_prealloc_samples"]
+    back = parse_recorded_spec(recorded, "job.json")
+    assert (back.quality.object_perturbation, back.quality.obj_prealloc_samples) == ("rigid", 0)
+    assert back == old and back.config_hash() == old.config_hash()
     assert {(section, name) for section, name, _ in ADDED_WITH_EARLIER_BEHAVIOUR} == {
         ("grasps", "sampler"),
         ("grasps", "contact_model"),
         ("gripper", "finger_hulls"),
         ("gripper", "palm_hulls"),
         ("gripper", "opposite_finger"),
+        ("quality", "object_perturbation"),
+        ("quality", "obj_prealloc_samples"),
     }
     # the same record read as a new spec takes today's defaults, so it is another config
     fresh = parse_spec(recorded)

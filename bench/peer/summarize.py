@@ -2,9 +2,10 @@
 
 The run leaves, per object, ``<id>.json`` (counts and ε) and ``<id>.npz`` (the prepared mesh, its stable poses,
 both sides' grasps and the per-pose masks). This reads only those files, never Dex-Net's code. Besides the
-run's own figures it scores Dex-Net's grasps with our robust metric under each contact model, so the
-metric's share of the gap splits into the contact model and the rest, and puts them through today's collision
-check, so the collision's share splits into the gripper's geometry and the rest. Usage:
+run's own figures it scores Dex-Net's grasps with our robust metric under each contact model and object
+perturbation, so the metric's share of the gap splits into the contact model, the object perturbation and the
+rest, and puts them through today's collision check, so the collision's share splits into the gripper's
+geometry and the rest. Usage:
 
     python bench/peer/summarize.py RUN_DIR [--report bench/peer/peer-report.json] [--table bench/peer/results.md]
         [--steps LABEL_MODELS_JSONL]
@@ -39,6 +40,7 @@ STEPS = (
     ("ours", "our sampler, metric (mesh contacts) and collision"),
     ("dn_grasps_our_metric_our_collision", "Dex-Net's grasps"),
     ("dn_grasps_sdf_metric_our_collision", "+ Dex-Net's contact model (our SDF model)"),
+    ("dn_grasps_sdf_dn_object_our_collision", "+ Dex-Net's object perturbation (our model of it, today's)"),
     ("dn_grasps_dn_metric_our_collision", "+ the rest of Dex-Net's metric"),
     ("dn_grasps_dn_metric_our_pieces", "+ our collision with the gripper measured from gripper.obj (today's)"),
     ("peer", "+ Dex-Net's collision (fcl, gripper.obj)"),
@@ -55,17 +57,21 @@ def counts(eps: np.ndarray, aligned: np.ndarray, free: np.ndarray, delta: float)
 def object_rows(run: Path) -> list[dict]:
     spec = parse_spec({"name": "peer", "seed": SEED})
     q, g = spec.quality, spec.gripper
+    rigid = q.model_copy(update={"object_perturbation": "rigid", "obj_prealloc_samples": 0})  # the metric before
     rows = []
     for path in sorted(run.glob("*.json")):
         rec = json.loads(path.read_text())
         z = np.load(path.with_suffix(".npz"), allow_pickle=False)
         mesh = trimesh.Trimesh(z["vertices"], z["faces"], process=False)
-        eps_sdf = np.zeros(0)
-        if len(z["centers"]):
-            rng = rng_for(SEED, "peer-x", rec["object_id"])  # the run's draws for our metric on its grasps
-            eps_sdf = robust_ferrari_canny(
-                mesh, z["centers"], z["axes"], g.max_width_m, q, g.finger_radius_m, rng, jaw_closer(mesh, "sdf")
-            )
+        eps = {}
+        for name, metric in (("rigid", rigid), ("today", q)):
+            eps[name] = np.zeros(0)
+            if len(z["centers"]):
+                rng = rng_for(SEED, "peer-x", rec["object_id"])  # the run's draws for our metric on its grasps
+                close = jaw_closer(mesh, "sdf")
+                eps[name] = robust_ferrari_canny(
+                    mesh, z["centers"], z["axes"], g.max_width_m, metric, g.finger_radius_m, rng, close
+                )
         checker = GraspCollisionChecker(mesh, g, spec.collision)
         today = [checker.check(T, z["centers"], z["axes"]) for T in z["transforms"]]
         today_aligned = np.array([c.aligned for c in today]).reshape(z["x_aligned"].shape)
@@ -74,7 +80,8 @@ def object_rows(run: Path) -> list[dict]:
         steps = {
             "ours": counts(z["eps_ours"], z["our_aligned"], z["our_free"], delta),
             "dn_grasps_our_metric_our_collision": counts(z["eps_ours_on_peer"], z["x_aligned"], z["x_free"], delta),
-            "dn_grasps_sdf_metric_our_collision": counts(eps_sdf, z["x_aligned"], z["x_free"], delta),
+            "dn_grasps_sdf_metric_our_collision": counts(eps["rigid"], z["x_aligned"], z["x_free"], delta),
+            "dn_grasps_sdf_dn_object_our_collision": counts(eps["today"], z["x_aligned"], z["x_free"], delta),
             "dn_grasps_dn_metric_our_collision": counts(z["eps_peer"], z["x_aligned"], z["x_free"], delta),
             "dn_grasps_dn_metric_our_pieces": counts(z["eps_peer"], today_aligned, today_free, delta),
             "peer": counts(z["eps_peer"], z["peer_aligned"], z["peer_free"], delta),
@@ -138,7 +145,8 @@ def steps_table(rows: list[dict], steps_file: Path) -> str:
     """Per object: the factory's steps towards Dex-Net's behaviour beside Dex-Net's own positive fraction."""
     lines = [json.loads(line) for line in steps_file.read_text().splitlines() if line.strip()]
     by_hash = {r["content_hash"]: r for r in lines if r.get("metric") == "object"}
-    names = ("factory", "friction_0.75", "dexnet_sampler", "sdf_contacts", "gripper_pieces", "repeat")
+    names = ("factory", "friction_0.75", "dexnet_sampler", "sdf_contacts", "gripper_pieces", "object_perturbation")
+    names += ("repeat",)
     last = len(names) - 2
     out = [
         "| object | family | DN | " + " | ".join(names) + " | last − DN |",

@@ -320,6 +320,25 @@ class QualitySpec(SpecSection):
         description="nonnegative: clip sampled friction at 0 (release code); unit: truncate to [0, 1] "
         "(RSS supplement). The release is taken.",
     )
+    object_perturbation: Literal["dexnet", "rigid"] = Field(
+        "dexnet",
+        description="How a sampled object pose (R, t) and centre-of-mass offset z act. 'dexnet', as its code does: "
+        "GraspableObject3D.transform moves the mesh, and the centre of mass with it, by δ(x) = Rᵀx + t, but "
+        "Sdf3D.transform gives the distance grid, the surface the jaws close on, δ⁻¹; so relative to the surface "
+        "touched the centre of mass sits at δ(δ(z)) ≈ z + 2t (bench/peer/replay_metric.py replays Dex-Net's own "
+        "draws through this metric and gets its ε sample by sample). 'rigid': surface and centre of mass move "
+        "together, as one rigid body. Added after jobs were made: a recorded spec without it is 'rigid'.",
+    )
+    obj_prealloc_samples: StrictInt = Field(
+        10,
+        ge=0,
+        le=1_000,
+        description="Object perturbations drawn once for all the grasps labelled together (an object's grasps in "
+        "the grasp stage) and cycled: sample k of every grasp uses draw k mod this many (DN-rel obj_uncertainty "
+        "num_prealloc_samples 10, which autolab_core's RandomVariable draws when the object's quality function is "
+        "built). 0: fresh draws for every grasp and sample. Added after jobs were made: a recorded spec without "
+        "it is 0.",
+    )
     label_threshold: StrictFloat = Field(
         0.002, ge=0.0, description="δ: a grasp is positive when collision-free and robust ε > δ (RSS: 0.002)."
     )
@@ -513,6 +532,8 @@ ADDED_WITH_EARLIER_BEHAVIOUR: tuple[tuple[str, str, Any], ...] = (
     ("gripper", "finger_hulls", []),
     ("gripper", "palm_hulls", []),
     ("gripper", "opposite_finger", "mirrored"),
+    ("quality", "object_perturbation", "rigid"),
+    ("quality", "obj_prealloc_samples", 0),
 )
 
 

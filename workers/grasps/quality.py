@@ -300,23 +300,49 @@ def sample_perturbations(n: int, spec, width: float, rng: np.random.Generator) -
     Rotations are exp([ξ]×) with ξ ~ N(0, σ² I); translations N(0, σ² I); friction
     N(µ, variance) clipped at 0 (release) or to [0, 1] (supplement), per ``spec.friction_clip``; torque scaling
     N(scaling, variance); the opening N(``width`` metres, σ²), clipped at 0. Draws added since the first
-    release come last, so the earlier ones keep their values for a given generator.
+    release come last, so the earlier ones keep their values for a given generator. With
+    ``spec.obj_prealloc_samples`` k > 0 the object is drawn k times for all n grasps, and sample j of each grasp
+    uses draw j mod k, as Dex-Net's preallocated object samples. With
+    ``spec.object_perturbation`` 'dexnet' the object draw acts as in Dex-Net's code (:func:`dexnet_object_draw`):
+    the same draws, another pose of the surface and another centre of mass.
     """
     s = spec.num_quality_samples
 
-    def rotations(sigma: float) -> np.ndarray:
-        return Rotation.from_rotvec(rng.normal(0.0, sigma, size=(n * s, 3))).as_matrix().reshape(n, s, 3, 3)
+    def rotations(sigma: float, count: int) -> np.ndarray:
+        return Rotation.from_rotvec(rng.normal(0.0, sigma, size=(count, 3))).as_matrix()
 
-    obj_rot = rotations(spec.sigma_obj_rot_rad)
-    obj_trans = rng.normal(0.0, spec.sigma_obj_trans_m, size=(n, s, 3))
-    com_offset = rng.normal(0.0, spec.sigma_obj_com_m, size=(n, s, 3))
-    grasp_rot = rotations(spec.sigma_grasp_rot_rad)
+    k = spec.obj_prealloc_samples
+    if k == 0:
+        obj_rot = rotations(spec.sigma_obj_rot_rad, n * s).reshape(n, s, 3, 3)
+        obj_trans = rng.normal(0.0, spec.sigma_obj_trans_m, size=(n, s, 3))
+        com_offset = rng.normal(0.0, spec.sigma_obj_com_m, size=(n, s, 3))
+    else:  # k draws shared by every grasp, sample j using draw j mod k
+        cycle = np.arange(s) % k
+        obj_rot = np.broadcast_to(rotations(spec.sigma_obj_rot_rad, k)[cycle], (n, s, 3, 3))
+        obj_trans = np.broadcast_to(rng.normal(0.0, spec.sigma_obj_trans_m, size=(k, 3))[cycle], (n, s, 3))
+        com_offset = np.broadcast_to(rng.normal(0.0, spec.sigma_obj_com_m, size=(k, 3))[cycle], (n, s, 3))
+    grasp_rot = rotations(spec.sigma_grasp_rot_rad, n * s).reshape(n, s, 3, 3)
     grasp_trans = rng.normal(0.0, spec.sigma_grasp_trans_m, size=(n, s, 3))
     friction = spec.friction_coef + np.sqrt(spec.friction_variance) * rng.standard_normal(size=(n, s))
     friction = np.clip(friction, 0.0, 1.0 if spec.friction_clip == "unit" else None)
     scaling = spec.torque_scaling + np.sqrt(spec.torque_scaling_variance) * rng.standard_normal(size=(n, s))
     opening = np.maximum(width + spec.sigma_gripper_width_m * rng.standard_normal(size=(n, s)), 0.0)
+    if spec.object_perturbation == "dexnet":
+        obj_trans, com_offset = dexnet_object_draw(obj_rot, obj_trans, com_offset)
     return Perturbations(obj_rot, obj_trans, com_offset, grasp_trans, grasp_rot, friction, scaling, opening)
+
+
+def dexnet_object_draw(R: np.ndarray, t: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Dex-Net's object draw (R, t, z) as the rigid pose of the surface the jaws meet, and the centre of mass in
+    the object frame: its mesh and centre of mass move by δ(x) = Rᵀx + t, its distance grid by δ⁻¹(x) = R(x − t).
+
+    R : (n, s, 3, 3); t, z : (n, s, 3) metres. Returns the surface's translation −R t (its rotation is R) and
+    the centre of mass R⁻¹(δ(z) + R t) = RᵀRᵀz + Rᵀt + t, both (n, s, 3) metres.
+    """
+    Rt = R.transpose(0, 1, 3, 2)
+    surface_trans = -np.einsum("nsij,nsj->nsi", R, t)
+    com = np.einsum("nsij,nsj->nsi", Rt, np.einsum("nsij,nsj->nsi", Rt, z) + t) + t
+    return surface_trans, com
 
 
 def robust_ferrari_canny(
