@@ -16,6 +16,8 @@ grasps:
 quality:
   friction_coef: 0.5
   num_quality_samples: 25
+  object_perturbation: dexnet
+  obj_prealloc_samples: 10
   label_threshold: 0.002
 camera:
   radius_m: [0.65, 0.75]

@@ -23,6 +23,8 @@ grasps:
 quality:
   friction_coef: 0.5
   num_quality_samples: 25
+  object_perturbation: dexnet  # the object draw as Dex-Net's code applies it (bench/peer/README.md §6.3)
+  obj_prealloc_samples: 10     # DN-rel num_prealloc_samples: 10 object draws shared by an object's grasps
   label_threshold: 0.002
 camera:
   images_per_stable_pose: 50

@@ -85,7 +85,8 @@ def test_top_grasp_on_a_tall_thin_box_is_aligned_and_free() -> None:
 
 
 BRIDGE = -0.076423  # the roots' cross-members' front face, grasp x (yumi_gripper.py, measured from gripper.obj)
-NOSE = -0.0687  # where the palm's nose plates, above and below the fingers' slot, first reach |z| 1.3 cm
+NOSE = 0.0109 - 0.078237  # the palm's front, grasp x: mesh z 0.0109 less T_mesh_gripper's 0.078237 (facts §1.1a)
+STRAIGHT = CollisionSpec(num_approach_offset_samples=1)  # one approach, straight down: no offset tilts the palm
 
 
 @pytest.mark.parametrize(
@@ -97,7 +98,7 @@ NOSE = -0.0687  # where the palm's nose plates, above and below the fingers' slo
         (0.02, 0.1 + BRIDGE - 1e-4, False),
         (0.02, 0.1 + BRIDGE + 1e-4, True),
         (0.02, 0.05, True),
-        # a bar 3 cm thick does not fit the slot: the nose stops it first, 6.87 cm behind the centre
+        # a bar 3 cm thick does not fit the slot: the palm's nose stops it first, 6.73 cm behind the centre
         (0.03, 0.1 + NOSE - 1e-4, False),
         (0.03, 0.1 + NOSE + 1e-4, True),
     ],
@@ -106,7 +107,10 @@ def test_a_grasp_low_on_a_tall_bar_hits_the_finger_roots_or_the_palm(
     thickness: float, height: float, free: bool
 ) -> None:
     # the jaw axis along table x is the bar's 2 cm side; the bar's other side lies along the fingers' thickness
-    result = check_one(trimesh.creation.box((0.02, thickness, 0.10)), [0, 0, height], [1.0, 0, 0])
+    bar = trimesh.creation.box((0.02, thickness, 0.10))
+    T = resting(bar)
+    checker = GraspCollisionChecker(bar, GRIPPER, STRAIGHT)
+    result = checker.check(T, np.array([[0, 0, height]]) - T[:3, 3], np.array([[1.0, 0, 0]]))
     assert result.aligned[0] and result.collision_free[0] == free
 
 

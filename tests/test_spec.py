@@ -164,7 +164,11 @@ BAD_SPECS = [
         _with("gripper.finger_hulls", [{"vertices_m": [[0, 0, 0], [0.01, 0, 0], [0, 0.01, 0], [0.01, 0.01, 0]]}]),
         "gripper.finger_hulls.0.vertices_m",
     ),
-    ("finger of no pieces", _with("gripper.finger_boxes", []), "finger_boxes and finger_hulls are both empty"),
+    (
+        "finger of no pieces",
+        _with("gripper", {"finger_boxes": [], "finger_hulls": []}),
+        "finger_boxes and finger_hulls are both empty",
+    ),
     ("unknown opposite finger", _with("gripper.opposite_finger", "flipped"), "gripper.opposite_finger"),
     ("another opening, YuMi's fingers", _with("gripper.max_width_m", 0.08), "placed for its 0.05 m opening"),
     ("crop larger than the image", _with("patch.crop_px", 700), "patch.crop_px"),
@@ -478,6 +482,21 @@ def test_a_gripper_spec_that_sets_boxes_or_hulls_means_only_what_it_gives() -> N
     cube = [[x, y, z] for x in (-0.2, -0.1) for y in (-0.04, 0.04) for z in (-0.03, 0.03)]
     palm = parse_spec({**MINIMAL, "gripper": {"palm_hulls": [{"vertices_m": cube}]}}).gripper
     assert palm.palm_boxes == () and len(palm.palm_hulls) == 1 and palm.finger_hulls == GripperSpec().finger_hulls
+    # emptying one kind leaves the other: no hulls on YuMi's finger leaves its root boxes
+    rootless = parse_spec({**MINIMAL, "gripper": {"finger_hulls": []}}).gripper
+    assert rootless.finger_hulls == () and rootless.finger_boxes == GripperSpec().finger_boxes
+    # both given, as every recorded spec holds them: each as given
+    both = parse_spec({**MINIMAL, "gripper": {"finger_boxes": [box], "finger_hulls": []}}).gripper
+    assert len(both.finger_boxes) == 1 and both.finger_hulls == ()
+
+
+def test_another_opening_needs_its_own_fingers_or_a_mesh() -> None:
+    with pytest.raises(SpecError, match="placed for its 0.05 m opening"):
+        parse_spec({**MINIMAL, "gripper": {"max_width_m": 0.08}})
+    mesh = {"path": "gripper.obj", "sha256": "0" * 64}
+    assert parse_spec({**MINIMAL, "gripper": {"max_width_m": 0.08, "collision_mesh": mesh}}).gripper.max_width_m == 0.08
+    box = {"x_m": [-0.05, 0.01], "y_m": [0.04, 0.05], "z_m": [-0.01, 0.01]}
+    assert parse_spec({**MINIMAL, "gripper": {"max_width_m": 0.08, "finger_boxes": [box]}}).gripper.finger_hulls == ()
 
 
 def test_a_recorded_spec_without_the_later_fields_means_the_behaviour_it_was_made_with() -> None:
@@ -537,3 +556,34 @@ def test_summaries_name_the_sampler_its_friction_and_the_contact_model() -> None
     )
     fixed = parse_spec({**MINIMAL, "grasps": {**overview, "friction_step": 0.0}}).grasps.sampling_text()
     assert "raised" not in fixed
+
+
+def test_a_difference_names_long_values_by_size_and_digest() -> None:
+    """A refusal to mix an older output with today's gripper must stay readable: hull point lists are named, not
+    printed, and two long values that differ are told apart."""
+    from factory.core.spec_files import spec_differences
+
+    old = parse_spec({**MINIMAL, "gripper": EARLIER_GRIPPER}).model_dump(mode="json")
+    today = parse_spec(MINIMAL).model_dump(mode="json")
+    lines = spec_differences(old, today)
+    assert "gripper.opposite_finger: 'mirrored' → 'turned'" in lines
+    hulls = next(line for line in lines if line.startswith("gripper.palm_hulls: "))
+    assert hulls.startswith("gripper.palm_hulls: [] → <3 items, sha256 ") and all(len(line) < 300 for line in lines)
+    boxes = next(line for line in lines if line.startswith("gripper.finger_boxes: "))
+    before, after = boxes.removeprefix("gripper.finger_boxes: ").split(" → ")
+    assert before.startswith("<4 items, sha256 ") and after.startswith("<3 items, sha256 ") and before != after
+
+
+def test_a_recorded_section_alone_reads_as_what_it_was_made_with() -> None:
+    """train.json and a dataset's config keep the gripper section on its own (planning reads it): read back, an
+    older one is the four-box gripper with mirrored fingers, not today's pieces."""
+    from factory.core.spec import recorded_section
+
+    old = parse_spec({**MINIMAL, "gripper": EARLIER_GRIPPER}).gripper
+    recorded = old.model_dump(mode="json")
+    for name in ("finger_hulls", "palm_hulls", "opposite_finger"):
+        del recorded[name]
+    assert GripperSpec.model_validate(recorded_section("gripper", recorded)) == old
+    assert GripperSpec.model_validate(recorded).opposite_finger == "turned"  # what a plain read would make of it
+    assert recorded_section("patch", {"crop_px": 96}) == {"crop_px": 96}
+    assert recorded_section("gripper", "damaged") == "damaged"  # left for validation to refuse

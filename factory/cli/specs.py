@@ -58,6 +58,8 @@ def validate(
                         f"training specs: {trains})"
                     ) from None
             if spec_kind(path) == "train":
+                if gripper_png is not None:
+                    raise click.UsageError(f"--gripper-png draws a job's gripper; {path} is a training spec")
                 train_spec = load_train_spec(path, sets)
                 if not quiet:
                     click.echo(f"valid: {path} (training spec {train_spec.name})", err=resolved)

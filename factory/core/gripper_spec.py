@@ -85,7 +85,7 @@ IDENTITY_4 = ((1.0, 0.0, 0.0, 0.0), (0.0, 1.0, 0.0, 0.0), (0.0, 0.0, 1.0, 0.0), 
 
 
 class GripperMeshSpec(SpecSection):
-    """A user's gripper collision mesh, checked with fcl as a BVH instead of the boxes."""
+    """A user's gripper collision mesh, checked with fcl as a BVH instead of the boxes and hulls."""
 
     path: str = Field(
         min_length=1, description="Mesh file (OBJ, STL, PLY, OFF, GLB), relative to the working directory."
@@ -118,7 +118,7 @@ class GripperSpec(SpecSection):
     max_width_m: PositiveLength = Field(
         YUMI_MAX_WIDTH_M,
         description="Maximum opening (yumi_metal_spline max_width 0.05 m). Another value needs the gripper's own "
-        "finger pieces: yumi_metal_spline's are placed for its 0.05 m.",
+        "finger pieces or collision mesh: yumi_metal_spline's fingers are placed for its 0.05 m.",
     )
     finger_radius_m: PositiveLength = Field(
         0.01, description="Soft-finger contact radius (yumi_metal_spline finger_radius 0.01 m)."
@@ -134,7 +134,7 @@ class GripperSpec(SpecSection):
         max_length=64,
         description="The +y finger's boxes at full opening, grasp frame. Fingers move with the opening: at opening "
         "w each shifts (max_width − w)/2 towards the centre. The −y finger is the +y finger turned 180° about the "
-        "approach axis (see opposite_finger). Default: yumi_metal_spline's finger root, three boxes. Setting "
+        "approach axis (see opposite_finger). Default: yumi_metal_spline's finger root, three boxes. Giving "
         "finger_boxes without finger_hulls means no hulls (and the other way round).",
     )
     finger_hulls: tuple[GripperHull, ...] = Field(
@@ -143,21 +143,21 @@ class GripperSpec(SpecSection):
         description="The +y finger's convex pieces at full opening, grasp frame; they move and pair like "
         "finger_boxes. Default: yumi_metal_spline's tip pad (inner face at y 0.0256 m, x −0.0182 to 0.0121 m, "
         "2.2 cm thick, rounded at the tip) and the two segments between it and the root. Added after jobs were "
-        "made: a recorded spec without it has none, as does a spec that sets finger_boxes only.",
+        "made: a recorded spec without it has none, as does a spec that gives finger_boxes only.",
     )
     palm_boxes: tuple[GripperBox, ...] = Field(
         (),
         max_length=64,
         description="Boxes that do not move with the opening (palm, base), grasp frame. Default: none, the palm "
-        "is palm_hulls. Setting palm_boxes without palm_hulls means no hulls (and the other way round).",
+        "is palm_hulls. Giving palm_boxes without palm_hulls means no hulls (and the other way round).",
     )
     palm_hulls: tuple[GripperHull, ...] = Field(
         YUMI_PALM_HULLS,
         max_length=64,
         description="Convex pieces that do not move with the opening, grasp frame. Default: yumi_metal_spline's "
-        "housing from x −0.1686 m to −0.0735 m (±4.5 × ±3.75 cm, rounded) and its nose plates in front, to "
+        "housing from x −0.1686 m to −0.0764 m (±4.5 × ±3.75 cm, rounded) and its nose in front, to "
         "x −0.0673 m, above and below the fingers' slot. Added after jobs were made: a recorded spec without it "
-        "has none, as does a spec that sets palm_boxes only.",
+        "has none, as does a spec that gives palm_boxes only.",
     )
     opposite_finger: Literal["turned", "mirrored"] = Field(
         "turned",
@@ -176,12 +176,13 @@ class GripperSpec(SpecSection):
     @model_validator(mode="before")
     @classmethod
     def _pieces_pair(cls, data: object) -> object:
-        """A finger's (or the palm's) boxes and hulls are one default: a spec that sets one of the pair means
-        only what it gives, not YuMi's pieces of the other kind added to its own."""
+        """A finger's (or the palm's) boxes and hulls are one default: a spec that gives pieces of one kind only
+        means those pieces, not YuMi's of the other kind added to its own. (Emptying one kind leaves the other.)"""
         if isinstance(data, dict):
             for boxes, hulls in (("finger_boxes", "finger_hulls"), ("palm_boxes", "palm_hulls")):
-                if (boxes in data) != (hulls in data):
-                    data = {**data, boxes: data.get(boxes, ()), hulls: data.get(hulls, ())}
+                for given, other in ((boxes, hulls), (hulls, boxes)):
+                    if data.get(given) and other not in data:
+                        data = {**data, other: ()}
         return data
 
     @model_validator(mode="after")
@@ -191,10 +192,10 @@ class GripperSpec(SpecSection):
         if not self.finger_boxes and not self.finger_hulls:
             raise ValueError("a finger needs at least one piece: finger_boxes and finger_hulls are both empty")
         yumi_fingers = self.finger_boxes == YUMI_FINGER and self.finger_hulls == YUMI_FINGER_HULLS
-        if yumi_fingers and self.max_width_m != YUMI_MAX_WIDTH_M:
+        if yumi_fingers and self.collision_mesh is None and self.max_width_m != YUMI_MAX_WIDTH_M:
             raise ValueError(
                 f"max_width_m {self.max_width_m} with yumi_metal_spline's fingers, which are placed for its "
-                f"{YUMI_MAX_WIDTH_M} m opening: give this gripper's own finger_boxes or finger_hulls, at its full "
-                "opening"
+                f"{YUMI_MAX_WIDTH_M} m opening: give this gripper's own finger_boxes or finger_hulls (at its full "
+                "opening), or its collision_mesh"
             )
         return self

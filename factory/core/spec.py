@@ -637,11 +637,21 @@ def parse_recorded_spec(data: Any, source: str) -> JobSpec:
     of :data:`ADDED_WITH_EARLIER_BEHAVIOUR` that the record does not hold was written before the field existed,
     so it means the behaviour the arrays were made with, not today's default."""
     if isinstance(data, dict):
-        data = {k: dict(v) if isinstance(v, dict) else v for k, v in data.items()}
-        for section, name, earlier in ADDED_WITH_EARLIER_BEHAVIOUR:
-            if isinstance(data.get(section), dict):
-                data[section].setdefault(name, earlier)
+        data = {k: recorded_section(k, v) for k, v in data.items()}
     return parse_spec(data, source)
+
+
+def recorded_section(section: str, data: Any) -> Any:
+    """A copy of one recorded spec section (e.g. the gripper of a train.json) with each field of
+    :data:`ADDED_WITH_EARLIER_BEHAVIOUR` it does not hold at the value the arrays were made with; anything but a
+    mapping as it is, for validation to refuse."""
+    if not isinstance(data, dict):
+        return data
+    out = dict(data)
+    for name_section, name, earlier in ADDED_WITH_EARLIER_BEHAVIOUR:
+        if name_section == section:
+            out.setdefault(name, earlier)
+    return out
 
 
 def load_spec(path: str | Path, overrides: Sequence[str] = ()) -> JobSpec:

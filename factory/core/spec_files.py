@@ -14,6 +14,7 @@ import yaml  # type: ignore[import-untyped]  # PyYAML ships no types; types-PyYA
 from pydantic import BaseModel, ValidationError
 
 from factory.core.errors import BadInput
+from factory.core.hashing import canonical_json, sha256_hex
 
 
 class SpecError(BadInput, ValueError):
@@ -203,4 +204,15 @@ def _flatten(d: Any, prefix: str = "") -> dict[str, Any]:
 def spec_differences(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
     """Dotted paths whose values differ between two resolved configs (job or training), as 'path: old → new'."""
     a, b = _flatten(old), _flatten(new)
-    return [f"{k}: {a.get(k)!r} → {b.get(k)!r}" for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
+    return [f"{k}: {_named(a.get(k))} → {_named(b.get(k))}" for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
+
+
+def _named(value: Any) -> str:
+    """A value as a difference shows it: longer ones (a gripper's hull points) by size and digest, which tells two
+    apart where their first characters would not."""
+    text = repr(value)
+    if len(text) <= MAX_VALUE_CHARS:
+        return text
+    digest = sha256_hex(canonical_json(value))[:12]
+    size = f"{len(value)} items" if isinstance(value, list | tuple | dict) else f"{len(text)} characters"
+    return f"<{size}, sha256 {digest}…>"

@@ -12,7 +12,7 @@ import torch
 from pydantic import ValidationError
 
 from factory.core.gripper_spec import GripperSpec
-from factory.core.spec import PatchSpec
+from factory.core.spec import PatchSpec, recorded_section
 from factory.datasets.dataset import Dataset, DatasetError
 from factory.training import run_files as rf
 from factory.training.data import images_noise
@@ -44,7 +44,8 @@ def planning_specs(run: Path, record: dict[str, Any]) -> tuple[PatchSpec, Grippe
     geometry = record.get("planning")
     if geometry is not None:
         try:
-            return PatchSpec.model_validate(geometry["patch"]), GripperSpec.model_validate(geometry["gripper"])
+            gripper = GripperSpec.model_validate(recorded_section("gripper", geometry["gripper"]))
+            return PatchSpec.model_validate(geometry["patch"]), gripper
         except (KeyError, TypeError, ValidationError) as exc:
             raise rf.RunError(f"{where}: damaged planning record ({exc})") from None
     path, version = record["dataset"].get("path"), record["dataset"].get("version_id")

@@ -12,7 +12,7 @@ from pydantic import ValidationError
 
 from factory.core.gripper_spec import GripperSpec
 from factory.core.provenance import code_version, package_versions
-from factory.core.spec import CameraSpec, PatchSpec
+from factory.core.spec import CameraSpec, PatchSpec, recorded_section
 from factory.core.spec_files import spec_differences
 from factory.datasets.dataset import Dataset
 from factory.training import run_files as rf
@@ -90,7 +90,8 @@ def planning_geometry(ds: Dataset) -> dict[str, Any]:
     found: dict[str, Any] = {}
     for name, model in (("patch", PatchSpec), ("gripper", GripperSpec)):
         try:
-            found[name] = model.model_validate(config.get(name, {})).model_dump(mode="json")
+            section = recorded_section(name, config[name]) if name in config else {}
+            found[name] = model.model_validate(section).model_dump(mode="json")
         except ValidationError as exc:
             raise rf.RunError(f"{ds.uri}: the {name} section of its job config is not valid: {exc}") from None
     recorded = [name for name in ("patch", "gripper") if name in config]

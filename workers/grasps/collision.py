@@ -20,19 +20,20 @@ stored grasp's rotation.
 The discrete path is checked exactly but not pose by pose. A box stepped back by s occupies the box shifted by
 −s x; when the step δ is no longer than the box along x, consecutive poses overlap, so the union of all poses is
 one box stretched over the path, and it collides exactly when some pose does. With the defaults (δ = 5 mm,
-fingers 5 cm, palm 13 cm long) each φ costs one test per box instead of 21; a box shorter than δ keeps its
-separate poses. A convex hull piece is swept the same way into one hull, that of its first and last poses;
+boxes several δ long) each φ costs one test per box instead of 21; a box shorter than δ keeps its separate
+poses. A convex hull piece is swept the same way into one hull, that of its first and last poses;
 the sweep holds every pose but also the space between them where the hull is not a prism along x, so a hit on
 the sweep counts only when one of the hull's poses is hit too.
 
 Object collision is python-fcl: the gripper's boxes and hulls (solid primitives), or a user's gripper mesh as a
 BVH, against the object's BVH. fcl tests surfaces against solids and misses a piece wholly inside the mesh, so a
-piece with a probe point inside the (watertight) object also counts (a box's centre; one vertex of each
-connected piece of a gripper mesh): a piece partly inside crosses the surface and fcl finds it, so the probe
-is exact for the remaining case. A gripper mesh is surfaces too, so an object wholly inside it would be
-missed as well; where the gripper mesh is watertight, one object vertex is tested inside it. (A
-non-watertight gripper mesh cannot enclose anything in that sense; the YuMi mesh is not watertight, and its
-pieces are thinner than the 4 cm objects are in their smallest dimension.) A gripper mesh is checked step by
+piece with a probe point inside the (watertight) object also counts (a box's centre; a hull's centroid, at
+every pose for a hull too thin along x to join its poses; one vertex of each connected piece of a gripper
+mesh): a piece partly inside crosses the surface and fcl finds it, so the probe is exact for the remaining
+case. A gripper mesh is surfaces too, so an object wholly inside it would be missed as well; where the gripper
+mesh is watertight, one object vertex is tested inside it. (A non-watertight gripper mesh cannot enclose
+anything in that sense; the YuMi mesh is not watertight, and its pieces are thinner than the 4 cm objects are
+in their smallest dimension.) A gripper mesh is checked step by
 step along the path, since the union of its poses is not one mesh.
 """
 
@@ -159,7 +160,7 @@ def _solid_pieces(gripper: GripperSpec, steps: np.ndarray) -> _PathPieces:
     objects = [fcl.CollisionObject(fcl.Box(*(2.0 * h))) for h in half]
     offsets, probes, supports = list(centers), [c[None] for c in centers], [box_support]
     poses: list[tuple[fcl.CollisionObject, np.ndarray] | None] = [None] * len(centers)
-    bounds_low, bounds_high = list(centers - half), list(centers + half)
+    bounds_centers, bounds_half = list(centers), list(half)
     step_offsets = -steps[:, None] * np.array([1.0, 0.0, 0.0])  # (k, 3)
     for points in gripper_hulls(gripper):
         swept, sweep_solid, pose_solid, hull_probes = _swept_hull(points.tobytes(), steps.tobytes())
@@ -168,13 +169,13 @@ def _solid_pieces(gripper: GripperSpec, steps: np.ndarray) -> _PathPieces:
         offsets.append(np.zeros(3))
         probes.append(hull_probes)
         supports.append(swept)
-        bounds_low.append(swept.min(axis=0))
-        bounds_high.append(swept.max(axis=0))
-    low, high = np.array(bounds_low).reshape(-1, 3), np.array(bounds_high).reshape(-1, 3)
+        low, high = swept.min(axis=0), swept.max(axis=0)
+        bounds_centers.append((low + high) / 2.0)
+        bounds_half.append((high - low) / 2.0)
     width = max(len(p) for p in probes)  # pad with repeats: every piece gets the same number of probes
     return _PathPieces(
-        centers=(low + high) / 2.0,
-        half=(high - low) / 2.0,
+        centers=np.array(bounds_centers).reshape(-1, 3),
+        half=np.array(bounds_half).reshape(-1, 3),
         objects=objects,
         offsets=np.array(offsets).reshape(-1, 3),
         poses=poses,
@@ -227,7 +228,7 @@ class GraspCollisionChecker:
         Alignment and approach-path settings.
     gripper_mesh : trimesh.Trimesh, optional
         The gripper's collision mesh in the grasp frame at full opening, metres (the factory loads it from
-        ``gripper.collision_mesh``); when given it replaces the boxes.
+        ``gripper.collision_mesh``); when given it replaces the boxes and hulls.
     """
 
     def __init__(

@@ -302,7 +302,8 @@ def sample_perturbations(n: int, spec, width: float, rng: np.random.Generator) -
     N(scaling, variance); the opening N(``width`` metres, σ²), clipped at 0. Draws added since the first
     release come last, so the earlier ones keep their values for a given generator. With
     ``spec.obj_prealloc_samples`` k > 0 the object is drawn k times for all n grasps, and sample j of each grasp
-    uses draw j mod k, as Dex-Net's preallocated object samples. With
+    uses draw j mod k, as Dex-Net's preallocated object samples (read-only views, and fewer draws, so every later
+    draw comes from another point of the generator). With
     ``spec.object_perturbation`` 'dexnet' the object draw acts as in Dex-Net's code (:func:`dexnet_object_draw`):
     the same draws, another pose of the surface and another centre of mass.
     """
