@@ -167,7 +167,7 @@ def seal_dataset(root: Path, meta: dict) -> dict:
     so that the hand-made record opens like a merged one."""
     from factory.core.formats import ShardRow, SplitInfo
     from factory.core.layout import DATASET_FILE
-    from factory.core.spec import parse_spec
+    from factory.core.spec import parse_recorded_spec
     from factory.datasets.dataset import version_id, write_json
     from factory.datasets.dataset_builder import seal_dataset as seal
 
@@ -176,7 +176,9 @@ def seal_dataset(root: Path, meta: dict) -> dict:
     if source is None or "config_hash" not in source or sealed.get("config") is None:
         return sealed
     fmt = sealed.get("format_version", 1)
-    source["config_hash"] = parse_spec(sealed["config"], "hand-made dataset").config_hash(1 if fmt == 1 else 2)
+    # read as every reader of a recorded config reads it (a section it holds lacks the later fields)
+    config = parse_recorded_spec(sealed["config"], "hand-made dataset")
+    source["config_hash"] = config.config_hash(1 if fmt == 1 else 2)
     sealed["version_id"] = version_id(
         source["config_hash"],
         [ShardRow.model_validate(r) for r in sealed.get("shards", ())],

@@ -126,7 +126,9 @@ def test_jaws_touch_a_sphere_within_a_quarter_cell_with_near_radial_normals() ->
 def test_robust_epsilon_with_the_grid_model_agrees_with_the_mesh_model_on_a_box() -> None:
     box = trimesh.creation.box(BOX)
     centers, axes = np.zeros((1, 3)), np.array([[1.0, 0, 0]])
-    spec = QualitySpec()
+    # Object shifts of 1 mm, so that no jaw starts at a face: there Dex-Net's march finds no contact (its first
+    # sample is already on the surface) where a ray does, which is a difference of the models, not of the faces.
+    spec = QualitySpec(sigma_obj_trans_m=0.001)
     by_mesh = robust_ferrari_canny(box, centers, axes, 0.05, spec, 0.01, np.random.default_rng(3))
     by_grid = robust_ferrari_canny(
         box, centers, axes, 0.05, spec, 0.01, np.random.default_rng(3), jaw_closer(box, "sdf")

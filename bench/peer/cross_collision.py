@@ -2,7 +2,7 @@
 
 Each npz holds Dex-Net's grasps (``centers``, ``axes``), our prepared mesh and stable poses, and Dex-Net's own
 alignment and collision verdicts (``peer_aligned``, ``peer_free``). This puts those grasps through
-:class:`GraspCollisionChecker` at the default settings, with the gripper's boxes and, given ``--gripper-mesh``
+:class:`GraspCollisionChecker` at the default settings, with the gripper's pieces and, given ``--gripper-mesh``
 (a Dex-Net gripper folder), with that folder's ``gripper.obj``, and counts the aligned pairs whose verdicts
 differ, each way. Usage: ``python bench/peer/cross_collision.py RUN_DIR [--gripper-mesh FOLDER]``.
 """
@@ -46,7 +46,7 @@ def main() -> None:
     parser.add_argument("--gripper-mesh", default=None, help="a Dex-Net gripper folder (gripper.obj and its .tf files)")
     args = parser.parse_args()
     spec = parse_spec({"name": "cross", "seed": 0})
-    models: dict[str, trimesh.Trimesh | None] = {"boxes": None}
+    models: dict[str, trimesh.Trimesh | None] = {"the spec's pieces": None}
     if args.gripper_mesh:
         models["gripper.obj"] = gripper_in_grasp_frame(args.gripper_mesh)
     for name, gripper_mesh in models.items():
