@@ -114,6 +114,11 @@ def _chord_x(points: np.ndarray, inner: np.ndarray) -> float:
     return float(np.min(gap[along > 0] / along[along > 0]) + np.min(gap[along < 0] / -along[along < 0]))
 
 
+def _step_offsets(steps: np.ndarray) -> np.ndarray:
+    """(k, 3) the gripper's displacement at each of the (k,) steps back along −x, metres."""
+    return -steps[:, None] * np.array([1.0, 0.0, 0.0])
+
+
 def _step(steps: np.ndarray) -> float:
     return float(steps[1] - steps[0]) if len(steps) > 1 else 0.0
 
@@ -138,7 +143,7 @@ def _swept_hull(points_bytes: bytes, steps_bytes: bytes) -> tuple[np.ndarray, fc
     has the same gripper, and the solids are never changed (each checker wraps them in its own fcl objects)."""
     points = np.frombuffer(points_bytes, dtype=np.float64).reshape(-1, 3)
     steps = np.frombuffer(steps_bytes, dtype=np.float64)
-    step_offsets = -steps[:, None] * np.array([1.0, 0.0, 0.0])  # (k, 3)
+    step_offsets = _step_offsets(steps)
     # The sweep is the hull of the first and last poses: convex, it holds every pose between.
     swept = np.concatenate([points + step_offsets[0], points + step_offsets[-1]])
     # A hull whose chord along x through its centroid spans a step joins its poses' centroids inside itself: a
@@ -161,7 +166,7 @@ def _solid_pieces(gripper: GripperSpec, steps: np.ndarray) -> _PathPieces:
     offsets, probes, supports = list(centers), [c[None] for c in centers], [box_support]
     poses: list[tuple[fcl.CollisionObject, np.ndarray] | None] = [None] * len(centers)
     bounds_centers, bounds_half = list(centers), list(half)
-    step_offsets = -steps[:, None] * np.array([1.0, 0.0, 0.0])  # (k, 3)
+    step_offsets = _step_offsets(steps)
     for points in gripper_hulls(gripper):
         swept, sweep_solid, pose_solid, hull_probes = _swept_hull(points.tobytes(), steps.tobytes())
         objects.append(fcl.CollisionObject(sweep_solid))
@@ -195,8 +200,7 @@ def _bvh(vertices: np.ndarray, faces: np.ndarray) -> fcl.BVHModel:
 def _mesh_pieces(gripper_mesh: trimesh.Trimesh, steps: np.ndarray) -> _PathPieces:
     """A gripper mesh at every step back along −x: one BVH, one fcl object per step."""
     model = _bvh(gripper_mesh.vertices, gripper_mesh.faces)
-    back = np.array([1.0, 0.0, 0.0])
-    offsets = -steps[:, None] * back  # (k, 3)
+    offsets = _step_offsets(steps)
     low, high = gripper_mesh.bounds
     hull = gripper_mesh.convex_hull.vertices
     # The lowest point moves linearly with the step, so the path's lowest is at its first or last step.
