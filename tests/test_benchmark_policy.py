@@ -167,8 +167,9 @@ def test_benchmark_policies_oracle_and_reproducibility(tmp_path):
             float(expected_quality(p["gqcnn_greedy"]["depth_m"])), abs=1e-6
         )
         for choice in p.values():
-            assert choice["success"] <= choice["collision_free"]
-            assert not choice["success"] or choice["robust_ferrari_canny"] > spec.quality.label_threshold
+            # Success is the factory's label, both ways: collision-free and robust ε above the threshold.
+            label = choice["collision_free"] and choice["robust_ferrari_canny"] > spec.quality.label_threshold
+            assert choice["success"] == label
     for name, policy in summary["policies"].items():
         wins = sum(t["policies"][name]["success"] for t in result.trials)
         assert policy["success_rate"] == wins / 2 and policy["ci95"] == list(wilson_interval(wins, 2))

@@ -98,7 +98,10 @@ def _lose_the_lock(tmp_path: Path) -> None:
     with pytest.raises(LockLost, match="lost its lock"):
         with DriverLock(store, "x", heartbeat_s=0.1, stale_after_s=10):
             first = read_owner(store).heartbeat
-            time.sleep(0.5)
+            # Waited for, not timed: a loaded machine may hold the heartbeat thread back for a while.
+            deadline = time.monotonic() + 60
+            while read_owner(store).heartbeat <= first and time.monotonic() < deadline:
+                time.sleep(0.05)
             assert read_owner(store).heartbeat > first
             # Another driver took it over (it judged us dead), as a taker does: under the takeover mutex, so that
             # no heartbeat is between its check and its rewrite.

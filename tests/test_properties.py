@@ -104,9 +104,28 @@ def test_canonical_json_ignores_dict_insertion_order(value: Any, seed: int) -> N
 @given(json_values)
 def test_canonical_json_is_compact_sorted_and_reads_back(value: Any) -> None:
     text = canonical_json(value)
-    assert json.loads(text) == value  # the string determines the value: equal strings mean equal values
-    assert text == json.dumps(json.loads(text), sort_keys=True, separators=(",", ":"), ensure_ascii=False)
+    orders: list[list[str]] = []
+
+    def keep_order(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+        orders.append([k for k, _ in pairs])
+        return dict(pairs)
+
+    assert json.loads(text, object_pairs_hook=keep_order) == value  # equal strings mean equal values
+    assert all(keys == sorted(keys) for keys in orders)  # every object's keys in code-point order
+    # Compact: nothing but string literals holds a space, tab or newline.
+    assert not re.search(r"\s", re.sub(r'"(?:[^"\\]|\\.)*"', "", text))
+    # Written as UTF-8, not \u escapes, so a name reads as typed.
+    assert all(c in text for c in _strings_in(value) if c not in '"\\' and c.isprintable())
     assert sha256_hex(text) == hashlib.sha256(text.encode("utf-8")).hexdigest() == sha256_hex(text.encode("utf-8"))
+
+
+def _strings_in(value: Any) -> str:
+    """Every character of every key and string in ``value``, concatenated."""
+    if isinstance(value, dict):
+        return "".join(k + _strings_in(v) for k, v in value.items())
+    if isinstance(value, list):
+        return "".join(_strings_in(v) for v in value)
+    return value if isinstance(value, str) else ""
 
 
 @PROPERTY

@@ -26,7 +26,7 @@ from pathlib import Path
 import pytest
 from click.testing import CliRunner
 from conftest import TINY_JOB
-from faults import HANG_S, calls, faulty, ship_by_value
+from faults import calls, faulty, ship_by_value
 
 import factory.generation.scheduler
 from factory.cli import cli
@@ -104,12 +104,10 @@ def test_a_hung_shard_is_cancelled_after_the_timeout_and_its_retry_completes_the
     out = _with_objects_of(tiny_job, tmp_path / "out")
     notes = tmp_path / "notes"
     bodies = TaskBodies(shard_body=faulty(shard_task, target, "hang", {1}, notes))
-    start = time.monotonic()
     result = run_job(_spec(shard_timeout_s=TIMEOUT_S, max_retries=5), str(out), progress=False, bodies=bodies)
-    elapsed = time.monotonic() - start
     assert result.ok, result.failed
-    # Without the watchdog the hung call would have ended after HANG_S, as attempt 1.
-    assert elapsed < HANG_S
+    # Without the watchdog the hung call would have ended after HANG_S and completed the job as attempt 1, with no
+    # second call: the attempts below, not the job's duration, show that it was cancelled.
     first, second = calls(notes)
     assert (first.attempt, second.attempt) == (1, 2)
     # Not cancelled before its time. The driver's clock starts when it hears the attempt start, which the task
@@ -192,9 +190,8 @@ def test_retries_running_out_end_in_a_failure_naming_each_shard(tiny_job, tmp_pa
     out = _with_objects_of(tiny_job, tmp_path / "out")
     job = tmp_path / "job.yaml"
     job.write_text(json.dumps(_spec(shard_timeout_s=TIMEOUT_S, max_retries=1).model_dump(mode="json")))
-    start = time.monotonic()
+    # Without the watchdog both hung calls would end and the shard succeed: its reason below shows the cancel.
     done = CliRunner().invoke(cli, ["run", str(job), "--out", str(out), "--no-progress"])
-    assert time.monotonic() - start < HANG_S
     reasons = {
         hung: "cancelled after the shard timeout",
         broken: f"ConnectionError: injected: {broken} lost its storage connection (call 2)",
@@ -218,21 +215,30 @@ def test_retries_running_out_end_in_a_failure_naming_each_shard(tiny_job, tmp_pa
 
 
 # run_job in a fresh process: in one that has joined a Ray (this session's) connect_ray reuses it.
+# ray.init is counted: an address refused before it is called was refused at once, not after its retries.
 _RUN_AT = """
-import json, sys, time
+import json, sys
+import ray
 from factory.core.errors import exit_code
 from factory.core.ray_connect import RayUnavailable
 from factory.generation.scheduler import run_job
 from factory.core.spec import parse_spec
 
+inits = []
+real_init = ray.init
+def counted_init(*args, **kwargs):
+    inits.append(kwargs.get("address"))
+    return real_init(*args, **kwargs)
+ray.init = counted_init
+
 spec = parse_spec(json.loads(sys.argv[1]))
 found = {}
 for address in sys.argv[3:]:
-    start = time.monotonic()
+    before = len(inits)
     try:
         run_job(spec, sys.argv[2], address=address, progress=False)
     except RayUnavailable as exc:
-        found[address] = {"message": str(exc), "code": exit_code(exc), "seconds": time.monotonic() - start}
+        found[address] = {"message": str(exc), "code": exit_code(exc), "ray_init_calls": len(inits) - before}
 print(json.dumps(found))
 """
 
@@ -259,7 +265,8 @@ def test_run_job_raises_ray_unavailable_for_an_unreachable_or_malformed_address(
     for address, message in expected.items():
         assert found[address]["message"].startswith(message), found[address]
         assert found[address]["code"] == EXIT_UNAVAILABLE
-        assert found[address]["seconds"] < 30  # refused at once, not after ray.init's retries
+        # Refused before ray.init, which would retry for a minute; only the address left to Ray reaches it.
+        assert found[address]["ray_init_calls"] == (1 if address == "nohost" else 0), (address, found[address])
     # No job started there and nothing of one was written (a corrected spec may still use the output): not even the
     # folder, which the lock had made.
     assert not out.exists(), sorted(p.name for p in out.iterdir())

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from factory.core.spec_files import SpecError
 from factory.datasets.dataset import open_dataset
 from factory.training.data import TrainingDataError, load_split, row_families
 from factory.training.spec import default_train_spec
@@ -37,9 +38,14 @@ def test_unknown_families_are_refused_naming_the_datasets_families(tiny_dataset)
         load_split(ds, "image_wise", exclude_families=["teapot"])
 
 
-def test_the_spec_takes_a_list_of_families() -> None:
+def test_the_spec_takes_a_list_of_families_and_refuses_a_bare_name_or_a_repeat() -> None:
     assert default_train_spec(exclude_families=["mug", "tool"]).exclude_families == ("mug", "tool")
     assert default_train_spec().exclude_families == ()
+    # A bare string is not read as its letters ("m", "u", "g").
+    with pytest.raises(SpecError, match=r"exclude_families: Input should be a valid tuple"):
+        default_train_spec(exclude_families="mug")
+    with pytest.raises(SpecError, match="exclude_families names mug more than once"):
+        default_train_spec(exclude_families=["mug", "tool", "mug"])
 
 
 def test_a_run_without_a_family_neither_trains_nor_validates_nor_is_evaluated_on_it(separable_dataset, tmp_path):

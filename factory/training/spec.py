@@ -175,6 +175,10 @@ class TrainSpec(SpecSection):
     def _cross_section(self) -> TrainSpec:
         if self.augment.noise_model is not None and not self.augment.noise:
             raise ValueError("augment.noise_model is set but augment.noise is false")
+        twice = sorted({f for f in self.exclude_families if self.exclude_families.count(f) > 1})
+        if twice:
+            # A repeat changes the recorded spec (and its hash) without changing what is left out.
+            raise ValueError(f"exclude_families names {', '.join(twice)} more than once")
         return self
 
 
