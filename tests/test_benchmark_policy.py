@@ -16,13 +16,22 @@ from test_planning import depth_preferring_model, expected_quality, write_fixed_
 
 from factory.cli import cli
 from factory.core.errors import EXIT_REFUSED, CorruptDataError, NotFound
+from factory.core.formats import (
+    POLICY_NAMES,
+    BenchmarkRecord,
+    DamagedRecord,
+    ObjectManifest,
+    dump,
+    read_file,
+    write_record,
+)
 from factory.core.gripper_spec import GripperSpec
 from factory.core.layout import OBJECTS_DIR, record_paths
 from factory.core.spec import NoiseSpec, PatchSpec, parse_spec
+from factory.core.storage import OutputStore
 from factory.generation.objects import object_sources, prepare_object
 from factory.generation.records import encode_record, record_checksum
 from factory.planning.benchmark import (
-    POLICY_NAMES,
     BenchmarkSettings,
     difference_interval,
     job_output_objects,
@@ -119,8 +128,23 @@ def write_job_output(root: Path, spec) -> Path:
         data = encode_record(prepared.mesh, analysis)
         data_path, manifest = record_paths(source.object_id)
         (root / data_path).write_bytes(data)
-        meta = {"sha256": record_checksum(data), "content_hash": prepared.content_hash, "family": source.family}
-        (root / manifest).write_text(json.dumps(meta))
+        meta = ObjectManifest(
+            format_version=1,
+            object_id=source.object_id,
+            family=source.family,
+            source_path=None,
+            content_hash=prepared.content_hash,
+            repairs=tuple(prepared.repairs),
+            repair_hausdorff_m=prepared.repair_hausdorff_m,
+            config_hash=spec.config_hash(),
+            sha256=record_checksum(data),
+            shards=(),
+            summary={},
+            timings_s={},
+            code_version={},
+            node={},
+        )
+        write_record(OutputStore(str(root)), manifest, meta)
     return root
 
 
@@ -132,9 +156,15 @@ def test_job_output_objects_are_checked_against_their_manifests(tmp_path):
     prepared, poses = prepare_object(object_sources(spec)[0], spec)
     assert object_id == "p00000" and item.content_hash == prepared.content_hash and item.family == "bottle"
     assert np.allclose(item.poses.transforms, poses.transforms)
-    data_path, _ = record_paths(object_id)
-    (root / data_path).write_bytes((root / data_path).read_bytes()[:-1] + b"x")
+    data_path, manifest_file = record_paths(object_id)
+    record = (root / data_path).read_bytes()
+    (root / data_path).write_bytes(record[:-1] + b"x")
     with pytest.raises(CorruptDataError, match="does not match its manifest"):
+        load()
+    # A manifest that is not one the factory writes is refused, naming the field.
+    (root / data_path).write_bytes(record)
+    (root / manifest_file).write_text(json.dumps({"sha256": record_checksum(record), "content_hash": "x"}))
+    with pytest.raises(CorruptDataError, match=r"object_id: Field required"):
         load()
     with pytest.raises(NotFound, match="no object records"):
         job_output_objects(str(tmp_path))
@@ -209,7 +239,14 @@ def test_benchmark_command_writes_its_report(tmp_path):
         assert set(policy["planning_time_s"]) == {"median", "p90"}
     for name in ("benchmark.json", "trials.jsonl", "table.md", "gallery.png"):
         assert (out / name).is_file(), name
-    assert json.loads((out / "benchmark.json").read_text())["policies"] == summary["policies"]
+    record = read_file(BenchmarkRecord, out / "benchmark.json")  # the typed record, checked as it is read
+    assert dump(record)["policies"] == summary["policies"] and record.trials == 1
+    # A record whose figures disagree with its counts is refused, naming the field.
+    doc = json.loads((out / "benchmark.json").read_text())
+    doc["policies"]["random"]["success_rate"] = 0.5 if doc["policies"]["random"]["successes"] == 0 else 0.0
+    (tmp_path / "tampered.json").write_text(json.dumps(doc))
+    with pytest.raises(DamagedRecord, match=r"policies\.random: Value error, success_rate"):
+        read_file(BenchmarkRecord, tmp_path / "tampered.json")
     assert "| gqcnn_greedy |" in (out / "table.md").read_text()
     # By default the scenes get the noise the run's training images carried (its record: Dex-Net's, in training).
     assert summary["noise"] == {
@@ -219,6 +256,14 @@ def test_benchmark_command_writes_its_report(tmp_path):
         "as_trained": True,
     }
     assert "Scenes: renders with the run's noise model, as the run's training images." in (out / "table.md").read_text()
+    # In its default folder, RUN/benchmarks/<job>, the benchmark is listed on the run's card.
+    default = CliRunner().invoke(cli, args[: args.index("--out")] + ["--json"])
+    assert default.exit_code == 0, default.output
+    assert (run / "benchmarks" / HELD_OUT["name"] / "benchmark.json").is_file()
+    card = (run / "README.md").read_text()
+    greedy = summary["policies"]["gqcnn_greedy"]["success_rate"]
+    assert "## Planning benchmarks" in card and f"| {HELD_OUT['name']} | " in card
+    assert f"| {100 * greedy:.1f} % |" in card
     missing = CliRunner().invoke(cli, ["benchmark", str(tmp_path / "nope"), "--objects", str(spec_file)])
     assert missing.exit_code == 4 and "train.json" in missing.output
 

@@ -18,6 +18,7 @@ from factory.core.gripper_spec import GripperSpec
 from factory.core.spec import NoiseSpec, PatchSpec
 from factory.training import run_files as rf
 from factory.training.checkpoint import save_checkpoint
+from factory.training.spec import default_train_spec
 from workers.images.camera import Camera, look_at_poses, shifted_intrinsics
 from workers.images.patches import grasp_images
 from workers.images.projection import project_grasps
@@ -93,7 +94,7 @@ def write_fixed_run(root: Path) -> Path:
     (run / rf.CHECKPOINTS).mkdir(parents=True)
     record = {
         "format_version": rf.FORMAT_VERSION,
-        "spec": {},
+        "spec": default_train_spec(name="fixed").model_dump(mode="json"),
         "dataset": {
             "path": str(root / "no-dataset"),
             "version_id": "fixed",

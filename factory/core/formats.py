@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Annotated, Any, Literal, TypeVar
+from typing import Annotated, Any, Literal, TypeVar, get_args
 
 from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictInt, ValidationError, model_validator
 
@@ -543,3 +543,111 @@ class TrainRecord(Record):
     world_size: StrictInt = Field(1, ge=1)
     code: dict[str, Any] | None = None
     packages: dict[str, Any] | None = None
+
+
+# -- a benchmark (factory.planning.report) -----------------------------------------------------------------------
+
+Rate = Annotated[float, Field(ge=0.0, le=1.0)]
+Interval = tuple[float, float]
+PolicyName = Literal["gqcnn_greedy", "gqcnn_cem", "random", "oracle"]
+POLICY_NAMES: tuple[PolicyName, ...] = get_args(PolicyName)  # the benchmark's policies, in its table's order
+
+
+class PlanningTimes(Record):
+    median: float | None  # seconds per image; None without trials
+    p90: float | None
+
+
+class PolicyFigures(Record):
+    """One policy over the benchmark's trials: successes with the 95 % Wilson interval, precision among the grasps
+    it predicted ≥ 0.5, planning time per image."""
+
+    trials: StrictInt = Field(ge=0)
+    successes: StrictInt = Field(ge=0)
+    success_rate: Rate | None
+    ci95: Interval
+    precision: Rate | None
+    predicted_positive: StrictInt = Field(ge=0)
+    planning_time_s: PlanningTimes
+
+    @model_validator(mode="after")
+    def _counts(self) -> PolicyFigures:
+        if self.successes > self.trials or self.predicted_positive > self.trials:
+            raise ValueError(
+                f"{self.successes} successes and {self.predicted_positive} predicted positive of {self.trials} trials"
+            )
+        expected = self.successes / self.trials if self.trials else None
+        if self.success_rate != expected:
+            raise ValueError(f"success_rate {self.success_rate} is not {self.successes}/{self.trials}")
+        return self
+
+
+class RateDifference(Record):
+    difference: float = Field(ge=-1.0, le=1.0)
+    ci95: Interval
+
+
+class CandidateFigures(Record):
+    """How the GQ-CNN ranks every candidate against its label; only ``count`` when there were none."""
+
+    count: StrictInt = Field(ge=0)
+    positives: StrictInt | None = None
+    auc: float | None = None
+    accuracy: Rate | None = None
+    precision: Rate | None = None
+    recall: Rate | None = None
+
+
+class BenchmarkNoise(Record):
+    source: Literal["run", "job", "none"]
+    model: dict[str, Any] | None  # the scenes' noise model
+    training_images: dict[str, Any] | None  # train.json images_noise; None: unknown
+    as_trained: StrictBool | None
+
+
+class BenchmarkJob(Record):
+    name: str
+    seed: StrictInt
+    config_hash: str
+    spec: str
+
+
+class BenchmarkSettingsRecord(Record):
+    trials_per_pose: StrictInt = Field(ge=1)
+    num_candidates: StrictInt = Field(ge=1)
+    max_poses: StrictInt | None
+    bf16: StrictBool
+    cem: dict[str, Any]
+    patch: dict[str, Any]
+
+
+class BenchmarkRecord(Record):
+    """A benchmark folder's benchmark.json: the held-out job and the model, the settings, and the summary of
+    :func:`factory.planning.benchmark.run_benchmark` (per policy; greedy and CEM as fractions of the oracle; the
+    differences to random; the candidates' ranking; per family; the scenes' noise) with the objects skipped."""
+
+    format_version: Literal[1] = 1
+    job: BenchmarkJob
+    objects_from: str
+    model: dict[str, Any]
+    settings: BenchmarkSettingsRecord
+    trials: StrictInt = Field(ge=0)
+    objects: StrictInt = Field(ge=0)
+    policies: dict[PolicyName, PolicyFigures]
+    gap_greedy_vs_random: RateDifference
+    gap_cem_vs_random: RateDifference
+    of_oracle: dict[Literal["gqcnn_greedy", "gqcnn_cem"], float | None]
+    pool_success_rate: Rate | None
+    candidates: CandidateFigures
+    per_family: dict[str, dict[PolicyName, Rate | None]]
+    noise: BenchmarkNoise | None = None
+    skipped: dict[str, str]  # object id → why it was left out
+
+    @model_validator(mode="after")
+    def _consistent(self) -> BenchmarkRecord:
+        if set(self.policies) != set(POLICY_NAMES):
+            raise ValueError(f"policies {sorted(self.policies)}: expected {', '.join(POLICY_NAMES)}")
+        wrong = {name: p.trials for name, p in self.policies.items() if p.trials != self.trials}
+        if wrong:
+            raise ValueError(f"{self.trials} trials, but the policies count {wrong}")
+        return self

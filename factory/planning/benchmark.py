@@ -26,7 +26,6 @@ candidates (greedy), the CEM's scoring (cem) or the analytic labels of every can
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from collections.abc import Callable
@@ -38,6 +37,7 @@ import trimesh
 from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn
 
 from factory.core.errors import CorruptDataError, NotFound
+from factory.core.formats import POLICY_NAMES, ObjectManifest, read_record
 from factory.core.layout import OBJECTS_DIR, record_paths
 from factory.core.progress import progress as progress_on_stderr
 from factory.core.seeding import rng_for
@@ -61,7 +61,6 @@ from workers.planning.labels import label_grasps
 from workers.planning.mapping import camera_grasp_poses, table_normal_in_camera
 from workers.planning.policies import CEMParams, GQCNNQuality, greedy, plan_cem
 
-POLICY_NAMES = ("gqcnn_greedy", "gqcnn_cem", "random", "oracle")
 # z for a two-sided 95 % interval.
 Z95 = 1.959963984540054
 # Smallest depth-image side kept for the gallery, around the image centre, where the shifted intrinsics put the object.
@@ -230,7 +229,8 @@ def benchmark_objects(spec: JobSpec) -> list[tuple[str, Callable[[], BenchmarkOb
 def job_output_objects(uri: str, count: int | None = None) -> list[tuple[str, Callable[[], BenchmarkObject]]]:
     """The objects of a finished job output, from its object records (meshes and stable poses as that job made them:
     for a GQ-CNN trained on it, known objects), in id order, the first ``count``; a record whose checksum does not
-    match its manifest is refused as :class:`factory.core.errors.CorruptDataError`."""
+    match its manifest, or a manifest that is not one the factory writes (:class:`factory.core.formats.ObjectManifest`),
+    is refused as :class:`factory.core.errors.CorruptDataError`."""
     store = OutputStore(uri)
     ids = sorted(name[: -len(".json")] for name in store.list_dir(OBJECTS_DIR) if name.endswith(".json"))
     if not ids:
@@ -239,16 +239,12 @@ def job_output_objects(uri: str, count: int | None = None) -> list[tuple[str, Ca
     def loader(object_id: str) -> Callable[[], BenchmarkObject]:
         def load() -> BenchmarkObject:
             data_path, manifest_path = record_paths(object_id)
-            # Read by key, not as today's ObjectManifest: the records of older jobs lack fields added since.
-            try:
-                meta = json.loads(store.read_bytes(manifest_path))
-            except ValueError as exc:
-                raise CorruptDataError(f"{store.url(manifest_path)}: not valid JSON ({exc})") from None
+            meta = read_record(ObjectManifest, store, manifest_path)  # a damaged one: DamagedRecord, a CorruptDataError
             data = store.read_bytes(data_path)
-            if not isinstance(meta, dict) or meta.get("sha256") != record_checksum(data) or "content_hash" not in meta:
+            if meta.sha256 != record_checksum(data):
                 raise CorruptDataError(f"{store.url(data_path)}: does not match its manifest {manifest_path}")
             mesh, analysis = decode_record(data)
-            return BenchmarkObject(mesh, analysis.poses, str(meta["content_hash"]), meta.get("family"))
+            return BenchmarkObject(mesh, analysis.poses, meta.content_hash, meta.family)
 
         return load
 

@@ -11,12 +11,12 @@ from typing import Any
 
 import numpy as np
 
+from factory.core.formats import POLICY_NAMES, BenchmarkRecord, write_file
+from factory.core.locking import OutputLocked, folder_lock
 from factory.core.presets import resolve_job
 from factory.core.spec import load_spec
 from factory.core.storage import write_file_atomic
-from factory.datasets.dataset import write_json
 from factory.planning.benchmark import (
-    POLICY_NAMES,
     BenchmarkResult,
     BenchmarkSettings,
     job_output_objects,
@@ -25,6 +25,8 @@ from factory.planning.benchmark import (
 )
 from factory.planning.figures import DrawnGrasp, GalleryTile, gallery_figure
 from factory.planning.model import load_planner
+from factory.training import run_files as rf
+from factory.training.report import rewrite_card
 from workers.learning.precision import use_bf16
 
 SUMMARY_FILE = "benchmark.json"
@@ -106,9 +108,10 @@ def format_table(summary: dict[str, Any]) -> str:
 
 
 def write_report(out: Path, result: BenchmarkResult, header: dict[str, Any], width_m: float) -> None:
-    """Write the four files of the module docstring into ``out`` (created if needed)."""
+    """Write the four files of the module docstring into ``out`` (created if needed), ``benchmark.json`` last (a
+    :class:`factory.core.formats.BenchmarkRecord`, checked before anything is written)."""
+    record = BenchmarkRecord.model_validate({**header, **result.summary, "skipped": result.skipped})
     out.mkdir(parents=True, exist_ok=True)
-    write_json(out / SUMMARY_FILE, {**header, **result.summary, "skipped": result.skipped})
     lines = "".join(json.dumps(t, sort_keys=True, allow_nan=False) + "\n" for t in result.trials)
     write_file_atomic(out / TRIALS_FILE, lines.encode("utf-8"))
     write_file_atomic(out / TABLE_FILE, (format_table(result.summary) + "\n").encode("utf-8"))
@@ -125,6 +128,7 @@ def write_report(out: Path, result: BenchmarkResult, header: dict[str, Any], wid
     ]
     if tiles:
         gallery_figure(out / GALLERY_FILE, tiles, width_m)
+    write_file(out / SUMMARY_FILE, record)
 
 
 def _same_noise(a: dict[str, Any] | None, b: dict[str, Any] | None) -> bool:
@@ -160,7 +164,7 @@ def benchmark_command(
     trained = None if planner.images_noise is None else planner.images_noise["model"]
     objects = None if from_job is None else job_output_objects(from_job, spec.objects.count)
     name = spec.name if from_job is None else f"{spec.name}-{Path(from_job).name}"
-    out = out or Path(run) / "benchmarks" / name
+    out = out or Path(run) / rf.BENCHMARKS / name
     result = run_benchmark(planner, spec, settings, progress=progress, objects=objects)
     result.summary["noise"] = {
         "source": noise,
@@ -183,4 +187,12 @@ def benchmark_command(
         },
     }
     write_report(out, result, header, spec.gripper.max_width_m)
+    if out.resolve().parent == (Path(run) / rf.BENCHMARKS).resolve():
+        # The card lists the benchmarks in their default folders; while a training driver holds the run, its own
+        # last card will.
+        try:
+            with folder_lock(run, "factory benchmark"):
+                rewrite_card(Path(run))
+        except OutputLocked:
+            pass
     return result.summary, out

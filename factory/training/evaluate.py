@@ -17,7 +17,7 @@ from factory.training import run_files as rf
 from factory.training.checkpoint import load_model
 from factory.training.data import load_split, row_families, row_object_keys
 from factory.training.inference import predict, progress_bar, resolve_device
-from factory.training.report import write_card
+from factory.training.report import rewrite_card
 from workers.learning.gqcnn import GQCNN
 from workers.learning.metrics import classification_metrics
 from workers.learning.precision import resolve_precision
@@ -180,9 +180,7 @@ def record_evaluation(result: dict[str, Any]) -> Path:
         path = run / rf.EVALUATIONS / f"{name}.json"
         path.parent.mkdir(exist_ok=True)
         write_json(path, result)
-        rows = rf.read_metrics(run)
-        best = max(rows, key=lambda r: r["val_accuracy"]) if rows else None  # the first best, as training keeps it
-        write_card(run, rf.read_record(run), rows, best)
+        rewrite_card(run)
     return path
 
 

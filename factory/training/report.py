@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from factory.core.formats import BenchmarkRecord, DamagedRecord, read_file
 from factory.core.plotting import pyplot, save_figure
 from factory.core.storage import write_file_atomic
 from factory.training import run_files as rf
@@ -73,6 +74,10 @@ def _num(x: float | None, fmt: str = ".3f") -> str:
     return "–" if x is None else format(x, fmt)
 
 
+def _count(n: int | None) -> str:
+    return "–" if n is None else f"{n:,}"  # a count older records lack
+
+
 def read_evaluations(run: Path) -> list[dict[str, Any]]:
     """The results ``factory evaluate`` recorded in RUN/evaluations/, by file name; a file that is not one is
     skipped (the card is a view of them, never their only copy)."""
@@ -85,6 +90,44 @@ def read_evaluations(run: Path) -> list[dict[str, Any]]:
         if isinstance(result, dict) and isinstance(result.get("metrics"), dict):
             found.append(result)
     return found
+
+
+def read_benchmarks(run: Path) -> list[BenchmarkRecord]:
+    """The benchmarks ``factory benchmark`` wrote in their default folders, RUN/benchmarks/<job>/benchmark.json, by
+    folder name; a file that is not one is skipped (the card is a view of them, never their only copy)."""
+    found = []
+    for path in sorted((run / rf.BENCHMARKS).glob("*/benchmark.json")):
+        try:
+            found.append(read_file(BenchmarkRecord, path))
+        except (OSError, DamagedRecord):
+            continue
+    return found
+
+
+def _benchmark_lines(run: Path) -> list[str]:
+    """The card's benchmark table: each policy's success rate on rendered scenes of a job, and greedy and CEM as
+    fractions of the oracle (the best candidate of the same pool by its label): what the network makes of the
+    grasps it is offered."""
+    table = [
+        "| job | checkpoint | trials | greedy | CEM | random | oracle | greedy / oracle | CEM / oracle | scenes |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for b in read_benchmarks(run):
+        p = {name: f.success_rate for name, f in b.policies.items()}
+        ratio = {name: _num(r, ".2f") for name, r in b.of_oracle.items()}
+        scenes = (
+            "–"
+            if b.noise is None or b.noise.as_trained is None
+            else ("as trained" if b.noise.as_trained else "NOT as trained")
+        )
+        table.append(
+            f"| {b.job.name} | {b.model.get('checkpoint', '–')} (step {b.model.get('checkpoint_step')}) | "
+            f"{b.trials:,} | {_pct(p['gqcnn_greedy'])} | {_pct(p['gqcnn_cem'])} | {_pct(p['random'])} | "
+            f"{_pct(p['oracle'])} | {ratio['gqcnn_greedy']} | {ratio['gqcnn_cem']} | {scenes} |"
+        )
+    if len(table) == 2:
+        return []
+    return ["## Planning benchmarks (`factory benchmark`)", "", *table, ""]
 
 
 def _unseen_lines(
@@ -137,10 +180,11 @@ def write_card(run: Path, record: dict[str, Any], rows: list[dict[str, Any]], be
         "",
         f"A Dex-Net 2.0 GQ-CNN (variant {spec['model']['variant']}) trained on dataset version "
         f"`{data['version_id']}` ({data['path']}), split `{data['split']}`: {data['train']:,} training and "
-        f"{data['val']:,} validation datapoints, {_pct(data['train_positive_fraction'])} / "
-        f"{_pct(data['val_positive_fraction'])} positive (robust ε > δ = {data['threshold']}).",
+        f"{data['val']:,} validation datapoints, {_pct(data.get('train_positive_fraction'))} / "
+        f"{_pct(data.get('val_positive_fraction'))} positive (robust ε > δ = {data['threshold']}).",
         "",
         *_unseen_lines(run, record, rows, best),
+        *_benchmark_lines(run),
         f"## On the validation part of split `{spec['split']}`"
         + (" (images of the objects training saw)" if spec["split"] == "image_wise" else ""),
         "",
@@ -175,8 +219,9 @@ def write_card(run: Path, record: dict[str, Any], rows: list[dict[str, Any]], be
             f"{noise['gp_kind']} noise σ {noise['gp_sigma_m']} m with p {noise['gp_rate']}"
         )
         + f"; symmetries: {a['symmetry']}.",
-        f"- Normalisation (training split, {norm['count']:,} datapoints): image mean {norm['im_mean']:.5f} m, std "
-        f"{norm['im_std']:.5f} m; gripper depth mean {norm['pose_mean'][0]:.5f} m, std {norm['pose_std'][0]:.5f} m.",
+        f"- Normalisation (training split, {_count(norm.get('count'))} datapoints): image mean "
+        f"{norm['im_mean']:.5f} m, std {norm['im_std']:.5f} m; gripper depth mean {norm['pose_mean'][0]:.5f} m, "
+        f"std {norm['pose_std'][0]:.5f} m.",
         f"- Device {record.get('device')}, {record.get('world_size', 1)} worker(s); code "
         f"{(record.get('code') or {}).get('git_commit') or 'not a git checkout'}; torch "
         f"{(record.get('packages') or {}).get('torch')}.",
@@ -198,3 +243,11 @@ def write_card(run: Path, record: dict[str, Any], rows: list[dict[str, Any]], be
         "",
     ]
     write_file_atomic(run / rf.CARD, "\n".join(lines).encode("utf-8"))
+
+
+def rewrite_card(run: Path) -> None:
+    """Write RUN's card again from its records (after an evaluation or a benchmark was kept); the caller holds the
+    run's lock."""
+    rows = rf.read_metrics(run)
+    best = max(rows, key=lambda r: r["val_accuracy"]) if rows else None  # the first best, as training keeps it
+    write_card(run, rf.read_record(run), rows, best)

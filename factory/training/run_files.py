@@ -38,6 +38,7 @@ TENSORBOARD = "tensorboard"
 CARD = "README.md"
 OBJECTS_FILE = "objects.json"
 EVALUATIONS = "evaluations"
+BENCHMARKS = "benchmarks"  # factory benchmark's default folders, RUN/benchmarks/<job>/
 FORMAT_VERSION = 1
 
 
