@@ -223,7 +223,7 @@ class DatasetBuilder:
         """Copy the shard manifests into ``manifests/`` (locally created even when there are none, as for an
         import; an object store has no empty folders): the bytes in ``raw`` (shard id → the job's file) where
         given, else each encoded. Locally each is a plain write into the partial folder, which nobody sees before
-        its rename (an fsync and a rename per file cost ~1 ms each, seconds for thousands of shards)."""
+        its rename (an fsync and a rename per file add up to seconds over thousands of shards)."""
         local = self.store.is_local
         if local:
             Path(self.store.local_path(MANIFEST_DIR)).mkdir()

@@ -307,9 +307,9 @@ class _WorkerBatch(dict):
     """A batch made in a DataLoader worker: a dict of tensors that pickles its arrays by value.
 
     A tensor pickled by torch's multiprocessing moves to shared memory and travels as a file descriptor; each one
-    costs a socket round trip to the worker's resource-sharer thread, which waits for the busy worker's GIL. With
-    5 small tensors per batch that cost ~0.5 ms each on a 2-core machine and capped 2 workers at ~25k datapoints/s.
-    Sending the bytes through the worker's pipe (~0.5 MB per batch of 128) is several times cheaper. The main
+    costs a socket round trip to the worker's resource-sharer thread, which waits for the busy worker's GIL, and
+    with a batch's five small tensors those round trips cap the loader (bench/bench_reader.py). Sending the bytes
+    through the worker's pipe (about half a megabyte a batch of 128) is several times cheaper. The main
     process receives a plain dict of tensors.
     """
 

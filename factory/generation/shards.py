@@ -526,8 +526,8 @@ def _read_local_zarr(path: str) -> dict[str, np.ndarray] | None:
     """Read a local shard written by :func:`write_shard` straight from its chunk files, or None when its layout
     is not the one this module writes (then zarr reads it).
 
-    zarr-python spends about 2 ms of Python per array opening and decoding (13 arrays a shard), several times
-    the cost of the decompression itself; merges read every shard, so they take this path. What it returns is
+    zarr-python's per-array Python overhead (opening and decoding each of a shard's 13 arrays) costs several times
+    the decompression itself (bench/bench_merge.py); merges read every shard, so they take this path. What it returns is
     checked by the callers against the manifest's sha256 like any other read.
     """
     out: dict[str, np.ndarray] = {}

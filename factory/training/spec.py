@@ -118,20 +118,17 @@ class TrainSpec(SpecSection):
         description="Training rows of this many chunks (of storage.chunk rows) are shuffled together before they are "
         "cut into batches, a shuffle buffer. Rows are stored in generation order (object, stable pose, image), as "
         "Dex-Net wrote its files, and gqcnn fills a batch from one random file (dexnet2-facts.md §6.3), so with 1 "
-        "every batch is a few images of one object: on the 1,500-object dexnet2 dataset the network then chased each "
-        "batch's positive rate and, after 384k images, ranked grasps no better than chance (ROC AUC 0.51); with 32 "
-        "(some 250 consecutive batches from about 12 objects) it fitted each window's objects (at 1,500 steps train "
-        "loss 0.24 against val 0.44), with 512 not (0.30 and 0.32): on the whole validation part ROC AUC 0.929 and "
-        "84.7 % accuracy against 0.909 and 83.3 %. Whether "
-        "Dex-Net's released dataset was shuffled is unknown (autolab_core ships a shuffle tool). Our choice; costs "
-        "about 2 × mix_chunks decoded chunks of memory per loader process (~4 MB each of 1,000 rows at 32×32: ~4 GB "
-        "at 512; lower it on a small machine), and a run shorter than a window decodes chunks it does not use.",
+        "every batch is a few images of one object, which the network does not learn from (ARCHITECTURE.md, "
+        "'Shuffling', has the runs that chose 512). Whether Dex-Net's released dataset was shuffled is unknown. Our "
+        "choice; each loader process keeps about 2 × mix_chunks decoded chunks in memory (a chunk of 1,000 rows of "
+        "32×32 float32 images is 4 MB: lower it on a small machine), and a run shorter than a window decodes chunks "
+        "it does not use.",
     )
     eval_batch_size: StrictInt = Field(
         256,
         ge=1,
         le=1_000_000,
-        description="Batch for evaluation (no effect on results; on a CPU each 256 costs about 0.3 GB of activations).",
+        description="Batch for evaluation (no effect on results; memory for activations grows with it).",
     )
     eval_every_epochs: StrictFloat = Field(
         1.0,

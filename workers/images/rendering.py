@@ -235,7 +235,7 @@ def _single_context_program_cache(pyrender_module):
 
     pyrender keys compiled programs by ``OpenGL.contextdata.getContext()``, which under OSMesa returns a new
     ctypes pointer object on every call; pointers compare by identity, so every frame misses the cache and
-    compiles fresh shaders (measured: +0.35 MB and ~1 ms a depth frame, without bound). Each of our renderers
+    compiles fresh shaders, growing memory and time with every frame, without bound. Each of our renderers
     owns exactly one context, so the context can be left out of the key.
     """
     base = pyrender_module.shader_program.ShaderProgramCache
@@ -312,7 +312,7 @@ class PyrenderRenderer(DepthRenderer):
 
         pyrender's OffscreenRenderer, for a platform without framebuffer objects (OSMesa), deletes the
         context, runs gc.collect and creates a new context and inner renderer (shaders, mesh buffers) on every
-        size change: measured 100-300 ms a change in a Ray worker, three quarters of a shard's render time.
+        size change, most of a shard's render time (bench/bench_render.py).
         OSMesa binds a context to a buffer of any size at each OSMesaMakeCurrent, so the platform is handed a
         buffer of the new size, which the next make_current binds; the depth buffer is Mesa's, sized with it.
         The frame then rasterises exactly as in a new context of that size (tests/test_rendering.py).

@@ -28,8 +28,9 @@ def native_bf16() -> bool:
 def _warn_emulated_bf16() -> None:
     cpu = torch.cpu.get_capabilities().get("cpu_name", "this CPU")
     warnings.warn(
-        f"bf16 on {cpu}, which has no native bf16 (no AMX, no AVX512_BF16): torch emulates it, measured 21x "
-        "slower than float32 for the GQ-CNN's training step on an AVX2 CPU; precision auto chooses float32 here",
+        f"bf16 on {cpu}, which has no native bf16 (no AMX, no AVX512_BF16): torch emulates it, tens of "
+        "times slower than float32 for the GQ-CNN (bench/bench_train.py measures it); precision auto chooses float32 "
+        "here",
         RuntimeWarning,
         stacklevel=3,
     )
