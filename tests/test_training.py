@@ -131,6 +131,37 @@ def test_resumed_run_ends_with_the_same_weights(separable_dataset, tmp_path):
         assert torch.equal(a[k], b[k]), k
 
 
+def test_evaluation_checkpoints_are_kept_and_can_be_evaluated(separable_dataset, tmp_path):
+    from factory.training.evaluate import load_run_checkpoint
+
+    # 15 batches an epoch, an evaluation every 0.2 epoch: at steps 3 and 6, the last also the final one.
+    run = tmp_path / "run"
+    train(separable_dataset, run, quick(max_steps=6, eval_every_epochs=0.2, keep_evaluation_checkpoints=True))
+    rows = rf.read_metrics(run)
+    assert [r["step"] for r in rows] == [3, 6]
+    kept = sorted(p.name for p in (run / rf.CHECKPOINTS).glob("step-*.safetensors"))
+    assert kept == ["step-3.safetensors", "step-6.safetensors"]
+    # The weights at the last evaluation are the last checkpoint's; those at step 3 are other weights.
+    last, at6, at3 = (weights(run / rf.CHECKPOINTS / n) for n in ("last.safetensors", *reversed(kept)))
+    model_keys = [k for k in at6 if k in last]
+    assert model_keys and all(torch.equal(last[k], at6[k]) for k in model_keys)
+    assert not all(torch.equal(at3[k], at6[k]) for k in model_keys)
+    _, path, _, state, _ = load_run_checkpoint(run, "step-3", "cpu")
+    assert path.name == "step-3.safetensors" and state["step"] == 3
+    with pytest.raises(rf.RunError, match=r"no checkpoints/step-4\.safetensors .*it has: best, last, step-3, step-6"):
+        load_run_checkpoint(run, "step-4", "cpu")
+    with pytest.raises(rf.RunError, match="checkpoint must be best, last or step-N, not 'step-03'"):
+        load_run_checkpoint(run, "step-03", "cpu")
+    # The CLI takes the same names.
+    done = CliRunner().invoke(
+        cli, ["evaluate", str(run), str(separable_dataset), "--checkpoint", "step-3", "--no-record"]
+    )
+    assert done.exit_code == 0, done.output
+    # Off by default: no evaluation's weights are kept.
+    train(separable_dataset, tmp_path / "plain", quick(max_steps=3, eval_every_epochs=0.2))
+    assert not list((tmp_path / "plain" / rf.CHECKPOINTS).glob("step-*"))
+
+
 def test_a_kill_in_the_final_evaluation_keeps_the_steps_and_resume_evaluates(separable_dataset, tmp_path, monkeypatch):
     import factory.training.loop as loop
 

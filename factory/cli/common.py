@@ -12,6 +12,13 @@ from click.shell_completion import CompletionItem
 from factory.core.presets import preset_names, resolve_job
 from factory.core.spec import JobSpec, load_spec
 
+CHECKPOINT = click.option(
+    "--checkpoint",
+    default="best",
+    show_default=True,
+    help="best, last, or step-N: the weights of the evaluation at step N (training spec keep_evaluation_checkpoints).",
+)
+
 # One default for every command: a GPU when torch sees one, as users of gqcnn and Lightning expect.
 DEVICE_OPTION = click.option(
     "--device",

@@ -9,10 +9,9 @@ from pathlib import Path
 import click
 
 from factory.cli.app import cli
-from factory.cli.common import DEVICE_OPTION, SET_OPTION, complete_spec
+from factory.cli.common import CHECKPOINT, DEVICE_OPTION, SET_OPTION, complete_spec
 
 RUN = click.argument("run", type=click.Path(file_okay=False, path_type=Path))
-CHECKPOINT = click.option("--checkpoint", type=click.Choice(["best", "last"]), default="best", show_default=True)
 PRECISION = click.option(
     "--precision",
     type=click.Choice(["auto", "fp32", "bf16"]),

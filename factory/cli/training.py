@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, Any
 import click
 
 from factory.cli.app import cli
-from factory.cli.common import DEVICE_OPTION, JSON_OPTION, SET_OPTION, LocalPath, complete_spec, report
+from factory.cli.common import CHECKPOINT, DEVICE_OPTION, JSON_OPTION, SET_OPTION, LocalPath, complete_spec, report
 from factory.core import stopping
 
 if TYPE_CHECKING:
@@ -156,7 +156,7 @@ def train(
     show_default=True,
     help="all: both parts (a dataset of objects never trained on).",
 )
-@click.option("--checkpoint", type=click.Choice(["best", "last"]), default="best", show_default=True)
+@CHECKPOINT
 @DEVICE_OPTION
 @click.option(
     "--precision",

@@ -29,14 +29,10 @@ def load_run_checkpoint(
     run: Path, checkpoint: str, device: str
 ) -> tuple[dict[str, Any], Path, GQCNN, dict[str, Any], torch.device]:
     """(train.json's record, the checkpoint file, the model on the device, its training state, the device) of the
-    run folder ``run``: ``checkpoint`` 'best' or 'last', ``device`` cpu, cuda or auto. RunError naming what is
-    missing."""
+    run folder ``run``: ``checkpoint`` best, last or step-N (:func:`run_files.checkpoint_file`), ``device`` cpu,
+    cuda or auto. RunError naming what is missing."""
     record = rf.read_record(run)
-    path = {"best": rf.best_checkpoint(run), "last": rf.last_checkpoint(run)}.get(checkpoint)
-    if path is None:
-        raise rf.RunError(f"checkpoint must be 'best' or 'last', not {checkpoint!r}")
-    if not path.exists():
-        raise rf.RunError(f"{run}: no {rf.CHECKPOINTS}/{path.name} (has training written a checkpoint yet?)")
+    path = rf.checkpoint_file(run, checkpoint)
     dev = resolve_device(device)
     model, state = load_model(path, dev)
     # The checkpoint says what it was trained on: an edited train.json would score it on its own training rows.

@@ -464,6 +464,8 @@ class _Evaluator:
                 state.best = row
                 save_checkpoint(rf.best_checkpoint(run.path), run.model, state.saved(run.spec, run.ds))
             run.save_last(state)
+            if run.spec.keep_evaluation_checkpoints:
+                save_checkpoint(rf.step_checkpoint(run.path, state.step), run.model, state.saved(run.spec, run.ds))
             rf.write_metrics(run.path, run.metrics_rows)
             _log_eval(run.writer, row)
             write_plots(run.path, run.metrics_rows, labels, probs)

@@ -16,6 +16,7 @@ Layout of RUN/::
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 from typing import Any
 
@@ -60,6 +61,31 @@ def last_checkpoint(run: Path) -> Path:
 
 def best_checkpoint(run: Path) -> Path:
     return run / CHECKPOINTS / BEST
+
+
+def step_checkpoint(run: Path, step: int) -> Path:
+    """The weights kept at the evaluation of ``step`` (``keep_evaluation_checkpoints``): ``step-<step>``."""
+    return run / CHECKPOINTS / f"step-{step}.safetensors"
+
+
+STEP_NAME = re.compile(r"^step-(?P<step>[1-9][0-9]*)$")
+
+
+def checkpoint_file(run: Path, name: str) -> Path:
+    """The checkpoint ``name`` of ``run``: best, last, or step-N (an evaluation's, kept with
+    ``keep_evaluation_checkpoints``); RunError for another name, or one the run does not have, naming those it has."""
+    match = STEP_NAME.match(name)
+    path = {"best": best_checkpoint(run), "last": last_checkpoint(run)}.get(name)
+    if match is not None:
+        path = step_checkpoint(run, int(match["step"]))
+    if path is None:
+        raise RunError(f"checkpoint must be best, last or step-N, not {name!r}")
+    if not path.exists():
+        have = sorted(p.name.removesuffix(".safetensors") for p in (run / CHECKPOINTS).glob("*.safetensors"))
+        raise RunError(
+            f"{run}: no {CHECKPOINTS}/{path.name} (has training written it yet? it has: {', '.join(have) or 'none'})"
+        )
+    return path
 
 
 def write_record(run: Path, record: dict[str, Any]) -> None:

@@ -143,6 +143,12 @@ class TrainSpec(SpecSection):
         description="Evaluate during training on at most this many validation datapoints (whole chunks, seeded); "
         "null: all (gqcnn max_files_eval 1000 files of 1000). The final evaluation always uses all.",
     )
+    keep_evaluation_checkpoints: StrictBool = Field(
+        False,
+        description="Also keep the weights of every evaluation as checkpoints/step-<step>.safetensors (without the "
+        "optimiser state), for `factory evaluate` and `factory benchmark --checkpoint step-<step>` along training. "
+        "Not in gqcnn: our addition.",
+    )
     checkpoint_every_steps: StrictInt = Field(
         500, ge=1, description="Write checkpoints/last.safetensors this often (and at every evaluation)."
     )
