@@ -75,7 +75,7 @@ def epoch(loader) -> tuple[int, float]:
 
 def main() -> None:
     from factory.datasets.dataset import Dataset
-    from factory.datasets.reader import make_loader, set_epoch
+    from factory.datasets.reader import make_loader
 
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp) / "ds"
@@ -87,14 +87,14 @@ def main() -> None:
 
         loader = make_loader(root, "image_wise", "train", batch_size=BATCH, num_workers=0)
         for e in range(2):
-            set_epoch(loader, e)
+            loader.set_epoch(e)
             seen, t = epoch(loader)
             emit("reader", "epoch_throughput", seen / t, "datapoints/s", workers=0, epoch=e, seconds=t, **tags)
-        emit("reader", "chunk_loads_per_epoch", loader.dataset.chunk_loads / 2, "chunks", workers=0, **tags)
+        emit("reader", "chunk_loads_per_epoch", loader.grasps.chunk_loads / 2, "chunks", workers=0, **tags)
 
         loader = make_loader(root, "image_wise", "train", batch_size=BATCH, num_workers=2)
         for e in range(3):
-            set_epoch(loader, e)
+            loader.set_epoch(e)
             seen, t = epoch(loader)
             extra = {"includes_worker_start": e == 0}
             emit("reader", "epoch_throughput", seen / t, "datapoints/s", workers=2, epoch=e, seconds=t, **tags, **extra)

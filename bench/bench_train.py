@@ -4,7 +4,7 @@
   memory, batch 128, in float32 and in bf16 (autocast, channels-last, as the training loop) side by side, each line
   saying whether the CPU computes bf16 natively (where it does not, bf16 runs a tenth of the steps: it is emulated,
   tens of times slower): the ceiling the loader must keep up with. ``--model-only`` stops after it.
-* ``loader``: the training loader (:func:`factory.datasets.reader.make_train_loader`) over a synthetic 50,000-datapoint
+* ``loader``: the training loader (:func:`factory.datasets.reader.make_grasp_loader`, training's shuffle window) over a synthetic 50,000-datapoint
   merged dataset (bench_reader's), with the training augmentation (Gamma + correlated noise, the default
   symmetries), no model; 0 and 2 spawned workers.
 * ``train``: :func:`factory.training.loop.train` for ``--steps`` steps on that dataset (0 and 2 loader workers;
@@ -74,17 +74,16 @@ def model_rate(device: str, steps: int, precision: str) -> float:
 
 def loader_rate(root: Path, workers: int) -> float:
     from factory.core.spec import NoiseSpec
-    from factory.datasets.reader import GraspDataset, TrainBatchSampler, iter_batches, make_train_loader
+    from factory.datasets.dataset import MIX_CHUNKS
+    from factory.datasets.reader import GraspDataset, make_grasp_loader
     from factory.training.spec import AugmentSpec
     from workers.learning.augment import Augmentation
 
     augment = AugmentSpec()
     data = GraspDataset(root, "image_wise", "train", transform=Augmentation(NoiseSpec(), augment.symmetry, 1))
-    loader = make_train_loader(data, BATCH, workers, seed=1)
-    sampler = loader.sampler
-    assert isinstance(sampler, TrainBatchSampler)  # noqa: S101 - narrows the type: make_train_loader set it
-    sampler.set_epoch(0)
-    it = iter_batches(loader)
+    loader = make_grasp_loader(data, BATCH, workers, seed=1, mix_chunks=MIX_CHUNKS)
+    loader.set_epoch(0)
+    it = iter(loader)
     next(it)  # workers started
     start, seen = time.perf_counter(), 0
     for batch in it:

@@ -15,11 +15,10 @@ from factory.core.layout import ZARR_DATA
 from factory.datasets.dataset import SPLIT_NAMES, Dataset, DatasetError, open_dataset, save_split
 from factory.datasets.reader import (
     MIX_CHUNKS,
-    ChunkBatchSampler,
     ChunkShuffleSampler,
     GraspDataset,
+    GroupBatchSampler,
     make_loader,
-    set_epoch,
 )
 
 N, CHUNK = 2500, 1000  # three chunks, the last one short
@@ -167,11 +166,11 @@ def test_cache_decodes_each_chunk_once_in_a_sequential_pass(synthetic):
     assert ds.chunk_loads == 3
     loader = make_loader(root, batch_size=100, num_workers=0, mix_chunks=1)
     for e in range(2):
-        set_epoch(loader, e)
+        loader.set_epoch(e)
         for _ in loader:
             pass
-    assert loader.dataset.chunk_loads == 6  # once per chunk per epoch
-    twin = copy.deepcopy(loader.dataset)  # what a worker receives: no cache, a fresh counter, no open handles
+    assert loader.grasps.chunk_loads == 6  # once per chunk per epoch
+    twin = copy.deepcopy(loader.grasps)  # what a worker receives: no cache, a fresh counter, no open handles
     assert twin.chunk_loads == 0 and not twin._cache and twin._ds._handles is None
 
 
@@ -232,52 +231,71 @@ def test_mixed_chunks_are_shuffled_together_in_windows(synthetic):
     assert len(set(chunks[order(3)[:100]].tolist())) == 3
     with pytest.raises(ValueError, match="mix_chunks"):
         ChunkShuffleSampler(ds, mix_chunks=0)
-    # The loader keeps two windows decoded (here all three chunks, so over two epochs each is decoded once), and
-    # every batch mixes the chunks; with windows of one chunk the cache is the caller's and the batches do not mix.
+    # The loader keeps a window and one batch's chunks decoded (here all three chunks, so over two epochs each is
+    # decoded once), and every batch mixes the chunks; with windows of one chunk the batches do not mix.
     loader = make_loader(root, batch_size=100, num_workers=0, mix_chunks=3)
     for e in range(2):
-        set_epoch(loader, e)
+        loader.set_epoch(e)
         for batch in loader:
             assert len(np.unique(batch["index"].numpy() // 1000)) == 3
-    assert loader.dataset.cache_chunks == 6 and loader.dataset.chunk_loads == 3
+    assert loader.grasps.cache_chunks == 6 and loader.grasps.chunk_loads == 3
     loader = make_loader(root, batch_size=100, num_workers=0, mix_chunks=1)
-    assert loader.dataset.cache_chunks == 2
+    assert loader.grasps.cache_chunks == 2
     assert max(len(np.unique(b["index"].numpy() // 1000)) for b in loader) == 2
     # By default a shuffled loader mixes as training does (512 chunks: here all three in every batch); val does not.
     loader = make_loader(root, batch_size=100, num_workers=0)
-    assert loader.dataset.cache_chunks == 1024 and loader.sampler.sampler.mix_chunks == MIX_CHUNKS == 512
+    assert loader.grasps.cache_chunks == 612 and loader.batches.sampler.mix_chunks == MIX_CHUNKS == 512
     assert min(len(np.unique(b["index"].numpy() // 1000)) for b in loader) == 3
     loader = make_loader(root, batch_size=100, num_workers=0, shuffle=False)
-    assert loader.dataset.cache_chunks == 2 and loader.sampler.sampler.mix_chunks == 1
+    assert loader.grasps.cache_chunks == 2 and loader.batches.sampler.mix_chunks == 1
 
 
-def test_batches_give_each_worker_a_contiguous_stretch(synthetic):
+def test_batches_come_in_plain_order_in_groups_that_stay_in_one_window():
+    # 40 chunks of 10 rows, windows of 4 chunks (40 rows), batches of 7: some batches straddle two windows.
+    ids = np.repeat(np.arange(40), 10)
+    sampler = ChunkShuffleSampler(ids, seed=3, mix_chunks=4)
+    order, windows = sampler.order(), sampler.windows()
+    assert len(windows) == len(order) == 400
+    # Each window is 4 whole chunks, consecutive in the order.
+    for w in np.unique(windows):
+        at = np.flatnonzero(windows == w)
+        assert np.array_equal(at, np.arange(at[0], at[0] + 40)) and len(np.unique(ids[order[at]])) == 4
+    batches = GroupBatchSampler(sampler, 7, group=3)
+    groups = batches.groups()
+    flat = [r for g in groups for r in g]
+    # Plain order: batch k is positions [7k, 7k + 7) of the order, keyed (epoch, rank, k); the last one short.
+    assert len(batches) == len(flat) == batches.batches_per_epoch == 58
+    assert [r.key for r in flat] == [(0, 0, k) for k in range(58)]
+    assert np.array_equal(np.concatenate([r.items for r in flat]), order)
+    # A group holds at most 3 batches, all starting in the same window; a new window starts a new group.
+    assert all(1 <= len(g) <= 3 and len({r.window for r in g}) == 1 for g in groups)
+    assert all(r.window == windows[7 * r.key[2]] for r in flat)
+    starts = {k for k in range(1, 58) if windows[7 * k] != windows[7 * (k - 1)]}
+    assert starts <= {g[0].key[2] for g in groups}
+    # So a group touches the chunks of its window and at most a batch's worth of the next one.
+    for g in groups:
+        touched = {int(ids[i]) for r in g for i in r.items}
+        own = {int(ids[order[j]]) for j in np.flatnonzero(windows == g[0].window)}
+        assert len(touched - own) <= 4
+    # Resuming at batch 20 gives the rest of the same batches.
+    batches.set_epoch(0, start=20)
+    rest = [r for g in batches.groups() for r in g]
+    assert len(batches) == 38 and [r.key for r in rest] == [r.key for r in flat[20:]]
+    assert all(np.array_equal(a.items, b.items) for a, b in zip(rest, flat[20:], strict=True))
+    short = GroupBatchSampler(ChunkShuffleSampler(ids, seed=3), 128, drop_last=True)
+    assert short.batches_per_epoch == 3 and all(len(r.items) == 128 for g in short.groups() for r in g)
+
+
+def test_two_workers_decode_about_one_window_each_whatever_its_size(synthetic):
+    # A worker's cache is a window and a batch's chunks: what each worker decodes does not grow with the groups.
     root, _ = synthetic
-    ds = GraspDataset(root)
-    sampler = ChunkShuffleSampler(ds, seed=0)
-    plain = ChunkBatchSampler(sampler, 50, num_workers=0).batches()
-    dealt = ChunkBatchSampler(sampler, 50, num_workers=2).batches()
-    assert len(plain) == len(dealt) == 40 and len(ChunkBatchSampler(sampler, 50, num_workers=2)) == 40
-    assert [b.tolist() for b in dealt[0::2]] == [b.tolist() for b in plain[:20]]
-    assert [b.tolist() for b in dealt[1::2]] == [b.tolist() for b in plain[20:]]
-    for batches, most in ((dealt, 3 + 2), (plain, None)):
-        workers = [copy.deepcopy(ds) for _ in range(2)]  # round-robin, as DataLoader deals batches out
-        for k, b in enumerate(batches):
-            workers[k % 2][b.tolist()]
-        loads = sum(w.chunk_loads for w in workers)
-        if most is not None:
-            assert loads <= most
-        else:
-            assert loads == 6  # without re-ordering, both workers decode every chunk
-    for m, w in ((7, 3), (41, 4), (2, 5)):  # uneven blocks keep the round-robin aligned
-        ids = np.repeat(np.arange(m), 3)
-        b = ChunkBatchSampler(ChunkShuffleSampler(ids, seed=1), 3, num_workers=w).batches()
-        p = ChunkBatchSampler(ChunkShuffleSampler(ids, seed=1), 3).batches()
-        assert sorted(x.tolist() for x in b) == sorted(x.tolist() for x in p)
-        per_worker = [np.concatenate(b[k::w]).tolist() for k in range(min(w, m))]
-        assert np.concatenate(per_worker).tolist() == np.concatenate(p).tolist()
-    short = ChunkBatchSampler(ChunkShuffleSampler(ds), 128, drop_last=True, num_workers=2)
-    assert len(short) == 15 and all(len(b) == 128 for b in short.batches())
+    loader = make_loader(root, batch_size=50, num_workers=0, mix_chunks=2, group=2)
+    workers = [copy.deepcopy(loader.grasps) for _ in range(2)]
+    for k, group in enumerate(loader.batches.groups()):  # round-robin, as a DataLoader deals the groups out
+        workers[k % 2].requested(group)
+    # 3 chunks in windows of 2 and 1: each worker decodes each chunk of the windows it serves once.
+    assert all(w.chunk_loads <= 3 for w in workers) and sum(w.chunk_loads for w in workers) <= 6
+    assert max(len(w._cache) for w in workers) <= workers[0].cache_chunks == 4
 
 
 def test_distributed_shares(synthetic):
@@ -312,10 +330,10 @@ def test_loader_with_two_spawned_workers(synthetic):
     loader = make_loader(root, "image_wise", "train", batch_size=128, num_workers=2, seed=5)
     assert loader.num_workers == 2 and loader.persistent_workers
     assert loader.multiprocessing_context.get_start_method() == "spawn"
-    loader.dataset[0]  # the main process has open handles and a cache: the workers must not inherit them
+    loader.grasps[0]  # the main process has open handles and a cache: the workers must not inherit them
     orders = []
     for epoch in (0, 1):
-        set_epoch(loader, epoch)
+        loader.set_epoch(epoch)
         seen = []
         for batch in loader:
             check_batch(batch, arrays, 0.003)
@@ -323,7 +341,7 @@ def test_loader_with_two_spawned_workers(synthetic):
         assert len(seen) == len(loader) == 16
         got = np.concatenate(seen)
         np.testing.assert_array_equal(np.sort(got), train)  # every training index exactly once
-        expected = loader.sampler.batches()  # the same (seed, epoch) gives the same order, workers or not
+        expected = [r.items for g in loader.batches.groups() for r in g]  # the same order, workers or not
         np.testing.assert_array_equal(got, train[np.concatenate(expected)])
         orders.append(got)
     assert not np.array_equal(orders[0], orders[1])

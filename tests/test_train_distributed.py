@@ -13,7 +13,7 @@ import torch.nn.functional as F
 from factory.core.ray_connect import RayUnavailable, check_reachable
 from factory.core.seeding import derive_seed
 from factory.datasets.dataset import Dataset
-from factory.datasets.reader import GraspDataset, TrainBatchSampler, iter_batches, make_train_loader
+from factory.datasets.reader import GraspDataset, make_grasp_loader
 from factory.training import run_files as rf
 from factory.training.checkpoint import load_model, read_checkpoint
 from factory.training.data import load_split
@@ -111,7 +111,7 @@ def _two_ddp_steps_in_one_process(dataset: Path, spec: TrainSpec, norm: dict, ra
     batches = []
     for rank in range(ranks):
         part = GraspDataset(dataset, spec.split, "train", transform=augmentation, rows=train_rows)
-        loader = make_train_loader(
+        loader = make_grasp_loader(
             part,
             spec.batch_size,
             0,
@@ -120,10 +120,8 @@ def _two_ddp_steps_in_one_process(dataset: Path, spec: TrainSpec, norm: dict, ra
             rank=rank,
             mix_chunks=spec.mix_chunks,
         )
-        sampler = loader.sampler
-        assert isinstance(sampler, TrainBatchSampler)
-        sampler.set_epoch(0, 0)
-        it = iter_batches(loader)
+        loader.set_epoch(0, 0)
+        it = iter(loader)
         batches.append([next(it), next(it)])
     losses = []
     model.train()

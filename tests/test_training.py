@@ -19,13 +19,7 @@ from factory.core.spec import NoiseSpec, PatchSpec
 from factory.core.spec_files import SpecError
 from factory.datasets.dataset import Dataset, save_split
 from factory.datasets.dataset_builder import seal_dataset
-from factory.datasets.reader import (
-    ChunkShuffleSampler,
-    GraspDataset,
-    TrainBatchSampler,
-    iter_batches,
-    make_train_loader,
-)
+from factory.datasets.reader import ChunkShuffleSampler, GraspDataset, GroupBatchSampler, make_grasp_loader
 from factory.training import run_files as rf
 from factory.training.checkpoint import CheckpointError, load_model, read_checkpoint
 from factory.training.data import TrainingDataError, normalization
@@ -263,7 +257,7 @@ def test_bad_training_specs_name_the_field(tmp_path, text, message):
 
 def test_train_batches_do_not_depend_on_workers_and_resume_mid_epoch(separable_dataset):
     data = GraspDataset(separable_dataset, "image_wise", "train")
-    sampler = TrainBatchSampler(ChunkShuffleSampler(data, seed=9), batch_size=64, group=4)
+    sampler = GroupBatchSampler(ChunkShuffleSampler(data, seed=9), batch_size=64, group=4)
     sampler.set_epoch(2)
     whole = [r for group in sampler for r in group]
     assert [r.key for r in whole] == [(2, 0, k) for k in range(15)]
@@ -277,9 +271,9 @@ def test_train_batches_do_not_depend_on_workers_and_resume_mid_epoch(separable_d
     augmented = GraspDataset(separable_dataset, "image_wise", "train", transform=Augmentation(NoiseSpec(), "d4", 9))
     runs = []
     for workers in (0, 2):
-        loader = make_train_loader(augmented, 64, workers, seed=9, group=4)
-        loader.sampler.set_epoch(2, 6)
-        runs.append(list(iter_batches(loader)))
+        loader = make_grasp_loader(augmented, 64, workers, seed=9, group=4)
+        loader.set_epoch(2, 6)
+        runs.append(list(loader))
     assert len(runs[0]) == len(runs[1]) == len(tail)
     for main, spawned, request in zip(*runs, tail, strict=True):
         np.testing.assert_array_equal(main["index"].numpy(), data.indices[request.items])

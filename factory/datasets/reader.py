@@ -5,22 +5,20 @@ What the trainer is fed (Dex-Net 2.0, GQ ``cfg/train_dex-net_2.0.yaml``): the 32
 and the label ``robust_ferrari_canny > δ`` (δ = the job's ``quality.label_threshold``, 0.002).
 
 Reading is chunk-local by design. The merged arrays are stored in compressed chunks of ``Dataset.chunk`` rows (1000):
-reading one row decompresses its whole chunk, so 128 random rows cost 128 chunk decodes (hundreds of ms). Here
+reading one row decompresses its whole chunk, so 128 random rows cost 128 chunk decodes. Here
 
 * :class:`GraspDataset` decodes whole chunks (all requested fields at once) into a small per-process LRU cache, and
   gathers whole batches (``dataset[list_of_items]``) chunk by chunk;
 * :class:`ChunkShuffleSampler` shuffles the order of chunks and the order inside each window of ``mix_chunks``
-  consecutive chunks (seeded by seed and epoch), so consecutive indices come from a few chunks yet every epoch's
-  order is random;
-* :class:`ChunkBatchSampler` cuts that order into batches and hands each DataLoader worker a contiguous stretch of it
-  (see the class for why this matters with several workers);
-* :func:`make_loader` puts them together with spawned, persistent workers;
-* :class:`TrainBatchSampler` and :func:`make_train_loader` serve training: the epoch's batches in one order that
-  does not depend on the number of workers, handed out in groups of consecutive batches (so each worker still reads
-  whole chunks), resumable mid-epoch, each batch passed through a seeded ``transform`` (noise, symmetries) keyed by
-  its place in the epoch, so the augmented data are the same with 0, 2 or 8 workers.
+  consecutive chunks (seeded by seed and epoch), so consecutive indices come from a window's chunks yet every
+  epoch's order is random;
+* :class:`GroupBatchSampler` cuts that order into batches, in one order that does not depend on the number of
+  workers, resumable mid-epoch, handed to workers in small groups that stay inside one window;
+* :func:`make_grasp_loader` puts them together with spawned, persistent workers, each batch passed through the
+  dataset's seeded ``transform`` (noise, symmetries) keyed by its place in the epoch, so the augmented data are the
+  same with 0, 2 or 8 workers; :func:`make_loader` is the same loader opened from a dataset folder and a split.
 
-Each epoch then decodes every chunk about once in total, whatever the number of workers.
+A worker keeps about one window of decoded chunks, and decodes each chunk of the windows it serves once an epoch.
 """
 
 from __future__ import annotations
@@ -37,7 +35,6 @@ from typing import Any
 import numpy as np
 import torch
 from torch.utils.data import DataLoader, Sampler
-from typing_extensions import TypeIs
 
 from factory.datasets.dataset import MIX_CHUNKS, Dataset, DatasetError, DatasetLocation, default_cache_dir
 from factory.datasets.statistics import positive_labels
@@ -53,10 +50,12 @@ Transform = Callable[[dict[str, np.ndarray], tuple[int, int, int]], dict[str, np
 
 @dataclass(frozen=True)
 class BatchRequest:
-    """One training batch to gather: its key (epoch, rank, batch number in the epoch) and item positions (B,)."""
+    """One batch to gather: its key (epoch, rank, batch number in the epoch), item positions (B,), and the shuffle
+    window its first item is in (:meth:`ChunkShuffleSampler.windows`)."""
 
     key: tuple[int, int, int]
     items: np.ndarray
+    window: int = 0
 
 
 # A part with an optional slice of its sorted indices, as TFDS and Hugging Face write them: train[:10%], val[100:].
@@ -92,11 +91,6 @@ def slice_positions(n: int, bounds: slice) -> slice:
 Items = Sequence[int] | np.ndarray
 
 
-def _is_requests(i: object) -> TypeIs[Sequence[BatchRequest]]:
-    """Whether a ``GraspDataset`` index is a list of :class:`BatchRequest` (what ``TrainBatchSampler`` yields)."""
-    return isinstance(i, (list, tuple)) and bool(i) and isinstance(i[0], BatchRequest)
-
-
 class GraspDataset(torch.utils.data.Dataset):
     """Datapoints of one part (train or val) of one split of a merged dataset, as dicts of tensors. A part may be
     sliced as TFDS and Hugging Face write it (``train[:10%]``, ``val[100:200]``: :func:`parse_part`); the slice is
@@ -113,8 +107,8 @@ class GraspDataset(torch.utils.data.Dataset):
 
     Fields after the third are returned too, under their own names (unsigned integers widened to int64).
 
-    ``transform`` (a picklable callable, see :data:`Transform`) is applied to the batches of :class:`BatchRequest`
-    lists (what :class:`TrainBatchSampler` yields), never to plain items or batches.
+    ``transform`` (a picklable callable, see :data:`Transform`) is applied to the batches of :meth:`requested` (what
+    the loaders of :func:`make_grasp_loader` deliver), never to plain items or batches.
 
     ``dataset_dir`` may be an fsspec URL (``s3://bucket/ds``): its chunks are then cached on local disk under
     ``cache_dir`` (default :func:`factory.datasets.dataset.default_cache_dir`: ``$GRASP_FACTORY_CACHE``, else
@@ -233,11 +227,8 @@ class GraspDataset(torch.utils.data.Dataset):
             self._cache.popitem(last=False)
         return data
 
-    def __getitem__(self, i: int | Items | Sequence[BatchRequest]) -> Any:
-        """Item ``i``; given a sequence of items, their collated batch (as :meth:`batch`); given a list of
-        :class:`BatchRequest`, the list of their transformed batches (as :meth:`requested`)."""
-        if _is_requests(i):
-            return self.requested(i)
+    def __getitem__(self, i: int | Items) -> Any:
+        """Item ``i``; given a sequence of items, their collated batch (as :meth:`batch`)."""
         positions = np.asarray(i)
         if positions.ndim != 0:
             return self.batch(positions)
@@ -297,7 +288,7 @@ class GraspDataset(torch.utils.data.Dataset):
         """The items of a batch as a list (what a DataLoader with automatic batching asks for), read chunk-wise.
 
         Used by a plain ``DataLoader(dataset, batch_size=…)``: it collates them with the default collate_fn.
-        :func:`make_loader` asks for whole batches instead (``dataset[list]``), which skips the per-item step.
+        :func:`make_loader` asks for whole batches instead (:meth:`requested`), which skips the per-item step.
         """
         batch = self.batch(items)
         return [{k: v[j] for k, v in batch.items()} for j in range(len(batch["index"]))]
@@ -388,95 +379,59 @@ class ChunkShuffleSampler(Sampler[int]):
         n, r = len(self.chunk_ids), self.num_replicas
         return n // r if self.drop_last else math.ceil(n / r)
 
-    def epoch_order(self) -> np.ndarray:
-        """The whole epoch's order over all ranks (item positions), before the rank's share is taken."""
+    def _epoch(self) -> tuple[np.ndarray, np.ndarray]:
+        """The whole epoch's order over all ranks (item positions) and the shuffle window of each item in it."""
         n = len(self.chunk_ids)
         if not self.shuffle:
-            return np.argsort(self._chunk_of, kind="stable")
+            order = np.argsort(self._chunk_of, kind="stable")
+            return order, self._chunk_of[order] // self.mix_chunks
         rng = np.random.default_rng([self.seed, self.epoch])
         window = rng.permutation(self._num_chunks) // self.mix_chunks
         # Sort by (window of the shuffled chunk order, random key): windows in random order, items shuffled within.
-        return np.lexsort((rng.random(n), window[self._chunk_of]))
+        of_item = window[self._chunk_of]
+        order = np.lexsort((rng.random(n), of_item))
+        return order, of_item[order]
 
-    def order(self) -> np.ndarray:
-        """This rank's items for the current epoch, in order (int64 positions)."""
-        order = self.epoch_order()
+    def epoch_order(self) -> np.ndarray:
+        """The whole epoch's order over all ranks (item positions), before the rank's share is taken."""
+        return self._epoch()[0]
+
+    def _share(self, values: np.ndarray) -> np.ndarray:
         per = len(self)
         if self.num_replicas > 1:
             total = per * self.num_replicas
-            order = order[:total] if self.drop_last else np.resize(order, total)  # resize repeats from the start
-        return order[self.rank * per : (self.rank + 1) * per]
+            values = values[:total] if self.drop_last else np.resize(values, total)  # resize repeats from the start
+        return values[self.rank * per : (self.rank + 1) * per]
+
+    def order(self) -> np.ndarray:
+        """This rank's items for the current epoch, in order (int64 positions)."""
+        return self._share(self._epoch()[0])
+
+    def windows(self) -> np.ndarray:
+        """The shuffle window of each of :meth:`order`'s items (int64; windows are numbered in no useful order)."""
+        return self._share(self._epoch()[1])
 
     def __iter__(self) -> Iterator[int]:
         return iter(self.order().tolist())
 
 
-class ChunkBatchSampler(Sampler[list[int]]):
-    """Batches of a :class:`ChunkShuffleSampler`'s order, each DataLoader worker getting one contiguous stretch.
+class GroupBatchSampler(Sampler[list[BatchRequest]]):
+    """A rank's batches of a :class:`ChunkShuffleSampler`'s order, in one fixed order, in small groups, resumable.
 
-    The rank's epoch order is cut into consecutive batches of ``batch_size`` exactly as ``BatchSampler`` would (so
-    each batch spans one or two chunks, and only the last batch may be short; ``drop_last`` drops it). Then the
-    batches are re-ordered for the workers. A map-style DataLoader with ``in_order=True`` (the default) sends batch k
-    of an epoch to worker ``k % num_workers``, round-robin from worker 0. Fed the plain batch sequence, worker 0 would
-    get batches 0, 2, 4, … and worker 1 batches 1, 3, 5, …: both would touch every chunk, so every chunk would be
-    decoded by every worker (num_workers × the decoding work, and caches that barely help). Here the batch sequence
-    is split into ``num_workers`` contiguous blocks (block w: batches [w·m/W, (w+1)·m/W)) and interleaved so that
-    the k-th batch handed to worker w is the k-th batch of block w. Every worker thus reads a contiguous stretch of
-    the chunk-grouped order and the epoch decodes about (chunks + num_workers) chunks in all. The first ``m % W``
-    blocks hold one batch more, which keeps the round-robin aligned to the last batch.
-
-    The order therefore depends on (seed, epoch, num_workers, num_replicas, rank). With ``num_workers`` 0 or 1 it is
-    the plain batch sequence. Any other assignment of batches to workers (``in_order=False``, a worker that dies and
-    is replaced) only costs extra chunk decodes; every batch is still delivered once.
-    """
-
-    def __init__(
-        self, sampler: ChunkShuffleSampler, batch_size: int, drop_last: bool = False, num_workers: int = 0
-    ) -> None:
-        if batch_size < 1:
-            raise ValueError(f"batch_size must be >= 1, got {batch_size}")
-        self.sampler, self.batch_size, self.drop_last = sampler, int(batch_size), bool(drop_last)
-        self.num_workers = max(1, int(num_workers))
-
-    def set_epoch(self, epoch: int) -> None:
-        self.sampler.set_epoch(epoch)
-
-    def __len__(self) -> int:
-        n = len(self.sampler)
-        return n // self.batch_size if self.drop_last else math.ceil(n / self.batch_size)
-
-    def batches(self) -> list[np.ndarray]:
-        """This epoch's batches in the order they are yielded (int64 item positions)."""
-        order = self.sampler.order()
-        m = len(self)
-        plain = [order[k * self.batch_size : (k + 1) * self.batch_size] for k in range(m)]
-        w = self.num_workers
-        if w == 1 or m <= w:
-            return plain
-        q, r = divmod(m, w)
-        starts = [b * q + min(b, r) for b in range(w + 1)]  # block b = plain[starts[b]:starts[b+1]], r longer ones
-        return [plain[starts[b] + k] for k in range(q + 1) for b in range(w) if starts[b] + k < starts[b + 1]]
-
-    def __iter__(self) -> Iterator[list[int]]:
-        for batch in self.batches():
-            yield batch.tolist()
-
-
-class TrainBatchSampler(Sampler[list[BatchRequest]]):
-    """A rank's training batches in one fixed order, in groups of ``group`` consecutive batches, resumable.
-
-    The epoch's order (a :class:`ChunkShuffleSampler`'s, this rank's share) is cut into consecutive batches of
-    ``batch_size`` (batch k = positions [k·B, (k+1)·B); only the last may be short, and ``drop_last`` drops it). The
-    batches are yielded in that plain order, ``group`` at a time as a list of :class:`BatchRequest`; a DataLoader
-    worker gathers a whole group, so with group · batch_size about a chunk each chunk is decoded about once by one
-    worker, and the order, unlike :class:`ChunkBatchSampler`'s, does not depend on the number of workers. Keys are
-    (epoch, rank, k).
+    The epoch's order (this rank's share) is cut into consecutive batches of ``batch_size`` (batch k = positions
+    [k·B, (k+1)·B); only the last may be short, and ``drop_last`` drops it), yielded in that plain order. They are
+    handed to the DataLoader ``group`` at a time, as a list of :class:`BatchRequest` keyed (epoch, rank, k), so the
+    order, and the keys a transform seeds from, do not depend on the number of workers. A group never spans two of
+    the order's shuffle windows (``mix_chunks`` chunks): a worker needs the chunks of at most one window and the
+    next window's first batch, whatever the window's size, so the unit handed to workers is decoupled from the
+    shuffle window. Each worker decodes the chunks of the windows whose groups it gets: with several workers a
+    window's chunks are decoded by each of them (decoding is a small part of a training step's cost).
 
     ``set_epoch(epoch, start)`` begins the epoch at batch ``start`` (resuming mid-epoch: the batches before it are
     skipped, the rest are exactly those an uninterrupted epoch would have yielded).
     """
 
-    def __init__(self, sampler: ChunkShuffleSampler, batch_size: int, drop_last: bool = False, group: int = 8) -> None:
+    def __init__(self, sampler: ChunkShuffleSampler, batch_size: int, drop_last: bool = False, group: int = 16) -> None:
         if batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
         if group < 1:
@@ -497,18 +452,60 @@ class TrainBatchSampler(Sampler[list[BatchRequest]]):
         self.start = int(start)
 
     def __len__(self) -> int:
-        return math.ceil((self.batches_per_epoch - self.start) / self.group)
+        """Batches left in the epoch (from ``start``)."""
+        return self.batches_per_epoch - self.start
+
+    def groups(self) -> list[list[BatchRequest]]:
+        """The epoch's batches from ``start``, grouped as :meth:`__iter__` yields them."""
+        order, windows = self.sampler.order(), self.sampler.windows()
+        b, epoch, rank = self.batch_size, self.sampler.epoch, self.sampler.rank
+        out: list[list[BatchRequest]] = []
+        for k in range(self.start, self.batches_per_epoch):
+            items = order[k * b : (k + 1) * b]
+            window = windows[k * b]
+            if not out or len(out[-1]) == self.group or out[-1][-1].window != window:
+                out.append([])
+            out[-1].append(BatchRequest((epoch, rank, k), items, window))
+        return out
 
     def __iter__(self) -> Iterator[list[BatchRequest]]:
-        order = self.sampler.order()
-        b, epoch, rank = self.batch_size, self.sampler.epoch, self.sampler.rank
-        numbers = range(self.start, self.batches_per_epoch)
-        for g in range(0, len(numbers), self.group):
-            yield [BatchRequest((epoch, rank, k), order[k * b : (k + 1) * b]) for k in numbers[g : g + self.group]]
+        return iter(self.groups())
 
 
-def make_train_loader(
-    dataset: GraspDataset,
+class _Groups(torch.utils.data.Dataset):
+    """What the DataLoader indexes: a group of :class:`BatchRequest` → its batches (:meth:`GraspDataset.requested`)."""
+
+    def __init__(self, data: GraspDataset) -> None:
+        self.data = data
+
+    def __getitem__(self, requests: list[BatchRequest]) -> list[dict[str, torch.Tensor]]:
+        return self.data.requested(requests)
+
+    def __len__(self) -> int:
+        return len(self.data)
+
+
+class GraspLoader(DataLoader):
+    """A DataLoader over a :class:`GraspDataset` (``grasps``) yielding one batch at a time, a dict of tensors as
+    :meth:`GraspDataset.batch` gives (after the dataset's ``transform``), in :class:`GroupBatchSampler` order.
+    ``len`` is the batches left in the epoch; :meth:`set_epoch` starts an epoch (at a batch, to resume)."""
+
+    grasps: GraspDataset
+    batches: GroupBatchSampler
+
+    def __iter__(self) -> Iterator[dict[str, torch.Tensor]]:  # type: ignore[override]
+        for group in super().__iter__():
+            yield from group
+
+    def __len__(self) -> int:
+        return len(self.batches)
+
+    def set_epoch(self, epoch: int, start: int = 0) -> None:
+        self.batches.set_epoch(epoch, start)
+
+
+def make_grasp_loader(
+    data: GraspDataset,
     batch_size: int = 128,
     num_workers: int = 2,
     seed: int = 0,
@@ -517,31 +514,25 @@ def make_train_loader(
     drop_last: bool = False,
     num_replicas: int | None = None,
     rank: int | None = None,
-    group: int | None = None,
+    group: int = 16,
     mix_chunks: int = 1,
     **loader_kw: Any,
-) -> DataLoader:
-    """A DataLoader for training over ``dataset`` that yields LISTS of batches (flatten them with
-    :func:`iter_batches`): :class:`TrainBatchSampler` order, each batch through ``dataset.transform``.
-
-    ``mix_chunks`` is the :class:`ChunkShuffleSampler`'s shuffle window; ``dataset.cache_chunks`` is raised to two
-    windows, so that each chunk is decoded about once. ``group`` defaults to the number of batches in about one
-    window, ``ceil(mix_chunks · chunk / batch_size)``, so that one worker gathers a window. Call
-    ``loader.sampler.set_epoch(epoch, start)`` before each epoch. Workers are spawned and persistent as in
-    :func:`make_loader`. The batches, and so training, are the same whatever ``num_workers``.
-    """
-    sampler = ChunkShuffleSampler(dataset, shuffle, seed, num_replicas, rank, drop_last, mix_chunks)
-    dataset.cache_chunks = max(dataset.cache_chunks, 2 * sampler.mix_chunks)
-    group = max(1, math.ceil(sampler.mix_chunks * dataset.chunk / batch_size)) if group is None else group
-    batches = TrainBatchSampler(sampler, batch_size, drop_last, group)
+) -> GraspLoader:
+    """The loader over ``data`` (its rows and ``transform`` as made): :class:`ChunkShuffleSampler` order with
+    shuffle windows of ``mix_chunks`` chunks (``num_replicas``/``rank``: this rank's share for distributed training,
+    padded, or dropped with ``drop_last``), cut into batches and handed to workers in groups (:class:`
+    GroupBatchSampler`); the dataset's cache is raised to a window and one batch's chunks, so that a worker decodes
+    each chunk of a window once. Workers are spawned and persistent (:func:`make_loader`); other keyword arguments
+    go to ``DataLoader`` (pin_memory, prefetch_factor, timeout, …). The batches are the same whatever
+    ``num_workers``."""
+    sampler = ChunkShuffleSampler(data, shuffle, seed, num_replicas, rank, drop_last, mix_chunks)
+    data.cache_chunks = max(data.cache_chunks, sampler.mix_chunks + min(batch_size, sampler.mix_chunks))
+    batches = GroupBatchSampler(sampler, batch_size, drop_last, group)
     _spawn_workers(num_workers, loader_kw)
-    return DataLoader(dataset, sampler=batches, batch_size=None, num_workers=num_workers, **loader_kw)
-
-
-def iter_batches(loader: DataLoader) -> Iterator[dict[str, torch.Tensor]]:
-    """The batches of a :func:`make_train_loader` loader, one at a time."""
-    for group in loader:
-        yield from group
+    loader = GraspLoader(_Groups(data), sampler=batches, batch_size=None, num_workers=num_workers, **loader_kw)
+    # DataLoader refuses new attributes only for the names it guards; these are ours.
+    loader.grasps, loader.batches = data, batches
+    return loader
 
 
 def _spawn_workers(num_workers: int, loader_kw: dict[str, Any]) -> None:
@@ -554,14 +545,6 @@ def _spawn_workers(num_workers: int, loader_kw: dict[str, Any]) -> None:
             raise ValueError("fork breaks zarr/h5py readers in DataLoader workers; use spawn (the default)")
         loader_kw["multiprocessing_context"] = context
         loader_kw.setdefault("persistent_workers", True)
-
-
-def set_epoch(loader: DataLoader, epoch: int) -> None:
-    """Tell a loader from :func:`make_loader` (or any loader whose sampler has set_epoch) which epoch starts."""
-    for s in (loader.batch_sampler, loader.sampler):
-        if s is not None and hasattr(s, "set_epoch"):
-            s.set_epoch(epoch)
-            return
 
 
 def make_loader(
@@ -582,19 +565,21 @@ def make_loader(
     cache_chunks: int = 2,
     cache_dir: str | Path | None = None,
     mix_chunks: int | None = None,
+    group: int = 16,
     **loader_kw: Any,
-) -> DataLoader:
+) -> GraspLoader:
     """A DataLoader over ``part`` of ``split``: chunk-shuffled batches of whole-chunk reads, spawned persistent workers.
 
     Each batch is a dict of tensors as :class:`GraspDataset` items, stacked: image (B, 1, 32, 32) float32, pose (B, 1)
     float32, label (B,) int64, quality (B,) float32, index (B,) int64. ``shuffle`` defaults to True for the train
-    part and False for val. Call :func:`set_epoch` (or ``loader.sampler.set_epoch``) before each epoch for a new
-    order; ``len(loader)`` is the number of batches. ``num_replicas``/``rank`` give this rank's share for distributed
-    training (padded, or dropped with ``drop_last``: see :class:`ChunkShuffleSampler`). Other keyword arguments go to
-    ``DataLoader`` (pin_memory, prefetch_factor, timeout, …). ``cache_dir``: a remote dataset's local chunk cache
-    (:class:`GraspDataset`). ``mix_chunks``: the shuffle window in chunks (:class:`ChunkShuffleSampler`; the cache
-    is raised to two windows); by default training's (``TrainSpec.mix_chunks``, 512) when shuffling, else 1. With 1
-    every batch holds a few images of one object, which a GQ-CNN does not learn from.
+    part and False for val. Call ``loader.set_epoch(epoch)`` before each epoch for a new order; ``len(loader)`` is
+    the number of batches. ``num_replicas``/``rank`` give this rank's share for distributed training (padded, or
+    dropped with ``drop_last``: see :class:`ChunkShuffleSampler`). Other keyword arguments go to ``DataLoader``
+    (pin_memory, prefetch_factor, timeout, …). ``cache_dir``: a remote dataset's local chunk cache
+    (:class:`GraspDataset`). ``mix_chunks``: the shuffle window in chunks (:class:`ChunkShuffleSampler`); by default
+    training's (``TrainSpec.mix_chunks``, 512) when shuffling, else 1. With 1 every batch holds a few images of one
+    object, which a GQ-CNN does not learn from. ``group``: batches handed to a worker at a time
+    (:class:`GroupBatchSampler`). The same loader as training's (:func:`make_grasp_loader`).
 
     Workers are started with ``spawn``, never ``fork``: zarr 3 runs its I/O on an asyncio event loop in a background
     thread, and a forked child inherits the loop object but not the thread, so its reads can hang; h5py/HDF5 state
@@ -605,16 +590,17 @@ def make_loader(
     """
     shuffle = parse_part(part)[0] == "train" if shuffle is None else shuffle
     mix_chunks = (MIX_CHUNKS if shuffle else 1) if mix_chunks is None else mix_chunks
-    cache_chunks = max(cache_chunks, 2 * mix_chunks)
-    dataset = GraspDataset(dataset_dir, split, part, fields, threshold, pose_column, cache_chunks, cache_dir=cache_dir)
-    sampler = ChunkShuffleSampler(dataset, shuffle, seed, num_replicas, rank, drop_last, mix_chunks)
-    # Batches and workers. A map-style DataLoader hands batch k to worker k % num_workers (round-robin, in order).
-    # Cutting the chunk-grouped order into consecutive batches keeps every batch within one or two chunks, but dealt
-    # out round-robin, worker 0 would get batches 0, 2, 4, … and worker 1 batches 1, 3, 5, …, so both would decode
-    # every chunk. ChunkBatchSampler re-orders the batches so that each worker receives one contiguous stretch of
-    # the order: each worker sees contiguous, chunk-local indices and every chunk is decoded about once per epoch.
-    # (The alternative, a batch sampler of whole-chunk batches, gives short batches at every chunk's end.) The
-    # sampler yields whole batches and ``dataset[list]`` gathers one chunk-wise, hence batch_size=None below.
-    batches = ChunkBatchSampler(sampler, batch_size, drop_last, num_workers)
-    _spawn_workers(num_workers, loader_kw)
-    return DataLoader(dataset, sampler=batches, batch_size=None, num_workers=num_workers, **loader_kw)
+    data = GraspDataset(dataset_dir, split, part, fields, threshold, pose_column, cache_chunks, cache_dir=cache_dir)
+    return make_grasp_loader(
+        data,
+        batch_size,
+        num_workers,
+        seed,
+        shuffle=shuffle,
+        drop_last=drop_last,
+        num_replicas=num_replicas,
+        rank=rank,
+        group=group,
+        mix_chunks=mix_chunks,
+        **loader_kw,
+    )

@@ -29,12 +29,11 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from rich.progress import Progress
-from torch.utils.data import DataLoader
 
 from factory.core.locking import folder_lock
 from factory.core.seeding import derive_seed, rng_for
 from factory.datasets.dataset import Dataset, default_cache_dir
-from factory.datasets.reader import GraspDataset, TrainBatchSampler, iter_batches, make_train_loader
+from factory.datasets.reader import GraspDataset, GraspLoader, make_grasp_loader
 from factory.training import run_files as rf
 from factory.training.checkpoint import load_optimizer, load_state, read_checkpoint, save_checkpoint
 from factory.training.data import (
@@ -171,8 +170,7 @@ class _Run:
     model: GQCNN
     trainable: torch.nn.Module  # the model, or its DistributedDataParallel wrapper
     optimizer: torch.optim.Optimizer
-    loader: DataLoader
-    sampler: TrainBatchSampler
+    loader: GraspLoader
     val_set: GraspDataset
     per_epoch: int
     total: int
@@ -317,7 +315,7 @@ def _set_up(
     augmentation = Augmentation(data.noise, spec.augment.symmetry, derive_seed(spec.seed, "aug"))
     # The split's parts as load_split left them (without exclude_families), not the whole parts.
     train_set = GraspDataset(ds.uri, spec.split, "train", transform=augmentation, rows=split.train)
-    loader = make_train_loader(
+    loader = make_grasp_loader(
         train_set,
         spec.batch_size,
         spec.num_workers,
@@ -327,9 +325,7 @@ def _set_up(
         mix_chunks=spec.mix_chunks,
         pin_memory=dev.type == "cuda",
     )
-    sampler = loader.sampler  # the TrainBatchSampler (batch_size=None: the DataLoader sees it as its sampler)
-    assert isinstance(sampler, TrainBatchSampler)  # noqa: S101 - narrows the type: make_train_loader set it
-    per_epoch = sampler.batches_per_epoch
+    per_epoch = loader.batches.batches_per_epoch
     if not (0 <= state.batch < per_epoch and state.step == state.epoch * per_epoch + state.batch):
         raise rf.RunError(
             f"{rf.last_checkpoint(path)}: step {state.step} is not epoch {state.epoch} batch {state.batch} at "
@@ -347,7 +343,6 @@ def _set_up(
         trainable=trainable,
         optimizer=optimizer,
         loader=loader,
-        sampler=sampler,
         val_set=GraspDataset(ds.uri, spec.split, "val", rows=split.val),
         per_epoch=per_epoch,
         total=total,
@@ -373,8 +368,8 @@ def _steps(
     next_log = time.perf_counter() + log_every
     run.model.train()
     while state.step < run.total:
-        run.sampler.set_epoch(state.epoch, state.batch)
-        for batch in iter_batches(run.loader):
+        run.loader.set_epoch(state.epoch, state.batch)
+        for batch in run.loader:
             if state.step >= run.total:
                 break
             lr = run.lr_at(state.step)
