@@ -4,9 +4,9 @@
   memory, batch 128, in float32 and in bf16 (autocast, channels-last, as the training loop) side by side, each line
   saying whether the CPU computes bf16 natively (where it does not, bf16 runs a tenth of the steps: it is emulated,
   tens of times slower): the ceiling the loader must keep up with. ``--model-only`` stops after it.
-* ``loader``: the training loader (:func:`factory.datasets.reader.make_grasp_loader`, training's shuffle window) over a synthetic 50,000-datapoint
-  merged dataset (bench_reader's), with the training augmentation (Gamma + correlated noise, the default
-  symmetries), no model; 0 and 2 spawned workers.
+* ``loader``: the training loader (:func:`factory.datasets.reader.make_grasp_loader`, training's shuffle window)
+  over a synthetic 50,000-datapoint merged dataset (bench_reader's), with the training augmentation (Gamma +
+  correlated noise, the default symmetries), no model; 0 and 2 spawned workers.
 * ``train``: :func:`factory.training.loop.train` for ``--steps`` steps on that dataset (0 and 2 loader workers;
   the evaluation and checkpoint writes at the end are excluded from the rate) in ``--precision`` (default auto:
   bf16 where the CPU has native bf16, else float32), and its ratio to ``model`` in that precision (the target:
