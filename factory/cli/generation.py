@@ -127,59 +127,10 @@ def resume(uri: str, address: str | None, no_progress: bool, as_json: bool) -> N
 @click.option("--json", "as_json", is_flag=True, help="Print the ledger's totals and problems as JSON.")
 def status(uri: str, as_json: bool) -> None:
     """Show a job's progress from its ledger; works while the job runs."""
-    from factory.core.formats import dump
-    from factory.core.locking import LockOwner, lock_state
-    from factory.core.storage import OutputStore
-    from factory.generation.job_output import absolute_uri
-    from factory.generation.ledger import made_now, read_ledger_record
+    from factory.generation.job_status import read_status, status_document, status_lines
 
-    _OWNER_FIELDS = tuple(LockOwner.__dataclass_fields__)
-
-    store = OutputStore(absolute_uri(uri))
-    if store.is_local and os.path.lexists(store.local_path("")) and not store.is_dir(""):
-        raise NotFound(f"{uri} is a file, not a job's output folder")
-    ledger = read_ledger_record(store)
-    driver = lock_state(store)
-    if ledger is None:
-        if driver is not None and driver.get("alive"):
-            # The driver writes the ledger once Ray is up and the plan is written: a job in its first seconds.
-            owner = LockOwner(**{k: driver[k] for k in _OWNER_FIELDS})
-            raise NotFound(f"{uri} has no ledger.json yet: a job is starting there ({owner.describe()})")
-        raise NotFound(f"{uri} has no ledger.json (no job has started there)")
-    problems = {
-        kind: {k: e for k, e in getattr(ledger, kind).items() if e.state in ("failed", "quarantined")}
-        for kind in ("objects", "shards")
-    }
+    ledger, driver = read_status(uri)
     if as_json:
-        document = dump(ledger)
-        summary = {k: document[k] for k in ("job", "config_hash", "started", "updated", "finished", "note", "totals")}
-        summary["problems"] = {kind: {k: dump(e) for k, e in entries.items()} for kind, entries in problems.items()}
-        click.echo(json.dumps({**summary, "driver": driver}, indent=2))
-        return
-    t = ledger.totals
-    elapsed = (ledger.finished or ledger.updated) - ledger.started
-    if driver is not None and "damaged" in driver:
-        state = f"unknown: its lock file {driver['damaged']}"
-    elif driver is not None and driver["alive"]:
-        state = f"running: {LockOwner(**{k: driver[k] for k in _OWNER_FIELDS}).describe()}"
-    elif ledger.finished:
-        state = "finished"
-    elif driver is not None:
-        state = f"stopped: its driver (pid {driver['pid']} on {driver['host']}) is gone; factory resume continues"
+        click.echo(json.dumps(status_document(ledger, driver), indent=2))
     else:
-        state = "stopped; factory resume continues"
-    click.echo(f"job        {ledger.job} ({state}, {elapsed:.0f} s)  config {ledger.config_hash[:16]}…")
-    for kind, counts in (("objects", t.objects), ("shards", t.shards)):
-        listed = ", ".join(f"{v} {k}" for k, v in counts.items() if v)
-        click.echo(f"{kind:<10} {sum(counts.values())}: {listed or 'none'}")
-    frac = t.positives / max(t.datapoints, 1)
-    made = made_now(ledger.shards.values())  # the rate is the latest run's: a resume keeps what was there
-    click.echo(
-        f"datapoints {t.datapoints:,} ({frac:.1%} positive); the latest run made {made:,}, "
-        f"{made / max(elapsed, 1e-9):,.0f}/s"
-    )
-    if ledger.note:
-        click.echo(f"note       {ledger.note}")
-    for kind, entries in problems.items():
-        for key, e in list(entries.items())[:20]:
-            click.echo(f"{e.state:<11} {kind[:-1]} {key}: {e.reason}")
+        click.echo("\n".join(status_lines(ledger, driver)))
