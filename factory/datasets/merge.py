@@ -27,6 +27,7 @@ from factory.core.errors import AlreadyExists, NotFound, Refused
 from factory.core.formats import (
     DatasetRecord,
     FieldInfo,
+    JobRecord,
     MergeSource,
     ObjectManifest,
     RepairRecord,
@@ -50,6 +51,7 @@ from factory.core.layout import (
 from factory.core.locking import lock_state
 from factory.core.progress import progress as progress_on_stderr
 from factory.core.provenance import code_version, package_versions
+from factory.core.spec import JobSpec
 from factory.core.storage import DamagedFile, OutputStore
 from factory.datasets.dataset import FORMAT_VERSION, DatasetLocation, as_target, version_id
 from factory.datasets.dataset_builder import (
@@ -344,25 +346,11 @@ def same_mesh_groups(
     return table[obj], pose_table[pose], duplicates
 
 
-def merge_job(
-    output_uri: str,
-    dataset_dir: DatasetLocation,
-    fmt: str = "zarr",
-    allow_partial: bool = False,
-    train_pct: float = 0.8,
-    progress: bool = True,
-    layout: str = "auto",
-    links: bool = True,
-    peer: PeerReport | None = None,
-) -> MergeResult:
-    """Merge a job's committed shards into ``dataset_dir`` (a folder or an fsspec URL, which must not exist yet,
-    or be an empty prefix). ``layout``: 'shards' keeps each shard's Zarr arrays (:mod:`factory.datasets.shard_layout`;
-    local Zarr shards into a Zarr dataset), 'concatenated' writes one array per field, 'auto' the shard layout
-    wherever it can be made; with ``links`` the shard layout hard-links the shards' files where it can (see
-    :mod:`factory.datasets.shard_layout`), else writes copies. A format-1 job's dataset is format 1, any other the
-    current format (:mod:`factory.datasets.dataset`); the version id is the same in every layout and format. ``peer``
-    puts a peer report's figures beside the dataset's in stats.json and the card."""
-    started = time.perf_counter()
+def _preflight(
+    output_uri: str, dataset_dir: DatasetLocation, fmt: str, allow_partial: bool, layout: str
+) -> tuple[OutputStore, JobRecord, JobSpec, Path | str, str, bool]:
+    """Everything :func:`merge_job` refuses before it takes the target's lock, each with its reason: (the job's
+    store, its record and spec, the target, the layout resolved, whether the plan was verified against the spec)."""
     store = OutputStore(absolute_uri(output_uri))
     if not store.exists(JOB_FILE):
         raise JobNotFound(f"{store.uri}: no {JOB_FILE}: not a job output")
@@ -388,7 +376,6 @@ def merge_job(
     if not store.exists(PLAN_FILE):
         raise MergeError(f"{store.uri}: no {PLAN_FILE}; the job never started")
     layout = _merge_layout(layout, fmt, spec.storage.format, store, job.format_version)
-    dataset_format = 1 if job.format_version == 1 else FORMAT_VERSION
     try:
         _, plan_verified = verify_plan(store, spec, job.format_version)
     except JobMismatch as exc:
@@ -399,6 +386,30 @@ def merge_job(
             f"{store.uri}: its job is still running ({running['command']!r} on {running['host']}, pid "
             f"{running['pid']}); merge when it has finished, or snapshot what is committed with --allow-partial"
         )
+    return store, job, spec, target, layout, plan_verified
+
+
+def merge_job(
+    output_uri: str,
+    dataset_dir: DatasetLocation,
+    fmt: str = "zarr",
+    allow_partial: bool = False,
+    train_pct: float = 0.8,
+    progress: bool = True,
+    layout: str = "auto",
+    links: bool = True,
+    peer: PeerReport | None = None,
+) -> MergeResult:
+    """Merge a job's committed shards into ``dataset_dir`` (a folder or an fsspec URL, which must not exist yet,
+    or be an empty prefix). ``layout``: 'shards' keeps each shard's Zarr arrays (:mod:`factory.datasets.shard_layout`;
+    local Zarr shards into a Zarr dataset), 'concatenated' writes one array per field, 'auto' the shard layout
+    wherever it can be made; with ``links`` the shard layout hard-links the shards' files where it can (see
+    :mod:`factory.datasets.shard_layout`), else writes copies. A format-1 job's dataset is format 1, any other the
+    current format (:mod:`factory.datasets.dataset`); the version id is the same in every layout and format. ``peer``
+    puts a peer report's figures beside the dataset's in stats.json and the card."""
+    started = time.perf_counter()
+    store, job, spec, target, layout, plan_verified = _preflight(output_uri, dataset_dir, fmt, allow_partial, layout)
+    dataset_format = 1 if job.format_version == 1 else FORMAT_VERSION
     # One merge per dataset folder: a second one into the same folder is refused while the first runs.
     with target_building(target, "factory merge"):
         if isinstance(target, Path) and target.exists():
