@@ -411,6 +411,11 @@ class ChunkShuffleSampler(Sampler[int]):
         """The shuffle window of each of :meth:`order`'s items (int64; windows are numbered in no useful order)."""
         return self._share(self._epoch()[1])
 
+    def order_and_windows(self) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`order` and :meth:`windows` from one pass over the epoch."""
+        order, windows = self._epoch()
+        return self._share(order), self._share(windows)
+
     def __iter__(self) -> Iterator[int]:
         return iter(self.order().tolist())
 
@@ -457,7 +462,7 @@ class GroupBatchSampler(Sampler[list[BatchRequest]]):
 
     def groups(self) -> list[list[BatchRequest]]:
         """The epoch's batches from ``start``, grouped as :meth:`__iter__` yields them."""
-        order, windows = self.sampler.order(), self.sampler.windows()
+        order, windows = self.sampler.order_and_windows()
         b, epoch, rank = self.batch_size, self.sampler.epoch, self.sampler.rank
         out: list[list[BatchRequest]] = []
         for k in range(self.start, self.batches_per_epoch):
