@@ -16,17 +16,10 @@ from test_planning import depth_preferring_model, expected_quality, write_fixed_
 
 from factory.cli import cli
 from factory.core.errors import EXIT_REFUSED, CorruptDataError, NotFound
-from factory.core.formats import (
-    POLICY_NAMES,
-    BenchmarkRecord,
-    DamagedRecord,
-    ObjectManifest,
-    dump,
-    read_file,
-    write_record,
-)
+from factory.core.formats import DamagedRecord, ObjectManifest, dump, read_file, write_record
 from factory.core.gripper_spec import GripperSpec
 from factory.core.layout import OBJECTS_DIR, record_paths
+from factory.core.run_records import POLICY_NAMES, BenchmarkRecord
 from factory.core.spec import NoiseSpec, PatchSpec, parse_spec
 from factory.core.storage import OutputStore
 from factory.generation.objects import object_sources, prepare_object

@@ -14,12 +14,15 @@ from click.testing import CliRunner
 from conftest import write_separable
 
 from factory.cli import cli
+from factory.core.formats import DamagedRecord, read_file
 from factory.core.locking import OutputLocked, folder_lock
+from factory.core.run_records import EvaluationRecord
 from factory.datasets.dataset import open_dataset
 from factory.training import run_files as rf
 from factory.training.data import row_object_keys, unseen_positions
 from factory.training.evaluate import evaluate_run, format_evaluation, record_evaluation
 from factory.training.loop import train
+from factory.training.report import read_evaluations
 from factory.training.spec import default_train_spec
 
 ROWS_PER_OBJECT, OBJECTS = 50, 24
@@ -124,6 +127,17 @@ def test_on_another_dataset_unseen_objects_come_from_the_runs_objects_file(runs,
     assert kept.parent == run / rf.EVALUATIONS and json.loads(kept.read_text())["unseen"] == result["unseen"]
     card = (run / rf.CARD).read_text()
     assert f"| `factory evaluate`: {result['dataset']} version `{result['dataset_version']}`, split" in card
+    # The kept file is a typed record; one whose figures disagree with its confusion matrix is refused, naming the
+    # field, and the card leaves it out.
+    assert read_file(EvaluationRecord, kept).unseen.objects == OBJECTS - TRAIN_OBJECTS
+    tampered = json.loads(kept.read_text())
+    accuracy = tampered["unseen"]["metrics"]["accuracy"]
+    tampered["unseen"]["metrics"]["accuracy"] = accuracy + 0.25 if accuracy < 0.5 else accuracy - 0.25
+    (run / rf.EVALUATIONS / "tampered.json").write_text(json.dumps(tampered))
+    with pytest.raises(DamagedRecord, match=r"unseen\.metrics: Value error, accuracy"):
+        read_file(EvaluationRecord, run / rf.EVALUATIONS / "tampered.json")
+    assert [e.dataset_version for e in read_evaluations(run)] == [result["dataset_version"]]
+    (run / rf.EVALUATIONS / "tampered.json").unlink()
     # While a training driver holds the run, the result is printed but not kept.
     with folder_lock(run, "factory train"), pytest.raises(OutputLocked):
         record_evaluation(result)

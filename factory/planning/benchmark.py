@@ -37,9 +37,10 @@ import trimesh
 from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn
 
 from factory.core.errors import CorruptDataError, NotFound
-from factory.core.formats import POLICY_NAMES, ObjectManifest, read_record
+from factory.core.formats import ObjectManifest, read_record
 from factory.core.layout import OBJECTS_DIR, record_paths
 from factory.core.progress import progress as progress_on_stderr
+from factory.core.run_records import POLICY_NAMES
 from factory.core.seeding import rng_for
 from factory.core.spec import JobSpec, NoiseSpec, PatchSpec
 from factory.core.storage import OutputStore

@@ -11,9 +11,10 @@ from typing import Any
 
 import numpy as np
 
-from factory.core.formats import POLICY_NAMES, BenchmarkRecord, write_file
+from factory.core.formats import write_file
 from factory.core.locking import OutputLocked, folder_lock
 from factory.core.presets import resolve_job
+from factory.core.run_records import POLICY_NAMES, BenchmarkRecord
 from factory.core.spec import load_spec
 from factory.core.storage import write_file_atomic
 from factory.planning.benchmark import (
@@ -109,7 +110,7 @@ def format_table(summary: dict[str, Any]) -> str:
 
 def write_report(out: Path, result: BenchmarkResult, header: dict[str, Any], width_m: float) -> None:
     """Write the four files of the module docstring into ``out`` (created if needed), ``benchmark.json`` last (a
-    :class:`factory.core.formats.BenchmarkRecord`, checked before anything is written)."""
+    :class:`factory.core.run_records.BenchmarkRecord`, checked before anything is written)."""
     record = BenchmarkRecord.model_validate({**header, **result.summary, "skipped": result.skipped})
     out.mkdir(parents=True, exist_ok=True)
     lines = "".join(json.dumps(t, sort_keys=True, allow_nan=False) + "\n" for t in result.trials)

@@ -9,8 +9,10 @@ from typing import Any
 import numpy as np
 import torch
 
+from factory.core.formats import write_file
 from factory.core.locking import folder_lock
-from factory.datasets.dataset import Dataset, default_cache_dir, write_json
+from factory.core.run_records import EvaluationRecord
+from factory.datasets.dataset import Dataset, default_cache_dir
 from factory.datasets.reader import GraspDataset
 from factory.generation.job_output import absolute_uri
 from factory.training import run_files as rf
@@ -80,7 +82,7 @@ def evaluate_run(
     progress: bool = False,
     exclude_families: Sequence[str] | None = None,
 ) -> dict[str, Any]:
-    """Metrics of RUN's ``checkpoint`` ('best' or 'last') on ``part`` of ``split`` of a dataset.
+    """Metrics of RUN's ``checkpoint`` (best, last or step-N) on ``part`` of ``split`` of a dataset.
 
     ``split`` defaults to the run's own; ``part`` 'all' takes both parts (a dataset of objects never seen in
     training, e.g. other families). ``precision`` 'auto', 'fp32' or 'bf16'
@@ -175,7 +177,7 @@ def record_evaluation(result: dict[str, Any]) -> Path:
     with folder_lock(run, "factory evaluate"):
         path = run / rf.EVALUATIONS / f"{name}.json"
         path.parent.mkdir(exist_ok=True)
-        write_json(path, result)
+        write_file(path, EvaluationRecord.model_validate(result))
         rewrite_card(run)
     return path
 

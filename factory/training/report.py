@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from factory.core.formats import BenchmarkRecord, DamagedRecord, read_file
+from factory.core.formats import DamagedRecord, read_file
 from factory.core.plotting import pyplot, save_figure
+from factory.core.run_records import BenchmarkRecord, EvaluationRecord
 from factory.core.storage import write_file_atomic
 from factory.training import run_files as rf
 from workers.learning.metrics import curves
@@ -78,17 +78,15 @@ def _count(n: int | None) -> str:
     return "–" if n is None else f"{n:,}"  # a count older records lack
 
 
-def read_evaluations(run: Path) -> list[dict[str, Any]]:
+def read_evaluations(run: Path) -> list[EvaluationRecord]:
     """The results ``factory evaluate`` recorded in RUN/evaluations/, by file name; a file that is not one is
     skipped (the card is a view of them, never their only copy)."""
     found = []
     for path in sorted((run / rf.EVALUATIONS).glob("*.json")):
         try:
-            result = json.loads(path.read_text(encoding="utf-8"))
-        except (OSError, ValueError):
+            found.append(read_file(EvaluationRecord, path))
+        except (OSError, DamagedRecord):
             continue
-        if isinstance(result, dict) and isinstance(result.get("metrics"), dict):
-            found.append(result)
     return found
 
 
@@ -150,14 +148,14 @@ def _unseen_lines(
             f"{_num(r['val_unseen_auc'])} | {r['val_unseen_count']:,} | {objects.get('val_unseen', '–')} |"
         )
     for e in read_evaluations(run):
-        u = e.get("unseen") or {}
-        m = u.get("metrics")
-        if m:
+        u = e.unseen
+        if u is not None and u.metrics is not None:
+            m = u.metrics
             table.append(
-                f"| `factory evaluate`: {e['dataset']} version `{e['dataset_version']}`, split `{e['split']}`, part "
-                f"{e['part']} | {e['checkpoint'].split('.')[0]} (step {e['checkpoint_step']:,}) | "
-                f"{_pct(m['accuracy'])} | {_pct(m['baseline_accuracy'])} | {_num(m['auc'])} | {m['count']:,} | "
-                f"{u['objects']:,} |"
+                f"| `factory evaluate`: {e.dataset} version `{e.dataset_version}`, split `{e.split}`, part "
+                f"{e.part} | {e.checkpoint.split('.')[0]} (step {_count(e.checkpoint_step)}) | "
+                f"{_pct(m.accuracy)} | {_pct(m.baseline_accuracy)} | {_num(m.auc)} | {m.count:,} | "
+                f"{_count(u.objects)} |"
             )
     if len(table) > 2:
         return lines + table + [""]

@@ -23,8 +23,9 @@ from typing import Any
 import yaml  # type: ignore[import-untyped]  # PyYAML ships no types; types-PyYAML is not a dependency
 
 from factory.core.errors import CorruptDataError, NotFound, Refused
-from factory.core.formats import DamagedRecord, MetricsRow, TrainRecord, dump, parse
+from factory.core.formats import DamagedRecord, dump, parse
 from factory.core.hashing import canonical_json, sha256_hex
+from factory.core.run_records import MetricsRow, TrainRecord
 from factory.core.storage import write_file_atomic
 from factory.datasets.dataset import write_json
 
@@ -90,7 +91,7 @@ def checkpoint_file(run: Path, name: str) -> Path:
 
 def write_record(run: Path, record: dict[str, Any]) -> None:
     """``train.json`` and ``train.yaml`` (the spec alone); the record checked as a
-    :class:`~factory.core.formats.TrainRecord` first (a ValidationError is a fault of the writer)."""
+    :class:`~factory.core.run_records.TrainRecord` first (a ValidationError is a fault of the writer)."""
     TrainRecord.model_validate(record)
     write_json(run / TRAIN_FILE, record)
     text = yaml.safe_dump(record["spec"], sort_keys=False, allow_unicode=True)
@@ -117,7 +118,7 @@ def read_record(run: Path) -> dict[str, Any]:
 
 
 def read_metrics(run: Path) -> list[dict[str, Any]]:
-    """The rows of ``metrics.jsonl``, each checked as a :class:`~factory.core.formats.MetricsRow` (its own fields:
+    """The rows of ``metrics.jsonl``, each checked as a :class:`~factory.core.run_records.MetricsRow` (its own fields:
     an older run's rows lack the later ones); :class:`DamagedRun` naming the line and the field otherwise."""
     path = run / METRICS_FILE
     if not path.exists():
@@ -134,7 +135,7 @@ def read_metrics(run: Path) -> list[dict[str, Any]]:
 
 def write_metrics(run: Path, rows: list[dict[str, Any]]) -> None:
     """Rewrite ``metrics.jsonl`` whole, atomically (it is small: one line per evaluation); every row checked as a
-    :class:`~factory.core.formats.MetricsRow` first (a ValidationError is a fault of the writer)."""
+    :class:`~factory.core.run_records.MetricsRow` first (a ValidationError is a fault of the writer)."""
     text = "".join(json.dumps(dump(MetricsRow.model_validate(r)), sort_keys=True, allow_nan=False) + "\n" for r in rows)
     write_file_atomic(run / METRICS_FILE, text.encode("utf-8"))
 
