@@ -20,7 +20,7 @@ import argparse
 import time
 
 import numpy as np
-from common import best_of, emit
+from common import conv_flops_per_s, emit, gqcnn_macs
 
 from factory.core.presets import resolve_job
 from factory.core.seeding import rng_for
@@ -49,35 +49,6 @@ def scenes(count: int):
             images = renderer.render(camera)
             out.append((scene_noise(images.depth, spec.noise, spec.patch, rng), images.mask, camera.K))
     return out, spec
-
-
-def conv_macs(model, side: int = 32) -> int:
-    """Multiply-adds of one forward of ``model`` (a GQCNN) on one (1, side, side) image: its convolutions at the
-    resolution they see (one 2 × 2 max-pool after conv1_2) and its linear layers."""
-    import torch
-
-    total, size = 0, side
-    for name in ("conv1_1", "conv1_2", "conv2_1", "conv2_2"):
-        w = getattr(model, name).weight
-        total += size * size * w.shape[0] * w.shape[1] * w.shape[2] * w.shape[3]
-        if name == "conv1_2":
-            size //= 2
-    for m in model.modules():
-        if isinstance(m, torch.nn.Linear):
-            total += m.in_features * m.out_features
-    return total
-
-
-def conv_rate(batch: int) -> float:
-    """FLOP/s of float32 conv1_2 (5 × 5, 64 → 64 channels, 32 × 32, padding 2) on ``batch`` images, best of 3."""
-    import torch
-    import torch.nn.functional as F
-
-    x, w = torch.randn(batch, 64, 32, 32), torch.randn(64, 64, 5, 5)
-    with torch.inference_mode():
-        F.conv2d(x, w, padding=2)
-        seconds = best_of(lambda: F.conv2d(x, w, padding=2))
-    return 2 * batch * 32 * 32 * 64 * 64 * 25 / seconds
 
 
 def main() -> None:
@@ -147,8 +118,8 @@ def main() -> None:
             emit("planning", f"{name}_per_image", float(np.median(values)), "s", **extra)
         if not bf16:
             n = int(np.median(counts))
-            rate = conv_rate(n)
-            flops = 2 * conv_macs(model) * n
+            rate = conv_flops_per_s(n)
+            flops = 2 * gqcnn_macs(model) * n
             emit(
                 "planning",
                 "gqcnn_fp32_ceiling_per_image",

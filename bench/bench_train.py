@@ -3,7 +3,9 @@
 * ``model``: forward + backward + SGD step of the 2017 GQ-CNN (18.0 M parameters) on random tensors already in
   memory, batch 128, in float32 and in bf16 (autocast, channels-last, as the training loop) side by side, each line
   saying whether the CPU computes bf16 natively (where it does not, bf16 runs a tenth of the steps: it is emulated,
-  tens of times slower): the ceiling the loader must keep up with. ``--model-only`` stops after it.
+  tens of times slower): the ceiling the loader must keep up with; on a CPU beside it the float32 ceiling, the
+  step's multiply-adds (3 × the forward's) at the rate this CPU runs conv1_2, and the measured rate's fraction of
+  it. ``--model-only`` stops after it.
 * ``loader``: the training loader (:func:`factory.datasets.reader.make_grasp_loader`, training's shuffle window)
   over a synthetic 50,000-datapoint merged dataset (bench_reader's), with the training augmentation (Gamma +
   correlated noise, the default symmetries), no model; 0 and 2 spawned workers.
@@ -28,7 +30,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from common import emit
+from common import conv_flops_per_s, emit, gqcnn_macs
 
 from workers.learning.precision import PRECISIONS, native_bf16, resolve_precision
 
@@ -189,6 +191,15 @@ def main() -> None:
         tags = {"batch": BATCH, "device": args.device, "precision": precision, "steps": steps}
         emit("train", "model_images_per_s", rates[precision], "images/s", native_bf16=native, **tags)
     emit("train", "model_bf16_vs_fp32", rates["bf16"] / rates["fp32"], "ratio", native_bf16=native, device=args.device)
+    if device.type == "cpu":
+        # A step's multiply-adds: the forward's, and about as many again for each of the input and weight gradients.
+        from workers.learning.gqcnn import GQCNN
+
+        flops = 3 * 2 * gqcnn_macs(GQCNN())
+        ceiling = conv_flops_per_s(BATCH) / flops
+        tags = {"batch": BATCH, "precision": "fp32", "gflop_per_image": flops / 1e9}
+        emit("train", "model_fp32_ceiling_images_per_s", ceiling, "images/s", **tags)
+        emit("train", "model_fp32_vs_ceiling", rates["fp32"] / ceiling, "ratio", **tags)
     if args.model_only:
         return
     precision = resolve_precision(args.precision, device)
