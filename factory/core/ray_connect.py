@@ -6,30 +6,13 @@ the environment of a Ray Job's entrypoint (``ray job submit``) to the GCS addres
 submitted ``factory run`` joins that cluster with no flag instead of starting a second, single-node Ray beside
 it. Errors name the source of the address (:func:`resolve_address`).
 
-**What a local Ray listens on (Ray 2.60).** ``ray.init(_node_ip_address="127.0.0.1")`` alone does not keep Ray on
-loopback: ``ray.init`` and ``ray start`` pass the node address through ``services.resolve_ip_for_localhost``, which
-replaces 127.0.0.1 / localhost / ::1 by the machine's routable address on purpose, unless
-``ray_constants.ENABLE_RAY_CLUSTER`` is false (environment variable ``RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER``, read
-once at import; false by default only on Windows and macOS, where Ray keeps single-machine Rays on loopback for
-this reason). The node address then decides every bind: the C++ gRPC servers (GCS, raylet, each core worker,
-driver included) bind the wildcard unless the node address is 127.0.0.1 (as measured below; the wheel ships no C++
-source to quote), and the Python agents bind the node address (runtime-env agent) or loopback when it is local
-(dashboard agent gRPC, HTTP and metrics exporter, in a ``ray[default]`` install). Measured with ``ss -ltnp`` on
-a machine at 192.0.2.2, ``num_cpus=1``, a task run:
-
-- ``_node_ip_address="127.0.0.1"`` alone: gcs_server, raylet (node manager and object manager), workers and the
-  driver on ``*:<port>``, the runtime-env agent on ``192.0.2.2:<port>``; the GCS address is 192.0.2.2:<port>.
-- the same with ``ENABLE_RAY_CLUSTER`` false: gcs_server, raylet (both ports), workers, actors and the driver on
-  ``[::ffff:127.0.0.1]:<port>`` (an IPv6 socket bound to the IPv4-mapped loopback address: loopback only), the
-  runtime-env agent on ``127.0.0.1:<port>``; GCS address 127.0.0.1:<port>. Nothing on any other address.
-- ``ray start --head --node-ip-address=127.0.0.1`` behaves the same way: routable address and wildcard binds,
-  loopback only with ``RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0`` in its environment.
-
-The dashboard head (``include_dashboard=False``: its HTTP server is off) and, in this minimal install (no aiohttp
-or grpcio), the dashboard agent open no TCP port; monitor and log monitor never do. There is no documented Ray
-option for the bind address: so :func:`connect_ray` clears ``ENABLE_RAY_CLUSTER`` for the ``ray.init`` call that
-starts the local Ray only (:func:`_loopback_only`), restores it afterwards, and logs a warning when a future Ray
-chooses another node address anyway. ``tests/test_ray_security.py`` checks the sockets of such a Ray by pid.
+**A local Ray listens on loopback only.** Ray rewrites a node address of 127.0.0.1 to the machine's routable
+address, on purpose, unless ``ray_constants.ENABLE_RAY_CLUSTER`` is false (environment variable
+``RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER``, read once at import), and the node address decides what its servers bind;
+there is no documented option for the bind address. So :func:`connect_ray` clears ``ENABLE_RAY_CLUSTER`` for the
+``ray.init`` call that starts the local Ray only (:func:`_loopback_only`), restores it afterwards, and logs a
+warning when a future Ray chooses another node address anyway. ``tests/test_ray_security.py`` checks the sockets
+of such a Ray by pid; ARCHITECTURE.md ("Ray on loopback") has what each setting binds, as measured.
 
 A side effect of Ray's rewriting: another process on this machine cannot join a loopback-only Ray with
 ``ray.init(address="127.0.0.1:<port>")`` (it is rewritten to the routable address, where nothing listens, and

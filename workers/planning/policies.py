@@ -66,9 +66,8 @@ class GQCNNQuality:
     with native bf16) the scorer runs a copy whose layers are bf16 and channels-last (:meth:`GQCNN.cast_layers`,
     converted once here, no autocast), the normalisation still float32; otherwise the model itself in float32
     (the default on other CPUs: the scores of ``factory evaluate``). ``batch_size`` None: 64 on the CPU, where a
-    batch's activations (8 MB in bf16) stay in cache and so run faster than bigger batches, 512 on a GPU. On an
-    Intel CPU with AMX bf16 scored 400 candidates in about a quarter of float32's CPU time (bench/bench_planning.py)
-    and moved p(robust) of a trained network by at most 0.0009 over the bench scenes.
+    batch's activations stay in cache and so run faster than bigger batches, 512 on a GPU
+    (``bench/bench_planning.py`` measures both precisions and how far bf16 moves p(robust)).
     """
 
     def __init__(
