@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from factory.core.formats import DamagedRecord, read_file
+from factory.core.formats import DamagedRecord, R, read_file
 from factory.core.plotting import pyplot, save_figure
 from factory.core.run_records import BenchmarkRecord, EvaluationRecord
 from factory.core.storage import write_file_atomic
@@ -78,28 +79,27 @@ def _count(n: int | None) -> str:
     return "–" if n is None else f"{n:,}"  # a count older records lack
 
 
-def read_evaluations(run: Path) -> list[EvaluationRecord]:
-    """The results ``factory evaluate`` recorded in RUN/evaluations/, by file name; a file that is not one is
-    skipped (the card is a view of them, never their only copy)."""
+def _readable(model: type[R], paths: Iterable[Path]) -> list[R]:
+    """The files of ``paths`` that read as ``model``, in order; any other is skipped (the card is a view of them,
+    never their only copy)."""
     found = []
-    for path in sorted((run / rf.EVALUATIONS).glob("*.json")):
+    for path in paths:
         try:
-            found.append(read_file(EvaluationRecord, path))
+            found.append(read_file(model, path))
         except (OSError, DamagedRecord):
             continue
     return found
+
+
+def read_evaluations(run: Path) -> list[EvaluationRecord]:
+    """The results ``factory evaluate`` recorded in RUN/evaluations/, by file name."""
+    return _readable(EvaluationRecord, sorted((run / rf.EVALUATIONS).glob("*.json")))
 
 
 def read_benchmarks(run: Path) -> list[BenchmarkRecord]:
     """The benchmarks ``factory benchmark`` wrote in their default folders, RUN/benchmarks/<job>/benchmark.json, by
-    folder name; a file that is not one is skipped (the card is a view of them, never their only copy)."""
-    found = []
-    for path in sorted((run / rf.BENCHMARKS).glob("*/benchmark.json")):
-        try:
-            found.append(read_file(BenchmarkRecord, path))
-        except (OSError, DamagedRecord):
-            continue
-    return found
+    folder name."""
+    return _readable(BenchmarkRecord, sorted((run / rf.BENCHMARKS).glob("*/benchmark.json")))
 
 
 def _benchmark_lines(run: Path) -> list[str]:
