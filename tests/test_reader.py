@@ -286,16 +286,32 @@ def test_batches_come_in_plain_order_in_groups_that_stay_in_one_window():
     assert short.batches_per_epoch == 3 and all(len(r.items) == 128 for g in short.groups() for r in g)
 
 
-def test_two_workers_decode_about_one_window_each_whatever_its_size(synthetic):
-    # A worker's cache is a window and a batch's chunks: what each worker decodes does not grow with the groups.
-    root, _ = synthetic
-    loader = make_loader(root, batch_size=50, num_workers=0, mix_chunks=2, group=2)
+def test_two_workers_each_hold_about_a_window_and_decode_its_chunks_once(tmp_path):
+    # 40 chunks of 50 rows in windows of 4: each window's groups are dealt to both workers in turn.
+    root = tmp_path / "ds"
+    write_synthetic(root, n=2000, chunk=50)
+    loader = make_loader(root, batch_size=25, num_workers=0, mix_chunks=4, group=2)
+    assert loader.grasps.cache_chunks == 4 + 4  # a window and the most one batch can add of the next
     workers = [copy.deepcopy(loader.grasps) for _ in range(2)]
+    held = [0, 0]
     for k, group in enumerate(loader.batches.groups()):  # round-robin, as a DataLoader deals the groups out
         workers[k % 2].requested(group)
-    # 3 chunks in windows of 2 and 1: each worker decodes each chunk of the windows it serves once.
-    assert all(w.chunk_loads <= 3 for w in workers) and sum(w.chunk_loads for w in workers) <= 6
-    assert max(len(w._cache) for w in workers) <= workers[0].cache_chunks == 4
+        held[k % 2] = max(held[k % 2], len(workers[k % 2]._cache))
+    windows = len(np.unique(loader.batches.sampler.windows()))
+    assert windows == 10
+    # Both serve every window, and the cache holds a window and the next one's spill, so each worker decodes each
+    # chunk about once (now and then a spilled chunk again): not once per group of a window it serves.
+    for w in workers:
+        assert 40 <= w.chunk_loads <= 40 + windows
+    assert max(held) <= 8
+    # With groups as long as a window's batches, each window goes to one worker: a worker decodes the 4 chunks of
+    # each of its 5 windows, and at most the 4 chunks its last batch spills into the next (the other's) window.
+    whole = make_loader(root, batch_size=25, num_workers=0, mix_chunks=4, group=1000)
+    assert len(whole.batches.groups()) == windows
+    workers = [copy.deepcopy(whole.grasps) for _ in range(2)]
+    for k, group in enumerate(whole.batches.groups()):
+        workers[k % 2].requested(group)
+    assert all(20 <= w.chunk_loads <= 20 + 4 * 5 for w in workers)
 
 
 def test_distributed_shares(synthetic):
