@@ -3,10 +3,12 @@ new bytes on disk per datapoint, and the audit's datapoints per minute, for each
 Zarr in the shard layout (hard links, or copies), Zarr concatenated, and HDF5 (virtual datasets over HDF5 shards).
 The gqcnn export is bench/bench_export.py's.
 
-Targets (issue 14, 2 cores): merge 200,000 datapoints/s, audit 5,000,000 datapoints/minute, with every byte
-verified. ``--cold`` drops the page cache before each merge and audit (root only), so that the disk is measured
-too. Runs two small jobs at the Dex-Net 2.0 settings first (one with Zarr shards, one with HDF5), unless they are
-already in --work, or takes an existing Zarr job with ``--job``. Usage::
+Targets (issue 28, 2 cores): merge 200,000 datapoints/s, audit 8,000,000 datapoints/minute warm, with every
+stored byte verified: jobs whose manifests record their stored files (format 2) are verified by hashing those
+files; ``audit --deep`` (also measured) decodes every array as before. ``--cold`` drops the page cache before
+each merge and audit (root only), so that the disk is measured too. Runs two small jobs at the Dex-Net 2.0
+settings first (one with Zarr shards, one with HDF5), unless they are already in --work, or takes an existing
+Zarr job with ``--job``. Usage::
 
     python bench/bench_merge.py [--objects 12] [--work /tmp/bench-merge] [--job OUT] [--cold] [--only shards]
 """
@@ -29,7 +31,7 @@ from factory.datasets.report.writer import write_report
 from factory.generation.scheduler import run_job
 
 MERGE_TARGET = 200_000  # datapoints/s
-AUDIT_TARGET = 5_000_000  # datapoints/minute
+AUDIT_TARGET = 8_000_000  # datapoints/minute
 # name → (dataset format, layout, hard links, shard format of the job)
 VARIANTS = {
     "shards": ("zarr", "shards", True, "zarr"),
@@ -122,22 +124,23 @@ def main() -> None:
             note="files no other name shares: hard-linked shard files cost nothing",
             **common,
         )
-        if args.cold:
-            _drop_caches()
-        load = _load()
-        start = time.perf_counter()
-        report = audit_dataset(target)
-        seconds = time.perf_counter() - start
-        emit(
-            "merge",
-            "audit_datapoints_per_minute",
-            result.datapoints / seconds * 60,
-            "datapoints/minute",
-            target=AUDIT_TARGET,
-            seconds=seconds,
-            ok=report.ok,
-            **{**common, "load_before": load},
-        )
+        for deep in (False, True):
+            if args.cold:
+                _drop_caches()
+            load = _load()
+            start = time.perf_counter()
+            report = audit_dataset(target, deep=deep)
+            seconds = time.perf_counter() - start
+            emit(
+                "merge",
+                "audit_deep_datapoints_per_minute" if deep else "audit_datapoints_per_minute",
+                result.datapoints / seconds * 60,
+                "datapoints/minute",
+                **({} if deep else {"target": AUDIT_TARGET}),
+                seconds=seconds,
+                ok=report.ok,
+                **{**common, "load_before": load},
+            )
 
 
 if __name__ == "__main__":

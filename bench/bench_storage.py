@@ -67,7 +67,7 @@ def main() -> None:
             store = OutputStore(tmp)
             t = best_of(lambda: write_shard(store, f"s{next(ids)}", arrays, storage, {}))  # noqa: B023
             emit("storage", "write", N / t, "datapoints/s", **tags)
-            infos = write_shard(store, "r", arrays, storage, {})
+            infos = write_shard(store, "r", arrays, storage, {}).arrays
             t = best_of(lambda: read_shard(store, "r", fmt))  # noqa: B023
             emit("storage", "read", N / t, "datapoints/s", **tags)
             t = best_of(lambda: verify_shard(store, "r", fmt, infos))  # noqa: B023

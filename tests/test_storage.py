@@ -84,7 +84,7 @@ def committed(store: OutputStore) -> list[str]:
 @pytest.mark.parametrize("fmt", FORMATS)
 def test_realistic_shard_round_trips_byte_identical(out: OutputStore, fmt: str) -> None:
     arrays = make_shard(2500)
-    infos = write_shard(out, "obj-0007.pose-03", arrays, spec(fmt, datapoints_per_chunk=1000), ATTRS)
+    infos = write_shard(out, "obj-0007.pose-03", arrays, spec(fmt, datapoints_per_chunk=1000), ATTRS).arrays
 
     assert_identical(read_shard(out, "obj-0007.pose-03", fmt), arrays)
     assert read_shard_attrs(out, "obj-0007.pose-03", fmt) == ATTRS
@@ -105,7 +105,7 @@ def test_zarr_chunks_follow_the_spec(out: OutputStore) -> None:
 @pytest.mark.parametrize("fmt", FORMATS)
 def test_empty_shard(out: OutputStore, fmt: str) -> None:
     arrays = make_shard(0)
-    infos = write_shard(out, "empty", arrays, spec(fmt), {"n": 0})
+    infos = write_shard(out, "empty", arrays, spec(fmt), {"n": 0}).arrays
     assert_identical(read_shard(out, "empty", fmt), arrays)
     assert read_shard_attrs(out, "empty", fmt) == {"n": 0}
     assert verify_shard(out, "empty", fmt, infos) == []
@@ -116,7 +116,7 @@ def test_memory_url_round_trips(memory_url: str, fmt: str) -> None:
     store = OutputStore(memory_url)
     assert not store.is_local
     arrays = make_shard(300)
-    infos = write_shard(store, "remote", arrays, spec(fmt, datapoints_per_chunk=100), ATTRS)
+    infos = write_shard(store, "remote", arrays, spec(fmt, datapoints_per_chunk=100), ATTRS).arrays
     assert_identical(read_shard(store, "remote", fmt), arrays)
     assert read_shard_attrs(store, "remote", fmt) == ATTRS
     assert verify_shard(store, "remote", fmt, infos) == []
@@ -255,7 +255,7 @@ def test_stale_target_is_replaced(out: OutputStore, fmt: str) -> None:
         target.parent.mkdir(parents=True)
         target.write_bytes(b"not an hdf5 file")
     arrays = make_shard(40)
-    infos = write_shard(out, "s", arrays, spec(fmt), {})
+    infos = write_shard(out, "s", arrays, spec(fmt), {}).arrays
     assert verify_shard(out, "s", fmt, infos) == []
     assert_identical(read_shard(out, "s", fmt), arrays)
     assert not (target / "depth" / "junk").exists()
@@ -288,7 +288,7 @@ def test_clean_temporaries_removes_leftovers(out: OutputStore) -> None:
 
 @pytest.fixture
 def zarr_shard(out: OutputStore) -> tuple[OutputStore, dict[str, ArrayInfo], Path]:
-    infos = write_shard(out, "s", make_shard(300), spec("zarr", datapoints_per_chunk=100), {})
+    infos = write_shard(out, "s", make_shard(300), spec("zarr", datapoints_per_chunk=100), {}).arrays
     return out, infos, Path(out.local_path("shards/s.zarr"))
 
 
@@ -343,7 +343,7 @@ def test_verify_reports_missing_shard(out: OutputStore) -> None:
 
 @pytest.mark.parametrize("cut", ["truncated", "corrupt"])
 def test_verify_catches_damaged_hdf5(out: OutputStore, cut: str) -> None:
-    infos = write_shard(out, "s", make_shard(300), spec("hdf5", datapoints_per_chunk=100), {})
+    infos = write_shard(out, "s", make_shard(300), spec("hdf5", datapoints_per_chunk=100), {}).arrays
     path = Path(out.local_path("shards/s.h5"))
     data = bytearray(path.read_bytes())
     if cut == "truncated":

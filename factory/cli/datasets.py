@@ -146,14 +146,21 @@ def open_dataset_checked(path: str):
     help="Regenerate this many random shards and compare.",
 )
 @click.option("--seed", default=0, show_default=True, help="Which shards --reproduce picks.")
+@click.option(
+    "--deep",
+    is_flag=True,
+    help="Decode every shard of the shard layout and check its arrays and their finite values, where hashing "
+    "its stored files against its manifest would do (shards of jobs made before manifests recorded them are "
+    "always decoded).",
+)
 @click.option("--no-progress", is_flag=True, help="Do not show the progress bar.")
 @JSON_OPTION
-def audit(dataset: str, reproduce: int, seed: int, no_progress: bool, as_json: bool) -> None:
+def audit(dataset: str, reproduce: int, seed: int, deep: bool, no_progress: bool, as_json: bool) -> None:
     """Verify a dataset: schema, counts, continuity, duplicates, checksums, manifests, statistics."""
     from factory.datasets.audit import audit_dataset
 
-    result = audit_dataset(dataset, reproduce=reproduce, seed=seed, progress=not no_progress)
-    summary = {"dataset": result.dataset, "ok": result.ok, "checks": result.checks}
+    result = audit_dataset(dataset, reproduce=reproduce, seed=seed, progress=not no_progress, deep=deep)
+    summary = {"dataset": result.dataset, "ok": result.ok, "deep": deep, "checks": result.checks}
     report(result.render().splitlines(), summary, as_json)
     sys.exit(0 if result.ok else EXIT_REFUSED)
 

@@ -26,7 +26,8 @@ is the same file.
 
 Format versions: job.json 2 (format 1 hashed the recorded-but-unused settings, see :meth:`JobSpec.data_config`);
 dataset.json and checksums.json 3 (format 1 digested blocks and splits with the legacy block digest; format 3
-added the shard layout; see :mod:`factory.datasets.dataset`); the others 1.
+added the shard layout; see :mod:`factory.datasets.dataset`); shard manifests 2 where the shard's stored files are
+recorded (:class:`StoredFiles`), else 1; the others 1.
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ from typing import Any, Literal, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictInt, ValidationError, model_validator
 
+from factory.core.hashing import canonical_json, sha256_hex
 from factory.core.spec import CONFIG_HASH_FORMAT
 from factory.core.storage import DamagedFile, OutputStore, write_file_atomic
 
@@ -263,10 +265,28 @@ class ShardLabels(Record):
     threshold: float
 
 
-class ShardManifest(Record):
-    """manifests/<id>.json: a committed shard, written after the shard (the commit)."""
+class StoredFiles(Record):
+    """What a format-2 shard manifest records of the shard's bytes as stored, so that merge and audit can verify a
+    shard by hashing its files instead of decoding it (``factory audit --deep`` still decodes).
 
-    format_version: Literal[1] = Field(1, alias="version")
+    The chain of trust: the writer encoded the chunks from the arrays whose digests ``arrays`` records, compared
+    the files on disk with those encoded bytes and hashed the same bytes here, so files matching these digests
+    decode to those arrays."""
+
+    files: dict[str, str]  # path in the shard ('/'-separated, e.g. "depth_ims/c/0/0/0/0") → sha256 of its bytes
+    nonfinite: dict[str, StrictInt]  # each floating-point array → its NaN and infinite values, counted when written
+
+    def digest(self) -> str:
+        """One sha256 of this record (its canonical JSON): what a dataset's shard row keeps of it."""
+        return sha256_hex(canonical_json(self.model_dump()))
+
+
+class ShardManifest(Record):
+    """manifests/<id>.json: a committed shard, written after the shard (the commit). Format 2 adds ``stored``
+    (:class:`StoredFiles`), written for the local Zarr shards a merge can keep as they are; other shards
+    (HDF5, or on a remote store) are format 1, verified by decoding."""
+
+    format_version: Literal[1, 2] = Field(1, alias="version")
     shard_id: str
     path: str
     format: Literal["zarr", "hdf5"]
@@ -290,6 +310,15 @@ class ShardManifest(Record):
     node: dict[str, Any]
     ray_job_id: str | None
     numerics: NumericsRecord | None = None
+    stored: StoredFiles | None = None
+
+    @model_validator(mode="after")
+    def _stored_in_format_2(self) -> ShardManifest:
+        if (self.format_version == 2) != (self.stored is not None):
+            raise ValueError(
+                f"stored: format 2 records it and format 1 does not (this one: format {self.format_version})"
+            )
+        return self
 
     def checked_datapoints(self) -> int:
         """``datapoints``, checked against the length of every array it records (whose shapes and digests the
@@ -354,6 +383,9 @@ class ShardRow(Record):
     start: StrictInt = Field(ge=0)
     count: StrictInt = Field(ge=0)
     arrays: dict[str, str] = {}  # field → digest of the shard's rows; merge and import always write it
+    # StoredFiles.digest() of the shard's format-2 manifest, in the shard layout: binds the stored files to this
+    # record, so that an audit that hashes them (not decodes) trusts no file the merge did not verify.
+    stored: str | None = None
 
 
 class SplitInfo(Record):

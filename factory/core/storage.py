@@ -201,6 +201,23 @@ class OutputStore:
         except (FileNotFoundError, NotADirectoryError):
             return []
 
+    def files(self, rel: str) -> list[str]:
+        """Every file in the tree at ``rel``, as sorted '/'-separated paths relative to it; ``[]`` if it does not
+        exist."""
+        path = self._path(rel)
+        if self.is_local:
+            found = [
+                os.path.relpath(os.path.join(d, f), path).replace(os.sep, "/")
+                for d, _, names in os.walk(path)
+                for f in names
+            ]
+        else:
+            try:
+                found = [p[len(path) :].lstrip("/") for p in self._fs.find(path)]
+            except FileNotFoundError:
+                found = []
+        return sorted(found)
+
     def remove(self, rel: str) -> None:
         """Remove the file or directory tree at ``rel``; nothing happens if it does not exist."""
         path = self._path(rel)

@@ -21,9 +21,9 @@ import numpy as np
 from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeRemainingColumn
 
 from factory.core import numerics
-from factory.core.formats import MergeSource, NumericsRecord, ShardManifest
+from factory.core.formats import MergeSource, NumericsRecord, ShardManifest, ShardRow
 from factory.core.hashing import canonical_json
-from factory.core.layout import CHECKSUMS_FILE, DATASET_FILE, STATS_FILE
+from factory.core.layout import CHECKSUMS_FILE, DATASET_FILE, STATS_FILE, ZARR_DATA
 from factory.core.progress import progress as progress_on_stderr
 from factory.core.spec import parse_recorded_spec
 from factory.core.spec_files import SpecError
@@ -36,7 +36,8 @@ from factory.datasets.dataset import (
     split_checksum,
 )
 from factory.datasets.dataset import job_format as job_format_of
-from factory.datasets.shard_layout import RELABELLED
+from factory.datasets.shard_layout import RELABELLED, shard_folder
+from factory.generation.shards import stored_shard_problems
 
 
 @dataclass
@@ -124,8 +125,11 @@ def _rows(ds: Dataset, report: AuditReport) -> None:
         contents.setdefault(key, s.shard_id)
 
 
+Piece = Callable[[], list[tuple[str, str]]]  # one unit of the checksum pass: its (check, problem) pairs
+
+
 def _checked(what: str, read: Callable[[], np.ndarray], want: str, digest: Callable) -> list[tuple[str, str]]:
-    """(check, problem) pairs of one stored piece: unreadable, stored with another dtype or shape, not finite, or
+    """(check, problem) pairs of one decoded piece: unreadable, stored with another dtype or shape, not finite, or
     not matching digest ``want``."""
     try:
         block = read()
@@ -143,61 +147,116 @@ def _checked(what: str, read: Callable[[], np.ndarray], want: str, digest: Calla
     return problems
 
 
-def _pieces(ds: Dataset, report: AuditReport) -> list[tuple[str, Callable[[], np.ndarray], str]]:
-    """What the checksum pass reads, as (what, read, expected digest): every block of ``block_rows`` rows of each
-    field checksums.json lists and, in the shard layout, every shard's array of every other field against its
-    shard row's digest (in dataset.json: checked even when checksums.json is missing or damaged, which is
-    reported)."""
+def _bound_manifest(ds: Dataset, row: ShardRow) -> ShardManifest | None:
+    """The format-2 manifest of a shard-layout row when dataset.json binds it (the row's ``stored`` digest and
+    array digests are the manifest's), so that hashing the shard's files verifies its data; else None (then the
+    shard is decoded, and :func:`_manifests` reports a manifest that does not match)."""
+    if row.stored is None:
+        return None
+    try:
+        m = ds.manifest(row.shard_id)
+    except DatasetError:
+        return None
+    if m is None or m.stored is None or m.stored.digest() != row.stored:
+        return None
+    return m if {k: v.sha256 for k, v in m.arrays.items()} == row.arrays else None
+
+
+def _decoded_checked(ds: Dataset, row: ShardRow, names: list[str]) -> list[tuple[str, str]]:
+    """(check, problem) pairs of a shard of the shard layout decoded: each of its fields ``names`` against the
+    row's digest."""
+    problems = []
+    for name in names:
+        what = f"{ds.uri}: shard {row.shard_id} field {name!r}"
+        read = partial(ds.shard_rows, name, row)
+        problems += _checked(what, read, row.arrays.get(name, "(no digest recorded)"), ds.digest)
+    return problems
+
+
+def _stored_checked(ds: Dataset, row: ShardRow, m: ShardManifest, names: list[str]) -> list[tuple[str, str]]:
+    """(check, problem) pairs of a shard of the shard layout verified by its stored bytes: every file hashed
+    against manifest ``m``, which must declare fields ``names`` as dataset.json does; the non-finite values the
+    writer counted. A shard whose files differ is decoded too, to say what the change did."""
+    what = f"{ds.uri}: shard {row.shard_id}"
+    assert m.stored is not None  # _bound_manifest's
+    problems = []
+    for name in names:
+        info, declared = m.arrays.get(name), ds.fields[name]
+        want = (row.count, *declared["shape"])
+        if info is None or np.dtype(info.dtype) != np.dtype(declared["dtype"]) or tuple(info.shape) != want:
+            got = "missing" if info is None else f"{info.dtype} {tuple(info.shape)}"
+            problems.append(("schema", f"{what} field {name!r}: stored as {got}, dataset.json says {want}"))
+    changed = stored_shard_problems(ds.store, f"{ZARR_DATA}/{shard_folder(row.shard_id)}", m.stored)
+    problems += [("checksums", p) for p in changed]
+    if changed:
+        problems += _decoded_checked(ds, row, names)
+    problems += [
+        ("finite values", f"{what} field {name!r}: {n} NaN or infinite value(s), counted when it was written")
+        for name, n in sorted(m.stored.nonfinite.items())
+        if n and name in names
+    ]
+    return problems
+
+
+def _pieces(ds: Dataset, deep: bool) -> tuple[list[Piece], list[str]]:
+    """What the checksum pass reads: every block of ``block_rows`` rows of each field checksums.json lists and,
+    in the shard layout, every shard's other fields, checked against its shard row (in dataset.json: checked even
+    when checksums.json is missing or damaged, which is reported). A shard whose format-2 manifest the row binds
+    is verified by hashing its stored files; without ``deep`` that is all, with it (and for any other shard) its
+    arrays are decoded and checked against the row's digests. Returns the pieces and the problems of
+    checksums.json found on the way."""
     sharded = [] if ds.layout == "concatenated" else [n for n in ds.fields if n not in RELABELLED]
-    pieces: list[tuple[str, Callable[[], np.ndarray], str]] = []
-    for row in ds.record.shards:
-        for name in sharded if row.count else ():
-            what = f"{ds.uri}: shard {row.shard_id} field {name!r}"
-            pieces.append((what, partial(ds.shard_rows, name, row), row.arrays.get(name, "(no digest recorded)")))
+    pieces: list[Piece] = []
+    problems: list[str] = []
+    for row in ds.record.shards if sharded else ():
+        if not row.count:
+            continue
+        bound = None if deep else _bound_manifest(ds, row)
+        if bound is not None:
+            pieces.append(partial(_stored_checked, ds, row, bound, sharded))
+        else:
+            pieces.append(partial(_decoded_checked, ds, row, sharded))
     try:
         recorded = ds.checksums()
     except DatasetError as exc:
-        report.add("checksums", str(exc))
-        return pieces
+        return pieces, [str(exc)]
     if recorded is None:
-        report.add("checksums", f"{CHECKSUMS_FILE} missing")
-        return pieces
+        return pieces, [f"{CHECKSUMS_FILE} missing"]
     if recorded.format_version != ds.record.format_version:
-        report.add(
-            "checksums",
-            f"{CHECKSUMS_FILE} is format {recorded.format_version}, {DATASET_FILE} {ds.record.format_version}",
-        )
-        return pieces
+        formats = f"{CHECKSUMS_FILE} is format {recorded.format_version}, {DATASET_FILE} {ds.record.format_version}"
+        return pieces, [formats]
     rows = recorded.block_rows
     expected_blocks = -(-ds.num_datapoints // rows)
     for name in ds.fields:
         if name in sharded:
             continue
-        want = recorded.blocks.get(name)
-        if want is None:
+        want_blocks = recorded.blocks.get(name)
+        if want_blocks is None:
             if expected_blocks:  # an empty dataset has no blocks to sum
-                report.add("checksums", f"no checksums for {name!r}")
+                problems.append(f"no checksums for {name!r}")
             continue
-        if len(want) != expected_blocks:
-            report.add("checksums", f"{name!r}: {len(want)} block checksums for {expected_blocks} blocks")
-        for b in range(min(expected_blocks, len(want))):
+        if len(want_blocks) != expected_blocks:
+            problems.append(f"{name!r}: {len(want_blocks)} block checksums for {expected_blocks} blocks")
+        for b in range(min(expected_blocks, len(want_blocks))):
             start, stop = b * rows, min((b + 1) * rows, ds.num_datapoints)
-            pieces.append((f"{name!r} rows {start}–{stop}", partial(ds.read, name, start, stop), want[b]))
-    return pieces
+            what = f"{name!r} rows {start}–{stop}"
+            pieces.append(partial(_checked, what, partial(ds.read, name, start, stop), want_blocks[b], ds.digest))
+    return pieces, problems
 
 
-def _blocks(ds: Dataset, report: AuditReport, tick: Callable[[], None]) -> None:
-    """Every stored block of every array against its recorded sha256, and floats finite (:func:`_pieces`), read
-    on a few threads (decompression and hashing release the GIL); ``tick`` after each piece."""
+def _blocks(report: AuditReport, pieces: tuple[list[Piece], list[str]], tick: Callable[[], None]) -> None:
+    """Every stored block of every array against its recorded sha256, and floats finite (:func:`_pieces`'s
+    pieces and problems), read on a few threads (decompression and hashing release the GIL); ``tick`` after
+    each piece."""
     report.add("checksums")
     report.add("finite values")
-    pieces = _pieces(ds, report)
-    if not pieces:
+    for problem in pieces[1]:
+        report.add("checksums", problem)
+    if not pieces[0]:
         return
     threads = max(2, os.cpu_count() or 1)
     with ThreadPoolExecutor(threads) as pool:
-        checks = pool.map(lambda p: _checked(p[0], p[1], p[2], ds.digest), pieces)
-        for problems in checks:
+        for problems in pool.map(lambda piece: piece(), pieces[0]):
             for check, problem in problems:
                 report.add(check, problem)
             tick()
@@ -255,7 +314,13 @@ def _manifests(ds: Dataset, report: AuditReport) -> None:
             report.add("manifests", f"manifest of shard {s.shard_id} missing")
             continue
         recorded = {k: v.sha256 for k, v in m.arrays.items()}
-        if recorded != s.arrays or m.datapoints != s.count or m.shard_id != s.shard_id:
+        stored = None if m.stored is None else m.stored.digest()
+        if (
+            recorded != s.arrays
+            or m.datapoints != s.count
+            or m.shard_id != s.shard_id
+            or (s.stored is not None and stored != s.stored)
+        ):
             report.add("manifests", f"manifest of shard {s.shard_id} does not match the dataset's record of it")
         configs.setdefault(m.config_hash, []).append(s.shard_id)
         codes.setdefault(canonical_json(m.code_version), []).append(s.shard_id)
@@ -463,20 +528,18 @@ def _reproduce(ds: Dataset, k: int, seed: int, report: AuditReport) -> None:
                     report.add(check, f"shard {s.shard_id}: {name!r} differs when regenerated{made}")
 
 
-def _block_count(ds: Dataset) -> int:
-    """Pieces the checksum pass reads (for the progress bar): 0 where checksums.json is missing or damaged, which
-    the pass itself reports."""
-    return len(_pieces(ds, AuditReport(ds.uri)))
-
-
-def audit_dataset(root: DatasetLocation, reproduce: int = 0, seed: int = 0, progress: bool = False) -> AuditReport:
-    """Run every check on a dataset folder (see the module docstring); ``progress`` shows a bar on stderr."""
+def audit_dataset(
+    root: DatasetLocation, reproduce: int = 0, seed: int = 0, progress: bool = False, deep: bool = False
+) -> AuditReport:
+    """Run every check on a dataset folder (see the module docstring); ``deep`` decodes every shard of the shard
+    layout too, where its stored bytes would do (:func:`_pieces`); ``progress`` shows a bar on stderr."""
     ds = Dataset(root, verify=False)  # every finding is reported, none refused
     report = AuditReport(ds.uri)
     columns = (TextColumn("audit {task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
     try:
         with progress_on_stderr(*columns, enabled=progress) as bar:
-            blocks = _block_count(ds)
+            pieces = _pieces(ds, deep)
+            blocks = len(pieces[0])
             task = bar.add_task("schema", total=blocks + 7 + reproduce)
 
             def step(name: str) -> None:
@@ -487,7 +550,7 @@ def audit_dataset(root: DatasetLocation, reproduce: int = 0, seed: int = 0, prog
             _rows(ds, report)
             step("checksums")
             if schema_ok:
-                _blocks(ds, report, lambda: bar.advance(task))
+                _blocks(report, pieces, lambda: bar.advance(task))
                 step("keys")
                 _keys(ds, report)
             step("manifests")

@@ -70,7 +70,7 @@ from factory.datasets.shard_layout import (
 from factory.generation.job_output import JobMismatch, absolute_uri, read_job, read_plan, verify_plan
 from factory.generation.job_plan import duplicate_ids
 from factory.generation.ledger import read_ledger_record
-from factory.generation.shards import read_shard
+from factory.generation.shards import read_shard, stored_problems
 from workers.images.datapoints import field_specs
 
 LAYOUTS = ("auto", "shards", "concatenated")
@@ -201,10 +201,13 @@ class _Blocks:
         self.buffered -= rows
 
 
-def _check_arrays(store: OutputStore, manifest: ShardManifest, arrays: dict[str, np.ndarray]) -> None:
-    """DamagedFile unless a shard's decoded ``arrays`` are exactly those its manifest records (names, digests)."""
-    for name, info in manifest.arrays.items():
-        if name not in arrays or array_digest(arrays[name]) != info.sha256:
+def _check_arrays(
+    store: OutputStore, manifest: ShardManifest, arrays: dict[str, np.ndarray], names: Iterable[str]
+) -> None:
+    """DamagedFile unless a shard's decoded ``arrays`` ``names`` are those its manifest records (digests)."""
+    for name in names:
+        info = manifest.arrays.get(name)
+        if name not in arrays or info is None or array_digest(arrays[name]) != info.sha256:
             raise DamagedFile(
                 store.url(shard_path(manifest.shard_id, manifest.format)),
                 f"array {name!r} does not match its manifest; `factory resume` regenerates it",
@@ -214,30 +217,37 @@ def _check_arrays(store: OutputStore, manifest: ShardManifest, arrays: dict[str,
 def _read_verified(store: OutputStore, manifest: ShardManifest) -> dict[str, np.ndarray]:
     """A shard's arrays, each checked against its manifest's digest."""
     arrays = read_shard(store, manifest.shard_id, manifest.format)  # DamagedFile when it cannot be decoded
-    _check_arrays(store, manifest, arrays)
+    _check_arrays(store, manifest, arrays, manifest.arrays)
     return arrays
 
 
 def _stored_verified(
-    store: OutputStore, manifest: ShardManifest, scratch: dict[str, np.ndarray] | None = None
+    store: OutputStore, manifest: ShardManifest, decode: tuple[str, ...], scratch: dict[str, np.ndarray] | None = None
 ) -> StoredShard:
-    """A local Zarr shard's files, read once, with its arrays checked against its manifest's digests (decoded
-    into ``scratch``'s buffers where given: see :func:`factory.datasets.shard_layout.read_stored_shard`)."""
+    """A local Zarr shard's files, read once, verified, with the arrays ``decode`` decoded (into ``scratch``'s
+    buffers where given: see :func:`factory.datasets.shard_layout.read_stored_shard`) and checked against the
+    manifest's digests. A format-2 manifest's shard is verified by the sha256 of its files (every stored byte,
+    without decoding the rest); a format-1 manifest's by decoding every array."""
     rel = shard_path(manifest.shard_id, "zarr")
     try:
-        stored = read_stored_shard(store.local_path(rel), manifest.arrays, scratch)
+        stored = read_stored_shard(store.local_path(rel), manifest.arrays, scratch, decode if manifest.stored else None)
     except Exception as exc:  # noqa: BLE001 - decoders raise anything on damaged bytes; this is where they end
         raise DamagedFile(
             store.url(rel), f"unreadable ({type(exc).__name__}: {exc}); `factory resume` regenerates it"
         ) from None
-    _check_arrays(store, manifest, stored.arrays)
+    if manifest.stored is not None:
+        problems = stored_problems(store.url(rel), stored.files, manifest.stored)
+        if problems:
+            raise DamagedFile(store.url(rel), f"{'; '.join(problems)}; `factory resume` regenerates it")
+    _check_arrays(store, manifest, stored.arrays, decode if manifest.stored else manifest.arrays)
     return stored
 
 
 class _Numbering:
     """Dex-Net's running counters over the shards in generation order, and the dataset's row of each shard."""
 
-    def __init__(self) -> None:
+    def __init__(self, keeps_files: bool) -> None:
+        self.keeps_files = keeps_files  # the shard layout: a row records its shard's stored files (ShardRow.stored)
         self.rows: list[ShardRow] = []
         self.obj: list[np.ndarray] = []
         self.pose: list[np.ndarray] = []
@@ -260,6 +270,7 @@ class _Numbering:
                 start=self.start,
                 count=n,
                 arrays={k: v.sha256 for k, v in m.arrays.items()},
+                **({"stored": m.stored.digest()} if self.keeps_files and m.stored is not None else {}),
             )
         )
         self.obj.append(obj_labels)
@@ -532,7 +543,7 @@ def _write_data(
         if virtual
         else {}
     )
-    numbering = _Numbering()
+    numbering = _Numbering(keeps_files=False)
     with _progress(progress) as bar:
         task = bar.add_task("", total=len(manifests))
         for m in manifests:
@@ -589,7 +600,7 @@ def _place_data(
     def place(m: ShardManifest) -> tuple[np.ndarray, np.ndarray]:
         if not hasattr(local, "scratch"):
             local.scratch = {}
-        stored = _stored_verified(store, m, local.scratch)
+        stored = _stored_verified(store, m, ("obj_labels", "image_labels"), local.scratch)
         try:
             place_shard(stored, builder.store, f"{ZARR_DATA}/{shard_folder(m.shard_id)}", links)
         except ValueError as exc:  # a shard file replaced between its verification and its link
@@ -601,7 +612,7 @@ def _place_data(
         chunk,
         builder.digest,
     )
-    numbering = _Numbering()
+    numbering = _Numbering(keeps_files=True)
     threads = max(2, os.cpu_count() or 1)
     with ThreadPoolExecutor(threads) as pool, _progress(progress) as bar:
         task = bar.add_task("", total=len(manifests))

@@ -10,8 +10,9 @@ Layout of ``data.zarr`` (a Zarr v3 hierarchy; see :mod:`factory.datasets.dataset
                                    chunks and codec); the rows ``[start, start + count)`` of dataset.json's row
 
 Why. A merge into one array per field decodes, hashes, concatenates and re-encodes every byte, and writes the
-whole dataset again: bound by the codec on two cores and by the disk (~140 MB/s here) twice over. In this
-layout a merge reads and verifies each shard once and places its files: by hard link when the job output is on
+whole dataset again: bound by the codec on two cores and by the disk twice over. In this layout a merge reads
+and verifies each shard once (by the sha256 of its files where its manifest records them, decoding only the
+counters it renumbers; else by decoding it) and places its files: by hard link when the job output is on
 the same file system (nothing is written; shards and datasets are never modified in place, only replaced by
 rename, so a shared file never changes under either name), else by writing the bytes it has just verified.
 
@@ -62,7 +63,7 @@ class StoredShard:
     inodes : dict of str to (int, int)
         (st_dev, st_ino) of each file as it was read, so that a hard link can be checked to be that file.
     arrays : dict of str to numpy.ndarray
-        Each array of the shard, decoded from ``files``.
+        The arrays asked to be decoded, decoded from ``files``.
     """
 
     folder: str
@@ -71,11 +72,16 @@ class StoredShard:
     arrays: dict[str, np.ndarray]
 
 
-def read_stored_shard(folder: str, names: Iterable[str], scratch: dict[str, np.ndarray] | None = None) -> StoredShard:
+def read_stored_shard(
+    folder: str,
+    names: Iterable[str],
+    scratch: dict[str, np.ndarray] | None = None,
+    decode: Iterable[str] | None = None,
+) -> StoredShard:
     """Read the files of arrays ``names`` of the local Zarr shard ``folder`` once (the group's zarr.json, each
-    array's zarr.json and the chunk files it names; nothing else is kept) and decode the arrays from those bytes.
-    With ``scratch`` (array name → a buffer it may grow; one per thread) the arrays are decoded into those
-    buffers and are valid until the next call with the same scratch.
+    array's zarr.json and the chunk files it names; nothing else is kept) and decode the arrays ``decode``
+    (default: all of ``names``) from those bytes. With ``scratch`` (array name → a buffer it may grow; one per
+    thread) the arrays are decoded into those buffers and are valid until the next call with the same scratch.
 
     Raises ValueError when an array is not in the layout :mod:`factory.generation.shards` writes (then the shard cannot
     be kept as it is) or its bytes do not decode, OSError when a file cannot be read."""
@@ -95,12 +101,16 @@ def read_stored_shard(folder: str, names: Iterable[str], scratch: dict[str, np.n
         return files[rel]
 
     read("zarr.json")
+    names = sorted(names)
+    decoded = set(names if decode is None else decode)
     arrays = {}
-    for name in sorted(names):
+    for name in names:
         meta = json.loads(read(f"{name}/zarr.json") or b"")
         if not fast_layout(meta):
             raise ValueError(f"{folder}: array {name!r} is not in the layout the factory writes")
         chunks = [read(f"{name}/{key}", missing_ok=True) for key in chunk_keys(meta)]
+        if name not in decoded:
+            continue
         buffer = None
         if scratch is not None:
             size = (

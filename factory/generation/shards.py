@@ -25,7 +25,8 @@ import zarr.codecs
 from zarr.abc.store import Store
 from zarr.storage import FsspecStore, LocalStore
 
-from factory.core.hashing import array_digest
+from factory.core.formats import StoredFiles
+from factory.core.hashing import array_digest, sha256_hex
 from factory.core.layout import FORMATS, TMP_DIR, shard_path
 from factory.core.spec import StorageSpec
 from factory.core.storage import DamagedFile, OutputError, OutputStore, os_reason
@@ -354,13 +355,63 @@ def _fsync_tree(path: str) -> None:
         list(pool.map(_fsync, paths))  # list() re-raises the first OSError
 
 
+@dataclass(frozen=True)
+class WrittenShard:
+    """What :func:`write_shard` verified of a shard it wrote.
+
+    Attributes
+    ----------
+    arrays : dict of str to ArrayInfo
+        The record of every array.
+    stored : StoredFiles or None
+        For a local Zarr shard, the sha256 of every file as stored and the non-finite values of its float arrays
+        (a format-2 manifest's ``stored``); None for the others.
+    """
+
+    arrays: dict[str, ArrayInfo]
+    stored: StoredFiles | None
+
+
+def _stored_files(path: str, arrays: dict[str, np.ndarray], written: dict[str, bytes]) -> StoredFiles:
+    """The :class:`StoredFiles` of the local Zarr shard at ``path`` that :func:`_written_chunk_problems` has just
+    found to be ``arrays`` encoded as ``written``: its metadata files hashed as they are on disk, its chunk files
+    as the bytes compared with them."""
+    files = {key.replace(os.sep, "/"): sha256_hex(data) for key, data in written.items()}
+    for rel in ["zarr.json", *(f"{name}/zarr.json" for name in arrays)]:
+        with open(os.path.join(path, *rel.split("/")), "rb") as f:
+            files[rel] = sha256_hex(f.read())
+    nonfinite = {
+        name: int(a.size - np.count_nonzero(np.isfinite(a))) for name, a in arrays.items() if a.dtype.kind in "fc"
+    }
+    return StoredFiles(files=dict(sorted(files.items())), nonfinite=nonfinite)
+
+
+def stored_problems(where: str, files: dict[str, bytes], stored: StoredFiles) -> list[str]:
+    """The ways a shard's files as read (path in the shard, '/'-separated → bytes) differ from ``stored``: a file
+    missing, one not recorded, one whose sha256 differs. Empty when they are the very files that were written."""
+
+    def named(rel: str) -> str:
+        return f"array {rel.split('/', 1)[0]!r} file {rel}" if "/" in rel else f"file {rel}"
+
+    problems = [f"{where}: {named(rel)} missing" for rel in sorted(set(stored.files) - set(files))]
+    extra = sorted(set(files) - set(stored.files))
+    problems += [f"{where}: {named(rel)} was not written with the shard" for rel in extra]
+    problems += [
+        f"{where}: {named(rel)} does not match its sha256 in the manifest ({len(data)} bytes)"
+        for rel, data in sorted(files.items())
+        if rel in stored.files and sha256_hex(data) != stored.files[rel]
+    ]
+    return problems
+
+
 def write_shard(
     store: OutputStore, shard_id: str, arrays: dict[str, np.ndarray], storage: StorageSpec, attrs: dict[str, Any]
-) -> dict[str, ArrayInfo]:
+) -> WrittenShard:
     """Write one shard, verify it by reading it back, and put it at :func:`shard_path`.
 
     A local Zarr shard is verified in one pass over what was just encoded: its metadata, and its chunk files
-    against the encoded bytes (:func:`_written_chunk_problems`); any other is decoded and hashed again.
+    against the encoded bytes (:func:`_written_chunk_problems`), then its files are hashed for the manifest
+    (:class:`WrittenShard`); any other is decoded and hashed again.
 
     Parameters
     ----------
@@ -378,8 +429,8 @@ def write_shard(
 
     Returns
     -------
-    dict of str to ArrayInfo
-        The record of every array, for the manifest.
+    WrittenShard
+        The record of every array and, for a local Zarr shard, of every stored file, for the manifest.
 
     Raises
     ------
@@ -401,10 +452,13 @@ def write_shard(
     rel = f"{TMP_DIR}/{shard_id}.{uuid.uuid4().hex}{FORMATS[fmt]}" if store.is_local else final
     if not store.is_local:
         store.remove(final)
+    stored = None
     try:
         if fmt == "zarr" and store.is_local:
             written = _write_zarr(store, rel, arrays, storage, attrs)
             problems = _written_chunk_problems(store.local_path(rel), store.url(rel), arrays, written)
+            if not problems:
+                stored = _stored_files(store.local_path(rel), arrays, written)
         else:
             (_write_zarr if fmt == "zarr" else _write_hdf5)(store, rel, arrays, storage, attrs)
             problems = _problems(store, rel, fmt, infos)
@@ -419,7 +473,7 @@ def write_shard(
         if isinstance(exc, OSError):
             raise OutputError(store.url(final), f"cannot write shard: {os_reason(exc)}") from exc
         raise
-    return infos
+    return WrittenShard(infos, stored)
 
 
 def read_shard(store: OutputStore, shard_id: str, fmt: str) -> dict[str, np.ndarray]:
@@ -547,17 +601,39 @@ def read_shard_attrs(store: OutputStore, shard_id: str, fmt: str) -> dict[str, A
         return attrs
 
 
-def verify_shard(store: OutputStore, shard_id: str, fmt: str, expected: dict[str, ArrayInfo]) -> list[str]:
-    """Check a stored shard against its manifest records.
+def stored_shard_problems(store: OutputStore, rel: str, stored: StoredFiles) -> list[str]:
+    """The ways the Zarr shard folder ``rel`` of ``store`` differs from ``stored`` (:func:`stored_problems` over
+    every file it holds); empty when it holds exactly the files that were written."""
+    where = store.url(rel)
+    if not store.is_dir(rel):
+        return [f"{where}: shard missing"]
+    try:
+        files = {name: store.read_bytes(f"{rel}/{name}") for name in store.files(rel)}
+    except OSError as exc:
+        return [f"{where}: unreadable ({os_reason(exc)})"]
+    except OutputError as exc:  # a file that is not a regular file
+        return [str(exc)]
+    return stored_problems(where, files, stored)
+
+
+def verify_shard(
+    store: OutputStore, shard_id: str, fmt: str, expected: dict[str, ArrayInfo], stored: StoredFiles | None = None
+) -> list[str]:
+    """Check a stored shard against its manifest records: a Zarr shard with ``stored`` (a format-2 manifest's)
+    by hashing every file it holds, any other by decoding its arrays against ``expected``.
 
     Returns
     -------
     list of str
         One readable line per problem, each naming the shard: missing, unreadable (corrupt or truncated data),
         an array missing or unexpected, a shape or dtype mismatch, a checksum mismatch. Empty means the shard
-        is exactly what was written. A deleted Zarr chunk reads as fill value, so it shows as a checksum mismatch.
+        is exactly what was written. A deleted Zarr chunk reads as fill value, so it shows as a checksum mismatch
+        (or, with ``stored``, as a missing file).
     """
-    return _problems(store, shard_path(shard_id, fmt), fmt, expected)
+    rel = shard_path(shard_id, fmt)
+    if stored is None or fmt != "zarr":
+        return _problems(store, rel, fmt, expected)
+    return stored_shard_problems(store, rel, stored)
 
 
 def clean_temporaries(store: OutputStore) -> int:

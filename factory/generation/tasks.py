@@ -185,7 +185,7 @@ def valid_shard(store: OutputStore, shard: str, fmt: str) -> ShardManifest | Non
         expected = {k: ArrayInfo.from_json(v.model_dump()) for k, v in meta.arrays.items()}
     except (OSError, ValueError):  # a damaged manifest (DamagedRecord is a ValueError) means: redo the shard
         return None
-    return None if verify_shard(store, shard, fmt, expected) else meta
+    return None if verify_shard(store, shard, fmt, expected, meta.stored) else meta
 
 
 def shard_task(ctx: TaskContext, object_id: str, shard: str, pose_index: int, object_label: int) -> ShardOutcome:
@@ -208,7 +208,7 @@ def shard_task(ctx: TaskContext, object_id: str, shard: str, pose_index: int, ob
     arrays = points.arrays
     attrs = {"shard_id": shard, "object_id": object_id, "pose_index": pose_index, "job": spec.name}
     render_s = time.perf_counter() - start
-    infos = write_shard(store, shard, arrays, spec.storage, attrs)
+    written = write_shard(store, shard, arrays, spec.storage, attrs)
     threshold = spec.quality.label_threshold
     positives = int((arrays["robust_ferrari_canny"] > threshold).sum())
     n = len(points)
@@ -216,7 +216,7 @@ def shard_task(ctx: TaskContext, object_id: str, shard: str, pose_index: int, ob
         store,
         manifest_path(shard),
         ShardManifest(
-            format_version=1,
+            format_version=1 if written.stored is None else 2,
             shard_id=shard,
             path=shard_path(shard, spec.storage.format),
             format=spec.storage.format,
@@ -237,7 +237,7 @@ def shard_task(ctx: TaskContext, object_id: str, shard: str, pose_index: int, ob
                 transform=analysis.poses.transforms[pose_index].tolist(),
             ),
             datapoints=n,
-            arrays={k: ArrayRecord(**v.to_json()) for k, v in infos.items()},
+            arrays={k: ArrayRecord(**v.to_json()) for k, v in written.arrays.items()},
             labels=ShardLabels(
                 positive=positives, collision_free=int(arrays["collision_free"].sum()), threshold=threshold
             ),
@@ -246,6 +246,7 @@ def shard_task(ctx: TaskContext, object_id: str, shard: str, pose_index: int, ob
             node=_node(),
             ray_job_id=ctx.ray_job_id,
             numerics=_numerics(),
+            **({"stored": written.stored} if written.stored is not None else {}),
         ),
     )
     return ShardOutcome(shard, n, positives, time.perf_counter() - start)
