@@ -1,6 +1,7 @@
 """End to end on this machine: datapoints per second at the Dex-Net 2.0 settings (50 images per stable pose,
 100 grasps per object) over 30 procedural objects on a local Ray with every core; the scheduler's overhead
-per shard; peak memory of the driver and of a worker; bytes on disk per datapoint; and the driver's memory
+per shard; the driver's CPU time as a fraction of one core (target 0.05: every core it takes is one the workers
+lack); peak memory of the driver and of a worker; bytes on disk per datapoint; and the driver's memory
 holding the 1,500-object plan and ledger.
 
 Usage: ``python bench/bench_job.py [--objects 30] [--out /tmp/bench-job]``. The output folder is replaced.
@@ -16,12 +17,12 @@ import shutil
 import time
 from pathlib import Path
 
-from common import emit
+from common import best_of, emit
 
 from factory.core.spec import parse_spec
 from factory.core.storage import OutputStore
 from factory.generation.job_plan import make_plan
-from factory.generation.ledger import Entry, Ledger
+from factory.generation.ledger import FLUSH_SHARE, Entry, Ledger
 from factory.generation.scheduler import run_job
 
 
@@ -45,12 +46,23 @@ def main() -> None:
         for k in range(4):
             ledger.shards[f"{o.object_id}-{k}"] = Entry(object_id=o.object_id, pose_index=k)
     emit("job", "driver_rss_with_1500_object_plan", _rss_mb(), "MB", plan_and_ledger_mb=_rss_mb() - before)
+    cost = best_of(lambda: ledger.flush(force=True))
+    emit(
+        "job",
+        "ledger_rewrite_seconds_1500_objects",
+        cost,
+        "s",
+        entries=len(ledger.objects) + len(ledger.shards),
+        driver_share=cost / max(1.0, cost / FLUSH_SHARE),
+        note="one rewrite of ledger.json; driver_share: of the driver's time, at one rewrite a second stretched to "
+        "keep them under FLUSH_SHARE",
+    )
 
     spec = parse_spec({"name": "bench", "seed": 20170712, "objects": {"count": args.objects}})
     shutil.rmtree(args.out, ignore_errors=True)
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     result = run_job(spec, args.out, progress=False)
-    wall = time.perf_counter() - start
+    wall, cpu = time.perf_counter() - start, time.process_time() - cpu
     manifests = [json.loads(p.read_text()) for p in Path(args.out, "manifests").glob("*.json")]
     objects = [json.loads(p.read_text()) for p in Path(args.out, "objects").glob("*.json")]
     task_s = sum(m["timings_s"]["total"] for m in manifests) + sum(o["timings_s"]["total"] for o in objects)
@@ -72,6 +84,16 @@ def main() -> None:
         (wall * cpus - task_s) / (len(manifests) + len(objects)),
         "s",
         note="(wall × cpus − Σ task seconds) / tasks; includes Ray start-up and idle tail",
+    )
+    emit(
+        "job",
+        "driver_cpu_fraction_of_a_core",
+        cpu / wall,
+        "fraction",
+        target=0.05,
+        driver_cpu_seconds=cpu,
+        shards=len(manifests),
+        note="the driver process's CPU time (all its threads, Ray's client included) over the job's wall time",
     )
     emit("job", "worker_peak_rss", max(m["node"]["peak_rss_mb"] for m in manifests), "MB")
     emit("job", "driver_peak_rss", resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, "MB")

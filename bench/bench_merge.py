@@ -24,6 +24,7 @@ from pathlib import Path
 
 from common import emit
 
+from factory.core.plotting import pyplot
 from factory.core.spec import parse_spec
 from factory.datasets.audit import audit_dataset
 from factory.datasets.merge import merge_job
@@ -65,6 +66,9 @@ def main() -> None:
     args = parser.parse_args()
     work = Path(args.work)
     work.mkdir(parents=True, exist_ok=True)
+    # The report's first figure imports matplotlib (a second or more, once per process). Imported here, so that
+    # the merge's figure without the report (merge time − a second report's time) does not carry it.
+    pyplot()
     jobs = {}
     for shard_fmt in ("zarr", "hdf5"):
         if args.job:

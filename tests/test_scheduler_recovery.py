@@ -314,3 +314,29 @@ def test_shard_workers_are_recycled_after_worker_max_calls(tiny_job, tmp_path) -
     assert len(set(recycled)) == len(recycled)  # a new process for every shard
     assert len(set(default)) < len(default)  # while with the default of 50, processes ran several shards
     assert _digests(out) == _digests(tiny_job)
+
+
+def test_a_ledger_that_is_slow_to_write_is_written_less_often(tmp_path, monkeypatch) -> None:
+    """Timed rewrites take at most FLUSH_SHARE of the driver's time: a rewrite that costs 0.1 s (on a clock the
+    test drives) waits 0.1 / FLUSH_SHARE = 5 s before the next one; a forced rewrite is never held back."""
+    import factory.generation.ledger as ledger_module
+
+    clock = [1000.0]
+    monkeypatch.setattr(ledger_module.time, "monotonic", lambda: clock[0])
+    monkeypatch.setattr(ledger_module.time, "perf_counter", lambda: clock[0])
+    writes = []
+
+    def slow_write(store, rel, record):
+        writes.append(clock[0])
+        clock[0] += 0.1
+
+    monkeypatch.setattr(ledger_module, "write_record", slow_write)
+    ledger = ledger_module.Ledger(OutputStore(str(tmp_path)), "j", "h", flush_interval_s=1.0)
+    ledger.flush()
+    for step in (1.0, 4.8, 5.2):  # seconds after the first write ended
+        clock[0] = 1000.0 + 0.1 + step
+        ledger.flush()
+    assert writes == [1000.0, 1000.0 + 0.1 + 5.2]
+    ledger.flush(force=True)
+    assert len(writes) == 3
+    assert 0.1 / ledger_module.FLUSH_SHARE == pytest.approx(5.0)

@@ -21,7 +21,7 @@ import numpy as np
 from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeRemainingColumn
 
 from factory.core import numerics
-from factory.core.formats import MergeSource, NumericsRecord, ShardManifest, ShardRow
+from factory.core.formats import ArrayRecord, MergeSource, NumericsRecord, ShardManifest, ShardRow, StoredFiles
 from factory.core.hashing import canonical_json
 from factory.core.layout import CHECKSUMS_FILE, DATASET_FILE, STATS_FILE, ZARR_DATA
 from factory.core.progress import progress as progress_on_stderr
@@ -147,17 +147,47 @@ def _checked(what: str, read: Callable[[], np.ndarray], want: str, digest: Calla
     return problems
 
 
-def _bound_manifest(ds: Dataset, row: ShardRow) -> ShardManifest | None:
+@dataclass(frozen=True)
+class _Manifest:
+    """What the audit keeps of one shard manifest, read once (a parsed manifest holds the job's whole config, some
+    100 KB: thousands of them would not fit beside the data)."""
+
+    arrays: dict[str, ArrayRecord]
+    datapoints: int
+    shard_id: str
+    config_hash: str
+    code: str  # canonical JSON of its code version
+    numerics: NumericsRecord | None
+    stored: StoredFiles | None
+
+    @classmethod
+    def of(cls, m: ShardManifest) -> _Manifest:
+        code = canonical_json(m.code_version)
+        return cls(m.arrays, m.datapoints, m.shard_id, m.config_hash, code, m.numerics, m.stored)
+
+
+def _read_manifests(ds: Dataset, tick: Callable[[], None]) -> dict[str, _Manifest | str]:
+    """Each shard row's manifest (an import's pseudo-shards have none), or the problem that stands for it
+    (missing, damaged); ``tick`` after each."""
+    out: dict[str, _Manifest | str] = {}
+    for row in ds.record.shards:
+        if row.pseudo:
+            continue
+        try:
+            m = ds.manifest(row.shard_id)
+            out[row.shard_id] = f"manifest of shard {row.shard_id} missing" if m is None else _Manifest.of(m)
+        except DatasetError as exc:
+            out[row.shard_id] = str(exc)
+        tick()
+    return out
+
+
+def _bound_manifest(row: ShardRow, manifests: dict[str, _Manifest | str]) -> _Manifest | None:
     """The format-2 manifest of a shard-layout row when dataset.json binds it (the row's ``stored`` digest and
     array digests are the manifest's), so that hashing the shard's files verifies its data; else None (then the
     shard is decoded, and :func:`_manifests` reports a manifest that does not match)."""
-    if row.stored is None:
-        return None
-    try:
-        m = ds.manifest(row.shard_id)
-    except DatasetError:
-        return None
-    if m is None or m.stored is None or m.stored.digest() != row.stored:
+    m = manifests.get(row.shard_id)
+    if row.stored is None or not isinstance(m, _Manifest) or m.stored is None or m.stored.digest() != row.stored:
         return None
     return m if {k: v.sha256 for k, v in m.arrays.items()} == row.arrays else None
 
@@ -173,7 +203,7 @@ def _decoded_checked(ds: Dataset, row: ShardRow, names: list[str]) -> list[tuple
     return problems
 
 
-def _stored_checked(ds: Dataset, row: ShardRow, m: ShardManifest, names: list[str]) -> list[tuple[str, str]]:
+def _stored_checked(ds: Dataset, row: ShardRow, m: _Manifest, names: list[str]) -> list[tuple[str, str]]:
     """(check, problem) pairs of a shard of the shard layout verified by its stored bytes: every file hashed
     against manifest ``m``, which must declare fields ``names`` as dataset.json does; the non-finite values the
     writer counted. A shard whose files differ is decoded too, to say what the change did."""
@@ -198,7 +228,7 @@ def _stored_checked(ds: Dataset, row: ShardRow, m: ShardManifest, names: list[st
     return problems
 
 
-def _pieces(ds: Dataset, deep: bool) -> tuple[list[Piece], list[str]]:
+def _pieces(ds: Dataset, manifests: dict[str, _Manifest | str], deep: bool) -> tuple[list[Piece], list[str]]:
     """What the checksum pass reads: every block of ``block_rows`` rows of each field checksums.json lists and,
     in the shard layout, every shard's other fields, checked against its shard row (in dataset.json: checked even
     when checksums.json is missing or damaged, which is reported). A shard whose format-2 manifest the row binds
@@ -211,7 +241,7 @@ def _pieces(ds: Dataset, deep: bool) -> tuple[list[Piece], list[str]]:
     for row in ds.record.shards if sharded else ():
         if not row.count:
             continue
-        bound = None if deep else _bound_manifest(ds, row)
+        bound = None if deep else _bound_manifest(row, manifests)
         if bound is not None:
             pieces.append(partial(_stored_checked, ds, row, bound, sharded))
         else:
@@ -297,7 +327,7 @@ def _distinct_rows(cols: list[np.ndarray]) -> int:
     return len(np.unique(np.stack(cols, axis=1), axis=0))
 
 
-def _manifests(ds: Dataset, report: AuditReport) -> None:
+def _manifests(ds: Dataset, manifests: dict[str, _Manifest | str], report: AuditReport) -> None:
     report.add("manifests")
     configs: dict[str, list[str]] = {}
     codes: dict[str, list[str]] = {}
@@ -305,13 +335,9 @@ def _manifests(ds: Dataset, report: AuditReport) -> None:
     for s in ds.record.shards:
         if s.pseudo:  # row ranges of an imported dataset: no job made them, so no manifest
             continue
-        try:
-            m = ds.manifest(s.shard_id)
-        except DatasetError as exc:
-            report.add("manifests", str(exc))
-            continue
-        if m is None:
-            report.add("manifests", f"manifest of shard {s.shard_id} missing")
+        m = manifests[s.shard_id]
+        if isinstance(m, str):
+            report.add("manifests", m)
             continue
         recorded = {k: v.sha256 for k, v in m.arrays.items()}
         stored = None if m.stored is None else m.stored.digest()
@@ -323,7 +349,7 @@ def _manifests(ds: Dataset, report: AuditReport) -> None:
         ):
             report.add("manifests", f"manifest of shard {s.shard_id} does not match the dataset's record of it")
         configs.setdefault(m.config_hash, []).append(s.shard_id)
-        codes.setdefault(canonical_json(m.code_version), []).append(s.shard_id)
+        codes.setdefault(m.code, []).append(s.shard_id)
         if m.numerics is not None and not m.numerics.portable:
             cpu_specific.setdefault(describe_numerics(m.numerics), []).append(s.shard_id)
     report.add("one config")
@@ -538,9 +564,11 @@ def audit_dataset(
     columns = (TextColumn("audit {task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
     try:
         with progress_on_stderr(*columns, enabled=progress) as bar:
-            pieces = _pieces(ds, deep)
+            task = bar.add_task("manifests", total=len(ds.record.shards))
+            manifests = _read_manifests(ds, lambda: bar.advance(task))
+            pieces = _pieces(ds, manifests, deep)
             blocks = len(pieces[0])
-            task = bar.add_task("schema", total=blocks + 7 + reproduce)
+            bar.update(task, description="schema", completed=0, total=blocks + 7 + reproduce)
 
             def step(name: str) -> None:
                 bar.update(task, description=name, advance=1)
@@ -554,7 +582,7 @@ def audit_dataset(
                 step("keys")
                 _keys(ds, report)
             step("manifests")
-            _manifests(ds, report)
+            _manifests(ds, manifests, report)
             step("config")
             _config(ds, report)
             step("version")

@@ -1,14 +1,16 @@
 """The job ledger: the state of every planned object and shard, kept by the driver alone.
 
 The driver rewrites ``ledger.json`` atomically (at most once a second, and at every change of phase), so
-any process can read a consistent snapshot while the job runs (`factory status`).
+any process can read a consistent snapshot while the job runs (`factory status`). A rewrite costs time in
+proportion to the entries (a full Dex-Net job has some 7,600), so a large ledger is rewritten less often: at most
+:data:`FLUSH_SHARE` of the driver's time goes to it, however large the job.
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Iterable
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from typing import get_args
 
 from factory.core.formats import LedgerEntry, LedgerRecord, LedgerState, LedgerTotals, read_record, write_record
@@ -16,6 +18,7 @@ from factory.core.layout import LEDGER_FILE
 from factory.core.storage import OutputStore
 
 STATES: tuple[str, ...] = get_args(LedgerState)  # planned, running, retrying, done, failed, quarantined
+FLUSH_SHARE = 0.02  # the most of the driver's time that timed rewrites of ledger.json may take
 
 
 @dataclass
@@ -51,6 +54,7 @@ class Ledger:
         self.finished: float | None = None
         self.note = ""
         self._interval = flush_interval_s
+        self._wait = flush_interval_s  # the interval, or longer where a rewrite costs more than FLUSH_SHARE of it
         self._last_flush = 0.0
 
     def counts(self, table: dict[str, Entry]) -> dict[str, int]:
@@ -85,15 +89,20 @@ class Ledger:
                 datapoints=self.datapoints(),
                 positives=self.positives(),
             ),
-            objects={k: LedgerEntry(**asdict(v)) for k, v in sorted(self.objects.items())},
-            shards={k: LedgerEntry(**asdict(v)) for k, v in sorted(self.shards.items())},
+            # vars, not dataclasses.asdict: an Entry holds only scalars, and asdict's deep copy was most of a
+            # rewrite's cost.
+            objects={k: LedgerEntry(**vars(v)) for k, v in sorted(self.objects.items())},
+            shards={k: LedgerEntry(**vars(v)) for k, v in sorted(self.shards.items())},
         )
 
     def flush(self, force: bool = False) -> None:
-        now = time.monotonic()
-        if force or now - self._last_flush >= self._interval:
+        """Rewrite ledger.json: with ``force`` now, else when the wait since the last rewrite is over (the
+        interval, stretched so that rewrites take at most :data:`FLUSH_SHARE` of the time)."""
+        if force or time.monotonic() - self._last_flush >= self._wait:
+            start = time.perf_counter()
             write_record(self.store, LEDGER_FILE, self.record())
-            self._last_flush = now
+            self._wait = max(self._interval, (time.perf_counter() - start) / FLUSH_SHARE)
+            self._last_flush = time.monotonic()
 
 
 def read_ledger_record(store: OutputStore) -> LedgerRecord | None:
