@@ -2,7 +2,8 @@
 
 One shard of 5,000 Dex-Net-like datapoints: 32×32 float32 depth patches of a tilted table with a smooth object
 bump and 0.1 mm noise, 0/255 masks of the bump, 7-float poses, uint32 labels and float32 qualities. A write
-includes the read-back verification and the fsyncs that make a committed shard durable.
+includes the read-back verification and the fsyncs that make a committed shard durable. Verification is
+measured both ways a resume can do it: decoding the arrays, and (local Zarr) hashing the stored files.
 """
 
 from __future__ import annotations
@@ -67,11 +68,14 @@ def main() -> None:
             store = OutputStore(tmp)
             t = best_of(lambda: write_shard(store, f"s{next(ids)}", arrays, storage, {}))  # noqa: B023
             emit("storage", "write", N / t, "datapoints/s", **tags)
-            infos = write_shard(store, "r", arrays, storage, {}).arrays
+            written = write_shard(store, "r", arrays, storage, {})
             t = best_of(lambda: read_shard(store, "r", fmt))  # noqa: B023
             emit("storage", "read", N / t, "datapoints/s", **tags)
-            t = best_of(lambda: verify_shard(store, "r", fmt, infos))  # noqa: B023
-            emit("storage", "verify", N / t, "datapoints/s", **tags)
+            t = best_of(lambda: verify_shard(store, "r", fmt, written.arrays))  # noqa: B023
+            emit("storage", "verify", N / t, "datapoints/s", how="decoded", **tags)
+            if written.stored is not None:  # a format-2 manifest's shard: its files hashed, as a resume checks it
+                t = best_of(lambda: verify_shard(store, "r", fmt, written.arrays, written.stored))  # noqa: B023
+                emit("storage", "verify", N / t, "datapoints/s", how="stored files", **tags)
             emit("storage", "size", store.nbytes(shard_path("r", fmt)) / N, "bytes/datapoint", **tags)
 
 
