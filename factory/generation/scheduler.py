@@ -65,6 +65,9 @@ from workers.images.rendering import choose_backend
 TRANSIENT = (ConnectionError, TimeoutError, BlockingIOError, InterruptedError)
 START_LOG_TIMEOUT_S = 10.0  # the watchdog's wait for the start log's answer
 WATCHDOG_INTERVAL_S = 1.0  # how often the watchdog asks the start log
+# How often the progress bar's text is rebuilt: each rebuild passes over the whole ledger (some 7,600 entries in
+# a full job), and the loop wakes at every task's end.
+_DESCRIBE_EVERY_S = 0.5
 
 
 class JobInterrupted(Interrupted, RuntimeError):
@@ -382,6 +385,7 @@ class _Runner:
         self.ledger.flush(force=True)
         with self.progress:
             bar = self.progress.add_task("", phase=self.spec.name, detail="", total=1)
+            described = float("-inf")
             try:
                 with _deferred_sigint() as interrupted:
                     while self.inflight or self.queue_objects or self.queue_shards:
@@ -392,7 +396,9 @@ class _Runner:
                         for ref in ready:
                             self._collect(ref)
                         self._watchdog()
-                        self.progress.update(bar, **self._describe())
+                        if time.monotonic() - described >= _DESCRIBE_EVERY_S:
+                            self.progress.update(bar, **self._describe())
+                            described = time.monotonic()
                         self.ledger.flush()
             except KeyboardInterrupt:
                 # A polite cancel: forcing worker exits while the core worker is still completing tasks can
