@@ -63,7 +63,11 @@ fi
 need_apt=()
 # libosmesa6: pyrender's CPU off-screen renderer; libegl1, libegl-mesa0, libgbm1, libgl1-mesa-dri: the EGL path
 # (Mesa llvmpipe without a GPU, the vendor driver where one exists).
-for pkg in libosmesa6 libegl1 libegl-mesa0 libgbm1 libgl1-mesa-dri libgl1 libglu1-mesa; do
+system=(libosmesa6 libegl1 libegl-mesa0 libgbm1 libgl1-mesa-dri libgl1 libglu1-mesa)
+# chromium: the headless browser tests/test_browse.py drives (through playwright, from the dev lock) to check the page
+# `factory browse` writes; a node or an image does not need it.
+[ "$LOCK" = "$RUNTIME_LOCK" ] || system+=(chromium)
+for pkg in "${system[@]}"; do
   dpkg -s "$pkg" >/dev/null 2>&1 || need_apt+=("$pkg")
 done
 if [ ${#need_apt[@]} -gt 0 ]; then

@@ -1,5 +1,6 @@
 """The tree's layering, as ARCHITECTURE.md states it: the stage packages of ``factory/`` import only downward
-(core ← generation ← datasets ← training ← planning ← cli), and ``workers/`` takes from ``factory`` only the spec
+(core ← generation ← datasets ← training ← planning ← browse ← cli), and ``workers/`` takes from ``factory`` only
+the spec
 models that configure it."""
 
 from __future__ import annotations
@@ -8,7 +9,7 @@ import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-STAGES = ("core", "generation", "datasets", "training", "planning", "cli")
+STAGES = ("core", "generation", "datasets", "training", "planning", "browse", "cli")
 # The modules of factory.core that hold spec models (pydantic sections, no I/O).
 SPEC_MODULES = {"factory.core.spec", "factory.core.spec_types", "factory.core.gripper_spec"}
 

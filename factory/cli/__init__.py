@@ -11,7 +11,7 @@ from factory.core import numerics
 # job's workers do, on any CPU.
 numerics.apply()
 
-from factory.cli import datasets, generation, objects, planning, specs, training  # noqa: E402
+from factory.cli import browse, datasets, generation, objects, planning, specs, training  # noqa: E402
 from factory.cli.app import cli, main  # noqa: E402
 
-__all__ = ["cli", "datasets", "generation", "main", "objects", "planning", "specs", "training"]
+__all__ = ["browse", "cli", "datasets", "generation", "main", "objects", "planning", "specs", "training"]

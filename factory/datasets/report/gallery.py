@@ -52,7 +52,7 @@ def gallery_indices(
     return np.array(picked[True], dtype=np.int64), np.array(picked[False], dtype=np.int64)
 
 
-def _rows(ds: Dataset, field: str, indices: np.ndarray) -> np.ndarray:
+def rows_at(ds: Dataset, field: str, indices: np.ndarray) -> np.ndarray:
     """Rows ``indices`` (sorted) of ``field``, reading each block that holds one of them once."""
     out = []
     for b in np.unique(indices // ds.chunk):
@@ -64,8 +64,9 @@ def _rows(ds: Dataset, field: str, indices: np.ndarray) -> np.ndarray:
     return np.concatenate(out)
 
 
-def _tile(depth: np.ndarray, scale: int) -> np.ndarray:
-    """A grasp image as uint8 grayscale, normalised per image (its minimum black, its maximum white)."""
+def grasp_tile(depth: np.ndarray, scale: int) -> np.ndarray:
+    """A grasp image (H, W) or (H, W, 1), metres, as (H × scale, W × scale) uint8 grayscale, normalised per image
+    (its minimum black, its maximum white; non-finite pixels black)."""
     im = np.asarray(depth, dtype=np.float64).reshape(depth.shape[0], depth.shape[1])
     finite = np.isfinite(im)
     if finite.any():
@@ -107,11 +108,11 @@ def gallery_image(
     for title, idx, colour, rows in sections:
         draw.text((pad, y + 4), f"{title}: {len(idx)} shown" if len(idx) else f"{title}: none", fill=colour, font=font)
         y += header
-        images = _rows(ds, IMAGE_FIELD, idx)
-        eps = _rows(ds, EPSILON_FIELD, idx).reshape(-1)
+        images = rows_at(ds, IMAGE_FIELD, idx)
+        eps = rows_at(ds, EPSILON_FIELD, idx).reshape(-1)
         for k, i in enumerate(idx):
             x0, y0 = pad + (k % cols) * (tile + pad), y + (k // cols) * (tile + caption + pad)
-            canvas.paste(Image.fromarray(_tile(images[k], scale), mode="L"), (x0, y0))
+            canvas.paste(Image.fromarray(grasp_tile(images[k], scale), mode="L"), (x0, y0))
             draw.rectangle((x0 - 1, y0 - 1, x0 + tile, y0 + tile), outline=colour)
             draw.text((x0, y0 + tile + 1), f"#{int(i)}", fill=(60, 60, 60), font=font)
             draw.text((x0, y0 + tile + 13), f"eps {float(eps[k]):.5f}", fill=colour, font=font)
