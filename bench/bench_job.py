@@ -1,6 +1,7 @@
 """End to end on this machine: datapoints per second at the Dex-Net 2.0 settings (50 images per stable pose,
 100 grasps per object) over 30 procedural objects on a local Ray with every core; the scheduler's overhead
-per shard; the driver's CPU time as a fraction of one core (target 0.05: every core it takes is one the workers
+per shard; the parallel efficiency (the tasks' own seconds over wall × cores: target 0.95) and the tasks' time per
+datapoint by stage; the driver's CPU time as a fraction of one core (target 0.05: every core it takes is one the workers
 lack); peak memory of the driver and of a worker; bytes on disk per datapoint; and the driver's memory
 holding the 1,500-object plan and ledger.
 
@@ -77,6 +78,35 @@ def main() -> None:
         datapoints=result.datapoints,
         seconds=wall,
         images_per_stable_pose=50,
+    )
+    emit(
+        "job",
+        "parallel_efficiency",
+        task_s / (wall * cpus),
+        "fraction",
+        target=0.95,
+        task_seconds=task_s,
+        ceiling_datapoints_per_s=result.datapoints / task_s * cpus,
+        note="Σ task seconds (object and shard tasks, as their manifests time them) / (wall × cpus); the ceiling is "
+        "the rate with every core running tasks back to back",
+    )
+    stages: dict[str, float] = {}
+    for record in [*manifests, *objects]:
+        kind = "shard" if "stable_pose" in record else "object"
+        for name, seconds in record["timings_s"].items():
+            if name != "total":
+                stages[f"{kind}.{name}"] = stages.get(f"{kind}.{name}", 0.0) + seconds
+        stages[f"{kind}.other"] = stages.get(f"{kind}.other", 0.0) + record["timings_s"]["total"] - sum(
+            v for k, v in record["timings_s"].items() if k != "total"
+        )
+    emit(
+        "job",
+        "task_milliseconds_per_datapoint",
+        1000 * task_s / result.datapoints,
+        "ms",
+        stages={k: round(1000 * v / result.datapoints, 4) for k, v in sorted(stages.items())},
+        note="one core's time per datapoint in the tasks, by stage (other: the task's time outside its timed stages: "
+        "reading inputs, writing and committing the shard or record)",
     )
     emit(
         "job",

@@ -62,6 +62,11 @@ def build(root: Path) -> None:
         "fields": {k: {"dtype": dt, "shape": list(s)} for k, (dt, s) in FIELDS.items()},
         "version_id": "bench",
         "config": {"quality": {"label_threshold": 0.002}},
+        # One object per 5,000-row block, as obj_labels says: training keys its rows' objects by the shard rows.
+        "shards": [
+            {"shard_id": f"s{k}", "object_id": f"o{k}", "start": start, "count": min(5000, N - start)}
+            for k, start in enumerate(range(0, N, 5000))
+        ],
     }
     seal_dataset(root, meta)  # checksums.json and the split's digest: the reader checks both
 
