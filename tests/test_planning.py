@@ -195,6 +195,15 @@ def test_the_depth_range_starts_at_the_nearest_surface_of_the_window():
     centers = np.array([[2, 2], [1, 1], [4, 4], [3, 1]])
     assert window_depth(depth, centers, 1).tolist() == [7.0, 0.0, 0.0, 11.0]
     assert window_depth(depth, centers[:1], 2).tolist() == [0.0]  # rows 0-3, columns 0-3 hold the hole
+    assert window_depth(depth, centers[:0], 1).shape == (0,)  # no centre: no depth, not an error
+
+
+def test_an_image_where_no_pair_passes_gives_no_candidates():
+    """The box's only antipodal pairs are centred at rows 70-129, which a 101-px border margin of a 200-px image
+    excludes: the sampler offers nothing (a benchmark trial then has no candidates) rather than failing."""
+    depth, mask, K = box_scene()
+    found = sample_image_grasps(depth, K, box_params(min_dist_from_boundary_px=101), np.random.default_rng(0), mask)
+    assert len(found) == 0 and found.center_rc.shape == (0, 2)
 
 
 def test_sampler_keeps_grasps_apart_and_is_seeded():

@@ -236,8 +236,9 @@ def window_depth(depth: np.ndarray, centers: np.ndarray, half: int) -> np.ndarra
     # Indices clipped to the image repeat border pixels the cut window holds anyway: the same minimum.
     rows = np.clip(centers[:, :1, None] + steps[None, :, None], 0, h - 1)  # (m, 2·half, 1)
     cols = np.clip(centers[:, 1:, None] + steps[None, None, :], 0, w - 1)  # (m, 1, 2·half)
-    block = depth[rows, cols].reshape(len(centers), -1)
-    smallest = block.min(axis=1) if block.shape[1] else np.zeros(len(centers))
+    # The width is explicit: with no centres, reshape(0, -1) cannot infer it.
+    block = depth[rows, cols].reshape(len(centers), len(steps) ** 2)
+    smallest = block.min(axis=1) if block.size else np.zeros(len(centers))
     return np.where(np.isfinite(smallest) & (smallest > 0), smallest, 0.0)
 
 
