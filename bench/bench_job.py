@@ -96,8 +96,10 @@ def main() -> None:
         for name, seconds in record["timings_s"].items():
             if name != "total":
                 stages[f"{kind}.{name}"] = stages.get(f"{kind}.{name}", 0.0) + seconds
-        stages[f"{kind}.other"] = stages.get(f"{kind}.other", 0.0) + record["timings_s"]["total"] - sum(
-            v for k, v in record["timings_s"].items() if k != "total"
+        stages[f"{kind}.other"] = (
+            stages.get(f"{kind}.other", 0.0)
+            + record["timings_s"]["total"]
+            - sum(v for k, v in record["timings_s"].items() if k != "total")
         )
     emit(
         "job",
