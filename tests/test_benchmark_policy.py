@@ -173,6 +173,7 @@ def test_benchmark_policies_oracle_and_reproducibility(tmp_path):
         cem=CEMParams(num_seed_samples=40, num_gmm_samples=20),
         gallery=2,
         noise=spec.noise,
+        bf16=False,  # the expected qualities are float32's; auto would take bf16 on a CPU with native bf16
     )
     result = run_benchmark(fixed_planner(), spec, settings)
     summary = result.summary

@@ -90,7 +90,7 @@ def test_image_installs_what_setup_sh_installs(name: str) -> None:
     """scripts/setup.sh's system libraries, and its locks in hash-checking mode: pip and pyrender first, then the
     runtime lock (not the dev lock: no test tools in an image)."""
     setup = (REPO / "scripts" / "setup.sh").read_text()
-    system_libs = re.search(r"^for pkg in (.+); do$", setup, re.M)
+    system_libs = re.search(r"^system=\((.+)\)$", setup, re.M)
     assert system_libs is not None
     instructions = _instructions((DEPLOY / name).read_text())
     runs = " ".join(args for op, args in instructions if op == "RUN")

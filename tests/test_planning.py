@@ -23,6 +23,7 @@ from workers.images.camera import Camera, look_at_poses, shifted_intrinsics
 from workers.images.patches import grasp_images
 from workers.images.projection import project_grasps
 from workers.learning.gqcnn import GQCNN
+from workers.learning.precision import native_bf16
 from workers.planning.candidates import candidate_inputs
 from workers.planning.image_sampler import (
     ImageGraspCandidates,
@@ -288,7 +289,7 @@ def test_candidate_images_are_the_generation_transform():
 def test_gqcnn_quality_matches_the_fixed_weights():
     depth, _, K = box_scene()
     found = sample_image_grasps(depth, K, box_params(num_samples=40), np.random.default_rng(0))
-    scorer = GQCNNQuality(depth_preferring_model(), torch.device("cpu"), PatchSpec(), batch_size=7)
+    scorer = GQCNNQuality(depth_preferring_model(), torch.device("cpu"), PatchSpec(), batch_size=7, bf16=False)
     scorer.set_image(depth)
     q = scorer(found.center_rc, found.angle, found.depth)
     assert np.allclose(q, expected_quality(found.depth), atol=1e-6)
@@ -307,8 +308,10 @@ def test_gqcnn_quality_bf16_scores_a_converted_copy():
     assert fast.model.conv1_2.weight.is_contiguous(memory_format=torch.channels_last)
     # The caller's model is untouched: float32, NCHW (factory evaluate and the fp32 scorer use it as it was).
     assert all(p.dtype == torch.float32 for p in model.parameters()) and model.conv1_2.weight.is_contiguous()
-    plain = GQCNNQuality(model, torch.device("cpu"), PatchSpec())
+    plain = GQCNNQuality(model, torch.device("cpu"), PatchSpec(), bf16=False)
     assert plain.model is model and not plain.bf16 and plain.batch_size == 64
+    # The default follows the CPU: bf16 where it computes bf16 natively (AMX, AVX512_BF16), float32 elsewhere.
+    assert GQCNNQuality(model, torch.device("cpu"), PatchSpec()).bf16 == native_bf16()
 
 
 # -- policies -------------------------------------------------------------------------------------------------
@@ -401,7 +404,7 @@ def test_plan_command_returns_the_grasp_and_a_picture(tmp_path):
     np.save(tmp_path / "mask.npy", mask)
     (tmp_path / "camera.json").write_text(json.dumps({"fx": F, "fy": F, "cx": K[0, 2], "cy": K[1, 2]}))
     args = ["plan", str(run), "--depth", str(tmp_path / "depth.npy"), "--intrinsics", str(tmp_path / "camera.json")]
-    args += ["--candidates", "40"]
+    args += ["--candidates", "40", "--precision", "fp32"]  # the expected quality is float32's, on any CPU
     out = CliRunner().invoke(cli, [*args, "--segmask", str(tmp_path / "mask.npy"), "--device", "cpu", "--json"])
     assert out.exit_code == 0, out.output
     result = json.loads(out.output)
