@@ -291,3 +291,16 @@ def test_the_cli_writes_the_site_and_serves_it_on_loopback(tiny_dataset, site, t
     finally:
         server.shutdown()
         server.server_close()
+
+
+def test_objects_from_a_job_output_that_is_not_the_datasets_are_refused(tiny_job, tiny_dataset, tmp_path):
+    from factory.core.errors import CorruptDataError
+
+    job = tmp_path / "job"
+    shutil.copytree(tiny_job, job)
+    # Another object's record (its data and its manifest together, so each is consistent) under p00000's name.
+    for suffix in (".json", ".npz"):
+        shutil.copyfile(tiny_job / "objects" / f"p00001{suffix}", job / "objects" / f"p00000{suffix}")
+    with pytest.raises(CorruptDataError, match=r"object p00000 has content hash .* but .* records"):
+        build_site(tiny_dataset, tmp_path / "site", job=str(job), sample=5, progress=False)
+    assert not (tmp_path / "site").exists()
