@@ -116,7 +116,20 @@ def train_run(
 @cli.command()
 @SET_OPTION
 @JSON_OPTION
-@click.argument("dataset")
+@click.argument("dataset", required=False)
+@click.option(
+    "--follow",
+    "job_output",
+    help="Train on this generation job's output as it runs, instead of a DATASET: rounds over snapshots of its "
+    "committed shards, validated on objects its plan holds out (split object_wise).",
+)
+@click.option(
+    "--poll",
+    type=click.FloatRange(min=0.1),
+    default=10.0,
+    show_default=True,
+    help="With --follow: seconds between looks at the job while it has nothing to train on.",
+)
 @click.option("--out", "out", required=True, type=LocalPath(file_okay=False, path_type=Path), help="Run folder.")
 @click.option(
     "--config",
@@ -137,12 +150,56 @@ def train_run(
 )
 @click.option("--no-progress", is_flag=True, help="Do not show the progress bar.")
 def train(
-    dataset, out, config, split, epochs, max_steps, device, resume, address, workers, no_progress, sets, as_json
+    dataset,
+    job_output,
+    poll,
+    out,
+    config,
+    split,
+    epochs,
+    max_steps,
+    device,
+    resume,
+    address,
+    workers,
+    no_progress,
+    sets,
+    as_json,
 ) -> None:
     """Train a GQ-CNN on a merged (or imported) DATASET (a folder or an fsspec URL, read through a local chunk
-    cache) into the run folder OUT."""
+    cache) into the run folder OUT; or, with --follow JOB_OUTPUT, on a generation job while it runs."""
+    if (dataset is None) == (job_output is None):
+        raise click.UsageError("give a DATASET, or --follow JOB_OUTPUT (not both)")
+    if job_output is not None:
+        if address is not None or workers > 1:
+            raise click.UsageError("--follow trains in this process: no --address or --workers")
+        if split not in (None, "object_wise"):
+            raise click.UsageError("--follow validates on objects the job's plan holds out: --split object_wise")
+        split = "object_wise"
     spec = train_spec(config, out, resume, {"split": split, "epochs": epochs, "max_steps": max_steps}, sets)
-    train_run(dataset, out, spec, device, resume, address, workers, not no_progress, as_json)
+    if job_output is not None:
+        follow_run(job_output, out, spec, device, resume, poll, not no_progress, as_json)
+    else:
+        train_run(dataset, out, spec, device, resume, address, workers, not no_progress, as_json)
+
+
+def follow_run(
+    job_output: str, out: Path, spec: TrainSpec, device: str, resume: bool, poll: float, progress: bool, as_json: bool
+) -> None:
+    """Train ``spec`` on the job at ``job_output`` as it runs (:func:`factory.training.follow.follow`) and print the
+    result; Ctrl-C exits 130 with the resume command."""
+    from factory.training.follow import follow
+
+    try:
+        result = follow(job_output, out, spec, device=device, resume=resume, progress=progress, poll_s=poll)
+    except KeyboardInterrupt:
+        click.echo(
+            f"\nstopped: interrupted ({stopping.stopped_by()}); continue with: factory train --follow {job_output} "
+            f"--out {out} --resume",
+            err=True,
+        )
+        sys.exit(stopping.stop_exit_code())
+    print_training(result, as_json)
 
 
 @cli.command()

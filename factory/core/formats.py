@@ -397,6 +397,9 @@ class SplitInfo(Record):
     unit: str
     sha256: str
     field_name: str | None = None
+    # "plan": the validation objects were drawn from the job's plan before any was generated (the snapshots a
+    # `factory train --follow` run trains on), not from the objects present.
+    held_out: Literal["plan"] | None = None
 
 
 class RepairRecord(Record):

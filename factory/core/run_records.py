@@ -57,6 +57,8 @@ class MetricsRow(Record):
     val_unseen_baseline_accuracy: float | None = Field(None, ge=0, le=1)
     val_unseen_count: StrictInt | None = Field(None, ge=0)
     images_seen: StrictInt | None = Field(None, ge=0)
+    # A `--follow` run's round (rounds.jsonl); its epoch is then the passes over that round's snapshot.
+    round: StrictInt | None = Field(None, ge=0)
 
 
 class ClassificationFigures(Record):
@@ -138,6 +140,35 @@ class Normalization(Record):
     count: StrictInt | None = Field(None, ge=1)  # the training datapoints they were computed from
 
 
+class FollowRecord(Record):
+    """train.json's ``follow``, for a run that trained on a generation job while it ran (``factory train
+    --follow``): the job, the config its shards were made under, and the objects its plan held out for
+    validation (``train_pct`` of the planned objects went to training), sorted."""
+
+    job: str = Field(min_length=1)
+    config_hash: str = Field(min_length=1)
+    train_pct: float = Field(gt=0, lt=1)
+    held_out: tuple[str, ...]
+
+
+class RoundRow(Record):
+    """One line of a followed run's rounds.jsonl: round ``round`` trained from step ``start_step`` on one pass over
+    the snapshot ``version_id`` of the job's committed shards (its shard ids in rounds/<version_id>.shards.json),
+    ``train`` and ``val`` datapoints of its ``datapoints``; ``complete`` when every planned part was committed.
+    ``started_at`` (seconds since the epoch) is when the round began, for time-to-accuracy figures."""
+
+    round: StrictInt = Field(ge=0)
+    start_step: StrictInt = Field(ge=0)
+    version_id: str = Field(min_length=1)
+    shards: StrictInt = Field(ge=1)
+    datapoints: StrictInt = Field(ge=1)
+    train: StrictInt = Field(ge=1)
+    val: StrictInt = Field(ge=1)
+    complete: StrictBool
+    missing: StrictInt = Field(ge=0)
+    started_at: float
+
+
 class TrainRecord(Record):
     """A run's train.json (:mod:`factory.training.record`). ``spec`` is the resolved training spec (validated by
     :func:`factory.training.spec.parse_train_spec` where it is used); the sections later runs added are optional
@@ -155,6 +186,7 @@ class TrainRecord(Record):
     world_size: StrictInt = Field(1, ge=1)
     code: dict[str, Any] | None = None
     packages: dict[str, Any] | None = None
+    follow: FollowRecord | None = None  # a run of `factory train --follow` (its dataset: the last round's snapshot)
 
 
 # -- a benchmark (factory.planning.report) -----------------------------------------------------------------------

@@ -250,21 +250,28 @@ class DatasetBuilder:
         obj: np.ndarray | None,
         pose: np.ndarray | None,
         field_names: Mapping[str, str] | None = None,
+        held_out: np.ndarray | None = None,
     ) -> dict[str, SplitInfo]:
         """The seeded splits by datapoint, by (object, stable pose) label ``pose`` and by object label ``obj``: the
         first ``int(train_pct × groups)`` groups of a seeded permutation go to train. A split whose labels are
         None is not made; each draws from its own generator, so the others do not change. ``field_names`` (split
-        → grouping field) are recorded where given."""
+        → grouping field) are recorded where given. ``held_out`` (object labels, of ``obj``'s values): the
+        object-wise split validates on exactly these objects instead (chosen before the data existed, from the
+        job's plan: :func:`factory.datasets.merge.held_out_objects`), recorded as ``held_out: "plan"``."""
         groups = {"image_wise": np.arange(total), "stable_pose_wise": pose, "object_wise": obj}
         out = {}
         for name in SPLIT_NAMES:
             labels = groups[name]
             if labels is None:
                 continue
-            unique = _groups(labels)
-            order = rng_for(seed, "split", name).permutation(len(unique))
-            in_train = _members(labels, unique[order[: int(train_pct * len(unique))]])
             info: dict[str, Any] = {"train_pct": train_pct, "unit": SPLIT_UNITS[name]}
+            if name == "object_wise" and held_out is not None:
+                in_train = ~_members(labels, np.asarray(held_out, dtype=labels.dtype))
+                info["held_out"] = "plan"
+            else:
+                unique = _groups(labels)
+                order = rng_for(seed, "split", name).permutation(len(unique))
+                in_train = _members(labels, unique[order[: int(train_pct * len(unique))]])
             if field_names is not None:
                 info["field_name"] = field_names[name]
             out[name] = self.store_split(name, np.flatnonzero(in_train), np.flatnonzero(~in_train), **info)

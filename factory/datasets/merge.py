@@ -13,7 +13,7 @@ from __future__ import annotations
 import os
 import threading
 import time
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Collection, Iterable, Iterator, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,6 +30,7 @@ from factory.core.formats import (
     JobRecord,
     MergeSource,
     ObjectManifest,
+    PlanRecord,
     RepairRecord,
     ShardManifest,
     ShardRow,
@@ -51,6 +52,7 @@ from factory.core.layout import (
 from factory.core.locking import lock_state
 from factory.core.progress import progress as progress_on_stderr
 from factory.core.provenance import code_version, package_versions
+from factory.core.seeding import rng_for
 from factory.core.spec import JobSpec
 from factory.core.storage import DamagedFile, OutputStore
 from factory.datasets.dataset import FORMAT_VERSION, DatasetLocation, as_target, version_id
@@ -357,6 +359,16 @@ def same_mesh_groups(
     return table[obj], pose_table[pose], duplicates
 
 
+def held_out_objects(plan: PlanRecord, seed: int, train_pct: float = 0.8) -> frozenset[str]:
+    """The ids of the objects a job's plan holds out for validation, known before any is generated: those after the
+    first ``int(train_pct × n)`` of a permutation of the n planned objects drawn as the object-wise split draws
+    its own (``seed``, "split", "object_wise"). Where every planned object reaches the dataset, these are the
+    validation objects of a plain merge's object-wise split too."""
+    ids = [o.object_id for o in sorted(plan.objects, key=lambda o: o.index)]
+    order = rng_for(seed, "split", "object_wise").permutation(len(ids))
+    return frozenset(ids[i] for i in order[int(train_pct * len(ids)) :])
+
+
 def _preflight(
     output_uri: str, dataset_dir: DatasetLocation, fmt: str, allow_partial: bool, layout: str
 ) -> tuple[OutputStore, JobRecord, JobSpec, Path | str, str, bool]:
@@ -410,6 +422,8 @@ def merge_job(
     layout: str = "auto",
     links: bool = True,
     peer: PeerReport | None = None,
+    held_out: Collection[str] | None = None,
+    report: bool = True,
 ) -> MergeResult:
     """Merge a job's committed shards into ``dataset_dir`` (a folder or an fsspec URL, which must not exist yet,
     or be an empty prefix). ``layout``: 'shards' keeps each shard's Zarr arrays (:mod:`factory.datasets.shard_layout`;
@@ -417,7 +431,10 @@ def merge_job(
     wherever it can be made; with ``links`` the shard layout hard-links the shards' files where it can (see
     :mod:`factory.datasets.shard_layout`), else writes copies. A format-1 job's dataset is format 1, any other the
     current format (:mod:`factory.datasets.dataset`); the version id is the same in every layout and format. ``peer``
-    puts a peer report's figures beside the dataset's in stats.json and the card."""
+    puts a peer report's figures beside the dataset's in stats.json and the card. ``held_out``: object ids whose
+    datapoints (and those of objects with the same mesh) are the object-wise split's validation part, instead of
+    a seeded draw among the objects present (:func:`held_out_objects`: what `factory train --follow` trains on).
+    ``report``: write the statistics, plots and card (False: a snapshot nobody reads as a report)."""
     started = time.perf_counter()
     store, job, spec, target, layout, plan_verified = _preflight(output_uri, dataset_dir, fmt, allow_partial, layout)
     dataset_format = 1 if job.format_version == 1 else FORMAT_VERSION
@@ -453,7 +470,11 @@ def merge_job(
             # Objects with one mesh (a copied or linked file) are one object to the object- and pose-wise splits,
             # so no held-out figure is measured on an object the network trained on.
             obj_groups, pose_groups, duplicates = same_mesh_groups(manifests, obj, pose)
-            splits = builder.seeded_splits(spec.seed, train_pct, total, obj_groups, pose_groups)
+            held = None
+            if held_out is not None:
+                labels = [m.object_label for m in manifests if m.object_id in held_out]
+                held = np.unique(obj_groups[np.isin(obj, labels)])  # with their twins' datapoints (same mesh)
+            splits = builder.seeded_splits(spec.seed, train_pct, total, obj_groups, pose_groups, held_out=held)
             record = DatasetRecord(
                 format_version=dataset_format,
                 version_id=version_id(job.config_hash, shard_rows, splits),
@@ -479,7 +500,7 @@ def merge_job(
                 repaired=dict(sorted(committed.repaired.items())),
                 merged_with={"code_version": code_version(), "packages": package_versions()},
             )
-            builder.finish(record, checksums, peer=peer)
+            builder.finish(record, checksums, report=report, peer=peer)
         return MergeResult(
             target,
             record.version_id,

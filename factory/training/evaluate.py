@@ -38,12 +38,20 @@ def load_run_checkpoint(
     dev = resolve_device(device)
     model, state = load_model(path, dev)
     # The checkpoint says what it was trained on: an edited train.json would score it on its own training rows.
+    # A followed run's checkpoints name the snapshot of their round (rounds.jsonl), train.json the last one.
+    versions = [(record.get("dataset") or {}).get("version_id")]
+    if record.get("follow"):
+        versions += [r.version_id for r in rf.read_rounds(run)]
     claimed = {
-        "dataset_version": (record.get("dataset") or {}).get("version_id"),
-        "split": (record.get("spec") or {}).get("split"),
-        "variant": ((record.get("spec") or {}).get("model") or {}).get("variant", "2017"),
+        "dataset_version": versions,
+        "split": [(record.get("spec") or {}).get("split")],
+        "variant": [((record.get("spec") or {}).get("model") or {}).get("variant", "2017")],
     }
-    wrong = [f"{k} {state[k]!r} ({rf.TRAIN_FILE}: {v!r})" for k, v in claimed.items() if k in state and state[k] != v]
+    wrong = [
+        f"{k} {state[k]!r} ({rf.TRAIN_FILE}: {' or '.join(map(repr, v))})"
+        for k, v in claimed.items()
+        if k in state and state[k] not in v
+    ]
     if wrong:
         raise rf.RunError(f"{path}: trained on other data than {run / rf.TRAIN_FILE} records: " + "; ".join(wrong))
     return record, path, model, state, dev

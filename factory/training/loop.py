@@ -5,8 +5,8 @@ in the loader workers (:class:`workers.learning.augment.Augmentation`, keyed by 
 :class:`workers.learning.gqcnn.GQCNN` with SGD + momentum under gqcnn's staircase decay, evaluates on the split's
 validation part, and writes the run folder (:mod:`factory.training.run_files`). Rank 0 does all the writing.
 
-It reads as three steps: :func:`_set_up` (data, record, model, optimizer, loader: a :class:`_Run`), :func:`_steps`
-(the optimisation, with an :class:`_Evaluator` at every evaluation point) and the finish in :func:`train`; where
+It reads as three steps: :func:`_set_up` (data, record, model, optimizer, loader: a :class:`Run`), :func:`run_steps`
+(the optimisation, with an :class:`Evaluator` at every evaluation point) and the finish in :func:`train`; where
 the run stands is a :class:`TrainState`, saved in every checkpoint.
 
 Determinism: the initial weights, the epoch orders and every noise draw derive from the spec's seed, and the batch
@@ -63,7 +63,7 @@ from workers.learning.precision import resolve_precision
 from workers.learning.schedule import staircase_lr
 
 LOG_EVERY_S = 60.0  # progress lines when stderr is not a terminal
-FINAL_PENDING = "final_evaluation_pending"  # checkpoint state key (see _Evaluator.point)
+FINAL_PENDING = "final_evaluation_pending"  # checkpoint state key (see Evaluator.point)
 
 
 @dataclass(frozen=True)
@@ -147,7 +147,7 @@ class TrainState:
 
 
 @dataclass
-class _Data:
+class Data:
     """The dataset a run reads, read before the run folder is locked (a bad dataset leaves no folder behind)."""
 
     ds: Dataset
@@ -158,7 +158,7 @@ class _Data:
 
 
 @dataclass
-class _Run:
+class Run:
     """What a run works with, set up once by :func:`_set_up`."""
 
     path: Path
@@ -166,17 +166,21 @@ class _Run:
     world: World
     dev: torch.device
     precision: str
-    data: _Data
+    data: Data
     model: GQCNN
     trainable: torch.nn.Module  # the model, or its DistributedDataParallel wrapper
     optimizer: torch.optim.Optimizer
     loader: GraspLoader
     val_set: GraspDataset
     per_epoch: int
-    total: int
+    total: int | None  # the run's last step (its final evaluation); None while a followed job is unfinished
+    stop: int  # where this call of run_steps stops: total, or the end of a followed job's round
     eval_every: int
     metrics_rows: list[dict[str, Any]]
     writer: Any  # tensorboardX SummaryWriter on rank 0, else None
+    lr_origin: int = 0  # the step the staircase counts from (a followed job: its first complete round)
+    lr_hold: bool = False  # base_lr throughout (a followed job's rounds before it is complete)
+    round_index: int | None = None  # a followed job's round (its metrics rows say it)
 
     @property
     def ds(self) -> Dataset:
@@ -184,8 +188,12 @@ class _Run:
 
     def lr_at(self, step: int) -> float:
         opt = self.spec.optimizer
+        if self.lr_hold:
+            return opt.base_lr
         num_train = len(self.data.split.train)
-        return staircase_lr(step, opt.base_lr, opt.decay_rate, opt.decay_epochs, self.spec.batch_size, num_train)
+        return staircase_lr(
+            step - self.lr_origin, opt.base_lr, opt.decay_rate, opt.decay_epochs, self.spec.batch_size, num_train
+        )
 
     def save_last(self, state: TrainState, **extra: Any) -> None:
         save_checkpoint(
@@ -215,7 +223,7 @@ def train(
     world = world or World()
     path = Path(run_dir)
     dev = resolve_device(device)
-    data = _read_data(dataset_dir, spec)
+    data = read_data(dataset_dir, spec)
     # One driver per run folder (rank 0 holds it for the whole DDP run): a second `factory train` or a --resume
     # while this one runs is refused with the owner's details. The folder is judged only under the lock, so what
     # is said of a run in it is never said of a live one.
@@ -226,8 +234,8 @@ def train(
         step_at_start = state.step
         with progress_bar(progress and world.main) as bar:
             log_every = LOG_EVERY_S if progress and world.main and not bar.console.is_terminal else 0.0
-            evaluator = _Evaluator(run, bar, log_every, on_checkpoint)
-            overhead = _steps(run, state, evaluator, bar, log_every, started)
+            evaluator = Evaluator(run, bar, log_every, on_checkpoint)
+            overhead = run_steps(run, state, evaluator, bar, log_every, started)
             if final_pending and state.step == step_at_start:  # resumed after a kill in the final evaluation
                 evaluator.point(state, True, run.lr_at(state.step - 1))
         seconds = time.perf_counter() - started
@@ -255,76 +263,43 @@ def check_run_folder(path: Path, resume: bool, main: bool = True) -> None:
         raise rf.RunError(f"{path}: nothing to resume (no {rf.CHECKPOINTS}/{rf.LAST})")
 
 
-def _read_data(dataset_dir: str | Path, spec: TrainSpec) -> _Data:
+def read_data(dataset_dir: str | Path, spec: TrainSpec) -> Data:
     ds = Dataset(dataset_dir, cache_dir=default_cache_dir())  # a remote one: its chunks cached for every epoch
     split = load_split(ds, spec.split, exclude_families=spec.exclude_families)
     noise = training_noise(ds, spec.augment.noise, spec.augment.noise_model)
     object_keys = row_object_keys(ds)
-    return _Data(ds, split, noise, object_keys, objects_record(object_keys, split))
+    return Data(ds, split, noise, object_keys, objects_record(object_keys, split))
 
 
 def _set_up(
-    data: _Data, path: Path, spec: TrainSpec, dev: torch.device, resume: bool, world: World
-) -> tuple[_Run, TrainState, bool]:
+    data: Data, path: Path, spec: TrainSpec, dev: torch.device, resume: bool, world: World
+) -> tuple[Run, TrainState, bool]:
     """The run (refusing a folder that holds another run, or a checkpoint that does not fit), where it stands,
     and whether a final evaluation was pending when its last checkpoint was written."""
     ds, split = data.ds, data.split
     check_run_folder(path, resume, world.main)
     record = check_resume(path, spec, ds, data.objects, world.main) if resume else None
-    precision = _run_precision(spec, record, dev, world)
+    precision = run_precision(spec, record, dev, world)
     if world.main and record is not None and record.get("precision") != precision:
         record = {**record, "precision": precision}  # a run from before the record
         rf.write_record(path, record)
     if record is not None:
         norm = record["normalization"]
     else:
-        sample = sample_chunks(
-            split.train, ds.chunk, spec.normalization_max_datapoints, rng_for(spec.seed, "normalization")
-        )
-        norm = normalization(ds, sample)
+        norm = train_normalization(data, spec)
         if world.main:
             path.mkdir(parents=True, exist_ok=True)
             rf.write_objects(path, data.objects[1])
             record = new_record(spec, ds, split, data.objects[0], norm, data.noise, dev.type, precision, world.size)
             rf.write_record(path, record)
 
-    model = GQCNN(spec.model.variant, generator=_torch_seed(spec.seed, "init"))
-    model.set_normalization(norm["im_mean"], norm["im_std"], norm["pose_mean"], norm["pose_std"])
-    model.to(dev)
-    if channels_last_for(dev, precision):
-        # Module.to takes memory_format at run time; torch's overloads of it leave the keyword out.
-        model = model.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
-    opt = spec.optimizer
-    optimizer = torch.optim.SGD(
-        model.parameters(), lr=opt.base_lr, momentum=opt.momentum, weight_decay=opt.l2_regularizer
-    )
+    model, optimizer = new_model(spec, norm, dev, precision)
     state, final_pending = TrainState(), False
     if resume:
-        last = rf.last_checkpoint(path)
-        tensors, saved = read_checkpoint(last)
-        load_state(model, tensors, last)
-        load_optimizer(optimizer, tensors, last)
-        state = TrainState.restored(saved, world)
-        final_pending = bool(saved.get(FINAL_PENDING))
-        _check_checkpoint(last, saved, model, norm, spec, ds)
-    trainable: torch.nn.Module = model
-    if world.size > 1:
-        ids = [dev.index if dev.index is not None else torch.cuda.current_device()] if dev.type == "cuda" else None
-        trainable = torch.nn.parallel.DistributedDataParallel(model, device_ids=ids)
-
-    augmentation = Augmentation(data.noise, spec.augment.symmetry, derive_seed(spec.seed, "aug"))
-    # The split's parts as load_split left them (without exclude_families), not the whole parts.
-    train_set = GraspDataset(ds.uri, spec.split, "train", transform=augmentation, rows=split.train)
-    loader = make_grasp_loader(
-        train_set,
-        spec.batch_size,
-        spec.num_workers,
-        derive_seed(spec.seed, "order"),
-        num_replicas=world.size,
-        rank=world.rank,
-        mix_chunks=spec.mix_chunks,
-        pin_memory=dev.type == "cuda",
-    )
+        state, final_pending, saved = restore(rf.last_checkpoint(path), model, optimizer, world)
+        check_checkpoint(rf.last_checkpoint(path), saved, model, norm, spec, ds.version)
+    trainable = _trainable(model, dev, world)
+    loader = train_loader(data, spec, world, dev)
     per_epoch = loader.batches.batches_per_epoch
     if not (0 <= state.batch < per_epoch and state.step == state.epoch * per_epoch + state.batch):
         raise rf.RunError(
@@ -332,7 +307,7 @@ def _set_up(
             f"{per_epoch} batches an epoch; the checkpoint does not fit this split and batch"
         )
     total = spec.epochs * per_epoch if spec.max_steps is None else min(spec.max_steps, spec.epochs * per_epoch)
-    run = _Run(
+    run = Run(
         path=path,
         spec=spec,
         world=world,
@@ -346,31 +321,101 @@ def _set_up(
         val_set=GraspDataset(ds.uri, spec.split, "val", rows=split.val),
         per_epoch=per_epoch,
         total=total,
-        eval_every=max(1, round(spec.eval_every_epochs * per_epoch)),
+        stop=total,
+        eval_every=eval_every(spec, per_epoch),
         metrics_rows=[r for r in rf.read_metrics(path) if r.get("step", 0) <= state.step] if world.main else [],
-        writer=_tensorboard(path, state.step) if world.main else None,
+        writer=tensorboard(path, state.step) if world.main else None,
     )
     return run, state, final_pending
 
 
-def _steps(
-    run: _Run, state: TrainState, evaluator: _Evaluator, bar: Progress, log_every: float, started: float
+def train_normalization(data: Data, spec: TrainSpec) -> dict[str, Any]:
+    """The normalisation statistics of the training part (of a seeded sample of whole chunks where the spec
+    limits them)."""
+    split = data.split
+    rng = rng_for(spec.seed, "normalization")
+    return normalization(data.ds, sample_chunks(split.train, data.ds.chunk, spec.normalization_max_datapoints, rng))
+
+
+def new_model(
+    spec: TrainSpec, norm: Mapping[str, Any], dev: torch.device, precision: str
+) -> tuple[GQCNN, torch.optim.Optimizer]:
+    """The network of ``spec`` with its seeded initial weights and the normalisation ``norm`` (train.json's), on
+    ``dev`` (channels-last where the precision wants it), and its SGD optimiser."""
+    model = GQCNN(spec.model.variant, generator=_torch_seed(spec.seed, "init"))
+    model.set_normalization(norm["im_mean"], norm["im_std"], norm["pose_mean"], norm["pose_std"])
+    model.to(dev)
+    if channels_last_for(dev, precision):
+        # Module.to takes memory_format at run time; torch's overloads of it leave the keyword out.
+        model = model.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
+    opt = spec.optimizer
+    optimizer = torch.optim.SGD(
+        model.parameters(), lr=opt.base_lr, momentum=opt.momentum, weight_decay=opt.l2_regularizer
+    )
+    return model, optimizer
+
+
+def restore(
+    last: Path, model: GQCNN, optimizer: torch.optim.Optimizer, world: World
+) -> tuple[TrainState, bool, dict[str, Any]]:
+    """Load ``last`` (a run's last checkpoint) into ``model`` and ``optimizer``: where the run stands, whether a
+    final evaluation was pending, and the checkpoint's saved state (for the caller to check it is this run's)."""
+    tensors, saved = read_checkpoint(last)
+    load_state(model, tensors, last)
+    load_optimizer(optimizer, tensors, last)
+    return TrainState.restored(saved, world), bool(saved.get(FINAL_PENDING)), saved
+
+
+def _trainable(model: GQCNN, dev: torch.device, world: World) -> torch.nn.Module:
+    if world.size == 1:
+        return model
+    ids = [dev.index if dev.index is not None else torch.cuda.current_device()] if dev.type == "cuda" else None
+    return torch.nn.parallel.DistributedDataParallel(model, device_ids=ids)
+
+
+def train_loader(data: Data, spec: TrainSpec, world: World, dev: torch.device) -> GraspLoader:
+    """The loader of the training part (the split's rows as :func:`load_split` left them), augmented and ordered
+    by the spec's seed."""
+    augmentation = Augmentation(data.noise, spec.augment.symmetry, derive_seed(spec.seed, "aug"))
+    train_set = GraspDataset(data.ds.uri, spec.split, "train", transform=augmentation, rows=data.split.train)
+    return make_grasp_loader(
+        train_set,
+        spec.batch_size,
+        spec.num_workers,
+        derive_seed(spec.seed, "order"),
+        num_replicas=world.size,
+        rank=world.rank,
+        mix_chunks=spec.mix_chunks,
+        pin_memory=dev.type == "cuda",
+    )
+
+
+def eval_every(spec: TrainSpec, per_epoch: int) -> int:
+    """Steps between evaluations: ``eval_every_steps``, else ``eval_every_epochs`` of ``per_epoch`` batches."""
+    if spec.eval_every_steps is not None:
+        return spec.eval_every_steps
+    return max(1, round(spec.eval_every_epochs * per_epoch))
+
+
+def run_steps(
+    run: Run, state: TrainState, evaluator: Evaluator, bar: Progress, log_every: float, started: float
 ) -> float:
-    """Optimise from ``state`` to ``run.total`` steps, evaluating every ``run.eval_every`` and at the end, and
-    checkpointing between; returns the seconds spent evaluating, checkpointing and plotting (left out of the
-    training rate, which counts from ``started``)."""
+    """Optimise from ``state`` to ``run.stop`` steps, evaluating every ``run.eval_every`` and at ``run.total``
+    (the final evaluation), and checkpointing between; returns the seconds spent evaluating, checkpointing and
+    plotting (left out of the training rate, which counts from ``started``)."""
     spec, world, dev = run.spec, run.world, run.dev
     channels_last = channels_last_for(dev, run.precision)
     overhead = 0.0
     step_at_start = state.step
     # Started at the resumed step, so that the first line a log gets says where the run stands.
-    task = bar.add_task(f"[bold]train[/bold] epoch {state.epoch + 1}", total=run.total, completed=state.step, info="")
+    what = f"[bold]train[/bold] {'epoch' if run.total is not None else 'round'} {state.epoch + 1}"
+    task = bar.add_task(what, total=run.total, completed=state.step, info="")
     next_log = time.perf_counter() + log_every
     run.model.train()
-    while state.step < run.total:
+    while state.step < run.stop:
         run.loader.set_epoch(state.epoch, state.batch)
         for batch in run.loader:
-            if state.step >= run.total:
+            if state.step >= run.stop:
                 break
             lr = run.lr_at(state.step)
             for group in run.optimizer.param_groups:
@@ -389,24 +434,20 @@ def _steps(
             # Training time only, as the returned rate: evaluations and checkpoints are left out.
             elapsed = time.perf_counter() - started - overhead
             rate = (state.step - step_at_start) * spec.batch_size * world.size / max(elapsed, 1e-9)
-            bar.update(
-                task,
-                completed=state.step,
-                description=f"[bold]train[/bold] epoch {state.epoch + 1}",
-                info=f"loss {value:.4f}  {rate:,.0f} img/s",
-            )
+            bar.update(task, completed=state.step, info=f"loss {value:.4f}  {rate:,.0f} img/s")
             if log_every and time.perf_counter() >= next_log:
                 # No terminal (a log file, a Ray Job): a plain line now and then instead of the live bar.
                 next_log = time.perf_counter() + log_every
+                of = f"/{run.total:,}" if run.total is not None else ""
                 bar.console.print(
-                    f"step {state.step:,}/{run.total:,}  epoch {state.epoch + 1}  loss {value:.4f}  "
+                    f"step {state.step:,}{of}  {what.split(']')[-1].strip()}  loss {value:.4f}  "
                     f"{rate:,.0f} img/s  lr {lr:.3g}",
                     highlight=False,
                 )
             if run.writer is not None and state.step % 10 == 0:
                 run.writer.add_scalar("train/loss", value, state.step)
                 run.writer.add_scalar("train/lr", lr, state.step)
-            done = state.step >= run.total
+            done = run.total is not None and state.step >= run.total
             if state.batch >= run.per_epoch:
                 state.epoch += 1
                 state.batch = 0
@@ -423,14 +464,14 @@ def _steps(
     return overhead
 
 
-class _Evaluator:
+class Evaluator:
     """A run's evaluation points: the metrics on the validation part (a subset between, all of it at the end),
     recorded with the plots, the best and last checkpoints written, on rank 0; every rank meets at the barriers
     and calls ``on_checkpoint``."""
 
     def __init__(
         self,
-        run: _Run,
+        run: Run,
         bar: Progress,
         log_every: float,
         on_checkpoint: Callable[[Path | None, dict[str, Any]], None] | None,
@@ -452,6 +493,8 @@ class _Evaluator:
                 run.save_last(state, **{FINAL_PENDING: True})
             metrics, labels, probs = self.metrics(state, final)
             row = _metrics_row(state, run.per_epoch, run.spec.batch_size, lr, metrics, world)
+            if run.round_index is not None:
+                row["round"] = run.round_index
             run.metrics_rows.append(row)
         state.loss_sum, state.loss_count = 0.0, 0
         if world.main:
@@ -511,7 +554,7 @@ def _torch_seed(seed: int, *parts: str) -> torch.Generator:
     return torch.Generator().manual_seed(derive_seed(seed, *parts) % 2**63)
 
 
-def _run_precision(spec: TrainSpec, record: dict[str, Any] | None, dev: torch.device, world: World) -> str:
+def run_precision(spec: TrainSpec, record: dict[str, Any] | None, dev: torch.device, world: World) -> str:
     """The arithmetic a run computes in: on a GPU bf16 autocast always; on a CPU what the run started with (kept on
     resume, on any machine), else the spec's, auto resolved by this CPU. Every rank of a DDP run takes rank 0's, so
     CPU nodes of different kinds never mix precisions."""
@@ -525,10 +568,10 @@ def _run_precision(spec: TrainSpec, record: dict[str, Any] | None, dev: torch.de
     return precision
 
 
-def _check_checkpoint(path: Path, saved: dict, model: GQCNN, norm: dict, spec: TrainSpec, ds: Dataset) -> None:
-    """Refuse a last.safetensors that does not belong to this run: another dataset version, split or variant, or
-    normalisation buffers other than train.json's (the statistics of the training split)."""
-    want = {"dataset_version": ds.version, "split": spec.split, "variant": spec.model.variant}
+def check_checkpoint(path: Path, saved: dict, model: GQCNN, norm: dict, spec: TrainSpec, version: str) -> None:
+    """Refuse a last.safetensors that does not belong to this run: another dataset ``version``, split or variant,
+    or normalisation buffers other than train.json's (the statistics of the training split)."""
+    want = {"dataset_version": version, "split": spec.split, "variant": spec.model.variant}
     wrong = [f"{k} {saved.get(k)!r} (the run: {v!r})" for k, v in want.items() if saved.get(k) != v]
     stored = [float(model.im_mean), float(model.im_std), *model.pose_mean.tolist(), *model.pose_std.tolist()]
     recorded = [norm["im_mean"], norm["im_std"], *norm["pose_mean"], *norm["pose_std"]]
@@ -567,7 +610,7 @@ def _metrics_row(state: TrainState, per_epoch: int, batch_size: int, lr: float, 
     }
 
 
-def _tensorboard(run: Path, step: int):
+def tensorboard(run: Path, step: int):
     from tensorboardX import SummaryWriter
 
     # purge_step drops events a resumed run is about to write again.

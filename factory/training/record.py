@@ -111,10 +111,9 @@ def planning_geometry(ds: Dataset) -> dict[str, Any]:
 RESUME_MUTABLE = ("epochs", "max_steps", "num_workers", "eval_batch_size", "checkpoint_every_steps")
 
 
-def check_resume(
-    run: Path, spec: TrainSpec, ds: Dataset, objects: tuple[dict[str, Any], list[str]], write: bool
-) -> dict[str, Any]:
-    record = rf.read_record(run)
+def check_resume_spec(run: Path, record: dict[str, Any], spec: TrainSpec) -> None:
+    """Refuse (RunError, listing the differences) a resume of the run whose train.json is ``record`` with a spec
+    that differs from its stored one in a field that changes the weights (any but :data:`RESUME_MUTABLE`)."""
     stored = parse_train_spec(record["spec"], str(run / rf.TRAIN_FILE)).model_dump(mode="json")
     if "mix_chunks" not in record["spec"]:
         stored["mix_chunks"] = 1  # a run from before the field batched one chunk at a time
@@ -124,6 +123,16 @@ def check_resume(
     )
     if diffs:
         raise rf.RunError(f"{run}: --resume with a different training spec; stored → given:\n  " + "\n  ".join(diffs))
+
+
+def check_resume(
+    run: Path, spec: TrainSpec, ds: Dataset, objects: tuple[dict[str, Any], list[str]], write: bool
+) -> dict[str, Any]:
+    record = rf.read_record(run)
+    if record.get("follow"):
+        raise rf.RunError(f"{run}: trained on the job {record['follow']['job']} as it ran; resume it with --follow")
+    check_resume_spec(run, record, spec)
+    given = spec.model_dump(mode="json")
     if record["dataset"].get("version_id") != ds.version:
         raise rf.RunError(
             f"{run}: trained on dataset version {record['dataset'].get('version_id')}, "

@@ -11,6 +11,7 @@ Layout of RUN/::
     plots/*.png                loss and accuracy curves, ROC and precision-recall curves
     tensorboard/               TensorBoard event files
     README.md                  the model card
+    rounds.jsonl, rounds/      a `--follow` run's rounds: the snapshot each trained on (factory.training.follow)
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ import yaml  # type: ignore[import-untyped]  # PyYAML ships no types; types-PyYA
 from factory.core.errors import CorruptDataError, NotFound, Refused
 from factory.core.formats import DamagedRecord, dump, parse
 from factory.core.hashing import canonical_json, sha256_hex
-from factory.core.run_records import MetricsRow, TrainRecord
+from factory.core.run_records import MetricsRow, RoundRow, TrainRecord
 from factory.core.storage import write_file_atomic
 from factory.datasets.dataset import write_json
 
@@ -41,6 +42,8 @@ CARD = "README.md"
 OBJECTS_FILE = "objects.json"
 EVALUATIONS = "evaluations"
 BENCHMARKS = "benchmarks"  # factory benchmark's default folders, RUN/benchmarks/<job>/
+ROUNDS = "rounds"  # a followed run's snapshots (dataset folders named by version id) and their shard lists
+ROUNDS_FILE = "rounds.jsonl"
 FORMAT_VERSION = 1
 
 
@@ -166,3 +169,39 @@ def read_objects(run: Path, record: dict[str, Any]) -> list[str] | None:
             f"{path}: its objects hash to another digest than {TRAIN_FILE} records ({expected}): the file was changed"
         )
     return keys
+
+
+def read_rounds(run: Path) -> list[RoundRow]:
+    """The rounds of a followed run (rounds.jsonl), checked to follow each other; [] when it has none."""
+    where = run / ROUNDS_FILE
+    if not where.is_file():
+        return []
+    rows = []
+    for n, line in enumerate(where.read_text(encoding="utf-8").splitlines(), 1):
+        try:
+            rows.append(parse(RoundRow, line, f"{where}: line {n}"))
+        except DamagedRecord as exc:
+            raise DamagedRun(str(exc)) from None
+    for i, row in enumerate(rows):
+        if row.round != i or (i and row.start_step < rows[i - 1].start_step):
+            raise DamagedRun(f"{where}: line {i + 1} is round {row.round} from step {row.start_step}")
+    return rows
+
+
+def append_round(run: Path, row: RoundRow) -> None:
+    """rounds.jsonl with ``row`` after the rows before it (the file rewritten whole, atomically)."""
+    rows = [*read_rounds(run), row]
+    text = "".join(json.dumps(dump(r), sort_keys=True) + "\n" for r in rows)
+    write_file_atomic(run / ROUNDS_FILE, text.encode("utf-8"))
+
+
+def shards_at(run: Path, step: int) -> tuple[RoundRow, list[str]]:
+    """The round step ``step`` (1-based: the step that took it there) trained in, and the ids of its snapshot's
+    shards."""
+    rows = read_rounds(run)
+    inside = [r for r in rows if r.start_step < step] or rows[:1]
+    if not inside:
+        raise RunError(f"{run}: no {ROUNDS_FILE}: not a --follow run, or it has not begun")
+    row = inside[-1]
+    listed = json.loads((run / ROUNDS / f"{row.version_id}.shards.json").read_text(encoding="utf-8"))
+    return row, list(listed["shards"])

@@ -137,6 +137,13 @@ class TrainSpec(SpecSection):
         allow_inf_nan=False,
         description="Evaluate on the validation part this often (and always at the end). gqcnn: every 5 epochs.",
     )
+    eval_every_steps: StrictInt | None = Field(
+        None,
+        ge=1,
+        description="Evaluate every this many optimiser steps instead (null: eval_every_epochs). A `factory train "
+        "--follow` run's epoch grows with its job, so it evaluates by steps: this, or eval_every_epochs of the "
+        "round it is in. Not in gqcnn: our addition.",
+    )
     eval_max_datapoints: StrictInt | None = Field(
         None,
         ge=1,
