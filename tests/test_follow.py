@@ -26,6 +26,7 @@ from factory.core.storage import OutputStore
 from factory.datasets.dataset import Dataset
 from factory.datasets.merge import held_out_objects
 from factory.generation.job_output import read_job, read_plan
+from factory.training import follow as follow_module
 from factory.training import run_files as rf
 from factory.training.follow import JobStopped, follow
 from factory.training.loop import train
@@ -153,6 +154,8 @@ def test_rounds_train_on_the_shards_committed_when_each_began(tiny_job, tmp_path
     per_epoch = -(-len(final.split("object_wise")[0]) // 64)
     assert result.steps == rounds[1].start_step + per_epoch
     assert result.final["val_count"] == len(final.split("object_wise")[1])
+    # The best checkpoint is of the complete job's validation set, not of round 0's smaller one.
+    assert result.best is not None and result.best["step"] > rounds[1].start_step
     # The held-out objects: never trained on in any round, and all a round validates on.
     present = {m.object_id for m in manifests(tiny_job).values()}
     assert len(arrivals.parts) == len(rounds)
@@ -192,6 +195,54 @@ def test_a_run_stopped_mid_round_resumes_to_the_same_weights(tiny_job, tmp_path)
     # Resumed when it is over, it opens no round and takes no step.
     again = follow(str(parts.job), tmp_path / "parts", spec(epochs=1, batch_size=32), resume=True, progress=False)
     assert again.steps == uninterrupted.steps and len(read_rounds(tmp_path / "parts")) == len(rounds)
+
+
+class Killed(Exception):
+    """What a test raises where a kill would stop the run."""
+
+
+@pytest.mark.parametrize("where", ["before round 1 is recorded", "after it is recorded", "after its first checkpoint"])
+def test_a_kill_at_a_round_boundary_resumes_to_the_same_weights(tiny_job, tmp_path, monkeypatch, where):
+    small = spec(epochs=1, batch_size=32)
+    Arrivals(tiny_job, tmp_path / "a", tmp_path / "whole").follow(small)
+    parts = Arrivals(tiny_job, tmp_path / "b", tmp_path / "parts")
+    if where == "before round 1 is recorded":
+        recorded = follow_module.append_round
+
+        def append_round(run, row):
+            if row.round == 1:
+                raise Killed
+            recorded(run, row)
+
+        monkeypatch.setattr(follow_module, "append_round", append_round)
+    elif where == "after it is recorded":
+        arrive = parts.on_round
+
+        def on_round(row):
+            arrive(row)
+            if row.round == 1:
+                raise Killed
+
+        parts.on_round = on_round
+    else:
+        prune = follow_module._Follower._prune
+
+        def pruned(self, keep):
+            if len(self.rounds) == 2:
+                raise Killed
+            prune(self, keep)
+
+        monkeypatch.setattr(follow_module._Follower, "_prune", pruned)
+    with pytest.raises(Killed):
+        parts.follow(small)
+    monkeypatch.undo()
+    follow(str(parts.job), tmp_path / "parts", small, resume=True, progress=False)
+    assert [r.version_id for r in read_rounds(tmp_path / "parts")] == [
+        r.version_id for r in read_rounds(tmp_path / "whole")
+    ]
+    a = weights(tmp_path / "whole" / "checkpoints" / "last.safetensors")
+    b = weights(tmp_path / "parts" / "checkpoints" / "last.safetensors")
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
 
 
 def test_a_running_job_is_waited_for_and_followed_to_its_end(tiny_job, tmp_path):
@@ -238,6 +289,8 @@ def test_a_job_that_stopped_is_refused_with_what_to_do(tiny_job, tmp_path):
 def test_follow_refuses_what_it_cannot_do(tiny_job, tiny_dataset, tmp_path):
     with pytest.raises(rf.RunError, match="split must be object_wise"):
         follow(str(tiny_job), tmp_path / "a", spec(split="image_wise"), progress=False)
+    with pytest.raises(rf.RunError, match="cannot exclude families toy: not in the job's plan"):
+        follow(str(tiny_job), tmp_path / "a", spec(exclude_families=["toy"]), progress=False)
     with pytest.raises(Exception, match="not a job output"):
         follow(str(tiny_dataset), tmp_path / "a", spec(), progress=False)
     follow(str(tiny_job), tmp_path / "run", spec(max_steps=2), progress=False)

@@ -126,9 +126,7 @@ def train_run(
 @click.option(
     "--poll",
     type=click.FloatRange(min=0.1),
-    default=10.0,
-    show_default=True,
-    help="With --follow: seconds between looks at the job while it has nothing to train on.",
+    help="With --follow: seconds between looks at the job while it has nothing new to train on (default 10).",
 )
 @click.option("--out", "out", required=True, type=LocalPath(file_okay=False, path_type=Path), help="Run folder.")
 @click.option(
@@ -170,6 +168,8 @@ def train(
     cache) into the run folder OUT; or, with --follow JOB_OUTPUT, on a generation job while it runs."""
     if (dataset is None) == (job_output is None):
         raise click.UsageError("give a DATASET, or --follow JOB_OUTPUT (not both)")
+    if poll is not None and job_output is None:
+        raise click.UsageError("--poll is for --follow")
     if job_output is not None:
         if address is not None or workers > 1:
             raise click.UsageError("--follow trains in this process: no --address or --workers")
@@ -178,7 +178,7 @@ def train(
         split = "object_wise"
     spec = train_spec(config, out, resume, {"split": split, "epochs": epochs, "max_steps": max_steps}, sets)
     if job_output is not None:
-        follow_run(job_output, out, spec, device, resume, poll, not no_progress, as_json)
+        follow_run(job_output, out, spec, device, resume, poll or 10.0, not no_progress, as_json)
     else:
         train_run(dataset, out, spec, device, resume, address, workers, not no_progress, as_json)
 

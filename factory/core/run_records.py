@@ -57,7 +57,7 @@ class MetricsRow(Record):
     val_unseen_baseline_accuracy: float | None = Field(None, ge=0, le=1)
     val_unseen_count: StrictInt | None = Field(None, ge=0)
     images_seen: StrictInt | None = Field(None, ge=0)
-    # A `--follow` run's round (rounds.jsonl); its epoch is then the passes over that round's snapshot.
+    # A `--follow` run's round (rounds.jsonl); its epoch is then the rounds before and the share of this one.
     round: StrictInt | None = Field(None, ge=0)
 
 

@@ -86,6 +86,10 @@ class JobNotFound(NotFound, MergeError):
     """No job output where the merge was pointed (exit 4, as `status` and `resume` answer it)."""
 
 
+class NothingCommitted(MergeError):
+    """A job output with no committed shard yet: nothing to merge."""
+
+
 class DatasetExists(AlreadyExists, MergeError):
     """The dataset folder a merge would create already exists."""
 
@@ -362,8 +366,8 @@ def same_mesh_groups(
 def held_out_objects(plan: PlanRecord, seed: int, train_pct: float = 0.8) -> frozenset[str]:
     """The ids of the objects a job's plan holds out for validation, known before any is generated: those after the
     first ``int(train_pct × n)`` of a permutation of the n planned objects drawn as the object-wise split draws
-    its own (``seed``, "split", "object_wise"). Where every planned object reaches the dataset, these are the
-    validation objects of a plain merge's object-wise split too."""
+    its own (``seed``, "split", "object_wise"). Where every planned object reaches the dataset and no two share a
+    mesh, these are the validation objects of a plain merge's object-wise split too."""
     ids = [o.object_id for o in sorted(plan.objects, key=lambda o: o.index)]
     order = rng_for(seed, "split", "object_wise").permutation(len(ids))
     return frozenset(ids[i] for i in order[int(train_pct * len(ids)) :])
@@ -452,7 +456,7 @@ def merge_job(
             )
         manifests = committed.manifests
         if not manifests:
-            raise MergeError(f"{store.uri}: no committed shard to merge")
+            raise NothingCommitted(f"{store.uri}: no committed shard to merge")
 
         fields = field_specs(spec.patch.final_px)
         total = sum(m.datapoints for m in manifests)

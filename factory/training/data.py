@@ -26,6 +26,11 @@ class TrainingDataError(DatasetError):
     """A dataset or split that cannot be trained or evaluated on; the message names it and why."""
 
 
+class EmptyPart(TrainingDataError):
+    """A split part with nothing to learn or score: no training datapoints, one class only, no validation
+    datapoints (what a job that has committed too little yet gives)."""
+
+
 @dataclass(frozen=True)
 class SplitData:
     """A split's parts with their labels: positions into the merged arrays (sorted) and 0/1 labels."""
@@ -71,15 +76,15 @@ def load_split(
     data = SplitData(train, val, labels[train], labels[val], threshold)
     if require_train:
         if not len(train):
-            raise TrainingDataError(f"{ds.uri}: split {split!r} has no training datapoints")
+            raise EmptyPart(f"{ds.uri}: split {split!r} has no training datapoints")
         if len(np.unique(data.train_labels)) < 2:
             only = "positive" if data.train_labels[0] else "negative"
-            raise TrainingDataError(
+            raise EmptyPart(
                 f"{ds.uri}: the training part of split {split!r} is single-class (all {len(train):,} {only} at "
                 f"δ = {threshold}); a classifier cannot be trained on it"
             )
     if not len(val):
-        raise TrainingDataError(f"{ds.uri}: split {split!r} has no validation datapoints")
+        raise EmptyPart(f"{ds.uri}: split {split!r} has no validation datapoints")
     return data
 
 

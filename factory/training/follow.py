@@ -48,13 +48,14 @@ from factory.core.locking import folder_lock, lock_state
 from factory.core.run_records import RoundRow
 from factory.core.storage import OutputStore
 from factory.datasets.dataset import write_json
-from factory.datasets.merge import MergeError, held_out_objects, merge_job
+from factory.datasets.merge import NothingCommitted, held_out_objects, merge_job
 from factory.datasets.reader import GraspDataset
 from factory.generation.job_output import absolute_uri, read_job, read_plan
 from factory.training import run_files as rf
-from factory.training.data import TrainingDataError
+from factory.training.data import EmptyPart
 from factory.training.inference import progress_bar, resolve_device
 from factory.training.loop import (
+    LOG_EVERY_S,
     Data,
     Evaluator,
     Run,
@@ -73,13 +74,18 @@ from factory.training.loop import (
     train_loader,
     train_normalization,
 )
-from factory.training.record import check_resume_spec, new_record
+from factory.training.record import check_resume_spec, dataset_section, new_record
 from factory.training.report import write_card
 from factory.training.run_files import ROUNDS, ROUNDS_FILE, append_round, read_rounds
 from factory.training.spec import TrainSpec
 
 TRAIN_PCT = 0.8  # the share of the planned objects that train (merge's default split)
 _NEXT = ".next"  # where a snapshot is merged before it is named by its version
+
+
+def batches(rows: int, batch_size: int) -> int:
+    """Batches in one pass over ``rows`` training rows (one process: the last, short batch kept)."""
+    return -(-rows // batch_size)
 
 
 class JobStopped(rf.RunError):
@@ -135,14 +141,15 @@ def follow(
         )
     path = Path(run_dir)
     dev = resolve_device(device)
-    job = _open_job(job_output, poll_s)
+    job = _open_job(job_output, spec, poll_s)
     with folder_lock(path, "factory train --follow"):
         check_run_folder(path, resume)
         return _Follower(job, path, spec, dev, progress, poll_s, on_round).run(resume)
 
 
-def _open_job(job_output: str, poll_s: float) -> _Job:
-    """The job at ``job_output`` once its plan exists (waited for while its driver runs)."""
+def _open_job(job_output: str, spec: TrainSpec, poll_s: float) -> _Job:
+    """The job at ``job_output`` once its plan exists (waited for while its driver runs), refused when its plan
+    cannot give ``spec`` a training and a validation part (too few objects, a family to exclude it lacks)."""
     store = OutputStore(absolute_uri(job_output))
     if not store.exists(JOB_FILE):
         raise NotFound(f"{store.uri}: no {JOB_FILE}: not a job output")
@@ -152,7 +159,21 @@ def _open_job(job_output: str, poll_s: float) -> _Job:
         if not job.running():
             raise JobStopped(f"{store.uri}: no {PLAN_FILE} and no driver running: start the job first")
         time.sleep(poll_s)
-    job.held_out = held_out_objects(read_plan(store), job_spec.seed, TRAIN_PCT)
+    plan = read_plan(store)
+    job.held_out = held_out_objects(plan, job_spec.seed, TRAIN_PCT)
+    if not job.held_out or len(job.held_out) == len(plan.objects):
+        part = "validation" if not job.held_out else "training"
+        raise rf.RunError(
+            f"{store.uri}: its plan's {len(plan.objects)} object(s) leave no {part} object when {TRAIN_PCT:.0%} of "
+            "them train; follow a job of more objects"
+        )
+    families = {o.family for o in plan.objects}
+    unknown = sorted(set(spec.exclude_families) - families)
+    if unknown:
+        raise rf.RunError(
+            f"{store.uri}: cannot exclude families {', '.join(unknown)}: not in the job's plan (its families: "
+            f"{', '.join(sorted(f for f in families if f)) or 'none recorded'})"
+        )
     return job
 
 
@@ -174,6 +195,8 @@ class _Follower:
         self.world = World()
         self.rounds: list[RoundRow] = []
         self.record: dict[str, Any] | None = None
+        self.precision = "fp32"  # the run's (run_precision), set when its record is read or written
+        self.attempted: int | None = None  # the manifests the last snapshot attempt saw (None: none yet)
 
     def run(self, resume: bool) -> TrainResult:
         path, spec, world = self.path, self.spec, self.world
@@ -183,7 +206,8 @@ class _Follower:
             self.record = rf.read_record(path)
             self._check_resume()
             self.rounds = read_rounds(path)
-            model, optimizer = new_model(spec, self.record["normalization"], self.dev, self.record["precision"])
+            self.precision = run_precision(spec, self.record, self.dev, world)
+            model, optimizer = new_model(spec, self.record["normalization"], self.dev, self.precision)
             state, final_pending, saved = restore(rf.last_checkpoint(path), model, optimizer, world)
             norm = self.record["normalization"]
             check_checkpoint(rf.last_checkpoint(path), saved, model, norm, spec, self._written_in(state, saved))
@@ -196,24 +220,32 @@ class _Follower:
         step_at_start, overhead = state.step, 0.0
         run: Run | None = None
         with progress_bar(self.progress) as bar:
-            log_every = 60.0 if self.progress and not bar.console.is_terminal else 0.0
+            log_every = LOG_EVERY_S if self.progress and not bar.console.is_terminal else 0.0
             while True:
+                begun = time.perf_counter()
                 row = self._round(state, bar)
-                data = read_data(self._snapshot(row.version_id), spec)
+                data = read_data(self._snapshot(row.version_id), spec, self._trained_before())
                 if model is None or optimizer is None:  # round 0 of a new run: its normalisation and record
                     norm = train_normalization(data, spec)
-                    precision = run_precision(spec, None, self.dev, world)
-                    model, optimizer = new_model(spec, norm, self.dev, precision)
-                    self._write_record(data, norm, precision)
+                    self.precision = run_precision(spec, None, self.dev, world)
+                    model, optimizer = new_model(spec, norm, self.dev, self.precision)
+                    self._write_record(data, norm)
                     writer = tensorboard(path, 0)
                 else:
                     self._update_record(data)
                 run = self._round_run(row, data, model, optimizer, state, metrics_rows, writer)
                 if state.batch == 0 and state.epoch == row.round:  # its first step: the checkpoint names it
+                    if row.round and row.version_id != self.rounds[row.round - 1].version_id:
+                        # Another validation set: the best so far was measured on a smaller one.
+                        state.best = None
                     run.save_last(state)
                 self._prune(row.version_id)  # the last checkpoint is of this round: the snapshots before can go
+                for task in list(bar.task_ids):  # the rounds before's lines
+                    bar.remove_task(task)
                 evaluator = Evaluator(run, bar, log_every, None)
-                overhead += run_steps(run, state, evaluator, bar, log_every, started)
+                now = time.perf_counter()
+                overhead += now - begun  # the snapshot, and any wait for shards: not training time
+                overhead += run_steps(run, state, evaluator, bar, log_every, now)
                 if final_pending and state.step == step_at_start:  # resumed after a kill in the final evaluation
                     evaluator.point(state, True, run.lr_at(state.step - 1))
                 final_pending = False
@@ -281,12 +313,18 @@ class _Follower:
     def _finished(self, step: int) -> bool:
         """Whether ``step`` is the run's last: ``max_steps``, or ``epochs`` passes after the first complete round
         (of its training part's batches: one process keeps every batch)."""
+        total = self._total()
+        return total is not None and step >= total
+
+    def _total(self) -> int | None:
+        """The run's last step: ``epochs`` passes after the first complete round began, or ``max_steps`` if
+        sooner; None while neither is known."""
         spec = self.spec
         complete = next((r for r in self.rounds if r.complete), None)
         ends = [] if spec.max_steps is None else [spec.max_steps]
         if complete is not None:
-            ends.append(complete.start_step + spec.epochs * -(-complete.train // spec.batch_size))
-        return bool(ends) and step >= min(ends)
+            ends.append(complete.start_step + spec.epochs * batches(complete.train, spec.batch_size))
+        return min(ends) if ends else None
 
     def _new_round(self, step: int, bar: Progress) -> RoundRow:
         last = self.rounds[-1] if self.rounds else None
@@ -294,24 +332,26 @@ class _Follower:
             return self._row(len(self.rounds), step, last, bar)
         waited = False
         while True:
-            if last is None or self.job.committed() != last.shards:
-                running = self.job.running()  # before the snapshot: a job that ends meanwhile is seen next time
+            running = self.job.running()  # before the snapshot: a job that ends meanwhile is seen next time
+            committed = self.job.committed()
+            if committed != self.attempted:  # merge again only when the job has committed more
+                self.attempted = committed
                 made = self._snapshot_now()
                 if made is not None and (last is None or made.version_id != last.version_id):
                     return self._row(len(self.rounds), step, made, bar)
-            else:
-                running = self.job.running()
+            uri = self.job.store.uri
             if last is not None:
                 if running:  # nothing new yet: another pass over the same shards while the job goes on
                     return self._row(len(self.rounds), step, last, bar)
                 raise JobStopped(
-                    f"{self.job.store.uri}: the job stopped with {last.missing} planned part(s) not committed; "
-                    f"`factory resume {self.job.store.uri}`, then continue this run with --follow --resume"
+                    f"{uri}: the job stopped with {last.missing} planned part(s) not committed; `factory resume "
+                    f"{uri}`, then continue this run with --follow --resume (or, for parts that cannot be made, "
+                    f"`factory merge {uri} --allow-partial` and train on that dataset)"
                 )
             if not running:
                 raise JobStopped(
-                    f"{self.job.store.uri}: the job is not running and has not committed a trainable snapshot (both "
-                    "labels among training objects, a validation datapoint); start or resume it first"
+                    f"{uri}: the job is not running and has not committed a trainable snapshot (both labels among "
+                    "training objects, a validation datapoint); start or resume it first"
                 )
             if not waited:
                 bar.console.print(f"waiting for the job's first shards ({self.job.store.uri})", highlight=False)
@@ -346,22 +386,26 @@ class _Follower:
                 held_out=self.job.held_out,
                 report=False,
             )
-        except MergeError as exc:
-            if "no committed shard" in str(exc):
-                return None
-            raise
+        except NothingCommitted:
+            return None
         try:
             data = read_data(work, self.spec)
-        except TrainingDataError:
+        except EmptyPart:
             shutil.rmtree(work)
+            if not result.missing:  # the complete job gives no more than this
+                raise
             return None
         version = result.version_id
         target = self._snapshot(version)
         if target.exists():  # the snapshot of a round before (its shards unchanged)
             shutil.rmtree(work)
         else:
-            shard_ids = [row.shard_id for row in data.ds.record.shards]
-            write_json(rounds / f"{version}.shards.json", {"version_id": version, "shards": shard_ids})
+            listed = {
+                "version_id": version,
+                "shards": [row.shard_id for row in data.ds.record.shards],
+                "train_objects": data.objects[1],  # the keys of its training part's objects
+            }
+            write_json(rounds / f"{version}.shards.json", listed)
             work.rename(target)
         return RoundRow(
             round=0,
@@ -398,6 +442,10 @@ class _Follower:
         spec = self.spec
         loader = train_loader(data, spec, self.world, self.dev)
         per_epoch = loader.batches.batches_per_epoch
+        if per_epoch != batches(len(data.split.train), spec.batch_size):  # what _total counts a pass as
+            raise rf.RunError(
+                f"the loader cuts {len(data.split.train):,} rows into {per_epoch} batches of {spec.batch_size}"
+            )
         inside = state.epoch == row.round and 0 <= state.batch < per_epoch
         at_end = state.epoch == row.round + 1 and state.batch == 0  # a finished run, resumed
         if not (
@@ -409,19 +457,14 @@ class _Follower:
                 f"(it began at step {row.start_step}, {per_epoch} batches); the checkpoint does not fit {ROUNDS_FILE}"
             )
         complete = next((r for r in self.rounds if r.complete), None)
-        total = spec.max_steps
-        if complete is not None:
-            # The complete job's epochs (every complete round is a pass over the same snapshot).
-            end = complete.start_step + spec.epochs * per_epoch
-            total = end if total is None else min(total, end)
+        total = self._total()
         stop = row.start_step + per_epoch if total is None else min(total, row.start_step + per_epoch)
-        assert self.record is not None  # noqa: S101 - written at round 0
         return Run(
             path=self.path,
             spec=spec,
             world=self.world,
             dev=self.dev,
-            precision=self.record["precision"],
+            precision=self.precision,
             data=data,
             model=model,
             trainable=model,
@@ -437,23 +480,31 @@ class _Follower:
             lr_origin=complete.start_step if complete is not None else 0,
             lr_hold=complete is None,
             round_index=row.round,
+            round_start=row.start_step,
         )
 
     # -- the record ---------------------------------------------------------------------------------------------
 
-    def _write_record(self, data: Data, norm: dict[str, Any], precision: str) -> None:
+    def _write_record(self, data: Data, norm: dict[str, Any]) -> None:
         self.path.mkdir(parents=True, exist_ok=True)
         rf.write_objects(self.path, data.objects[1])
         record = new_record(
-            self.spec, data.ds, data.split, data.objects[0], norm, data.noise, self.dev.type, precision, 1
+            self.spec, data.ds, data.split, data.objects[0], norm, data.noise, self.dev.type, self.precision, 1
         )
         self.record = {**record, "follow": self.job.record()}
         rf.write_record(self.path, self.record)
 
+    def _trained_before(self) -> list[str]:
+        """The keys of the objects the recorded rounds trained on (each snapshot's shard list keeps its own)."""
+        keys: set[str] = set()
+        for version in {r.version_id for r in self.rounds}:
+            keys.update(rf.round_shards(self.path, version)["train_objects"])
+        return sorted(keys)
+
     def _update_record(self, data: Data) -> None:
-        """train.json's dataset: the current round's snapshot, its counts and training objects."""
+        """train.json's dataset: the current round's snapshot, its counts and the objects trained on so far."""
         assert self.record is not None  # noqa: S101 - read or written at round 0
-        fresh = new_record(self.spec, data.ds, data.split, data.objects[0], {}, data.noise, "", "", 1)["dataset"]
+        fresh = dataset_section(self.spec, data.ds, data.split, data.objects[0])
         if fresh != self.record["dataset"]:
             rf.write_objects(self.path, data.objects[1])
             self.record = {**self.record, "dataset": fresh}

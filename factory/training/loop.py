@@ -20,7 +20,7 @@ from __future__ import annotations
 import contextlib
 import math
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -159,7 +159,8 @@ class Data:
 
 @dataclass
 class Run:
-    """What a run works with, set up once by :func:`_set_up`."""
+    """What a run works with: set up once by :func:`_set_up`, or once a round by a followed run
+    (:mod:`factory.training.follow`)."""
 
     path: Path
     spec: TrainSpec
@@ -181,6 +182,14 @@ class Run:
     lr_origin: int = 0  # the step the staircase counts from (a followed job: its first complete round)
     lr_hold: bool = False  # base_lr throughout (a followed job's rounds before it is complete)
     round_index: int | None = None  # a followed job's round (its metrics rows say it)
+    round_start: int = 0  # the step that round began at
+
+    def epochs_at(self, step: int) -> float:
+        """Passes over the data at ``step``: epochs, or for a followed job the rounds before and the share of this
+        one (each round is one pass over its snapshot)."""
+        if self.round_index is None:
+            return step / self.per_epoch
+        return self.round_index + (step - self.round_start) / self.per_epoch
 
     @property
     def ds(self) -> Dataset:
@@ -263,12 +272,13 @@ def check_run_folder(path: Path, resume: bool, main: bool = True) -> None:
         raise rf.RunError(f"{path}: nothing to resume (no {rf.CHECKPOINTS}/{rf.LAST})")
 
 
-def read_data(dataset_dir: str | Path, spec: TrainSpec) -> Data:
+def read_data(dataset_dir: str | Path, spec: TrainSpec, trained_before: Sequence[str] = ()) -> Data:
+    """What a run reads of the dataset at ``dataset_dir`` (``trained_before``: :func:`objects_record`'s)."""
     ds = Dataset(dataset_dir, cache_dir=default_cache_dir())  # a remote one: its chunks cached for every epoch
     split = load_split(ds, spec.split, exclude_families=spec.exclude_families)
     noise = training_noise(ds, spec.augment.noise, spec.augment.noise_model)
     object_keys = row_object_keys(ds)
-    return Data(ds, split, noise, object_keys, objects_record(object_keys, split))
+    return Data(ds, split, noise, object_keys, objects_record(object_keys, split, trained_before))
 
 
 def _set_up(
@@ -408,8 +418,8 @@ def run_steps(
     overhead = 0.0
     step_at_start = state.step
     # Started at the resumed step, so that the first line a log gets says where the run stands.
-    what = f"[bold]train[/bold] {'epoch' if run.total is not None else 'round'} {state.epoch + 1}"
-    task = bar.add_task(what, total=run.total, completed=state.step, info="")
+    unit = "epoch" if run.round_index is None else "round"
+    task = bar.add_task(f"[bold]train[/bold] {unit} {state.epoch + 1}", total=run.total, completed=state.step, info="")
     next_log = time.perf_counter() + log_every
     run.model.train()
     while state.step < run.stop:
@@ -434,13 +444,18 @@ def run_steps(
             # Training time only, as the returned rate: evaluations and checkpoints are left out.
             elapsed = time.perf_counter() - started - overhead
             rate = (state.step - step_at_start) * spec.batch_size * world.size / max(elapsed, 1e-9)
-            bar.update(task, completed=state.step, info=f"loss {value:.4f}  {rate:,.0f} img/s")
+            bar.update(
+                task,
+                completed=state.step,
+                description=f"[bold]train[/bold] {unit} {state.epoch + 1}",
+                info=f"loss {value:.4f}  {rate:,.0f} img/s",
+            )
             if log_every and time.perf_counter() >= next_log:
                 # No terminal (a log file, a Ray Job): a plain line now and then instead of the live bar.
                 next_log = time.perf_counter() + log_every
                 of = f"/{run.total:,}" if run.total is not None else ""
                 bar.console.print(
-                    f"step {state.step:,}{of}  {what.split(']')[-1].strip()}  loss {value:.4f}  "
+                    f"step {state.step:,}{of}  {unit} {state.epoch + 1}  loss {value:.4f}  "
                     f"{rate:,.0f} img/s  lr {lr:.3g}",
                     highlight=False,
                 )
@@ -492,7 +507,7 @@ class Evaluator:
             if final:
                 run.save_last(state, **{FINAL_PENDING: True})
             metrics, labels, probs = self.metrics(state, final)
-            row = _metrics_row(state, run.per_epoch, run.spec.batch_size, lr, metrics, world)
+            row = _metrics_row(state, run.epochs_at(state.step), run.spec.batch_size, lr, metrics, world)
             if run.round_index is not None:
                 row["round"] = run.round_index
             run.metrics_rows.append(row)
@@ -586,10 +601,10 @@ def _barrier(world: World) -> None:
         torch.distributed.barrier()
 
 
-def _metrics_row(state: TrainState, per_epoch: int, batch_size: int, lr: float, m: dict, world: World) -> dict:
+def _metrics_row(state: TrainState, epochs: float, batch_size: int, lr: float, m: dict, world: World) -> dict:
     unseen = m.get("unseen")
     return {
-        "epoch": round(state.step / per_epoch, 4),
+        "epoch": round(epochs, 4),
         "step": state.step,
         "lr": lr,
         "train_loss": state.train_loss,  # every rank's batches since the last evaluation

@@ -4,6 +4,7 @@ resume continues the same run."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -22,13 +23,16 @@ from factory.training.spec import TrainSpec, parse_train_spec
 TRAINING_PACKAGES = ("safetensors", "tensorboardX", "scikit-learn")
 
 
-def objects_record(keys: np.ndarray, split: SplitData) -> tuple[dict[str, Any], list[str]]:
+def objects_record(
+    keys: np.ndarray, split: SplitData, trained_before: Sequence[str] = ()
+) -> tuple[dict[str, Any], list[str]]:
     """What a run records of the objects it trained and validates on (train.json's ``dataset.objects``): counts,
     the validation datapoints of objects with none in training (``val_unseen``: all of an object-wise split's, none
     of an image-wise one's) and the digest of the training objects' keys; and those keys, sorted (the objects file,
     which lets ``factory evaluate`` tell unseen objects on another dataset). ``keys`` (N,) from
-    :func:`row_object_keys`."""
-    train = sorted(set(keys[split.train]))
+    :func:`row_object_keys`. ``trained_before``: keys of objects the run trained on before (a followed run's
+    earlier rounds), counted as trained on too, so that an object is never scored as unseen after it was seen."""
+    train = sorted(set(keys[split.train]) | set(trained_before))
     unseen = unseen_positions(keys, split.val, set(train))
     record = {
         "train": len(train),
@@ -58,17 +62,7 @@ def new_record(
         "format_version": rf.FORMAT_VERSION,
         "spec": spec.model_dump(mode="json"),
         "precision": precision,  # what the spec's precision resolved to on the device that started the run
-        "dataset": {
-            "path": ds.absolute_uri,
-            "version_id": ds.version,
-            "split": spec.split,
-            "train": len(split.train),
-            "val": len(split.val),
-            "train_positive_fraction": float(split.train_labels.mean()),
-            "val_positive_fraction": float(split.val_labels.mean()),
-            "threshold": split.threshold,
-            "objects": objects,
-        },
+        "dataset": dataset_section(spec, ds, split, objects),
         "normalization": norm,
         "noise": None if noise is None else noise.model_dump(mode="json"),
         "images_noise": images_noise(ds, noise),
@@ -79,6 +73,22 @@ def new_record(
         "world_size": world_size,
         "code": code_version(),
         "packages": packages,
+    }
+
+
+def dataset_section(spec: TrainSpec, ds: Dataset, split: SplitData, objects: dict[str, Any]) -> dict[str, Any]:
+    """train.json's ``dataset``: the version and split trained on, the parts' sizes and positive shares, δ, and
+    the objects record (:func:`objects_record`)."""
+    return {
+        "path": ds.absolute_uri,
+        "version_id": ds.version,
+        "split": spec.split,
+        "train": len(split.train),
+        "val": len(split.val),
+        "train_positive_fraction": float(split.train_labels.mean()),
+        "val_positive_fraction": float(split.val_labels.mean()),
+        "threshold": split.threshold,
+        "objects": objects,
     }
 
 

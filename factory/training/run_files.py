@@ -195,13 +195,28 @@ def append_round(run: Path, row: RoundRow) -> None:
     write_file_atomic(run / ROUNDS_FILE, text.encode("utf-8"))
 
 
+def round_shards(run: Path, version: str) -> dict[str, Any]:
+    """``rounds/<version>.shards.json`` of a followed run: the snapshot's shard ids (``shards``) and the keys of its
+    training part's objects (``train_objects``); :class:`DamagedRun` when missing or not that."""
+    path = run / ROUNDS / f"{version}.shards.json"
+    try:
+        listed = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise DamagedRun(f"{path}: cannot read the snapshot's shard list ({exc})") from None
+    if (
+        not isinstance(listed, dict)
+        or listed.get("version_id") != version
+        or not isinstance(listed.get("shards"), list)
+    ):
+        raise DamagedRun(f"{path}: not the shard list of snapshot {version}")
+    return listed
+
+
 def shards_at(run: Path, step: int) -> tuple[RoundRow, list[str]]:
-    """The round step ``step`` (1-based: the step that took it there) trained in, and the ids of its snapshot's
-    shards."""
+    """The round step ``step`` (1-based: the step that took the run there) trained in, and the ids of the shards
+    of its snapshot."""
     rows = read_rounds(run)
-    inside = [r for r in rows if r.start_step < step] or rows[:1]
-    if not inside:
+    if not rows:
         raise RunError(f"{run}: no {ROUNDS_FILE}: not a --follow run, or it has not begun")
-    row = inside[-1]
-    listed = json.loads((run / ROUNDS / f"{row.version_id}.shards.json").read_text(encoding="utf-8"))
-    return row, list(listed["shards"])
+    row = [r for r in rows if r.start_step < step][-1] if step > 0 else rows[0]
+    return row, list(round_shards(run, row.version_id)["shards"])
