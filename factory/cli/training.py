@@ -120,6 +120,7 @@ def train_run(
 @click.option(
     "--follow",
     "job_output",
+    metavar="JOB_OUTPUT",
     help="Train on this generation job's output as it runs, instead of a DATASET: rounds over snapshots of its "
     "committed shards, validated on objects its plan holds out (split object_wise).",
 )
