@@ -12,7 +12,8 @@ first and training after.
   clock starts at ``--finished-seconds``, the generation wall time of that output measured alone on this machine
   (bench_job.py, or the job's own log), so that its figures are time since the job started too.
 * **evaluate**: every kept checkpoint (an evaluation every ``--eval-every`` steps) of both runs is scored on one
-  fixed set, ``--eval-datapoints`` of the datapoints of the objects the plan holds out, from the complete job
+  fixed set, ``--eval-datapoints`` of the datapoints of the objects the plan holds out (100 random ones in each of
+  as many random chunks: many objects, few chunk decodes), from the complete job
   (the then-train run's snapshot): both runs hold out the same objects, so this is a like-for-like figure, unlike
   the runs' own evaluations, whose validation set grows with the job while it streams.
 
@@ -39,7 +40,6 @@ from common import emit
 from factory.core.seeding import rng_for
 from factory.datasets.reader import GraspDataset
 from factory.training import run_files as rf
-from factory.training.data import sample_chunks
 from factory.training.evaluate import load_run_checkpoint
 from factory.training.inference import evaluate_model
 from factory.training.run_files import ROUNDS, read_rounds
@@ -120,6 +120,10 @@ def stream(args, work: Path) -> dict:
         stdout=open(work / "stream-job.log", "w"),  # noqa: SIM115 - closed with the process
         stderr=subprocess.STDOUT,
     )
+    while not (job / "job.json").exists():  # as a user would: the job first, then the run that follows it
+        if gen.poll() is not None:
+            raise SystemExit(f"the job failed ({gen.returncode}): see {work / 'stream-job.log'}")
+        time.sleep(0.5)
     trainer = subprocess.Popen(
         follow_command(job, run, args),
         env=env,
@@ -130,8 +134,9 @@ def stream(args, work: Path) -> dict:
     code = trainer.wait()
     wall = time.time() - started
     cpu = meter.stop()
-    gen.send_signal(signal.SIGINT)  # the job resumes like any other; the measurement is over
-    gen.wait(timeout=300)
+    # SIGTERM: a background process ignores SIGINT. The job resumes like any other; the measurement is over.
+    gen.send_signal(signal.SIGTERM)
+    gen.wait(timeout=600)
     if code:
         raise SystemExit(f"the streaming run failed ({code}): see {work / 'stream-run.log'}")
     committed = len(list((job / "manifests").glob("*.json")))
@@ -139,11 +144,32 @@ def stream(args, work: Path) -> dict:
 
 
 def then_train(args, work: Path) -> dict:
+    """The run on the finished job, one step past ``--max-steps`` so that step ``--max-steps`` is an ordinary
+    evaluation (its checkpoint written at once), stopped there: its final evaluation of every held-out datapoint
+    is not part of the measurement."""
     run = work / "base-run"
+    args_past = argparse.Namespace(**{**vars(args), "max_steps": args.max_steps + 1})
+    last = run / rf.CHECKPOINTS / f"step-{args.max_steps}.safetensors"
     started = time.time()
     with open(work / "base-run.log", "w") as log:
-        subprocess.run(follow_command(Path(args.finished), run, args), stdout=log, stderr=subprocess.STDOUT, check=True)
-    return {"started": started - args.finished_seconds, "wall_s": time.time() - started}
+        trainer = subprocess.Popen(follow_command(Path(args.finished), run, args_past), stdout=log, stderr=log)
+        while not last.exists() and trainer.poll() is None:
+            time.sleep(2)
+        wall = time.time() - started
+        trainer.send_signal(signal.SIGTERM)
+        trainer.wait(timeout=600)
+    if not last.exists():
+        raise SystemExit(f"the then-train run failed ({trainer.returncode}): see {work / 'base-run.log'}")
+    return {"started": started - args.finished_seconds, "wall_s": wall}
+
+
+def spread_sample(chunks: np.ndarray, n: int, rng: np.random.Generator, per_chunk: int = 100) -> np.ndarray:
+    """Sorted positions (≈ n) of items whose chunk numbers are ``chunks`` (non-decreasing): ``per_chunk`` random
+    items of each of n / per_chunk random chunks, so that the sample spans many objects yet decodes few chunks."""
+    ids, starts, counts = np.unique(chunks, return_index=True, return_counts=True)
+    picked = rng.choice(len(ids), size=min(len(ids), max(1, n // per_chunk)), replace=False)
+    rows = [starts[c] + rng.choice(counts[c], size=min(per_chunk, counts[c]), replace=False) for c in picked]
+    return np.sort(np.concatenate(rows))
 
 
 def evaluate(args, work: Path, origins: dict[str, float]) -> dict[str, list[tuple[int, float, float]]]:
@@ -151,8 +177,7 @@ def evaluate(args, work: Path, origins: dict[str, float]) -> dict[str, list[tupl
     base = work / "base-run"
     snapshot = base / ROUNDS / read_rounds(base)[-1].version_id
     val = GraspDataset(snapshot, "object_wise", "val")
-    chosen = sample_chunks(val.indices, val.chunk, args.eval_datapoints, rng_for(0, BENCH))
-    positions = np.flatnonzero(np.isin(val.indices, chosen))
+    positions = spread_sample(val.indices // val.chunk, args.eval_datapoints, rng_for(0, BENCH))
     curves: dict[str, list[tuple[int, float, float]]] = {}
     for name, origin in origins.items():
         run = work / f"{name}-run"

@@ -151,10 +151,14 @@ def _open_job(job_output: str, spec: TrainSpec, poll_s: float) -> _Job:
     """The job at ``job_output`` once its plan exists (waited for while its driver runs), refused when its plan
     cannot give ``spec`` a training and a validation part (too few objects, a family to exclude it lacks)."""
     store = OutputStore(absolute_uri(job_output))
+    job = _Job(store, "", frozenset())
+    # A job started at the same time is waited for: its driver holds the output's lock before it writes anything.
+    while not store.exists(JOB_FILE) and job.running():
+        time.sleep(poll_s)
     if not store.exists(JOB_FILE):
         raise NotFound(f"{store.uri}: no {JOB_FILE}: not a job output")
     record, job_spec = read_job(store)
-    job = _Job(store, record.config_hash, frozenset())
+    job.config_hash = record.config_hash
     while not store.exists(PLAN_FILE):
         if not job.running():
             raise JobStopped(f"{store.uri}: no {PLAN_FILE} and no driver running: start the job first")
