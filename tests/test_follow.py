@@ -80,20 +80,21 @@ def first_group(job: Path, order: list[str]) -> list[str]:
     return group
 
 
-def snapshot_objects(run: Path, version: str, part: str) -> set[str]:
-    """The objects of a kept snapshot's ``part`` of its object-wise split (which keeps every shard whole)."""
-    ds = Dataset(run / ROUNDS / version)
+def split_objects(dataset: Path, part: str) -> set[str]:
+    """The objects of a dataset's ``part`` of its object-wise split (which keeps every shard whole)."""
+    ds = Dataset(dataset)
     train, val = ds.split("object_wise")
     rows = set((train if part == "train" else val).tolist())
     return {r.object_id for r in ds.record.shards if r.count and r.start in rows}
 
 
+def snapshot_objects(run: Path, version: str, part: str) -> set[str]:
+    return split_objects(run / ROUNDS / version, part)
+
+
 def test_the_plan_holds_out_the_objects_a_complete_merge_validates_on(tiny_job, tiny_dataset):
-    ds = Dataset(tiny_dataset)
-    _, val = ds.split("object_wise")
-    val_objects = {r.object_id for r in ds.record.shards if r.start in set(val.tolist())}
-    assert len(ds.record.shards) and not ds.record.missing
-    assert held_out(tiny_job) == val_objects
+    assert not Dataset(tiny_dataset).record.missing
+    assert held_out(tiny_job) == split_objects(tiny_dataset, "val")
 
 
 def test_following_a_finished_job_is_the_ordinary_run_of_its_snapshot(tiny_job, tmp_path):
@@ -243,6 +244,18 @@ def test_a_kill_at_a_round_boundary_resumes_to_the_same_weights(tiny_job, tmp_pa
     a = weights(tmp_path / "whole" / "checkpoints" / "last.safetensors")
     b = weights(tmp_path / "parts" / "checkpoints" / "last.safetensors")
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_an_edited_round_count_is_refused_naming_both(tiny_job, tmp_path):
+    run = tmp_path / "run"
+    follow(str(tiny_job), run, spec(max_steps=1), progress=False)
+    rows = (run / "rounds.jsonl").read_text().splitlines()
+    edited = json.loads(rows[0])
+    real = edited["train"]
+    edited["train"] = real * 10  # would move the run's end ten epochs away
+    (run / "rounds.jsonl").write_text(json.dumps(edited) + "\n" + "".join(r + "\n" for r in rows[1:]))
+    with pytest.raises(rf.DamagedRun, match=rf"records {real * 10:,} training .* holds {real:,}"):
+        follow(str(tiny_job), run, spec(), resume=True, progress=False)
 
 
 def test_a_running_job_is_waited_for_and_followed_to_its_end(tiny_job, tmp_path):

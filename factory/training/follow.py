@@ -445,6 +445,15 @@ class _Follower:
     ) -> Run:
         spec = self.spec
         loader = train_loader(data, spec, self.world, self.dev)
+        # rounds.jsonl's counts decide where the run ends (_total): each is checked against the snapshot it names.
+        for recorded in self.rounds:
+            sizes = (recorded.train, recorded.val)
+            if recorded.version_id == data.ds.version and sizes != (len(data.split.train), len(data.split.val)):
+                raise rf.DamagedRun(
+                    f"{self.path / ROUNDS_FILE}: round {recorded.round} records {sizes[0]:,} training and "
+                    f"{sizes[1]:,} validation datapoints, but its snapshot {data.ds.uri} holds "
+                    f"{len(data.split.train):,} and {len(data.split.val):,}"
+                )
         per_epoch = loader.batches.batches_per_epoch
         if per_epoch != batches(len(data.split.train), spec.batch_size):  # what _total counts a pass as
             raise rf.RunError(
