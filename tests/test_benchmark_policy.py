@@ -19,20 +19,23 @@ from factory.core.errors import EXIT_REFUSED, CorruptDataError, NotFound
 from factory.core.formats import DamagedRecord, ObjectManifest, dump, read_file, write_record
 from factory.core.gripper_spec import GripperSpec
 from factory.core.layout import OBJECTS_DIR, record_paths
-from factory.core.run_records import POLICY_NAMES, BenchmarkRecord
+from factory.core.run_records import POLICY_NAMES, BenchmarkRecord, CandidateFigures, PolicyFigures
 from factory.core.spec import NoiseSpec, PatchSpec, parse_spec
 from factory.core.storage import OutputStore
 from factory.generation.objects import object_sources, prepare_object
 from factory.generation.records import encode_record, record_checksum
 from factory.planning.benchmark import (
     BenchmarkSettings,
+    _candidate_metrics,
     difference_interval,
+    failure_causes,
     job_output_objects,
     run_benchmark,
     scene_noise,
     wilson_interval,
 )
 from factory.planning.model import Planner
+from factory.planning.report import format_table
 from workers.grasps.analysis import analyse_object
 from workers.grasps.collision import GraspCollisionChecker
 from workers.images.camera import sample_cameras
@@ -194,9 +197,15 @@ def test_benchmark_policies_oracle_and_reproducibility(tmp_path):
             # Success is the factory's label, both ways: collision-free and robust ε above the threshold.
             label = choice["collision_free"] and choice["robust_ferrari_canny"] > spec.quality.label_threshold
             assert choice["success"] == label
+        # The pool's per-candidate labels are those of the choices made from it: greedy's is the best-scored one.
+        best = int(np.argmax(trial["pool_quality"]))
+        assert len(trial["pool_collision_free"]) == trial["candidates"]
+        assert bool(trial["pool_collision_free"][best]) == p["gqcnn_greedy"]["collision_free"]
+        assert bool(trial["pool_success"][best]) == p["gqcnn_greedy"]["success"]
     for name, policy in summary["policies"].items():
         wins = sum(t["policies"][name]["success"] for t in result.trials)
         assert policy["success_rate"] == wins / 2 and policy["ci95"] == list(wilson_interval(wins, 2))
+        assert sum(policy["failures"].values()) == 2 - wins
         assert policy["planning_time_s"]["median"] > 0
     oracle = summary["policies"]["oracle"]["success_rate"]
     for name in ("gqcnn_greedy", "gqcnn_cem"):  # the headline ratio, from the counts themselves
@@ -214,6 +223,71 @@ def test_benchmark_policies_oracle_and_reproducibility(tmp_path):
     for noisy, plain in zip(result.trials, clean.trials, strict=True):
         assert plain["camera"] == noisy["camera"]
     assert [t["pool_quality"] for t in clean.trials] != [t["pool_quality"] for t in result.trials]
+
+
+def _choice(success: bool, collision_free: bool, offered: bool = True) -> dict:
+    return {"success": success, "collision_free": collision_free, "center_rc": [1, 2] if offered else None}
+
+
+def test_failures_are_counted_by_cause_and_checked_in_the_record():
+    rows = [_choice(True, True), _choice(False, False), _choice(False, False), _choice(False, True)]
+    rows.append(_choice(False, False, offered=False))
+    assert failure_causes(rows) == {"collision": 2, "low_quality": 1, "no_grasp": 1}
+    figures = {
+        "trials": 5,
+        "successes": 1,
+        "success_rate": 0.2,
+        "ci95": list(wilson_interval(1, 5)),
+        "precision": None,
+        "predicted_positive": 0,
+        "planning_time_s": {"median": 0.1, "p90": 0.2},
+    }
+    PolicyFigures.model_validate({**figures, "failures": failure_causes(rows)})
+    PolicyFigures.model_validate(figures)  # a record from before the causes were counted
+    with pytest.raises(ValueError, match="are not the 4 trials without a success"):
+        PolicyFigures.model_validate({**figures, "failures": {"collision": 2, "low_quality": 1, "no_grasp": 0}})
+
+
+def test_the_candidates_are_also_ranked_among_the_collision_free_ones():
+    # The network tells successes from collision-free failures perfectly, but scores every collision highest:
+    # overall AUC below 1, among the collision-free candidates exactly 1.
+    trial = {
+        "pool_success": [1, 1, 0, 0, 0, 0],
+        "pool_quality": [0.8, 0.7, 0.2, 0.1, 0.9, 0.95],
+        "pool_collision_free": [1, 1, 1, 1, 0, 0],
+    }
+    m = _candidate_metrics([trial])
+    assert m["count"] == 6 and m["collision_free"] == 4
+    assert m["collision_free_auc"] == 1.0 and m["auc"] == pytest.approx(0.5)  # 4 of the 8 pairs ordered
+    CandidateFigures.model_validate(m)
+    with pytest.raises(ValueError, match="7 collision-free of 6 candidates"):
+        CandidateFigures.model_validate({**m, "collision_free": 7})
+    table = format_table(
+        {
+            "trials": 0,
+            "objects": 0,
+            "pool_success_rate": None,
+            "candidates": m,
+            "policies": {name: _empty_policy() for name in POLICY_NAMES},
+            "per_family": {},
+            "gap_greedy_vs_random": {"difference": 0.0, "ci95": [0.0, 0.0]},
+            "gap_cem_vs_random": {"difference": 0.0, "ci95": [0.0, 0.0]},
+        }
+    )
+    assert "On the 4 collision-free ones alone: ROC AUC 1.000." in table
+    assert "| oracle | – (0/0) | 0.0 % – 100.0 % | – (0) | – |" in table  # no failures counted: a dash
+
+
+def _empty_policy() -> dict:
+    return {
+        "trials": 0,
+        "successes": 0,
+        "success_rate": None,
+        "ci95": [0.0, 1.0],
+        "precision": None,
+        "predicted_positive": 0,
+        "planning_time_s": {"median": None, "p90": None},
+    }
 
 
 @pytest.mark.slow

@@ -201,9 +201,18 @@ class PlanningTimes(Record):
     p90: float | None
 
 
+class FailureCauses(Record):
+    """A policy's failed choices by cause (:func:`factory.planning.benchmark.failure_causes`)."""
+
+    collision: StrictInt = Field(ge=0)
+    low_quality: StrictInt = Field(ge=0)
+    no_grasp: StrictInt = Field(ge=0)
+
+
 class PolicyFigures(Record):
     """One policy over the benchmark's trials: successes with the 95 % Wilson interval, precision among the grasps
-    it predicted ≥ 0.5, planning time per image."""
+    it predicted ≥ 0.5, planning time per image, and its failures by cause (None in records written before they
+    were counted)."""
 
     trials: StrictInt = Field(ge=0)
     successes: StrictInt = Field(ge=0)
@@ -211,6 +220,7 @@ class PolicyFigures(Record):
     ci95: Interval
     precision: Rate | None
     predicted_positive: StrictInt = Field(ge=0)
+    failures: FailureCauses | None = None
     planning_time_s: PlanningTimes
 
     @model_validator(mode="after")
@@ -222,6 +232,12 @@ class PolicyFigures(Record):
         expected = self.successes / self.trials if self.trials else None
         if self.success_rate != expected:
             raise ValueError(f"success_rate {self.success_rate} is not {self.successes}/{self.trials}")
+        f = self.failures
+        if f is not None and f.collision + f.low_quality + f.no_grasp != self.trials - self.successes:
+            raise ValueError(
+                f"failures {f.collision} + {f.low_quality} + {f.no_grasp} are not the "
+                f"{self.trials - self.successes} trials without a success"
+            )
         return self
 
 
@@ -239,6 +255,14 @@ class CandidateFigures(Record):
     accuracy: Rate | None = None
     precision: Rate | None = None
     recall: Rate | None = None
+    collision_free: StrictInt | None = Field(default=None, ge=0)  # candidates the gripper fits (None: not counted)
+    collision_free_auc: float | None = None  # the ROC AUC among those alone
+
+    @model_validator(mode="after")
+    def _subset(self) -> CandidateFigures:
+        if self.collision_free is not None and self.collision_free > self.count:
+            raise ValueError(f"{self.collision_free} collision-free of {self.count} candidates")
+        return self
 
 
 class BenchmarkNoise(Record):

@@ -170,9 +170,21 @@ def difference_interval(a: tuple[int, int], b: tuple[int, int]) -> dict[str, Any
     }
 
 
+def failure_causes(rows: list[dict[str, Any]]) -> dict[str, int]:
+    """Why a policy's failed choices failed, counted over its ``rows`` (the trials' choices): ``collision`` (the
+    gripper collides), ``low_quality`` (collision-free, robust ε under the label threshold), ``no_grasp`` (the
+    trial offered no candidate). A network that fails mostly by collision misreads the jaws' clearance in its
+    image; one that fails by quality misjudges the contacts."""
+    failed = [r for r in rows if not r["success"]]
+    none = sum(r["center_rc"] is None for r in failed)
+    collision = sum(r["center_rc"] is not None and not r["collision_free"] for r in failed)
+    return {"collision": collision, "low_quality": len(failed) - none - collision, "no_grasp": none}
+
+
 def summarize(trials: list[dict[str, Any]]) -> dict[str, Any]:
     """Per policy: success rate and its Wilson interval, precision (success among grasps the GQ-CNN predicted
-    ≥ 0.5; None when there are none), planning time per image (median, p90), over ``trials``."""
+    ≥ 0.5; None when there are none), planning time per image (median, p90), the failures by cause
+    (:func:`failure_causes`), over ``trials``."""
     out: dict[str, Any] = {}
     for name in POLICY_NAMES:
         rows = [t["policies"][name] for t in trials]
@@ -187,6 +199,7 @@ def summarize(trials: list[dict[str, Any]]) -> dict[str, Any]:
             "ci95": [low, high],
             "precision": sum(r["success"] for r in confident) / len(confident) if confident else None,
             "predicted_positive": len(confident),
+            "failures": failure_causes(rows),
             "planning_time_s": {
                 "median": float(np.median(times)) if n else None,
                 "p90": float(np.percentile(times, 90)) if n else None,
@@ -338,13 +351,19 @@ def run_benchmark(
 
 def _candidate_metrics(trials: list[dict[str, Any]]) -> dict[str, Any]:
     """How the GQ-CNN ranks every candidate of every trial against its analytic label: ROC AUC, accuracy,
-    precision and recall at 0.5 (:func:`workers.learning.metrics.classification_metrics`), and the count."""
+    precision and recall at 0.5 (:func:`workers.learning.metrics.classification_metrics`), and the count; and
+    the ROC AUC among the collision-free candidates alone (``collision_free_auc``: how it ranks the quality of
+    grasps the gripper fits, apart from telling collisions; None when they are all of one label)."""
     labels = np.array([s for t in trials for s in t["pool_success"]], dtype=np.int64)
     probs = np.array([q for t in trials for q in t["pool_quality"]], dtype=np.float64)
     if not len(labels):
         return {"count": 0}
+    free = np.array([c for t in trials for c in t["pool_collision_free"]], dtype=bool)
     m = classification_metrics(labels, probs)
-    return {k: m[k] for k in ("count", "positives", "auc", "accuracy", "precision", "recall")}
+    out = {k: m[k] for k in ("count", "positives", "auc", "accuracy", "precision", "recall")}
+    out["collision_free"] = int(free.sum())
+    out["collision_free_auc"] = classification_metrics(labels[free], probs[free])["auc"] if free.any() else None
+    return out
 
 
 def _gap(trials: list[dict[str, Any]], a: str, b: str) -> dict[str, Any]:
@@ -467,6 +486,7 @@ def _trial(
         "pool_success": labels.success.astype(int).tolist(),
         "pool_quality": quality.tolist(),
         "pool_collision_free_rate": float(labels.collision_free.mean()) if len(pool) else 0.0,
+        "pool_collision_free": labels.collision_free.astype(int).tolist(),
         "camera": {"T_table_camera": camera.T_table_camera.tolist(), "K": K.tolist()},
         "policies": policies,
     }

@@ -50,10 +50,21 @@ def _ranking(c: dict[str, Any]) -> str:
     if not c["count"]:
         return "No candidates were found."
     auc = "–" if c["auc"] is None else f"{c['auc']:.3f}"
-    return (
+    line = (
         f"GQ-CNN on all {c['count']:,} candidates against their labels: ROC AUC {auc}, "
         f"precision {_pct(c['precision'])}, recall {_pct(c['recall'])} at q ≥ 0.5."
     )
+    if c.get("collision_free") is not None:
+        free_auc = "–" if c["collision_free_auc"] is None else f"{c['collision_free_auc']:.3f}"
+        line += f" On the {c['collision_free']:,} collision-free ones alone: ROC AUC {free_auc}."
+    return line
+
+
+def _failures(p: dict[str, Any]) -> str:
+    f = p.get("failures")
+    if f is None:
+        return "–"
+    return f"{f['collision']} / {f['low_quality']} / {f['no_grasp']}"
 
 
 def _noise_lines(noise: dict[str, Any] | None) -> list[str]:
@@ -79,8 +90,9 @@ def format_table(summary: dict[str, Any]) -> str:
         f"{_pct(summary['pool_success_rate'])} of all candidates are successes.",
         _ranking(summary["candidates"]),
         "",
-        "| policy | success | 95 % interval | precision (q ≥ 0.5) | planning time median | p90 |",
-        "|---|---|---|---|---|---|",
+        "| policy | success | 95 % interval | precision (q ≥ 0.5) | failures: collision / low ε / no grasp "
+        "| planning time median | p90 |",
+        "|---|---|---|---|---|---|---|",
     ]
     for name in POLICY_NAMES:
         p = summary["policies"][name]
@@ -88,7 +100,7 @@ def format_table(summary: dict[str, Any]) -> str:
         lines.append(
             f"| {name} | {_pct(p['success_rate'])} ({p['successes']}/{p['trials']}) "
             f"| {_pct(p['ci95'][0])} – {_pct(p['ci95'][1])} "
-            f"| {_pct(p['precision'])} ({p['predicted_positive']}) "
+            f"| {_pct(p['precision'])} ({p['predicted_positive']}) | {_failures(p)} "
             f"| {_seconds(t['median'])} | {_seconds(t['p90'])} |"
         )
     ratios = summary.get("of_oracle", {})
