@@ -206,7 +206,11 @@ def test_benchmark_policies_oracle_and_reproducibility(tmp_path):
         wins = sum(t["policies"][name]["success"] for t in result.trials)
         assert policy["success_rate"] == wins / 2 and policy["ci95"] == list(wilson_interval(wins, 2))
         assert sum(policy["failures"].values()) == 2 - wins
+        assert policy["failures"]["no_grasp"] == 0  # every trial offered candidates (above)
         assert policy["planning_time_s"]["median"] > 0
+    # Greedy's failures by cause, from the pool's own per-candidate flags at its best-scored candidate.
+    collided = sum(not t["pool_collision_free"][int(np.argmax(t["pool_quality"]))] for t in result.trials)
+    assert summary["policies"]["gqcnn_greedy"]["failures"]["collision"] == collided
     oracle = summary["policies"]["oracle"]["success_rate"]
     for name in ("gqcnn_greedy", "gqcnn_cem"):  # the headline ratio, from the counts themselves
         rate = summary["policies"][name]["success_rate"]
@@ -260,6 +264,9 @@ def test_the_candidates_are_also_ranked_among_the_collision_free_ones():
     assert m["count"] == 6 and m["collision_free"] == 4
     assert m["collision_free_auc"] == 1.0 and m["auc"] == pytest.approx(0.5)  # 4 of the 8 pairs ordered
     CandidateFigures.model_validate(m)
+    # Collision-free candidates all of one label rank nothing: no AUC among them.
+    same = _candidate_metrics([{**trial, "pool_collision_free": [1, 1, 0, 0, 0, 0]}])
+    assert same["collision_free"] == 2 and same["collision_free_auc"] is None
     with pytest.raises(ValueError, match="7 collision-free of 6 candidates"):
         CandidateFigures.model_validate({**m, "collision_free": 7})
     table = format_table(
@@ -315,7 +322,8 @@ def test_benchmark_command_writes_its_report(tmp_path):
     (tmp_path / "tampered.json").write_text(json.dumps(doc))
     with pytest.raises(DamagedRecord, match=r"policies\.random: Value error, success_rate"):
         read_file(BenchmarkRecord, tmp_path / "tampered.json")
-    assert "| gqcnn_greedy |" in (out / "table.md").read_text()
+    f = summary["policies"]["gqcnn_greedy"]["failures"]
+    assert f"| {f['collision']} / {f['low_quality']} / {f['no_grasp']} |" in (out / "table.md").read_text()
     # By default the scenes get the noise the run's training images carried (its record: Dex-Net's, in training).
     assert summary["noise"] == {
         "source": "run",
